@@ -1,0 +1,41 @@
+"""Barrier functions: collision cone (C3BF), projection C3BF, HOCBF, HO-sqrt, ellipse."""
+
+from c3bf.barriers.base import (
+    FLAG_BOUNDARY_BAND,
+    FLAG_INSIDE,
+    FLAG_LOW_SPEED,
+    FLAG_NO_INPUT,
+    Barrier,
+    LieBatch,
+    LieDerivative,
+    ObstacleArrays,
+    available_barriers,
+    flag_names,
+    make_barrier,
+    register_barrier,
+    stack_obstacles,
+)
+from c3bf.barriers.cone import CollisionConeCBF, ProjectionC3BF
+from c3bf.barriers.ellipse import EllipseCBF
+from c3bf.barriers.hocbf import HOCBF, HOSqrtCBF
+
+__all__ = [
+    "Barrier",
+    "LieBatch",
+    "LieDerivative",
+    "ObstacleArrays",
+    "available_barriers",
+    "flag_names",
+    "make_barrier",
+    "register_barrier",
+    "stack_obstacles",
+    "CollisionConeCBF",
+    "ProjectionC3BF",
+    "HOCBF",
+    "HOSqrtCBF",
+    "EllipseCBF",
+    "FLAG_LOW_SPEED",
+    "FLAG_INSIDE",
+    "FLAG_BOUNDARY_BAND",
+    "FLAG_NO_INPUT",
+]

@@ -1,0 +1,353 @@
+"""Barrier functions of the relative state, and their exact Lie derivatives.
+
+Every barrier here is a function ``h(p, v; r)`` of
+
+* ``p = c - p_v``: obstacle centre minus vehicle reference point, and
+* ``v = c_dot - v_v``: obstacle velocity minus the vehicle point's velocity,
+
+with ``r`` the enclosing radius.  A barrier supplies ``h``, ``dh/dp`` and
+``dh/dv``; the Lie derivatives along ``x_dot = f(x) + g(x) u`` *with the
+obstacle moving* (``c_ddot = 0``) follow from the model's
+:class:`~c3bf.models.base.PointKinematics`
+(``dp_v/dt = v_v + B_p u``, ``dv_v/dt = a_0 + B_v u``):
+
+.. math::
+
+    \\dot p = v - B_p u, \\qquad \\dot v = -a_0 - B_v u,
+
+    L_f h = \\langle \\partial_p h, v\\rangle - \\langle \\partial_v h, a_0\\rangle, \\qquad
+    L_g h = -\\partial_p h^T B_p - \\partial_v h^T B_v .
+
+The obstacle-motion term ``<dh/dc, c_dot>`` is inside ``<dh/dp, v>`` because
+``v`` contains ``c_dot``; the bicycle's beta term is ``-dh/dp^T B_p``.
+
+Cylinders are handled by projection onto the plane normal to their axis,
+``P = I - n n^T``: ``h(P p, P v)`` with ``dh/dp = P dh/dp'`` (section IV-C-2);
+the plain ``c3bf`` barrier instead encloses a finite cylinder in a sphere.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, ClassVar, Sequence
+
+import numpy as np
+
+from c3bf.errors import C3BFInputError, UnsupportedObstacleError
+from c3bf.geometry import Obstacle
+from c3bf.models.base import Model
+
+__all__ = [
+    "Barrier",
+    "LieDerivative",
+    "LieBatch",
+    "FLAG_LOW_SPEED",
+    "FLAG_INSIDE",
+    "FLAG_BOUNDARY_BAND",
+    "FLAG_NO_INPUT",
+    "flag_names",
+    "register_barrier",
+    "make_barrier",
+    "available_barriers",
+    "stack_obstacles",
+    "ObstacleArrays",
+]
+
+#: ``|v| < LOW_SPEED`` : the cone direction is ill-defined; ``|v|`` is regularised.
+FLAG_LOW_SPEED = 1
+#: ``|p| <= r`` : the reference point is inside the inflated obstacle.
+FLAG_INSIDE = 2
+#: ``0 <= |p|^2 - r^2 < delta^2`` : tangent length taken from its conservative extension.
+FLAG_BOUNDARY_BAND = 4
+#: ``L_g h = 0`` : the input does not enter (relative degree > 1).
+FLAG_NO_INPUT = 8
+
+_FLAG_NAMES = {
+    FLAG_LOW_SPEED: "low_speed",
+    FLAG_INSIDE: "inside",
+    FLAG_BOUNDARY_BAND: "boundary_band",
+    FLAG_NO_INPUT: "no_input",
+}
+
+#: speed below which ``FLAG_LOW_SPEED`` is raised, m/s
+LOW_SPEED = 1e-3
+#: regularisation of ``|v|``: ``sqrt(|v|^2 + eps^2) - eps`` (<= |v|), m/s
+SPEED_EPS = 1e-4
+#: relative width of the band where the tangent length is extended, ``delta = BAND * r``
+BAND = 0.02
+#: ``|L_g h|`` below this (relative to the scale of ``dh/dx``) counts as zero
+NO_INPUT_TOL = 1e-12
+
+
+def flag_names(flags: int) -> tuple[str, ...]:
+    """Names of the bits set in ``flags``."""
+    return tuple(name for bit, name in _FLAG_NAMES.items() if flags & bit)
+
+
+def tangent_length(q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Regularised tangent length ``s(q) ~ sqrt(q)``, ``q = |p|^2 - r^2``, and ``ds/dq``.
+
+    * ``q >= delta^2``: ``s = sqrt(q)`` (exact);
+    * ``0 <= q < delta^2``: ``s = delta (1 + t/2 - t^2/2)``, ``t = (q - delta^2)/delta^2``,
+      which matches ``sqrt`` in value and slope at ``q = delta^2`` and satisfies
+      ``s <= sqrt(q)`` (since ``(w-1)^2 (w+2) >= 0``), so ``h`` is never over-estimated;
+    * ``q < 0`` (inside): the C1 linear continuation ``s = 1.5 q / delta < 0``.
+
+    ``delta = BAND * r``.
+    """
+    delta = np.maximum(BAND * r, 1e-9)
+    d2 = delta * delta
+    qs = np.maximum(q, d2)
+    s_out = np.sqrt(qs)
+    ds_out = 0.5 / s_out
+    t = (q - d2) / d2
+    s_band = delta * (1.0 + 0.5 * t - 0.5 * t * t)
+    ds_band = (0.5 - t) / delta
+    s_in = 1.5 * q / delta
+    ds_in = 1.5 / delta
+    s = np.where(q >= d2, s_out, np.where(q >= 0.0, s_band, s_in))
+    ds = np.where(q >= d2, ds_out, np.where(q >= 0.0, ds_band, ds_in))
+    return s, ds
+
+
+@dataclass(frozen=True)
+class ObstacleArrays:
+    """Obstacles stacked for vectorised evaluation (N obstacles, dimension d)."""
+
+    center: np.ndarray  # (N, d)
+    velocity: np.ndarray  # (N, d)
+    radius: np.ndarray  # (N,) enclosing radius r used by the barrier
+    axes: np.ndarray  # (N, d) inflated semi-axes (ellipse barrier)
+    projector: np.ndarray | None  # (N, d, d) or None when no obstacle is projected
+    obstacles: tuple[Obstacle, ...] = field(default=())
+
+    @property
+    def count(self) -> int:
+        return int(self.center.shape[0])
+
+
+def stack_obstacles(
+    obstacles: Sequence[Obstacle],
+    dim: int,
+    robot_radius: float,
+    margin: float,
+    barrier: "Barrier",
+) -> ObstacleArrays:
+    """Validate and stack obstacles for ``barrier`` in a ``dim``-D workspace."""
+    if isinstance(obstacles, Obstacle):
+        obstacles = (obstacles,)
+    n = len(obstacles)
+    C = np.empty((n, dim))
+    V = np.empty((n, dim))
+    R = np.empty(n)
+    A = np.empty((n, dim))
+    proj = None
+    for i, ob in enumerate(obstacles):
+        if not isinstance(ob, Obstacle):
+            raise C3BFInputError(f"obstacle {i}: expected a c3bf.Obstacle, got {type(ob).__name__}")
+        if ob.dim != dim:
+            raise UnsupportedObstacleError(
+                f"barrier {barrier.name!r}: obstacle {i} is a {ob.dim}D {ob.kind}, expected a {dim}D obstacle "
+                f"({'circle or ellipse' if dim == 2 else 'sphere, ellipsoid or cylinder'}) for this model"
+            )
+        projected = barrier.projects(ob)
+        C[i] = ob.center
+        V[i] = ob.velocity
+        R[i] = ob.enclosing_radius(robot_radius, margin, projected=projected)
+        if not math.isfinite(R[i]):
+            raise UnsupportedObstacleError(
+                f"barrier {barrier.name!r}: obstacle {i} is a cylinder of unbounded height, which no sphere "
+                "encloses; expected a finite height, or use barrier 'c3bf-projection'"
+            )
+        A[i] = ob.axes + robot_radius + margin
+        if projected:
+            if proj is None:
+                proj = np.broadcast_to(np.eye(dim), (n, dim, dim)).copy()
+            proj[i] = np.eye(dim) - np.outer(ob.axis, ob.axis)
+    return ObstacleArrays(C, V, R, A, proj, tuple(obstacles))
+
+
+@dataclass(frozen=True)
+class LieBatch:
+    """Barrier values and Lie derivatives for N obstacles at one state.
+
+    Attributes
+    ----------
+    h, Lf_h : ndarray, shape (N,)
+    Lg_h : ndarray, shape (N, m)
+    flags : ndarray of int, shape (N,)
+    dh_dp, dh_dv : ndarray, shape (N, d)
+        Partial derivatives of ``h`` in ``p`` and ``v`` (after projection).
+    p, v : ndarray, shape (N, d)
+        Relative position and velocity (before projection).
+    r : ndarray, shape (N,)
+        Enclosing radius used.
+    """
+
+    h: np.ndarray
+    Lf_h: np.ndarray
+    Lg_h: np.ndarray
+    flags: np.ndarray
+    dh_dp: np.ndarray
+    dh_dv: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    r: np.ndarray
+
+
+@dataclass(frozen=True)
+class LieDerivative:
+    """``h``, ``L_f h`` and ``L_g h`` for one obstacle.
+
+    ``d/dt h == Lf_h + Lg_h @ u`` along ``x_dot = f(x) + g(x) u`` with the
+    obstacle moving at constant velocity.
+    """
+
+    h: float
+    Lf_h: float
+    Lg_h: np.ndarray
+    flags: tuple[str, ...]
+    dh_dp: np.ndarray
+    dh_dv: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    r: float
+
+
+class Barrier:
+    """Base class. Subclasses implement :meth:`value_and_grad`.
+
+    Parameters are keyword options of the concrete barrier.
+    """
+
+    name: ClassVar[str] = ""
+    #: obstacles of these kinds are projected along their axis
+    project_kinds: ClassVar[tuple[str, ...]] = ("cylinder",)
+    #: uses the velocity (first-order cone barriers); False for the ellipse CBF
+    uses_velocity: ClassVar[bool] = True
+
+    def projects(self, obstacle: Obstacle) -> bool:
+        """Whether ``obstacle`` is handled in the plane normal to its axis."""
+        return obstacle.kind in self.project_kinds
+
+    def relative_degree(self, model: Model) -> int:
+        """1 when the input enters ``dh/dt``; 2 for position-only barriers on acceleration models."""
+        return 1 if (self.uses_velocity or model.input_in_velocity) else 2
+
+    def value_and_grad(
+        self, p: np.ndarray, v: np.ndarray, r: np.ndarray, axes: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``h``, ``dh/dp``, ``dh/dv`` and flags for stacked ``p, v`` of shape (N, d)."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------
+    def lie_batch(
+        self,
+        model: Model,
+        x: np.ndarray,
+        obstacles: ObstacleArrays,
+    ) -> LieBatch:
+        """Vectorised ``h, L_f h, L_g h`` over stacked obstacles (see module docstring)."""
+        pk = model.point(x)
+        p = obstacles.center - pk.position
+        v = obstacles.velocity - pk.velocity
+        P = obstacles.projector
+        if P is None:
+            h, hp, hv, flags = self.value_and_grad(p, v, obstacles.radius, obstacles.axes)
+        else:
+            pp = np.einsum("nij,nj->ni", P, p)
+            vp = np.einsum("nij,nj->ni", P, v)
+            h, hp, hv, flags = self.value_and_grad(pp, vp, obstacles.radius, obstacles.axes)
+            hp = np.einsum("nij,nj->ni", P, hp)  # P symmetric
+            hv = np.einsum("nij,nj->ni", P, hv)
+        Lf = np.einsum("nd,nd->n", hp, v) - hv @ pk.accel_drift
+        Lg = -(hv @ pk.accel_input)
+        if pk.vel_input is not None:
+            Lg = Lg - hp @ pk.vel_input
+        scale = np.abs(hp).sum(axis=1) + np.abs(hv).sum(axis=1) + 1e-300
+        no_input = np.abs(Lg).max(axis=1) <= NO_INPUT_TOL * scale
+        flags = flags | np.where(no_input, FLAG_NO_INPUT, 0)
+        return LieBatch(h, Lf, Lg, flags, hp, hv, p, v, obstacles.radius)
+
+    def lie(
+        self,
+        model: Model,
+        x: Any,
+        obstacle: Obstacle,
+        robot_radius: float | None = None,
+        margin: float = 0.0,
+    ) -> LieDerivative:
+        """``h``, ``L_f h`` and ``L_g h`` of this barrier for one obstacle.
+
+        Parameters
+        ----------
+        model : Model
+        x : array_like, shape (n,)
+        obstacle : Obstacle
+        robot_radius : float, optional
+            Vehicle enclosing radius ``w/2`` (default: the model's).
+        margin : float
+            Extra safety margin added to the enclosing radius, m.
+        """
+        x = model.check_state(x)
+        rr = model.default_radius if robot_radius is None else check_radius(robot_radius, "robot_radius")
+        arr = stack_obstacles([obstacle], model.dim, rr, check_radius(margin, "margin"), self)
+        b = self.lie_batch(model, x, arr)
+        return LieDerivative(
+            float(b.h[0]),
+            float(b.Lf_h[0]),
+            b.Lg_h[0].copy(),
+            flag_names(int(b.flags[0])),
+            b.dh_dp[0],
+            b.dh_dv[0],
+            b.p[0],
+            b.v[0],
+            float(b.r[0]),
+        )
+
+    def __repr__(self) -> str:
+        opts = ", ".join(f"{k}={v!r}" for k, v in vars(self).items() if not k.startswith("_"))
+        return f"{type(self).__name__}({opts})"
+
+
+def check_radius(value: Any, what: str) -> float:
+    """A finite, non-negative length or a clear error."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise C3BFInputError(f"{what}: expected a number >= 0 (m), got {value!r}") from None
+    if not math.isfinite(v) or v < 0:
+        raise C3BFInputError(f"{what}: expected a finite number >= 0 (m), got {value!r}")
+    return v
+
+
+_REGISTRY: dict[str, Callable[..., Barrier]] = {}
+
+
+def register_barrier(name: str) -> Callable[[type], type]:
+    """Class decorator adding a barrier to the registry of :func:`make_barrier`."""
+
+    def deco(cls: type) -> type:
+        cls.name = name
+        _REGISTRY[name] = cls
+        return cls
+
+    return deco
+
+
+def available_barriers() -> list[str]:
+    """Names accepted by :func:`make_barrier`."""
+    return sorted(_REGISTRY)
+
+
+def make_barrier(name: str, **options: Any) -> Barrier:
+    """Build a barrier by name: ``c3bf``, ``c3bf-projection``, ``hocbf``, ``ho-sqrt``, ``ellipse``."""
+    try:
+        cls = _REGISTRY[name]
+    except KeyError:
+        raise C3BFInputError(f"unknown barrier {name!r}; expected one of {available_barriers()}") from None
+    try:
+        return cls(**options)
+    except TypeError as exc:
+        raise TypeError(f"barrier {name!r}: {exc}") from None

@@ -1,0 +1,253 @@
+"""Obstacles: shapes, constant-velocity motion, enclosing radius and true clearance.
+
+Shapes (semi-axes are aligned with the world axes):
+
+=============  =====  ===========================================
+kind           dim    given by
+=============  =====  ===========================================
+``circle``     2      ``radius``
+``ellipse``    2      ``axes=[a, b]`` (semi-axes)
+``sphere``     3      ``radius``
+``ellipsoid``  3      ``axes=[a, b, c]``
+``cylinder``   3      ``radius``, ``axis`` (unit after normalising), ``height``
+=============  =====  ===========================================
+
+The centre moves with constant velocity, ``c(t) = c_0 + c_dot t`` (``c_ddot = 0``).
+
+The barriers see the obstacle through the paper's conservative enclosing
+radius (Fig. 3, section IV-C):
+
+.. math:: r = \\max_i a_i + \\tfrac{w}{2} + \\text{margin},
+
+(for the projection barrier on a cylinder, ``r`` = cylinder radius + ``w/2`` +
+margin).  Collision checks use :meth:`Obstacle.clearance`, the distance
+between the true shape and the vehicle's disc/sphere, not the inflated one.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Sequence
+
+import numpy as np
+
+from c3bf.errors import C3BFInputError
+
+__all__ = ["Obstacle", "point_ellipsoid_distance"]
+
+_KINDS_2D = ("circle", "ellipse")
+_KINDS_3D = ("sphere", "ellipsoid", "cylinder")
+
+
+def _vec(value: Any, what: str, size: int | None = None) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise C3BFInputError(f"Obstacle {what}: expected a list of numbers, got {value!r}") from None
+    if size is not None and arr.size != size:
+        raise C3BFInputError(f"Obstacle {what}: expected {size} values, got {arr.size} ({arr.tolist()})")
+    if arr.size not in (2, 3):
+        raise C3BFInputError(f"Obstacle {what}: expected 2 (planar) or 3 (spatial) values, got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise C3BFInputError(f"Obstacle {what}: expected finite values, got {arr.tolist()}")
+    return arr
+
+
+def _positive(value: Any, what: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise C3BFInputError(f"Obstacle {what}: expected a positive number, got {value!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise C3BFInputError(f"Obstacle {what}: expected a finite number > 0, got {value!r}")
+    return v
+
+
+class Obstacle:
+    """An obstacle moving with constant velocity.
+
+    Parameters
+    ----------
+    center : array_like, shape (2,) or (3,)
+        Centre position ``c`` at the time it is given, m.
+    velocity : array_like, optional
+        ``c_dot``, m/s (default zero).
+    radius : float, optional
+        Circle / sphere / cylinder radius, m.
+    axes : array_like, optional
+        Semi-axes of an ellipse (2) or ellipsoid (3), m.
+    axis : array_like, shape (3,), optional
+        Cylinder axis direction (normalised here).
+    height : float, optional
+        Cylinder height, m (``inf`` for an unbounded one).
+    name : str, optional
+    """
+
+    __slots__ = ("center", "velocity", "kind", "radius", "axes", "axis", "height", "name")
+
+    def __init__(
+        self,
+        center: Sequence[float],
+        velocity: Sequence[float] | None = None,
+        radius: float | None = None,
+        axes: Sequence[float] | None = None,
+        axis: Sequence[float] | None = None,
+        height: float | None = None,
+        name: str | None = None,
+    ) -> None:
+        c = _vec(center, "center")
+        d = c.size
+        v = np.zeros(d) if velocity is None else _vec(velocity, "velocity", d)
+        self.center, self.velocity, self.name = c, v, name
+        self.axis: np.ndarray | None = None
+        self.height: float | None = None
+        if axis is not None or height is not None:
+            if d != 3:
+                raise C3BFInputError(f"Obstacle: a cylinder needs a 3D center, got {d} values")
+            if radius is None or axes is not None:
+                raise C3BFInputError("Obstacle: a cylinder is given by radius, axis and height (not axes)")
+            n = _vec(axis if axis is not None else [0.0, 0.0, 1.0], "axis", 3)
+            norm = float(np.linalg.norm(n))
+            if norm < 1e-12:
+                raise C3BFInputError(f"Obstacle axis: expected a non-zero vector, got {n.tolist()}")
+            self.axis = n / norm
+            h = math.inf if height is None else float(height)
+            if not h > 0 or math.isnan(h):
+                raise C3BFInputError(f"Obstacle height: expected a number > 0, got {height!r}")
+            self.height = h
+            self.radius = _positive(radius, "radius")
+            self.axes = np.full(3, self.radius)
+            self.kind = "cylinder"
+        elif radius is not None and axes is not None:
+            raise C3BFInputError("Obstacle: give radius or axes, not both")
+        elif radius is not None:
+            self.radius = _positive(radius, "radius")
+            self.axes = np.full(d, self.radius)
+            self.kind = "circle" if d == 2 else "sphere"
+        elif axes is not None:
+            ax = _vec(axes, "axes", d)
+            for a in ax:
+                _positive(a, "axes")
+            self.axes = ax
+            self.radius = float(ax.max())
+            self.kind = "ellipse" if d == 2 else "ellipsoid"
+        else:
+            raise C3BFInputError("Obstacle: expected radius=..., axes=[...], or radius+axis+height (cylinder)")
+
+    # ------------------------------------------------------------------ info
+    @property
+    def dim(self) -> int:
+        """Workspace dimension, 2 or 3."""
+        return int(self.center.size)
+
+    @property
+    def is_static(self) -> bool:
+        return not np.any(self.velocity)
+
+    def __repr__(self) -> str:
+        extra = {
+            "circle": f"radius={self.radius}",
+            "sphere": f"radius={self.radius}",
+            "ellipse": f"axes={self.axes.tolist()}",
+            "ellipsoid": f"axes={self.axes.tolist()}",
+            "cylinder": f"radius={self.radius}, axis={self.axis.tolist() if self.axis is not None else None}, "
+            f"height={self.height}",
+        }[self.kind]
+        return f"Obstacle({self.kind}, center={self.center.tolist()}, velocity={self.velocity.tolist()}, {extra})"
+
+    # ---------------------------------------------------------------- motion
+    def at(self, t: float) -> "Obstacle":
+        """The obstacle ``t`` seconds later (constant velocity)."""
+        new = object.__new__(Obstacle)
+        for slot in Obstacle.__slots__:
+            object.__setattr__(new, slot, getattr(self, slot))
+        new.center = self.center + self.velocity * float(t)
+        return new
+
+    def moved_to(self, center: Sequence[float], velocity: Sequence[float] | None = None) -> "Obstacle":
+        """A copy with a new centre (and velocity), e.g. from a perception update."""
+        new = self.at(0.0)
+        new.center = _vec(center, "center", self.dim)
+        if velocity is not None:
+            new.velocity = _vec(velocity, "velocity", self.dim)
+        return new
+
+    # ------------------------------------------------------------- geometry
+    def enclosing_radius(self, robot_radius: float = 0.0, margin: float = 0.0, projected: bool = False) -> float:
+        """The radius ``r`` the barriers use (paper, Fig. 3 and section IV-C).
+
+        ``r = max semi-axis + w/2 + margin``. For a cylinder, ``projected=True``
+        gives the radius in the plane normal to its axis (projection C3BF);
+        otherwise the radius of the sphere enclosing the finite cylinder,
+        ``sqrt(R^2 + (H/2)^2)``.
+        """
+        if robot_radius < 0 or margin < 0 or not (math.isfinite(robot_radius) and math.isfinite(margin)):
+            raise C3BFInputError(
+                f"enclosing_radius: expected robot_radius >= 0 and margin >= 0, got {robot_radius}, {margin}"
+            )
+        if self.kind == "cylinder" and not projected:
+            base = math.hypot(self.radius, 0.5 * self.height) if math.isfinite(self.height) else math.inf
+        else:
+            base = self.radius
+        return base + robot_radius + margin
+
+    def clearance(self, point: Sequence[float], robot_radius: float = 0.0) -> float:
+        """Signed distance between the true shape and a disc/sphere at ``point``, m.
+
+        Negative means overlap. Exact for circle, sphere and cylinder; for the
+        ellipse/ellipsoid the distance to the surface is solved to machine
+        precision (outside); inside, a negative lower bound of the penetration
+        is returned (its sign is exact).
+        """
+        q = np.asarray(point, dtype=float) - self.center
+        if q.size != self.dim:
+            raise C3BFInputError(f"clearance: expected a {self.dim}D point, got {q.size} values")
+        if self.kind in ("circle", "sphere"):
+            d = float(np.linalg.norm(q)) - self.radius
+        elif self.kind == "cylinder":
+            along = float(q @ self.axis)
+            radial = float(np.linalg.norm(q - along * self.axis)) - self.radius
+            axial = abs(along) - 0.5 * self.height
+            if radial <= 0 and axial <= 0:
+                d = max(radial, axial)
+            else:
+                d = math.hypot(max(radial, 0.0), max(axial, 0.0))
+        else:
+            d = point_ellipsoid_distance(q, self.axes)
+        return d - robot_radius
+
+
+def point_ellipsoid_distance(q: np.ndarray, axes: np.ndarray) -> float:
+    """Signed distance from ``q`` (relative to the centre) to an axis-aligned ellipse/ellipsoid.
+
+    Outside: the Euclidean distance to the surface, from the root ``t > 0`` of
+    ``sum_i (a_i q_i / (t + a_i^2))^2 = 1`` (the Lagrange condition of the
+    nearest-point problem), found by bracketed Newton/bisection. Inside: the
+    negative value ``(sqrt(sum (q_i/a_i)^2) - 1) min_i a_i``, whose magnitude
+    does not exceed the penetration depth.
+    """
+    q = np.abs(np.asarray(q, dtype=float))
+    a = np.asarray(axes, dtype=float)
+    k = float(np.sqrt(np.sum((q / a) ** 2)))
+    if k <= 1.0:
+        return (k - 1.0) * float(a.min())
+    a2 = a * a
+
+    def F(t: float) -> float:
+        return float(np.sum((a * q / (t + a2)) ** 2)) - 1.0
+
+    lo, hi = 0.0, float(np.max(a * q))  # F(0) > 0 outside; F(hi) <= 0
+    hi = max(hi, 1e-12)
+    while F(hi) > 0:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if F(mid) > 0:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-15 * max(1.0, hi):
+            break
+    t = 0.5 * (lo + hi)
+    nearest = a2 * q / (t + a2)
+    return float(np.linalg.norm(q - nearest))

@@ -1,0 +1,228 @@
+"""Control-affine vehicle models and the kinematics of their reference point.
+
+Every model is written as
+
+.. math:: \\dot x = f(x) + g(x) u ,
+
+in SI units.  Besides ``f`` and ``g`` a model exposes the *reference point*
+``p_v`` of the vehicle (the point the collision cone is measured from) and the
+velocity ``v_v`` used to build the relative velocity.  Barriers only ever see
+these, through :class:`PointKinematics`:
+
+.. math::
+
+    \\dot p_v = v_v + B_p(x) u, \\qquad \\dot v_v = a_0(x) + B_v(x) u .
+
+``B_p`` is zero for every model except the small-slip bicycle, whose heading
+velocity ``v (cos th, sin th)`` is not the true velocity of its centre of mass
+(notes, section 3).  Models know nothing of barriers; barriers know nothing
+of a model's state layout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any, Callable, ClassVar
+
+import numpy as np
+
+from c3bf.errors import C3BFInputError
+
+__all__ = [
+    "Model",
+    "PointKinematics",
+    "register_model",
+    "make_model",
+    "available_models",
+    "as_vector",
+]
+
+
+@dataclass(frozen=True, slots=True)
+class PointKinematics:
+    """Kinematics of the vehicle reference point at one state.
+
+    Attributes
+    ----------
+    position : ndarray, shape (d,)
+        ``p_v``, position of the reference point, m.
+    velocity : ndarray, shape (d,)
+        ``v_v``, velocity entering the relative velocity ``v = c_dot - v_v``, m/s.
+    accel_drift : ndarray, shape (d,)
+        ``a_0(x)``, input-free part of ``dv_v/dt``, m/s^2.
+    accel_input : ndarray, shape (d, m)
+        ``B_v(x)``, input matrix of ``dv_v/dt``.
+    vel_input : ndarray, shape (d, m) or None
+        ``B_p(x)``, input matrix of ``dp_v/dt - v_v``; ``None`` when it is zero.
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    accel_drift: np.ndarray
+    accel_input: np.ndarray
+    vel_input: np.ndarray | None = None
+
+
+def as_vector(value: Any, size: int, what: str) -> np.ndarray:
+    """Convert ``value`` to a finite float vector of length ``size`` or raise.
+
+    Raises
+    ------
+    C3BFInputError
+        (a ``ValueError``) naming ``what``, the expected shape and what arrived.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise C3BFInputError(
+            f"{what}: expected a numeric array of shape ({size},), got {type(value).__name__} ({exc})"
+        ) from None
+    if arr.shape != (size,):
+        raise C3BFInputError(f"{what}: expected shape ({size},), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise C3BFInputError(f"{what}: expected finite values, got {arr.tolist()}")
+    return arr
+
+
+class Model:
+    """Base class of the control-affine models.
+
+    Subclasses set the class attributes and implement :meth:`f`, :meth:`g`
+    and :meth:`point`.  ``params`` is a frozen dataclass of physical
+    parameters.
+
+    Attributes
+    ----------
+    name : str
+        Registry name.
+    n, m : int
+        State and input dimension.
+    dim : int
+        Workspace dimension (2 or 3).
+    state_names, input_names : tuple of str
+    u_min, u_max : ndarray, shape (m,)
+        Default (finite) input bounds.
+    default_radius : float
+        Radius of the disc/sphere that encloses the vehicle around its
+        reference point, m (the paper's ``w/2``).
+    """
+
+    name: ClassVar[str] = ""
+    n: ClassVar[int] = 0
+    m: ClassVar[int] = 0
+    dim: ClassVar[int] = 2
+    state_names: ClassVar[tuple[str, ...]] = ()
+    input_names: ClassVar[tuple[str, ...]] = ()
+    Params: ClassVar[type] = object
+    #: True when the input enters dp_v/dt (B_p != 0): the paper's bicycle.
+    input_in_velocity: ClassVar[bool] = False
+
+    def __init__(self, params: Any = None, **overrides: Any) -> None:
+        if params is None:
+            names = {f.name for f in fields(self.Params)}
+            unknown = sorted(set(overrides) - names)
+            if unknown:
+                raise TypeError(
+                    f"{self.name}: unknown parameter(s) {unknown}; expected some of {sorted(names)}"
+                )
+            try:
+                params = self.Params(**overrides)
+            except (TypeError, ValueError) as exc:
+                raise C3BFInputError(f"{self.name}: {exc}") from None
+        elif overrides:
+            raise TypeError("give either a params dataclass or keyword overrides, not both")
+        self.params = params
+        self._validate_params()
+        self.u_min, self.u_max = self._default_bounds()
+        self.u_min = np.asarray(self.u_min, dtype=float)
+        self.u_max = np.asarray(self.u_max, dtype=float)
+
+    # -- to implement -----------------------------------------------------
+    def _validate_params(self) -> None:
+        for fld in fields(self.params):
+            val = getattr(self.params, fld.name)
+            if isinstance(val, (int, float)) and not isinstance(val, bool):
+                if not np.isfinite(val):
+                    raise C3BFInputError(f"{self.name}: parameter {fld.name} must be finite, got {val}")
+
+    def _default_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def f(self, x: np.ndarray) -> np.ndarray:
+        """Drift ``f(x)``, shape (n,)."""
+        raise NotImplementedError
+
+    def g(self, x: np.ndarray) -> np.ndarray:
+        """Input matrix ``g(x)``, shape (n, m)."""
+        raise NotImplementedError
+
+    def point(self, x: np.ndarray) -> PointKinematics:
+        """Reference-point kinematics at ``x`` (see module docstring)."""
+        raise NotImplementedError
+
+    # -- shared -------------------------------------------------------------
+    @property
+    def default_radius(self) -> float:
+        return float(self.params.radius)
+
+    def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``x_dot = f(x) + g(x) u`` (the plant, unless :meth:`plant` says otherwise)."""
+        return self.f(x) + self.g(x) @ u
+
+    def plant(self) -> "Model":
+        """The model used to *simulate* this vehicle (itself, except the bicycle)."""
+        return self
+
+    def position(self, x: np.ndarray) -> np.ndarray:
+        """Reference point ``p_v`` (m)."""
+        return self.point(x).position
+
+    def point_velocity(self, x: np.ndarray) -> np.ndarray:
+        """``v_v``, the velocity the relative velocity is built from (m/s)."""
+        return self.point(x).velocity
+
+    def check_state(self, x: Any, what: str = "state x") -> np.ndarray:
+        """Validate a state vector: shape (n,), finite."""
+        return as_vector(x, self.n, f"{self.name} {what} {list(self.state_names)}")
+
+    def check_input(self, u: Any, what: str = "input u") -> np.ndarray:
+        """Validate an input vector: shape (m,), finite."""
+        return as_vector(u, self.m, f"{self.name} {what} {list(self.input_names)}")
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.params!r})"
+
+
+_REGISTRY: dict[str, Callable[..., Model]] = {}
+
+
+def register_model(name: str) -> Callable[[type], type]:
+    """Class decorator adding a model to the registry used by :func:`make_model`."""
+
+    def deco(cls: type) -> type:
+        cls.name = name
+        _REGISTRY[name] = cls
+        return cls
+
+    return deco
+
+
+def available_models() -> list[str]:
+    """Names accepted by :func:`make_model`."""
+    return sorted(_REGISTRY)
+
+
+def make_model(name: str, **params: Any) -> Model:
+    """Build a model by name with parameter overrides.
+
+    Parameters
+    ----------
+    name : {"unicycle", "bicycle", "quadrotor", "point2d", "point3d", ...}
+    **params
+        Fields of the model's parameter dataclass.
+    """
+    try:
+        cls = _REGISTRY[name]
+    except KeyError:
+        raise C3BFInputError(f"unknown model {name!r}; expected one of {available_models()}") from None
+    return cls(**params)

@@ -1,0 +1,166 @@
+"""Kinematic bicycle (1/10-scale car) with the small-slip approximation, and the exact plant.
+
+State ``x = [x_p, y_p, theta, v]`` (CoM position, heading, speed), input
+``u = [a, beta]`` with ``beta`` the slip angle at the centre of mass,
+``beta = atan(l_r tan(delta) / (l_f + l_r))`` (paper eq. 3).
+
+Exact kinematic bicycle (paper eq. 2, used as the *plant*):
+
+.. math:: \\dot x = [v\\cos(\\theta+\\beta),\\ v\\sin(\\theta+\\beta),\\ \\tfrac{v}{l_r}\\sin\\beta,\\ a]^T .
+
+Small-slip control-affine form (paper eq. 4, used by the *filter*),
+``cos beta ~ 1``, ``sin beta ~ beta``:
+
+.. math::
+
+    \\dot x = [v\\cos\\theta, v\\sin\\theta, 0, 0]^T
+      + \\begin{bmatrix}0 & -v\\sin\\theta\\\\ 0 & v\\cos\\theta\\\\ 0 & v/l_r\\\\ 1 & 0\\end{bmatrix} u .
+
+Reference point: the CoM, ``p_v = (x_p, y_p)``; the paper builds the relative
+velocity from the *heading* velocity ``v_v = v (cos th, sin th)``, which is not
+``dp_v/dt``:
+
+.. math::
+
+    \\dot p_v = v_v + \\underbrace{\\begin{bmatrix}0 & -v\\sin\\theta\\\\0 & v\\cos\\theta\\end{bmatrix}}_{B_p} u,
+    \\qquad
+    \\dot v_v = \\underbrace{\\begin{bmatrix}\\cos\\theta & -\\tfrac{v^2}{l_r}\\sin\\theta\\\\
+                              \\sin\\theta & \\tfrac{v^2}{l_r}\\cos\\theta\\end{bmatrix}}_{B_v} u .
+
+The ``B_p`` term (the "beta term", notes section 3) is what the paper's proof
+skips; barriers here include it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from c3bf.errors import C3BFInputError
+from c3bf.models.base import Model, PointKinematics, register_model
+
+
+@dataclass(frozen=True)
+class BicycleParams:
+    """1/10-scale car (Stoch-Jeep / F1TENTH-like).
+
+    Sources: a peer bicycle setup with wheelbase 0.4 m, ``l_r`` = 0.2 m,
+    ``|a| <= 5`` m/s^2 and steering ``<= 32`` deg (notes, section 7); a 1/10 car
+    is about 0.19 m wide and 0.45 m long.
+
+    Attributes
+    ----------
+    l_f, l_r : float
+        CoM to front / rear axle, m.
+    radius : float
+        Vehicle half-width ``w/2`` used to inflate obstacles, m.
+    a_max : float
+        Symmetric acceleration bound, m/s^2.
+    delta_max : float
+        Steering-angle bound, rad; the slip-angle bound follows from eq. (3).
+    v_max : float
+        Speed used by reference controllers, m/s.
+    """
+
+    l_f: float = 0.2
+    l_r: float = 0.2
+    radius: float = 0.15
+    a_max: float = 5.0
+    delta_max: float = math.radians(32.0)
+    v_max: float = 2.0
+
+
+def steering_to_slip(delta, l_f: float, l_r: float):
+    """Slip angle at the CoM, ``beta = atan(l_r tan(delta) / (l_f + l_r))`` (rad)."""
+    return np.arctan(l_r * np.tan(delta) / (l_f + l_r))
+
+
+def slip_to_steering(beta, l_f: float, l_r: float):
+    """Inverse of :func:`steering_to_slip`: ``delta = atan((l_f + l_r) tan(beta) / l_r)`` (rad)."""
+    return np.arctan((l_f + l_r) * np.tan(beta) / l_r)
+
+
+class _BicycleBase(Model):
+    n = 4
+    m = 2
+    dim = 2
+    state_names = ("x", "y", "theta", "v")
+    input_names = ("a", "beta")
+    Params = BicycleParams
+
+    def _validate_params(self) -> None:
+        super()._validate_params()
+        p = self.params
+        if p.l_f <= 0 or p.l_r <= 0 or p.radius < 0 or p.a_max <= 0 or not 0 < p.delta_max < math.pi / 2:
+            raise C3BFInputError(
+                f"{self.name}: expected l_f > 0, l_r > 0, radius >= 0, a_max > 0, 0 < delta_max < pi/2; got {p}"
+            )
+
+    def _default_bounds(self):
+        p = self.params
+        b = float(steering_to_slip(p.delta_max, p.l_f, p.l_r))
+        return np.array([-p.a_max, -b]), np.array([p.a_max, b])
+
+    def steering_to_slip(self, delta):
+        """Steering angle ``delta`` -> slip angle ``beta`` for this car (rad)."""
+        return steering_to_slip(delta, self.params.l_f, self.params.l_r)
+
+    def slip_to_steering(self, beta):
+        """Slip angle ``beta`` -> steering angle ``delta`` for this car (rad)."""
+        return slip_to_steering(beta, self.params.l_f, self.params.l_r)
+
+    def point(self, x: np.ndarray) -> PointKinematics:
+        th, v = float(x[2]), float(x[3])
+        c, s = math.cos(th), math.sin(th)
+        k = v * v / self.params.l_r
+        return PointKinematics(
+            position=np.array([x[0], x[1]], dtype=float),
+            velocity=np.array([v * c, v * s]),
+            accel_drift=np.zeros(2),
+            accel_input=np.array([[c, -k * s], [s, k * c]]),
+            vel_input=np.array([[0.0, -v * s], [0.0, v * c]]),
+        )
+
+
+@register_model("bicycle")
+class Bicycle(_BicycleBase):
+    """Small-slip kinematic bicycle (control-affine, for the filter); its plant is exact."""
+
+    input_in_velocity = True
+
+    def f(self, x: np.ndarray) -> np.ndarray:
+        th, v = x[2], x[3]
+        return np.array([v * math.cos(th), v * math.sin(th), 0.0, 0.0])
+
+    def g(self, x: np.ndarray) -> np.ndarray:
+        th, v = x[2], x[3]
+        return np.array(
+            [[0.0, -v * math.sin(th)], [0.0, v * math.cos(th)], [0.0, v / self.params.l_r], [1.0, 0.0]]
+        )
+
+    def plant(self) -> Model:
+        return BicycleExact(self.params)
+
+
+@register_model("bicycle-exact")
+class BicycleExact(_BicycleBase):
+    """Exact (nonlinear in ``beta``) kinematic bicycle, paper eq. (2): a plant, not control-affine.
+
+    :meth:`f` and :meth:`g` give the linearisation about ``beta = 0`` (identical
+    to :class:`Bicycle`) so that the class still fits the model interface;
+    :meth:`dynamics` is exact.
+    """
+
+    input_in_velocity = True
+
+    f = Bicycle.f
+    g = Bicycle.g
+
+    def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        th, v = x[2], x[3]
+        a, beta = u[0], u[1]
+        return np.array(
+            [v * math.cos(th + beta), v * math.sin(th + beta), v / self.params.l_r * math.sin(beta), a]
+        )

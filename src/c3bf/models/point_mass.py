@@ -1,0 +1,85 @@
+"""Point mass (double integrator) in 2D and 3D, paper eq. (24).
+
+State ``x = [p, v]``, input ``u = a`` (m/s^2): ``p_dot = v``, ``v_dot = u``.
+Reference point ``p_v = p``, ``v_v = v``, ``a_0 = 0``, ``B_v = I``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from c3bf.errors import C3BFInputError
+from c3bf.models.base import Model, PointKinematics, register_model
+
+
+@dataclass(frozen=True)
+class PointMassParams:
+    """Point mass parameters.
+
+    Attributes
+    ----------
+    radius : float
+        Enclosing radius, m.
+    a_max : float
+        Symmetric per-axis acceleration bound, m/s^2.
+    v_max : float
+        Speed used by reference controllers, m/s.
+    """
+
+    radius: float = 0.1
+    a_max: float = 2.0
+    v_max: float = 1.0
+
+
+class _PointMass(Model):
+    Params = PointMassParams
+
+    def _validate_params(self) -> None:
+        super()._validate_params()
+        if self.params.radius < 0 or self.params.a_max <= 0:
+            raise C3BFInputError(f"{self.name}: expected radius >= 0 and a_max > 0; got {self.params}")
+
+    def _default_bounds(self):
+        a = self.params.a_max
+        return -a * np.ones(self.dim), a * np.ones(self.dim)
+
+    def f(self, x: np.ndarray) -> np.ndarray:
+        d = self.dim
+        out = np.zeros(2 * d)
+        out[:d] = x[d:]
+        return out
+
+    def g(self, x: np.ndarray) -> np.ndarray:
+        d = self.dim
+        G = np.zeros((2 * d, d))
+        G[d:, :] = np.eye(d)
+        return G
+
+    def point(self, x: np.ndarray) -> PointKinematics:
+        d = self.dim
+        return PointKinematics(
+            position=np.array(x[:d], dtype=float),
+            velocity=np.array(x[d:], dtype=float),
+            accel_drift=np.zeros(d),
+            accel_input=np.eye(d),
+        )
+
+
+@register_model("point2d")
+class PointMass2D(_PointMass):
+    """Planar double integrator."""
+
+    n, m, dim = 4, 2, 2
+    state_names = ("x", "y", "vx", "vy")
+    input_names = ("ax", "ay")
+
+
+@register_model("point3d")
+class PointMass3D(_PointMass):
+    """Spatial double integrator."""
+
+    n, m, dim = 6, 3, 3
+    state_names = ("x", "y", "z", "vx", "vy", "vz")
+    input_names = ("ax", "ay", "az")

@@ -1,0 +1,197 @@
+"""Quadrotor with four rotor thrusts as inputs (Crazyflie 2.1 numbers), paper eq. (5).
+
+State ``x = [p (3), p_dot (3), phi, theta, psi, omega (3, body rates)]``,
+input ``u = [f_1, f_2, f_3, f_4]`` (N).  With ``R = Rz(psi) Ry(theta) Rx(phi)``
+(body to world), ``T = sum f_i`` and the mixer ``tau = M u``:
+
+.. math::
+
+    \\ddot p = -g e_3 + R e_3 T / m, \\quad
+    [\\dot\\phi, \\dot\\theta, \\dot\\psi]^T = W^{-1}\\omega, \\quad
+    \\dot\\omega = I^{-1}(M u - \\omega \\times I\\omega).
+
+Mixer layouts (arm length ``L``, yaw coefficient ``c_tau = k_m / k_f`` in m):
+
+* ``"+"`` (the paper's): rows ``L[1 0 -1 0]``, ``L[0 1 0 -1]``, ``c_tau[1 -1 1 -1]``
+  (rotor 1 on +y, 2 on -x, 3 on -y, 4 on +x);
+* ``"x"`` (how the Crazyflie flies; M1 front-right, M2 back-right, M3 back-left,
+  M4 front-left): ``L/sqrt2 [-1 -1 1 1]``, ``L/sqrt2 [-1 1 1 -1]``, ``c_tau[-1 1 -1 1]``.
+
+The paper writes the yaw row as ``L c_tau [...]`` with a dimensionless
+``c_tau``; here ``c_tau`` carries the length.
+
+Reference point: ``p_v = p + R [0, 0, l]`` (eq. 19), so with ``R_dot = R [omega]_x``
+
+.. math::
+
+    v_v = \\dot p + l R(\\omega\\times e_3), \\qquad
+    \\dot v_v = \\ddot p + l R\\,(\\omega\\times(\\omega\\times e_3) + \\dot\\omega\\times e_3),
+
+which puts the body-rate dynamics, hence all four thrusts, into ``dv/dt``
+(relative degree one, eq. 21).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from c3bf.errors import C3BFInputError
+from c3bf.models.base import Model, PointKinematics, register_model
+
+GRAVITY = 9.81
+#: ``S @ w == cross(w, e3)``
+_CROSS_E3 = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Crazyflie 2.1 parameters.
+
+    Sources: the cf2x description of gym-pybullet-drones (mass 0.027 kg, arm
+    0.0397 m, Ixx = Iyy = 1.4e-5, Izz = 2.17e-5 kg m^2, kf = 3.16e-10,
+    km = 7.94e-12 per RPM^2, thrust-to-weight 2.25), notes section 7.
+
+    Attributes
+    ----------
+    mass : float, kg
+    arm : float
+        Arm length ``L`` (centre to rotor), m.
+    inertia : tuple of 3 floats
+        Principal moments ``(Ixx, Iyy, Izz)``, kg m^2.
+    c_tau : float
+        Yaw torque per unit thrust ``k_m / k_f``, m.
+    thrust_to_weight : float
+        Sets the per-rotor thrust bound ``[0, ttw m g / 4]``.
+    layout : {"x", "+"}
+        Mixer layout.
+    l : float
+        Offset of the reference point along the body z axis, m (a design choice:
+        the paper does not give a number; > 0 gives relative degree one).
+    radius : float
+        Enclosing radius ``w/2`` (props included), m.
+    g : float
+        Gravity, m/s^2.
+    v_max : float
+        Speed used by reference controllers, m/s.
+    """
+
+    mass: float = 0.027
+    arm: float = 0.0397
+    inertia: tuple[float, float, float] = field(default=(1.4e-5, 1.4e-5, 2.17e-5))
+    c_tau: float = 7.94e-12 / 3.16e-10
+    thrust_to_weight: float = 2.25
+    layout: str = "x"
+    l: float = 0.05
+    radius: float = 0.07
+    g: float = GRAVITY
+    v_max: float = 1.0
+
+
+def rotation_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Body-to-world rotation ``R = Rz(psi) Ry(theta) Rx(phi)``."""
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    return np.array(
+        [
+            [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+            [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+            [-st, ct * sf, ct * cf],
+        ]
+    )
+
+
+def mixer_matrix(layout: str, arm: float, c_tau: float) -> np.ndarray:
+    """Torque map ``tau = M f`` (3 x 4) for the ``"+"`` or ``"x"`` layout (see module docstring)."""
+    if layout == "+":
+        L = arm
+        return np.array([[L, 0.0, -L, 0.0], [0.0, L, 0.0, -L], [c_tau, -c_tau, c_tau, -c_tau]])
+    if layout == "x":
+        a = arm / math.sqrt(2.0)
+        return np.array([[-a, -a, a, a], [-a, a, a, -a], [-c_tau, c_tau, -c_tau, c_tau]])
+    raise C3BFInputError(f"quadrotor: layout must be 'x' or '+', got {layout!r}")
+
+
+@register_model("quadrotor")
+class Quadrotor(Model):
+    """Quadrotor, see module docstring."""
+
+    n = 12
+    m = 4
+    dim = 3
+    state_names = ("x", "y", "z", "vx", "vy", "vz", "phi", "theta", "psi", "p", "q", "r")
+    input_names = ("f1", "f2", "f3", "f4")
+    Params = QuadrotorParams
+
+    def _validate_params(self) -> None:
+        p = self.params
+        if len(p.inertia) != 3 or min(p.inertia) <= 0:
+            raise C3BFInputError(f"quadrotor: inertia must be 3 positive moments, got {p.inertia}")
+        super()._validate_params()
+        if p.mass <= 0 or p.arm <= 0 or p.thrust_to_weight <= 1 or p.l < 0 or p.radius < 0:
+            raise C3BFInputError(
+                f"quadrotor: expected mass > 0, arm > 0, thrust_to_weight > 1, l >= 0, radius >= 0; got {p}"
+            )
+        self.mixer = mixer_matrix(p.layout, p.arm, p.c_tau)
+        self.I = np.asarray(p.inertia, dtype=float)
+        self.I_inv = 1.0 / self.I
+        self._Iinv_M = self.I_inv[:, None] * self.mixer
+        self._rate_input = _CROSS_E3 @ self._Iinv_M  # d(omega_dot x e3)/du
+
+    def _default_bounds(self):
+        p = self.params
+        fmax = p.thrust_to_weight * p.mass * p.g / 4.0
+        return np.zeros(4), fmax * np.ones(4)
+
+    @property
+    def hover_thrust(self) -> float:
+        """Per-rotor thrust that balances gravity, N."""
+        return self.params.mass * self.params.g / 4.0
+
+    def rotation(self, x: np.ndarray) -> np.ndarray:
+        """Body-to-world rotation at state ``x``."""
+        return rotation_zyx(float(x[6]), float(x[7]), float(x[8]))
+
+    def _omega_dot_drift(self, w: np.ndarray) -> np.ndarray:
+        return -self.I_inv * np.cross(w, self.I * w)
+
+    def f(self, x: np.ndarray) -> np.ndarray:
+        phi, th = float(x[6]), float(x[7])
+        w = np.asarray(x[9:12], dtype=float)
+        sf, cf, tt, ct = math.sin(phi), math.cos(phi), math.tan(th), math.cos(th)
+        out = np.empty(12)
+        out[0:3] = x[3:6]
+        out[3:6] = (0.0, 0.0, -self.params.g)
+        out[6] = w[0] + sf * tt * w[1] + cf * tt * w[2]
+        out[7] = cf * w[1] - sf * w[2]
+        out[8] = (sf * w[1] + cf * w[2]) / ct
+        out[9:12] = self._omega_dot_drift(w)
+        return out
+
+    def g(self, x: np.ndarray) -> np.ndarray:
+        R = self.rotation(x)
+        G = np.zeros((12, 4))
+        G[3:6, :] = (R[:, 2] / self.params.mass)[:, None]
+        G[9:12, :] = self._Iinv_M
+        return G
+
+    def point(self, x: np.ndarray) -> PointKinematics:
+        p = self.params
+        R = self.rotation(x)
+        w = np.asarray(x[9:12], dtype=float)
+        l = p.l
+        w_x_e3 = np.array([w[1], -w[0], 0.0])
+        wd0 = self._omega_dot_drift(w)
+        inner = np.cross(w, w_x_e3) + np.array([wd0[1], -wd0[0], 0.0])
+        a0 = l * (R @ inner)
+        a0[2] -= p.g
+        Bv = R @ (np.outer(np.array([0.0, 0.0, 1.0 / p.mass]), np.ones(4)) + l * self._rate_input)
+        return PointKinematics(
+            position=np.asarray(x[0:3], dtype=float) + l * R[:, 2],
+            velocity=np.asarray(x[3:6], dtype=float) + l * (R @ w_x_e3),
+            accel_drift=a0,
+            accel_input=Bv,
+        )

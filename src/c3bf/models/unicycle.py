@@ -1,0 +1,105 @@
+"""Acceleration-controlled unicycle (differential-drive robot, TurtleBot3 Burger-like).
+
+State ``x = [x_p, y_p, theta, v, omega]`` (m, m, rad, m/s, rad/s), input
+``u = [a, alpha]`` (m/s^2, rad/s^2); the paper's equation (1):
+
+.. math::
+
+    \\dot x = [v\\cos\\theta,\\ v\\sin\\theta,\\ \\omega,\\ 0,\\ 0]^T
+              + [0, 0, 0, e_1, e_2]^T u .
+
+Reference point: the body centre, a distance ``l`` ahead of the wheel axle,
+``p_v = (x_p + l cos th, y_p + l sin th)`` (paper eq. 12), with velocity
+``v_v = (v cos th - l w sin th, v sin th + l w cos th)`` (eq. 13) and
+
+.. math::
+
+    \\dot v_v = \\underbrace{\\begin{bmatrix} -v\\omega\\sin\\theta - l\\omega^2\\cos\\theta \\\\
+                                   v\\omega\\cos\\theta - l\\omega^2\\sin\\theta\\end{bmatrix}}_{a_0}
+              + \\underbrace{\\begin{bmatrix}\\cos\\theta & -l\\sin\\theta \\\\
+                                  \\sin\\theta & l\\cos\\theta\\end{bmatrix}}_{B_v} u .
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from c3bf.errors import C3BFInputError
+from c3bf.models.base import Model, PointKinematics, register_model
+
+
+@dataclass(frozen=True)
+class UnicycleParams:
+    """TurtleBot3 Burger-like parameters.
+
+    Sources: ROBOTIS TurtleBot3 Burger specification (max 0.22 m/s, 2.84 rad/s,
+    footprint 138 x 178 mm, so a 0.105 m enclosing radius about the body centre).
+    ``l`` is the body-centre offset ahead of the axle (the Burger's axle sits
+    about 3-5 cm behind its geometric centre). Acceleration limits are
+    conservative figures for the Dynamixel XL430 drive.
+
+    Attributes
+    ----------
+    l : float
+        Offset of the reference point ahead of the axle, m (> 0 gives relative
+        degree one in ``alpha``).
+    radius : float
+        Vehicle enclosing radius ``w/2``, m.
+    a_max, alpha_max : float
+        Symmetric input bounds, m/s^2 and rad/s^2.
+    v_max, omega_max : float
+        Speed limits used by reference controllers (not enforced by the model), m/s, rad/s.
+    """
+
+    l: float = 0.05
+    radius: float = 0.105
+    a_max: float = 1.0
+    alpha_max: float = 6.0
+    v_max: float = 0.22
+    omega_max: float = 2.84
+
+
+@register_model("unicycle")
+class Unicycle(Model):
+    """Acceleration-controlled unicycle, see module docstring."""
+
+    n = 5
+    m = 2
+    dim = 2
+    state_names = ("x", "y", "theta", "v", "omega")
+    input_names = ("a", "alpha")
+    Params = UnicycleParams
+
+    def _validate_params(self) -> None:
+        super()._validate_params()
+        p = self.params
+        if p.l < 0 or p.radius < 0 or p.a_max <= 0 or p.alpha_max <= 0:
+            raise C3BFInputError(f"unicycle: expected l >= 0, radius >= 0, a_max > 0, alpha_max > 0; got {p}")
+
+    def _default_bounds(self):
+        p = self.params
+        return np.array([-p.a_max, -p.alpha_max]), np.array([p.a_max, p.alpha_max])
+
+    def f(self, x: np.ndarray) -> np.ndarray:
+        th, v, w = x[2], x[3], x[4]
+        return np.array([v * math.cos(th), v * math.sin(th), w, 0.0, 0.0])
+
+    def g(self, x: np.ndarray) -> np.ndarray:
+        G = np.zeros((5, 2))
+        G[3, 0] = 1.0
+        G[4, 1] = 1.0
+        return G
+
+    def point(self, x: np.ndarray) -> PointKinematics:
+        l = self.params.l
+        th, v, w = float(x[2]), float(x[3]), float(x[4])
+        c, s = math.cos(th), math.sin(th)
+        return PointKinematics(
+            position=np.array([x[0] + l * c, x[1] + l * s]),
+            velocity=np.array([v * c - l * w * s, v * s + l * w * c]),
+            accel_drift=np.array([-v * w * s - l * w * w * c, v * w * c - l * w * w * s]),
+            accel_input=np.array([[c, -l * s], [s, l * c]]),
+        )
