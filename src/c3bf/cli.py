@@ -1,0 +1,236 @@
+"""The ``c3bf`` command line: a thin layer over the library.
+
+Sub-commands::
+
+    c3bf list [--json]
+    c3bf run SCENARIO|FILE.toml [--barrier B] [--out DIR] [--animate] [--json]
+    c3bf paper [--out DIR] [--jobs J] [--no-animate] [--quick]
+    c3bf validity [--samples N] [--seed S]
+    c3bf compare [--model M] [--barriers ...] [--samples N] [--seed S] [--jobs J] [--executor local|ray] ...
+    c3bf bench [--json] [--quick]
+
+Errors in user input (scenario files, names, options) print one line
+``c3bf: error: ...`` to stderr and exit with status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+from typing import Sequence
+
+from c3bf.errors import C3BFInputError
+
+BARRIER_CHOICES = ("c3bf", "c3bf-projection", "hocbf", "ho-sqrt", "ellipse", "none")
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    from c3bf.scenarios import list_scenarios
+
+    items = list_scenarios()
+    if args.json:
+        print(json.dumps([{"name": s.name, "model": s.model, "description": s.description} for s in items], indent=2))
+    else:
+        width = max(len(s.name) for s in items)
+        for s in items:
+            print(f"{s.name:<{width}}  {s.model:<10}  {s.description}")
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from c3bf.scenarios import load_scenario
+    from c3bf.sim import simulate
+    from c3bf.sim.metrics import compute_metrics
+
+    scenario = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path("out") / scenario.name
+    out.mkdir(parents=True, exist_ok=True)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = simulate(scenario, barrier=args.barrier)
+    metrics = compute_metrics(result)
+    metrics["warnings"] = sorted({str(w.message) for w in caught})
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=_json_default))
+    images: list[str] = []
+    if not args.no_plots:
+        try:
+            from c3bf.viz import plot_run
+        except ImportError as exc:  # matplotlib is the optional extra "viz"
+            print(f"c3bf: note: pictures skipped ({exc}); install c3bf[viz]", file=sys.stderr)
+        else:
+            images = [str(p) for p in plot_run(result, out, animate=args.animate)]
+    if args.json:
+        print(json.dumps(metrics, indent=2, default=_json_default))
+    else:
+        _print_metrics(scenario.name, args.barrier or "(scenario's)", metrics)
+        print(f"wrote {out / 'metrics.json'}" + (f" and {len(images)} picture(s)" if images else ""))
+    return 0
+
+
+def _print_metrics(name: str, barrier: str, metrics: dict) -> None:
+    keys = (
+        "collided",
+        "min_clearance_m",
+        "min_h",
+        "reached_goal",
+        "time_to_goal_s",
+        "path_length_m",
+        "control_deviation",
+        "infeasible_steps",
+        "slack_max",
+        "steps",
+    )
+    print(f"scenario {name}, barrier {barrier}")
+    for k in keys:
+        if k in metrics:
+            print(f"  {k:<18} {metrics[k]}")
+    if "filter_time_us" in metrics:
+        print(f"  {'filter_time_us':<18} {metrics['filter_time_us']}")
+
+
+def _json_default(obj):
+    import numpy as np
+
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
+
+
+def _cmd_paper(args: argparse.Namespace) -> int:
+    from c3bf.paper import run_paper
+
+    report = run_paper(
+        Path(args.out), jobs=args.jobs, animate=not args.no_animate, quick=args.quick, progress=not args.no_progress
+    )
+    print(f"report: {report}")
+    return 0
+
+
+def _cmd_validity(args: argparse.Namespace) -> int:
+    from c3bf.study.validity import format_validity, validity_table
+
+    rows = validity_table(samples=args.samples, seed=args.seed)
+    if args.json:
+        print(json.dumps(rows, indent=2, default=_json_default))
+    else:
+        print(format_validity(rows))
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from c3bf.study.compare import run_compare
+
+    barriers = tuple(b.strip() for b in args.barriers.split(",") if b.strip())
+    for b in barriers:
+        if b not in BARRIER_CHOICES:
+            raise C3BFInputError(f"--barriers: unknown barrier {b!r}; expected some of {', '.join(BARRIER_CHOICES)}")
+    summary = run_compare(
+        model=args.model,
+        barriers=barriers,
+        samples=args.samples,
+        seed=args.seed,
+        jobs=args.jobs,
+        executor=args.executor,
+        address=args.address,
+        out_dir=Path(args.out),
+        progress=not args.no_progress,
+    )
+    print(summary)
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from c3bf.bench import format_table, run_benchmarks
+
+    records = run_benchmarks(quick=args.quick)
+    if args.json:
+        print(json.dumps(records, indent=2, default=_json_default))
+    else:
+        print(format_table(records))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="c3bf",
+        description="Collision-cone CBF safety filters: run the paper's scenarios, comparisons and checks.",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("list", help="list the built-in scenarios")
+    s.add_argument("--json", action="store_true", help="print a JSON list of {name, model, description}")
+    s.set_defaults(func=_cmd_list)
+
+    s = sub.add_parser("run", help="run one scenario (built-in name or a TOML file)")
+    s.add_argument("scenario", help="built-in scenario name (see `c3bf list`) or path to a .toml file")
+    s.add_argument(
+        "--barrier",
+        choices=BARRIER_CHOICES,
+        default=None,
+        help="override the scenario's barrier; 'none' runs the reference controller unfiltered",
+    )
+    s.add_argument("--out", default=None, help="output directory (default: out/SCENARIO)")
+    s.add_argument("--animate", action="store_true", help="also write an animation (GIF; MP4 if ffmpeg is available)")
+    s.add_argument("--json", action="store_true", help="print the metrics object to stdout")
+    s.add_argument("--no-plots", action="store_true", help="write metrics.json only")
+    s.set_defaults(func=_cmd_run)
+
+    s = sub.add_parser("paper", help="reproduce the paper: every scenario with C3BF and the baselines, with a report")
+    s.add_argument("--out", default="out/paper", help="output directory (default: out/paper)")
+    s.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    s.add_argument("--no-animate", action="store_true", help="skip the animations")
+    s.add_argument("--quick", action="store_true", help="fewer samples in the comparison and validity sections")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_paper)
+
+    s = sub.add_parser("validity", help="check the paper's Table I numerically")
+    s.add_argument("--samples", type=int, default=2000, help="sampled states per row (default 2000)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=_cmd_validity)
+
+    s = sub.add_parser("compare", help="Monte-Carlo comparison of barriers on randomised scenarios")
+    s.add_argument("--model", default="unicycle", help="unicycle | bicycle | point2d (default unicycle)")
+    s.add_argument("--barriers", default="c3bf,hocbf,ho-sqrt,ellipse", help="comma-separated barrier names")
+    s.add_argument("--samples", type=int, default=200)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    s.add_argument("--executor", choices=("local", "ray"), default="local")
+    s.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
+    s.add_argument("--out", default="out/compare")
+    s.add_argument("--no-progress", action="store_true")
+    s.set_defaults(func=_cmd_compare)
+
+    s = sub.add_parser("bench", help="benchmark the filter against cvxpy / OSQP, single and batched")
+    s.add_argument("--json", action="store_true", help="print a JSON list of records")
+    s.add_argument("--quick", action="store_true", help="fewer repetitions")
+    s.set_defaults(func=_cmd_bench)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``c3bf`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except C3BFInputError as exc:  # includes ScenarioError and UnsupportedObstacleError
+        print(f"c3bf: error: {exc}", file=sys.stderr)
+        return 2
+    except FileNotFoundError as exc:
+        print(f"c3bf: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("c3bf: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

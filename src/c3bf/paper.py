@@ -1,0 +1,200 @@
+"""``c3bf paper``: reproduce the paper's experiments with pictures.
+
+Runs every built-in scenario with the scenario's own barrier (C3BF, or the
+projection C3BF for long obstacles) and with the baselines (HOCBF, HO-sqrt,
+ellipse CBF) and the unfiltered reference, writes per-run ``metrics.json``
+and pictures, then a report (``report.md`` and ``report.html``) with the
+metrics table, the pictures side by side, the Table I validity check and a
+quick Monte-Carlo comparison.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+__all__ = ["run_paper", "PAPER_BASELINES"]
+
+#: barriers every scenario is also run with
+PAPER_BASELINES = ("hocbf", "ho-sqrt", "ellipse", "none")
+
+
+def _json_default(obj: Any):
+    import numpy as np
+
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)
+
+
+def _one_run(task: tuple[str, str, str, bool]) -> dict:
+    """Simulate one (scenario, barrier), write metrics and pictures; runs in a worker process."""
+    name, barrier, out_root, animate = task
+    from c3bf.scenarios import load_scenario
+    from c3bf.sim import simulate
+    from c3bf.sim.metrics import compute_metrics
+
+    scenario = load_scenario(name)
+    out = Path(out_root) / name / barrier
+    out.mkdir(parents=True, exist_ok=True)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = simulate(scenario, barrier=barrier)
+    metrics = compute_metrics(result)
+    metrics["warnings"] = sorted({str(w.message) for w in caught})
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=_json_default))
+    images: list[str] = []
+    try:
+        from c3bf.viz import plot_run
+
+        images = [str(Path(p).relative_to(out_root)) for p in plot_run(result, out, animate=animate)]
+    except ImportError:
+        pass
+    return {
+        "scenario": name,
+        "description": scenario.description,
+        "barrier": barrier,
+        "metrics": metrics,
+        "images": images,
+        "expect": getattr(scenario, "expect", None),
+    }
+
+
+def _tasks(out_root: Path, animate: bool) -> list[tuple[str, str, str, bool]]:
+    from c3bf.scenarios import list_scenarios, load_scenario
+
+    tasks = []
+    for item in list_scenarios():
+        own = load_scenario(item.name).barrier
+        for barrier in (own, *[b for b in PAPER_BASELINES if b != own]):
+            tasks.append((item.name, barrier, str(out_root), animate and barrier == own))
+    # longest-first keeps both workers busy to the end
+    return tasks
+
+
+def run_paper(
+    out_dir: Path | str = "out/paper",
+    jobs: int | None = None,
+    animate: bool = True,
+    quick: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Run the whole reproduction and return the path of ``report.html``.
+
+    Parameters
+    ----------
+    out_dir : path
+        Output directory (created).
+    jobs : int, optional
+        Worker processes (default: number of cores).
+    animate : bool
+        Write an animation for each scenario's own-barrier run.
+    quick : bool
+        Smaller validity and comparison samples.
+    progress : bool
+        Show a progress bar (tqdm if installed, else a counter on stderr).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    tasks = _tasks(out, animate)
+    jobs = jobs or os.cpu_count() or 1
+    entries: list[dict] = []
+    bar = _progress(len(tasks), "scenarios", progress)
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            for entry in pool.map(_one_run, tasks):
+                entries.append(entry)
+                bar(entry["scenario"] + "/" + entry["barrier"])
+    else:
+        for task in tasks:
+            entries.append(_one_run(task))
+            bar(task[0] + "/" + task[1])
+    sections: list[tuple[str, str]] = [("Summary", _summary(entries))]
+    sections.append(("Validity (paper Table I, checked numerically)", _validity_section(quick)))
+    compare_md = _compare_section(out, quick, jobs, progress)
+    if compare_md:
+        sections.append(("Monte-Carlo comparison (quick)", compare_md))
+    sections.append(("Run time", f"Whole run: {time.perf_counter() - t0:.1f} s on {jobs} worker(s)."))
+    (out / "runs.json").write_text(json.dumps(entries, indent=2, default=_json_default))
+    from c3bf.viz.report import write_report
+
+    return write_report(entries, out, title="C3BF: reproduction of the paper's experiments", extra_sections=sections)
+
+
+def _progress(total: int, what: str, enabled: bool):
+    if not enabled:
+        return lambda label="": None
+    try:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc=what, unit="run")
+
+        def step(label: str = "") -> None:
+            bar.set_postfix_str(label[-40:])
+            bar.update(1)
+            if bar.n >= total:
+                bar.close()
+
+        return step
+    except ImportError:
+        import sys
+
+        count = [0]
+
+        def step(label: str = "") -> None:
+            count[0] += 1
+            print(f"\r{what}: {count[0]}/{total} {label[-40:]:<40}", end="", file=sys.stderr, flush=True)
+            if count[0] >= total:
+                print(file=sys.stderr)
+
+        return step
+
+
+def _summary(entries: list[dict]) -> str:
+    """One line per barrier: scenarios run, collisions, infeasible steps."""
+    by: dict[str, list[dict]] = {}
+    for e in entries:
+        by.setdefault(e["barrier"], []).append(e["metrics"])
+    lines = ["| barrier | runs | collisions | runs with infeasible steps |", "|---|---|---|---|"]
+    for b, ms in by.items():
+        coll = sum(bool(m.get("collided")) for m in ms)
+        inf = sum(int(m.get("infeasible_steps", 0)) > 0 for m in ms)
+        lines.append(f"| {b} | {len(ms)} | {coll} | {inf} |")
+    return "\n".join(lines)
+
+
+def _validity_section(quick: bool) -> str:
+    try:
+        from c3bf.study.validity import format_validity, validity_table
+    except ImportError as exc:  # pragma: no cover - study is part of the package
+        return f"(validity check unavailable: {exc})"
+    rows = validity_table(samples=300 if quick else 1000, seed=0)
+    return "```\n" + format_validity(rows) + "\n```"
+
+
+def _compare_section(out: Path, quick: bool, jobs: int, progress: bool) -> str | None:
+    try:
+        from c3bf.study.compare import run_compare
+    except ImportError:
+        return None
+    summary = run_compare(
+        model="unicycle",
+        barriers=("c3bf", "hocbf", "ho-sqrt", "ellipse"),
+        samples=40 if quick else 150,
+        seed=0,
+        jobs=jobs,
+        executor="local",
+        address=None,
+        out_dir=out / "compare",
+        progress=progress,
+    )
+    md = out / "compare" / "summary.md"
+    return md.read_text() if md.exists() else str(summary)
