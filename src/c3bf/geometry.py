@@ -199,9 +199,10 @@ class Obstacle:
         precision (outside); inside, a negative lower bound of the penetration
         is returned (its sign is exact).
         """
-        q = np.asarray(point, dtype=float) - self.center
+        q = np.asarray(point, dtype=float).reshape(-1)
         if q.size != self.dim:
             raise C3BFInputError(f"clearance: expected a {self.dim}D point, got {q.size} values")
+        q = q - self.center
         if self.kind in ("circle", "sphere"):
             d = float(np.linalg.norm(q)) - self.radius
         elif self.kind == "cylinder":

@@ -1,0 +1,94 @@
+"""Shared helpers for the c3bf tests: an RK4 step, seeded state and obstacle samplers.
+
+The helpers are plain functions exposed through the ``tools`` fixture so that
+test modules do not import ``conftest`` directly.
+"""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+import pytest
+
+import c3bf
+
+MODELS = ("unicycle", "bicycle", "quadrotor", "point2d", "point3d")
+BARRIERS = ("c3bf", "c3bf-projection", "hocbf", "ho-sqrt", "ellipse")
+
+
+def rk4(model, x, u, dt):
+    """One RK4 step of ``x_dot = f(x) + g(x) u`` (``dt`` may be negative)."""
+
+    def fx(z):
+        return model.f(z) + model.g(z) @ u
+
+    k1 = fx(x)
+    k2 = fx(x + 0.5 * dt * k1)
+    k3 = fx(x + 0.5 * dt * k2)
+    k4 = fx(x + dt * k3)
+    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def random_state(name, model, rng):
+    """A state with the reference point near the origin and speeds clearly above 0.05 m/s."""
+    if name == "unicycle":
+        v = rng.choice([-1, 1]) * rng.uniform(0.1, 0.6)
+        return np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), rng.uniform(-3, 3), v, rng.uniform(-2, 2)])
+    if name == "bicycle":
+        return np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), rng.uniform(-3, 3), rng.uniform(0.2, 2.0)])
+    if name == "quadrotor":
+        x = np.zeros(12)
+        x[0:3] = rng.uniform(-0.2, 0.2, 3)
+        x[3:6] = rng.uniform(-1, 1, 3)
+        x[6:8] = rng.uniform(-0.5, 0.5, 2)
+        x[8] = rng.uniform(-3, 3)
+        x[9:12] = rng.uniform(-2, 2, 3)
+        return x
+    d = model.dim
+    return np.r_[rng.uniform(-0.2, 0.2, d), rng.uniform(-1, 1, d)]
+
+
+def random_obstacle(barrier_name, model, x, rng, moving=True, speed=1.0):
+    """An obstacle clearly outside the inflated radius of the vehicle point at ``x``."""
+    d = model.dim
+    pv = model.position(x)
+    direction = rng.normal(size=d)
+    direction /= np.linalg.norm(direction)
+    vel = rng.normal(size=d) * speed if moving else np.zeros(d)
+    if barrier_name == "c3bf-projection":
+        radius = rng.uniform(0.15, 0.4)
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        # distance measured in the plane normal to the axis
+        perp = direction - (direction @ axis) * axis
+        perp /= np.linalg.norm(perp)
+        dist = rng.uniform(1.3, 3.0) * (radius + model.default_radius) + 0.1
+        center = pv + dist * perp + rng.uniform(-1, 1) * axis
+        return c3bf.Obstacle(center=center, velocity=vel, radius=radius, axis=axis, height=np.inf)
+    if barrier_name == "ellipse":
+        axes = rng.uniform(0.15, 0.5, d)
+        dist = rng.uniform(1.3, 3.0) * (axes.max() + model.default_radius) + 0.1
+        return c3bf.Obstacle(center=pv + dist * direction, velocity=vel, axes=axes)
+    radius = rng.uniform(0.15, 0.4)
+    dist = rng.uniform(1.3, 3.0) * (radius + model.default_radius) + 0.1
+    return c3bf.Obstacle(center=pv + dist * direction, velocity=vel, radius=radius)
+
+
+def pairs():
+    """Every defined (model, barrier) pair."""
+    out = []
+    for m in MODELS:
+        dim = c3bf.make_model(m).dim
+        for b in BARRIERS:
+            if b == "c3bf-projection" and dim != 3:
+                continue
+            out.append((m, b))
+    return out
+
+
+@pytest.fixture(scope="session")
+def tools():
+    return types.SimpleNamespace(
+        rk4=rk4, random_state=random_state, random_obstacle=random_obstacle, pairs=pairs, MODELS=MODELS
+    )

@@ -1,0 +1,147 @@
+"""Obstacles: kinds, enclosing radius, clearance exactness, motion and errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from c3bf import Obstacle
+from c3bf.errors import C3BFInputError
+from c3bf.geometry import point_ellipsoid_distance
+
+
+def test_kinds_and_dims():
+    assert Obstacle([0, 0], radius=1).kind == "circle"
+    assert Obstacle([0, 0], axes=[1, 2]).kind == "ellipse"
+    assert Obstacle([0, 0, 0], radius=1).kind == "sphere"
+    assert Obstacle([0, 0, 0], axes=[1, 2, 3]).kind == "ellipsoid"
+    cyl = Obstacle([0, 0, 0], radius=0.5, axis=[0, 0, 2], height=3)
+    assert cyl.kind == "cylinder" and cyl.dim == 3
+    np.testing.assert_allclose(cyl.axis, [0, 0, 1])
+    assert Obstacle([0, 0], radius=1).is_static
+    assert not Obstacle([0, 0], velocity=[0.1, 0], radius=1).is_static
+    assert "ellipse" in repr(Obstacle([0, 0], axes=[1, 2]))
+
+
+def test_enclosing_radius():
+    e = Obstacle([0, 0], axes=[0.3, 0.7])
+    assert e.enclosing_radius() == pytest.approx(0.7)
+    assert e.enclosing_radius(0.1, 0.05) == pytest.approx(0.85)
+    s = Obstacle([0, 0, 0], axes=[0.2, 0.9, 0.4])
+    assert s.enclosing_radius(0.07) == pytest.approx(0.97)
+    c = Obstacle([0, 0, 0], radius=0.3, axis=[1, 0, 0], height=2.0)
+    assert c.enclosing_radius(0.1, projected=True) == pytest.approx(0.4)
+    assert c.enclosing_radius(0.1) == pytest.approx(math.hypot(0.3, 1.0) + 0.1)
+    inf_cyl = Obstacle([0, 0, 0], radius=0.3, axis=[1, 0, 0])
+    assert math.isinf(inf_cyl.enclosing_radius()) and inf_cyl.enclosing_radius(projected=True) == 0.3
+    with pytest.raises(C3BFInputError, match="robot_radius >= 0"):
+        e.enclosing_radius(-0.1)
+    with pytest.raises(C3BFInputError, match="margin >= 0"):
+        e.enclosing_radius(0.1, float("nan"))
+
+
+def test_clearance_circle_sphere_exact():
+    c = Obstacle([1.0, 2.0], radius=0.5)
+    assert c.clearance([4.0, 6.0]) == pytest.approx(4.5, abs=1e-15)
+    assert c.clearance([4.0, 6.0], robot_radius=0.2) == pytest.approx(4.3, abs=1e-15)
+    assert c.clearance([1.0, 2.25]) == pytest.approx(-0.25, abs=1e-15)
+    s = Obstacle([0, 0, 1], radius=1.0)
+    assert s.clearance([2, 3, 7]) == pytest.approx(7.0 - 1.0, abs=1e-14)
+
+
+def test_clearance_cylinder_exact():
+    c = Obstacle([0, 0, 0], radius=1.0, axis=[0, 0, 1], height=4.0)
+    assert c.clearance([3, 0, 0]) == pytest.approx(2.0)  # radial
+    assert c.clearance([0, 0, 5]) == pytest.approx(3.0)  # above the cap
+    assert c.clearance([4, 0, 6]) == pytest.approx(math.hypot(3.0, 4.0))  # nearest the rim
+    assert c.clearance([0.5, 0, 0]) == pytest.approx(-0.5)  # inside, nearest the side
+    assert c.clearance([0, 0, 1.9]) == pytest.approx(-0.1)  # inside, nearest the cap
+    tilted = Obstacle([1, 1, 1], radius=0.5, axis=[1, 1, 0])
+    q = np.array([1, 1, 1]) + 3 * np.array([1, -1, 0]) / math.sqrt(2) + 10 * np.array([1, 1, 0])
+    assert tilted.clearance(q) == pytest.approx(2.5)  # unbounded along its axis
+
+
+@pytest.mark.parametrize("axes", [[0.5, 1.5], [1.0, 0.2], [0.3, 0.8, 1.2], [1.0, 1.0, 0.4]])
+def test_clearance_ellipse_against_dense_sampling(axes):
+    axes = np.asarray(axes, float)
+    d = axes.size
+    rng = np.random.default_rng(0)
+    if d == 2:
+        t = np.linspace(0, 2 * np.pi, 200_001)
+        boundary = np.c_[axes[0] * np.cos(t), axes[1] * np.sin(t)]
+        spacing = 2 * np.pi * axes.max() / 200_000
+    else:
+        u, w = np.meshgrid(np.linspace(0, np.pi, 801), np.linspace(0, 2 * np.pi, 1601), indexing="ij")
+        boundary = np.c_[
+            (axes[0] * np.sin(u) * np.cos(w)).ravel(),
+            (axes[1] * np.sin(u) * np.sin(w)).ravel(),
+            (axes[2] * np.cos(u)).ravel(),
+        ]
+        spacing = np.pi * axes.max() / 800
+    center = rng.normal(size=d)
+    ob = Obstacle(center, axes=axes)
+    for _ in range(15):
+        direction = rng.normal(size=d)
+        direction /= np.linalg.norm(direction)
+        q = center + direction * rng.uniform(1.05, 3.0) * axes.max()
+        brute = np.min(np.linalg.norm(boundary - (q - center), axis=1))
+        exact = ob.clearance(q)
+        assert exact <= brute + 1e-12  # the sampled points are on the surface
+        assert brute - exact <= spacing**2 + 1e-9 * (d == 2) + (spacing if d == 3 else 0)
+        if d == 2:
+            assert abs(exact - brute) < 1e-8
+    # inside: negative, and no deeper than the true penetration (min over the boundary)
+    for _ in range(5):
+        q = center + rng.uniform(-0.5, 0.5, d) * axes
+        inside = ob.clearance(q)
+        assert inside < 0
+        assert -inside <= np.min(np.linalg.norm(boundary - (q - center), axis=1)) + 1e-12
+
+
+def test_point_ellipsoid_distance_reduces_to_circle():
+    assert point_ellipsoid_distance(np.array([3.0, 4.0]), np.array([1.0, 1.0])) == pytest.approx(4.0, abs=1e-12)
+
+
+def test_at_moves_with_constant_velocity_and_keeps_shape():
+    ob = Obstacle([1, 2, 3], velocity=[0.5, -1, 0], radius=0.3, axis=[0, 1, 0], height=2)
+    later = ob.at(2.0)
+    np.testing.assert_allclose(later.center, [2, 0, 3])
+    np.testing.assert_allclose(ob.center, [1, 2, 3])  # original untouched
+    assert later.kind == "cylinder" and later.height == 2 and np.allclose(later.axis, [0, 1, 0])
+    np.testing.assert_allclose(ob.at(-1.0).center, [0.5, 3, 3])
+    moved = ob.moved_to([0, 0, 0], [1, 1, 1])
+    np.testing.assert_allclose(moved.velocity, [1, 1, 1])
+    with pytest.raises(C3BFInputError, match="expected 3 values"):
+        ob.moved_to([0, 0])
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"center": [0, 0]}, "expected radius"),
+        ({"center": [0, 0], "radius": -1}, "expected a finite number > 0"),
+        ({"center": [0, 0], "radius": 0}, "> 0"),
+        ({"center": [0, 0], "radius": 1, "axes": [1, 1]}, "not both"),
+        ({"center": [0, 0, 0, 0], "radius": 1}, "expected 2 .*or 3"),
+        ({"center": [np.nan, 0], "radius": 1}, "expected finite"),
+        ({"center": [0, 0], "velocity": [0, 0, 0], "radius": 1}, "expected 2 values"),
+        ({"center": [0, 0], "velocity": [np.inf, 0], "radius": 1}, "finite"),
+        ({"center": [0, 0], "axes": [1, -1]}, "> 0"),
+        ({"center": [0, 0], "axes": [1, 1, 1]}, "expected 2 values"),
+        ({"center": [0, 0], "radius": 1, "axis": [0, 0, 1]}, "3D center"),
+        ({"center": [0, 0, 0], "radius": 1, "axis": [0, 0, 0]}, "non-zero"),
+        ({"center": [0, 0, 0], "radius": 1, "axis": [0, 0, 1], "height": -2}, "height"),
+        ({"center": [0, 0, 0], "axes": [1, 1, 1], "axis": [0, 0, 1]}, "radius, axis and height"),
+        ({"center": "abc", "radius": 1}, "expected a list of numbers"),
+    ],
+)
+def test_errors_name_what_was_expected(kwargs, match):
+    with pytest.raises(C3BFInputError, match=match):
+        Obstacle(**kwargs)
+
+
+def test_clearance_dimension_error():
+    with pytest.raises(C3BFInputError, match="expected a 2D point"):
+        Obstacle([0, 0], radius=1).clearance([0, 0, 0])

@@ -1,0 +1,241 @@
+"""Vehicle models: shapes, parameters, helpers, the quadrotor's hover and mixer, point kinematics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import c3bf
+from c3bf.errors import C3BFInputError
+from c3bf.models import Bicycle, BicycleExact, mixer_matrix, rotation_zyx, slip_to_steering, steering_to_slip
+
+ALL = ("unicycle", "bicycle", "bicycle-exact", "quadrotor", "point2d", "point3d")
+EXPECTED = {
+    "unicycle": (5, 2, 2),
+    "bicycle": (4, 2, 2),
+    "bicycle-exact": (4, 2, 2),
+    "quadrotor": (12, 4, 3),
+    "point2d": (4, 2, 2),
+    "point3d": (6, 3, 3),
+}
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_shapes_names_bounds(tools, name):
+    model = c3bf.make_model(name)
+    n, m, d = EXPECTED[name]
+    assert (model.n, model.m, model.dim) == (n, m, d)
+    assert len(model.state_names) == n and len(set(model.state_names)) == n
+    assert len(model.input_names) == m and len(set(model.input_names)) == m
+    assert model.u_min.shape == (m,) and model.u_max.shape == (m,)
+    assert np.all(np.isfinite(model.u_min)) and np.all(np.isfinite(model.u_max))
+    assert np.all(model.u_min < model.u_max)
+    rng = np.random.default_rng(0)
+    x = tools.random_state(name.replace("-exact", ""), model, rng)
+    assert model.f(x).shape == (n,)
+    assert model.g(x).shape == (n, m)
+    pk = model.point(x)
+    assert pk.position.shape == (d,) and pk.velocity.shape == (d,)
+    assert pk.accel_drift.shape == (d,) and pk.accel_input.shape == (d, m)
+    assert pk.vel_input is None or pk.vel_input.shape == (d, m)
+    assert model.default_radius > 0
+
+
+def test_available_models_and_unknown_name():
+    assert set(ALL) <= set(c3bf.available_models())
+    with pytest.raises(C3BFInputError, match="expected one of"):
+        c3bf.make_model("tricycle")
+
+
+@pytest.mark.parametrize(
+    "name,bad",
+    [
+        ("unicycle", {"l": -0.1}),
+        ("unicycle", {"a_max": 0.0}),
+        ("unicycle", {"radius": float("nan")}),
+        ("bicycle", {"l_r": 0.0}),
+        ("bicycle", {"delta_max": 2.0}),
+        ("quadrotor", {"mass": -1.0}),
+        ("quadrotor", {"thrust_to_weight": 0.9}),
+        ("quadrotor", {"inertia": (1e-5, 0.0, 1e-5)}),
+        ("quadrotor", {"layout": "h"}),
+        ("point2d", {"a_max": -1.0}),
+        ("point3d", {"radius": -0.1}),
+    ],
+)
+def test_parameter_validation(name, bad):
+    with pytest.raises(C3BFInputError) as err:
+        c3bf.make_model(name, **bad)
+    msg = str(err.value)
+    assert name.split("-")[0] in msg and ("expected" in msg or "must" in msg)
+
+
+def test_unknown_parameter_is_named():
+    with pytest.raises(TypeError, match="wheelbase"):
+        c3bf.make_model("bicycle", wheelbase=0.4)
+
+
+def test_steering_slip_round_trip():
+    model = c3bf.make_model("bicycle")
+    p = model.params
+    delta = np.linspace(-p.delta_max, p.delta_max, 41)
+    beta = model.steering_to_slip(delta)
+    np.testing.assert_allclose(model.slip_to_steering(beta), delta, atol=1e-12)
+    np.testing.assert_allclose(slip_to_steering(steering_to_slip(delta, 0.1, 0.3), 0.1, 0.3), delta, atol=1e-12)
+    # eq. (3) at one value, and the bound is the slip at the steering limit
+    assert math.isclose(float(steering_to_slip(0.3, 0.2, 0.2)), math.atan(0.5 * math.tan(0.3)))
+    assert math.isclose(model.u_max[1], float(model.steering_to_slip(p.delta_max)))
+
+
+def test_exact_bicycle_equals_small_slip_at_zero_beta_and_differs_at_large_beta():
+    small, exact = Bicycle(), BicycleExact()
+    assert isinstance(small.plant(), BicycleExact)
+    rng = np.random.default_rng(2)
+    for _ in range(10):
+        x = np.array([*rng.uniform(-1, 1, 2), rng.uniform(-3, 3), rng.uniform(0.2, 2)])
+        u0 = np.array([rng.uniform(-5, 5), 0.0])
+        np.testing.assert_allclose(exact.dynamics(x, u0), small.dynamics(x, u0), atol=1e-14)
+        u1 = np.array([u0[0], 0.4])
+        diff = np.abs(exact.dynamics(x, u1) - small.dynamics(x, u1))
+        assert diff.max() > 1e-3 * x[3]
+        # the second-order terms: v(cos(th+b) - cos th + b sin th) ~ -v b^2/2 cos th
+        th, v, b = x[2], x[3], 0.4
+        np.testing.assert_allclose(
+            exact.dynamics(x, u1)[0], v * math.cos(th + b), rtol=1e-14
+        )
+        np.testing.assert_allclose(exact.dynamics(x, u1)[2], v / exact.params.l_r * math.sin(b), rtol=1e-14)
+
+
+@pytest.mark.parametrize("layout", ["x", "+"])
+def test_quadrotor_hover(layout):
+    model = c3bf.make_model("quadrotor", layout=layout)
+    x = np.zeros(12)
+    x[0:3] = (1.0, -2.0, 0.5)
+    x[8] = 0.7  # any yaw is level
+    u = np.full(4, model.hover_thrust)
+    np.testing.assert_allclose(model.f(x) + model.g(x) @ u, 0.0, atol=1e-12)
+    assert model.u_min[0] <= model.hover_thrust <= model.u_max[0]
+    # tilted: no longer an equilibrium
+    x[6] = 0.2
+    assert np.abs(model.dynamics(x, u)[3:6]).max() > 0.1
+
+
+def test_mixer_plus_rows_match_paper():
+    L, ct = 0.05, 0.01
+    M = mixer_matrix("+", L, ct)
+    np.testing.assert_array_equal(M[0], L * np.array([1, 0, -1, 0]))
+    np.testing.assert_array_equal(M[1], L * np.array([0, 1, 0, -1]))
+    np.testing.assert_array_equal(M[2], ct * np.array([1, -1, 1, -1]))
+    assert np.linalg.matrix_rank(np.vstack([np.ones(4), M])) == 4
+
+
+def test_mixer_x_layout_signs_follow_rotor_positions():
+    """Torque of rotor i at body position r_i with thrust along +z: tau = r_i x (0, 0, f)."""
+    L, ct = 0.0397, 0.025
+    M = mixer_matrix("x", L, ct)
+    a = L / math.sqrt(2)
+    # Crazyflie: M1 front-right, M2 back-right, M3 back-left, M4 front-left (x forward, y left)
+    positions = np.array([[a, -a, 0], [-a, -a, 0], [-a, a, 0], [a, a, 0]])
+    # yaw reaction: diagonal rotors spin the same way, so signs alternate; the library's documented
+    # convention puts M1/M3 negative (counter-clockwise propellers react clockwise on the body)
+    spin = np.array([-1, 1, -1, 1])
+    for i in range(4):
+        tau = np.cross(positions[i], [0.0, 0.0, 1.0])
+        np.testing.assert_allclose(M[0:2, i], tau[0:2], atol=1e-15)
+        assert np.sign(M[2, i]) == spin[i]
+        assert abs(M[2, i]) == pytest.approx(ct)
+    # diagonally opposite rotors cancel roll and pitch; pairs sum to zero yaw
+    np.testing.assert_allclose(M @ np.ones(4), 0.0, atol=1e-15)
+    assert np.linalg.matrix_rank(np.vstack([np.ones(4), M])) == 4
+
+
+def test_mixer_plus_signs_follow_rotor_positions():
+    L = 0.05
+    M = mixer_matrix("+", L, 0.01)
+    positions = np.array([[0, L, 0], [-L, 0, 0], [0, -L, 0], [L, 0, 0]])  # rotor 1 on +y, 2 on -x, ...
+    for i in range(4):
+        tau = np.cross(positions[i], [0.0, 0.0, 1.0])
+        np.testing.assert_allclose(M[0:2, i], tau[0:2], atol=1e-15)
+
+
+def test_rotation_is_zyx_and_orthonormal():
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        phi, th, psi = rng.uniform(-1, 1, 3)
+
+        def rx(a):
+            return np.array([[1, 0, 0], [0, math.cos(a), -math.sin(a)], [0, math.sin(a), math.cos(a)]])
+
+        def ry(a):
+            return np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+
+        def rz(a):
+            return np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+
+        R = rotation_zyx(phi, th, psi)
+        np.testing.assert_allclose(R, rz(psi) @ ry(th) @ rx(phi), atol=1e-15)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-14)
+
+
+def test_quadrotor_euler_rates_are_body_rates(tools):
+    """``R^T dR/dt = [omega]_x`` along f: the Euler-rate map inverts the body-rate definition."""
+    model = c3bf.make_model("quadrotor")
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        x = tools.random_state("quadrotor", model, rng)
+        dt = 1e-6
+        eta_dot = model.f(x)[6:9]
+        Rp = rotation_zyx(*(x[6:9] + dt * eta_dot))
+        Rm = rotation_zyx(*(x[6:9] - dt * eta_dot))
+        Rdot = (Rp - Rm) / (2 * dt)
+        W = model.rotation(x).T @ Rdot
+        w = x[9:12]
+        np.testing.assert_allclose(W, [[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]], atol=1e-7)
+
+
+@pytest.mark.parametrize("name", ["unicycle", "bicycle", "quadrotor", "point2d", "point3d"])
+def test_point_kinematics_against_finite_differences(tools, name):
+    """``dp_v/dt = v_v + B_p u`` and ``dv_v/dt = a_0 + B_v u`` along the model trajectory."""
+    model = c3bf.make_model(name)
+    rng = np.random.default_rng(6)
+    dt = 1e-5
+    for _ in range(8):
+        x = tools.random_state(name, model, rng)
+        u = rng.uniform(model.u_min, model.u_max)
+        xp, xm = tools.rk4(model, x, u, dt), tools.rk4(model, x, u, -dt)
+        pk = model.point(x)
+        dp = (model.point(xp).position - model.point(xm).position) / (2 * dt)
+        dv = (model.point(xp).velocity - model.point(xm).velocity) / (2 * dt)
+        Bp = np.zeros((model.dim, model.m)) if pk.vel_input is None else pk.vel_input
+        np.testing.assert_allclose(dp, pk.velocity + Bp @ u, rtol=1e-7, atol=1e-7)
+        expect = pk.accel_drift + pk.accel_input @ u
+        np.testing.assert_allclose(dv, expect, rtol=1e-6, atol=1e-6 * (1 + np.abs(expect).max()))
+        assert (pk.vel_input is not None) == model.input_in_velocity
+
+
+def test_bicycle_heading_velocity_is_not_com_velocity():
+    """The paper's v_rel uses the heading velocity; with beta != 0 the CoM moves differently."""
+    model = c3bf.make_model("bicycle")
+    x = np.array([0.0, 0.0, 0.3, 1.5])
+    u = np.array([0.0, 0.2])
+    pk = model.point(x)
+    np.testing.assert_allclose(pk.velocity, 1.5 * np.array([math.cos(0.3), math.sin(0.3)]))
+    assert np.linalg.norm(model.dynamics(x, u)[0:2] - pk.velocity) > 0.2
+
+
+def test_unicycle_offset_point():
+    model = c3bf.make_model("unicycle", l=0.1)
+    x = np.array([1.0, 2.0, math.pi / 2, 0.3, 1.0])
+    pk = model.point(x)
+    np.testing.assert_allclose(pk.position, [1.0, 2.1], atol=1e-15)
+    np.testing.assert_allclose(pk.velocity, [-0.1, 0.3], atol=1e-15)
+
+
+def test_check_state_and_input_messages():
+    model = c3bf.make_model("unicycle")
+    with pytest.raises(C3BFInputError, match=r"expected shape \(5,\)"):
+        model.check_state([0, 0, 0])
+    with pytest.raises(C3BFInputError, match="finite"):
+        model.check_input([np.nan, 0])

@@ -1,0 +1,104 @@
+"""The numerical Table I: C3BF valid where the paper says so, the ellipse CBF invalid for acceleration models."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from c3bf.study.validity import degenerate_examples, format_validity, validity_table
+
+
+@pytest.fixture(scope="module")
+def rows():
+    return validity_table(samples=400, seed=0)
+
+
+def _row(rows, barrier, model, obstacle, extra=False):
+    hits = [
+        r
+        for r in rows
+        if r["barrier"] == barrier and r["model"] == model and r["obstacle"] == obstacle and r["extra"] == extra
+    ]
+    assert len(hits) == 1, (barrier, model, obstacle)
+    return hits[0]
+
+
+@pytest.mark.parametrize("obstacle", ["static", "moving"])
+@pytest.mark.parametrize("model", ["unicycle", "quadrotor", "point2d", "point3d", "bicycle"])
+def test_c3bf_valid_unbounded(rows, model, obstacle):
+    r = _row(rows, "c3bf", model, obstacle, extra=model.startswith("point"))
+    assert r["n"] == 400
+    assert r["fail_unbounded"] == 0.0
+    assert r["domain"] == ("C" if model == "bicycle" else "D")
+    assert r["inputs_never_entering"] == []
+
+
+@pytest.mark.parametrize("obstacle", ["static", "moving"])
+def test_projection_and_ho_sqrt_valid_for_quadrotor_cylinders(rows, obstacle):
+    for barrier in ("c3bf-projection", "ho-sqrt"):
+        r = _row(rows, barrier, "quadrotor", obstacle, extra=True)
+        assert r["shape"] == "cylinder" and r["fail_unbounded"] == 0.0
+
+
+@pytest.mark.parametrize("obstacle", ["static", "moving"])
+@pytest.mark.parametrize("model", ["unicycle", "quadrotor", "point2d", "point3d"])
+def test_ellipse_invalid_for_acceleration_models(rows, model, obstacle):
+    r = _row(rows, "ellipse", model, obstacle, extra=model.startswith("point"))
+    assert r["fail_unbounded"] > 0
+    assert r["fail_bounded"] >= r["fail_unbounded"]
+    c = r["counterexample"]
+    assert r["counterexample_kind"] == "unbounded"
+    assert np.all(np.asarray(c["Lg_h"]) == 0) and c["Lf_h"] + c["h"] < 0
+    assert len(r["inputs_never_entering"]) == (4 if model == "quadrotor" else 2 if model != "point3d" else 3)
+    if model in ("unicycle", "quadrotor"):
+        assert r["agrees"] == "yes"
+
+
+def test_ellipse_bicycle_static_valid_unbounded_without_acceleration(rows):
+    r = _row(rows, "ellipse", "bicycle", "static")
+    assert r["fail_unbounded"] == 0.0
+    assert r["inputs_never_entering"] == ["a"]
+    # ... but a constructed state with the obstacle dead ahead (L_g h = 0) violates it
+    assert r["degenerate_counterexample"] is not None and r["agrees"] == "no"
+    assert r["fail_bounded"] > 0  # the bounded slip angle is not always enough
+
+
+def test_hocbf_no_steering_only_at_the_axle(rows):
+    assert _row(rows, "hocbf", "unicycle", "static")["inputs_never_entering"] == []
+    assert _row(rows, "hocbf", "unicycle l=0", "static", extra=True)["inputs_never_entering"] == ["alpha"]
+
+
+def test_bicycle_c3bf_on_d_is_an_extra_row(rows):
+    r = _row(rows, "c3bf", "bicycle", "moving", extra=True)
+    assert r["domain"] == "D" and r["agrees"] == "n/a"
+
+
+def test_bounded_never_below_unbounded(rows):
+    for r in rows:
+        assert r["fail_bounded"] >= r["fail_unbounded"]
+        assert r["paper"] and r["agrees"] in ("yes", "no", "partly", "n/a")
+
+
+@pytest.mark.parametrize("barrier", ["ellipse", "hocbf"])
+def test_bicycle_moving_invalid_only_on_degenerate_set(rows, barrier):
+    r = _row(rows, barrier, "bicycle", "moving")
+    assert r["fail_unbounded"] == 0.0
+    assert r["degenerate_counterexample"] is not None and r["agrees"] == "yes"
+
+
+def test_degenerate_examples_violate_on_the_set_lg_zero():
+    for ex in degenerate_examples():
+        lg = np.abs(np.asarray(ex["Lg_h"]))
+        assert lg.max() < 1e-12 * (1 + abs(ex["Lf_h"]))
+        assert ex["Lf_h + gamma h"] < 0
+
+
+def test_format_and_determinism(rows):
+    text = format_validity(rows)
+    assert "paper (Table I)" in text and "agrees" in text
+    assert "Valid CBF in C" in text and "Not a valid CBF" in text
+    assert len(text.splitlines()) > len(rows)
+    again = validity_table(samples=20, seed=3)
+    assert [r["fail_bounded"] for r in again] == [r["fail_bounded"] for r in validity_table(samples=20, seed=3)]
+    with pytest.raises(ValueError, match="samples >= 1"):
+        validity_table(samples=0)
