@@ -1,0 +1,280 @@
+"""The simulation loop: plant integration, reference controller and safety filter.
+
+Time stepping
+-------------
+The plant of every robot (``model.plant().dynamics``, the exact kinematic
+bicycle for the bicycle) is integrated with the classical fixed-step RK4 at
+``dt``:
+
+.. math::
+
+    k_1 = F(x_k, u),\\ k_2 = F(x_k + \\tfrac{dt}{2} k_1, u),\\
+    k_3 = F(x_k + \\tfrac{dt}{2} k_2, u),\\ k_4 = F(x_k + dt\\, k_3, u),
+
+    x_{k+1} = x_k + \\tfrac{dt}{6}(k_1 + 2k_2 + 2k_3 + k_4).
+
+The reference controller and the filter run at ``control_rate`` (period
+``T_c = N dt``, ``N`` an integer) and their output is held constant over the
+``N`` RK4 steps (zero-order hold): ``u(t) = u(t_j)`` for ``t_j <= t < t_j + T_c``.
+Obstacles move with constant velocity, ``c(t) = c_0 + c_dot t``.
+
+Multi-agent
+-----------
+Each robot runs its own filter and sees every other robot ``j`` as a moving
+circle/sphere of radius ``w_j / 2`` (the other's robot radius) centred at its
+reference point ``p_{v,j}`` and moving with ``v_{v,j}``.  The filter adds its
+own radius, so the enclosing radius of that obstacle is ``w_i/2 + w_j/2 +
+margin`` — each radius counted once.
+
+Recording
+---------
+One row per control instant plus the final state (see
+:class:`~c3bf.sim.result.AgentTrace`).  The clearance is the true one,
+:meth:`c3bf.Obstacle.clearance` between the robot's disc/sphere and the real
+shape (not the inflated circle).  For an unfiltered run (``barrier="none"``)
+``h``, ``r``, ``rel_p``, ``rel_v`` are still evaluated with the scenario's
+barrier, for comparison, and ``status`` is ``"none"``.
+
+A non-finite state or reference stops the run: the traces end at the last
+finite state and :attr:`SimResult.aborted` says why.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from c3bf.barriers import make_barrier
+from c3bf.control import make_reference
+from c3bf.errors import C3BFInputError
+from c3bf.filter import SafetyFilter
+from c3bf.geometry import Obstacle
+from c3bf.models import make_model
+from c3bf.scenarios.loader import AgentSpec, Scenario, load_scenario
+from c3bf.sim.result import AgentTrace, SimResult
+
+__all__ = ["simulate", "rk4_step"]
+
+
+def rk4_step(dynamics, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """One classical RK4 step of ``x_dot = dynamics(x, u)`` with ``u`` held (module docstring)."""
+    k1 = dynamics(x, u)
+    k2 = dynamics(x + 0.5 * dt * k1, u)
+    k3 = dynamics(x + 0.5 * dt * k2, u)
+    k4 = dynamics(x + dt * k3, u)
+    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+class _Agent:
+    """Run-time state of one robot."""
+
+    def __init__(self, spec: AgentSpec, barrier: str | None, scenario_barrier: str) -> None:
+        self.spec = spec
+        self.name = spec.name
+        self.model = make_model(spec.model, **spec.params)
+        self.plant = self.model.plant()
+        self.x = np.array(spec.state, dtype=float)
+        self.radius = self.model.default_radius if spec.radius is None else float(spec.radius)
+        self.ref = make_reference(self.model, self.x, spec.reference.controller_spec())
+        fs = spec.filter
+        name = fs.barrier if barrier is None else barrier
+        self.barrier_name = name
+        kw: dict[str, Any] = dict(
+            gamma=fs.gamma,
+            weights=None if fs.weights is None else np.array(fs.weights),
+            u_min=None if fs.u_min is None else np.array(fs.u_min),
+            u_max=None if fs.u_max is None else np.array(fs.u_max),
+            robot_radius=self.radius,
+            margin=fs.margin,
+        )
+        probe_name = fs.barrier if name == "none" else name
+        opts = fs.options if probe_name == fs.barrier else {}
+        bar = make_barrier(probe_name, **opts)
+        self.h_barrier = probe_name
+        if name == "none":
+            self.filter = None
+            self.probe = SafetyFilter(self.model, bar, **kw)
+        else:
+            self.filter = SafetyFilter(self.model, bar, slack_penalty=fs.slack_penalty, **kw)
+            self.probe = self.filter
+        self.u = np.zeros(self.model.m)
+        self.rows: dict[str, list] = {k: [] for k in (
+            "t", "x", "u", "u_ref", "position", "h", "r", "rel_p", "rel_v", "clearance", "status",
+            "filter_time_s", "slack")}
+
+    def disc(self) -> Obstacle:
+        """This robot as an obstacle for the others (radius = own robot radius)."""
+        pk = self.model.point(self.x)
+        return Obstacle(center=pk.position, velocity=pk.velocity, radius=max(self.radius, 1e-9), name=self.name)
+
+
+def _as_scenario(scenario: Scenario | str) -> Scenario:
+    if isinstance(scenario, Scenario):
+        return scenario
+    if isinstance(scenario, str):
+        return load_scenario(scenario)
+    raise C3BFInputError(f"simulate: expected a Scenario or a scenario name/path, got {type(scenario).__name__}")
+
+
+def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: float | None = None,
+             dt: float | None = None) -> SimResult:
+    """Run a scenario: RK4 plant at ``dt``, reference + filter at ``control_rate`` (ZOH).
+
+    Parameters
+    ----------
+    scenario : Scenario or str
+        A loaded scenario, or a built-in name / ``.toml`` path.
+    barrier : str, optional
+        ``None``: each robot's barrier from the scenario; ``"none"``: the
+        reference runs unfiltered; any other name (``"c3bf"``, ``"hocbf"``,
+        ...) replaces the scenario's barrier for every robot (barrier options
+        of the scenario apply only to its own barrier).
+    duration, dt : float, optional
+        Override the scenario's duration and integration step (``dt`` must
+        still divide the control period).
+
+    Returns
+    -------
+    SimResult
+    """
+    sc = _as_scenario(scenario)
+    if barrier is not None and not isinstance(barrier, str):
+        raise C3BFInputError(f"simulate barrier: expected a barrier name, 'none' or None, got {barrier!r}")
+    T = sc.duration if duration is None else float(duration)
+    step = sc.dt if dt is None else float(dt)
+    if not (math.isfinite(T) and T > 0 and math.isfinite(step) and step > 0):
+        raise C3BFInputError(f"simulate: expected duration > 0 and dt > 0, got {T}, {step}")
+    Tc = 1.0 / sc.control_rate
+    nsub = int(round(Tc / step))
+    if nsub < 1 or abs(nsub * step - Tc) > 1e-9 * Tc:
+        raise C3BFInputError(f"simulate: dt = {step} s must divide the control period {Tc} s")
+    nctrl = int(round(T * sc.control_rate))
+
+    agents = [_Agent(a, barrier, a.filter.barrier) for a in sc.agents]
+    scripted = list(sc.obstacles)
+    M = len(scripted)
+    d = agents[0].model.dim
+    centers: list[np.ndarray] = []
+    aborted: str | None = None
+
+    for k in range(nctrl + 1):
+        t = k * Tc
+        now = [ob.at(t) for ob in scripted]
+        discs = [a.disc() for a in agents] if len(agents) > 1 else []
+        centers.append(np.array([ob.center for ob in now]).reshape(M, d))
+        for i, ag in enumerate(agents):
+            obs = now + [discs[j] for j in range(len(agents)) if j != i]
+            u_ref = np.asarray(ag.ref(t, ag.x), dtype=float)
+            if not np.all(np.isfinite(u_ref)):
+                aborted = f"non-finite reference input of agent {ag.name!r} at t = {t:.4f} s"
+                break
+            if ag.filter is not None:
+                u, info = ag.filter(ag.x, u_ref, obs)
+                status, ftime = info.status, info.solve_time_s
+                slack = float(info.slack.max()) if info.slack.size else 0.0
+                lie = info.lie
+                if lie is None:  # a filter fast path may skip the raw barrier data
+                    _, _, lie = ag.probe.constraints(ag.x, obs)
+            else:
+                u = u_ref
+                _, _, lie = ag.probe.constraints(ag.x, obs)
+                status, ftime, slack = "none", 0.0, 0.0
+            pos = ag.model.position(ag.x)
+            rows = ag.rows
+            rows["t"].append(t)
+            rows["x"].append(ag.x.copy())
+            # the final row repeats the last applied input (nothing is applied after it)
+            last = k == nctrl
+            rows["u"].append(ag.u.copy() if last and k > 0 else u)
+            rows["u_ref"].append(rows["u_ref"][-1] if last and k > 0 else u_ref)
+            rows["position"].append(pos)
+            rows["h"].append(lie.h.copy())
+            rows["r"].append(lie.r.copy())
+            rows["rel_p"].append(lie.p.copy())
+            rows["rel_v"].append(lie.v.copy())
+            rows["clearance"].append(np.array([ob.clearance(pos, ag.radius) for ob in obs]))
+            rows["status"].append(status)
+            rows["filter_time_s"].append(ftime)
+            rows["slack"].append(slack)
+            ag.u = np.asarray(u, dtype=float)
+        if aborted is not None or k == nctrl:
+            if aborted is not None:
+                _trim(agents, centers)
+            break
+        for ag in agents:
+            x = ag.x
+            for _ in range(nsub):
+                x = rk4_step(ag.plant.dynamics, x, ag.u, step)
+            if not np.all(np.isfinite(x)):
+                aborted = f"non-finite state of agent {ag.name!r} after t = {t:.4f} s"
+                break
+            ag.x = x
+        if aborted is not None:
+            break
+
+    traces = []
+    for i, ag in enumerate(agents):
+        r = ag.rows
+        K = M + len(agents) - 1
+        nT = len(r["t"])
+        names = [ob.name or f"obstacle{j}" for j, ob in enumerate(scripted)] + [
+            a.name for j, a in enumerate(agents) if j != i
+        ]
+        traces.append(
+            AgentTrace(
+                name=ag.name,
+                model=ag.model.name,
+                barrier=ag.barrier_name,
+                robot_radius=ag.radius,
+                t=np.array(r["t"]),
+                x=np.array(r["x"]).reshape(nT, ag.model.n),
+                u=np.array(r["u"]).reshape(nT, ag.model.m),
+                u_ref=np.array(r["u_ref"]).reshape(nT, ag.model.m),
+                position=np.array(r["position"]).reshape(nT, d),
+                h=np.array(r["h"]).reshape(nT, K),
+                r=np.array(r["r"]).reshape(nT, K),
+                rel_p=np.array(r["rel_p"]).reshape(nT, K, d),
+                rel_v=np.array(r["rel_v"]).reshape(nT, K, d),
+                clearance=np.array(r["clearance"]).reshape(nT, K),
+                status=np.array(r["status"], dtype=str),
+                filter_time_s=np.array(r["filter_time_s"]),
+                slack=np.array(r["slack"]),
+                goal=None if ag.ref.goal is None else ag.ref.goal.copy(),
+                obstacle_names=names,
+                direction=ag.ref.direction.copy(),
+                cruise_speed=float(ag.ref.speed),
+                goal_tolerance=float(ag.spec.reference.tolerance),
+                h_barrier=ag.h_barrier,
+            )
+        )
+    nrow = traces[0].t.shape[0]
+    return SimResult(
+        scenario=sc.name,
+        t=traces[0].t.copy(),
+        agents=traces,
+        obstacle_centers=np.array(centers[:nrow]).reshape(nrow, M, d),
+        obstacles=scripted,
+        dt=step,
+        control_dt=Tc,
+        meta={
+            "description": sc.description,
+            "expect": dict(sc.expect),
+            "tags": list(sc.tags),
+            "source": sc.source,
+            "barrier": barrier if barrier is not None else sc.barrier,
+            "duration": T,
+            "control_rate": sc.control_rate,
+        },
+        aborted=aborted,
+    )
+
+
+def _trim(agents: list[_Agent], centers: list) -> None:
+    """Make every agent's rows as long as the shortest (an abort can stop mid-row)."""
+    n = min(len(a.rows["t"]) for a in agents)
+    for a in agents:
+        for key in a.rows:
+            del a.rows[key][n:]
+    del centers[n:]

@@ -1,0 +1,150 @@
+"""Tests of the scenario schema and loader (c3bf.scenarios)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from c3bf.errors import ScenarioError
+from c3bf.scenarios import EXPECT_KEYS, builtin_dir, list_scenarios, load_scenario
+
+GOOD = '''
+name = "demo"
+description = "a test scenario"
+duration = 2.0
+dt = 0.01
+control_rate = 20.0
+
+[robot]
+model = "unicycle"
+state = [0.0, 0.0, 0.0, 0.15, 0.0]
+
+[reference]
+type = "goal"
+goal = [2.0, 0.0]
+
+[filter]
+barrier = "c3bf"
+gamma = 1.0
+weights = [1.0, 0.5]
+
+[[obstacles]]
+shape = "circle"
+center = [1.0, 0.0]
+radius = 0.2
+
+[[obstacles]]
+shape = "ellipse"
+center = [1.5, 0.5]
+axes = [0.3, 0.1]
+velocity = [0.0, -0.1]
+
+[expect]
+stops_short = true
+'''
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "case.toml"
+    p.write_text(text)
+    return p
+
+
+def test_builtins_load_and_list():
+    rows = list_scenarios()
+    assert len(rows) >= 20
+    files = sorted(p.stem for p in builtin_dir().glob("*.toml"))
+    assert [r.name for r in rows] == files  # file name == scenario name
+    for name, model, desc in rows:
+        sc = load_scenario(name)
+        assert sc.model == model and desc and sc.description == desc
+        assert set(sc.expect) <= set(EXPECT_KEYS)
+        assert sc.substeps >= 1 and sc.control_steps >= 1
+
+
+def test_good_file_and_path_loading(tmp_path):
+    sc = load_scenario(write(tmp_path, GOOD))
+    assert sc.name == "demo" and sc.model == "unicycle" and len(sc.obstacles) == 2
+    assert sc.obstacles[1].kind == "ellipse" and list(sc.obstacles[1].velocity) == [0.0, -0.1]
+    assert sc.agents[0].filter.weights == (1.0, 0.5) and sc.substeps == 5
+    assert load_scenario(str(write(tmp_path, GOOD))).name == "demo"
+
+
+def _mutate(text: str, old: str, new: str) -> str:
+    assert old in text
+    return text.replace(old, new, 1)
+
+
+CASES = [
+    # (old, new, key path in the message, what is expected)
+    ('control_rate = 20.0', 'control_rate = 20.0\ncolour = "red"', "colour", "no such key"),
+    ('radius = 0.2', 'radius = 0.2\nradios = 1', r"obstacles\[0\]\.radios", "no such key"),
+    ('axes = [0.3, 0.1]', 'axes = [0.3, 0.1]\nradius = 0.3', r"obstacles\[1\]\.radius", "no 'radius'"),
+    ('radius = 0.2', 'radius = "big"', r"obstacles\[0\]\.radius", "finite number"),
+    ('radius = 0.2', 'radius = -0.2', r"obstacles\[0\]\.radius", "> 0"),
+    ('duration = 2.0\n', '', "duration", "required"),
+    ('state = [0.0, 0.0, 0.0, 0.15, 0.0]', 'state = [0.0, 0.0, 0.0]', r"robot\.state", "5 numbers"),
+    ('state = [0.0, 0.0, 0.0, 0.15, 0.0]', '', r"robot\.state", "required"),
+    ('goal = [2.0, 0.0]', 'goal = [2.0, "x"]', r"reference\.goal\[1\]", "a number"),
+    ('goal = [2.0, 0.0]', '', r"reference\.goal", "required"),
+    ('gamma = 1.0', 'gamma = true', r"filter\.gamma", "finite number"),
+    ('barrier = "c3bf"', 'barrier = "magic"', r"filter\.barrier", "one of"),
+    ('weights = [1.0, 0.5]', 'weights = [1.0, 0.5, 2.0]', r"filter\.weights", "2 numbers"),
+    ('model = "unicycle"', 'model = "hovercraft"', r"robot\.model", "one of"),
+    ('shape = "circle"', 'shape = "sphere"', r"obstacles\[0\]\.shape", "2D shape"),
+    ('shape = "circle"', 'shape = "blob"', r"obstacles\[0\]\.shape", "one of"),
+    ('stops_short = true', 'stops_short = "yes"', r"expect\.stops_short", "true or false"),
+    ('stops_short = true', 'flies = true', r"expect\.flies", "no such key"),
+    ('control_rate = 20.0', 'control_rate = 30.0', "control_rate", "whole number"),
+    ('[robot]', '[robot]\nparams = { l = -1.0 }', r"robot\.params", "l >= 0"),
+    ('[robot]', '[robot]\nparams = { wheels = 3 }', r"robot\.params", "unknown parameter"),
+    ('type = "goal"', 'type = "wander"', r"reference\.type", "one of"),
+    ('goal = [2.0, 0.0]', 'goal = [2.0, 0.0]\ngains = { k_v = "fast" }', r"reference\.gains\.k_v", "number"),
+]
+
+
+@pytest.mark.parametrize("old,new,path,expected", CASES)
+def test_errors_name_file_key_and_expectation(tmp_path, old, new, path, expected):
+    f = write(tmp_path, _mutate(GOOD, old, new))
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(f)
+    msg = str(err.value)
+    # "<file>: <key path>: <what was expected>, got ..."
+    assert re.match(rf"{re.escape(str(f))}: {path}: ", msg), msg
+    assert expected in msg, msg
+
+
+def test_agents_table(tmp_path):
+    text = GOOD + '''
+[[agents]]
+name = "other"
+state = [2.0, 0.1, 3.14, 0.15, 0.0]
+[agents.reference]
+type = "goal"
+goal = [0.0, 0.1]
+'''
+    sc = load_scenario(write(tmp_path, text))
+    assert [a.name for a in sc.agents] == ["robot", "other"]
+    assert sc.agents[1].filter == sc.agents[0].filter
+    bad = text.replace('state = [2.0, 0.1, 3.14, 0.15, 0.0]', 'state = [2.0, 0.1]')
+    with pytest.raises(ScenarioError, match=r"agents\[0\]\.state"):
+        load_scenario(write(tmp_path, bad))
+    bad = text.replace('[agents.reference]\ntype = "goal"\ngoal = [0.0, 0.1]\n', '')
+    with pytest.raises(ScenarioError, match=r"agents\[0\]\.reference.*required"):
+        load_scenario(write(tmp_path, bad))
+
+
+def test_not_toml_unknown_name_and_missing_file(tmp_path):
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario(write(tmp_path, "name = \n"))
+    with pytest.raises(ScenarioError, match="unknown scenario 'no_such_thing'"):
+        load_scenario("no_such_thing")
+    with pytest.raises(ScenarioError, match="cannot read"):
+        load_scenario(tmp_path / "absent.toml")
+
+
+def test_error_is_a_value_error(tmp_path):
+    with pytest.raises(ValueError):
+        load_scenario(write(tmp_path, _mutate(GOOD, "dt = 0.01", "dt = 0")))
