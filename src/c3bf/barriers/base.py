@@ -39,6 +39,7 @@ from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 
 __all__ = [
+    "rowdot",
     "Barrier",
     "LieDerivative",
     "LieBatch",
@@ -80,6 +81,16 @@ BAND = 0.02
 NO_INPUT_TOL = 1e-12
 
 
+def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise inner product of two (K, d) arrays (written out for d = 2, 3: faster than einsum)."""
+    d = a.shape[-1]
+    if d == 2:
+        return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+    if d == 3:
+        return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+    return np.einsum("...d,...d->...", a, b)
+
+
 def flag_names(flags: int) -> tuple[str, ...]:
     """Names of the bits set in ``flags``."""
     return tuple(name for bit, name in _FLAG_NAMES.items() if flags & bit)
@@ -98,17 +109,51 @@ def tangent_length(q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray
     """
     delta = np.maximum(BAND * r, 1e-9)
     d2 = delta * delta
-    qs = np.maximum(q, d2)
-    s_out = np.sqrt(qs)
-    ds_out = 0.5 / s_out
-    t = (q - d2) / d2
-    s_band = delta * (1.0 + 0.5 * t - 0.5 * t * t)
-    ds_band = (0.5 - t) / delta
-    s_in = 1.5 * q / delta
-    ds_in = 1.5 / delta
-    s = np.where(q >= d2, s_out, np.where(q >= 0.0, s_band, s_in))
-    ds = np.where(q >= d2, ds_out, np.where(q >= 0.0, ds_band, ds_in))
+    s = np.sqrt(np.maximum(q, d2))
+    ds = 0.5 / s
+    near = q < d2
+    if near.any():  # the band and the inside (rare): same formulas, evaluated where they apply
+        qn, dn = q[near], delta[near] if np.ndim(delta) else delta
+        d2n = dn * dn
+        t = (qn - d2n) / d2n
+        band = qn >= 0.0
+        s[near] = np.where(band, dn * (1.0 + 0.5 * t - 0.5 * t * t), 1.5 * qn / dn)
+        ds[near] = np.where(band, (0.5 - t) / dn, 1.5 / dn)
     return s, ds
+
+
+def tangent_length_scalar(q: float, r: float) -> tuple[float, float]:
+    """:func:`tangent_length` for one obstacle, in Python floats (same branches, same formulas)."""
+    delta = BAND * r
+    if delta < 1e-9:
+        delta = 1e-9
+    d2 = delta * delta
+    if q >= d2:
+        s = math.sqrt(q)
+        return s, 0.5 / s
+    if q >= 0.0:
+        t = (q - d2) / d2
+        return delta * (1.0 + 0.5 * t - 0.5 * t * t), (0.5 - t) / delta
+    return 1.5 * q / delta, 1.5 / delta
+
+
+def defining_class(cls: type, name: str) -> type | None:
+    """The first class in ``cls``'s MRO whose own namespace defines ``name``."""
+    for c in cls.__mro__:
+        if name in c.__dict__:
+            return c
+    return None
+
+
+def paired(cls: type, slow: str, fast: str) -> bool:
+    """Whether ``cls``'s ``fast`` method was written for the ``slow`` method it actually uses.
+
+    A fast twin is trusted only when it is defined by the class that defines
+    the reference method, or by a subclass of it; a subclass that overrides
+    the reference method alone falls back to the reference path.
+    """
+    owner_slow, owner_fast = defining_class(cls, slow), defining_class(cls, fast)
+    return owner_slow is not None and owner_fast is not None and issubclass(owner_fast, owner_slow)
 
 
 @dataclass(frozen=True)
@@ -150,6 +195,11 @@ def stack_obstacles(
             raise UnsupportedObstacleError(
                 f"barrier {barrier.name!r}: obstacle {i} is a {ob.dim}D {ob.kind}, expected a {dim}D obstacle "
                 f"({'circle or ellipse' if dim == 2 else 'sphere, ellipsoid or cylinder'}) for this model"
+            )
+        if not (np.all(np.isfinite(ob.center)) and np.all(np.isfinite(ob.velocity))):
+            raise C3BFInputError(
+                f"obstacle {i}: expected a finite center and velocity, got center={np.asarray(ob.center).tolist()} "
+                f"velocity={np.asarray(ob.velocity).tolist()}"
             )
         projected = barrier.projects(ob)
         C[i] = ob.center
@@ -235,11 +285,41 @@ class Barrier:
         """1 when the input enters ``dh/dt``; 2 for position-only barriers on acceleration models."""
         return 1 if (self.uses_velocity or model.input_in_velocity) else 2
 
+    #: the scalar twin needs the inflated semi-axes (ellipse barrier)
+    scalar_needs_axes: ClassVar[bool] = False
+
     def value_and_grad(
         self, p: np.ndarray, v: np.ndarray, r: np.ndarray, axes: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``h``, ``dh/dp``, ``dh/dv`` and flags for stacked ``p, v`` of shape (N, d)."""
         raise NotImplementedError
+
+    def scalar_value_and_grad(
+        self, p: list, v: list, r: float, axes: list | None
+    ) -> tuple[float, list, list, int]:
+        """:meth:`value_and_grad` for one obstacle in plain Python floats (fast path).
+
+        ``p``, ``v`` (and ``axes``) are lists of ``d`` floats; returns ``h``,
+        ``dh/dp``, ``dh/dv`` (lists) and the flag bits.  Optional: a barrier
+        without it is evaluated through the vectorised reference path.
+        """
+        raise NotImplementedError
+
+    def fast_kernel(self) -> Callable | None:
+        """The bound :meth:`scalar_value_and_grad` if it may replace the reference path, else None.
+
+        Requires the scalar twin to belong to the class (or a subclass of the
+        class) defining :meth:`value_and_grad`, and :meth:`lie_batch` and
+        :meth:`projects` not to be overridden.
+        """
+        cls = type(self)
+        if defining_class(cls, "lie_batch") is not Barrier or defining_class(cls, "projects") is not Barrier:
+            return None
+        if defining_class(cls, "scalar_value_and_grad") is Barrier or not paired(
+            cls, "value_and_grad", "scalar_value_and_grad"
+        ):
+            return None
+        return self.scalar_value_and_grad
 
     # ------------------------------------------------------------------
     def lie_batch(

@@ -25,6 +25,8 @@ Singularities (documented treatment, flagged):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from c3bf.barriers.base import (
@@ -36,21 +38,48 @@ from c3bf.barriers.base import (
     BAND,
     Barrier,
     register_barrier,
+    rowdot,
     tangent_length,
+    tangent_length_scalar,
 )
 
 
 def cone_terms(p: np.ndarray, v: np.ndarray, r: np.ndarray):
     """Shared pieces of the cone barriers: ``<p,v>``, ``s``, ``ds/dq``, |p|^2, |v|^2 and the flags."""
-    pp = np.einsum("nd,nd->n", p, p)
-    vv = np.einsum("nd,nd->n", v, v)
-    pv = np.einsum("nd,nd->n", p, v)
+    pp = rowdot(p, p)
+    vv = rowdot(v, v)
+    pv = rowdot(p, v)
     q = pp - r * r
     s, ds = tangent_length(q, r)
     delta = BAND * r
-    flags = np.where(q <= 0.0, FLAG_INSIDE, np.where(q < delta * delta, FLAG_BOUNDARY_BAND, 0))
-    flags = flags | np.where(vv < LOW_SPEED * LOW_SPEED, FLAG_LOW_SPEED, 0)
+    flags = (vv < LOW_SPEED * LOW_SPEED).astype(np.int64)  # FLAG_LOW_SPEED == 1
+    near = q < delta * delta
+    if near.any():
+        flags[near] |= np.where(q[near] <= 0.0, FLAG_INSIDE, FLAG_BOUNDARY_BAND)
     return pv, s, ds, vv, flags
+
+
+def cone_terms_scalar(p: list, v: list, r: float):
+    """:func:`cone_terms` for one obstacle in Python floats: ``<p,v>``, ``s``, ``ds/dq``, |p|^2, |v|^2, flags."""
+    if len(p) == 2:
+        p0, p1 = p
+        v0, v1 = v
+        pp = p0 * p0 + p1 * p1
+        vv = v0 * v0 + v1 * v1
+        pv = p0 * v0 + p1 * v1
+    else:
+        p0, p1, p2 = p
+        v0, v1, v2 = v
+        pp = p0 * p0 + p1 * p1 + p2 * p2
+        vv = v0 * v0 + v1 * v1 + v2 * v2
+        pv = p0 * v0 + p1 * v1 + p2 * v2
+    q = pp - r * r
+    s, ds = tangent_length_scalar(q, r)
+    delta = BAND * r
+    flags = FLAG_INSIDE if q <= 0.0 else (FLAG_BOUNDARY_BAND if q < delta * delta else 0)
+    if vv < LOW_SPEED * LOW_SPEED:
+        flags |= FLAG_LOW_SPEED
+    return pv, s, ds, vv, pp, flags
 
 
 @register_barrier("c3bf")
@@ -72,6 +101,70 @@ class CollisionConeCBF(Barrier):
         hp = v + (2.0 * speed * ds)[:, None] * p
         hv = p + (s / root)[:, None] * v
         return h, hp, hv, flags
+
+    def scalar_value_and_grad(self, p, v, r, axes):
+        if len(p) == 2:  # planar case written out (cone_terms_scalar + tangent_length_scalar inlined)
+            p0, p1 = p
+            v0, v1 = v
+            vv = v0 * v0 + v1 * v1
+            pv = p0 * v0 + p1 * v1
+            q = (p0 * p0 + p1 * p1) - r * r
+            delta = BAND * r
+            fdelta = delta if delta >= 1e-9 else 1e-9
+            d2 = fdelta * fdelta
+            if q >= d2:
+                s = math.sqrt(q)
+                ds = 0.5 / s
+                flags = FLAG_BOUNDARY_BAND if q < delta * delta else 0
+            elif q >= 0.0:
+                t = (q - d2) / d2
+                s = fdelta * (1.0 + 0.5 * t - 0.5 * t * t)
+                ds = (0.5 - t) / fdelta
+                flags = FLAG_INSIDE if q <= 0.0 else (FLAG_BOUNDARY_BAND if q < delta * delta else 0)
+            else:
+                s = 1.5 * q / fdelta
+                ds = 1.5 / fdelta
+                flags = FLAG_INSIDE
+            if vv < LOW_SPEED * LOW_SPEED:
+                flags |= FLAG_LOW_SPEED
+            root = math.sqrt(vv + SPEED_EPS * SPEED_EPS)
+            speed = root - SPEED_EPS
+            kp = 2.0 * speed * ds
+            kv = s / root
+            return pv + speed * s, (v0 + kp * p0, v1 + kp * p1), (p0 + kv * v0, p1 + kv * v1), flags
+        p0, p1, p2 = p
+        v0, v1, v2 = v
+        vv = v0 * v0 + v1 * v1 + v2 * v2
+        pv = p0 * v0 + p1 * v1 + p2 * v2
+        q = (p0 * p0 + p1 * p1 + p2 * p2) - r * r
+        delta = BAND * r
+        fdelta = delta if delta >= 1e-9 else 1e-9
+        d2 = fdelta * fdelta
+        if q >= d2:
+            s = math.sqrt(q)
+            ds = 0.5 / s
+            flags = FLAG_BOUNDARY_BAND if q < delta * delta else 0
+        elif q >= 0.0:
+            t = (q - d2) / d2
+            s = fdelta * (1.0 + 0.5 * t - 0.5 * t * t)
+            ds = (0.5 - t) / fdelta
+            flags = FLAG_INSIDE if q <= 0.0 else (FLAG_BOUNDARY_BAND if q < delta * delta else 0)
+        else:
+            s = 1.5 * q / fdelta
+            ds = 1.5 / fdelta
+            flags = FLAG_INSIDE
+        if vv < LOW_SPEED * LOW_SPEED:
+            flags |= FLAG_LOW_SPEED
+        root = math.sqrt(vv + SPEED_EPS * SPEED_EPS)
+        speed = root - SPEED_EPS
+        kp = 2.0 * speed * ds
+        kv = s / root
+        return (
+            pv + speed * s,
+            (v0 + kp * p0, v1 + kp * p1, v2 + kp * p2),
+            (p0 + kv * v0, p1 + kv * v1, p2 + kv * v2),
+            flags,
+        )
 
 
 @register_barrier("c3bf-projection")

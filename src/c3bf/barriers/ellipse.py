@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from c3bf.barriers.base import FLAG_INSIDE, Barrier, register_barrier
+from c3bf.barriers.base import FLAG_INSIDE, Barrier, register_barrier, rowdot
 
 
 @register_barrier("ellipse")
@@ -24,8 +24,15 @@ class EllipseCBF(Barrier):
 
     def value_and_grad(self, p, v, r, axes):
         z = p / axes
-        h = np.einsum("nd,nd->n", z, z) - 1.0
+        h = rowdot(z, z) - 1.0
         hp = 2.0 * z / axes
         hv = np.zeros_like(v)
         flags = np.where(h <= 0.0, FLAG_INSIDE, 0)
         return h, hp, hv, flags
+
+    scalar_needs_axes = True
+
+    def scalar_value_and_grad(self, p, v, r, axes):
+        z = [a / b for a, b in zip(p, axes)]
+        h = sum(e * e for e in z) - 1.0
+        return h, [2.0 * e / b for e, b in zip(z, axes)], [0.0] * len(p), FLAG_INSIDE if h <= 0.0 else 0

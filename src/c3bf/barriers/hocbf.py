@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from c3bf.barriers.base import Barrier, check_radius, register_barrier
-from c3bf.barriers.cone import cone_terms
+from c3bf.barriers.base import Barrier, check_radius, register_barrier, rowdot
+from c3bf.barriers.cone import cone_terms, cone_terms_scalar
 from c3bf.errors import C3BFInputError
 
 
@@ -45,12 +45,19 @@ class HOCBF(Barrier):
 
     def value_and_grad(self, p, v, r, axes):
         pv, s, ds, vv, flags = cone_terms(p, v, r)
-        pp = np.einsum("nd,nd->n", p, p)
+        pp = rowdot(p, p)
         k1 = self.k1
         h = 2.0 * pv + k1 * (pp - r * r)
         hp = 2.0 * v + 2.0 * k1 * p
         hv = 2.0 * p
         return h, hp, hv, flags & ~np.int64(1)  # low speed is harmless here
+
+    def scalar_value_and_grad(self, p, v, r, axes):
+        pv, s, ds, vv, pp, flags = cone_terms_scalar(p, v, r)
+        k1 = self.k1
+        k2 = 2.0 * k1
+        h = 2.0 * pv + k1 * (pp - r * r)
+        return h, [2.0 * a + k2 * b for a, b in zip(v, p)], [2.0 * b for b in p], flags & ~1
 
 
 @register_barrier("ho-sqrt")
@@ -66,3 +73,8 @@ class HOSqrtCBF(Barrier):
         hp = v + (2.0 * self.k * ds)[:, None] * p
         hv = p.copy()
         return h, hp, hv, flags & ~np.int64(1)
+
+    def scalar_value_and_grad(self, p, v, r, axes):
+        pv, s, ds, vv, _pp, flags = cone_terms_scalar(p, v, r)
+        kp = 2.0 * self.k * ds
+        return pv + self.k * s, [a + kp * b for a, b in zip(v, p)], list(p), flags & ~1

@@ -160,6 +160,43 @@ class Model:
         """Reference-point kinematics at ``x`` (see module docstring)."""
         raise NotImplementedError
 
+    def _point_lists(self, x: list) -> tuple:
+        """:meth:`point` as plain Python floats, for the filter's fast path.
+
+        ``x`` is a list of ``n`` floats; returns ``(position, velocity,
+        accel_drift, B_v columns, B_p columns or None)`` where ``position``,
+        ``velocity``, ``accel_drift`` are lists of ``d`` floats and the input
+        matrices are given column by column (``m`` lists of ``d`` floats).
+        Concrete models override this with hand-written float code computing
+        exactly what :meth:`point` computes; this generic version converts
+        :meth:`point`'s arrays.
+        """
+        pk = self.point(np.array(x, dtype=float))
+        bp = None if pk.vel_input is None else pk.vel_input.T.tolist()
+        return pk.position.tolist(), pk.velocity.tolist(), pk.accel_drift.tolist(), pk.accel_input.T.tolist(), bp
+
+    def _point_batch(self, X: np.ndarray) -> tuple:
+        """:meth:`point` for a batch of states ``X`` (B, n), vectorised (batched filter).
+
+        Returns ``(position (B, d), velocity (B, d), accel_drift (B, d),
+        B_v (B, d, m), B_p (B, d, m) or None)``.  Concrete models override
+        this with array code computing exactly what :meth:`point` computes;
+        this generic version loops over :meth:`point`.
+        """
+        pks = [self.point(x) for x in np.asarray(X, dtype=float)]
+        d, m = self.dim, self.m
+        if not pks:
+            z = np.zeros((0, d))
+            return z, z.copy(), z.copy(), np.zeros((0, d, m)), None
+        bp = None if pks[0].vel_input is None else np.stack([pk.vel_input for pk in pks])
+        return (
+            np.stack([pk.position for pk in pks]),
+            np.stack([pk.velocity for pk in pks]),
+            np.stack([pk.accel_drift for pk in pks]),
+            np.stack([pk.accel_input for pk in pks]),
+            bp,
+        )
+
     # -- shared -------------------------------------------------------------
     @property
     def default_radius(self) -> float:

@@ -123,6 +123,29 @@ class _BicycleBase(Model):
             vel_input=np.array([[0.0, -v * s], [0.0, v * c]]),
         )
 
+    def _point_lists(self, x: list) -> tuple:
+        # float twin of point(): same expressions, input matrices given by columns
+        th, v = x[2], x[3]
+        c, s = math.cos(th), math.sin(th)
+        k = v * v / self.params.l_r
+        return [x[0], x[1]], [v * c, v * s], [0.0, 0.0], [[c, s], [-k * s, k * c]], [[0.0, 0.0], [-v * s, v * c]]
+
+    def _point_batch(self, X: np.ndarray) -> tuple:
+        # vectorised twin of point() for X of shape (B, 4)
+        th, v = X[:, 2], X[:, 3]
+        c, s = np.cos(th), np.sin(th)
+        k = v * v / self.params.l_r
+        B = X.shape[0]
+        Bv = np.empty((B, 2, 2))
+        Bv[:, 0, 0] = c
+        Bv[:, 0, 1] = -k * s
+        Bv[:, 1, 0] = s
+        Bv[:, 1, 1] = k * c
+        Bp = np.zeros((B, 2, 2))
+        Bp[:, 0, 1] = -v * s
+        Bp[:, 1, 1] = v * c
+        return X[:, 0:2].copy(), np.stack([v * c, v * s], axis=1), np.zeros((B, 2)), Bv, Bp
+
 
 @register_model("bicycle")
 class Bicycle(_BicycleBase):

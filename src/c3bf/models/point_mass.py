@@ -66,6 +66,16 @@ class _PointMass(Model):
             accel_input=np.eye(d),
         )
 
+    def _point_lists(self, x: list) -> tuple:
+        d = self.dim
+        eye = [[1.0 if i == j else 0.0 for i in range(d)] for j in range(d)]
+        return list(x[:d]), list(x[d:]), [0.0] * d, eye, None
+
+    def _point_batch(self, X: np.ndarray) -> tuple:
+        d = self.dim
+        B = X.shape[0]
+        return X[:, :d].copy(), X[:, d:].copy(), np.zeros((B, d)), np.broadcast_to(np.eye(d), (B, d, d)), None
+
 
 @register_model("point2d")
 class PointMass2D(_PointMass):

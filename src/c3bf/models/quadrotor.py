@@ -195,3 +195,44 @@ class Quadrotor(Model):
             accel_drift=a0,
             accel_input=Bv,
         )
+
+    def _point_lists(self, x: list) -> tuple:
+        # float twin of point(): same maths written out, B_v given by columns
+        p = self.params
+        cached = self.__dict__.get("_point_body_input")
+        if cached is None:  # K = e3 1^T / m + l d(omega_dot x e3)/du, constant
+            K = np.outer(np.array([0.0, 0.0, 1.0 / p.mass]), np.ones(4)) + p.l * self._rate_input
+            cached = self._point_body_input = (K.T.tolist(), self.I.tolist(), self.I_inv.tolist())
+        Kcols, (I0, I1, I2), (J0, J1, J2) = cached
+        cf, sf = math.cos(x[6]), math.sin(x[6])
+        ct, st = math.cos(x[7]), math.sin(x[7])
+        cp, sp = math.cos(x[8]), math.sin(x[8])
+        r00, r01, r02 = cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf
+        r10, r11, r12 = sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf
+        r20, r21, r22 = -st, ct * sf, ct * cf
+        w0, w1, w2 = x[9], x[10], x[11]
+        l = p.l
+        # omega_dot drift = -I^-1 (w x I w)
+        b0, b1, b2 = I0 * w0, I1 * w1, I2 * w2
+        d0 = -J0 * (w1 * b2 - w2 * b1)
+        d1 = -J1 * (w2 * b0 - w0 * b2)
+        # inner = w x (w x e3) + (omega_dot drift) x e3, with w x e3 = (w1, -w0, 0)
+        i0 = w1 * 0.0 - w2 * -w0 + d1
+        i1 = w2 * w1 - w0 * 0.0 - d0
+        i2 = w0 * -w0 - w1 * w1
+        a0 = [
+            l * (r00 * i0 + r01 * i1 + r02 * i2),
+            l * (r10 * i0 + r11 * i1 + r12 * i2),
+            l * (r20 * i0 + r21 * i1 + r22 * i2) - p.g,
+        ]
+        bv = [
+            [r00 * k0 + r01 * k1 + r02 * k2, r10 * k0 + r11 * k1 + r12 * k2, r20 * k0 + r21 * k1 + r22 * k2]
+            for k0, k1, k2 in Kcols
+        ]
+        return (
+            [x[0] + l * r02, x[1] + l * r12, x[2] + l * r22],
+            [x[3] + l * (r00 * w1 - r01 * w0), x[4] + l * (r10 * w1 - r11 * w0), x[5] + l * (r20 * w1 - r21 * w0)],
+            a0,
+            bv,
+            None,
+        )

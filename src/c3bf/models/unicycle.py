@@ -103,3 +103,31 @@ class Unicycle(Model):
             accel_drift=np.array([-v * w * s - l * w * w * c, v * w * c - l * w * w * s]),
             accel_input=np.array([[c, -l * s], [s, l * c]]),
         )
+
+    def _point_lists(self, x: list) -> tuple:
+        # float twin of point(): same expressions, B_v given by columns
+        l = self.params.l
+        th, v, w = x[2], x[3], x[4]
+        c, s = math.cos(th), math.sin(th)
+        return (
+            [x[0] + l * c, x[1] + l * s],
+            [v * c - l * w * s, v * s + l * w * c],
+            [-v * w * s - l * w * w * c, v * w * c - l * w * w * s],
+            [[c, s], [-l * s, l * c]],
+            None,
+        )
+
+    def _point_batch(self, X: np.ndarray) -> tuple:
+        # vectorised twin of point() for X of shape (B, 5)
+        l = self.params.l
+        th, v, w = X[:, 2], X[:, 3], X[:, 4]
+        c, s = np.cos(th), np.sin(th)
+        pos = np.stack([X[:, 0] + l * c, X[:, 1] + l * s], axis=1)
+        vel = np.stack([v * c - l * w * s, v * s + l * w * c], axis=1)
+        a0 = np.stack([-v * w * s - l * w * w * c, v * w * c - l * w * w * s], axis=1)
+        Bv = np.empty((X.shape[0], 2, 2))
+        Bv[:, 0, 0] = c
+        Bv[:, 0, 1] = -l * s
+        Bv[:, 1, 0] = s
+        Bv[:, 1, 1] = l * c
+        return pos, vel, a0, Bv, None

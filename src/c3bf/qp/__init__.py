@@ -18,7 +18,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["QPResult", "solve_closed_form", "solve_daqp", "solve_least_violation", "INF"]
+__all__ = [
+    "QPResult",
+    "solve_closed_form",
+    "solve_daqp",
+    "solve_least_violation",
+    "solve_least_violation_rows",
+    "INF",
+]
 
 INF = 1e30
 
@@ -149,11 +156,83 @@ def solve_least_violation(
 ) -> QPResult:
     """Documented fallback for an infeasible QP: the least-violating input within bounds.
 
-    Minimises ``sum_j max(0, b_j - A_j u)^2`` over the box (weight ``penalty``
-    relative to the tracking cost, which only breaks ties toward ``u_ref``).
+    Minimises ``sum_j max(0, b_j - A_j u)^2`` over the box, with the tracking
+    cost ``(u - u_ref)^T W (u - u_ref)`` weighted ``1 / rho`` relative to it
+    (it only breaks ties toward ``u_ref``): the slack QP of :func:`solve_daqp`.
+    The slack QP is always feasible, but with a large ``rho`` and large
+    ``|A_j|`` it is badly conditioned and DAQP may fail on it; then the
+    relative weight is lowered step by step (``rho / max|W|`` =
+    ``penalty * max(1, max_j |A_j|^2)``, ``penalty``, 1e6, 1e4, 1e2) and the
+    first solve that succeeds is returned.  If every one fails, the least
+    violating of a few candidate box points (``clip(u_ref)``, the box points
+    maximising each ``A_j u``, the box vertices for ``m <= 6``) is returned
+    with status ``"error"``.
     """
-    scale = float(np.max(np.abs(W))) * max(1.0, float(np.max(np.sum(A * A, axis=1))))
-    res = solve_daqp(W, u_ref, A, b, lo, hi, slack_penalty=penalty * scale)
-    if res.status == "optimal":
-        return QPResult(res.u, "infeasible", res.slack)
-    return QPResult(_clip(u_ref, lo, hi), "error", np.maximum(b - A @ _clip(u_ref, lo, hi), 0.0))
+    wmax = float(np.max(np.abs(W)))
+    rows = float(np.max(np.sum(A * A, axis=1))) if A.size else 1.0
+    tried = []
+    for rel in (penalty * max(1.0, rows), penalty, 1e6, 1e4, 1e2):
+        if rel in tried:
+            continue
+        tried.append(rel)
+        res = solve_daqp(W, u_ref, A, b, lo, hi, slack_penalty=rel * wmax)
+        if res.status == "optimal":
+            return QPResult(res.u, "infeasible", np.maximum(b - A @ res.u, 0.0))
+    cands = [_clip(u_ref, lo, hi)]
+    if lo is not None:
+        cands += [np.where(a > 0, hi, np.where(a < 0, lo, cands[0])) for a in A]
+        m = u_ref.shape[0]
+        if m <= 6:
+            for mask in range(1 << m):
+                cands.append(np.array([hi[i] if mask >> i & 1 else lo[i] for i in range(m)]))
+    viol = [float(np.sum(np.maximum(b - A @ c, 0.0) ** 2)) for c in cands]
+    best = cands[int(np.argmin(viol))]
+    return QPResult(best, "error", np.maximum(b - A @ best, 0.0))
+
+
+def solve_least_violation_rows(
+    W: np.ndarray, U: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray | None, hi: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`c3bf.qp.solve_least_violation` for each row, DAQP called directly on reused buffers.
+
+    The first attempt builds exactly the slack QP that ``solve_least_violation``
+    builds first (same ``H``, ``f``, constraints, same ``rho``); a row where it
+    fails goes through ``solve_least_violation`` itself (its retries).
+    """
+    import daqp
+
+    R, N, m = A.shape
+    nv = m + N
+    H = np.zeros((nv, nv))
+    H[:m, :m] = 2.0 * W
+    Ac = np.zeros((N, nv))
+    Ac[:, m:] = np.eye(N)
+    bupper = np.full(nv + N, INF)
+    blower = np.full(nv + N, -INF)
+    if lo is not None:
+        blower[:m] = lo
+        bupper[:m] = hi
+    blower[m:nv] = 0.0
+    sense = np.zeros(nv + N, dtype=np.int32)
+    wmax = float(np.max(np.abs(W)))
+    rows_n2 = np.max(np.sum(A * A, axis=2), axis=1)
+    F = -2.0 * (U @ W.T)
+    out = np.empty((R, m))
+    status = np.empty(R, dtype=object)
+    diag = np.arange(m, nv)
+    for i in range(R):
+        rho = 1e8 * max(1.0, float(rows_n2[i])) * wmax
+        H[diag, diag] = 2.0 * rho
+        Ac[:, :m] = A[i]
+        blower[nv:] = b[i]
+        f = np.zeros(nv)
+        f[:m] = F[i]
+        x, _fval, exitflag, _info = daqp.solve(H, f, Ac, bupper, blower, sense)
+        if exitflag in (1, 2) and np.all(np.isfinite(x)):
+            xu = x[:m]
+            out[i] = xu if lo is None else np.minimum(np.maximum(xu, lo), hi)
+            status[i] = "infeasible"
+        else:
+            res = solve_least_violation(W, U[i], A[i], b[i], lo, hi)
+            out[i], status[i] = res.u, res.status
+    return out, status

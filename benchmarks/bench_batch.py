@@ -1,0 +1,12 @@
+"""Batched filter and closed-loop throughput: ``python benchmarks/bench_batch.py [--quick]``."""
+
+import sys
+
+from c3bf.bench import _batched_rows, _closed_loop_rows, format_table
+
+if __name__ == "__main__":
+    quick = "--quick" in sys.argv
+    records: list = []
+    _batched_rows(quick, records)
+    _closed_loop_rows(quick, records)
+    print(format_table(records))

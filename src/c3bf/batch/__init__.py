@@ -1,0 +1,26 @@
+"""Batched safety filtering and lockstep simulation of many scenarios (NumPy-vectorised).
+
+* :class:`BatchSafetyFilter`: B states filtered in one call, the same answers
+  as :class:`c3bf.SafetyFilter` row by row (planar two-input models).
+* :class:`BatchSimulator`: B scenarios run in lockstep (vectorised RK4, PD
+  reference to a goal, constant-velocity obstacles, zero-order hold), with
+  per-scenario metrics for Monte-Carlo studies.
+"""
+
+from c3bf.batch.filter import BatchInfo, BatchSafetyFilter, obstacle_arrays
+from c3bf.batch.qp2 import solve_qp2
+from c3bf.batch.sim import BatchResult, BatchSimulator, PDGains, pd_reference, plant_dynamics, random_scenarios, rk4_batch
+
+__all__ = [
+    "BatchSafetyFilter",
+    "BatchInfo",
+    "obstacle_arrays",
+    "solve_qp2",
+    "BatchSimulator",
+    "BatchResult",
+    "PDGains",
+    "pd_reference",
+    "plant_dynamics",
+    "random_scenarios",
+    "rk4_batch",
+]
