@@ -1,0 +1,1 @@
+"""Monte-Carlo studies: scenario generators, barrier comparisons, sweeps and validity tables."""

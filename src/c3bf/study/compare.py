@@ -1,0 +1,497 @@
+"""Monte-Carlo comparison of barriers on the same random encounters (``c3bf compare``).
+
+For ``samples`` encounters of :mod:`c3bf.study.generators` (seeded) and each
+barrier, the encounter is simulated by the vectorised lockstep runner
+(:mod:`c3bf.study.lockstep`: the library's barriers and an exact CBF-QP,
+identical to :class:`c3bf.filter.SafetyFilter` with ``W = I``), plus once
+without obstacles to get the obstacle-free reference path.  Outputs in
+``out_dir``:
+
+``runs.csv``
+    one row per (sample, barrier), sorted by sample then barrier order:
+    ``sample, barrier, collided`` (true clearance < 0 at some instant),
+    ``crashed`` (< -1 mm: the run stops there), ``infeasible_steps, steps, infeasible_step_frac,
+    any_infeasible, reached_goal, time_to_goal_s, min_clearance_m,
+    path_length_m, ref_path_length_m, path_length_ratio, max_speed_mps``
+    (largest speed of the reference point, m/s) and the sample's
+    features (``n_obstacles, max_obstacle_speed_mps, speed_ratio, approach,
+    start_clearance_m, start_safe_all, start_safe_<barrier>``).
+    ``path_length_ratio`` = path length to the goal over the obstacle-free
+    reference run's; ``time_to_goal_s`` and the ratio are empty when the goal
+    was not reached.  Floats are rounded to 9 significant digits.
+``summary.json`` / ``summary.md``
+    rates with Wilson intervals, means and clearance quantiles with seeded
+    bootstrap intervals (:mod:`c3bf.study.stats`), overall and split by
+    ``start_safe_all``.
+``*.png``
+    rates against obstacle speed and count, clearance histograms (if
+    matplotlib is installed).
+
+Work is cut into chunks of ``chunk_size`` consecutive samples, *independent of
+the number of jobs*; chunks run in a ``ProcessPoolExecutor`` (``executor="local"``)
+or as Ray tasks (``executor="ray"``); rows are sorted afterwards, so the same
+seed gives the same ``runs.csv`` for any executor and any number of jobs.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import sys
+import time
+import warnings
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+from c3bf.barriers.base import available_barriers
+from c3bf.errors import C3BFInputError
+from c3bf.study.generators import generate_sample
+from c3bf.study.lockstep import BATCH_MODELS, LockstepRunner
+from c3bf.study.stats import RATE_METRICS, format_summary, summarize, wilson_interval
+
+__all__ = ["run_compare", "run_chunk", "run_rows", "write_rows", "read_rows", "RUN_COLUMNS", "plot_compare"]
+
+#: outcome columns of runs.csv (the sample's features follow)
+RUN_COLUMNS = (
+    "sample",
+    "barrier",
+    "collided",
+    "crashed",
+    "infeasible_steps",
+    "steps",
+    "infeasible_step_frac",
+    "any_infeasible",
+    "reached_goal",
+    "time_to_goal_s",
+    "min_clearance_m",
+    "path_length_m",
+    "ref_path_length_m",
+    "path_length_ratio",
+    "max_speed_mps",
+)
+DEFAULT_BARRIERS = ("c3bf", "hocbf", "ho-sqrt", "ellipse")
+DEFAULT_CHUNK = 50
+#: a run with true clearance below this is a crash (and stops), m; any clearance < 0 is a collision
+CRASH_CLEARANCE = -1e-3
+
+
+def _r(x: float) -> float:
+    """Round to 9 significant digits (stable CSV text); NaN and inf pass through."""
+    x = float(x)
+    if not math.isfinite(x) or x == 0.0:
+        return x
+    return float(f"{x:.9g}")
+
+
+def run_chunk(
+    model: str,
+    barriers: Sequence[str],
+    seed: int,
+    indices: Sequence[int],
+    gamma: float = 1.0,
+    margin: float = 0.0,
+    sample_options: dict | None = None,
+) -> list[dict[str, Any]]:
+    """Rows of ``runs.csv`` for samples ``indices`` and every barrier (one worker's task)."""
+    warnings.simplefilter("ignore")  # relative-degree warnings of the ellipse barrier: reported in the docs
+    opts = dict(sample_options or {})
+    samples = [generate_sample(model, seed, int(i), margin=margin, **opts) for i in indices]
+    ref = LockstepRunner(model, None, gamma, margin, stop_clearance=CRASH_CLEARANCE).run(samples, with_obstacles=False)
+    rows: list[dict[str, Any]] = []
+    per_barrier = {}
+    for b in barriers:
+        runner = LockstepRunner(model, None if b == "none" else b, gamma, margin, stop_clearance=CRASH_CLEARANCE)
+        per_barrier[b] = runner.run(samples)
+    for i, s in enumerate(samples):
+        feats = s.features()
+        for b in barriers:
+            r = per_barrier[b]
+            reached = bool(r.reached_goal[i])
+            steps = int(r.steps[i])
+            ref_len = float(ref.path_length_m[i]) if ref.reached_goal[i] else math.nan
+            ratio = float(r.path_length_m[i]) / ref_len if reached and ref_len > 0 else math.nan
+            row = {
+                "sample": s.index,
+                "barrier": b,
+                "collided": bool(r.collided[i]),
+                "crashed": bool(r.min_clearance_m[i] < CRASH_CLEARANCE),
+                "infeasible_steps": int(r.infeasible_steps[i]),
+                "steps": steps,
+                "infeasible_step_frac": _r(r.infeasible_steps[i] / steps) if steps else 0.0,
+                "any_infeasible": bool(r.infeasible_steps[i] > 0),
+                "reached_goal": reached,
+                "time_to_goal_s": _r(r.time_to_goal_s[i]) if reached else math.nan,
+                "min_clearance_m": _r(r.min_clearance_m[i]),
+                "path_length_m": _r(r.path_length_m[i]),
+                "ref_path_length_m": _r(ref_len),
+                "path_length_ratio": _r(ratio),
+                "max_speed_mps": _r(r.max_speed_mps[i]),
+            }
+            row.update(feats)
+            rows.append(row)
+    return rows
+
+
+def _chunks(samples: int, size: int) -> list[list[int]]:
+    return [list(range(a, min(a + size, samples))) for a in range(0, samples, size)]
+
+
+def _progress(total: int, enabled: bool, desc: str) -> Callable[[int], None]:
+    if not enabled:
+        return lambda n: None
+    try:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc=desc, unit="sample", file=sys.stderr)
+
+        def upd(n: int) -> None:
+            bar.update(n)
+            if bar.n >= total:
+                bar.close()
+
+        return upd
+    except ImportError:  # pragma: no cover - tqdm is in the cli extra
+        done = [0]
+
+        def upd(n: int) -> None:
+            done[0] += n
+            print(f"{desc}: {done[0]}/{total}", file=sys.stderr)
+
+        return upd
+
+
+def _execute(
+    tasks: list[tuple],
+    jobs: int,
+    executor: str,
+    address: str | None,
+    progress: Callable[[int], None],
+) -> list[list[dict]]:
+    """Run ``run_chunk(*task)`` for every task; results in task order."""
+    results: list[Any] = [None] * len(tasks)
+    if executor == "ray":
+        try:
+            import ray
+        except ImportError:
+            raise C3BFInputError(
+                "executor 'ray': expected the optional dependency ray to be installed "
+                "(pip install 'c3bf[ray]' or pip install ray); it is not"
+            ) from None
+        started = False
+        if not ray.is_initialized():
+            kw: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False}
+            if address:
+                kw["address"] = address
+            else:
+                kw["num_cpus"] = jobs
+            ray.init(**kw)
+            started = True
+        try:
+            remote = ray.remote(run_chunk)
+            refs = [remote.remote(*t) for t in tasks]
+            pending = {ref: k for k, ref in enumerate(refs)}
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    k = pending.pop(ref)
+                    results[k] = ray.get(ref)
+                    progress(len(tasks[k][3]))
+        finally:
+            if started:
+                ray.shutdown()
+        return results
+    if jobs <= 1 or len(tasks) == 1:
+        for k, t in enumerate(tasks):
+            results[k] = run_chunk(*t)
+            progress(len(t[3]))
+        return results
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futs = {pool.submit(run_chunk, *t): k for k, t in enumerate(tasks)}
+        for fut in as_completed(futs):
+            k = futs[fut]
+            results[k] = fut.result()
+            progress(len(tasks[k][3]))
+    return results
+
+
+def _check_common(model: str, samples: int, jobs: int | None, executor: str, barriers: Iterable[str]) -> tuple[int, tuple[str, ...]]:
+    if model not in BATCH_MODELS:
+        raise C3BFInputError(f"compare --model: expected one of {sorted(BATCH_MODELS)}, got {model!r}")
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+        raise C3BFInputError(f"compare --samples: expected an integer >= 1, got {samples!r}")
+    if jobs is None:
+        jobs = os.cpu_count() or 1
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+        raise C3BFInputError(f"compare --jobs: expected an integer >= 1, got {jobs!r}")
+    if executor not in ("local", "ray"):
+        raise C3BFInputError(f"compare --executor: expected 'local' or 'ray', got {executor!r}")
+    bars = tuple(barriers)
+    known = set(available_barriers()) | {"none"}
+    if not bars:
+        raise C3BFInputError("compare --barriers: expected at least one barrier, got none")
+    for b in bars:
+        if b not in known:
+            raise C3BFInputError(f"compare --barriers: unknown barrier {b!r}; expected some of {sorted(known)}")
+    if len(set(bars)) != len(bars):
+        raise C3BFInputError(f"compare --barriers: expected distinct names, got {list(bars)}")
+    return int(jobs), bars
+
+
+def run_rows(
+    model: str = "unicycle",
+    barriers: Sequence[str] = DEFAULT_BARRIERS,
+    samples: int = 200,
+    seed: int = 0,
+    jobs: int | None = None,
+    executor: str = "local",
+    address: str | None = None,
+    progress: bool = False,
+    gamma: float = 1.0,
+    margin: float = 0.0,
+    chunk_size: int = DEFAULT_CHUNK,
+    sample_options: dict | None = None,
+) -> list[dict[str, Any]]:
+    """Simulate and return the rows of ``runs.csv`` (sorted by sample, then barrier order)."""
+    jobs, bars = _check_common(model, samples, jobs, executor, barriers)
+    if int(chunk_size) < 1:
+        raise C3BFInputError(f"chunk_size: expected an integer >= 1, got {chunk_size!r}")
+    tasks = [
+        (model, bars, int(seed), idx, float(gamma), float(margin), sample_options)
+        for idx in _chunks(int(samples), int(chunk_size))
+    ]
+    upd = _progress(int(samples), progress, f"compare {model}")
+    chunks = _execute(tasks, jobs, executor, address, upd)
+    order = {b: k for k, b in enumerate(bars)}
+    rows = [r for ch in chunks for r in ch]
+    rows.sort(key=lambda r: (r["sample"], order[r["barrier"]]))
+    return rows
+
+
+def _cell(v: Any) -> Any:
+    if isinstance(v, bool):
+        return int(v)
+    if isinstance(v, float) and math.isnan(v):
+        return ""
+    return v
+
+
+def write_rows(rows: Sequence[dict[str, Any]], path: Path | str) -> Path:
+    """Write rows as CSV (booleans as 0/1, NaN as empty)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cols = list(RUN_COLUMNS) + [k for k in rows[0] if k not in RUN_COLUMNS] if rows else list(RUN_COLUMNS)
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols, lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: _cell(r[k]) for k in cols})
+    return path
+
+
+def read_rows(path: Path | str) -> list[dict[str, Any]]:
+    """Read ``runs.csv`` back (numbers as float/int, empty cells as NaN)."""
+    out = []
+    with Path(path).open(newline="") as fh:
+        for r in csv.DictReader(fh):
+            row: dict[str, Any] = {}
+            for k, v in r.items():
+                if k in ("barrier", "approach"):
+                    row[k] = v
+                elif v == "":
+                    row[k] = math.nan
+                else:
+                    f = float(v)
+                    row[k] = int(f) if f.is_integer() and k not in ("min_clearance_m",) else f
+            out.append(row)
+    return out
+
+
+# --------------------------------------------------------------------- plots
+def _bins(values: np.ndarray, edges: Sequence[float]) -> np.ndarray:
+    return np.clip(np.digitize(values, edges[1:-1]), 0, len(edges) - 2)
+
+
+def plot_compare(rows: Sequence[dict[str, Any]], barriers: Sequence[str], out_dir: Path | str, title: str = "") -> list[str]:
+    """Rates against obstacle speed ratio and count (Wilson 95 % bars); clearance histograms.
+
+    matplotlib is imported here only; raises ImportError if it is missing.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    paths: list[str] = []
+    groups = [
+        ("speed_ratio", [0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0 + 1e-9], "largest obstacle speed / robot speed"),
+        ("n_obstacles", [1, 4, 7, 10, 13, 16, 21], "number of obstacles"),
+    ]
+    for feat, edges, xlabel in groups:
+        fig, axs = plt.subplots(1, len(RATE_METRICS), figsize=(5 * len(RATE_METRICS), 3.8), sharex=True)
+        centers = 0.5 * (np.array(edges[:-1]) + np.array(edges[1:]))
+        for b in barriers:
+            sel = [r for r in rows if r["barrier"] == b]
+            x = np.array([float(r[feat]) for r in sel])
+            bi = _bins(x, edges)
+            for ax, (key, label) in zip(axs, RATE_METRICS):
+                est, lo, hi = [], [], []
+                for k in range(len(edges) - 1):
+                    vals = [bool(r[key]) for r, bb in zip(sel, bi) if bb == k]
+                    p, l, h = wilson_interval(sum(vals), len(vals))
+                    est.append(p)
+                    lo.append(p - l if len(vals) else np.nan)
+                    hi.append(h - p if len(vals) else np.nan)
+                ax.errorbar(centers, est, yerr=[lo, hi], marker="o", ms=3, capsize=2, label=b)
+                ax.set_title(label)
+                ax.set_xlabel(xlabel)
+                ax.set_ylim(-0.02, 1.02)
+        axs[0].set_ylabel("rate (95 % Wilson interval)")
+        axs[0].legend(fontsize=8)
+        if title:
+            fig.suptitle(title, fontsize=9)
+        fig.tight_layout()
+        p = out / f"rates_vs_{feat}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(str(p))
+    fig, axs = plt.subplots(1, 2, figsize=(12, 4))
+    zoom = np.linspace(-0.01, 0.01, 41)
+    for b in barriers:
+        c = np.array([float(r["min_clearance_m"]) for r in rows if r["barrier"] == b])
+        c = np.sort(c[np.isfinite(c)])
+        if c.size == 0:
+            continue
+        axs[0].step(c, np.arange(1, c.size + 1) / c.size, where="post", label=b)
+        axs[1].hist(np.clip(c, zoom[0], zoom[-1]), bins=zoom, histtype="step", label=b)
+    axs[0].set_xscale("symlog", linthresh=1e-4)
+    axs[0].set_xlabel("minimum true clearance over the run [m] (symlog; < 0: overlap)")
+    axs[0].set_ylabel("fraction of runs (empirical CDF)")
+    axs[1].set_xlabel("minimum true clearance [m], zoom on +-1 cm (ends clipped)")
+    axs[1].set_ylabel("runs")
+    for ax in axs:
+        ax.axvline(0.0, color="k", lw=0.8)
+    axs[0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    p = out / "clearance_hist.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(str(p))
+    return paths
+
+
+def run_compare(
+    model: str = "unicycle",
+    barriers: Sequence[str] = DEFAULT_BARRIERS,
+    samples: int = 200,
+    seed: int = 0,
+    jobs: int | None = None,
+    executor: str = "local",
+    address: str | None = None,
+    out_dir: Path | str = "out/compare",
+    progress: bool = True,
+    gamma: float = 1.0,
+    margin: float = 0.0,
+    chunk_size: int = DEFAULT_CHUNK,
+    plots: bool = True,
+    sample_options: dict | None = None,
+) -> str:
+    """Compare barriers on the same seeded random encounters; write CSV, summary and plots.
+
+    Parameters
+    ----------
+    model : {"unicycle", "bicycle", "point2d"}
+    barriers : sequence of str
+        Barrier names (``"none"`` = unfiltered reference).
+    samples : int
+        Number of random encounters (each run with every barrier).
+    seed : int
+    jobs : int, optional
+        Worker processes (default: all cores). Does not change the results.
+    executor : {"local", "ray"}
+        ``"ray"`` runs the chunks as Ray tasks on the cluster at ``address``
+        (or a local Ray instance without one).
+    address : str, optional
+    out_dir : path
+    progress : bool
+        Progress bar on stderr.
+    gamma, margin : float
+        Class-K gain and safety margin (m) of every barrier.
+    chunk_size : int
+        Samples per task (fixed, so that the results do not depend on ``jobs``).
+    plots : bool
+    sample_options : dict, optional
+        Keyword options of :func:`~c3bf.study.generators.generate_sample`.
+
+    Returns
+    -------
+    str
+        The summary table (Markdown) and the list of files written.
+    """
+    t0 = time.perf_counter()
+    rows = run_rows(
+        model, barriers, samples, seed, jobs, executor, address, progress, gamma, margin, chunk_size, sample_options
+    )
+    wall = time.perf_counter() - t0
+    bars = tuple(barriers)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = [str(write_rows(rows, out / "runs.csv"))]
+    summary = summarize(rows, bars, seed=seed)
+    meta = {
+        "model": model,
+        "barriers": list(bars),
+        "samples": int(samples),
+        "seed": int(seed),
+        "gamma": float(gamma),
+        "margin_m": float(margin),
+        "executor": executor,
+        "jobs": int(jobs) if jobs else (os.cpu_count() or 1),
+        "wall_time_s": round(wall, 2),
+        "sample_options": sample_options or {},
+    }
+    title = (
+        f"c3bf compare: model={model}, {samples} samples x {len(bars)} barriers, seed={seed}, "
+        f"gamma={gamma}, margin={margin} m"
+    )
+    (out / "summary.json").write_text(
+        json.dumps(_nan_to_none({"meta": meta, "summary": summary}), indent=2, default=_json, allow_nan=False)
+    )
+    table = format_summary(summary, title="## " + title)
+    (out / "summary.md").write_text(table + f"\nwall time {wall:.1f} s ({executor}, jobs={jobs})\n")
+    files += [str(out / "summary.json"), str(out / "summary.md")]
+    note = ""
+    if plots:
+        try:
+            files += plot_compare(rows, bars, out, title)
+        except ImportError:
+            note = "\n(plots skipped: matplotlib is not installed; pip install 'c3bf[viz]')"
+    return table + f"\nwall time {wall:.1f} s\nwritten: " + ", ".join(files) + note
+
+
+def _nan_to_none(o: Any) -> Any:
+    """JSON has no NaN: undefined statistics (empty splits) become null."""
+    if isinstance(o, dict):
+        return {k: _nan_to_none(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_nan_to_none(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def _json(o: Any) -> Any:
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    raise TypeError(type(o).__name__)

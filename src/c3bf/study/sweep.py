@@ -1,0 +1,246 @@
+"""Safety against conservativeness over the class-K gain ``gamma`` and the safety margin.
+
+For every pair ``(gamma, margin)`` the same seeded encounters of
+:mod:`c3bf.study.generators` are simulated (:func:`c3bf.study.compare.run_rows`)
+with each barrier, and summarised as
+
+* safety: collision rate and crash rate (Wilson 95 % intervals);
+* conservativeness: goal-reached rate, mean time to goal and mean path-length
+  ratio over the runs that reached the goal (seeded bootstrap 95 % intervals).
+
+A larger ``margin`` (m) inflates every obstacle (``r = a + w/2 + margin``); a
+smaller ``gamma`` (1/s) makes ``L_f h + L_g h u >= -gamma h`` act earlier.
+Note that the encounters themselves use the margin only for the start-safety
+flags, so the same scenes are compared across the sweep.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from c3bf.errors import C3BFInputError
+from c3bf.study.compare import run_rows
+from c3bf.study.stats import bootstrap_interval, wilson_interval
+
+__all__ = ["sweep", "SWEEP_COLUMNS", "plot_sweep"]
+
+SWEEP_COLUMNS = (
+    "barrier",
+    "gamma",
+    "margin_m",
+    "n",
+    "collision_rate",
+    "collision_lo",
+    "collision_hi",
+    "crash_rate",
+    "crash_lo",
+    "crash_hi",
+    "n_start_safe",
+    "collision_start_safe_rate",
+    "collision_start_safe_lo",
+    "collision_start_safe_hi",
+    "infeasible_run_rate",
+    "goal_rate",
+    "goal_lo",
+    "goal_hi",
+    "time_to_goal_s",
+    "time_to_goal_lo",
+    "time_to_goal_hi",
+    "path_length_ratio",
+    "path_length_ratio_lo",
+    "path_length_ratio_hi",
+    "path_length_ratio_median",
+    "min_clearance_median_m",
+)
+
+
+def _check_list(values: Sequence[float], what: str, positive: bool) -> list[float]:
+    try:
+        out = [float(v) for v in values]
+    except (TypeError, ValueError):
+        raise C3BFInputError(f"sweep {what}: expected a list of numbers, got {values!r}") from None
+    if not out:
+        raise C3BFInputError(f"sweep {what}: expected at least one value, got none")
+    for v in out:
+        if not math.isfinite(v) or (v <= 0 if positive else v < 0):
+            raise C3BFInputError(f"sweep {what}: expected finite values {'> 0' if positive else '>= 0'}, got {out}")
+    return out
+
+
+def sweep(
+    model: str = "unicycle",
+    gammas: Sequence[float] = (0.25, 0.5, 1.0, 2.0, 4.0),
+    margins: Sequence[float] = (0.0, 0.05, 0.1),
+    samples: int = 200,
+    seed: int = 0,
+    barriers: Sequence[str] = ("c3bf",),
+    jobs: int | None = None,
+    executor: str = "local",
+    address: str | None = None,
+    out_dir: Path | str = "out/sweep",
+    progress: bool = False,
+    sample_options: dict | None = None,
+    plot: bool = True,
+) -> list[dict[str, Any]]:
+    """Run the grid ``gammas x margins``; write ``sweep.csv`` (and ``sweep.png``); return the records.
+
+    Parameters
+    ----------
+    model : {"unicycle", "bicycle", "point2d"}
+    gammas : sequence of float
+        Class-K gains (> 0), 1/s.
+    margins : sequence of float
+        Safety margins (>= 0), m.
+    samples, seed : int
+        Encounters per grid point (the same for every point).
+    barriers : sequence of str
+    jobs, executor, address, progress, sample_options
+        As :func:`c3bf.study.compare.run_compare`.
+    out_dir : path
+    plot : bool
+        Draw ``sweep.png`` (skipped with a note in the return value's records if matplotlib is missing).
+
+    Returns
+    -------
+    list of dict
+        One record per (barrier, gamma, margin) with the columns :data:`SWEEP_COLUMNS`.
+    """
+    gs = _check_list(gammas, "gammas", positive=True)
+    ms = _check_list(margins, "margins", positive=False)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    records: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    for g in gs:
+        for m in ms:
+            rows = run_rows(
+                model, barriers, samples, seed, jobs, executor, address, progress, g, m, sample_options=sample_options
+            )
+            for b in barriers:
+                sel = [r for r in rows if r["barrier"] == b]
+                n = len(sel)
+                c, clo, chi = wilson_interval(sum(bool(r["collided"]) for r in sel), n)
+                k, klo, khi = wilson_interval(sum(bool(r["crashed"]) for r in sel), n)
+                gr, glo, ghi = wilson_interval(sum(bool(r["reached_goal"]) for r in sel), n)
+                inf_rate = sum(bool(r["any_infeasible"]) for r in sel) / n
+                safe = [r for r in sel if r["start_safe_all"]]
+                cs, cslo, cshi = wilson_interval(sum(bool(r["collided"]) for r in safe), len(safe))
+                reached = [r for r in sel if r["reached_goal"]]
+                t, tlo, thi = bootstrap_interval([r["time_to_goal_s"] for r in reached], "mean", seed)
+                p, plo, phi = bootstrap_interval([r["path_length_ratio"] for r in reached], "mean", seed)
+                records.append(
+                    {
+                        "barrier": b,
+                        "gamma": g,
+                        "margin_m": m,
+                        "n": n,
+                        "collision_rate": c,
+                        "collision_lo": clo,
+                        "collision_hi": chi,
+                        "crash_rate": k,
+                        "crash_lo": klo,
+                        "crash_hi": khi,
+                        "n_start_safe": len(safe),
+                        "collision_start_safe_rate": cs,
+                        "collision_start_safe_lo": cslo,
+                        "collision_start_safe_hi": cshi,
+                        "infeasible_run_rate": inf_rate,
+                        "goal_rate": gr,
+                        "goal_lo": glo,
+                        "goal_hi": ghi,
+                        "time_to_goal_s": t,
+                        "time_to_goal_lo": tlo,
+                        "time_to_goal_hi": thi,
+                        "path_length_ratio": p,
+                        "path_length_ratio_lo": plo,
+                        "path_length_ratio_hi": phi,
+                        "path_length_ratio_median": float(np.median([r["path_length_ratio"] for r in reached]))
+                        if reached
+                        else math.nan,
+                        "min_clearance_median_m": float(np.median([r["min_clearance_m"] for r in sel])),
+                    }
+                )
+    with (out / "sweep.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(SWEEP_COLUMNS), lineterminator="\n")
+        w.writeheader()
+        for r in records:
+            w.writerow({k: (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k]) for k in SWEEP_COLUMNS})
+    wall = time.perf_counter() - t0
+    (out / "sweep_meta.txt").write_text(
+        f"model={model} samples={samples} seed={seed} barriers={','.join(barriers)} "
+        f"gammas={gs} margins={ms} wall_time_s={wall:.1f}\n"
+    )
+    if plot:
+        try:
+            plot_sweep(records, out / "sweep.png", f"{model}: {samples} samples per point, seed {seed}")
+        except ImportError:
+            (out / "sweep_meta.txt").write_text(
+                (out / "sweep_meta.txt").read_text() + "plot skipped: matplotlib is not installed\n"
+            )
+    return records
+
+
+def plot_sweep(records: Sequence[dict[str, Any]], path: Path | str, title: str = "") -> str:
+    """Trade-off figure against ``gamma``, one line per (barrier, margin).
+
+    Panels: collision rate (all samples and start-safe samples, Wilson 95 %), goal-reached
+    rate, mean time to goal of the reached runs (bootstrap 95 %), and the trade-off
+    collision rate against time to goal.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(1, 4, figsize=(19, 4.3))
+    barriers = list(dict.fromkeys(r["barrier"] for r in records))
+    margins = sorted({r["margin_m"] for r in records})
+    gammas = sorted({r["gamma"] for r in records})
+    styles = {b: ls for b, ls in zip(barriers, ("-", "--", ":", "-."))}
+    colors = {m: c for m, c in zip(margins, ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"))}
+
+    def err(sel, key, lo, hi):
+        return [[r[key] - r[lo] for r in sel], [r[hi] - r[key] for r in sel]]
+
+    for b in barriers:
+        for m in margins:
+            sel = sorted((r for r in records if r["barrier"] == b and r["margin_m"] == m), key=lambda r: r["gamma"])
+            kw = dict(ls=styles[b], color=colors.get(m), marker="o", ms=4, capsize=2)
+            lab = f"{b}, margin {m:g} m"
+            g = [r["gamma"] for r in sel]
+            axs[0].errorbar(g, [r["collision_rate"] for r in sel], yerr=err(sel, "collision_rate", "collision_lo",
+                            "collision_hi"), label=lab, **kw)
+            axs[0].plot(g, [r["collision_start_safe_rate"] for r in sel], ls=styles[b], color=colors.get(m),
+                        marker="x", alpha=0.6)
+            axs[1].errorbar(g, [r["goal_rate"] for r in sel], yerr=err(sel, "goal_rate", "goal_lo", "goal_hi"), **kw)
+            axs[2].errorbar(g, [r["time_to_goal_s"] for r in sel],
+                            yerr=err(sel, "time_to_goal_s", "time_to_goal_lo", "time_to_goal_hi"), **kw)
+            axs[3].plot([r["time_to_goal_s"] for r in sel], [r["collision_rate"] for r in sel], ls=styles[b],
+                        color=colors.get(m), marker="o", ms=4)
+            for r in sel:
+                axs[3].annotate(f"{r['gamma']:g}", (r["time_to_goal_s"], r["collision_rate"]), fontsize=7,
+                                textcoords="offset points", xytext=(3, 2))
+    for ax in axs[:3]:
+        ax.set_xscale("log")
+        ax.set_xticks(gammas)
+        ax.set_xticklabels([f"{g:g}" for g in gammas])
+        ax.minorticks_off()
+        ax.set_xlabel("gamma [1/s]")
+    axs[0].set_ylabel("collision rate (o: all samples, x: start-safe samples)")
+    axs[1].set_ylabel("goal-reached rate")
+    axs[2].set_ylabel("mean time to goal [s] (reached runs)")
+    axs[3].set_xlabel("mean time to goal [s] (reached runs)")
+    axs[3].set_ylabel("collision rate (labels: gamma)")
+    axs[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)

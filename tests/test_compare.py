@@ -1,0 +1,256 @@
+"""Monte-Carlo comparison: generators, lockstep runner, statistics, determinism, claims."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from c3bf.errors import C3BFInputError
+from c3bf.filter import SafetyFilter
+from c3bf.study.compare import RUN_COLUMNS, run_compare, run_rows
+from c3bf.study.generators import generate_sample, generate_samples, sample_rng
+from c3bf.study.lockstep import BATCH_MODELS, LockstepRunner, solve_batch_qp
+from c3bf.study.stats import bootstrap_interval, wilson_interval
+
+FAST_TOWARD = dict(approach="toward", speed_ratio=(1.5, 2.0), n_obstacles=(1, 3))
+
+
+def _norm(rows):
+    """Rows with NaN replaced by None (NaN != NaN would make equal rows compare unequal)."""
+    return [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()} for r in rows]
+
+
+# ------------------------------------------------------------------ generators
+def test_sample_is_independent_of_chunking():
+    a = generate_samples("unicycle", 7, range(10))
+    b = [generate_sample("unicycle", 7, i) for i in (9, 3, 0)]
+    for s in b:
+        t = a[s.index]
+        assert np.array_equal(s.x0, t.x0) and np.array_equal(s.centers, t.centers)
+        assert np.array_equal(s.velocities, t.velocities) and s.approach == t.approach
+    # sample_rng(i) is the i-th child of SeedSequence(seed).spawn
+    child = np.random.SeedSequence(7).spawn(4)[3]
+    assert np.random.default_rng(child).random() == sample_rng(7, 3).random()
+
+
+@pytest.mark.parametrize("model", sorted(BATCH_MODELS))
+def test_generator_ranges_and_start_flags(model):
+    S = generate_samples(model, 3, 60)
+    assert all(1 <= s.n_obstacles <= 20 for s in S)
+    ratios = [s.max_obstacle_speed / s.v_ref for s in S]
+    assert max(ratios) > 1.0 and min(ratios) == 0.0  # faster than the robot, and static
+    assert {s.approach for s in S} == {"static", "toward", "across", "along", "mixed"}
+    for s in S:
+        assert s.start_safe_all == (all(s.start_safe.values()) and s.start_clearance > 0)
+        assert set(s.start_safe) == {"c3bf", "hocbf", "ho-sqrt", "ellipse"}
+    assert 0 < sum(s.start_safe_all for s in S) < len(S)
+
+
+def test_generator_rejects_bad_input():
+    with pytest.raises(C3BFInputError, match="expected a model among"):
+        generate_sample("quadrotor", 0, 0)
+    with pytest.raises(C3BFInputError, match="approach"):
+        generate_sample("unicycle", 0, 0, approach="sideways")
+    with pytest.raises(C3BFInputError, match="n_obstacles"):
+        generate_sample("unicycle", 0, 0, n_obstacles=(0, 3))
+
+
+# ------------------------------------------------------------- lockstep = filter
+@pytest.mark.parametrize("model", sorted(BATCH_MODELS))
+@pytest.mark.parametrize("barrier", ["c3bf", "hocbf", "ho-sqrt", "ellipse"])
+def test_batch_filter_matches_safety_filter(model, barrier):
+    """The runner's vectorised constraints and exact QP give SafetyFilter's input, moving obstacles included."""
+    warnings.simplefilter("ignore")
+    S = generate_samples(model, 11, 25)
+    run = LockstepRunner(model, barrier)
+    bm = BATCH_MODELS[model](run.model)
+    rng = np.random.default_rng(1)
+    X = np.stack([s.x0 for s in S]) + rng.normal(0.0, 0.3, (len(S), run.model.n))
+    bm.setup(X, np.stack([s.goal for s in S]))
+    K = max(s.n_obstacles for s in S)
+    C = np.full((len(S), K, 2), 1e6)
+    V = np.zeros((len(S), K, 2))
+    R = np.full((len(S), K), 0.1)
+    M = np.zeros((len(S), K), dtype=bool)
+    for i, s in enumerate(S):
+        k = s.n_obstacles
+        C[i, :k], V[i, :k], R[i, :k], M[i, :k] = s.centers, s.velocities, s.radii, True
+    U_ref = np.clip(bm.reference(X) + rng.normal(0.0, 0.5, (len(S), 2)), bm.lo, bm.hi)
+    U, feas = run._filter(bm, X, U_ref, C, V, R + run.R, M)
+    flt = SafetyFilter(run.model, barrier)
+    n_opt = 0
+    for i, s in enumerate(S):
+        u, info = flt(X[i], U_ref[i], s.obstacles())
+        assert feas[i] == (info.status == "optimal")
+        if info.ok:
+            n_opt += 1
+            np.testing.assert_allclose(U[i], u, atol=1e-8)
+    assert n_opt >= 5
+
+
+def test_batch_qp_exact_on_random_problems():
+    """Active-set enumeration equals the library's DAQP/closed form on random 2-input QPs."""
+    from c3bf.qp import solve_daqp
+
+    rng = np.random.default_rng(5)
+    B, K = 200, 6
+    A = rng.normal(size=(B, K, 2))
+    b = rng.normal(size=(B, K))
+    u_ref = rng.normal(size=(B, 2)) * 2
+    lo, hi = np.array([-1.5, -1.0]), np.array([1.5, 1.0])
+    U, feas = solve_batch_qp(u_ref, A, b, lo, hi)
+    agree = 0
+    for i in range(B):
+        res = solve_daqp(np.eye(2), u_ref[i], A[i], b[i], lo, hi)
+        assert feas[i] == (res.status == "optimal"), i
+        if feas[i]:
+            np.testing.assert_allclose(U[i], res.u, atol=1e-7)
+            agree += 1
+    assert 20 < agree < B
+
+
+# ---------------------------------------------------------------------- stats
+def test_wilson_interval():
+    for k, n in [(0, 10), (10, 10), (3, 10), (1, 1000), (500, 1000)]:
+        p, lo, hi = wilson_interval(k, n)
+        assert 0.0 <= lo <= p <= hi <= 1.0
+    p, lo, hi = wilson_interval(0, 20)
+    assert lo == 0.0 and 0.13 < hi < 0.18  # Wilson upper bound for 0/20 is 0.161
+    p, lo, hi = wilson_interval(50, 100)
+    assert abs(lo - 0.4038) < 1e-3 and abs(hi - 0.5962) < 1e-3
+    with pytest.raises(C3BFInputError):
+        wilson_interval(5, 3)
+
+
+def test_bootstrap_is_seeded_and_brackets():
+    x = np.random.default_rng(0).exponential(size=80)
+    a = bootstrap_interval(x, "mean", seed=3)
+    assert a == bootstrap_interval(x, "mean", seed=3)
+    assert a[1] <= a[0] <= a[2] and a[1] < x.mean() < a[2]
+    q = bootstrap_interval(x, 0.25, seed=3)
+    assert q[1] <= np.quantile(x, 0.25) <= q[2]
+
+
+# ------------------------------------------------------------- run_compare
+def test_run_compare_outputs(tmp_path):
+    text = run_compare(
+        model="unicycle", barriers=("c3bf", "hocbf"), samples=8, seed=2, jobs=1, executor="local",
+        address=None, out_dir=tmp_path, progress=False, chunk_size=4,
+    )
+    assert "collision" in text and "c3bf" in text
+    with (tmp_path / "runs.csv").open() as fh:
+        reader = csv.DictReader(fh)
+        cols = reader.fieldnames
+        rows = list(reader)
+    for c in RUN_COLUMNS + ("n_obstacles", "max_obstacle_speed_mps", "approach", "start_safe_all"):
+        assert c in cols
+    assert len(rows) == 16
+    assert [(int(r["sample"]), r["barrier"]) for r in rows] == [(i, b) for i in range(8) for b in ("c3bf", "hocbf")]
+    summ = json.loads((tmp_path / "summary.json").read_text())["summary"]
+    assert {s["split"] for s in summ} == {"all", "start safe", "start unsafe"}
+    for rec in summ:
+        for key in ("collided", "crashed", "any_infeasible", "reached_goal"):
+            v = rec[key]
+            assert 0.0 <= v["lo"] <= 1.0 and 0.0 <= v["hi"] <= 1.0
+            if v["n"]:
+                assert v["lo"] <= v["est"] <= v["hi"]
+        for key in ("infeasible_step_frac", "time_to_goal_s", "path_length_ratio", "min_clearance_q50"):
+            v = rec[key]
+            if v["est"] is not None:
+                assert v["lo"] <= v["est"] <= v["hi"]
+    assert (tmp_path / "summary.md").exists()
+    if importlib.util.find_spec("matplotlib"):
+        assert (tmp_path / "rates_vs_speed_ratio.png").exists() and (tmp_path / "clearance_hist.png").exists()
+
+
+def test_same_seed_same_rows_for_any_jobs_and_chunks():
+    kw = dict(model="point2d", barriers=("c3bf", "ho-sqrt"), samples=6, seed=4)
+    one = _norm(run_rows(**kw, jobs=1, chunk_size=3))
+    two = _norm(run_rows(**kw, jobs=2, chunk_size=3))
+    other_chunks = _norm(run_rows(**kw, jobs=1, chunk_size=6))
+    assert one == two
+    assert one == other_chunks
+
+
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is an optional extra")
+def test_ray_executor_gives_the_same_rows():
+    kw = dict(model="point2d", barriers=("c3bf",), samples=4, seed=4, chunk_size=2)
+    assert _norm(run_rows(**kw, jobs=2, executor="ray")) == _norm(run_rows(**kw, jobs=1))
+
+
+def test_run_compare_rejects_bad_input(tmp_path):
+    with pytest.raises(C3BFInputError, match="--model"):
+        run_rows(model="boat", samples=2)
+    with pytest.raises(C3BFInputError, match="--samples"):
+        run_rows(samples=0)
+    with pytest.raises(C3BFInputError, match="unknown barrier"):
+        run_rows(barriers=("c3bf", "cone"), samples=2)
+    with pytest.raises(C3BFInputError, match="--executor"):
+        run_rows(samples=2, executor="dask")
+
+
+def test_sweep_writes_csv(tmp_path):
+    from c3bf.study.sweep import SWEEP_COLUMNS, sweep
+
+    recs = sweep("point2d", gammas=(0.5, 2.0), margins=(0.0, 0.05), samples=4, seed=0, barriers=("c3bf",),
+                 jobs=1, out_dir=tmp_path, plot=False)
+    assert [(r["gamma"], r["margin_m"]) for r in recs] == [(0.5, 0.0), (0.5, 0.05), (2.0, 0.0), (2.0, 0.05)]
+    with (tmp_path / "sweep.csv").open() as fh:
+        reader = csv.DictReader(fh)
+        assert tuple(reader.fieldnames) == SWEEP_COLUMNS
+        assert len(list(reader)) == 4
+    for r in recs:
+        assert 0.0 <= r["collision_lo"] <= r["collision_rate"] <= r["collision_hi"] <= 1.0
+    with pytest.raises(C3BFInputError, match="gammas"):
+        sweep("point2d", gammas=(0.0,), margins=(0.0,), samples=2, out_dir=tmp_path)
+
+
+# -------------------------------------------------------------------- claims
+#: zero-order hold at 20 Hz lets a run that slides along h = 0 dip a few micrometres into the
+#: inflated circle (continuous-time invariance is not sampled-data invariance); measured <= 1.5e-5 m
+SAMPLED_DATA_SLACK_M = 1e-4
+
+
+@pytest.mark.parametrize("model", ["unicycle", "point2d"])
+def test_c3bf_no_collision_when_start_safe_and_feasible(model):
+    """C3BF, margin 1 cm: no overlap at all on samples that start safe and whose QP never goes infeasible."""
+    rows = run_rows(model, ("c3bf",), samples=40, seed=10, jobs=2, chunk_size=20, margin=0.01)
+    cert = [r for r in rows if r["start_safe_all"] and r["infeasible_steps"] == 0]
+    assert len(cert) >= 8  # the claim is not vacuous
+    assert not [r["sample"] for r in cert if r["collided"]]
+    assert all(r["min_clearance_m"] >= 0.0 for r in cert)
+    assert any(r["collided"] for r in rows if not r["start_safe_all"] or r["infeasible_steps"])  # not trivially safe
+
+
+def test_c3bf_without_margin_only_grazes_by_sampling():
+    """C3BF, no margin: on certified samples the overlap never exceeds the sampled-data slack."""
+    rows = run_rows("unicycle", ("c3bf",), samples=40, seed=10, jobs=2, chunk_size=20)
+    cert = [r for r in rows if r["start_safe_all"] and r["infeasible_steps"] == 0]
+    assert len(cert) >= 8
+    assert min(r["min_clearance_m"] for r in cert) >= -SAMPLED_DATA_SLACK_M
+    assert not any(r["crashed"] for r in cert)
+
+
+def test_baselines_against_fast_head_on_obstacles():
+    """Head-on obstacles at 1.5-2x the robot's speed (unicycle, paper settings gamma = 1, no margin).
+
+    * ho-sqrt (the paper's HO-CBF) collides and goes infeasible more often than C3BF;
+    * HOCBF overlaps more often than C3BF (by micrometres: it rides b = 0 under sampling) and
+      reaches the goal far less often (it retreats in front of the obstacle).
+    """
+    rows = run_rows("unicycle", ("c3bf", "hocbf", "ho-sqrt"), samples=40, seed=1, jobs=2, chunk_size=20,
+                    sample_options=FAST_TOWARD)
+
+    def count(b: str, key: str) -> int:
+        return sum(bool(r[key]) for r in rows if r["barrier"] == b)
+
+    assert count("ho-sqrt", "collided") > count("c3bf", "collided")
+    assert count("ho-sqrt", "any_infeasible") > count("c3bf", "any_infeasible")
+    assert count("hocbf", "collided") > count("c3bf", "collided")
+    assert count("hocbf", "reached_goal") < count("c3bf", "reached_goal")
