@@ -508,20 +508,7 @@ class _FastState:
             u0, u1 = u
             status = "error"
         res_ = [row[2][0] * u0 + row[2][1] * u1 - row[9] for row in rows]
-        if status == "optimal":
-            for rj, row in zip(res_, rows):
-                if -rj > FEAS_TOL * (1.0 + abs(row[9])):
-                    status = "relaxed" if filt.slack_penalty is not None else "infeasible"
-                    break
-        info = object.__new__(FilterInfo)
-        object.__setattr__(info, "__dict__", {
-            "status": status,
-            "modified": u0 != r0 or u1 != r1,
-            "solver": solver,
-            "_lazy": (rows, res_, 2, 2),
-            "solve_time_s": time.perf_counter() - t0,
-        })
-        return np.array(u), info
+        return np.array(u), _fast_info(filt, rows, res_, status, solver, u0 != r0 or u1 != r1, 2, 2, t0)
 
     def _solve_daqp(self, filt: "SafetyFilter", ur: list, rows: list, k: int, m: int) -> tuple[list, str]:
         """DAQP (or the slack QP) on the stacked rows, then the least-violation fallback if infeasible."""
@@ -681,20 +668,28 @@ class _FastState:
             res_ = [(g[0] * u0 + g[1] * u1 + g[2] * u2 + g[3] * u3) - row[9] for row in rows for g in (row[2],)]
         else:
             res_ = [sum([a * b for a, b in zip(row[2], u)]) - row[9] for row in rows]
-        if status == "optimal":
-            for rj, row in zip(res_, rows):
-                if -rj > FEAS_TOL * (1.0 + abs(row[9])):
-                    status = "relaxed" if filt.slack_penalty is not None else "infeasible"
-                    break
-        info = object.__new__(FilterInfo)
-        object.__setattr__(info, "__dict__", {
-            "status": status,
-            "modified": u != ur,
-            "solver": solver,
-            "_lazy": (rows, res_, m, d),
-            "solve_time_s": time.perf_counter() - t0,
-        })
-        return np.array(u), info
+        return np.array(u), _fast_info(filt, rows, res_, status, solver, u != ur, m, d, t0)
+
+
+
+def _fast_info(
+    filt: "SafetyFilter", rows: list, res_: list, status: str, solver: str, modified: bool, m: int, d: int, t0: float
+) -> FilterInfo:
+    """Final status check and the lazily filled :class:`FilterInfo` of the fast paths."""
+    if status == "optimal":
+        for rj, row in zip(res_, rows):
+            if -rj > FEAS_TOL * (1.0 + abs(row[9])):
+                status = "relaxed" if filt.slack_penalty is not None else "infeasible"
+                break
+    info = object.__new__(FilterInfo)
+    object.__setattr__(info, "__dict__", {
+        "status": status,
+        "modified": modified,
+        "solver": solver,
+        "_lazy": (rows, res_, m, d),
+        "solve_time_s": time.perf_counter() - t0,
+    })
+    return info
 
 
 def _bound(value: Any, m: int, what: str) -> np.ndarray:
