@@ -80,8 +80,8 @@ class _BatchModel:
         raise NotImplementedError
 
     def kinematics(self, X: np.ndarray):
-        """``p_v, v_v, a_0, B_v, B_p`` (``B_p`` None when zero), batched."""
-        raise NotImplementedError
+        """``p_v, v_v, a_0, B_v, B_p`` (``B_p`` None when zero), batched: the model's own vectorised kinematics."""
+        return self.model._point_batch(X)
 
     def reference(self, X: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -97,16 +97,6 @@ class _Unicycle(_BatchModel):
         l = self.model.params.l
         return np.stack([X[:, 0] + l * np.cos(X[:, 2]), X[:, 1] + l * np.sin(X[:, 2])], axis=1)
 
-    def kinematics(self, X):
-        l = self.model.params.l
-        th, v, w = X[:, 2], X[:, 3], X[:, 4]
-        c, s = np.cos(th), np.sin(th)
-        pos = np.stack([X[:, 0] + l * c, X[:, 1] + l * s], axis=1)
-        vel = np.stack([v * c - l * w * s, v * s + l * w * c], axis=1)
-        a0 = np.stack([-v * w * s - l * w * w * c, v * w * c - l * w * w * s], axis=1)
-        Bv = np.empty((X.shape[0], 2, 2))
-        Bv[:, 0, 0], Bv[:, 0, 1], Bv[:, 1, 0], Bv[:, 1, 1] = c, -l * s, s, l * c
-        return pos, vel, a0, Bv, None
 
     def reference(self, X):
         g = self.g
@@ -129,17 +119,6 @@ class _Bicycle(_BatchModel):
     def position(self, X):
         return X[:, 0:2].copy()
 
-    def kinematics(self, X):
-        th, v = X[:, 2], X[:, 3]
-        c, s = np.cos(th), np.sin(th)
-        k = v * v / self.model.params.l_r
-        B = X.shape[0]
-        vel = np.stack([v * c, v * s], axis=1)
-        Bv = np.empty((B, 2, 2))
-        Bv[:, 0, 0], Bv[:, 0, 1], Bv[:, 1, 0], Bv[:, 1, 1] = c, -k * s, s, k * c
-        Bp = np.zeros((B, 2, 2))
-        Bp[:, 0, 1], Bp[:, 1, 1] = -v * s, v * c
-        return X[:, 0:2].copy(), vel, np.zeros((B, 2)), Bv, Bp
 
     def reference(self, X):
         g, prm = self.g, self.model.params
@@ -170,11 +149,6 @@ class _Point2D(_BatchModel):
     def position(self, X):
         return X[:, 0:2].copy()
 
-    def kinematics(self, X):
-        B = X.shape[0]
-        Bv = np.zeros((B, 2, 2))
-        Bv[:, 0, 0] = Bv[:, 1, 1] = 1.0
-        return X[:, 0:2].copy(), X[:, 2:4].copy(), np.zeros((B, 2)), Bv, None
 
     def reference(self, X):
         vc = self.g["kp_pos"] * (self.goal - X[:, 0:2])
