@@ -52,7 +52,7 @@ from c3bf.barriers.base import (
 from c3bf.errors import C3BFInputError
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model, as_vector
-from c3bf.qp import INF, QPResult, solve_closed_form, solve_daqp, solve_least_violation, solve_least_violation_rows
+from c3bf.qp import DAQP_PRIMAL_TOL, INF, QPResult, solve_closed_form, solve_daqp, solve_least_violation, solve_least_violation_rows
 from c3bf.qp.floats import closed_form_2, closed_form_floats
 
 __all__ = ["SafetyFilter", "FilterInfo"]
@@ -525,7 +525,7 @@ class _FastState:
                 f = np.array([-2.0 * (wi * ui) for wi, ui in zip(self.w, ur)])
             else:
                 f = np.array([-2.0 * sum([wij * uj for wij, uj in zip(wrow, ur)]) for wrow in self.W_rows])
-            xs, _fval, exitflag, _info = daqp.solve(self.H, f, A, bu, bl, sense)
+            xs, _fval, exitflag, _info = daqp.solve(self.H, f, A, bu, bl, sense, primal_tol=DAQP_PRIMAL_TOL)
             xs = xs.tolist()
             if (exitflag == 1 or exitflag == 2) and sum(xs) * 0.0 == 0.0:
                 u = xs[:m] if lo is None else [min(max(a, b), c) for a, b, c in zip(xs, lo, hi)]

@@ -28,6 +28,9 @@ __all__ = [
 ]
 
 INF = 1e30
+#: DAQP primal feasibility tolerance: below the filter's FEAS_TOL (1e-7 relative) so that a
+#: solution DAQP calls optimal also passes the filter's own constraint check (DAQP's default is 1e-6)
+DAQP_PRIMAL_TOL = 1e-9
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,7 +143,7 @@ def solve_daqp(
     blower = np.concatenate([bl_box, b])
     sense = np.zeros(nv + k, dtype=np.int32)
     x, _fval, exitflag, _info = daqp.solve(
-        np.ascontiguousarray(H), f, np.ascontiguousarray(Ac), bupper, blower, sense
+        np.ascontiguousarray(H), f, np.ascontiguousarray(Ac), bupper, blower, sense, primal_tol=DAQP_PRIMAL_TOL
     )
     x = np.asarray(x, dtype=float)
     if exitflag in (1, 2) and np.all(np.isfinite(x)):
