@@ -106,10 +106,16 @@ def _json_default(obj):
 def _cmd_paper(args: argparse.Namespace) -> int:
     from c3bf.paper import run_paper
 
+    names = [n.strip() for n in args.scenarios.split(",") if n.strip()] if args.scenarios else None
     report = run_paper(
-        Path(args.out), jobs=args.jobs, animate=not args.no_animate, quick=args.quick, progress=not args.no_progress
+        Path(args.out),
+        jobs=args.jobs,
+        animate=not args.no_animate,
+        quick=args.quick,
+        progress=not args.no_progress,
+        scenarios=names,
     )
-    print(f"report: {report}")
+    print(f"report: {report.with_suffix('.html')} (and {report.name})")
     return 0
 
 
@@ -188,6 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-animate", action="store_true", help="skip the animations")
     s.add_argument("--quick", action="store_true", help="fewer samples in the comparison and validity sections")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.add_argument("--scenarios", default=None, help="comma-separated subset of the built-in scenarios")
     s.set_defaults(func=_cmd_paper)
 
     s = sub.add_parser("validity", help="check the paper's Table I numerically")

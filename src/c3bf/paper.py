@@ -16,7 +16,9 @@ import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
+
+from c3bf.errors import C3BFInputError
 
 __all__ = ["run_paper", "PAPER_BASELINES"]
 
@@ -67,15 +69,20 @@ def _one_run(task: tuple[str, str, str, bool]) -> dict:
     }
 
 
-def _tasks(out_root: Path, animate: bool) -> list[tuple[str, str, str, bool]]:
+def _tasks(out_root: Path, animate: bool, names: Sequence[str] | None) -> list[tuple[str, str, str, bool]]:
     from c3bf.scenarios import list_scenarios, load_scenario
 
+    known = [item.name for item in list_scenarios()]
+    if names is not None:
+        unknown = sorted(set(names) - set(known))
+        if unknown:
+            raise C3BFInputError(f"paper: unknown scenario(s) {unknown}; expected some of {known}")
+        known = [n for n in known if n in set(names)]
     tasks = []
-    for item in list_scenarios():
-        own = load_scenario(item.name).barrier
+    for name in known:
+        own = load_scenario(name).barrier
         for barrier in (own, *[b for b in PAPER_BASELINES if b != own]):
-            tasks.append((item.name, barrier, str(out_root), animate and barrier == own))
-    # longest-first keeps both workers busy to the end
+            tasks.append((name, barrier, str(out_root), animate and barrier == own))
     return tasks
 
 
@@ -85,8 +92,9 @@ def run_paper(
     animate: bool = True,
     quick: bool = False,
     progress: bool = True,
+    scenarios: Sequence[str] | None = None,
 ) -> Path:
-    """Run the whole reproduction and return the path of ``report.html``.
+    """Run the whole reproduction; return the path of ``report.md`` (``report.html`` is beside it).
 
     Parameters
     ----------
@@ -100,11 +108,13 @@ def run_paper(
         Smaller validity and comparison samples.
     progress : bool
         Show a progress bar (tqdm if installed, else a counter on stderr).
+    scenarios : sequence of str, optional
+        Only these built-in scenarios (default: all).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    tasks = _tasks(out, animate)
+    tasks = _tasks(out, animate, scenarios)
     jobs = jobs or os.cpu_count() or 1
     entries: list[dict] = []
     bar = _progress(len(tasks), "scenarios", progress)
