@@ -287,7 +287,11 @@ def test_plot_run_file_sets(tmp_path):
     p2 = plot_run(unicycle_result(), tmp_path / "u")
     assert [p.name for p in p2] == ["trajectory.png", "timeseries.png"]
     p3 = plot_run(point3d_result(T=31), tmp_path / "p", animate=True)
-    assert [p.name for p in p3] == ["trajectory.png", "timeseries.png", "3d.png", "animation.gif"]
+    expected = ["trajectory.png", "timeseries.png", "3d.png", "animation.gif"]
+    if mp4_available():  # the viz extra brings imageio-ffmpeg: the same frames as MP4 too
+        expected.append("animation.mp4")
+        assert (tmp_path / "p" / "animation.mp4").read_bytes()[4:8] == b"ftyp"
+    assert [p.name for p in p3] == expected
     for p in p3:
         assert p.exists() and p.stat().st_size > 5000
 

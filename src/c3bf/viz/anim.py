@@ -34,7 +34,9 @@ def _frame_indices(T: int, max_frames: int) -> np.ndarray:
     return np.unique(np.linspace(0, T - 1, max_frames).round().astype(int))
 
 
-def animate(result: Any, path: str | Path, fps: int = 20, max_frames: int = 150) -> Path:
+def animate(
+    result: Any, path: str | Path, fps: int = 20, max_frames: int = 150, also_mp4: bool = False
+) -> Path:
     """Write a top-view animation of the run.
 
     Each frame shows, at one control instant ``t_i``: the obstacles' true
@@ -55,6 +57,9 @@ def animate(result: Any, path: str | Path, fps: int = 20, max_frames: int = 150)
         Frames per second of the output.
     max_frames : int
         Upper bound on the number of frames.
+    also_mp4 : bool
+        With a ``.gif`` path, also write the same frames as ``.mp4`` beside it
+        when ``imageio-ffmpeg`` is installed (``mp4_available()``).
 
     Returns
     -------
@@ -178,6 +183,14 @@ def animate(result: Any, path: str | Path, fps: int = 20, max_frames: int = 150)
         frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
     plt.close(fig)
 
+    _write_frames(frames, out, fps)
+    if also_mp4 and out.suffix.lower() != ".mp4" and mp4_available():
+        _write_frames(frames, out.with_suffix(".mp4"), fps)
+    return out
+
+
+def _write_frames(frames: list, out: Path, fps: int) -> None:
+    """Encode RGB frames as MP4 (imageio-ffmpeg) or GIF (Pillow, one palette for the clip)."""
     if out.suffix.lower() == ".mp4":
         import imageio.v2 as iio
 
@@ -192,4 +205,3 @@ def animate(result: Any, path: str | Path, fps: int = 20, max_frames: int = 150)
         palette = Image.fromarray(sample).quantize(colors=255, method=Image.Quantize.FASTOCTREE)
         images = [Image.fromarray(fr).quantize(palette=palette, dither=Image.Dither.NONE) for fr in frames]
         images[0].save(out, save_all=True, append_images=images[1:], duration=int(round(1000 / fps)), loop=0)
-    return out

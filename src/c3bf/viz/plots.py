@@ -428,7 +428,8 @@ def plot_run(result: Any, out_dir: str | Path, animate: bool = False) -> list[Pa
     """Write the standard pictures of a run into ``out_dir``.
 
     Files: ``trajectory.png``, ``timeseries.png``, ``3d.png`` (3D models only)
-    and ``animation.gif`` when ``animate`` is true.
+    and ``animation.gif`` when ``animate`` is true (plus ``animation.mp4`` when
+    ``imageio-ffmpeg`` is installed, as with the ``viz`` extra).
 
     Returns
     -------
@@ -444,5 +445,9 @@ def plot_run(result: Any, out_dir: str | Path, animate: bool = False) -> list[Pa
     if animate:
         from c3bf.viz.anim import animate as _animate
 
-        paths.append(_animate(result, d / "animation.gif"))
+        from c3bf.viz.anim import mp4_available
+
+        paths.append(_animate(result, d / "animation.gif", also_mp4=True))
+        if mp4_available() and (d / "animation.mp4").exists():
+            paths.append(d / "animation.mp4")
     return paths

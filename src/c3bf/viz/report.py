@@ -305,7 +305,7 @@ th,td{border:1px solid #bbb;padding:3px 8px;text-align:right}
 th{background:#eee} td.l,th.l{text-align:left}
 tr.fail td{background:#fde2e2} tr.ok td.exp{background:#e2f5e2}
 .row{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start}
-.col{flex:1 1 420px;min-width:320px} .col img{width:100%;border:1px solid #ddd;margin-bottom:0.5em}
+.col{flex:1 1 420px;min-width:320px} .col img, .col video{width:100%;border:1px solid #ddd;margin-bottom:0.5em}
 code{background:#f3f3f3;padding:0 3px} pre{background:#f6f6f6;padding:0.6em;overflow:auto}
 """
 
@@ -337,6 +337,14 @@ def _relative(img: Any, out_dir: Path) -> str:
         warnings.warn(f"write_report: image {str(full)!r} does not exist", stacklevel=3)
     rel = os.path.relpath(full, out_dir) if p.is_absolute() else str(p)
     return Path(rel).as_posix()
+
+
+def _md_media(label: str, src: str) -> str:
+    """A Markdown cell for one picture: an image, or a link for a video (Markdown cannot embed MP4)."""
+    target = src.replace(" ", "%20")
+    if src.lower().endswith(".mp4"):
+        return f"[{_md_cell(label)} (MP4)]({target})"
+    return f"![{_md_cell(label)}]({target})"
 
 
 def write_report(
@@ -426,7 +434,7 @@ def write_report(
                 md.append(
                     "| "
                     + " | ".join(
-                        f"![{_md_cell(e['barrier'])}]({im[r].replace(' ', '%20')})" if r < len(im) else ""
+                        _md_media(e["barrier"], im[r]) if r < len(im) else ""
                         for e, im in group
                     )
                     + " |"
@@ -468,8 +476,11 @@ def write_report(
         for e, im in group:
             h.append(f'<div class="col"><h3>{esc(e["barrier"])}</h3>')
             for src in im:
-                h.append(f'<a href="{esc(src, quote=True)}"><img src="{esc(src, quote=True)}" '
-                         f'alt="{esc(s + " / " + e["barrier"], quote=True)}"></a>')
+                if src.lower().endswith(".mp4"):
+                    h.append(f'<video src="{esc(src, quote=True)}" controls loop muted></video>')
+                else:
+                    h.append(f'<a href="{esc(src, quote=True)}"><img src="{esc(src, quote=True)}" '
+                             f'alt="{esc(s + " / " + e["barrier"], quote=True)}"></a>')
             h.append("</div>")
         h.append("</div>")
     for sec_title, text in extra:
