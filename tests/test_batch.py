@@ -219,3 +219,31 @@ def test_simulator_bad_input():
     sim = BatchSimulator("unicycle", duration=0.1)
     with pytest.raises(C3BFInputError, match="x0"):
         sim.run(np.zeros((2, 4)), [1, 0], np.zeros((1, 2)), radii=[0.2])
+
+
+def test_batch_works_without_numba():
+    """numba is optional: with it unimportable, "auto" is NumPy and "numba" says how to install it."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.modules['numba'] = None\n"
+        "import numpy as np, c3bf\n"
+        "from c3bf.batch import BatchSafetyFilter, BatchSimulator, random_scenarios\n"
+        "from c3bf.errors import C3BFInputError\n"
+        "m = c3bf.make_model('unicycle')\n"
+        "bf = BatchSafetyFilter(m)\n"
+        "assert bf.backend == 'numpy', bf.backend\n"
+        "u, info = bf(np.zeros((2, 5)), np.zeros((2, 2)), [[1.0, 0.0]], radii=[0.2])\n"
+        "assert np.all(np.isfinite(u))\n"
+        "assert BatchSimulator('unicycle', duration=0.1).run(**random_scenarios('unicycle', 2, 2)).meta['backend'] == 'numpy'\n"
+        "try:\n"
+        "    BatchSafetyFilter(m, backend='numba')\n"
+        "except C3BFInputError as e:\n"
+        "    assert 'c3bf[fast]' in str(e)\n"
+        "else:\n"
+        "    raise SystemExit('no error')\n"
+        "assert 'c3bf.batch._kernels' not in sys.modules\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr

@@ -16,10 +16,14 @@ record is a dict with at least ``case``, ``impl``, ``median_us``, ``p95_us``,
 * ``"c3bf-batched"``: :class:`c3bf.batch.BatchSafetyFilter` on B states at
   once (``median_us`` per state), on states taken from a closed-loop run
   ("closed-loop states") and on random states ("random states", many active
-  and infeasible rows);
+  and infeasible rows), once per backend (field ``backend`` and ``[numpy]`` /
+  ``[numba]`` in the case: the NumPy backend is the baseline of the compiled
+  one, both timed in the same run; ``[numba, parallel]`` is the compiled
+  kernel with ``parallel=True``, rows spread over all cores); the ``first
+  call`` rows give the one-off JIT cost (compilation, or loading numba's cache);
 * closed loop: ``c3bf`` (Python loop, one scenario, SafetyFilter + RK4) and
-  ``c3bf-batched`` (:class:`c3bf.batch.BatchSimulator`), ``per_second`` in
-  scenario-steps per second;
+  ``c3bf-batched`` (:class:`c3bf.batch.BatchSimulator`, per backend),
+  ``per_second`` in scenario-steps per second;
 * growth with the number of obstacles (single) and of agents (batched).
 
 cvxpy/qpsolvers are optional (extra ``baselines``): without them those rows
@@ -199,19 +203,46 @@ def _time_batch(bf, args, reps: int) -> np.ndarray:
     return out
 
 
+def _backends() -> tuple[tuple[str, dict], ...]:
+    """Batched-filter configurations to time: (label, keyword arguments); numba ones when importable."""
+    from c3bf.batch.filter import numba_available
+
+    out: tuple[tuple[str, dict], ...] = (("numpy", {"backend": "numpy"}),)
+    if numba_available():
+        out += (("numba", {"backend": "numba"}), ("numba, parallel", {"backend": "numba", "parallel": True}))
+    return out
+
+
+def _jit_rows(records: list) -> None:
+    """Time of the first numba call in this process (compilation, or loading the on-disk cache)."""
+    from c3bf.batch import BatchSafetyFilter, BatchSimulator, random_scenarios
+
+    if len(_backends()) == 1:
+        records.append({"case": "batched", "impl": "skipped", "median_us": math.nan, "p95_us": math.nan,
+                        "per_second": math.nan, "note": "numba not installed (pip install 'c3bf[fast]'): numba rows skipped"})
+        return
+    model = make_model("unicycle")
+    sc = random_scenarios(model, 4, 10, seed=0)
+    t0 = time.perf_counter()
+    BatchSafetyFilter(model, "c3bf", backend="numba")(sc["x0"], np.zeros((4, 2)), sc["centers"], sc["velocities"],
+                                                      sc["radii"])
+    t_filter = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    BatchSimulator(model, "c3bf", duration=0.1, backend="numba").run(**sc)
+    t_sim = time.perf_counter() - t0
+    for case, t in (("first call: BatchSafetyFilter", t_filter), ("first call: BatchSimulator", t_sim)):
+        records.append({"case": case, "impl": "c3bf-batched", "backend": "numba", "median_us": t * 1e6,
+                        "p95_us": t * 1e6, "per_second": math.nan,
+                        "note": "one-off JIT cost in a new process: compilation, or loading numba's on-disk cache"})
+
+
 def _batched_rows(quick: bool, records: list) -> None:
     from c3bf.batch import BatchSafetyFilter
 
     B = 2000 if quick else 10000
     reps = 3 if quick else 7
-    bf, X, U, C, V, R = _closed_loop_states(B, 10, 2.0, seed=1)
-    t = _time_batch(bf, (X, U, C, V, R), reps)
-    _, info = bf(X, U, C, V, R)
-    per_state = t / B * 1e6
-    records.append(_record("unicycle/10obs", "c3bf-batched", per_state, batch=B,
-                           per_second=B / float(np.median(t)), workload="closed-loop states",
-                           note=f"B={B}, states after 2 s of the filtered loop (8 x 6 m field); modified {info.modified.mean():.0%}, "
-                                f"infeasible {np.mean(info.status != 'optimal'):.1%}"))
+    _jit_rows(records)
+    _, X, U, C, V, R = _closed_loop_states(B, 10, 2.0, seed=1)
     rng = np.random.default_rng(0)
     model = make_model("unicycle")
     Xr = np.zeros((B, 5))
@@ -224,13 +255,19 @@ def _batched_rows(quick: bool, records: list) -> None:
     Cr = Xr[:, None, :2] + np.stack([np.cos(ang), np.sin(ang)], -1) * dist[..., None]
     Vr = rng.normal(size=(B, 10, 2)) * 0.05
     Rr = np.full((B, 10), 0.2)
-    bf2 = BatchSafetyFilter(model, "c3bf")
-    t = _time_batch(bf2, (Xr, Ur, Cr, Vr, Rr), reps)
-    _, info = bf2(Xr, Ur, Cr, Vr, Rr)
-    records.append(_record("unicycle/10obs", "c3bf-batched", t / B * 1e6, batch=B,
-                           per_second=B / float(np.median(t)), workload="random states",
-                           note=f"B={B}, random states/inputs; modified {info.modified.mean():.0%}, "
-                                f"infeasible {np.mean(info.status != 'optimal'):.1%}"))
+    workloads = (
+        ("closed-loop states", (X, U, C, V, R), "states after 2 s of the filtered loop (8 x 6 m field)"),
+        ("random states", (Xr, Ur, Cr, Vr, Rr), "random states/inputs"),
+    )
+    for workload, args, what in workloads:
+        for backend, kw in _backends():
+            bf = BatchSafetyFilter(model, "c3bf", **kw)
+            t = _time_batch(bf, args, reps)
+            _, info = bf(*args)
+            records.append(_record(f"unicycle/10obs [{backend}]", "c3bf-batched", t / B * 1e6, batch=B, backend=backend,
+                                   per_second=B / float(np.median(t)), workload=workload,
+                                   note=f"B={B}, {what}; modified {info.modified.mean():.0%}, "
+                                        f"infeasible {np.mean(info.status != 'optimal'):.1%}"))
 
 
 def _closed_loop_rows(quick: bool, records: list) -> None:
@@ -265,13 +302,16 @@ def _closed_loop_rows(quick: bool, records: list) -> None:
                            note="one scenario at a time: SafetyFilter + PD + 5 RK4 substeps per control step"))
     B = 1000 if quick else 5000
     duration = 2.0 if quick else 5.0
-    sim = BatchSimulator("unicycle", "c3bf", duration=duration)
-    res = sim.run(**random_scenarios("unicycle", B, 10, seed=3, **SPARSE))
-    per = res.wall_time_s / (B * res.control_steps) * 1e6
-    records.append({"case": "closed-loop unicycle/10obs", "impl": "c3bf-batched", "median_us": per, "p95_us": per,
-                    "per_second": res.scenario_steps_per_second, "batch": B,
-                    "note": f"BatchSimulator, B={B}, {res.control_steps} control steps x 5 RK4 substeps; "
-                            f"collided {res.collided.mean():.1%}, 8 x 6 m field"})
+    sc = random_scenarios("unicycle", B, 10, seed=3, **SPARSE)
+    for backend, kw in _backends():
+        sim = BatchSimulator("unicycle", "c3bf", duration=duration, **kw)
+        res = sim.run(**sc)
+        per = res.wall_time_s / (B * res.control_steps) * 1e6
+        records.append({"case": f"closed-loop unicycle/10obs [{backend}]", "impl": "c3bf-batched", "backend": backend,
+                        "median_us": per, "p95_us": per, "per_second": res.scenario_steps_per_second, "batch": B,
+                        "note": f"BatchSimulator, B={B}, {res.control_steps} control steps x 5 RK4 substeps; "
+                                f"collided {res.collided.mean():.1%}, infeasible steps {res.infeasible_steps.sum()}, "
+                                f"8 x 6 m field"})
 
 
 def _growth_rows(quick: bool, records: list) -> None:
@@ -283,13 +323,14 @@ def _growth_rows(quick: bool, records: list) -> None:
         probs = _problems("unicycle", n_obs, 32, seed=100 + n_obs)
         t = _time_calls(lambda p: filt(*p), probs, 300 if quick else 2000)
         records.append(_record(f"growth/obstacles={n_obs}", "c3bf", t, n_obstacles=n_obs, group="growth-obstacles"))
-    bf = BatchSafetyFilter(model, "c3bf")
     sizes = (1, 10, 100, 1000) if quick else (1, 10, 100, 1000, 10000)
     _, X, U, C, V, R = _closed_loop_states(max(sizes), 10, 2.0, seed=4)
-    for B in sizes:
-        t = _time_batch(bf, (X[:B], U[:B], C[:B], V[:B], R[:B]), 3 if quick else 7)
-        records.append(_record(f"growth/agents={B}", "c3bf-batched", t / B * 1e6, batch=B,
-                               per_second=B / float(np.median(t)), group="growth-agents"))
+    for backend, kw in _backends():
+        bf = BatchSafetyFilter(model, "c3bf", **kw)
+        for B in sizes:
+            t = _time_batch(bf, (X[:B], U[:B], C[:B], V[:B], R[:B]), 3 if quick else 7)
+            records.append(_record(f"growth/agents={B} [{backend}]", "c3bf-batched", t / B * 1e6, batch=B,
+                                   backend=backend, per_second=B / float(np.median(t)), group="growth-agents"))
 
 
 def _peers() -> tuple[dict[str, bool], list[dict[str, Any]]]:
@@ -364,8 +405,9 @@ def plot_growth(records: list[dict[str, Any]], path: str) -> str:
     a1.set_ylabel("time per call (us)")
     a1.set_title("unicycle, input bounds")
     a1.legend()
-    if ag:
-        a2.loglog([r["batch"] for r in ag], [r["median_us"] for r in ag], "s-", label="batched, per state")
+    for backend in sorted({r.get("backend", "numpy") for r in ag}):
+        rows = [r for r in ag if r.get("backend", "numpy") == backend]
+        a2.loglog([r["batch"] for r in rows], [r["median_us"] for r in rows], "s-", label=f"batched ({backend}), per state")
     a2.set_xlabel("agents filtered per call (B)")
     a2.set_ylabel("time per state (us)")
     a2.set_title("unicycle, 10 obstacles")

@@ -29,6 +29,17 @@ accepts a point that violates a constraint by less than its own primal
 tolerance, the exact enumeration projects instead, so the two can differ by
 about that tolerance (1e-6 relative) on nearly-degenerate rows; the
 ``solver`` diagnostic is ``"enumeration"``.
+
+Backends (``backend=``): ``"numpy"`` is the vectorised implementation above;
+``"numba"`` (optional extra ``fast``: ``pip install 'c3bf[fast]'``) runs
+compiled kernels (:mod:`c3bf.batch._kernels`) that compute the same
+kinematics, barrier, Lie derivatives and enumeration row by row, with the
+same floating-point operations and tolerances; rows that need the
+least-violation QP still go through the same DAQP fallback.  ``"auto"``
+(default) takes numba when it is importable and the model and barrier are
+built-in ones it covers (unicycle, bicycle, bicycle-exact, point2d;
+c3bf, c3bf-projection, hocbf, ho-sqrt, ellipse), numpy otherwise.  The first
+numba call compiles the kernels (a few seconds, cached on disk afterwards).
 """
 
 from __future__ import annotations
@@ -50,6 +61,77 @@ from c3bf.qp import solve_least_violation_rows
 __all__ = ["BatchSafetyFilter", "BatchInfo", "obstacle_arrays"]
 
 STATUS_NAMES = ("optimal", "infeasible", "error")
+_STATUS_CODE = {name: i for i, name in enumerate(STATUS_NAMES)}
+BACKENDS = ("auto", "numba", "numpy")
+
+
+def numba_available() -> bool:
+    """Whether the compiled backend can be used (numba importable)."""
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _numba_model(model: Model) -> tuple[int, float] | None:
+    """``(kind, parameter)`` of the compiled kinematics, or None for a model the kernels do not cover."""
+    from c3bf.models.bicycle import Bicycle, BicycleExact
+    from c3bf.models.point_mass import PointMass2D
+    from c3bf.models.unicycle import Unicycle
+
+    t = type(model)  # exact classes only: a subclass may change point()
+    if t is Unicycle:
+        return 0, float(model.params.l)
+    if t is Bicycle or t is BicycleExact:
+        return 1, float(model.params.l_r)
+    if t is PointMass2D:
+        return 2, 0.0
+    return None
+
+
+def _numba_barrier(barrier: Barrier) -> tuple[int, float] | None:
+    """``(kind, parameter)`` of the compiled barrier, or None."""
+    from c3bf.barriers.cone import CollisionConeCBF, ProjectionC3BF
+    from c3bf.barriers.ellipse import EllipseCBF
+    from c3bf.barriers.hocbf import HOCBF, HOSqrtCBF
+
+    t = type(barrier)  # ProjectionC3BF equals c3bf on planar obstacles (it projects cylinders only)
+    if t is CollisionConeCBF or t is ProjectionC3BF:
+        return 0, 0.0
+    if t is HOCBF:
+        return 1, float(barrier.k1)
+    if t is HOSqrtCBF:
+        return 2, float(barrier.k)
+    if t is EllipseCBF:
+        return 3, 0.0
+    return None
+
+
+def _numba_consts() -> np.ndarray:
+    from c3bf.barriers import base
+    from c3bf.batch import qp2
+
+    return np.array([base.BAND, base.LOW_SPEED * base.LOW_SPEED, base.SPEED_EPS, NO_INPUT_TOL, qp2.FEAS_REL,
+                     qp2.MULT_TOL, qp2.DET_TOL, FEAS_TOL])
+
+
+def _resolve_backend(backend: str, model: Model, barrier: Barrier) -> str:
+    if backend not in BACKENDS:
+        raise C3BFInputError(f"BatchSafetyFilter backend: expected one of {BACKENDS}, got {backend!r}")
+    if backend == "numpy":
+        return "numpy"
+    covered = _numba_model(model) is not None and _numba_barrier(barrier) is not None
+    if backend == "auto":
+        return "numba" if covered and numba_available() else "numpy"
+    if not numba_available():
+        raise C3BFInputError("BatchSafetyFilter backend='numba': numba is not installed (pip install 'c3bf[fast]')")
+    if not covered:
+        raise C3BFInputError(
+            f"BatchSafetyFilter backend='numba': expected a built-in unicycle/bicycle/point2d model and a "
+            f"c3bf/hocbf/ho-sqrt/ellipse barrier, got {type(model).__name__} with {type(barrier).__name__}"
+        )
+    return "numba"
 
 
 @dataclass(frozen=True)
@@ -139,6 +221,14 @@ class BatchSafetyFilter:
     max_obstacles : int
         Largest ``N`` accepted (the enumeration grows as ``N^3`` on rows that
         need two active constraints), default 20.
+    backend : {"auto", "numba", "numpy"}
+        Implementation (see module docstring); :attr:`backend` holds the one
+        chosen (``"numba"`` or ``"numpy"``).
+    parallel : bool
+        numba backend only: split the rows over all cores (``prange``, numba's
+        threading layer).  Off by default: the serial kernel is safe to call
+        from threads and from forked worker processes (numba's GNU OpenMP layer
+        is not fork-safe once used); same results either way.
     """
 
     def __init__(
@@ -152,6 +242,8 @@ class BatchSafetyFilter:
         robot_radius: float | None = None,
         margin: float = 0.0,
         max_obstacles: int = 20,
+        backend: str = "auto",
+        parallel: bool = False,
     ) -> None:
         # the single-state filter validates everything and is the fallback for infeasible rows
         self.single = SafetyFilter(model, barrier, gamma, weights, u_min, u_max, robot_radius, margin)
@@ -184,9 +276,20 @@ class BatchSafetyFilter:
             self._box_G[k, i] = sgn
             self._box_g[k] = val
         self._box_fixed = fixed
+        self._fixc = np.array([c for c, _v in fixed], dtype=np.int64)
+        self._fixv = np.array([v for _c, v in fixed], dtype=float)
+        self.backend = _resolve_backend(backend, model, s.barrier)
+        if self.backend == "numba":
+            from c3bf.batch import _kernels
+
+            self._kern = _kernels
+            self._kind, self._mpar = _numba_model(model)
+            self._bk, self._bpar = _numba_barrier(s.barrier)
+            self._consts = _numba_consts()
+        self.parallel = bool(parallel)
 
     # ------------------------------------------------------------------
-    def _obstacles(self, B: int, centers: Any, velocities: Any, radii: Any, axes: Any):
+    def _obstacles(self, B: int, centers: Any, velocities: Any, radii: Any, axes: Any, check: bool = True):
         C = np.asarray(centers, dtype=float)
         if C.ndim == 2:
             C = np.broadcast_to(C, (B,) + C.shape)
@@ -221,6 +324,8 @@ class BatchSafetyFilter:
             if R.shape != (B, N):
                 raise C3BFInputError(f"BatchSafetyFilter radii: expected shape ({N},) or ({B}, {N}), got {R.shape}")
             Ax = np.broadcast_to(R[..., None], (B, N, 2))
+        if not check:  # shapes only (the numba backend checks the values in compiled code)
+            return C, V, R, Ax
         for name, arr in (("centers", C), ("velocities", V), ("radii", R), ("axes", Ax)):
             if not np.all(np.isfinite(arr)):
                 raise C3BFInputError(f"BatchSafetyFilter {name}: expected finite values")
@@ -313,6 +418,8 @@ class BatchSafetyFilter:
             raise C3BFInputError(f"BatchSafetyFilter u_ref: expected shape ({B}, 2), got {U.shape}")
         if not np.all(np.isfinite(U)):
             raise C3BFInputError("BatchSafetyFilter u_ref: expected finite values")
+        if self.backend == "numba":
+            return self._call_numba(X, U, centers, velocities, radii, axes)
         C, V, R, Ax = self._obstacles(B, centers, velocities, radii, axes)
         N = C.shape[1]
         h, Lf, Lg, flags, r = self._lie(X, C, V, R, Ax)
@@ -358,6 +465,51 @@ class BatchSafetyFilter:
             modified=np.any(u != U, axis=1),
             r=r,
         )
+        return u, info
+
+    def _solve_numba(self, X, U, C, V, R, Ax, has_axes: bool):
+        """Compiled filter on validated arrays: ``u, status codes, h, Lf, Lg, b, flags, r`` and diagnostics."""
+        kern = self._kern
+        X, U, C, V, R = (np.ascontiguousarray(a, dtype=float) for a in (X, U, C, V, R))
+        Ax = np.ascontiguousarray(Ax, dtype=float) if has_axes else np.zeros((1, 1, 2))
+        B, N = C.shape[0], C.shape[1]
+        h, Lf, b, r, residual, slack = (np.empty((B, N)) for _ in range(6))
+        Lg = np.empty((B, N, 2))
+        flags = np.empty((B, N), dtype=np.int64)
+        active = np.empty((B, N), dtype=bool)
+        u = np.empty((B, 2))
+        code = np.empty(B, dtype=np.int8)
+        modified = np.empty(B, dtype=bool)
+        single = self.single
+        run = kern.filter_batch_parallel if self.parallel else kern.filter_batch
+        run(self._kind, self._mpar, self._bk, self._bpar, self.gamma, X, U, C, V, R, Ax,
+                          self.robot_radius, self.margin, self._box_G, self._box_g,
+                          np.concatenate([np.full(N, -1, dtype=np.int64), self._fixc]),
+                          np.concatenate([np.zeros(N), self._fixv]),
+                          self.Winv, self.W, self.u_min, self.u_max, bool(N == 1 and single._w_diag is not None),
+                          self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack, modified, has_axes)
+        bad = np.flatnonzero(code == 3)
+        if bad.size:  # the least-violation QP of the numpy backend (DAQP), then the same diagnostics
+            ub, sb = solve_least_violation_rows(single.W, U[bad], Lg[bad], b[bad], single._lo, single._hi)
+            u[bad] = ub
+            code[bad] = [_STATUS_CODE[str(st)] for st in sb]
+            kern.finish_rows(bad, U, Lg, b, self.u_min, self.u_max, self._consts, u, code, residual, active, slack,
+                             modified)
+        return u, code, h, Lf, Lg, b, flags, r, residual, active, slack, modified
+
+    def _call_numba(self, X, U, centers, velocities, radii, axes) -> tuple[np.ndarray, BatchInfo]:
+        B = X.shape[0]
+        C, V, R, Ax = self._obstacles(B, centers, velocities, radii, axes, check=False)
+        has_axes = axes is not None
+        C, V, R = (np.ascontiguousarray(a, dtype=float) for a in (C, V, R))
+        if has_axes:
+            Ax = np.ascontiguousarray(Ax, dtype=float)
+        if not self._kern.check_obstacles(C, V, R, Ax if has_axes else np.zeros((1, 1, 2)), has_axes):
+            self._obstacles(B, centers, velocities, radii, axes)  # raises the numpy backend's message
+        u, code, h, Lf, Lg, b, flags, r, residual, active, slack, modified = self._solve_numba(
+            X, U, C, V, R, Ax, has_axes)
+        info = BatchInfo(status=np.array(STATUS_NAMES)[code], h=h, Lf_h=Lf, Lg_h=Lg, residual=residual,
+                         active=active, slack=slack, flags=flags, modified=modified, r=r)
         return u, info
 
     def __repr__(self) -> str:

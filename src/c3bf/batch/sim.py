@@ -247,6 +247,13 @@ class BatchSimulator:
     filter_options : dict, optional
         Extra keyword arguments of :class:`~c3bf.batch.BatchSafetyFilter`
         (``weights``, ``u_min``, ``u_max``, ``robot_radius``, ``margin``).
+    backend : {"auto", "numba", "numpy"}
+        Implementation of the filter and, with ``"numba"``, of the whole filtered
+        loop (compiled PD reference, filter and RK4 with the metrics; the
+        least-violation fallback still through DAQP): same operations, same
+        results as ``"numpy"``.  ``"auto"`` picks numba when importable.
+    parallel : bool
+        Run the compiled filter on all cores (see :class:`~c3bf.batch.BatchSafetyFilter`).
 
     Examples
     --------
@@ -266,6 +273,8 @@ class BatchSimulator:
         goal_tol: float = 0.1,
         gains: PDGains = PDGains(),
         filter_options: dict | None = None,
+        backend: str = "auto",
+        parallel: bool = False,
     ) -> None:
         self.model = make_model(model) if isinstance(model, str) else model
         if self.model.name not in _PLANTS:
@@ -282,7 +291,11 @@ class BatchSimulator:
         self.substeps = int(round(ratio))
         self.gains = gains
         opts = dict(filter_options or {})
+        opts.setdefault("backend", backend)
+        opts.setdefault("parallel", parallel)
         self.filter = None if barrier is None else BatchSafetyFilter(self.model, barrier, gamma, **opts)
+        #: implementation of the filtered loop: "numba" (compiled filter, reference and RK4) or "numpy"
+        self.backend = "numpy" if self.filter is None else self.filter.backend
         single = self.filter.single if self.filter is not None else None
         self.u_min = self.model.u_min if single is None else single.u_min
         self.u_max = self.model.u_max if single is None else single.u_max
@@ -353,8 +366,14 @@ class BatchSimulator:
             reached[hit] = True
 
         observe(pos, C0, 0.0)
+        if self.backend == "numba" and N:
+            self._run_numba(X, goals, C0, Vc, R, clear_r, steps, pos, min_clear, reached, t_goal, path, infeasible,
+                            modified, positions)
+            steps_iter = range(0)
+        else:
+            steps_iter = range(steps)
         t = 0.0
-        for k in range(steps):
+        for k in steps_iter:
             Ck = C0 + Vc * t
             U_ref = pd_reference(model, X, goals, self.gains)
             if self.filter is not None and N:
@@ -388,8 +407,43 @@ class BatchSimulator:
             wall_time_s=time.perf_counter() - t_start,
             positions=np.stack(positions) if record else None,
             meta={"model": model.name, "barrier": None if self.filter is None else self.filter.barrier.name,
-                  "dt": self.dt, "control_dt": self.control_dt, "duration": self.duration},
+                  "dt": self.dt, "control_dt": self.control_dt, "duration": self.duration,
+                  "backend": self.backend if N else "numpy"},
         )
+
+    def _run_numba(self, X, goals, C0, Vc, R, clear_r, steps, pos, min_clear, reached, t_goal, path, infeasible,
+                   modified, positions) -> None:
+        """The loop of :meth:`run` with compiled kernels (updates the metric arrays in place).
+
+        Same operations as the NumPy loop: ``t = k control_dt`` at each control step, obstacles at
+        ``C0 + Vc t``, PD reference, filter (least-violation rows through DAQP), then the substeps
+        of RK4 with the metrics observed after each (the clock advanced by ``dt`` per substep).
+        """
+        filt = self.filter
+        kern = filt._kern
+        kind, mpar = filt._kind, filt._mpar
+        B = X.shape[0]
+        filt._obstacles(B, C0, Vc, R, None)  # validate once (finite centres/velocities, radii > 0)
+        g = self.gains
+        v_des = g.v_des if g.v_des is not None else float(getattr(self.model.params, "v_max", 1.0))
+        Xc = np.ascontiguousarray(X)
+        C0c, Vcc, Rc = (np.ascontiguousarray(a, dtype=float) for a in (C0, Vc, R))
+        clear_c = np.ascontiguousarray(clear_r, dtype=float)
+        goals = np.ascontiguousarray(goals)
+        U_ref = np.empty((B, 2))
+        for k in range(steps):
+            t = k * self.control_dt
+            Ck = C0c + Vcc * t
+            kern.pd_batch(kind, mpar, Xc, goals, v_des, g.k_v, g.k_heading, g.k_omega, g.slow_radius, U_ref)
+            out = filt._solve_numba(Xc, U_ref, Ck, Vcc, Rc, None, False)
+            U, code, mod = out[0], out[1], out[11]
+            infeasible += code != 0
+            modified += mod
+            kern.integrate_batch(kind, mpar, Xc, U, self.dt, self.substeps, t, C0c, Vcc, clear_c, goals,
+                                 self.goal_tol, pos, min_clear, reached, t_goal, path)
+            if positions is not None:
+                positions.append(pos.copy())
+        X[...] = Xc
 
 
 def random_scenarios(

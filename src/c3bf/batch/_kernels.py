@@ -1,0 +1,474 @@
+"""Compiled (numba) kernels of the batched filter and the lockstep simulator; optional (extra ``fast``).
+
+Imported only by :mod:`c3bf.batch.filter` / :mod:`c3bf.batch.sim` when numba
+is importable.  Each kernel computes, row by row and in the same floating
+point operations, exactly what the NumPy backend computes:
+
+* reference-point kinematics of the model (``kind`` 0 unicycle with offset
+  ``l``, 1 small-slip bicycle with ``l_r`` including the ``B_p`` beta term,
+  2 point2d), as the models' ``_point_batch``;
+* ``h``, ``dh/dp``, ``dh/dv`` and flags of the barrier (``bk`` 0 c3bf,
+  1 hocbf (``k1``), 2 ho-sqrt (``k``), 3 ellipse), as the barriers'
+  ``value_and_grad`` (same tangent-length band / inside extension, same
+  ``SPEED_EPS`` regularisation, same flags);
+* ``L_f h = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h = -dh/dp^T B_p - dh/dv^T B_v``
+  and the ``no_input`` flag, as :meth:`BatchSafetyFilter._lie`;
+* the two-variable QP by the same active-set enumeration as
+  :func:`c3bf.batch.qp2.solve_qp2` (same tolerances, same pruning, same
+  tie-breaking order), then the clip to the bounds and, for one obstacle and
+  diagonal ``W``, the closed form's infeasible fallback.  Rows still
+  infeasible are left to the caller (least-violation QP, DAQP).
+
+Tolerances and regularisation constants are passed in (``consts``) rather
+than read as globals, so cached compilations never hold stale values.
+``error_model="numpy"``: a division by zero gives inf/NaN as in NumPy (the
+enumeration discards such candidates) instead of raising.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+# indices into ``consts``
+_BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL = range(8)
+
+_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+#: row helpers are inlined into the batch loops (no per-call reference counting of ~30 array arguments)
+_INL = dict(_JIT, inline="always")
+
+
+@njit(**_INL)
+def point(kind, mpar, x):
+    """``(px, py, wx, wy, a0x, a0y, Bv00, Bv01, Bv10, Bv11, Bp00, Bp01, Bp10, Bp11, has_bp)``."""
+    if kind == 0:
+        l = mpar
+        th, v, w = x[2], x[3], x[4]
+        c, s = math.cos(th), math.sin(th)
+        return (x[0] + l * c, x[1] + l * s, v * c - l * w * s, v * s + l * w * c,
+                -v * w * s - l * w * w * c, v * w * c - l * w * w * s,
+                c, -l * s, s, l * c, 0.0, 0.0, 0.0, 0.0, False)
+    if kind == 1:
+        th, v = x[2], x[3]
+        c, s = math.cos(th), math.sin(th)
+        k = v * v / mpar
+        return (x[0], x[1], v * c, v * s, 0.0, 0.0, c, -k * s, s, k * c, 0.0, -v * s, 0.0, v * c, True)
+    return (x[0], x[1], x[2], x[3], 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, False)
+
+
+@njit(**_INL)
+def barrier(bk, bpar, p0, p1, v0, v1, r, ax0, ax1, consts):
+    """``(h, hp0, hp1, hv0, hv1, flags)`` of one (robot, obstacle) pair."""
+    if bk == 3:  # ellipse
+        z0 = p0 / ax0
+        z1 = p1 / ax1
+        h = (z0 * z0 + z1 * z1) - 1.0
+        return h, 2.0 * z0 / ax0, 2.0 * z1 / ax1, 0.0, 0.0, 2 if h <= 0.0 else 0
+    pp = p0 * p0 + p1 * p1
+    vv = v0 * v0 + v1 * v1
+    pv = p0 * v0 + p1 * v1
+    q = pp - r * r
+    # tangent length (barriers.base.tangent_length)
+    delta = consts[_BAND] * r
+    fdelta = delta if delta >= 1e-9 else 1e-9
+    d2 = fdelta * fdelta
+    if q >= d2:
+        s = math.sqrt(q)
+        ds = 0.5 / s
+    elif q >= 0.0:
+        t = (q - d2) / d2
+        s = fdelta * (1.0 + 0.5 * t - 0.5 * t * t)
+        ds = (0.5 - t) / fdelta
+    else:
+        s = 1.5 * q / fdelta
+        ds = 1.5 / fdelta
+    flags = 1 if vv < consts[_LOW2] else 0
+    if q < delta * delta:
+        flags |= 2 if q <= 0.0 else 4
+    if bk == 0:  # c3bf
+        eps = consts[_SEPS]
+        root = math.sqrt(vv + eps * eps)
+        speed = root - eps
+        kp = 2.0 * speed * ds
+        kv = s / root
+        return pv + speed * s, v0 + kp * p0, v1 + kp * p1, p0 + kv * v0, p1 + kv * v1, flags
+    if bk == 1:  # hocbf, h = psi_1
+        k2 = 2.0 * bpar
+        return 2.0 * pv + bpar * (pp - r * r), 2.0 * v0 + k2 * p0, 2.0 * v1 + k2 * p1, 2.0 * p0, 2.0 * p1, flags & ~1
+    kp = 2.0 * bpar * ds  # ho-sqrt
+    return pv + bpar * s, v0 + kp * p0, v1 + kp * p1, p0, p1, flags & ~1
+
+
+@njit(**_INL)
+def _violated(G, gl, K, k, c0, c1, frel):
+    """Row ``k`` violated at ``(c0, c1)``; ``gl = g - FEAS_REL (1 + |g|)`` (as ``qp2._Rows.violated``)."""
+    lhs = G[k, 0] * c0 + G[k, 1] * c1
+    lhs += frel * (abs(G[k, 0]) * abs(c0) + abs(G[k, 1]) * abs(c1))
+    return lhs < gl[k]
+
+
+@njit(**_INL)
+def _any_violated(G, gl, K, c0, c1, frel):
+    for k in range(K):
+        if _violated(G, gl, K, k, c0, c1, frel):
+            return True
+    return False
+
+
+@njit(**_INL)
+def qp2(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
+    """One row of :func:`c3bf.batch.qp2.solve_qp2`: ``(u0, u1, ok)``.
+
+    Scratch: ``gl`` (K,), ``vi`` (K,) int, ``cs`` (K, 4), ``viol1`` (K, K) bool, ``xs`` (K * K, 4).
+    """
+    frel = consts[_FREL]
+    for k in range(K):
+        gl[k] = g[k] - frel * (1.0 + abs(g[k]))
+    nv = 0
+    for k in range(K):  # 1. u_ref
+        if _violated(G, gl, K, k, r0, r1, frel):
+            vi[nv] = k
+            nv += 1
+    if nv == 0:
+        return r0, r1, True
+    w00, w01, w10, w11 = Winv[0, 0], Winv[0, 1], Winv[1, 0], Winv[1, 1]
+    W00, W01, W10, W11 = W[0, 0], W[0, 1], W[1, 0], W[1, 1]
+    rowmax = -np.inf
+    for m in range(nv):  # 2. one active constraint (violated at u_ref)
+        j = vi[m]
+        a0, a1 = G[j, 0], G[j, 1]
+        d0 = w00 * a0 + w01 * a1
+        d1 = w10 * a0 + w11 * a1
+        den = a0 * d0 + a1 * d1
+        t = (g[j] - (a0 * r0 + a1 * r1)) / den
+        good = den > 0 and math.isfinite(t) and t >= 0
+        if not good:
+            t = 0.0
+        c0 = r0 + t * d0
+        c1 = r1 + t * d1
+        if fixc[j] == 0:
+            c0 = fixv[j]
+        elif fixc[j] == 1:
+            c1 = fixv[j]
+        cost = t * t * den if good else -np.inf
+        cs[m, 0] = c0
+        cs[m, 1] = c1
+        cs[m, 2] = cost
+        cs[m, 3] = 1.0 if good else 0.0
+        if cost > rowmax:
+            rowmax = cost
+    thr = rowmax * (1.0 - 1e-9)
+    best = -1
+    bcost = np.inf
+    for m in range(nv):
+        if cs[m, 3] > 0.0 and cs[m, 2] >= thr:
+            if not _any_violated(G, gl, K, cs[m, 0], cs[m, 1], frel) and cs[m, 2] < bcost:
+                best = m
+                bcost = cs[m, 2]
+    if best >= 0:
+        return cs[best, 0], cs[best, 1], True
+    if K < 2:
+        return r0, r1, False
+    for m in range(nv):  # 3. two active constraints
+        good = cs[m, 3] > 0.0
+        for k in range(K):
+            viol1[m, k] = _violated(G, gl, K, k, cs[m, 0], cs[m, 1], frel) if good else True
+        viol1[m, vi[m]] = False
+    mtol, dtol = consts[_MTOL], consts[_DTOL]
+    npair = 0
+    rowmax = -np.inf
+    for cj in range(K):
+        for m in range(nv):
+            if not viol1[m, cj]:
+                continue
+            ci = vi[m]
+            A0, A1 = G[ci, 0], G[ci, 1]
+            C0, C1 = G[cj, 0], G[cj, 1]
+            det = A0 * C1 - A1 * C0
+            nrm = math.sqrt((A0 * A0 + A1 * A1) * (C0 * C0 + C1 * C1))
+            usable = abs(det) > dtol * nrm
+            sdet = det if usable else 1.0
+            gi, gj = g[ci], g[cj]
+            x0 = (gi * C1 - gj * A1) / sdet
+            x1 = (A0 * gj - C0 * gi) / sdet
+            if fixc[ci] == 0:
+                x0 = fixv[ci]
+            elif fixc[ci] == 1:
+                x1 = fixv[ci]
+            if fixc[cj] == 0:
+                x0 = fixv[cj]
+            elif fixc[cj] == 1:
+                x1 = fixv[cj]
+            e0, e1 = x0 - r0, x1 - r1
+            q0 = 2.0 * (W00 * e0 + W01 * e1)
+            q1 = 2.0 * (W10 * e0 + W11 * e1)
+            lam_i = (q0 * C1 - q1 * C0) / sdet
+            lam_j = (A0 * q1 - A1 * q0) / sdet
+            lscale = mtol * (1.0 + (abs(q0) + abs(q1)) / max(math.sqrt(nrm), 1e-300))
+            good = usable and lam_i >= -lscale and lam_j >= -lscale
+            cost = e0 * (W00 * e0 + W01 * e1) + e1 * (W10 * e0 + W11 * e1) if good else -np.inf
+            xs[npair, 0] = x0
+            xs[npair, 1] = x1
+            xs[npair, 2] = cost
+            xs[npair, 3] = 1.0 if good else 0.0
+            npair += 1
+            if cost > rowmax:
+                rowmax = cost
+    thr = rowmax * (1.0 - 1e-9)
+    best = -1
+    bcost = np.inf
+    for m in range(npair):
+        if xs[m, 3] > 0.0 and xs[m, 2] >= thr:
+            if not _any_violated(G, gl, K, xs[m, 0], xs[m, 1], frel) and xs[m, 2] < bcost:
+                best = m
+                bcost = xs[m, 2]
+    if best >= 0:
+        return xs[best, 0], xs[best, 1], True
+    return r0, r1, False
+
+
+@njit(**_JIT)
+def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg, boxG, boxg, fixc, fixv, Winv, W,
+                lo, hi, n1diag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes):
+    """Lie derivatives, QP and diagnostics of rows ``start..stop-1`` (writes every output array there).
+
+    Without ``has_axes`` the semi-axes are the radii (``Ax`` is not read).  ``code``: 0 optimal,
+    1 infeasible (closed-form fallback done), 2 error, 3 the row needs the caller's least-violation
+    fallback, then :func:`finish_rows`.
+    """
+    N = C.shape[1]
+    K = max(N + boxg.shape[0], 1)
+    G = np.empty((K, 2))
+    gg = np.empty(K)
+    gl = np.empty(K)
+    vi = np.empty(K, dtype=np.int64)
+    cs = np.empty((K, 4))
+    viol1 = np.empty((K, K), dtype=np.bool_)
+    xs = np.empty((K * K, 4))
+    for i in range(start, stop):
+        ia = i if has_axes else 0
+        ur0 = U[i, 0]
+        ur1 = U[i, 1]
+        px, py, wx, wy, a0x, a0y, b00, b01, b10, b11, c00, c01, c10, c11, has_bp = point(kind, mpar, X[i])
+        gam = gamma
+        noin = consts[_NOIN]
+        for j in range(N):
+            p0 = C[i, j, 0] - px
+            p1 = C[i, j, 1] - py
+            v0 = V[i, j, 0] - wx
+            v1 = V[i, j, 1] - wy
+            r = R[i, j] + rr + mg
+            if has_axes:
+                e0 = Ax[ia, j, 0] + rr + mg
+                e1 = Ax[ia, j, 1] + rr + mg
+            else:
+                e0 = r
+                e1 = r
+            hh, hp0, hp1, hv0, hv1, fl = barrier(bk, bpar, p0, p1, v0, v1, r, e0, e1, consts)
+            lf = (hp0 * v0 + hp1 * v1) - (hv0 * a0x + hv1 * a0y)
+            g0 = -(hv0 * b00 + hv1 * b10)
+            g1 = -(hv0 * b01 + hv1 * b11)
+            if has_bp:
+                g0 = g0 - (hp0 * c00 + hp1 * c10)
+                g1 = g1 - (hp0 * c01 + hp1 * c11)
+            scale = (abs(hp0) + abs(hp1)) + (abs(hv0) + abs(hv1)) + 1e-300
+            if max(abs(g0), abs(g1)) <= noin * scale:
+                fl |= 8
+            bj = -(lf + gam * hh)
+            h[i, j] = hh
+            Lf[i, j] = lf
+            Lg[i, j, 0] = g0
+            Lg[i, j, 1] = g1
+            b[i, j] = bj
+            flags[i, j] = fl
+            rad[i, j] = r
+            G[j, 0] = g0
+            G[j, 1] = g1
+            gg[j] = bj
+        kb = boxg.shape[0]
+        for k in range(kb):
+            G[N + k, 0] = boxG[k, 0]
+            G[N + k, 1] = boxG[k, 1]
+            gg[N + k] = boxg[k]
+        if N == 0:
+            u0, u1, ok = ur0, ur1, True
+        else:
+            u0, u1, ok = qp2(ur0, ur1, G, gg, N + kb, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs)
+        u0 = min(max(u0, lo[0]), hi[0])
+        u1 = min(max(u1, lo[1]), hi[1])
+        code[i] = 0
+        if not ok:
+            if n1diag:  # closed form's fallback: the box point maximising a.u (ties toward u_ref)
+                ga, gb = G[0, 0], G[0, 1]
+                uc0 = min(max(ur0, lo[0]), hi[0])
+                uc1 = min(max(ur1, lo[1]), hi[1])
+                u0 = hi[0] if ga > 0 else (lo[0] if ga < 0 else uc0)
+                u1 = hi[1] if gb > 0 else (lo[1] if gb < 0 else uc1)
+                code[i] = 1
+            else:
+                code[i] = 3  # needs the least-violation QP (caller)
+        u[i, 0] = u0
+        u[i, 1] = u1
+        if code[i] != 3:
+            finish_row(i, ur0, ur1, Lg, b, lo, hi, consts[_FTOL], u, code, residual, active, slack, modified)
+
+
+@njit(**_JIT)
+def filter_batch(kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg, boxG, boxg, fixc, fixv, Winv, W, lo, hi,
+                 n1diag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes):
+    """:func:`filter_rows` over the whole batch, in this thread."""
+    filter_rows(0, X.shape[0], kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg,
+                boxG, boxg, fixc, fixv, Winv, W, lo, hi, n1diag, consts, h, Lf, Lg, b, flags, rad, u, code,
+                residual, active, slack, modified, has_axes)
+
+
+@njit(**_JIT, parallel=True)
+def filter_batch_parallel(kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg, boxG, boxg, fixc, fixv, Winv, W,
+                          lo, hi, n1diag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
+                          modified, has_axes):
+    """:func:`filter_rows` on chunks of rows run in parallel (``prange``; rows are independent)."""
+    B = X.shape[0]
+    nchunk = min(B, 64)
+    for c in prange(nchunk):
+        filter_rows(c * B // nchunk, (c + 1) * B // nchunk, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg,
+                    boxG, boxg, fixc, fixv, Winv, W, lo, hi, n1diag, consts, h, Lf, Lg, b, flags, rad, u, code,
+                    residual, active, slack, modified, has_axes)
+
+
+@njit(**_INL)
+def finish_row(i, ur0, ur1, Lg, b, lo, hi, ftol, u, code, residual, active, slack, modified):
+    """Never-NaN guard, residuals, slack, active set, status (0 optimal, 1 infeasible, 2 error), modified."""
+    if not (math.isfinite(u[i, 0]) and math.isfinite(u[i, 1])):
+        u[i, 0] = min(max(ur0, lo[0]), hi[0])
+        u[i, 1] = min(max(ur1, lo[1]), hi[1])
+        code[i] = 2
+    viol = False
+    for j in range(b.shape[1]):
+        res = (Lg[i, j, 0] * u[i, 0] + Lg[i, j, 1] * u[i, 1]) - b[i, j]
+        residual[i, j] = res
+        sl = max(-res, 0.0)
+        slack[i, j] = sl
+        tol = 1.0 + abs(b[i, j])
+        active[i, j] = abs(res) <= 1e-6 * tol
+        if sl > ftol * tol:
+            viol = True
+    if viol and code[i] == 0:
+        code[i] = 1
+    modified[i] = u[i, 0] != ur0 or u[i, 1] != ur1
+
+
+@njit(**_JIT)
+def finish_rows(rows, U, Lg, b, lo, hi, consts, u, code, residual, active, slack, modified):
+    """:func:`finish_row` for the listed rows (those solved by the caller's fallback)."""
+    for i in rows:
+        finish_row(i, U[i, 0], U[i, 1], Lg, b, lo, hi, consts[_FTOL], u, code, residual, active, slack, modified)
+
+
+@njit(**_JIT)
+def check_obstacles(C, V, R, Ax, has_axes):
+    """All obstacle data finite, radii (and axes) > 0."""
+    for i in range(C.shape[0]):
+        for j in range(C.shape[1]):
+            if not (math.isfinite(C[i, j, 0]) and math.isfinite(C[i, j, 1]) and math.isfinite(V[i, j, 0])
+                    and math.isfinite(V[i, j, 1]) and math.isfinite(R[i, j]) and R[i, j] > 0):
+                return False
+            if has_axes and not (math.isfinite(Ax[i, j, 0]) and math.isfinite(Ax[i, j, 1])
+                                 and Ax[i, j, 0] > 0 and Ax[i, j, 1] > 0):
+                return False
+    return True
+
+
+# ----------------------------------------------------------------------------- simulator
+@njit(**_JIT)
+def pd_batch(kind, mpar, X, goals, v_des, k_v, k_heading, k_omega, slow_radius, out):
+    """:func:`c3bf.batch.sim.pd_reference` row by row."""
+    for i in range(X.shape[0]):
+        x = X[i]
+        pt = point(kind, mpar, x)
+        e0 = goals[i, 0] - pt[0]
+        e1 = goals[i, 1] - pt[1]
+        d = math.hypot(e0, e1)
+        vd = v_des * min(1.0, d / slow_radius)
+        if kind == 2:
+            dd = max(d, 1e-12)
+            out[i, 0] = k_v * (vd * (e0 / dd) - x[2])
+            out[i, 1] = k_v * (vd * (e1 / dd) - x[3])
+        else:
+            psi = (math.atan2(e1, e0) - x[2] + np.pi) % (2.0 * np.pi) - np.pi
+            out[i, 0] = k_v * (vd * math.cos(psi) - x[3])
+            if kind == 0:
+                out[i, 1] = k_heading * psi - k_omega * x[4]
+            else:
+                out[i, 1] = k_heading * psi
+
+
+@njit(**_JIT)
+def _plant(kind, mpar, x, u0, u1, out):
+    if kind == 0:
+        th, v, w = x[2], x[3], x[4]
+        out[0] = v * math.cos(th)
+        out[1] = v * math.sin(th)
+        out[2] = w
+        out[3] = u0
+        out[4] = u1
+    elif kind == 1:  # the exact kinematic bicycle (plant)
+        th, v = x[2], x[3]
+        out[0] = v * math.cos(th + u1)
+        out[1] = v * math.sin(th + u1)
+        out[2] = v / mpar * math.sin(u1)
+        out[3] = u0
+    else:
+        out[0] = x[2]
+        out[1] = x[3]
+        out[2] = u0
+        out[3] = u1
+
+
+@njit(**_JIT)
+def integrate_batch(kind, mpar, X, U, dt, substeps, t0, C0, Vc, clear_r, goals, goal_tol, pos, min_clear, reached,
+                    t_goal, path):
+    """``substeps`` RK4 steps of every row, metrics observed after each step (as ``BatchSimulator.run``)."""
+    B, n = X.shape
+    N = C0.shape[1]
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    y = np.empty(n)
+    h2 = 0.5 * dt
+    h6 = dt / 6.0
+    for i in range(B):
+        x = X[i]
+        u0, u1 = U[i, 0], U[i, 1]
+        t = t0
+        for _s in range(substeps):
+            _plant(kind, mpar, x, u0, u1, k1)
+            for q in range(n):
+                y[q] = x[q] + h2 * k1[q]
+            _plant(kind, mpar, y, u0, u1, k2)
+            for q in range(n):
+                y[q] = x[q] + h2 * k2[q]
+            _plant(kind, mpar, y, u0, u1, k3)
+            for q in range(n):
+                y[q] = x[q] + dt * k3[q]
+            _plant(kind, mpar, y, u0, u1, k4)
+            for q in range(n):
+                x[q] = x[q] + h6 * (((k1[q] + 2.0 * k2[q]) + 2.0 * k3[q]) + k4[q])
+            t += dt
+            pt = point(kind, mpar, x)
+            nx, ny = pt[0], pt[1]
+            if not reached[i]:
+                path[i] += math.hypot(nx - pos[i, 0], ny - pos[i, 1])
+            pos[i, 0] = nx
+            pos[i, 1] = ny
+            for j in range(N):
+                cx = C0[i, j, 0] + Vc[i, j, 0] * t
+                cy = C0[i, j, 1] + Vc[i, j, 1] * t
+                dj = math.hypot(nx - cx, ny - cy) - clear_r[i, j]
+                if dj < min_clear[i]:
+                    min_clear[i] = dj
+            if not reached[i] and math.hypot(nx - goals[i, 0], ny - goals[i, 1]) <= goal_tol:
+                t_goal[i] = t
+                reached[i] = True

@@ -1,0 +1,178 @@
+"""The compiled (numba) backend of the batched filter and simulator equals the NumPy backend and the single filter."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+import c3bf  # noqa: E402
+from c3bf import Obstacle  # noqa: E402
+from c3bf.batch import BatchSafetyFilter, BatchSimulator, obstacle_arrays, random_scenarios  # noqa: E402
+from c3bf.errors import C3BFInputError  # noqa: E402
+
+PLANAR = ("unicycle", "bicycle", "point2d")
+BARRIERS = ("c3bf", "hocbf", "ho-sqrt", "ellipse")
+FIELDS = ("h", "Lf_h", "Lg_h", "residual", "active", "slack", "flags", "modified", "r", "status")
+
+
+def _pair(model, barrier, **kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # ellipse on acceleration models: relative degree 2 warning
+        a = BatchSafetyFilter(model, barrier, backend="numpy", **kw)
+        b = BatchSafetyFilter(model, barrier, backend="numba", **kw)
+    assert (a.backend, b.backend) == ("numpy", "numba")
+    return a, b
+
+
+def _batch(rng, model, B, N, spread=1.5):
+    """Random rows plus rows at rest (low speed), inside an obstacle and in the boundary band."""
+    X = rng.normal(size=(B, model.n)) * 0.5
+    U = rng.uniform(model.u_min, model.u_max, size=(B, 2)) * 1.2
+    C = rng.normal(size=(B, N, 2)) * spread + X[:, None, :2]
+    V = rng.normal(size=(B, N, 2)) * 0.3
+    R = rng.uniform(0.1, 0.4, size=(B, N))
+    if N:
+        q = B // 8
+        X[:q, 2 if model.name == "point2d" else 3:] = 0.0  # robot at rest ...
+        V[:q] = 0.0  # ... and static obstacles: |v| = 0
+        pos = model._point_batch(X)[0]
+        C[q : 2 * q, 0] = pos[q : 2 * q] + 0.05  # inside the inflated obstacle
+        rad = R[2 * q : 3 * q, 0] + model.default_radius
+        C[2 * q : 3 * q, 0] = pos[2 * q : 3 * q] + np.stack([rad * 1.0001, 0 * rad], 1)  # boundary band
+    return X, U, C, V, R
+
+
+def _same(ua, ia, ub, ib):
+    np.testing.assert_allclose(ub, ua, rtol=0, atol=1e-9 * (1 + np.abs(ua).max(initial=0)))
+    for f in FIELDS:
+        x, y = getattr(ia, f), getattr(ib, f)
+        if x.dtype.kind == "f":
+            np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12 * (1 + np.abs(x).max(initial=0)), err_msg=f)
+        else:
+            assert np.array_equal(x, y), f
+
+
+@pytest.mark.parametrize("model_name", PLANAR)
+@pytest.mark.parametrize("barrier", BARRIERS)
+def test_numba_matches_numpy_and_single(model_name, barrier):
+    rng = np.random.default_rng(sum(map(ord, model_name + barrier)))
+    model = c3bf.make_model(model_name)
+    a, b = _pair(model, barrier, gamma=1.3)
+    seen, flags, multi = set(), 0, 0
+    for N in (0, 1, 4, 12):
+        X, U, C, V, R = _batch(rng, model, 96, N)
+        ua, ia = a(X, U, C, V, R)
+        ub, ib = b(X, U, C, V, R)
+        _same(ua, ia, ub, ib)
+        seen.update(ib.status.tolist())
+        flags |= int(np.bitwise_or.reduce(ib.flags.ravel(), initial=0))
+        for i in range(0, 96, 3):  # and the single-state filter, row by row
+            obs = [Obstacle(C[i, j], velocity=V[i, j], radius=R[i, j]) for j in range(N)]
+            us, si = b.single(X[i], U[i], obs)
+            assert ib.status[i] == si.status, (N, i)
+            np.testing.assert_allclose(ub[i], us, rtol=0, atol=1e-9 * (1 + np.abs(us).max()))
+            np.testing.assert_allclose(ib.h[i], si.h, rtol=1e-12, atol=1e-12)
+            assert tuple(ib.flag_names(i, j) for j in range(N)) == si.flags
+            multi += int(si.status == "optimal" and si.active.sum() >= 2)
+    assert {"optimal", "infeasible"} <= seen
+    assert flags & c3bf.barriers.FLAG_INSIDE
+    if barrier == "c3bf":
+        assert multi >= 1
+        assert flags & c3bf.barriers.FLAG_LOW_SPEED and flags & c3bf.barriers.FLAG_BOUNDARY_BAND
+    if barrier == "ellipse" and model_name != "bicycle":
+        assert flags & c3bf.barriers.FLAG_NO_INPUT
+
+
+def test_numba_options_and_ellipses():
+    rng = np.random.default_rng(7)
+    model = c3bf.make_model("unicycle")
+    Q = rng.normal(size=(2, 2))
+    for kw in ({"weights": [0.5, 3.0]}, {"weights": Q @ Q.T + np.eye(2)}, {"u_min": [-0.3, -np.inf], "u_max": [0.5, np.inf]},
+               {"u_min": -np.inf, "u_max": np.inf}, {"margin": 0.05, "robot_radius": 0.2, "gamma": 0.4}):
+        a, b = _pair(model, "c3bf", **kw)
+        for N in (1, 5):
+            args = _batch(rng, model, 80, N)
+            _same(*a(*args), *b(*args))
+    bike = c3bf.make_model("bicycle")
+    a, b = _pair(bike, "ellipse")
+    obs = [Obstacle([1.0, 0.5], velocity=[-0.2, 0.0], axes=[0.4, 0.2]), Obstacle([-1.0, 0.0], axes=[0.3, 0.5])]
+    arr = obstacle_arrays(obs)
+    X = rng.normal(size=(50, 4))
+    U = rng.normal(size=(50, 2)) * 0.3
+    args = (X, U, arr["centers"], arr["velocities"], arr["radii"], arr["axes"])
+    ub, ib = b(*args)
+    _same(*a(*args), ub, ib)
+    for i in range(50):
+        us, si = b.single(X[i], U[i], obs)
+        np.testing.assert_allclose(ub[i], us, atol=1e-9)
+        np.testing.assert_allclose(ib.h[i], si.h, rtol=1e-12, atol=1e-12)
+
+
+def test_backend_selection_and_errors():
+    model = c3bf.make_model("unicycle")
+    assert BatchSafetyFilter(model).backend == "numba"  # auto, numba importable
+    assert BatchSafetyFilter(model, "c3bf-projection").backend == "numba"
+
+    class Shifted(type(model)):  # a subclass may change the kinematics: not compiled
+        pass
+
+    sub = Shifted()
+    assert BatchSafetyFilter(sub).backend == "numpy"
+    with pytest.raises(C3BFInputError, match="backend='numba'"):
+        BatchSafetyFilter(sub, backend="numba")
+    with pytest.raises(C3BFInputError, match="backend"):
+        BatchSafetyFilter(model, backend="cuda")
+    bf = BatchSafetyFilter(model, backend="numba")
+    X, U = np.zeros((3, 5)), np.zeros((3, 2))
+    with pytest.raises(C3BFInputError, match="centers: expected finite"):
+        bf(X, U, np.full((1, 2), np.nan), radii=[0.2])
+    with pytest.raises(C3BFInputError, match="radii and axes > 0"):
+        bf(X, U, np.ones((1, 2)), radii=[0.0])
+    with pytest.raises(C3BFInputError, match="axes: expected finite"):
+        bf(X, U, np.ones((1, 2)), radii=[0.1], axes=[[0.1, np.inf]])
+    with pytest.raises(C3BFInputError, match="at most 20"):
+        bf(X, U, np.ones((21, 2)), radii=np.full(21, 0.1))
+
+
+@pytest.mark.parametrize("model_name", PLANAR)
+def test_closed_loop_identical_between_backends(model_name):
+    sc = random_scenarios(model_name, 24, 6, seed=11, half_width=0.6)
+    for barrier in ("c3bf", "ho-sqrt"):
+        ra = BatchSimulator(model_name, barrier, duration=2.0, backend="numpy").run(**sc, record=True)
+        rb = BatchSimulator(model_name, barrier, duration=2.0, backend="numba").run(**sc, record=True)
+        assert (ra.meta["backend"], rb.meta["backend"]) == ("numpy", "numba")
+        for f in ("final_state", "min_clearance", "path_length", "positions"):
+            np.testing.assert_allclose(getattr(rb, f), getattr(ra, f), rtol=1e-12, atol=1e-12, err_msg=f)
+        for f in ("collided", "reached_goal", "infeasible_steps", "modified_steps"):
+            assert np.array_equal(getattr(rb, f), getattr(ra, f)), f
+        np.testing.assert_array_equal(rb.time_to_goal, ra.time_to_goal)
+        assert rb.modified_steps.sum() > 0
+
+
+def test_closed_loop_with_infeasible_steps():
+    """The DAQP least-violation rows inside the compiled loop: same counts and states as NumPy."""
+    sc = random_scenarios("bicycle", 30, 8, seed=3)
+    ra = BatchSimulator("bicycle", "c3bf", duration=2.0, backend="numpy").run(**sc)
+    rb = BatchSimulator("bicycle", "c3bf", duration=2.0, backend="numba").run(**sc)
+    assert ra.infeasible_steps.sum() > 0
+    assert np.array_equal(ra.infeasible_steps, rb.infeasible_steps)
+    np.testing.assert_allclose(rb.final_state, ra.final_state, rtol=1e-12, atol=1e-12)
+
+
+def test_parallel_kernel_equals_serial():
+    rng = np.random.default_rng(5)
+    model = c3bf.make_model("bicycle")
+    args = _batch(rng, model, 300, 9)
+    serial = BatchSafetyFilter(model, "c3bf", backend="numba")
+    par = BatchSafetyFilter(model, "c3bf", backend="numba", parallel=True)
+    assert not serial.parallel and par.parallel
+    _same(*serial(*args), *par(*args))
+    sc = random_scenarios("unicycle", 40, 5, seed=2)
+    ra = BatchSimulator("unicycle", duration=1.0, backend="numba").run(**sc)
+    rb = BatchSimulator("unicycle", duration=1.0, backend="numba", parallel=True).run(**sc)
+    np.testing.assert_array_equal(ra.final_state, rb.final_state)
+    np.testing.assert_array_equal(ra.min_clearance, rb.min_clearance)
