@@ -104,3 +104,11 @@ def test_readme_scenario_example_runs_and_avoids(tmp_path, capsys):
 def test_readme_test_command_is_what_ci_runs():
     ci = (ROOT / ".ci" / "run").read_text()
     assert "make test" in README and "make test" in ci
+
+
+def test_readme_gym_snippet_runs(capsys):
+    pytest.importorskip("gymnasium")
+    blocks = re.findall(r"```python\n(.*?)```", README, re.S)
+    code = next(b for b in blocks if "SafetyFilterWrapper" in b)
+    exec(compile(code, "README.md", "exec"), {})  # noqa: S102 - our own README
+    assert capsys.readouterr().out.split()[1] in ("optimal", "infeasible")
