@@ -51,7 +51,7 @@ from c3bf.barriers.base import (
 )
 from c3bf.errors import C3BFInputError
 from c3bf.geometry import Obstacle
-from c3bf.models.base import Model, as_vector
+from c3bf.models.base import Model
 from c3bf.qp import DAQP_PRIMAL_TOL, INF, QPResult, solve_closed_form, solve_daqp, solve_least_violation, solve_least_violation_rows
 from c3bf.qp.floats import closed_form_2, closed_form_floats
 

@@ -31,6 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from c3bf._checks import positive
 from c3bf.errors import C3BFInputError
 
 __all__ = ["Obstacle", "point_ellipsoid_distance"]
@@ -54,13 +55,7 @@ def _vec(value: Any, what: str, size: int | None = None) -> np.ndarray:
 
 
 def _positive(value: Any, what: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"Obstacle {what}: expected a positive number, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise C3BFInputError(f"Obstacle {what}: expected a finite number > 0, got {value!r}")
-    return v
+    return positive(value, f"Obstacle {what}")
 
 
 class Obstacle:

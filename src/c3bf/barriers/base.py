@@ -34,6 +34,7 @@ from typing import Any, Callable, ClassVar, Sequence
 
 import numpy as np
 
+from c3bf._checks import Registry, non_negative_length
 from c3bf.errors import C3BFInputError, UnsupportedObstacleError
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
@@ -391,42 +392,18 @@ class Barrier:
         return f"{type(self).__name__}({opts})"
 
 
-def check_radius(value: Any, what: str) -> float:
-    """A finite, non-negative length or a clear error."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"{what}: expected a number >= 0 (m), got {value!r}") from None
-    if not math.isfinite(v) or v < 0:
-        raise C3BFInputError(f"{what}: expected a finite number >= 0 (m), got {value!r}")
-    return v
-
-
-_REGISTRY: dict[str, Callable[..., Barrier]] = {}
-
-
-def register_barrier(name: str) -> Callable[[type], type]:
-    """Class decorator adding a barrier to the registry of :func:`make_barrier`."""
-
-    def deco(cls: type) -> type:
-        cls.name = name
-        _REGISTRY[name] = cls
-        return cls
-
-    return deco
-
-
-def available_barriers() -> list[str]:
-    """Names accepted by :func:`make_barrier`."""
-    return sorted(_REGISTRY)
+_BARRIERS: Registry = Registry("barrier")
+#: class decorator adding a barrier to the registry of :func:`make_barrier`
+register_barrier = _BARRIERS.register
+#: the sorted names accepted by :func:`make_barrier`
+available_barriers = _BARRIERS.names
+#: a finite, non-negative length (m) or a clear error
+check_radius = non_negative_length
 
 
 def make_barrier(name: str, **options: Any) -> Barrier:
     """Build a barrier by name: ``c3bf``, ``c3bf-projection``, ``hocbf``, ``ho-sqrt``, ``ellipse``."""
-    try:
-        cls = _REGISTRY[name]
-    except KeyError:
-        raise C3BFInputError(f"unknown barrier {name!r}; expected one of {available_barriers()}") from None
+    cls = _BARRIERS.get(name)
     try:
         return cls(**options)
     except TypeError as exc:

@@ -21,19 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from c3bf.barriers.base import Barrier, check_radius, register_barrier, rowdot
+from c3bf._checks import positive
+from c3bf.barriers.base import Barrier, register_barrier, rowdot
 from c3bf.barriers.cone import cone_terms, cone_terms_scalar
-from c3bf.errors import C3BFInputError
-
-
-def _positive(value, what: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"{what}: expected a number > 0, got {value!r}") from None
-    if not np.isfinite(v) or v <= 0:
-        raise C3BFInputError(f"{what}: expected a finite number > 0, got {value!r}")
-    return v
 
 
 @register_barrier("hocbf")
@@ -41,7 +31,7 @@ class HOCBF(Barrier):
     """Second-order HOCBF; ``k1`` (1/s) is the gain of the first class-K function."""
 
     def __init__(self, k1: float = 1.0) -> None:
-        self.k1 = _positive(k1, "hocbf k1")
+        self.k1 = positive(k1, "hocbf k1")
 
     def value_and_grad(self, p, v, r, axes):
         pv, s, ds, vv, flags = cone_terms(p, v, r)
@@ -65,7 +55,7 @@ class HOSqrtCBF(Barrier):
     """``h = <p, v> + k sqrt(|p|^2 - r^2)``; ``k`` (m/s) is the paper's constant ``gamma``."""
 
     def __init__(self, k: float = 1.0) -> None:
-        self.k = _positive(k, "ho-sqrt k")
+        self.k = positive(k, "ho-sqrt k")
 
     def value_and_grad(self, p, v, r, axes):
         pv, s, ds, vv, flags = cone_terms(p, v, r)

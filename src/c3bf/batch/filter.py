@@ -50,7 +50,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, check_radius, flag_names, make_barrier
+from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, flag_names
 from c3bf.batch.qp2 import solve_qp2
 from c3bf.errors import C3BFInputError
 from c3bf.filter import FEAS_TOL, SafetyFilter

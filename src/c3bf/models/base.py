@@ -22,10 +22,11 @@ of a model's state layout.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import Any, Callable, ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
+from c3bf._checks import Registry
 from c3bf.errors import C3BFInputError
 
 __all__ = [
@@ -230,23 +231,11 @@ class Model:
         return f"{type(self).__name__}({self.params!r})"
 
 
-_REGISTRY: dict[str, Callable[..., Model]] = {}
-
-
-def register_model(name: str) -> Callable[[type], type]:
-    """Class decorator adding a model to the registry used by :func:`make_model`."""
-
-    def deco(cls: type) -> type:
-        cls.name = name
-        _REGISTRY[name] = cls
-        return cls
-
-    return deco
-
-
-def available_models() -> list[str]:
-    """Names accepted by :func:`make_model`."""
-    return sorted(_REGISTRY)
+_MODELS: Registry = Registry("model")
+#: class decorator adding a model to the registry used by :func:`make_model`
+register_model = _MODELS.register
+#: the sorted names accepted by :func:`make_model`
+available_models = _MODELS.names
 
 
 def make_model(name: str, **params: Any) -> Model:
@@ -258,8 +247,5 @@ def make_model(name: str, **params: Any) -> Model:
     **params
         Fields of the model's parameter dataclass.
     """
-    try:
-        cls = _REGISTRY[name]
-    except KeyError:
-        raise C3BFInputError(f"unknown model {name!r}; expected one of {available_models()}") from None
+    cls = _MODELS.get(name)
     return cls(**params)
