@@ -87,27 +87,14 @@ def test_unfiltered_collides(run, name):
 
 @pytest.mark.parametrize("name", FAST)
 def test_fast_hocbf_fails_c3bf_does_not(run, name):
-    """HOCBF collides or goes infeasible; C3BF neither collides nor goes infeasible en route.
-
-    The one exception allowed for C3BF is the grazing instant: when the robot
-    touches its *inflated* circle tangentially (clearance = margin), the tangent
-    length ``s -> 0`` makes the constraint momentarily unsatisfiable within the
-    input bounds after sampling errors left ``h`` a hair below 0.  Every
-    infeasible C3BF step must be such a grazing step (clearance within 2 mm of
-    the margin), and the true clearance never drops below the margin by more than 1 mm.
-    """
+    """HOCBF collides or goes infeasible; C3BF neither collides nor goes infeasible."""
     h = run(name, "hocbf")
     assert h["collided"] or h["infeasible_steps"] > 0
     sc = load_scenario(name)
-    res = simulate(sc, "c3bf")
-    c = compute_metrics(res)
+    c = run(name, "c3bf")
     assert not c["collided"]
-    margin = sc.agents[0].filter.margin
-    assert c["min_clearance_m"] > margin - 1e-3
-    tr = res.agents[0]
-    bad = np.nonzero(np.isin(tr.status, ("infeasible", "error")))[0]
-    assert np.all(tr.clearance[bad].min(axis=1) < margin + 2e-3), tr.clearance[bad]
-    assert len(bad) <= 1
+    assert c["infeasible_steps"] == 0
+    assert c["min_clearance_m"] > sc.agents[0].filter.margin - 1e-3
 
 
 @pytest.mark.parametrize("name", STATIC)
