@@ -375,6 +375,17 @@ def test_report_escapes_html_and_markdown(tmp_path):
     assert "x<script>alert(1)</script>\\|pipe" in md  # the pipe cannot break the table
 
 
+def test_report_intro_sections_come_before_the_table(tmp_path):
+    entries = _entries(tmp_path)
+    write_report(entries, tmp_path, title="T", intro_sections=[("Summary", "| a | b |\n|---|---|\n| 1 | 2 |")],
+                 extra_sections=[("Later", "text")])
+    for name in ("report.md", "report.html"):
+        text = (tmp_path / name).read_text()
+        assert text.index("Summary") < text.index("Metrics") < text.index("Later")
+    with pytest.raises(C3BFInputError, match="intro_sections"):
+        write_report(entries, tmp_path, intro_sections=[("only title",)])
+
+
 def test_report_behavioural_expectations_from_simulation(tmp_path):
     from c3bf.sim import simulate
     from c3bf.sim.metrics import compute_metrics

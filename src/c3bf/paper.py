@@ -127,7 +127,8 @@ def run_paper(
         for task in tasks:
             entries.append(_one_run(task))
             bar(task[0] + "/" + task[1])
-    sections: list[tuple[str, str]] = [("Summary", _summary(entries))]
+    intro = [("Summary", _summary(entries))]
+    sections: list[tuple[str, str]] = []
     sections.append(("Validity (paper Table I, checked numerically)", _validity_section(quick)))
     compare_md = _compare_section(out, quick, jobs, progress)
     if compare_md:
@@ -136,7 +137,13 @@ def run_paper(
     (out / "runs.json").write_text(json.dumps(entries, indent=2, default=_json_default))
     from c3bf.viz.report import write_report
 
-    return write_report(entries, out, title="C3BF: reproduction of the paper's experiments", extra_sections=sections)
+    return write_report(
+        entries,
+        out,
+        title="C3BF: reproduction of the paper's experiments",
+        extra_sections=sections,
+        intro_sections=intro,
+    )
 
 
 def _progress(total: int, what: str, enabled: bool):

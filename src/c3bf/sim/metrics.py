@@ -197,6 +197,11 @@ def compute_metrics(result: SimResult) -> dict:
     return top
 
 
+def _num(value, digits: int) -> str:
+    """A float with ``digits`` decimals for messages; anything else as ``str``."""
+    return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
+
+
 def check_expectations(metrics: Mapping[str, Any], expect: Mapping[str, bool]) -> dict[str, tuple[bool, str]]:
     """Evaluate an ``[expect]`` table against the metrics of a *filtered* run.
 
@@ -208,7 +213,7 @@ def check_expectations(metrics: Mapping[str, Any], expect: Mapping[str, bool]) -
     out: dict[str, tuple[bool, str]] = {}
     m = metrics
     agents = m.get("agents", [m])
-    out["no_collision"] = (not m["collided"], f"min clearance {m['min_clearance_m']} m")
+    out["no_collision"] = (not m["collided"], f"min clearance {_num(m['min_clearance_m'], 4)} m")
     checks = {
         "reverse": lambda a: (a["min_forward_speed_mps"] < REVERSE_SPEED,
                               f"min forward speed {a['min_forward_speed_mps']:.4f} m/s"),
@@ -221,7 +226,7 @@ def check_expectations(metrics: Mapping[str, Any], expect: Mapping[str, bool]) -
                             f"min forward speed en route {a['min_forward_speed_en_route_mps']:.3f} m/s"),
         "passes": lambda a: (bool(a["passed_all"]), f"passed {a['passed_obstacles']}"),
         "reaches_goal": lambda a: (bool(a["reached_goal"]),
-                                   f"final goal distance {a['final_goal_distance_m']}"),
+                                   f"final goal distance {_num(a['final_goal_distance_m'], 3)} m"),
     }
     for key, want in expect.items():
         if key not in checks:

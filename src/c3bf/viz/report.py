@@ -347,12 +347,21 @@ def _md_media(label: str, src: str) -> str:
     return f"![{_md_cell(label)}]({target})"
 
 
+def _check_sections(sections: Sequence[tuple[str, str]] | None, what: str) -> list[tuple[str, str]]:
+    out = list(sections or [])
+    for n, sec in enumerate(out):
+        if not (isinstance(sec, (list, tuple)) and len(sec) == 2 and all(isinstance(s, str) for s in sec)):
+            raise C3BFInputError(f"write_report {what}[{n}]: expected (title, markdown_text), got {sec!r}")
+    return out
+
+
 def write_report(
     entries: Sequence[dict],
     out_dir: str | Path,
     title: str = "c3bf report",
     extra_sections: Sequence[tuple[str, str]] | None = None,
     columns: Sequence[str] | None = None,
+    intro_sections: Sequence[tuple[str, str]] | None = None,
 ) -> Path:
     """Write ``out_dir/report.md`` and ``out_dir/report.html``.
 
@@ -369,6 +378,8 @@ def write_report(
     title : str
     extra_sections : sequence of (title, markdown_text), optional
         Appended after the per-scenario sections (e.g. validity tables).
+    intro_sections : sequence of (title, markdown_text), optional
+        Rendered before the metrics table (e.g. a summary).
     columns : sequence of str, optional
         Metric columns of the table (flattened names, e.g. ``filter_time_us_median``).
         Default: those of :data:`PREFERRED_COLUMNS` that occur, or every scalar
@@ -389,10 +400,8 @@ def write_report(
     items = _check_entries(entries)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    extra = list(extra_sections or [])
-    for n, sec in enumerate(extra):
-        if not (isinstance(sec, (list, tuple)) and len(sec) == 2 and all(isinstance(s, str) for s in sec)):
-            raise C3BFInputError(f"write_report extra_sections[{n}]: expected (title, markdown_text), got {sec!r}")
+    extra = _check_sections(extra_sections, "extra_sections")
+    intro = _check_sections(intro_sections, "intro_sections")
 
     scenarios: list[str] = list(dict.fromkeys(e["scenario"] for e in items))
     ordered = [e for s in scenarios for e in items if e["scenario"] == s]
@@ -412,6 +421,8 @@ def write_report(
 
     # ---------------------------------------------------------------- md
     md = [f"# {title}", ""]
+    for sec_title, text in intro:
+        md += [f"## {sec_title}", "", text, ""]
     md += ["## Metrics", ""]
     header = ["scenario", "barrier"] + columns + ["expectation"]
     md.append("| " + " | ".join(_md_cell(h) for h in header) + " |")
@@ -453,6 +464,7 @@ def write_report(
         f"<title>{esc(title)}</title>",
         f"<style>{_CSS}</style></head><body>",
         f"<h1>{esc(title)}</h1>",
+        *[f"<h2>{esc(t)}</h2>\n{markdown_to_html(x)}" for t, x in intro],
         "<h2>Metrics</h2>",
         "<table>",
         "<tr>" + "".join(f'<th class="l">{esc(c)}</th>' if n < 2 else f"<th>{esc(c)}</th>"
