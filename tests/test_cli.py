@@ -112,3 +112,14 @@ def test_readme_gym_snippet_runs(capsys):
     code = next(b for b in blocks if "SafetyFilterWrapper" in b)
     exec(compile(code, "README.md", "exec"), {})  # noqa: S102 - our own README
     assert capsys.readouterr().out.split()[1] in ("optimal", "infeasible")
+
+
+def test_sweep_cli_writes_grid(tmp_path, capsys):
+    out = tmp_path / "sw"
+    rc = main(["sweep", "--gammas", "0.5,2", "--margins", "0", "--samples", "4", "--barriers", "c3bf",
+               "--jobs", "1", "--out", str(out), "--no-progress"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "gamma=0.5" in text and "gamma=2" in text
+    assert len((out / "sweep.csv").read_text().strip().splitlines()) == 1 + 2
+    assert main(["sweep", "--gammas", "x"]) == 2

@@ -7,6 +7,7 @@ Sub-commands::
     c3bf paper [--out DIR] [--jobs J] [--no-animate] [--quick]
     c3bf validity [--samples N] [--seed S]
     c3bf compare [--model M] [--barriers ...] [--samples N] [--seed S] [--jobs J] [--executor local|ray] ...
+    c3bf sweep [--model M] [--gammas 0.5,1,2] [--margins 0,0.05] [--samples N] ...
     c3bf bench [--json] [--quick]
 
 Errors in user input (scenario files, names, options) print one line
@@ -152,6 +153,38 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _floats_arg(text: str, what: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise C3BFInputError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from c3bf.study.sweep import sweep
+
+    barriers = tuple(b.strip() for b in args.barriers.split(",") if b.strip())
+    records = sweep(
+        model=args.model,
+        gammas=_floats_arg(args.gammas, "--gammas"),
+        margins=_floats_arg(args.margins, "--margins"),
+        samples=args.samples,
+        seed=args.seed,
+        barriers=barriers,
+        jobs=args.jobs,
+        out_dir=Path(args.out),
+        progress=not args.no_progress,
+    )
+    print(f"wrote {Path(args.out) / 'sweep.csv'} ({len(records)} grid points) and sweep.png")
+    for r in records:
+        print(
+            f"  {r['barrier']:<8} gamma={r['gamma']:<5g} margin={r['margin_m']:<5g} m  "
+            f"collision {r['collision_rate']:.3f} [{r['collision_lo']:.3f}, {r['collision_hi']:.3f}]  "
+            f"goal {r['goal_rate']:.3f}"
+        )
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from c3bf.bench import format_table, run_benchmarks
 
@@ -214,6 +247,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="out/compare")
     s.add_argument("--no-progress", action="store_true")
     s.set_defaults(func=_cmd_compare)
+
+    s = sub.add_parser("sweep", help="safety vs conservativeness over a grid of gamma and margin")
+    s.add_argument("--model", default="unicycle", help="unicycle | bicycle | point2d (default unicycle)")
+    s.add_argument("--gammas", default="0.25,0.5,1,2,4", help="comma-separated class-K gains, 1/s")
+    s.add_argument("--margins", default="0,0.05,0.1", help="comma-separated safety margins, m")
+    s.add_argument("--barriers", default="c3bf,hocbf", help="comma-separated barrier names")
+    s.add_argument("--samples", type=int, default=200, help="encounters per grid point")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--jobs", type=int, default=None)
+    s.add_argument("--out", default="out/sweep")
+    s.add_argument("--no-progress", action="store_true")
+    s.set_defaults(func=_cmd_sweep)
 
     s = sub.add_parser("bench", help="benchmark the filter against cvxpy / OSQP, single and batched")
     s.add_argument("--json", action="store_true", help="print a JSON list of records")
