@@ -46,6 +46,7 @@ from c3bf.barriers.base import Barrier, make_barrier
 from c3bf.control import BicycleStanley, PointMassPD, UnicyclePD
 from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model, make_model
+from c3bf.batch.qp2 import solve_qp2
 from c3bf.qp import solve_least_violation
 from c3bf.study.generators import MODEL_SPECS, Sample
 
@@ -53,7 +54,6 @@ __all__ = ["LockstepRunner", "RunMetrics", "BATCH_MODELS"]
 
 _FAR = 1.0e6
 _BIG = 1.0e30
-FEAS_TOL = 1e-9
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -171,12 +171,17 @@ def solve_batch_qp(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact ``min |u - u_ref|^2`` s.t. ``A u >= b``, ``lo <= u <= hi`` for a batch of 2-input QPs.
 
+    The box edges become constraint rows of :func:`c3bf.batch.qp2.solve_qp2`
+    (the batched filter's exact active-set enumeration), with the bound values
+    pinned exactly on active edges.
+
     Parameters
     ----------
     u_ref : (B, 2)
     A : (B, K, 2)
     b : (B, K)
-        Rows with ``A = 0`` and ``b = -1e30`` are inactive padding.
+        Rows with ``A = 0`` and ``b = -1e30`` are inactive padding (never violated,
+        never part of an active pair).
     lo, hi : (2,)
 
     Returns
@@ -186,52 +191,16 @@ def solve_batch_qp(
     feasible : (B,) bool
     """
     Bn, K = b.shape
-    G = np.empty((Bn, K + 4, 2))
-    g = np.empty((Bn, K + 4))
-    G[:, :K] = A
-    g[:, :K] = b
-    G[:, K:] = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
-    g[:, K:] = np.array([lo[0], -hi[0], lo[1], -hi[1]])
-    tol = FEAS_TOL * (1.0 + np.abs(g))
+    G = np.concatenate([A, np.broadcast_to(_BOX_G, (Bn, 4, 2))], axis=1)
+    g = np.concatenate([b, np.broadcast_to(np.array([lo[0], -hi[0], lo[1], -hi[1]]), (Bn, 4))], axis=1)
+    fixed = np.array([(-1.0, 0.0)] * K + [(0, lo[0]), (0, hi[0]), (1, lo[1]), (1, hi[1])], dtype=float)
+    eye = np.eye(2)
+    u, ok = solve_qp2(eye, eye, u_ref, G, g, fixed)
+    u[~ok] = np.clip(u_ref[~ok], lo, hi)
+    return u, ok
 
-    def feas(U: np.ndarray) -> np.ndarray:  # U (B, C, 2) -> (B, C)
-        r = G[:, None, :, 0] * U[:, :, None, 0] + G[:, None, :, 1] * U[:, :, None, 1] - g[:, None, :]
-        return np.all(r >= -tol[:, None, :], axis=2)
 
-    u0 = np.clip(u_ref, lo, hi)
-    ok0 = feas(u0[:, None, :])[:, 0]
-    out = u0.copy()
-    feasible = ok0.copy()
-    idx = np.flatnonzero(~ok0)
-    if idx.size == 0:
-        return out, feasible
-    G, g, tol, ur = G[idx], g[idx], tol[idx], u_ref[idx]
-    H = K + 4
-    # projections on each line
-    nn = G[:, :, 0] ** 2 + G[:, :, 1] ** 2
-    valid1 = nn > 1e-24
-    t = (g - (G[:, :, 0] * ur[:, None, 0] + G[:, :, 1] * ur[:, None, 1])) / np.where(valid1, nn, 1.0)
-    P1 = ur[:, None, :] + t[:, :, None] * G
-    # intersections of pairs
-    I, J = np.triu_indices(H, 1)
-    Gi, Gj, gi, gj = G[:, I], G[:, J], g[:, I], g[:, J]
-    det = Gi[:, :, 0] * Gj[:, :, 1] - Gi[:, :, 1] * Gj[:, :, 0]
-    scale = np.sqrt(nn[:, I] * nn[:, J])
-    valid2 = np.abs(det) > 1e-12 * np.maximum(scale, 1e-300)
-    dd = np.where(valid2, det, 1.0)
-    P2 = np.stack([(gi * Gj[:, :, 1] - gj * Gi[:, :, 1]) / dd, (Gi[:, :, 0] * gj - Gj[:, :, 0] * gi) / dd], axis=2)
-    P = np.concatenate([P1, P2], axis=1)
-    valid = np.concatenate([valid1, valid2 & (gi > -1e29) & (gj > -1e29)], axis=1) & np.all(np.isfinite(P), axis=2)
-    valid[:, :H] &= g > -1e29
-    r = G[:, None, :, 0] * P[:, :, None, 0] + G[:, None, :, 1] * P[:, :, None, 1] - g[:, None, :]
-    ok = valid & np.all(r >= -tol[:, None, :], axis=2)
-    cost = np.where(ok, (P[:, :, 0] - ur[:, None, 0]) ** 2 + (P[:, :, 1] - ur[:, None, 1]) ** 2, np.inf)
-    best = np.argmin(cost, axis=1)
-    found = np.isfinite(cost[np.arange(idx.size), best])
-    ubest = P[np.arange(idx.size), best]
-    out[idx[found]] = np.clip(ubest[found], lo, hi)  # clip only removes rounding
-    feasible[idx[found]] = True
-    return out, feasible
+_BOX_G = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
 
 
 # ------------------------------------------------------------------- metrics
