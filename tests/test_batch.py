@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import warnings
 
+import zlib
+
 import numpy as np
 import pytest
 
@@ -47,7 +49,7 @@ def _check_rows(bf, X, U, C, V, R, tol=1e-9):
 @pytest.mark.parametrize("model_name", PLANAR)
 @pytest.mark.parametrize("barrier", ["c3bf", "hocbf", "ho-sqrt", "ellipse"])
 def test_batch_matches_single_filter(model_name, barrier):
-    rng = np.random.default_rng(abs(hash((model_name, barrier))) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(f"{model_name}/{barrier}".encode()))
     model = c3bf.make_model(model_name)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

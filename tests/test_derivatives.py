@@ -14,6 +14,8 @@
 
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 import pytest
 import sympy as sp
@@ -72,7 +74,7 @@ def _rel_err(value, reference, lie, u):
 # ---------------------------------------------------------------------------- 1a
 @pytest.mark.parametrize("model_name,barrier_name", PAIRS)
 def test_lie_matches_finite_difference_moving_obstacle(tools, model_name, barrier_name):
-    rng = np.random.default_rng(hash((model_name, barrier_name)) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(f"{model_name}/{barrier_name}".encode()))
     errs = []
     for _ in range(TRIALS):
         model, barrier, x, u, obs, lie = _sample(tools, model_name, barrier_name, rng)

@@ -20,6 +20,8 @@ import dataclasses
 import pickle
 import warnings
 
+import zlib
+
 import numpy as np
 import pytest
 
@@ -113,7 +115,7 @@ def _compare(f, x, u_ref, obs):
 @pytest.mark.parametrize("model_name", MODELS)
 @pytest.mark.parametrize("barrier", BARRIERS)
 def test_fast_equals_reference_random(model_name, barrier):
-    rng = np.random.default_rng(abs(hash((model_name, barrier))) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(f"{model_name}/{barrier}".encode()))
     model = c3bf.make_model(model_name)
     statuses, solvers = set(), set()
     with warnings.catch_warnings():
