@@ -95,6 +95,40 @@ def _pick(nrows: int, owner: np.ndarray, cost: np.ndarray) -> np.ndarray:
     return best
 
 
+def _take_best(
+    u: np.ndarray,
+    data: "_Rows",
+    owner: np.ndarray,
+    c0: np.ndarray,
+    c1: np.ndarray,
+    cost: np.ndarray,
+    good: np.ndarray,
+    step: int,
+) -> np.ndarray:
+    """Write into ``u`` each row's optimal candidate among ``(owner, c0, c1, cost)``; return the rows found.
+
+    Only the ``good`` candidates of largest cost in their row (ties within 1e-9)
+    can be the optimum (each solves a relaxation of the row's problem), so only
+    those are checked for feasibility, ``step`` candidates at a time; the
+    cheapest feasible one of each row is kept.
+    """
+    B = u.shape[0]
+    c = np.where(good, cost, -np.inf)
+    rowmax = np.full(B, -np.inf)
+    np.maximum.at(rowmax, owner, c)
+    top = good & (c >= rowmax[owner] * (1.0 - 1e-9))
+    valid = np.zeros(owner.size, dtype=bool)
+    for s0 in range(0, owner.size, step):
+        sel = np.flatnonzero(top[s0 : s0 + step]) + s0
+        if sel.size:
+            valid[sel] = ~np.any(data.violated(owner[sel], c0[sel], c1[sel]), axis=0)
+    best = _pick(B, owner, np.where(valid, c, np.inf))
+    has = best >= 0
+    u[has, 0] = c0[best[has]]
+    u[has, 1] = c1[best[has]]
+    return has
+
+
 def solve_qp2(
     Winv: np.ndarray, W: np.ndarray, u_ref: np.ndarray, G: np.ndarray, g: np.ndarray, fixed: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -148,22 +182,8 @@ def solve_qp2(
     _fix(c0, c1, jj, fixed)
     # Only the single candidate(s) of largest cost can be optimal: the optimum u* lies in every
     # half-plane, so each projection c_k costs at most cost(u*); if u* = c_j, c_j has the largest cost.
-    cost1 = np.where(good, t * t * den, -np.inf)
-    rowmax = np.full(B, -np.inf)
-    np.maximum.at(rowmax, ri, cost1)
-    top = good & (cost1 >= rowmax[ri] * (1.0 - 1e-9))
     step = max(1, _CHUNK // K)
-    valid = np.zeros(ri.size, dtype=bool)
-    for s0 in range(0, ri.size, step):
-        sel = np.flatnonzero(top[s0 : s0 + step]) + s0
-        if sel.size:
-            valid[sel] = ~np.any(data.violated(ri[sel], c0[sel], c1[sel]), axis=0)
-    cost = np.where(valid, cost1, np.inf)
-    best = _pick(B, ri, cost)
-    has = best >= 0
-    u[has, 0] = c0[best[has]]
-    u[has, 1] = c1[best[has]]
-    ok |= has
+    ok |= _take_best(u, data, ri, c0, c1, t * t * den, good, step)
     if np.all(ok) or K < 2:
         return u, ok
     # violations at the single candidates of the rows still open: (K, M_open), True where unusable
@@ -201,19 +221,5 @@ def solve_qp2(
     good = usable & (lam_i >= -lscale) & (lam_j >= -lscale)
     # a vertex with valid multipliers solves its {i, j} sub-problem, a relaxation of the full one:
     # its cost is at most cost(u*), so only the most expensive such vertex (ties kept) can be u*
-    cost2 = np.where(good, e0 * (W00 * e0 + W01 * e1) + e1 * (W10 * e0 + W11 * e1), -np.inf)
-    rowmax = np.full(B, -np.inf)
-    np.maximum.at(rowmax, rows, cost2)
-    top = good & (cost2 >= rowmax[rows] * (1.0 - 1e-9))
-    valid = np.zeros(rows.size, dtype=bool)
-    for s0 in range(0, rows.size, step):
-        sel = np.flatnonzero(top[s0 : s0 + step]) + s0
-        if sel.size:
-            valid[sel] = ~np.any(data.violated(rows[sel], x0[sel], x1[sel]), axis=0)
-    cost = np.where(valid, cost2, np.inf)
-    best = _pick(B, rows, cost)
-    has = best >= 0
-    u[has, 0] = x0[best[has]]
-    u[has, 1] = x1[best[has]]
-    ok |= has
+    ok |= _take_best(u, data, rows, x0, x1, e0 * (W00 * e0 + W01 * e1) + e1 * (W10 * e0 + W11 * e1), good, step)
     return u, ok
