@@ -2,7 +2,7 @@
 
 A safety filter changes a reference command as little as possible so that the
 relative velocity between robot and obstacle stays out of the collision cone
-(Tayal et al., "Collision cone control barrier functions").
+(Tayal et al., "A Collision Cone Approach for Control Barrier Functions").
 
 >>> import c3bf
 >>> model = c3bf.make_model("unicycle")
