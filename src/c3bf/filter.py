@@ -52,10 +52,22 @@ from c3bf.barriers.base import (
 from c3bf.errors import C3BFInputError
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
-from c3bf.qp import DAQP_PRIMAL_TOL, INF, QPResult, solve_closed_form, solve_daqp, solve_least_violation, solve_least_violation_rows
+from c3bf.qp import (
+    DAQP_PRIMAL_TOL,
+    INF,
+    QPResult,
+    solve_closed_form,
+    solve_daqp,
+    solve_least_violation,
+    solve_least_violation_exact,
+    solve_least_violation_rows,
+)
 from c3bf.qp.floats import closed_form_2, closed_form_floats
 
 __all__ = ["SafetyFilter", "FilterInfo"]
+
+#: the least-violation fallbacks selectable with ``SafetyFilter(fallback=...)``
+_FALLBACKS = {"penalty": solve_least_violation, "exact": solve_least_violation_exact}
 
 #: constraint residual tolerance for "satisfied"
 FEAS_TOL = 1e-7
@@ -182,6 +194,13 @@ class SafetyFilter:
         Extra safety margin added to every enclosing radius, m.
     slack_penalty : float, optional
         ``rho`` of the relaxed QP; ``None`` (default) means hard constraints.
+    fallback : {"penalty", "exact"}
+        How an infeasible QP's least-violating input is computed:
+        ``"penalty"`` (default) one large-penalty slack QP through DAQP with a
+        retry ladder (:func:`c3bf.qp.solve_least_violation`, ~15-50 us, but
+        badly conditioned for large ``|L_g h|``, e.g. the quadrotor with many
+        obstacles); ``"exact"`` the two-stage exact method
+        (:func:`c3bf.qp.solve_least_violation_exact`, ~200-300 us, robust).
     """
 
     def __init__(
@@ -195,6 +214,7 @@ class SafetyFilter:
         robot_radius: float | None = None,
         margin: float = 0.0,
         slack_penalty: float | None = None,
+        fallback: str = "penalty",
     ) -> None:
         if not isinstance(model, Model):
             raise C3BFInputError(f"SafetyFilter: expected a c3bf Model, got {type(model).__name__}")
@@ -226,6 +246,10 @@ class SafetyFilter:
             if not (math.isfinite(slack_penalty) and slack_penalty > 0):
                 raise C3BFInputError(f"SafetyFilter slack_penalty: expected a number > 0 or None, got {slack_penalty}")
         self.slack_penalty = slack_penalty
+        if fallback not in _FALLBACKS:
+            raise C3BFInputError(f"SafetyFilter fallback: expected one of {sorted(_FALLBACKS)}, got {fallback!r}")
+        self.fallback = fallback
+        self._least_violation = _FALLBACKS[fallback]
         self._fast: Any = None  # fast-path state, built on first call
         self.relative_degree = self.barrier.relative_degree(model)
         if self.relative_degree > 1:
@@ -312,7 +336,7 @@ class SafetyFilter:
         u = res.u
         status = res.status
         if status == "infeasible" and solver == "daqp":
-            res = solve_least_violation(self.W, u_ref, A, b, self._lo, self._hi)
+            res = self._least_violation(self.W, u_ref, A, b, self._lo, self._hi)
             u, status = res.u, res.status
         if not np.all(np.isfinite(u)):  # never hand NaN to an actuator
             u, status = np.clip(u_ref, self.u_min, self.u_max), "error"
@@ -533,7 +557,10 @@ class _FastState:
             else:
                 status = "infeasible" if exitflag == -1 else "error"
                 u = list(ur) if lo is None else [min(max(a, b), c) for a, b, c in zip(ur, lo, hi)]
-        if status == "infeasible":  # same slack QP as solve_least_violation, DAQP on direct buffers
+        if status == "infeasible" and filt.fallback != "penalty":
+            res = filt._least_violation(filt.W, np.array(ur), A, np.asarray(B, dtype=float), filt._lo, filt._hi)
+            u, status = res.u.tolist(), res.status
+        elif status == "infeasible":  # same slack QP as solve_least_violation, DAQP on direct buffers
             uu, ss = solve_least_violation_rows(filt.W, np.array([ur]), A[None], np.array([B]), filt._lo, filt._hi)
             u, status = uu[0].tolist(), str(ss[0])
         return u, status
