@@ -118,6 +118,23 @@ def _any_violated(G, gl, K, c0, c1, frel):
 
 
 @njit(**_INL)
+def _best_candidate(cs, n, rowmax, G, gl, K, frel):
+    """Index of the cheapest feasible candidate among the valid ones of largest cost (ties 1e-9), or -1.
+
+    ``cs[m] = (u0, u1, cost, valid)``; as in :func:`c3bf.batch.qp2._take_best`.
+    """
+    thr = rowmax * (1.0 - 1e-9)
+    best = -1
+    bcost = np.inf
+    for m in range(n):
+        if cs[m, 3] > 0.0 and cs[m, 2] >= thr:
+            if not _any_violated(G, gl, K, cs[m, 0], cs[m, 1], frel) and cs[m, 2] < bcost:
+                best = m
+                bcost = cs[m, 2]
+    return best
+
+
+@njit(**_INL)
 def qp2(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
     """One row of :func:`c3bf.batch.qp2.solve_qp2`: ``(u0, u1, ok)``.
 
@@ -159,14 +176,7 @@ def qp2(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
         cs[m, 3] = 1.0 if good else 0.0
         if cost > rowmax:
             rowmax = cost
-    thr = rowmax * (1.0 - 1e-9)
-    best = -1
-    bcost = np.inf
-    for m in range(nv):
-        if cs[m, 3] > 0.0 and cs[m, 2] >= thr:
-            if not _any_violated(G, gl, K, cs[m, 0], cs[m, 1], frel) and cs[m, 2] < bcost:
-                best = m
-                bcost = cs[m, 2]
+    best = _best_candidate(cs, nv, rowmax, G, gl, K, frel)
     if best >= 0:
         return cs[best, 0], cs[best, 1], True
     if K < 2:
@@ -216,14 +226,7 @@ def qp2(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
             npair += 1
             if cost > rowmax:
                 rowmax = cost
-    thr = rowmax * (1.0 - 1e-9)
-    best = -1
-    bcost = np.inf
-    for m in range(npair):
-        if xs[m, 3] > 0.0 and xs[m, 2] >= thr:
-            if not _any_violated(G, gl, K, xs[m, 0], xs[m, 1], frel) and xs[m, 2] < bcost:
-                best = m
-                bcost = xs[m, 2]
+    best = _best_candidate(xs, npair, rowmax, G, gl, K, frel)
     if best >= 0:
         return xs[best, 0], xs[best, 1], True
     return r0, r1, False
