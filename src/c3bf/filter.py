@@ -371,10 +371,6 @@ class SafetyFilter:
 _F64 = np.dtype(np.float64)
 
 
-def _set_dict(obj: Any, d: dict) -> None:
-    object.__setattr__(obj, "__dict__", d)
-
-
 
 def _floats(value: Any, size: int) -> list | None:
     """``value`` as a list of ``size`` finite floats, or None to defer to the strict checker."""
