@@ -116,25 +116,81 @@ def test_batch_qp_exact_on_random_problems():
 
 
 # ---------------------------------------------------------------------- stats
-def test_wilson_interval():
-    for k, n in [(0, 10), (10, 10), (3, 10), (1, 1000), (500, 1000)]:
-        p, lo, hi = wilson_interval(k, n)
-        assert 0.0 <= lo <= p <= hi <= 1.0
-    p, lo, hi = wilson_interval(0, 20)
-    assert lo == 0.0 and 0.13 < hi < 0.18  # Wilson upper bound for 0/20 is 0.161
-    p, lo, hi = wilson_interval(50, 100)
-    assert abs(lo - 0.4038) < 1e-3 and abs(hi - 0.5962) < 1e-3
-    with pytest.raises(C3BFInputError):
-        wilson_interval(5, 3)
+def _wilson_by_hand(k, n, z=1.959963984540054):
+    """The Wilson score interval written out (independent of scipy)."""
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return centre - half, centre + half
 
 
-def test_bootstrap_is_seeded_and_brackets():
-    x = np.random.default_rng(0).exponential(size=80)
+def test_wilson_interval_known_values():
+    # textbook values (Wilson 1927; Newcombe 1998, Table I): 0/20, 50/100, 81/263, 15/148
+    for k, n, lo, hi in [(0, 20, 0.0, 0.1611), (50, 100, 0.4038, 0.5962), (81, 263, 0.2553, 0.3662),
+                         (15, 148, 0.0624, 0.1605)]:
+        p, a, b = wilson_interval(k, n)
+        assert p == k / n
+        assert a == pytest.approx(lo, abs=6e-5) and b == pytest.approx(hi, abs=6e-5)
+    # closed forms at the ends: k = 0 -> [0, z^2/(n+z^2)], k = n -> [n/(n+z^2), 1]
+    z2 = 1.959963984540054**2
+    for n in (1, 7, 40, 1000):
+        assert wilson_interval(0, n)[1:] == pytest.approx((0.0, z2 / (n + z2)), abs=1e-12)
+        assert wilson_interval(n, n)[1:] == pytest.approx((n / (n + z2), 1.0), abs=1e-12)
+    for k, n in [(3, 10), (1, 1000), (500, 1000), (999, 1000), (17, 31)]:
+        assert wilson_interval(k, n)[1:] == pytest.approx(_wilson_by_hand(k, n), abs=1e-12)
+    # another z gives another level: z = 1 is the 68.27 % interval
+    assert wilson_interval(7, 20, z=1.0)[1:] == pytest.approx(_wilson_by_hand(7, 20, 1.0), abs=1e-12)
+    p, lo, hi = wilson_interval(0, 0)
+    assert math.isnan(p) and (lo, hi) == (0.0, 1.0)
+
+
+@pytest.mark.parametrize("k, n", [(5, 3), (-1, 3), (True, 3), (1.5, 3), ("2", 3)])
+def test_wilson_interval_rejects_bad_counts(k, n):
+    with pytest.raises(C3BFInputError, match="wilson_interval"):
+        wilson_interval(k, n)
+
+
+def test_bootstrap_mean_interval_matches_the_normal_approximation():
+    """For n = 400 normal values the percentile interval of the mean is close to mean +- 1.96 s / sqrt(n)."""
+    x = np.random.default_rng(0).normal(3.0, 2.0, size=400)
+    est, lo, hi = bootstrap_interval(x, "mean", seed=3)
+    half = 1.959964 * x.std(ddof=1) / math.sqrt(x.size)
+    assert est == pytest.approx(x.mean(), abs=1e-12)
+    assert lo == pytest.approx(x.mean() - half, rel=0, abs=0.1 * half)
+    assert hi == pytest.approx(x.mean() + half, rel=0, abs=0.1 * half)
+    # a lower level gives a narrower interval; the 50 % one is about +-0.674 s / sqrt(n)
+    _, lo50, hi50 = bootstrap_interval(x, "mean", seed=3, level=0.5)
+    assert (hi50 - lo50) == pytest.approx(2 * 0.6745 * x.std(ddof=1) / math.sqrt(x.size), rel=0.15)
+
+
+def test_bootstrap_is_seeded_and_quantile_interval_is_the_right_one():
+    x = np.random.default_rng(0).exponential(size=200)
     a = bootstrap_interval(x, "mean", seed=3)
     assert a == bootstrap_interval(x, "mean", seed=3)
-    assert a[1] <= a[0] <= a[2] and a[1] < x.mean() < a[2]
-    q = bootstrap_interval(x, 0.25, seed=3)
-    assert q[1] <= np.quantile(x, 0.25) <= q[2]
+    assert a != bootstrap_interval(x, "mean", seed=4)
+    # percentile (not basic/reflected) interval: for this right-skewed sample it reaches further up than down
+    skewed = np.random.default_rng(1).lognormal(0.0, 1.5, size=100)
+    e, lo, hi = bootstrap_interval(skewed, "mean", seed=3)
+    assert hi - e > 1.2 * (e - lo)
+    est, lo, hi = bootstrap_interval(x, 0.25, seed=3)
+    assert est == np.quantile(x, 0.25)
+    # a quantile's percentile interval lies between order statistics around rank n q +- 1.96 sqrt(n q (1-q))
+    s = np.sort(x)
+    spread = 1.96 * math.sqrt(200 * 0.25 * 0.75)
+    assert s[int(50 - 1.5 * spread)] < lo < est < hi < s[int(50 + 1.5 * spread)]
+
+
+def test_bootstrap_edge_cases_and_bad_input():
+    assert all(math.isnan(v) for v in bootstrap_interval([], "mean"))
+    assert all(math.isnan(v) for v in bootstrap_interval([np.nan, np.inf], "mean"))
+    assert bootstrap_interval([2.5], "mean") == (2.5, 2.5, 2.5)
+    assert bootstrap_interval([1.0, 1.0, 1.0], 0.5) == (1.0, 1.0, 1.0)
+    assert bootstrap_interval([1.0, np.nan, 3.0, 2.0], "mean", seed=1)[0] == 2.0  # NaN dropped
+    for stat in (0.0, 1.0, "median", True):
+        with pytest.raises(C3BFInputError, match="bootstrap_interval stat"):
+            bootstrap_interval([1.0, 2.0], stat)
+    with pytest.raises(C3BFInputError, match="level"):
+        bootstrap_interval([1.0, 2.0], "mean", level=95)
 
 
 # ------------------------------------------------------------- run_compare

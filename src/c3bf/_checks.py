@@ -1,39 +1,184 @@
 """Small shared helpers: validated numbers and name registries.
 
-Both raise :class:`~c3bf.errors.C3BFInputError` messages that name what was
-expected and what arrived.
+One set of input validators with one behaviour, used wherever user input
+enters the library:
+
+* :func:`number` (finite real), :func:`positive` (> 0), :func:`non_negative` (>= 0),
+  :func:`integer_at_least` (an integer >= k), :func:`finite_vector` (a flat array of
+  ``n`` finite numbers), :func:`boolean`;
+* ``bool`` and strings are **not** numbers (``True`` is not 1, ``"2.5"`` is not 2.5);
+  Python and NumPy reals (and 0-d real arrays) are;
+* every failure raises :class:`~c3bf.errors.C3BFInputError` (a ``ValueError``) whose
+  message is ``"{what}: expected ..., got ..."`` or, when the caller gives the key
+  path of the value, ``"{what}: {path}: expected ..., got ..."`` (e.g.
+  ``"my.toml: obstacles[1].radius: expected a finite number > 0, got -0.2"``).
+
+:class:`Registry` raises the same kind of message for unknown names.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any, Callable, Generic, TypeVar
+
+import numpy as np
 
 from c3bf.errors import C3BFInputError
 
 T = TypeVar("T")
 
+__all__ = [
+    "number",
+    "finite_number",
+    "positive",
+    "non_negative",
+    "non_negative_length",
+    "integer_at_least",
+    "finite_vector",
+    "boolean",
+    "fail",
+    "Registry",
+]
 
-def positive(value: Any, what: str) -> float:
-    """``float(value)`` if it is finite and > 0, else a clear error naming ``what``."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"{what}: expected a number > 0, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise C3BFInputError(f"{what}: expected a finite number > 0, got {value!r}")
+
+def fail(what: str, expected: str, got: Any, path: str | None = None, show: bool = True) -> C3BFInputError:
+    """The error ``"{what}[: {path}]: expected {expected}, got {got!r}"`` (returned, not raised).
+
+    ``show=False`` leaves out ``", got ..."`` (when ``expected`` already says what arrived).
+    """
+    where = f"{what}: {path}" if path else what
+    tail = f", got {got!r}" if show else ""
+    return C3BFInputError(f"{where}: expected {expected}{tail}")
+
+
+def _real(value: Any) -> float | None:
+    """``float(value)`` for a real number that is not a bool; ``None`` for anything else."""
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        return None
+    if isinstance(value, numbers.Real):
+        return float(value)
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
+        return float(value)
+    return None
+
+
+def number(value: Any, what: str, *, path: str | None = None, expected: str = "a finite number") -> float:
+    """``float(value)`` if ``value`` is a finite real number (not a bool, not a string).
+
+    Parameters
+    ----------
+    value : Any
+        What arrived.
+    what : str
+        The name of the value (or the file it came from) that starts the message.
+    path : str, optional
+        Key path inside ``what`` (e.g. ``"filter.gamma"``).
+    expected : str
+        Description of the expectation in the message.
+    """
+    v = _real(value)
+    if v is None or not math.isfinite(v):
+        raise fail(what, expected, value, path)
     return v
 
 
-def non_negative_length(value: Any, what: str) -> float:
-    """``float(value)`` if it is a finite length >= 0 (m), else a clear error naming ``what``."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"{what}: expected a number >= 0 (m), got {value!r}") from None
-    if not math.isfinite(v) or v < 0:
-        raise C3BFInputError(f"{what}: expected a finite number >= 0 (m), got {value!r}")
+#: the same as :func:`number` (the name says what it checks)
+finite_number = number
+
+
+def positive(value: Any, what: str, *, path: str | None = None, unit: str = "") -> float:
+    """``float(value)`` if it is a finite number ``> 0`` (``unit``, e.g. ``"m"``, only for the message)."""
+    expected = "a finite number > 0" + (f" ({unit})" if unit else "")
+    v = number(value, what, path=path, expected=expected)
+    if v <= 0:
+        raise fail(what, expected, value, path)
     return v
+
+
+def non_negative(value: Any, what: str, *, path: str | None = None, unit: str = "") -> float:
+    """``float(value)`` if it is a finite number ``>= 0`` (``unit`` only for the message)."""
+    expected = "a finite number >= 0" + (f" ({unit})" if unit else "")
+    v = number(value, what, path=path, expected=expected)
+    if v < 0:
+        raise fail(what, expected, value, path)
+    return v
+
+
+def non_negative_length(value: Any, what: str, *, path: str | None = None) -> float:
+    """A finite length ``>= 0``, m (:func:`non_negative` with the unit in the message)."""
+    return non_negative(value, what, path=path, unit="m")
+
+
+def integer_at_least(value: Any, k: int, what: str, *, path: str | None = None) -> int:
+    """``int(value)`` if ``value`` is an integer ``>= k``.
+
+    Python and NumPy integers qualify, and floats with an integral value
+    (``3.0``); bools and strings do not.
+    """
+    expected = f"an integer >= {k}"
+    v = _real(value)
+    if v is None or not math.isfinite(v) or not float(v).is_integer():
+        raise fail(what, expected, value, path)
+    i = int(value) if isinstance(value, (numbers.Integral, np.integer)) else int(v)
+    if i < k:
+        raise fail(what, expected, value, path)
+    return i
+
+
+def finite_vector(
+    value: Any,
+    what: str,
+    size: int | None = None,
+    *,
+    path: str | None = None,
+    allow_inf: bool = False,
+) -> np.ndarray:
+    """``value`` as a 1-D float array of finite numbers (``size`` of them when given).
+
+    A scalar, a list or a 1-D array qualify (a scalar is a vector of size 1);
+    bools and strings, as elements or as the whole, do not.  ``allow_inf``
+    admits ``+-inf`` (e.g. absent input bounds), never NaN.
+    """
+    count = f"{size} " if size is not None else ""
+    expected = f"a vector of {count}finite numbers" if not allow_inf else f"a vector of {count}numbers (inf allowed)"
+
+    def at(i: int) -> tuple[str, str | None]:  # (what, path) naming element i
+        return (what, f"{path}[{i}]") if path else (f"{what}[{i}]", None)
+
+    if isinstance(value, (bool, np.bool_, str, bytes)):
+        raise fail(what, expected, value, path)
+    if isinstance(value, (list, tuple)):
+        for i, e in enumerate(value):
+            if isinstance(e, (list, tuple, np.ndarray)):
+                raise fail(what, expected + " (a flat list)", value, path)
+            if _real(e) is None:
+                w, pth = at(i)
+                raise fail(w, "a number", e, pth)
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):  # ragged nesting
+        raise fail(what, expected, value, path) from None
+    if arr.size and arr.dtype.kind not in "iuf":
+        raise fail(what, expected, value, path)
+    if arr.ndim > 1:
+        raise fail(what, expected + f" (a flat list, not shape {arr.shape})", value, path)
+    arr = arr.astype(float).reshape(-1)
+    if size is not None and arr.size != size:
+        raise fail(what, f"{size} numbers, got {arr.size}", value, path, show=False)
+    bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        w, pth = at(i)
+        raise fail(w, "a finite number" if not allow_inf else "a number (not NaN)", arr[i].item(), pth)
+    return arr
+
+
+def boolean(value: Any, what: str, *, path: str | None = None) -> bool:
+    """``value`` if it is ``True`` or ``False`` (a Python or NumPy bool; not 0/1, not a string)."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    raise fail(what, "true or false", value, path)
 
 
 class Registry(Generic[T]):

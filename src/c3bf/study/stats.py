@@ -6,9 +6,10 @@
 
       \\frac{\\hat p + z^2/2n \\pm z\\sqrt{\\hat p(1-\\hat p)/n + z^2/4n^2}}{1 + z^2/n},
 
-  ``z = 1.959964`` (95 %); always inside ``[0, 1]`` and sensible at ``k = 0``.
-* Means and quantiles: the percentile bootstrap (``B = 2000`` resamples) with
-  a fixed seed, so the same data give the same interval.
+  ``z = 1.959964`` (95 %), computed by :func:`scipy.stats.binomtest`
+  (``proportion_ci(method="wilson")``); always inside ``[0, 1]`` and sensible at ``k = 0``.
+* Means and quantiles: the percentile bootstrap (``B = 2000`` resamples,
+  :func:`scipy.stats.bootstrap`) with a fixed seed, so the same data give the same interval.
 
 The summary is data first (a list of dicts, written to ``summary.json``);
 :func:`format_summary` renders it as a Markdown table.
@@ -20,7 +21,9 @@ import math
 from typing import Any, Iterable, Sequence
 
 import numpy as np
+from scipy.stats import binomtest, bootstrap, norm
 
+from c3bf._checks import finite_number, integer_at_least, positive
 from c3bf.errors import C3BFInputError
 
 __all__ = [
@@ -55,21 +58,28 @@ CLEARANCE_QUANTILES = (0.05, 0.25, 0.5)
 def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float, float]:
     """Point estimate ``k/n`` and the Wilson score interval (see module docstring).
 
-    Returns ``(nan, 0, 1)`` for ``n = 0``.
+    Parameters
+    ----------
+    k, n : int
+        Successes and trials, ``0 <= k <= n``.
+    z : float
+        Two-sided normal quantile of the interval (``Z95``: 95 %).
+
+    Returns
+    -------
+    (p, lo, hi) : tuple of float
+        ``(nan, 0, 1)`` for ``n = 0``.
     """
-    k, n = int(k), int(n)
-    if n < 0 or k < 0 or k > n:
+    k = integer_at_least(k, 0, "wilson_interval k")
+    n = integer_at_least(n, 0, "wilson_interval n")
+    z = positive(z, "wilson_interval z")
+    if k > n:
         raise C3BFInputError(f"wilson_interval: expected 0 <= k <= n, got k={k}, n={n}")
     if n == 0:
         return math.nan, 0.0, 1.0
-    p = k / n
-    z2 = z * z
-    den = 1.0 + z2 / n
-    mid = (p + z2 / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / den
-    lo, hi = max(0.0, mid - half), min(1.0, mid + half)
-    # guard rounding: the interval contains p
-    return p, min(lo, p), max(hi, p)
+    level = 1.0 - 2.0 * float(norm.sf(z))
+    ci = binomtest(k, n).proportion_ci(confidence_level=level, method="wilson")
+    return k / n, float(ci.low), float(ci.high)
 
 
 def bootstrap_interval(
@@ -79,36 +89,52 @@ def bootstrap_interval(
     n_boot: int = 2000,
     level: float = 0.95,
 ) -> tuple[float, float, float]:
-    """Statistic of ``x`` and its percentile-bootstrap interval.
+    """Statistic of ``x`` and its percentile-bootstrap interval (:func:`scipy.stats.bootstrap`).
 
     Parameters
     ----------
     x : array_like
-        Finite values (NaN are dropped).
+        Values; NaN and infinities are dropped.
     stat : "mean" or float
         The mean, or the quantile of that level in ``(0, 1)``.
     seed : int
         Seed of the resampling (the interval is a deterministic function of ``x`` and ``seed``).
+    n_boot : int
+        Number of resamples ``B``.
+    level : float
+        Confidence level in ``(0, 1)``.
+
+    Returns
+    -------
+    (est, lo, hi) : tuple of float
+        ``(nan, nan, nan)`` without finite values; ``(v, v, v)`` for a single value ``v``.
     """
-    a = np.asarray(x, dtype=float)
+    if stat == "mean":
+        q = None
+    else:
+        q = finite_number(stat, "bootstrap_interval stat", expected="'mean' or a quantile level in (0, 1)")
+        if not 0.0 < q < 1.0:
+            raise C3BFInputError(f"bootstrap_interval stat: expected 'mean' or a quantile level in (0, 1), got {stat!r}")
+    n_boot = integer_at_least(n_boot, 1, "bootstrap_interval n_boot")
+    level = finite_number(level, "bootstrap_interval level", expected="a confidence level in (0, 1)")
+    if not 0.0 < level < 1.0:
+        raise C3BFInputError(f"bootstrap_interval level: expected a confidence level in (0, 1), got {level!r}")
+    a = np.asarray(x, dtype=float).reshape(-1)
     a = a[np.isfinite(a)]
     if a.size == 0:
         return math.nan, math.nan, math.nan
+
+    def statistic(sample: np.ndarray, axis: int = -1) -> np.ndarray:
+        return np.mean(sample, axis=axis) if q is None else np.quantile(sample, q, axis=axis)
+
+    est = float(statistic(a))
+    if a.size == 1 or np.all(a == a[0]):  # every resample equals the data
+        return est, est, est
     rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(0xB007,)))
-    idx = rng.integers(0, a.size, size=(int(n_boot), a.size))
-    res = a[idx]
-    if stat == "mean":
-        est = float(a.mean())
-        boots = res.mean(axis=1)
-    else:
-        q = float(stat)
-        if not 0.0 < q < 1.0:
-            raise C3BFInputError(f"bootstrap_interval stat: expected 'mean' or a level in (0, 1), got {stat!r}")
-        est = float(np.quantile(a, q))
-        boots = np.quantile(res, q, axis=1)
-    alpha = (1.0 - level) / 2.0
-    lo, hi = np.quantile(boots, [alpha, 1.0 - alpha])
-    return est, float(min(lo, est)), float(max(hi, est))
+    res = bootstrap(
+        (a,), statistic, n_resamples=n_boot, confidence_level=level, method="percentile", vectorized=True, rng=rng
+    )
+    return est, float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
 def _col(rows: Sequence[dict], key: str) -> np.ndarray:
