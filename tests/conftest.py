@@ -2,10 +2,17 @@
 
 The helpers are plain functions exposed through the ``tools`` fixture so that
 test modules do not import ``conftest`` directly.
+
+Test tiers: the ``slow`` marker (registered in pyproject.toml) marks the runs of the
+whole scenario library, the ``c3bf paper`` report pipeline and the Ray tests;
+``make test-fast`` deselects them with ``-m "not slow"``.  Tests that use the Ray
+executor are marked here, by name (``ray`` as a word of the test name), so that a
+new Ray test cannot be forgotten.
 """
 
 from __future__ import annotations
 
+import re
 import types
 
 import numpy as np
@@ -92,3 +99,13 @@ def tools():
     return types.SimpleNamespace(
         rk4=rk4, random_state=random_state, random_obstacle=random_obstacle, pairs=pairs, MODELS=MODELS
     )
+
+
+_RAY_TEST = re.compile(r"(^|_)ray(_|$|\[)")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark every test with ``ray`` as a word of its name ``slow`` (it starts a Ray cluster)."""
+    for item in items:
+        if _RAY_TEST.search(item.name):
+            item.add_marker(pytest.mark.slow)

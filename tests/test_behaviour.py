@@ -7,7 +7,8 @@
 * the ``fast`` scenarios: the HOCBF collides or goes infeasible, C3BF does neither;
 * halving ``dt`` changes the minimum clearance of the static scenarios by < 1 mm.
 
-Runs are cached in module-scoped fixtures.
+Runs are cached in module-scoped fixtures.  The library runs are marked ``slow``
+(``make test-fast`` leaves them out; ``make test`` runs them).
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ def test_library_is_complete():
         assert sc.control_steps * sc.substeps <= 8000, n
 
 
+@pytest.mark.slow  # the whole scenario library
 @pytest.mark.parametrize("name", NAMES)
 def test_c3bf_safe_and_behaviour(run, name):
     sc = load_scenario(name)
@@ -76,6 +78,7 @@ def test_c3bf_safe_and_behaviour(run, name):
     assert not m["collided"] and m["min_clearance_m"] > 0
 
 
+@pytest.mark.slow  # the whole scenario library
 @pytest.mark.parametrize("name", NAMES)
 def test_unfiltered_collides(run, name):
     sc = load_scenario(name)
@@ -85,6 +88,7 @@ def test_unfiltered_collides(run, name):
     assert m["collided"], f"{name}: the reference alone misses the obstacle (min clearance {m['min_clearance_m']})"
 
 
+@pytest.mark.slow  # the whole scenario library
 @pytest.mark.parametrize("name", FAST)
 def test_fast_hocbf_fails_c3bf_does_not(run, name):
     """HOCBF collides or goes infeasible; C3BF neither collides nor goes infeasible."""
@@ -97,6 +101,7 @@ def test_fast_hocbf_fails_c3bf_does_not(run, name):
     assert c["min_clearance_m"] > sc.agents[0].filter.margin - 1e-3
 
 
+@pytest.mark.slow  # the whole scenario library
 @pytest.mark.parametrize("name", STATIC)
 def test_half_dt_changes_min_clearance_below_1mm(run, name):
     a = run(name)["min_clearance_m"]

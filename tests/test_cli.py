@@ -123,3 +123,70 @@ def test_sweep_cli_writes_grid(tmp_path, capsys):
     assert "gamma=0.5" in text and "gamma=2" in text
     assert len((out / "sweep.csv").read_text().strip().splitlines()) == 1 + 2
     assert main(["sweep", "--gammas", "x"]) == 2
+
+
+def _help(capsys, *args: str) -> str:
+    with pytest.raises(SystemExit) as done:
+        main([*args, "--help"])
+    assert done.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_barrier_choices_come_from_the_registry(capsys):
+    """A barrier registered at run time is a choice of `c3bf run --barrier` and of `compare --barriers`."""
+    from c3bf.barriers import available_barriers, register_barrier
+    from c3bf.barriers.base import _BARRIERS
+    from c3bf.barriers.cone import CollisionConeCBF
+
+    assert "my-test-cbf" not in available_barriers()
+    assert "my-test-cbf" not in _help(capsys, "run")
+
+    @register_barrier("my-test-cbf")
+    class MyTestCBF(CollisionConeCBF):
+        pass
+
+    try:
+        text = _help(capsys, "run")
+        choices = re.search(r"--barrier \{([^}]*)\}", text).group(1).split(",")
+        assert choices == [*available_barriers(), "none"]
+        assert "my-test-cbf" in choices and "c3bf" in choices
+        assert "my-test-cbf" in _help(capsys, "compare")
+    finally:
+        _BARRIERS._items.pop("my-test-cbf")
+    assert "my-test-cbf" not in _help(capsys, "run")
+
+
+def test_model_and_scenario_choices_come_from_the_registries(capsys):
+    from c3bf.scenarios.loader import scenario_names
+    from c3bf.study.generators import MODEL_SPECS
+
+    text = _help(capsys, "compare")
+    models = re.search(r"--model \{([^}]*)\}", text).group(1).split(",")
+    assert sorted(models) == sorted(MODEL_SPECS)
+    run_help = " ".join(_help(capsys, "run").split())
+    assert all(name in run_help for name in scenario_names())
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["compare", "--barriers", "c3bf,magic"], "'magic'"),
+        (["compare", "--barriers", ","], "--barriers"),
+        (["sweep", "--gammas", "1,nan"], "--gammas"),
+        (["sweep", "--margins", ""], "--margins"),
+    ],
+)
+def test_bad_lists_are_one_line_errors(capsys, argv, needle):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("c3bf: error:") and needle in err
+
+
+@pytest.mark.parametrize("argv", [["validity", "--samples", "0"], ["validity", "--samples", "2.5"],
+                                  ["compare", "--jobs", "0"], ["validity", "--seed", "-1"],
+                                  ["compare", "--model", "quadrotor"]])
+def test_bad_numbers_and_choices_rejected_by_the_parser(capsys, argv):
+    with pytest.raises(SystemExit) as done:
+        main(argv)
+    assert done.value.code == 2
+    assert "error: argument" in capsys.readouterr().err

@@ -36,9 +36,9 @@ def test_enclosing_radius():
     assert c.enclosing_radius(0.1) == pytest.approx(math.hypot(0.3, 1.0) + 0.1)
     inf_cyl = Obstacle([0, 0, 0], radius=0.3, axis=[1, 0, 0])
     assert math.isinf(inf_cyl.enclosing_radius()) and inf_cyl.enclosing_radius(projected=True) == 0.3
-    with pytest.raises(C3BFInputError, match="robot_radius >= 0"):
+    with pytest.raises(C3BFInputError, match=r"robot_radius: expected a finite number >= 0 \(m\), got -0.1"):
         e.enclosing_radius(-0.1)
-    with pytest.raises(C3BFInputError, match="margin >= 0"):
+    with pytest.raises(C3BFInputError, match="margin: expected a finite number >= 0"):
         e.enclosing_radius(0.1, float("nan"))
 
 
@@ -113,7 +113,7 @@ def test_at_moves_with_constant_velocity_and_keeps_shape():
     np.testing.assert_allclose(ob.at(-1.0).center, [0.5, 3, 3])
     moved = ob.moved_to([0, 0, 0], [1, 1, 1])
     np.testing.assert_allclose(moved.velocity, [1, 1, 1])
-    with pytest.raises(C3BFInputError, match="expected 3 values"):
+    with pytest.raises(C3BFInputError, match="expected 3 numbers, got 2"):
         ob.moved_to([0, 0])
 
 
@@ -125,16 +125,22 @@ def test_at_moves_with_constant_velocity_and_keeps_shape():
         ({"center": [0, 0], "radius": 0}, "> 0"),
         ({"center": [0, 0], "radius": 1, "axes": [1, 1]}, "not both"),
         ({"center": [0, 0, 0, 0], "radius": 1}, "expected 2 .*or 3"),
-        ({"center": [np.nan, 0], "radius": 1}, "expected finite"),
-        ({"center": [0, 0], "velocity": [0, 0, 0], "radius": 1}, "expected 2 values"),
+        ({"center": [np.nan, 0], "radius": 1}, r"center\[0\]: expected a finite number, got nan"),
+        ({"center": [0, 0], "velocity": [0, 0, 0], "radius": 1}, "velocity: expected 2 numbers, got 3"),
         ({"center": [0, 0], "velocity": [np.inf, 0], "radius": 1}, "finite"),
         ({"center": [0, 0], "axes": [1, -1]}, "> 0"),
-        ({"center": [0, 0], "axes": [1, 1, 1]}, "expected 2 values"),
+        ({"center": [0, 0], "axes": [1, 1, 1]}, "axes: expected 2 numbers, got 3"),
         ({"center": [0, 0], "radius": 1, "axis": [0, 0, 1]}, "3D center"),
         ({"center": [0, 0, 0], "radius": 1, "axis": [0, 0, 0]}, "non-zero"),
         ({"center": [0, 0, 0], "radius": 1, "axis": [0, 0, 1], "height": -2}, "height"),
         ({"center": [0, 0, 0], "axes": [1, 1, 1], "axis": [0, 0, 1]}, "radius, axis and height"),
-        ({"center": "abc", "radius": 1}, "expected a list of numbers"),
+        ({"center": "abc", "radius": 1}, "center: expected a vector of finite numbers, got 'abc'"),
+        # bools and strings are not numbers
+        ({"center": [0, True], "radius": 1}, r"center\[1\]: expected a number, got True"),
+        ({"center": [0, 0], "radius": True}, "radius: expected a finite number > 0 .m., got True"),
+        ({"center": [0, 0], "radius": "1"}, "radius: expected a finite number > 0 .m., got '1'"),
+        ({"center": [0, 0, 0], "radius": 1, "axis": [0, 0, 1], "height": "inf"}, "height: expected a number > 0"),
+        ({"center": [0, 0, 0], "radius": 1, "axis": [0, 0, 1], "height": np.nan}, "height: expected a number > 0"),
     ],
 )
 def test_errors_name_what_was_expected(kwargs, match):

@@ -1,7 +1,7 @@
 """`c3bf paper`: the report pipeline end to end on a subset of the scenarios.
 
 The full run (every scenario, every barrier, animations) is timed by hand, not here:
-tests never assert wall-clock times.
+tests never assert wall-clock times.  The pipeline tests are marked ``slow``.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ def report(tmp_path_factory):
     return run_paper(out, jobs=1, animate=True, quick=True, progress=False, scenarios=SUBSET)
 
 
+@pytest.mark.slow  # the report pipeline
 def test_report_has_every_run_and_sections(report):
     md = report.read_text()
     html = report.with_suffix(".html").read_text()
@@ -34,6 +35,7 @@ def test_report_has_every_run_and_sections(report):
         assert section in md
 
 
+@pytest.mark.slow  # the report pipeline
 def test_every_picture_referenced_exists_and_is_not_empty(report):
     html = report.with_suffix(".html").read_text()
     refs = re.findall(r'src="([^"]+\.(?:png|gif|mp4))"', html)
@@ -46,6 +48,7 @@ def test_every_picture_referenced_exists_and_is_not_empty(report):
     assert any(r.endswith("3d.png") for r in refs)  # and the quadrotor has its 3D view
 
 
+@pytest.mark.slow  # the report pipeline
 def test_metrics_json_per_run(report):
     runs = list(report.parent.glob("*/*/metrics.json"))
     assert len(runs) == len(SUBSET) * (len(PAPER_BASELINES) + 1)

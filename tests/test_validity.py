@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
+from c3bf.models import make_model
 from c3bf.study.validity import degenerate_examples, format_validity, validity_table
 
 
@@ -73,10 +76,27 @@ def test_bicycle_c3bf_on_d_is_an_extra_row(rows):
     assert r["domain"] == "D" and r["agrees"] == "n/a"
 
 
-def test_bounded_never_below_unbounded(rows):
+def test_counterexamples_violate_the_condition_at_every_corner_of_the_box(rows):
+    """Each recorded counterexample, re-checked independently: the CBF bracket
+    ``L_f h + L_g h u + gamma h`` (gamma = 1) is below zero at every corner of the
+    model's input box (so its supremum over the box is), and that supremum is the
+    recorded ``sup_bounded``; an "unbounded" counterexample also has ``L_g h = 0``."""
+    seen = 0
     for r in rows:
-        assert r["fail_bounded"] >= r["fail_unbounded"]
-        assert r["paper"] and r["agrees"] in ("yes", "no", "partly", "n/a")
+        c = r["counterexample"]
+        if c is None:
+            continue
+        seen += 1
+        params = {"l": 0.0} if r["model"] == "unicycle l=0" else {}
+        model = make_model(r["model"].split()[0], **params)
+        lg = np.asarray(c["Lg_h"])
+        corners = [c["Lf_h"] + lg @ np.asarray(u) + c["h"]
+                   for u in itertools.product(*zip(model.u_min, model.u_max))]
+        assert max(corners) == pytest.approx(c["sup_bounded"], rel=1e-12, abs=1e-12)
+        assert max(corners) < 0, (r["barrier"], r["model"], r["obstacle"])
+        if r["counterexample_kind"] == "unbounded":
+            assert np.all(np.abs(lg) <= 1e-9 * (1 + abs(c["Lf_h"])))
+    assert seen >= 8
 
 
 @pytest.mark.parametrize("barrier", ["ellipse", "hocbf"])
@@ -100,5 +120,10 @@ def test_format_and_determinism(rows):
     assert len(text.splitlines()) > len(rows)
     again = validity_table(samples=20, seed=3)
     assert [r["fail_bounded"] for r in again] == [r["fail_bounded"] for r in validity_table(samples=20, seed=3)]
-    with pytest.raises(ValueError, match="samples >= 1"):
+    with pytest.raises(ValueError, match="validity_table samples: expected an integer >= 1, got 0"):
         validity_table(samples=0)
+    for bad in (True, 2.5, "100"):
+        with pytest.raises(ValueError, match="validity_table samples"):
+            validity_table(samples=bad)
+    with pytest.raises(ValueError, match="validity_table gamma: expected a finite number > 0"):
+        validity_table(samples=5, gamma=0.0)

@@ -87,9 +87,14 @@ def number(value: Any, what: str, *, path: str | None = None, expected: str = "a
 finite_number = number
 
 
-def positive(value: Any, what: str, *, path: str | None = None, unit: str = "") -> float:
-    """``float(value)`` if it is a finite number ``> 0`` (``unit``, e.g. ``"m"``, only for the message)."""
-    expected = "a finite number > 0" + (f" ({unit})" if unit else "")
+def positive(value: Any, what: str, *, path: str | None = None, unit: str = "", allow_inf: bool = False) -> float:
+    """``float(value)`` if it is a finite number ``> 0`` (``unit``, e.g. ``"m"``, only for the message).
+
+    ``allow_inf`` also admits ``+inf`` (e.g. the height of an unbounded cylinder).
+    """
+    expected = ("a number > 0" if allow_inf else "a finite number > 0") + (f" ({unit})" if unit else "")
+    if allow_inf and _real(value) == math.inf:
+        return math.inf
     v = number(value, what, path=path, expected=expected)
     if v <= 0:
         raise fail(what, expected, value, path)

@@ -4,7 +4,7 @@ Sub-commands::
 
     c3bf list [--json]
     c3bf run SCENARIO|FILE.toml [--barrier B] [--out DIR] [--animate] [--json]
-    c3bf paper [--out DIR] [--jobs J] [--no-animate] [--quick]
+    c3bf paper [--out DIR] [--jobs J] [--no-animate] [--quick] [--progress|--no-progress]
     c3bf validity [--samples N] [--seed S]
     c3bf compare [--model M] [--barriers ...] [--samples N] [--seed S] [--jobs J] [--executor local|ray] ...
     c3bf sweep [--model M] [--gammas 0.5,1,2] [--margins 0,0.05] [--samples N] ...
@@ -23,9 +23,57 @@ import warnings
 from pathlib import Path
 from typing import Sequence
 
+from c3bf import _checks as checks
 from c3bf.errors import C3BFInputError
 
-BARRIER_CHOICES = ("c3bf", "c3bf-projection", "hocbf", "ho-sqrt", "ellipse", "none")
+#: the barrier name that runs the reference controller unfiltered
+UNFILTERED = "none"
+
+
+def barrier_choices() -> list[str]:
+    """Every registered barrier (:func:`c3bf.barriers.available_barriers`) and ``"none"``."""
+    from c3bf.barriers import available_barriers
+
+    return [*available_barriers(), UNFILTERED]
+
+
+def study_models() -> list[str]:
+    """Registered models the Monte-Carlo study has scene scales for (:data:`c3bf.study.generators.MODEL_SPECS`)."""
+    from c3bf.models import available_models
+    from c3bf.study.generators import MODEL_SPECS
+
+    return [m for m in available_models() if m in MODEL_SPECS]
+
+
+def _names_arg(text: str, what: str, choices: Sequence[str]) -> tuple[str, ...]:
+    """A comma-separated list of names, each among ``choices``."""
+    names = tuple(b.strip() for b in text.split(",") if b.strip())
+    if not names:
+        raise C3BFInputError(f"{what}: expected comma-separated names among {', '.join(choices)}, got {text!r}")
+    for b in names:
+        if b not in choices:
+            raise C3BFInputError(f"{what}: unknown name {b!r}; expected some of {', '.join(choices)}")
+    return names
+
+
+def _int_at_least(k: int):
+    """An argparse ``type`` for integers >= ``k`` (the message of c3bf._checks on bad input)."""
+
+    def parse(text: str) -> int:
+        try:
+            return checks.integer_at_least(int(text), k, "value")
+        except ValueError:  # int() or the check (C3BFInputError is a ValueError)
+            raise argparse.ArgumentTypeError(f"expected an integer >= {k}, got {text!r}") from None
+
+    parse.__name__ = f"integer >= {k}"
+    return parse
+
+
+def _progress(args: argparse.Namespace) -> bool:
+    """``--progress`` forces the bar, ``--no-progress`` turns it off, otherwise on when stderr is a terminal."""
+    if args.progress is not None:
+        return bool(args.progress)
+    return sys.stderr.isatty()
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -113,7 +161,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
         jobs=args.jobs,
         animate=not args.no_animate,
         quick=args.quick,
-        progress=not args.no_progress,
+        progress=_progress(args),
         scenarios=names,
     )
     print(f"report: {report.with_suffix('.html')} (and {report.name})")
@@ -134,10 +182,7 @@ def _cmd_validity(args: argparse.Namespace) -> int:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from c3bf.study.compare import run_compare
 
-    barriers = tuple(b.strip() for b in args.barriers.split(",") if b.strip())
-    for b in barriers:
-        if b not in BARRIER_CHOICES:
-            raise C3BFInputError(f"--barriers: unknown barrier {b!r}; expected some of {', '.join(BARRIER_CHOICES)}")
+    barriers = _names_arg(args.barriers, "--barriers", barrier_choices())
     summary = run_compare(
         model=args.model,
         barriers=barriers,
@@ -147,23 +192,27 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         executor=args.executor,
         address=args.address,
         out_dir=Path(args.out),
-        progress=not args.no_progress,
+        progress=_progress(args),
     )
     print(summary)
     return 0
 
 
 def _floats_arg(text: str, what: str) -> tuple[float, ...]:
+    """Comma-separated finite numbers (at least one)."""
     try:
-        return tuple(float(t) for t in text.split(",") if t.strip())
-    except ValueError:
-        raise C3BFInputError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+        values = tuple(checks.number(float(t), what) for t in text.split(",") if t.strip())
+    except ValueError:  # float() or the finiteness check
+        values = ()
+    if not values:
+        raise C3BFInputError(f"{what}: expected comma-separated finite numbers, got {text!r}")
+    return values
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from c3bf.study.sweep import sweep
 
-    barriers = tuple(b.strip() for b in args.barriers.split(",") if b.strip())
+    barriers = _names_arg(args.barriers, "--barriers", barrier_choices())
     records = sweep(
         model=args.model,
         gammas=_floats_arg(args.gammas, "--gammas"),
@@ -173,7 +222,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         barriers=barriers,
         jobs=args.jobs,
         out_dir=Path(args.out),
-        progress=not args.no_progress,
+        progress=_progress(args),
     )
     print(f"wrote {Path(args.out) / 'sweep.csv'} ({len(records)} grid points) and sweep.png")
     for r in records:
@@ -196,7 +245,21 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_progress(s: argparse.ArgumentParser) -> None:
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--progress", dest="progress", action="store_true", default=None,
+                   help="show a progress bar on stderr (default: only when stderr is a terminal)")
+    g.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The ``c3bf`` argument parser; barrier, model and scenario choices come from the registries."""
+    from c3bf.scenarios.loader import scenario_names
+
+    barriers = barrier_choices()
+    models = study_models()
+    count = _int_at_least(1)
+    seed = _int_at_least(0)
     p = argparse.ArgumentParser(
         prog="c3bf",
         description="Collision-cone CBF safety filters: run the paper's scenarios, comparisons and checks.",
@@ -208,12 +271,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_list)
 
     s = sub.add_parser("run", help="run one scenario (built-in name or a TOML file)")
-    s.add_argument("scenario", help="built-in scenario name (see `c3bf list`) or path to a .toml file")
+    s.add_argument(
+        "scenario",
+        help=f"built-in scenario name ({', '.join(scenario_names())}) or path to a .toml file",
+    )
     s.add_argument(
         "--barrier",
-        choices=BARRIER_CHOICES,
+        choices=barriers,
         default=None,
-        help="override the scenario's barrier; 'none' runs the reference controller unfiltered",
+        help=f"override the scenario's barrier; '{UNFILTERED}' runs the reference controller unfiltered",
     )
     s.add_argument("--out", default=None, help="output directory (default: out/SCENARIO)")
     s.add_argument("--animate", action="store_true", help="also write an animation (GIF; MP4 if ffmpeg is available)")
@@ -223,41 +289,43 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("paper", help="reproduce the paper: every scenario with C3BF and the baselines, with a report")
     s.add_argument("--out", default="out/paper", help="output directory (default: out/paper)")
-    s.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    s.add_argument("--jobs", type=count, default=None, help="worker processes (default: all cores)")
     s.add_argument("--no-animate", action="store_true", help="skip the animations")
     s.add_argument("--quick", action="store_true", help="fewer samples in the comparison and validity sections")
-    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_progress(s)
     s.add_argument("--scenarios", default=None, help="comma-separated subset of the built-in scenarios")
     s.set_defaults(func=_cmd_paper)
 
     s = sub.add_parser("validity", help="check the paper's Table I numerically")
-    s.add_argument("--samples", type=int, default=2000, help="sampled states per row (default 2000)")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--samples", type=count, default=2000, help="sampled states per row (default 2000)")
+    s.add_argument("--seed", type=seed, default=0)
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=_cmd_validity)
 
     s = sub.add_parser("compare", help="Monte-Carlo comparison of barriers on randomised scenarios")
-    s.add_argument("--model", default="unicycle", help="unicycle | bicycle | point2d (default unicycle)")
-    s.add_argument("--barriers", default="c3bf,hocbf,ho-sqrt,ellipse", help="comma-separated barrier names")
-    s.add_argument("--samples", type=int, default=200)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    s.add_argument("--model", choices=models, default="unicycle", help="default unicycle")
+    s.add_argument("--barriers", default="c3bf,hocbf,ho-sqrt,ellipse",
+                   help=f"comma-separated barrier names among {', '.join(barriers)}")
+    s.add_argument("--samples", type=count, default=200)
+    s.add_argument("--seed", type=seed, default=0)
+    s.add_argument("--jobs", type=count, default=None, help="worker processes (default: all cores)")
     s.add_argument("--executor", choices=("local", "ray"), default="local")
     s.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     s.add_argument("--out", default="out/compare")
-    s.add_argument("--no-progress", action="store_true")
+    _add_progress(s)
     s.set_defaults(func=_cmd_compare)
 
     s = sub.add_parser("sweep", help="safety vs conservativeness over a grid of gamma and margin")
-    s.add_argument("--model", default="unicycle", help="unicycle | bicycle | point2d (default unicycle)")
+    s.add_argument("--model", choices=models, default="unicycle", help="default unicycle")
     s.add_argument("--gammas", default="0.25,0.5,1,2,4", help="comma-separated class-K gains, 1/s")
     s.add_argument("--margins", default="0,0.05,0.1", help="comma-separated safety margins, m")
-    s.add_argument("--barriers", default="c3bf,hocbf", help="comma-separated barrier names")
-    s.add_argument("--samples", type=int, default=200, help="encounters per grid point")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--jobs", type=int, default=None)
+    s.add_argument("--barriers", default="c3bf,hocbf",
+                   help=f"comma-separated barrier names among {', '.join(barriers)}")
+    s.add_argument("--samples", type=count, default=200, help="encounters per grid point")
+    s.add_argument("--seed", type=seed, default=0)
+    s.add_argument("--jobs", type=count, default=None)
     s.add_argument("--out", default="out/sweep")
-    s.add_argument("--no-progress", action="store_true")
+    _add_progress(s)
     s.set_defaults(func=_cmd_sweep)
 
     s = sub.add_parser("bench", help="benchmark the filter against cvxpy / OSQP, single and batched")

@@ -31,7 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from c3bf._checks import positive
+from c3bf._checks import finite_vector, non_negative_length, positive
 from c3bf.errors import C3BFInputError
 
 __all__ = ["Obstacle", "point_ellipsoid_distance"]
@@ -41,21 +41,14 @@ _KINDS_3D = ("sphere", "ellipsoid", "cylinder")
 
 
 def _vec(value: Any, what: str, size: int | None = None) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"Obstacle {what}: expected a list of numbers, got {value!r}") from None
-    if size is not None and arr.size != size:
-        raise C3BFInputError(f"Obstacle {what}: expected {size} values, got {arr.size} ({arr.tolist()})")
+    arr = finite_vector(value, f"Obstacle {what}", size)
     if arr.size not in (2, 3):
         raise C3BFInputError(f"Obstacle {what}: expected 2 (planar) or 3 (spatial) values, got {arr.size}")
-    if not np.all(np.isfinite(arr)):
-        raise C3BFInputError(f"Obstacle {what}: expected finite values, got {arr.tolist()}")
     return arr
 
 
 def _positive(value: Any, what: str) -> float:
-    return positive(value, f"Obstacle {what}")
+    return positive(value, f"Obstacle {what}", unit="m")
 
 
 class Obstacle:
@@ -106,10 +99,7 @@ class Obstacle:
             if norm < 1e-12:
                 raise C3BFInputError(f"Obstacle axis: expected a non-zero vector, got {n.tolist()}")
             self.axis = n / norm
-            h = math.inf if height is None else float(height)
-            if not h > 0 or math.isnan(h):
-                raise C3BFInputError(f"Obstacle height: expected a number > 0, got {height!r}")
-            self.height = h
+            self.height = math.inf if height is None else positive(height, "Obstacle height", unit="m", allow_inf=True)
             self.radius = _positive(radius, "radius")
             self.axes = np.full(3, self.radius)
             self.kind = "cylinder"
@@ -176,10 +166,8 @@ class Obstacle:
         otherwise the radius of the sphere enclosing the finite cylinder,
         ``sqrt(R^2 + (H/2)^2)``.
         """
-        if robot_radius < 0 or margin < 0 or not (math.isfinite(robot_radius) and math.isfinite(margin)):
-            raise C3BFInputError(
-                f"enclosing_radius: expected robot_radius >= 0 and margin >= 0, got {robot_radius}, {margin}"
-            )
+        robot_radius = non_negative_length(robot_radius, "enclosing_radius robot_radius")
+        margin = non_negative_length(margin, "enclosing_radius margin")
         if self.kind == "cylinder" and not projected:
             base = math.hypot(self.radius, 0.5 * self.height) if math.isfinite(self.height) else math.inf
         else:

@@ -12,12 +12,16 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
+from tqdm import tqdm
+
+from c3bf._checks import boolean, integer_at_least
 from c3bf.errors import C3BFInputError
 
 __all__ = ["run_paper", "PAPER_BASELINES"]
@@ -70,9 +74,10 @@ def _one_run(task: tuple[str, str, str, bool]) -> dict:
 
 
 def _tasks(out_root: Path, animate: bool, names: Sequence[str] | None) -> list[tuple[str, str, str, bool]]:
-    from c3bf.scenarios import list_scenarios, load_scenario
+    from c3bf.scenarios import load_scenario
+    from c3bf.scenarios.loader import scenario_names
 
-    known = [item.name for item in list_scenarios()]
+    known = scenario_names()
     if names is not None:
         unknown = sorted(set(names) - set(known))
         if unknown:
@@ -91,7 +96,7 @@ def run_paper(
     jobs: int | None = None,
     animate: bool = True,
     quick: bool = False,
-    progress: bool = True,
+    progress: bool | None = None,
     scenarios: Sequence[str] | None = None,
 ) -> Path:
     """Run the whole reproduction; return the path of ``report.md`` (``report.html`` is beside it).
@@ -106,16 +111,21 @@ def run_paper(
         Write an animation for each scenario's own-barrier run.
     quick : bool
         Smaller validity and comparison samples.
-    progress : bool
-        Show a progress bar (tqdm if installed, else a counter on stderr).
+    progress : bool, optional
+        Show a progress bar (tqdm, on stderr); ``None``: only when stderr is a terminal.
     scenarios : sequence of str, optional
         Only these built-in scenarios (default: all).
     """
+    jobs = (os.cpu_count() or 1) if jobs is None else integer_at_least(jobs, 1, "run_paper jobs")
+    animate = boolean(animate, "run_paper animate")
+    quick = boolean(quick, "run_paper quick")
+    progress = None if progress is None else boolean(progress, "run_paper progress")
+    if scenarios is not None and (isinstance(scenarios, str) or not all(isinstance(n, str) for n in scenarios)):
+        raise C3BFInputError(f"run_paper scenarios: expected a list of scenario names, got {scenarios!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     tasks = _tasks(out, animate, scenarios)
-    jobs = jobs or os.cpu_count() or 1
     entries: list[dict] = []
     bar = _progress(len(tasks), "scenarios", progress)
     if jobs > 1:
@@ -146,33 +156,17 @@ def run_paper(
     )
 
 
-def _progress(total: int, what: str, enabled: bool):
-    if not enabled:
-        return lambda label="": None
-    try:
-        from tqdm import tqdm
+def _progress(total: int, what: str, enabled: bool | None) -> Callable[[str], None]:
+    """A tqdm bar on stderr; ``enabled=None``: only when stderr is a terminal."""
+    bar = tqdm(total=total, desc=what, unit="run", file=sys.stderr, disable=None if enabled is None else not enabled)
 
-        bar = tqdm(total=total, desc=what, unit="run")
+    def step(label: str = "") -> None:
+        bar.set_postfix_str(label[-40:], refresh=False)
+        bar.update(1)
+        if bar.n >= total:
+            bar.close()
 
-        def step(label: str = "") -> None:
-            bar.set_postfix_str(label[-40:])
-            bar.update(1)
-            if bar.n >= total:
-                bar.close()
-
-        return step
-    except ImportError:
-        import sys
-
-        count = [0]
-
-        def step(label: str = "") -> None:
-            count[0] += 1
-            print(f"\r{what}: {count[0]}/{total} {label[-40:]:<40}", end="", file=sys.stderr, flush=True)
-            if count[0] >= total:
-                print(file=sys.stderr)
-
-        return step
+    return step
 
 
 def _summary(entries: list[dict]) -> str:
@@ -197,7 +191,7 @@ def _validity_section(quick: bool) -> str:
     return "```\n" + format_validity(rows) + "\n```"
 
 
-def _compare_section(out: Path, quick: bool, jobs: int, progress: bool) -> str | None:
+def _compare_section(out: Path, quick: bool, jobs: int, progress: bool | None) -> str | None:
     try:
         from c3bf.study.compare import run_compare
     except ImportError:
@@ -211,7 +205,7 @@ def _compare_section(out: Path, quick: bool, jobs: int, progress: bool) -> str |
         executor="local",
         address=None,
         out_dir=out / "compare",
-        progress=progress,
+        progress=sys.stderr.isatty() if progress is None else progress,
     )
     md = out / "compare" / "summary.md"
     return md.read_text() if md.exists() else str(summary)

@@ -19,9 +19,9 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping, NamedTuple
+from typing import Any, Callable, Mapping, NamedTuple
 
-
+from c3bf import _checks as checks
 from c3bf.errors import C3BFInputError, ScenarioError
 from c3bf.geometry import Obstacle
 from c3bf.models.base import make_model
@@ -36,6 +36,7 @@ __all__ = [
     "load_scenario",
     "list_scenarios",
     "builtin_dir",
+    "scenario_names",
     "parse_scenario",
 ]
 
@@ -189,35 +190,27 @@ class _Ctx:
         tail = f", got {got!r}" if show else ""
         return ScenarioError(f"{self.source}: {path or '<top>'}: expected {expected}{tail}")
 
+    def check(self, validator: Callable[..., Any], value: Any, path: str, *args: Any, **kw: Any) -> Any:
+        """``validator(value, *args, what=source, path=path)`` from c3bf._checks, its error as a ScenarioError."""
+        try:
+            return validator(value, *args, what=self.source, path=path or "<top>", **kw)
+        except C3BFInputError as exc:
+            raise ScenarioError(str(exc)) from None
+
 
 def _join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 
 
 def _number(ctx: _Ctx, v: Any, path: str, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ctx.fail(path, "a finite number" + (" > 0" if positive else " >= 0" if nonneg else ""), v)
-    if positive and v <= 0:
-        raise ctx.fail(path, "a number > 0", v)
-    if nonneg and v < 0:
-        raise ctx.fail(path, "a number >= 0", v)
-    return float(v)
+    check = checks.positive if positive else checks.non_negative if nonneg else checks.number
+    return ctx.check(check, v, path)
 
 
 def _vector(ctx: _Ctx, v: Any, path: str, size: int | None = None, allow_inf: bool = False) -> tuple[float, ...]:
-    what = f"an array of {size} numbers" if size else "an array of numbers"
     if not isinstance(v, list) or not v:
-        raise ctx.fail(path, what, v)
-    out = []
-    for i, item in enumerate(v):
-        if isinstance(item, bool) or not isinstance(item, (int, float)):
-            raise ctx.fail(f"{path}[{i}]", "a number", item)
-        if not math.isfinite(item) and not (allow_inf and math.isinf(item)):
-            raise ctx.fail(f"{path}[{i}]", "a finite number", item)
-        out.append(float(item))
-    if size is not None and len(out) != size:
-        raise ctx.fail(path, f"{size} numbers, got {len(out)}", show=False)
-    return tuple(out)
+        raise ctx.fail(path, f"an array of {size} numbers" if size else "an array of numbers", v)
+    return tuple(ctx.check(checks.finite_vector, v, path, size=size, allow_inf=allow_inf).tolist())
 
 
 def _string(ctx: _Ctx, v: Any, path: str, choices: tuple[str, ...] | None = None) -> str:
@@ -469,8 +462,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
     expect = top.get("expect", {})
     expect = _table(ctx, expect, "expect", {k: False for k in EXPECT_KEYS})
     for k, val in expect.items():
-        if not isinstance(val, bool):
-            raise ctx.fail(_join("expect", k), "true or false", val)
+        ctx.check(checks.boolean, val, _join("expect", k))
     return Scenario(
         name=name,
         description=description,
@@ -502,6 +494,11 @@ def _read(path: Path) -> Scenario:
     return parse_scenario(data, str(path))
 
 
+def scenario_names() -> list[str]:
+    """Names of the built-in scenarios, sorted (the file names, without reading the files)."""
+    return sorted(x.stem for x in builtin_dir().glob("*.toml"))
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load a built-in scenario by name, or a scenario file by path.
 
@@ -520,8 +517,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         return _read(p)
     f = builtin_dir() / f"{name_or_path}.toml"
     if not f.is_file():
-        names = sorted(x.stem for x in builtin_dir().glob("*.toml"))
-        raise ScenarioError(f"unknown scenario {str(name_or_path)!r}; expected a .toml path or one of {names}")
+        raise ScenarioError(
+            f"unknown scenario {str(name_or_path)!r}; expected a .toml path or one of {scenario_names()}"
+        )
     return _read(f)
 
 

@@ -48,6 +48,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from c3bf._checks import finite_vector, integer_at_least, non_negative_length
 from c3bf.barriers.base import make_barrier, stack_obstacles
 from c3bf.errors import C3BFInputError
 from c3bf.geometry import Obstacle
@@ -190,6 +191,14 @@ class Sample:
         }
 
 
+def _range(value: Any, what: str, integer: bool = False) -> tuple[Any, Any]:
+    """A ``(lo, hi)`` pair of numbers (integers when ``integer``), in either order of size checked by the caller."""
+    pair = finite_vector(value, what, 2)
+    if integer:
+        return integer_at_least(pair[0], 0, what + "[0]"), integer_at_least(pair[1], 0, what + "[1]")
+    return float(pair[0]), float(pair[1])
+
+
 def sample_rng(seed: int, index: int) -> np.random.Generator:
     """The random stream of sample ``index``: child ``index`` of ``SeedSequence(seed)``."""
     return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(int(index),)))
@@ -272,14 +281,17 @@ def generate_sample(
         Safety margin used for the start-safety check, m.
     """
     mdl = _check_model(model)
-    lo_n, hi_n = int(n_obstacles[0]), int(n_obstacles[1])
+    seed = integer_at_least(seed, 0, "generate_sample seed")
+    index = integer_at_least(index, 0, "generate_sample index")
+    lo_n, hi_n = _range(n_obstacles, "generate_sample n_obstacles", integer=True)
     if not 1 <= lo_n <= hi_n:
         raise C3BFInputError(f"generate_sample n_obstacles: expected 1 <= lo <= hi, got {n_obstacles}")
     if approach is not None and approach not in APPROACH_KINDS:
         raise C3BFInputError(f"generate_sample approach: expected one of {APPROACH_KINDS}, got {approach!r}")
-    rlo, rhi = float(speed_ratio[0]), float(speed_ratio[1])
+    rlo, rhi = _range(speed_ratio, "generate_sample speed_ratio")
     if not 0.0 <= rlo <= rhi:
         raise C3BFInputError(f"generate_sample speed_ratio: expected 0 <= lo <= hi, got {speed_ratio}")
+    margin = non_negative_length(margin, "generate_sample margin")
     spec = MODEL_SPECS[mdl.name]
     rng = sample_rng(seed, index)
     v_ref = float(mdl.params.v_max)
@@ -361,7 +373,9 @@ def generate_samples(
     **options: Any,
 ) -> list[Sample]:
     """Samples ``indices`` (or ``range(indices)``) of ``seed``; options as :func:`generate_sample`."""
-    if isinstance(indices, (int, np.integer)):
-        indices = range(int(indices))
+    if isinstance(indices, (int, np.integer)) and not isinstance(indices, bool):
+        indices = range(integer_at_least(indices, 0, "generate_samples indices"))
+    elif isinstance(indices, (bool, np.bool_, str, float)):
+        raise C3BFInputError(f"generate_samples indices: expected a count or a sequence of integers, got {indices!r}")
     mdl = _check_model(model)
     return [generate_sample(mdl, seed, i, **options) for i in indices]

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from c3bf._checks import integer_at_least, positive
 from c3bf.barriers import make_barrier
 from c3bf.geometry import Obstacle
 from c3bf.models import make_model
@@ -281,12 +282,11 @@ def validity_table(samples: int = 2000, seed: int = 0, gamma: float = 1.0) -> li
         (the last: a constructed state on ``{L_g h = 0}`` violating the condition,
         from :func:`degenerate_examples`, for the Table I rows it concerns).
     """
-    if int(samples) < 1:
-        raise ValueError(f"validity_table: expected samples >= 1, got {samples}")
-    if not (math.isfinite(gamma) and gamma > 0):
-        raise ValueError(f"validity_table: expected gamma > 0, got {gamma}")
+    samples = integer_at_least(samples, 1, "validity_table samples")
+    seed = integer_at_least(seed, 0, "validity_table seed")
+    gamma = positive(gamma, "validity_table gamma", unit="1/s")
     seeds = np.random.SeedSequence(seed).spawn(len(ROWS))
-    rows = [_evaluate(spec, int(samples), np.random.default_rng(s), float(gamma)) for spec, s in zip(ROWS, seeds)]
+    rows = [_evaluate(spec, samples, np.random.default_rng(s), gamma) for spec, s in zip(ROWS, seeds)]
     # fold in the constructed states on {L_g h = 0}, which random sampling misses
     for ex in degenerate_examples(gamma):
         if ex["Lf_h + gamma h"] >= 0:
@@ -324,6 +324,7 @@ def degenerate_examples(gamma: float = 1.0) -> list[dict]:
     Returns one dict per example with the state, obstacle, ``h``, ``L_f h``,
     ``L_g h`` and ``L_f h + gamma h``.
     """
+    gamma = positive(gamma, "degenerate_examples gamma", unit="1/s")
     model = make_model("bicycle")
     rr = model.default_radius
     out = []
