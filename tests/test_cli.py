@@ -190,3 +190,13 @@ def test_bad_numbers_and_choices_rejected_by_the_parser(capsys, argv):
         main(argv)
     assert done.value.code == 2
     assert "error: argument" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flags, tty, expected", [([], False, False), ([], True, True), (["--progress"], False, True),
+                                                  (["--no-progress"], True, False)])
+def test_progress_flag_default_follows_the_terminal(monkeypatch, flags, tty, expected):
+    from c3bf.cli import _progress, build_parser
+
+    monkeypatch.setattr("sys.stderr.isatty", lambda: tty)
+    args = build_parser().parse_args(["compare", *flags])
+    assert _progress(args) is expected

@@ -57,3 +57,22 @@ def test_metrics_json_per_run(report):
 def test_unknown_scenario_rejected(tmp_path):
     with pytest.raises(C3BFInputError, match="no_such"):
         run_paper(tmp_path, jobs=1, progress=False, scenarios=["no_such"])
+
+
+def test_progress_bar_on_stderr_only_for_a_terminal_unless_asked(capsys, monkeypatch):
+    from c3bf.paper import _progress
+
+    for enabled in (None, False):  # capsys' stderr is not a terminal
+        step = _progress(2, "runs", enabled)
+        step("a/b")
+        step("c/d")
+        assert capsys.readouterr() == ("", "")
+    step = _progress(2, "runs", True)
+    step("a/b")
+    step("c/d")
+    out, err = capsys.readouterr()
+    assert out == "" and "runs" in err and "2/2" in err and "c/d" in err
+    monkeypatch.setattr("sys.stderr.isatty", lambda: True)
+    step = _progress(1, "tty", None)
+    step()
+    assert "1/1" in capsys.readouterr().err
