@@ -4,7 +4,7 @@ On infeasible problems taken from real filter calls (quadrotor and unicycle,
 many close obstacles, random states) and on synthetic ill-conditioned ones
 (column scales over 5 decades, row scales over 3, parallel rows), the
 violation ``V(u) = sum max(0, b - A u)^2`` it reaches is never worse than an
-independent minimisation (cvxpy + Clarabel on the box-rescaled problem) by
+independent minimisation (scipy.optimize on the box-rescaled problem, tests/_reference.py) by
 more than 1e-6 relative; the answer is finite, inside the box and reported
 as ``"infeasible"``.  The tie-break (nearest ``u_ref`` in the ``W`` metric
 among the minimisers) is checked where the minimiser set is known exactly.
@@ -19,25 +19,13 @@ import c3bf
 from c3bf import Obstacle, SafetyFilter
 from c3bf.qp import _violation, solve_daqp, solve_least_violation, solve_least_violation_exact
 
-cp = pytest.importorskip("cvxpy")
+from _reference import reference_least_violation
+
 
 
 def ref_violation(A: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
-    """Independent ``min V`` over the box: box -> [-1, 1]^m, data divided by its largest entry, Clarabel."""
-    c, r = (lo + hi) / 2, (hi - lo) / 2
-    As, bs = A * r, b - A @ c
-    sc = max(float(np.abs(bs).max()), float(np.abs(As).max()), 1e-300)
-    As, bs = As / sc, bs / sc
-    v, s = cp.Variable(A.shape[1]), cp.Variable(A.shape[0])
-    prob = cp.Problem(cp.Minimize(cp.sum_squares(s)), [As @ v + s >= bs, s >= 0, v >= -1, v <= 1])
-    try:
-        prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-13, tol_gap_rel=1e-13, tol_feas=1e-12, max_iter=400)
-    except cp.error.SolverError:
-        v.value = None
-    if v.value is None:
-        prob.solve(solver=cp.CLARABEL)
-    u = np.clip(c + r * np.asarray(v.value), lo, hi)
-    return float(np.sum(np.maximum(b - A @ u, 0.0) ** 2))
+    """Independent ``min V`` over the box (scipy.optimize on the box-rescaled problem, tests/_reference.py)."""
+    return reference_least_violation(A, b, lo, hi)[0]
 
 
 def _viol(A, b, u):
@@ -143,9 +131,7 @@ def test_unbounded_inputs():
         u_ref = rng.normal(size=3)
         res = solve_least_violation_exact(np.eye(3), u_ref, A, b, None, None)
         assert res.status == "infeasible" and np.all(np.isfinite(res.u))
-        u = cp.Variable(3)
-        cp.Problem(cp.Minimize(cp.sum_squares(cp.pos(b - A @ u)))).solve(solver=cp.CLARABEL)
-        best = _viol(A, b, np.asarray(u.value))
+        best = reference_least_violation(A, b, None, None)[0]
         assert _viol(A, b, res.u) <= best * (1 + 1e-6) + 1e-9
 
 

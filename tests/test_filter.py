@@ -1,4 +1,8 @@
-"""The CBF-QP filter: feasibility, optimality against independent solvers, fallbacks."""
+"""The CBF-QP filter: feasibility, optimality against independent solvers, fallbacks.
+
+The independent solvers are tests/_reference.py (exact active-set enumeration and
+scipy.optimize), so these tests do not need cvxpy.
+"""
 
 from __future__ import annotations
 
@@ -11,29 +15,18 @@ import c3bf
 from c3bf import Obstacle, SafetyFilter
 from c3bf.qp import solve_closed_form, solve_daqp, solve_least_violation
 
-cp = pytest.importorskip("cvxpy")
+from _reference import reference_least_violation, reference_qp
+
 
 
 def ref_qp(W, u_ref, A, b, lo=None, hi=None):
-    """Independent solution with cvxpy + Clarabel; None if infeasible."""
-    m = u_ref.size
-    u = cp.Variable(m)
-    cons = [A @ u >= b]
-    if lo is not None:
-        cons += [u >= lo, u <= hi]
-    prob = cp.Problem(cp.Minimize(cp.quad_form(u - u_ref, cp.psd_wrap(W))), cons)
-    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
-    if prob.status not in ("optimal", "optimal_inaccurate"):
-        return None
-    return np.asarray(u.value)
+    """Independent exact solution (active-set enumeration, tests/_reference.py); None if infeasible."""
+    return reference_qp(W, u_ref, A, b, lo, hi)
 
 
 def ref_least_violation(A, b, lo, hi):
-    """Independent minimum of ``sum max(0, b - A u)^2`` over the box."""
-    u = cp.Variable(A.shape[1])
-    prob = cp.Problem(cp.Minimize(cp.sum_squares(cp.pos(b - A @ u))), [u >= lo, u <= hi])
-    prob.solve(solver=cp.CLARABEL)
-    return float(prob.value)
+    """Independent minimum of ``sum max(0, b - A u)^2`` over the box (scipy.optimize, tests/_reference.py)."""
+    return reference_least_violation(A, b, lo, hi)[0]
 
 
 def random_problem(rng, m, k, full_w, bounds, feasible=True):
@@ -72,7 +65,7 @@ def test_daqp_is_the_minimiser(k, full_w, bounds):
 
 
 @pytest.mark.parametrize("bounds", [False, True])
-def test_closed_form_equals_daqp_and_cvxpy(bounds):
+def test_closed_form_equals_daqp_and_reference(bounds):
     rng = np.random.default_rng(7 + bounds)
     for _ in range(40):
         m = int(rng.integers(1, 5))
@@ -190,7 +183,7 @@ def test_filter_output_feasible_and_optimal(n_obs, weights):
             assert info.status == "infeasible"
 
 
-def test_filter_multi_obstacle_quadrotor_vs_cvxpy():
+def test_filter_multi_obstacle_quadrotor_vs_reference():
     model = c3bf.make_model("quadrotor")
     filt = SafetyFilter(model, "c3bf")
     rng = np.random.default_rng(3)
