@@ -54,7 +54,7 @@ def test_nonfinite_obstacle(uni, field, bad):
     model, filt, obs = uni
     kwargs = {"center": [1.0, 0.0], "velocity": [0.0, 0.0], "radius": 0.2}
     kwargs[field] = [bad, 0.0]
-    with pytest.raises(C3BFInputError, match=f"Obstacle {field}: expected finite"):
+    with pytest.raises(C3BFInputError, match=rf"Obstacle {field}\[0\]: expected a finite number, got {bad}"):
         Obstacle(**kwargs)
     # an obstacle mutated after construction (e.g. by a perception callback) is caught too
     ob = Obstacle([1.0, 0.0], radius=0.2)
