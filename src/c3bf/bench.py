@@ -1,53 +1,70 @@
-"""Benchmarks of the safety filter: single call, peers (cvxpy, OSQP), batched, closed loop, growth.
+"""Benchmarks of the safety filter: single call, peers (cvxpy, OSQP), batched, closed loop, growth, targets.
 
-Run ``python -m c3bf.bench [--quick] [--json] [--plot growth.png]``.  Each
+Run ``python -m c3bf.bench [--quick] [--json] [--plot growth.png]`` (or ``c3bf bench``).  Each
 record is a dict with at least ``case``, ``impl``, ``median_us``, ``p95_us``,
-``per_second`` (and ``note``, ``ratio`` where they apply):
+``per_second`` (and ``p95_over_median``, ``infeasible_share``, ``speed_up_vs_cvxpy``, ``note``
+where they apply):
 
 * ``impl = "c3bf"``: one :class:`c3bf.SafetyFilter` call (barrier + QP +
   diagnostics) per problem, timed call by call with ``perf_counter_ns`` over
-  a fixed set of seeded problems (obstacles 0.8-4 m around the robot, some
-  approaching; input bounds on);
+  a fixed set of 64 seeded problems (obstacles 0.8-4 m around the robot, some
+  approaching; input bounds on), every problem timed equally often, infeasible
+  ones included (``infeasible_share`` = share of calls whose status is
+  ``"infeasible"``); the case ``quadrotor/10cyl [c3bf-projection]`` is the
+  quadrotor with the projection barrier among 10 long cylinders;
 * ``"cvxpy"``: the same QP as a cvxpy problem with Parameters, compiled once
-  (the common peer formulation), timed for the parameter update + solve only
-  (the barrier rows come from c3bf and are not timed); ``ratio`` = its median
-  over c3bf's median in the same run;
-* ``"osqp"``: the same QP through ``qpsolvers.solve_qp(..., solver="osqp")``;
+  (the common peer formulation), timed for ``prob.solve()`` alone: the
+  parameter values, and the constraint rows computed by c3bf, are set before
+  the timer starts; ``speed_up_vs_cvxpy`` on every record of a case = cvxpy's
+  median over that record's median, same run;
+* ``"osqp"``: the same QP through ``qpsolvers.solve_problem(..., solver="osqp")``,
+  the problem matrices built before the timer (qpsolvers sets OSQP up inside
+  each solve: that setup is timed);
 * ``"c3bf-batched"``: :class:`c3bf.batch.BatchSafetyFilter` on B states at
-  once (``median_us`` per state), on states taken from a closed-loop run
-  ("closed-loop states") and on random states ("random states", many active
-  and infeasible rows), once per backend (field ``backend`` and ``[numpy]`` /
-  ``[numba]`` in the case: the NumPy backend is the baseline of the compiled
-  one, both timed in the same run; ``[numba, parallel]`` is the compiled
-  kernel with ``parallel=True``, rows spread over all cores); the ``first
+  once (``median_us`` per state), once per backend (field ``backend`` and
+  ``[numpy]`` / ``[numba]`` in the case): on the single-call problems of every
+  model (group ``batched-per-model``; a model the batched filter rejects at run
+  time is a record with ``median_us`` None and the error as ``reason``), on
+  states taken from a closed-loop run ("closed-loop states") and on random
+  states ("random states", many active and infeasible rows); ``[numba,
+  parallel]`` is the compiled kernel with ``parallel=True``; the ``first
   call`` rows give the one-off JIT cost (compilation, or loading numba's cache);
 * closed loop: ``c3bf`` (Python loop, one scenario, SafetyFilter + RK4) and
   ``c3bf-batched`` (:class:`c3bf.batch.BatchSimulator`, per backend),
   ``per_second`` in scenario-steps per second;
-* growth with the number of obstacles (single) and of agents (batched).
+* growth with the number of obstacles (single) and of agents (batched);
+* ``impl = "target"``: the issue's speed targets computed from the records of
+  the same run (:func:`targets`), each ``pass``, ``FAIL`` or ``-`` (not measured,
+  with the reason).
 
 cvxpy/qpsolvers are optional (extra ``baselines``): without them those rows
-are skipped and a record with ``impl = "skipped"`` says why.  Timings depend
-on the machine and its load; tests never assert them.
+are skipped and a record with ``impl = "skipped"`` says why.  The records are
+strict JSON values (no NaN: None, and the reason in ``null_reason``).  Timings
+depend on the machine and its load; tests never assert them.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import time
+import warnings
 from typing import Any, Callable
 
 import numpy as np
 
+from c3bf.errors import C3BFInputError
 from c3bf.filter import SafetyFilter
 from c3bf.geometry import Obstacle
 from c3bf.models import make_model
 
-__all__ = ["run_benchmarks", "format_table", "plot_growth", "main"]
+__all__ = ["run_benchmarks", "format_table", "plot_growth", "targets", "strict_records", "to_json", "main"]
 
 MODELS = ("unicycle", "bicycle", "point2d", "point3d", "quadrotor")
+#: the projection-barrier case: quadrotor, ``c3bf-projection``, 10 long cylinders
+PROJECTION_CASE = "quadrotor/10cyl [c3bf-projection]"
 #: closed-loop workload: 10 obstacles in an 8 m x 6 m field (the 4 m x 2 m default corridor with 10
 #: obstacles blocks the C3BF robot at the start, every cone covering the way ahead)
 SPARSE = {"length": 8.0, "half_width": 3.0}
@@ -84,94 +101,253 @@ def _problems(model_name: str, n_obs: int, count: int, seed: int) -> list[tuple[
     return out
 
 
-def _time_calls(fn: Callable[[Any], Any], problems: list, reps: int) -> np.ndarray:
-    """Per-call wall times in microseconds, cycling through ``problems``."""
-    for p in problems[: min(len(problems), 8)]:  # warm-up
-        fn(p)
+def _cylinder_problems(n_obs: int, count: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, list[Obstacle]]]:
+    """Seeded quadrotor problems among long cylinders (the projection-C3BF case, paper section IV-C).
+
+    The quadrotor hovers with a forward speed of 0.05-0.3 m/s; each cylinder has a random axis direction
+    ``n``, radius 0.05-0.2 m and height 3-10 m, and its axis passes 0.8-4 m from the robot (distance in the
+    plane normal to ``n``); half of them move toward the robot at up to 0.2 m/s (in that plane).
+    """
+    model = make_model("quadrotor")
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        x = np.zeros(model.n)
+        x[2] = 1.0
+        x[3] = rng.uniform(0.05, 0.3)
+        pos = model.position(x)
+        obs = []
+        for _j in range(n_obs):
+            axis = rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            radial = rng.normal(size=3)
+            radial -= (radial @ axis) * axis
+            radial /= np.linalg.norm(radial)
+            c = pos + radial * rng.uniform(0.8, 4.0) + axis * rng.uniform(-1.0, 1.0)
+            v = -radial * rng.uniform(0.0, 0.2) if rng.random() < 0.5 else np.zeros(3)
+            obs.append(Obstacle(c, velocity=v, radius=float(rng.uniform(0.05, 0.2)), axis=axis,
+                                height=float(rng.uniform(3.0, 10.0))))
+        u_ref = np.full(4, model.hover_thrust) * rng.uniform(0.9, 1.1, 4)
+        out.append((x, u_ref, obs))
+    return out
+
+
+def _time_calls(
+    fn: Callable[[Any], Any],
+    problems: list,
+    reps: int,
+    prepare: Callable[[Any], Any] | None = None,
+    observe: Callable[[Any], None] | None = None,
+) -> np.ndarray:
+    """Per-call wall times in microseconds, cycling through ``problems``.
+
+    ``prepare(problem)`` runs before the timer starts (e.g. setting a peer's parameter values) and its
+    result is what ``fn`` receives; ``observe(result)`` runs after the timer stops (e.g. reading the
+    status).  ``reps`` is rounded up to a multiple of ``len(problems)`` so every problem is timed equally
+    often (shares of infeasible calls are then shares of the problem set).
+    """
+    n = len(problems)
+    reps = -(-reps // n) * n
+    for p in problems[: min(n, 8)]:  # warm-up
+        fn(prepare(p) if prepare is not None else p)
+    gc.collect()
     pc = time.perf_counter_ns
     out = np.empty(reps)
-    n = len(problems)
     for i in range(reps):
         p = problems[i % n]
+        arg = prepare(p) if prepare is not None else p
         t0 = pc()
-        fn(p)
+        res = fn(arg)
         out[i] = (pc() - t0) * 1e-3
+        if observe is not None:
+            observe(res)
     return out
 
 
 def _record(case: str, impl: str, times_us: np.ndarray, **extra: Any) -> dict[str, Any]:
     med = float(np.median(times_us))
+    p95 = float(np.percentile(times_us, 95))
     rec = {
         "case": case,
         "impl": impl,
         "median_us": med,
-        "p95_us": float(np.percentile(times_us, 95)),
-        "per_second": 1e6 / med if med > 0 else math.inf,
+        "p95_us": p95,
+        "p95_over_median": p95 / med if med > 0 else math.nan,
+        "per_second": 1e6 / med if med > 0 else math.nan,
     }
     rec.update(extra)
     return rec
 
 
-def _cvxpy_solver(model, filt: SafetyFilter, n_obs: int):
+def _finite_bounds(filt: SafetyFilter) -> tuple[np.ndarray, np.ndarray]:
+    return np.where(np.isfinite(filt.u_min), filt.u_min, -1e30), np.where(np.isfinite(filt.u_max), filt.u_max, 1e30)
+
+
+def _cvxpy_problem(filt: SafetyFilter, n_obs: int):
+    """The filter's QP (eq. 10) as a cvxpy problem with Parameters ``A = L_g h``, ``b``, ``u_ref`` (DPP).
+
+    Returns ``(prob, set_values, u)``: ``set_values((A, b, u_ref))`` assigns the parameters (not timed);
+    ``prob.solve()`` reuses the compiled problem.  Cost ``(u - u_ref)^T W (u - u_ref)``; rows
+    ``A u >= b``; the finite input bounds.
+    """
     import cvxpy as cp
 
-    m = model.m
+    m = filt.m
     u = cp.Variable(m)
     A = cp.Parameter((n_obs, m))
     b = cp.Parameter(n_obs)
     ur = cp.Parameter(m)
-    sw = np.sqrt(np.diag(filt.W))
-    cons = [A @ u >= b, u >= filt.u_min, u <= filt.u_max]
-    prob = cp.Problem(cp.Minimize(cp.sum_squares(cp.multiply(sw, u - ur))), cons)
+    if np.count_nonzero(filt.W - np.diag(np.diag(filt.W))) == 0:
+        cost = cp.sum_squares(cp.multiply(np.sqrt(np.diag(filt.W)), u - ur))
+    else:
+        cost = cp.quad_form(u - ur, filt.W)
+    cons = [A @ u >= b]
+    lo, hi = filt.u_min, filt.u_max
+    if np.all(np.isfinite(lo)):
+        cons.append(u >= lo)
+    if np.all(np.isfinite(hi)):
+        cons.append(u <= hi)
+    prob = cp.Problem(cp.Minimize(cost), cons)
 
-    def solve(Ab_ur):
-        A.value, b.value, ur.value = Ab_ur
-        prob.solve()
-        return u.value
+    def set_values(row: tuple) -> None:
+        A.value, b.value, ur.value = row
 
-    return solve, prob
+    return prob, set_values, u
+
+
+def _osqp_problems(filt: SafetyFilter, rows: list) -> list:
+    """The same QPs as :class:`qpsolvers.Problem` objects, matrices already sparse (built before any timer)."""
+    import qpsolvers
+    import scipy.sparse as sp
+
+    W = filt.W
+    lo, hi = _finite_bounds(filt)
+    P = sp.csc_matrix(2.0 * W)
+    return [qpsolvers.Problem(P, -2.0 * W @ ur, sp.csc_matrix(-A), -bb, lb=lo, ub=hi) for A, bb, ur in rows]
+
+
+def _peer_rows(records: list, rec: dict, filt: SafetyFilter, probs: list, n_obs: int, quick: bool,
+               peers: dict) -> None:
+    """cvxpy and OSQP (via qpsolvers) on the QPs of ``probs``, the constraint rows from c3bf (not timed)."""
+    rows = []
+    for x, u_ref, obs in probs:
+        A, bb, _ = filt.constraints(x, obs)
+        rows.append((A, bb, u_ref))
+    base = {"model": rec["model"], "n_obstacles": n_obs, "barrier": rec["barrier"]}
+    if peers.get("cvxpy"):
+        prob, set_values, _u = _cvxpy_problem(filt, n_obs)
+        statuses: list[str] = []
+
+        def cvx_solve(_: Any) -> str:
+            prob.solve()
+            return prob.status
+
+        t = _time_calls(cvx_solve, rows, 128 if quick else 640, prepare=set_values, observe=statuses.append)
+        name = prob.solver_stats.solver_name if prob.solver_stats is not None else "default"
+        records.append(_record(rec["case"], "cvxpy", t, **base,
+                               infeasible_share=float(np.mean([s.startswith("infeasible") for s in statuses])),
+                               note=f"Parameters, compiled once; solver {name}; prob.solve() only (parameter "
+                                    "values and c3bf's constraint rows set before the timer)"))
+    if peers.get("qpsolvers"):
+        import qpsolvers
+
+        found: list[bool] = []
+
+        def osqp_solve(problem: Any) -> bool:
+            return qpsolvers.solve_problem(problem, solver="osqp", eps_abs=1e-9, eps_rel=1e-9).found
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            t = _time_calls(osqp_solve, _osqp_problems(filt, rows), 128 if quick else 1280, observe=found.append)
+        records.append(_record(rec["case"], "osqp", t, **base,
+                               infeasible_share=float(np.mean([not f for f in found])),
+                               note="qpsolvers.solve_problem(solver='osqp'), eps 1e-9, no warm start; timed: "
+                                    "qpsolvers' OSQP setup + solve (problem matrices built before the timer)"))
+
+
+def _single_case(records: list, case: str, model_name: str, barrier: str, probs: list, quick: bool,
+                 peers: dict | None) -> None:
+    """Time one :class:`SafetyFilter` call per problem (and the peers on the same QPs when ``peers``)."""
+    model = make_model(model_name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # relative-degree warnings are not what is measured here
+        filt = SafetyFilter(model, barrier)
+    n_obs = len(probs[0][2])
+    statuses: list[str] = []
+    times = _time_calls(lambda p: filt(*p)[1].status, probs, 512 if quick else 4096, observe=statuses.append)
+    counts = {s: statuses.count(s) for s in sorted(set(statuses))}
+    rec = _record(case, "c3bf", times, model=model_name, n_obstacles=n_obs, barrier=barrier,
+                  infeasible_share=statuses.count("infeasible") / len(statuses),
+                  note="statuses: " + ", ".join(f"{s} {c / len(statuses):.0%}" for s, c in counts.items()))
+    records.append(rec)
+    if peers:
+        _peer_rows(records, rec, filt, probs, n_obs, quick, peers)
 
 
 def _single_rows(quick: bool, records: list, peers: dict) -> None:
-    reps = 400 if quick else 4000
+    """Single calls for every model (1, 10, 50 obstacles; 50 not in quick), peers for unicycle/quadrotor,
+    and the projection case: quadrotor, ``c3bf-projection``, 10 long cylinders."""
     counts = (1, 10) if quick else (1, 10, 50)
     for model_name in MODELS:
-        model = make_model(model_name)
-        filt = SafetyFilter(model, "c3bf")
         for n_obs in counts:
+            with_peers = model_name == "unicycle" or (model_name == "quadrotor" and not (quick and n_obs > 1))
             probs = _problems(model_name, n_obs, 64, seed=n_obs)
-            times = _time_calls(lambda p: filt(*p), probs, reps)
-            statuses = {filt(*p)[1].status for p in probs}
-            rec = _record(f"{model_name}/{n_obs}obs", "c3bf", times, model=model_name, n_obstacles=n_obs,
-                          note="statuses: " + ",".join(sorted(statuses)))
-            records.append(rec)
-            if model_name not in ("unicycle", "quadrotor") or (quick and n_obs > 1 and model_name == "quadrotor"):
+            _single_case(records, f"{model_name}/{n_obs}obs", model_name, "c3bf", probs, quick,
+                         peers if with_peers else None)
+    _single_case(records, PROJECTION_CASE, "quadrotor", "c3bf-projection", _cylinder_problems(10, 64, seed=10), quick,
+                 peers)
+
+
+def _batch_arrays(probs: list) -> tuple[np.ndarray, ...]:
+    """Stack problems into the batched filter's arrays ``(X, U, C, V, R)``."""
+    X = np.stack([p[0] for p in probs])
+    U = np.stack([p[1] for p in probs])
+    C = np.array([[ob.center for ob in p[2]] for p in probs])
+    V = np.array([[ob.velocity for ob in p[2]] for p in probs])
+    R = np.array([[ob.radius for ob in p[2]] for p in probs])
+    return X, U, C, V, R
+
+
+def _batched_model_rows(quick: bool, records: list) -> None:
+    """The batched filter on every model, 10 obstacles, problems drawn as the single-call ones, per backend.
+
+    A model (or backend) the batched filter rejects gets a record with ``median_us = None`` and the
+    error message as ``reason``: what is supported is found at run time, not listed here.
+    """
+    from c3bf.batch import BatchSafetyFilter
+
+    B = 1024 if quick else 8192
+    reps = 3 if quick else 7
+    labels = [label for label, _ in _backends()]
+    for model_name in MODELS:
+        probs = _problems(model_name, 10, B, seed=1000)
+        args = _batch_arrays(probs)
+        model = make_model(model_name)
+        for backend in ("numpy", "numba"):
+            case = f"{model_name}/10obs [{backend}]"
+            base = {"case": case, "impl": "c3bf-batched", "backend": backend, "model": model_name, "n_obstacles": 10,
+                    "batch": B, "group": "batched-per-model", "workload": "single-call problems"}
+            if backend not in labels:
+                records.append({**base, "median_us": None, "p95_us": None, "per_second": None,
+                                "reason": "numba not installed (pip install 'c3bf[fast]')"})
                 continue
-            rows = []
-            for x, u_ref, obs in probs:
-                A, bb, _ = filt.constraints(x, obs)
-                rows.append((A, bb, u_ref))
-            if peers.get("cvxpy"):
-                solve, prob = _cvxpy_solver(model, filt, n_obs)
-                t = _time_calls(solve, rows, 60 if quick else 300)
-                name = prob.solver_stats.solver_name if prob.solver_stats is not None else "default"
-                records.append(_record(rec["case"], "cvxpy", t, model=model_name, n_obstacles=n_obs,
-                                       ratio=float(np.median(t)) / rec["median_us"],
-                                       note=f"Parameters, compiled once; solver {name}; update+solve only"))
-            if peers.get("qpsolvers"):
-                import qpsolvers
-
-                W = filt.W
-
-                def osqp_solve(Ab_ur, W=W, lo=filt.u_min, hi=filt.u_max):
-                    A, bb, ur = Ab_ur
-                    return qpsolvers.solve_qp(2 * W, -2 * W @ ur, -A, -bb, lb=lo, ub=hi, solver="osqp",
-                                              eps_abs=1e-9, eps_rel=1e-9)
-
-                t = _time_calls(osqp_solve, rows, 100 if quick else 1000)
-                records.append(_record(rec["case"], "osqp", t, model=model_name, n_obstacles=n_obs,
-                                       ratio=float(np.median(t)) / rec["median_us"],
-                                       note="qpsolvers.solve_qp(solver='osqp'), eps 1e-9, no warm start"))
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    bf = BatchSafetyFilter(model, "c3bf", backend=backend)
+                    bf(*(a[:4] for a in args))
+            except (C3BFInputError, NotImplementedError) as exc:
+                records.append({**base, "median_us": None, "p95_us": None, "per_second": None,
+                                "reason": f"not supported: {exc}"})
+                continue
+            t = _time_batch(bf, args, reps)
+            _, info = bf(*args)
+            status = np.asarray(info.status)
+            records.append(_record(case, "c3bf-batched", t / B * 1e6, **{k: v for k, v in base.items()
+                                                                          if k not in ("case", "impl")},
+                                   per_second=B / float(np.median(t)),
+                                   infeasible_share=float(np.mean(status == "infeasible")),
+                                   note=f"B={B}, per state; problems as {model_name}/10obs (seed differs)"))
 
 
 def _closed_loop_states(B: int, n_obs: int, seconds: float, seed: int):
@@ -341,49 +517,209 @@ def _peers() -> tuple[dict[str, bool], list[dict[str, Any]]]:
             found[name] = True
         except ImportError:
             found[name] = False
-            notes.append({"case": "peers", "impl": "skipped", "median_us": math.nan, "p95_us": math.nan,
-                          "per_second": math.nan,
-                          "note": f"{name} not installed (pip install 'c3bf[baselines]'): its rows are skipped"})
+            notes.append({"case": "peers", "impl": "skipped", "median_us": None, "p95_us": None, "per_second": None,
+                          "reason": f"{name} not installed (pip install 'c3bf[baselines]'): its rows are skipped"})
     return found, notes
 
 
+# ----------------------------------------------------------------------------------------------- targets
+#: (case, minimum speed-up of the single call over cvxpy's solve) of the issue's speed targets
+CVXPY_TARGETS = (("unicycle/1obs", 300.0), ("unicycle/10obs", 200.0), (PROJECTION_CASE, 200.0))
+#: maximum p95 / median of the single call in those cases (infeasible calls included)
+P95_TARGET = 3.0
+#: minimum speed-up per state of the compiled batched filter over the single call (10 obstacles)
+BATCH_TARGET = 20.0
+#: maximum ratio of the batched simulator's throughput to ``c3bf compare``'s
+COMPARE_TARGET = 2.0
+
+
+def _find(records: list[dict[str, Any]], **match: Any) -> dict[str, Any] | None:
+    """The first record whose fields equal ``match``."""
+    for r in records:
+        if all(r.get(k) == v for k, v in match.items()):
+            return r
+    return None
+
+
+def _number(rec: dict[str, Any] | None, key: str) -> float | None:
+    v = None if rec is None else rec.get(key)
+    if isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool) and math.isfinite(float(v)):
+        return float(v)
+    return None
+
+
+def _missing(rec: dict[str, Any] | None, what: str) -> str:
+    if rec is None:
+        return f"no {what} record in this run"
+    return f"{what}: " + str(rec.get("reason") or rec.get("note") or "not measured")
+
+
+def targets(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The issue's speed targets evaluated on the records of ONE run.
+
+    Each returned record has ``impl = "target"``, ``group = "targets"``, ``case`` (the target), ``target``
+    (e.g. ``">= 300"``), ``measured`` (float, or None with a ``reason``) and ``result`` (``"pass"``,
+    ``"FAIL"``, or ``"-"`` when it could not be measured).  Targets:
+
+    * ``speed-up vs cvxpy`` = cvxpy's median solve time / c3bf's median call time, same case, for the
+      cases of :data:`CVXPY_TARGETS`;
+    * ``p95/median`` of c3bf's call time in those cases (its ``infeasible_share`` in the note);
+    * ``batched vs single`` = single-call median (``MODEL/10obs``) / the compiled batched filter's median per
+      state (group ``batched-per-model``, backend ``numba``), for every model of :data:`MODELS`;
+    * ``simulator vs compare`` = the batched simulator's scenario-steps/s / ``c3bf compare``'s, from the two
+      records of group ``compare-vs-simulator`` with ``role`` ``"simulator"`` and ``"compare"``.
+    """
+    out: list[dict[str, Any]] = []
+
+    def add(name: str, op: str, threshold: float, value: float | None, reason: str | None, note: str = "") -> None:
+        if value is None:
+            result = "-"
+        else:
+            ok = value >= threshold if op == ">=" else value <= threshold
+            result = "pass" if ok else "FAIL"
+        rec: dict[str, Any] = {"case": name, "impl": "target", "group": "targets", "target": f"{op} {threshold:g}",
+                               "threshold": threshold, "measured": value, "result": result, "note": note}
+        if value is None:
+            rec["reason"] = reason
+        out.append(rec)
+
+    for case, need in CVXPY_TARGETS:
+        mine, peer = _find(records, case=case, impl="c3bf"), _find(records, case=case, impl="cvxpy")
+        a, b = _number(mine, "median_us"), _number(peer, "median_us")
+        value = b / a if a and b is not None else None
+        reason = None if value is not None else (_missing(mine, "c3bf") if a is None else _missing(peer, "cvxpy"))
+        add(f"{case}: speed-up vs cvxpy solve", ">=", need, value, reason)
+    for case, _need in CVXPY_TARGETS:
+        mine = _find(records, case=case, impl="c3bf")
+        value = _number(mine, "p95_over_median")
+        share = _number(mine, "infeasible_share")
+        add(f"{case}: p95/median", "<=", P95_TARGET, value, _missing(mine, "c3bf"),
+            "" if share is None else f"infeasible calls {share:.1%}")
+    for model_name in MODELS:
+        single = _find(records, case=f"{model_name}/10obs", impl="c3bf")
+        batch = _find(records, group="batched-per-model", model=model_name, backend="numba")
+        a, b = _number(single, "median_us"), _number(batch, "median_us")
+        value = a / b if a is not None and b else None
+        reason = None if value is not None else (_missing(batch, "batched numba") if b is None
+                                                 else _missing(single, "single call"))
+        add(f"{model_name}/10obs: batched (numba) vs single call, per state", ">=", BATCH_TARGET, value, reason)
+    sim = _find(records, group="compare-vs-simulator", role="simulator")
+    cmp_ = _find(records, group="compare-vs-simulator", role="compare")
+    a, b = _number(sim, "per_second"), _number(cmp_, "per_second")
+    value = a / b if a is not None and b else None
+    reason = None if value is not None else (_missing(sim, "simulator") if a is None else _missing(cmp_, "compare"))
+    add("closed loop: batched simulator vs c3bf compare, steps/s", "<=", COMPARE_TARGET, value, reason)
+    return out
+
+
+def _add_derived(records: list[dict[str, Any]]) -> None:
+    """``speed_up_vs_cvxpy`` = cvxpy's median / the record's median on every record of a case cvxpy ran."""
+    for r in records:
+        if r.get("impl") in ("c3bf", "osqp", "cvxpy"):
+            peer = _find(records, case=r["case"], impl="cvxpy")
+            a, b = _number(r, "median_us"), _number(peer, "median_us")
+            if peer is not None and a and b is not None:
+                r["speed_up_vs_cvxpy"] = b / a
+
+
+def _plain(v: Any) -> Any:
+    """``v`` with numpy scalars/arrays as Python objects and non-finite floats as None."""
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _plain(v.tolist())
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def strict_records(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The records as strict-JSON values: no NaN/inf (None instead), no numpy types.
+
+    Every field that is None gets its reason in ``null_reason[field]`` (the record's ``reason``, else its
+    ``note``, else ``"not measured"``).
+    """
+    out = []
+    for r in records:
+        clean = {str(k): _plain(v) for k, v in r.items()}
+        nulls = {k: str(r.get("reason") or r.get("note") or "not measured")
+                 for k, v in clean.items() if v is None and k not in ("reason", "null_reason")}
+        if nulls:
+            clean["null_reason"] = {**clean.get("null_reason", {}), **nulls}
+        out.append(clean)
+    return out
+
+
+def to_json(records: list[dict[str, Any]]) -> str:
+    """Strict JSON of the records (raises on NaN rather than writing it)."""
+    return json.dumps(strict_records(records), indent=1, allow_nan=False)
+
+
+def finish_records(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Derived columns, the targets table and strict values: what :func:`run_benchmarks` returns."""
+    _add_derived(records)
+    return strict_records(records + targets(records))
+
+
 def run_benchmarks(quick: bool = False) -> list[dict[str, Any]]:
-    """Run every benchmark and return the records (see module docstring).
+    """Run every benchmark and return the records (see module docstring), the targets last.
 
     Parameters
     ----------
     quick : bool
         Fewer repetitions and cases (about a minute instead of several).
+
+    Returns
+    -------
+    list of dict
+        Strict-JSON values (:func:`strict_records`): ``json.dumps`` of them never writes NaN.
     """
     peers, records = _peers()
     _single_rows(quick, records, peers)
+    _batched_model_rows(quick, records)
     _batched_rows(quick, records)
     _closed_loop_rows(quick, records)
     _growth_rows(quick, records)
-    return records
+    return finish_records(records)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        if not math.isfinite(v):
+            return "-"
+        if abs(v) >= 1e5:
+            return f"{v:,.0f}"
+        return f"{v:.3g}" if abs(v) < 100 else f"{v:.0f}"
+    return "-" if v is None else str(v)
 
 
 def format_table(records: list[dict[str, Any]]) -> str:
-    """A plain-text table of the records (Markdown-compatible)."""
-    head = ["case", "impl", "median_us", "p95_us", "per_second", "ratio", "note"]
+    """Plain-text tables of the records (Markdown-compatible): the measurements, then the targets if any."""
+    head = ["case", "impl", "median_us", "p95_us", "p95/median", "infeasible", "per_second", "x cvxpy", "note"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
-
-    def fmt(v: Any) -> str:
-        if isinstance(v, float):
-            if math.isnan(v):
-                return "-"
-            if abs(v) >= 1e5:
-                return f"{v:,.0f}"
-            return f"{v:.3g}" if abs(v) < 100 else f"{v:.0f}"
-        return "" if v is None else str(v)
-
-    for r in records:
-        note = r.get("note", "")
+    rows = [r for r in records if r.get("impl") != "target"]
+    goals = [r for r in records if r.get("impl") == "target"]
+    for r in rows:
+        note = r.get("note") or r.get("reason") or ""
         if r.get("workload"):
             note = f"{r['workload']}; {note}"
-        row = [r.get("case"), r.get("impl"), r.get("median_us"), r.get("p95_us"), r.get("per_second"),
-               r.get("ratio"), note]
-        lines.append("| " + " | ".join(fmt(v) for v in row) + " |")
+        share = r.get("infeasible_share")
+        row = [r.get("case"), r.get("impl"), _fmt(r.get("median_us")), _fmt(r.get("p95_us")),
+               _fmt(r.get("p95_over_median")), "-" if share is None else f"{share:.1%}", _fmt(r.get("per_second")),
+               _fmt(r.get("speed_up_vs_cvxpy")) if "speed_up_vs_cvxpy" in r else "", note]
+        lines.append("| " + " | ".join(row) + " |")
+    if goals:
+        lines += ["", "| target | threshold | measured | result | note |", "|---|---|---|---|---|"]
+        for g in goals:
+            note = g.get("note") or ""
+            if g.get("measured") is None:
+                note = "; ".join(s for s in (note, str(g.get("reason") or "")) if s)
+            lines.append(f"| {g['case']} | {g['target']} | {_fmt(g.get('measured'))} | {g['result']} | {note} |")
     return "\n".join(lines)
 
 
@@ -419,16 +755,15 @@ def plot_growth(records: list[dict[str, Any]], path: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Command line: print the table (or JSON); optionally write the growth plot."""
+    """Command line: print the tables (or strict JSON); optionally write the growth plot."""
     ap = argparse.ArgumentParser(prog="python -m c3bf.bench", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions and cases")
     ap.add_argument("--json", action="store_true", help="print the records as JSON")
     ap.add_argument("--plot", metavar="PNG", help="write the growth plot here")
     args = ap.parse_args(argv)
     records = run_benchmarks(quick=args.quick)
-    if args.json:  # strict JSON: NaN/inf (skipped rows) as null
-        clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in records]
-        print(json.dumps(clean, indent=1))
+    if args.json:  # strict JSON: NaN/inf as null, the reason in null_reason
+        print(to_json(records))
     else:
         print(format_table(records))
     if args.plot:
