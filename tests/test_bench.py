@@ -1,0 +1,308 @@
+"""The benchmark tooling: targets table, strict JSON, peer baselines, before/after script (no timing asserted)."""
+
+from __future__ import annotations
+
+import ast
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from c3bf import bench
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCHMARKS = ROOT / "benchmarks"
+
+
+def _load(name: str):
+    spec = importlib.util.spec_from_file_location(f"_bench_script_{name}", BENCHMARKS / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _rec(case, impl, median, p95=None, **extra):
+    p95 = 1.5 * median if p95 is None else p95
+    return {"case": case, "impl": impl, "median_us": median, "p95_us": p95, "p95_over_median": p95 / median,
+            "per_second": 1e6 / median, **extra}
+
+
+def _synthetic_records():
+    P = bench.PROJECTION_CASE
+    recs = [
+        _rec("unicycle/1obs", "c3bf", 5.0, infeasible_share=0.0),
+        _rec("unicycle/1obs", "cvxpy", 1000.0),  # 200x < 300x: FAIL
+        _rec("unicycle/10obs", "c3bf", 5.0, 20.0, infeasible_share=0.25),  # p95/median 4 > 3: FAIL
+        _rec("unicycle/10obs", "cvxpy", 1500.0),  # 300x >= 200x: pass
+        _rec(P, "c3bf", 10.0, infeasible_share=0.05),  # no cvxpy record: "-"
+        _rec("bicycle/10obs", "c3bf", 50.0),
+        _rec("unicycle/10obs [numba]", "c3bf-batched", 1.0, group="batched-per-model", model="unicycle",
+             backend="numba"),  # 5x (single unicycle/10obs is 5 us): FAIL
+        _rec("bicycle/10obs [numba]", "c3bf-batched", 1.0, group="batched-per-model", model="bicycle",
+             backend="numba"),  # 50x: pass
+        {"case": "quadrotor/10obs [numba]", "impl": "c3bf-batched", "median_us": None, "p95_us": None,
+         "per_second": None, "group": "batched-per-model", "model": "quadrotor", "backend": "numba",
+         "reason": "not supported: planar models only"},
+        {"case": "closed loop", "impl": "c3bf-batched", "median_us": 1.0, "p95_us": 1.0, "per_second": 1e5,
+         "group": "compare-vs-simulator", "role": "simulator"},
+        {"case": "closed loop", "impl": "c3bf compare", "median_us": 1.0, "p95_us": 1.0, "per_second": 2e4,
+         "group": "compare-vs-simulator", "role": "compare"},  # 5x > 2x: FAIL
+    ]
+    return recs
+
+
+def test_targets_mark_failing_ratios():
+    got = {t["case"]: t for t in bench.targets(_synthetic_records())}
+    P = bench.PROJECTION_CASE
+    one = got["unicycle/1obs: speed-up vs cvxpy solve"]
+    assert one["result"] == "FAIL" and one["measured"] == pytest.approx(200.0) and one["target"] == ">= 300"
+    ten = got["unicycle/10obs: speed-up vs cvxpy solve"]
+    assert ten["result"] == "pass" and ten["measured"] == pytest.approx(300.0)
+    proj = got[f"{P}: speed-up vs cvxpy solve"]
+    assert proj["result"] == "-" and proj["measured"] is None and "cvxpy" in proj["reason"]
+    assert got["unicycle/10obs: p95/median"]["result"] == "FAIL"
+    assert "25.0%" in got["unicycle/10obs: p95/median"]["note"]
+    assert got["unicycle/1obs: p95/median"]["result"] == "pass"
+    uni = got["unicycle/10obs: batched (numba) vs single call, per state"]
+    assert uni["result"] == "FAIL" and uni["measured"] == pytest.approx(5.0)
+    assert got["bicycle/10obs: batched (numba) vs single call, per state"]["result"] == "pass"
+    quad = got["quadrotor/10obs: batched (numba) vs single call, per state"]
+    assert quad["result"] == "-" and "planar models only" in quad["reason"]
+    assert got["point2d/10obs: batched (numba) vs single call, per state"]["result"] == "-"
+    cl = got["closed loop: batched simulator vs c3bf compare, steps/s"]
+    assert cl["result"] == "FAIL" and cl["measured"] == pytest.approx(5.0)
+
+
+def test_targets_pass_at_the_threshold_and_fail_just_below():
+    recs = [_rec("unicycle/1obs", "c3bf", 1.0), _rec("unicycle/1obs", "cvxpy", 300.0)]
+    assert bench.targets(recs)[0]["result"] == "pass"
+    recs[1]["median_us"] = 299.0
+    assert bench.targets(recs)[0]["result"] == "FAIL"
+
+
+def test_table_shows_targets_and_speed_ups():
+    out = bench.finish_records(_synthetic_records())
+    table = bench.format_table(out)
+    measured, goals = table.split("\n\n")
+    assert "| target | threshold | measured | result | note |" in goals
+    assert goals.count("| FAIL |") == 4 and goals.count("| pass |") == 4
+    assert "planar models only" in goals
+    # speed-up column on the c3bf rows of cases cvxpy ran: 1000 / 5 = 200
+    row = next(line for line in measured.splitlines() if line.startswith("| unicycle/1obs | c3bf |"))
+    assert "| 200 |" in row
+    assert next(r for r in out if r["case"] == "unicycle/1obs" and r["impl"] == "c3bf")["speed_up_vs_cvxpy"] == 200.0
+
+
+def _reject_constant(name):
+    raise AssertionError(f"non-strict JSON constant {name}")
+
+
+def test_strict_records_have_no_nan_and_give_reasons():
+    recs = [
+        {"case": "first call", "impl": "c3bf-batched", "median_us": np.float64(3.0), "p95_us": 3.0,
+         "per_second": math.nan, "note": "one-off JIT cost"},
+        {"case": "x", "impl": "c3bf", "median_us": 0.0, "p95_us": math.inf, "per_second": -math.inf,
+         "flag": np.bool_(True), "n": np.int64(3), "arr": np.array([1.0, np.nan])},
+    ]
+    text = bench.to_json(recs)
+    back = json.loads(text, parse_constant=_reject_constant)
+    assert back[0]["per_second"] is None and back[0]["null_reason"] == {"per_second": "one-off JIT cost"}
+    assert back[0]["median_us"] == 3.0
+    assert back[1]["flag"] is True and back[1]["n"] == 3 and back[1]["arr"] == [1.0, None]
+    assert set(back[1]["null_reason"]) == {"p95_us", "per_second"}
+
+
+def _fake_sections(monkeypatch):
+    def single(quick, records, peers):
+        records.append(_rec("unicycle/1obs", "c3bf", 5.0, infeasible_share=0.0))
+        records.append({"case": "peers", "impl": "skipped", "median_us": math.nan, "p95_us": math.nan,
+                        "per_second": math.nan, "note": "cvxpy not installed"})
+
+    def nothing(quick, records):
+        records.append({"case": "first call: BatchSafetyFilter", "impl": "c3bf-batched", "median_us": 2e5,
+                        "p95_us": 2e5, "per_second": math.nan, "note": "one-off JIT cost"})
+
+    monkeypatch.setattr(bench, "_peers", lambda: ({"cvxpy": False, "qpsolvers": False}, []))
+    monkeypatch.setattr(bench, "_single_rows", single)
+    for name in ("_batched_model_rows", "_batched_rows", "_closed_loop_rows", "_growth_rows"):
+        monkeypatch.setattr(bench, name, nothing)
+
+
+@pytest.mark.parametrize("entry", ["cli", "module"])
+def test_bench_json_output_is_strict(monkeypatch, capsys, entry):
+    _fake_sections(monkeypatch)
+    if entry == "cli":
+        from c3bf.cli import main
+        assert main(["bench", "--json", "--quick"]) == 0
+    else:
+        assert bench.main(["--json", "--quick"]) == 0
+    back = json.loads(capsys.readouterr().out, parse_constant=_reject_constant)
+    skipped = next(r for r in back if r["impl"] == "skipped")
+    assert skipped["median_us"] is None and skipped["null_reason"]["median_us"] == "cvxpy not installed"
+    goals = [r for r in back if r["impl"] == "target"]
+    assert goals and all(g["result"] in ("pass", "FAIL", "-") for g in goals)
+    assert all("reason" in g for g in goals if g["measured"] is None)
+
+
+def test_time_calls_keeps_prepare_and_observe_outside_the_timer(monkeypatch):
+    clock = [0]
+
+    def fake_ns():
+        return clock[0]
+
+    def advance(ns):
+        clock[0] += ns
+
+    monkeypatch.setattr(time, "perf_counter_ns", fake_ns)
+    seen = []
+    t = bench._time_calls(lambda p: advance(2_000) or p, [1, 2, 3], 5,
+                          prepare=lambda p: advance(10**9) or p * 10, observe=lambda r: (advance(10**9), seen.append(r)))
+    assert t.size == 6  # rounded up to a multiple of the 3 problems
+    np.testing.assert_array_equal(t, 2.0)  # 2 us: the call alone
+    assert seen == [10, 20, 30, 10, 20, 30]
+
+
+def test_cylinder_problems_are_long_cylinders_around_the_robot():
+    from c3bf.models import make_model
+
+    model = make_model("quadrotor")
+    for x, u_ref, obs in bench._cylinder_problems(10, 8, seed=3):
+        p = model.position(x)
+        assert len(obs) == 10 and u_ref.shape == (4,)
+        for ob in obs:
+            assert ob.kind == "cylinder" and ob.height >= 3.0
+            q = p - ob.center
+            radial = np.linalg.norm(q - (q @ ob.axis) * ob.axis)
+            assert 0.8 - 1e-9 <= radial <= 4.0 + 1e-9
+
+
+def _same_qp_problems():
+    from c3bf.filter import SafetyFilter
+    from c3bf.models import make_model
+
+    yield SafetyFilter(make_model("unicycle"), "c3bf"), bench._problems("unicycle", 10, 24, seed=10)
+    yield SafetyFilter(make_model("quadrotor"), "c3bf-projection"), bench._cylinder_problems(10, 24, seed=10)
+
+
+def test_cvxpy_baseline_solves_the_filters_qp():
+    pytest.importorskip("cvxpy")
+    checked = 0
+    for filt, probs in _same_qp_problems():
+        prob, set_values, u = bench._cvxpy_problem(filt, 10)
+        for x, u_ref, obs in probs:
+            mine, info = filt(x, u_ref, obs)
+            A, b, _ = filt.constraints(x, obs)
+            set_values((A, b, u_ref))
+            prob.solve()
+            assert prob.status.startswith("infeasible") == (info.status == "infeasible")
+            if info.status == "optimal":
+                scale = 1.0 + np.abs(mine).max()
+                np.testing.assert_allclose(u.value, mine, atol=1e-3 * scale)
+                checked += 1
+    assert checked >= 20
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning", "ignore::PendingDeprecationWarning")
+def test_osqp_baseline_solves_the_filters_qp():
+    qpsolvers = pytest.importorskip("qpsolvers")
+    if "osqp" not in qpsolvers.available_solvers:
+        pytest.skip("OSQP not available to qpsolvers")
+    checked = 0
+    for filt, probs in _same_qp_problems():
+        rows = [(*filt.constraints(x, obs)[:2], u_ref) for x, u_ref, obs in probs]
+        for (x, u_ref, obs), problem in zip(probs, bench._osqp_problems(filt, rows)):
+            mine, info = filt(x, u_ref, obs)
+            sol = qpsolvers.solve_problem(problem, solver="osqp", eps_abs=1e-9, eps_rel=1e-9)
+            if info.status == "optimal" and sol.found:
+                np.testing.assert_allclose(sol.x, mine, atol=1e-4 * (1.0 + np.abs(mine).max()))
+                checked += 1
+    assert checked >= 20
+
+
+# ----------------------------------------------------------------------------------- before/after script
+def test_cases_script_uses_only_the_stable_public_api():
+    tree = ast.parse((BENCHMARKS / "cases.py").read_text())
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("c3bf"):
+            assert node.module in ("c3bf", "c3bf.batch"), node.module
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.Import):
+            assert all(a.name == "c3bf" or not a.name.startswith("c3bf") for a in node.names)
+    assert names == {"make_model", "Obstacle", "SafetyFilter", "BatchSafetyFilter"}
+    cases = _load("cases")
+    for name in cases.case_names():  # every name maps to a runner
+        assert callable(cases._runner(name, True))
+
+
+def test_comparison_flags_slower_cases():
+    ba = _load("before_after")
+    old = [{"a": {"median_us": 10.0}, "b": {"median_us": 10.0}, "c": {"error": "C3BFInputError: planar only"}},
+           {"a": {"median_us": 10.0}, "b": {"median_us": 12.0}, "c": {"error": "C3BFInputError: planar only"}}]
+    new = [{"a": {"median_us": 12.0}, "b": {"median_us": 10.5}, "c": {"median_us": 3.0}},
+           {"a": {"median_us": 12.0}, "b": {"median_us": 10.5}, "c": {"median_us": 3.0}}]
+    rows = {r["case"]: r for r in ba.compare(old, new, noise=0.10)}
+    assert rows["a"]["flag"] == "SLOWER" and rows["a"]["new_over_old"] == pytest.approx(1.2)
+    assert rows["b"]["flag"] == "" and rows["b"]["old_median_us"] == pytest.approx(11.0)
+    assert rows["b"]["spread"] == pytest.approx(2.0 / 11.0)
+    assert rows["c"]["flag"] == "-" and "planar only" in rows["c"]["note"] and rows["c"]["new_median_us"] == 3.0
+    table = ba.format_comparison(list(rows.values()), "old abc123", "new", 0.10)
+    lines = table.splitlines()
+    assert lines[0].startswith("| case | old abc123 median_us | new median_us | new/old |")
+    assert "| a | 10 | 12 | 1.20 | 0% | SLOWER |" in table
+    assert "| b | 11 | 10.5 | 0.95 | 18% |  |" in table
+    assert lines[-1] == "1 case(s) slower than old abc123 by more than 10%: a"
+
+
+def test_alternation_order():
+    ba = _load("before_after")
+    calls = []
+    ba.alternate(lambda side: calls.append(side) or {}, 3)
+    assert calls == ["old", "new", "new", "old", "old", "new"]
+
+
+def _git_checkout() -> bool:
+    return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True).returncode == 0
+
+
+def _worktrees() -> str:
+    return subprocess.run(["git", "-C", str(ROOT), "worktree", "list", "--porcelain"], capture_output=True,
+                          text=True, check=True).stdout
+
+
+@pytest.mark.skipif(not _git_checkout(), reason="needs a git checkout")
+@pytest.mark.parametrize("error", [RuntimeError("boom"), KeyboardInterrupt()])
+def test_temporary_worktree_is_removed_on_error(monkeypatch, error):
+    ba = _load("before_after")
+    seen = []
+
+    def failing_run(tree, quick, cases):
+        seen.append(tree)
+        assert (tree / "src" / "c3bf").is_dir() and str(tree) in _worktrees()
+        raise error
+
+    monkeypatch.setattr(ba, "run_tree", failing_run)
+    with pytest.raises(type(error)):
+        ba.main(["--old", "HEAD", "--quick", "--rounds", "1", "--cases", "single/unicycle/1obs"])
+    old_tree = next(t for t in seen if t != ROOT)
+    assert not old_tree.exists() and not old_tree.parent.exists()
+    assert str(old_tree) not in _worktrees()
+
+
+@pytest.mark.skipif(not _git_checkout(), reason="needs a git checkout")
+def test_before_after_end_to_end_against_head():
+    before = _worktrees()
+    proc = subprocess.run([sys.executable, str(BENCHMARKS / "before_after.py"), "--old", "HEAD", "--quick",
+                           "--rounds", "1", "--cases", "single/unicycle/1obs", "--json"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode in (0, 1), proc.stderr  # 1 = flagged slower: load noise, not asserted
+    out = json.loads(proc.stdout, parse_constant=_reject_constant)
+    (row,) = out["rows"]
+    assert row["case"] == "single/unicycle/1obs" and row["old_median_us"] > 0 and row["new_median_us"] > 0
+    assert _worktrees() == before
