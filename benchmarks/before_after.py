@@ -90,7 +90,9 @@ def _median(values: list[float]) -> float:
     return s[n // 2] if n % 2 else 0.5 * (s[n // 2 - 1] + s[n // 2])
 
 
-def compare(old_runs: list[dict[str, Any]], new_runs: list[dict[str, Any]], noise: float = NOISE) -> list[dict[str, Any]]:
+def compare(
+    old_runs: list[dict[str, Any]], new_runs: list[dict[str, Any]], noise: float = NOISE
+) -> list[dict[str, Any]]:
     """One row per case: old/new medians (median over rounds), ``ratio = new/old``, spread, flag.
 
     ``spread`` is the largest (max - min) / median over rounds of either side; ``flag`` is ``"SLOWER"``

@@ -1,11 +1,11 @@
-"""Filter-call benchmarks (c3bf vs cvxpy vs OSQP): ``python benchmarks/bench_filter.py [--quick]``."""
+"""Single calls (c3bf vs cvxpy vs OSQP) and their targets: ``python benchmarks/bench_filter.py [--quick]``."""
 
 import sys
 
-from c3bf.bench import _peers, _single_rows, format_table
+from c3bf.bench import _peers, _single_rows, finish_records, format_table
 
 if __name__ == "__main__":
     quick = "--quick" in sys.argv
     peers, records = _peers()
     _single_rows(quick, records, peers)
-    print(format_table(records))
+    print(format_table(finish_records(records)))

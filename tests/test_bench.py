@@ -161,8 +161,8 @@ def test_time_calls_keeps_prepare_and_observe_outside_the_timer(monkeypatch):
 
     monkeypatch.setattr(time, "perf_counter_ns", fake_ns)
     seen = []
-    t = bench._time_calls(lambda p: advance(2_000) or p, [1, 2, 3], 5,
-                          prepare=lambda p: advance(10**9) or p * 10, observe=lambda r: (advance(10**9), seen.append(r)))
+    t = bench._time_calls(lambda p: advance(2_000) or p, [1, 2, 3], 5, prepare=lambda p: advance(10**9) or p * 10,
+                          observe=lambda r: (advance(10**9), seen.append(r)))
     assert t.size == 6  # rounded up to a multiple of the 3 problems
     np.testing.assert_array_equal(t, 2.0)  # 2 us: the call alone
     assert seen == [10, 20, 30, 10, 20, 30]
