@@ -141,6 +141,10 @@ def format_comparison(rows: list[dict[str, Any]], old_label: str = "old", new_la
     lines.append("")
     lines.append(f"{len(slower)} case(s) slower than {old_label} by more than {noise:.0%}"
                  + (": " + ", ".join(slower) if slower else ""))
+    spread = max((r["spread"] for r in rows), default=0.0)
+    if spread > noise:
+        lines.append(f"warning: round-to-round spread up to {spread:.0%}, above the {noise:.0%} noise threshold: "
+                     "the machine is too busy for this comparison")
     return "\n".join(lines)
 
 

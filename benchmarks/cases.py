@@ -112,7 +112,11 @@ def _time_single(model_name: str, barrier: str, n_obs: int, cylinders: bool, qui
 
 def _time_batched(model_name: str, backend: str, quick: bool) -> dict[str, Any]:
     from c3bf import make_model
-    from c3bf.batch import BatchSafetyFilter
+
+    try:
+        from c3bf.batch import BatchSafetyFilter
+    except ImportError:  # should a later layout move it
+        from c3bf import BatchSafetyFilter
 
     B = 1024 if quick else 4096
     probs = _problems(model_name, 10, B, seed=1000)

@@ -182,6 +182,28 @@ def test_cylinder_problems_are_long_cylinders_around_the_robot():
             assert 0.8 - 1e-9 <= radial <= 4.0 + 1e-9
 
 
+def test_batched_rows_report_unsupported_models_with_the_filters_own_reason(monkeypatch):
+    from c3bf.batch import BatchSafetyFilter
+    from c3bf.errors import C3BFInputError
+    from c3bf.models import make_model
+
+    monkeypatch.setattr(bench, "_backends", lambda: (("numpy", {"backend": "numpy"}),))
+    records: list = []
+    bench._batched_model_rows(True, records, models=("point2d", "quadrotor"), batch=6)
+    got = {(r["model"], r["backend"]): r for r in records}
+    assert set(got) == {(m, b) for m in ("point2d", "quadrotor") for b in ("numpy", "numba")}
+    assert got["point2d", "numpy"]["median_us"] > 0 and got["point2d", "numpy"]["batch"] == 6
+    assert "numba not installed" in got["point2d", "numba"]["reason"]
+    try:  # whatever the batched filter says about the quadrotor at this commit is what the record says
+        BatchSafetyFilter(make_model("quadrotor"), "c3bf", backend="numpy")(
+            *(a[:4] for a in bench._batch_arrays(bench._problems("quadrotor", 10, 4, seed=0))))
+    except C3BFInputError as exc:
+        assert got["quadrotor", "numpy"]["median_us"] is None
+        assert got["quadrotor", "numpy"]["reason"] == f"not supported: {exc}"
+    else:
+        assert got["quadrotor", "numpy"]["median_us"] > 0
+
+
 def _same_qp_problems():
     from c3bf.filter import SafetyFilter
     from c3bf.models import make_model
@@ -257,7 +279,10 @@ def test_comparison_flags_slower_cases():
     assert lines[0].startswith("| case | old abc123 median_us | new median_us | new/old |")
     assert "| a | 10 | 12 | 1.20 | 0% | SLOWER |" in table
     assert "| b | 11 | 10.5 | 0.95 | 18% |  |" in table
-    assert lines[-1] == "1 case(s) slower than old abc123 by more than 10%: a"
+    assert lines[-2] == "1 case(s) slower than old abc123 by more than 10%: a"
+    assert lines[-1].startswith("warning: round-to-round spread up to 18%")  # b's old rounds: 10 and 12
+    quiet = ba.format_comparison(ba.compare(old[:1], new[:1]), "old", "new", 0.10)
+    assert quiet.splitlines()[-1] == "1 case(s) slower than old by more than 10%: a"
 
 
 def test_alternation_order():

@@ -308,7 +308,7 @@ def _batch_arrays(probs: list) -> tuple[np.ndarray, ...]:
     return X, U, C, V, R
 
 
-def _batched_model_rows(quick: bool, records: list) -> None:
+def _batched_model_rows(quick: bool, records: list, models: tuple[str, ...] = MODELS, batch: int | None = None) -> None:
     """The batched filter on every model, 10 obstacles, problems drawn as the single-call ones, per backend.
 
     A model (or backend) the batched filter rejects gets a record with ``median_us = None`` and the
@@ -316,10 +316,10 @@ def _batched_model_rows(quick: bool, records: list) -> None:
     """
     from c3bf.batch import BatchSafetyFilter
 
-    B = 1024 if quick else 8192
+    B = batch if batch is not None else (1024 if quick else 8192)
     reps = 3 if quick else 7
     labels = [label for label, _ in _backends()]
-    for model_name in MODELS:
+    for model_name in models:
         probs = _problems(model_name, 10, B, seed=1000)
         args = _batch_arrays(probs)
         model = make_model(model_name)
@@ -609,6 +609,8 @@ def targets(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     value = a / b if a is not None and b else None
     reason = None if value is not None else (_missing(sim, "simulator") if a is None else _missing(cmp_, "compare"))
     add("closed loop: batched simulator vs c3bf compare, steps/s", "<=", COMPARE_TARGET, value, reason)
+    add("no case slower than before the merge", "<=", 1.1, None,
+        "measured by a separate run: python benchmarks/before_after.py --old REV")
     return out
 
 
