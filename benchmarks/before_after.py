@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -37,12 +38,14 @@ def temporary_worktree(repo: Path, rev: str) -> Iterator[Path]:
     """A detached checkout of ``rev`` in a new temporary directory; removed (and pruned) on exit."""
     tmp = Path(tempfile.mkdtemp(prefix="c3bf-before-after-"))
     tree = tmp / "old"
-    previous = signal.getsignal(signal.SIGTERM)
+    main_thread = threading.current_thread() is threading.main_thread()  # signal handlers: main thread only
+    previous = signal.getsignal(signal.SIGTERM) if main_thread else None
 
     def on_term(signum: int, frame: Any) -> None:  # make SIGTERM unwind through the finally below
         raise SystemExit(128 + signum)
 
-    signal.signal(signal.SIGTERM, on_term)
+    if main_thread:
+        signal.signal(signal.SIGTERM, on_term)
     try:
         _git(repo, "worktree", "add", "--detach", str(tree), rev)
         yield tree
@@ -54,7 +57,8 @@ def temporary_worktree(repo: Path, rev: str) -> Iterator[Path]:
             shutil.rmtree(tmp, ignore_errors=True)
             subprocess.run(["git", "-C", str(repo), "worktree", "prune"], capture_output=True, text=True)
         finally:
-            signal.signal(signal.SIGTERM, previous)
+            if main_thread:
+                signal.signal(signal.SIGTERM, previous)
 
 
 def run_tree(tree: Path, quick: bool, cases: list[str] | None) -> dict[str, Any]:
@@ -165,11 +169,13 @@ def main(argv: list[str] | None = None) -> int:
     old_rev = _git(new_tree, "rev-parse", "--short", args.old).strip()
     head = _git(new_tree, "rev-parse", "--short", "HEAD").strip()
     with temporary_worktree(new_tree, old_rev) as old_tree:
+        print(f"old tree: {old_tree} (temporary)", file=sys.stderr)
         trees = {"old": old_tree, "new": new_tree}
         results = alternate(lambda side: run_tree(trees[side], args.quick, cases), rounds)
     rows = compare(results["old"], results["new"], args.noise)
     if args.json:
-        print(json.dumps({"old": old_rev, "new": f"{head} (working tree)", "rounds": rounds, "rows": rows},
+        print(json.dumps({"old": old_rev, "old_tree": str(old_tree), "new": f"{head} (working tree)",
+                          "new_tree": str(new_tree), "rounds": rounds, "rows": rows},
                          indent=1, allow_nan=False))
     else:
         print(f"old = {old_rev}, new = {new_tree} at {head} (working tree), {rounds} round(s), "

@@ -322,7 +322,6 @@ def test_temporary_worktree_is_removed_on_error(monkeypatch, error):
 
 @pytest.mark.skipif(not _git_checkout(), reason="needs a git checkout")
 def test_before_after_end_to_end_against_head():
-    before = _worktrees()
     proc = subprocess.run([sys.executable, str(BENCHMARKS / "before_after.py"), "--old", "HEAD", "--quick",
                            "--rounds", "1", "--cases", "single/unicycle/1obs", "--json"],
                           capture_output=True, text=True, timeout=120)
@@ -330,4 +329,6 @@ def test_before_after_end_to_end_against_head():
     out = json.loads(proc.stdout, parse_constant=_reject_constant)
     (row,) = out["rows"]
     assert row["case"] == "single/unicycle/1obs" and row["old_median_us"] > 0 and row["new_median_us"] > 0
-    assert _worktrees() == before
+    old_tree = Path(out["old_tree"])
+    assert old_tree != ROOT and not old_tree.exists() and not old_tree.parent.exists()
+    assert out["old_tree"] not in _worktrees()
