@@ -332,3 +332,26 @@ def test_before_after_end_to_end_against_head():
     old_tree = Path(out["old_tree"])
     assert old_tree != ROOT and not old_tree.exists() and not old_tree.parent.exists()
     assert out["old_tree"] not in _worktrees()
+
+
+@pytest.mark.skipif(not _git_checkout(), reason="needs a git checkout")
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_before_after_removes_its_worktree_when_interrupted(sig):
+    import signal
+
+    proc = subprocess.Popen([sys.executable, str(BENCHMARKS / "before_after.py"), "--old", "HEAD", "--rounds", "1",
+                             "--cases", "single/quadrotor/10cyl-projection"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()
+        assert line.startswith("old tree: "), line
+        old_tree = Path(line.split(": ", 1)[1].split(" (")[0])
+        assert old_tree.is_dir() and str(old_tree) in _worktrees()
+        proc.send_signal(getattr(signal, sig))
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0
+    assert not old_tree.exists() and not old_tree.parent.exists()
+    assert str(old_tree) not in _worktrees()
