@@ -355,3 +355,16 @@ def test_before_after_removes_its_worktree_when_interrupted(sig):
     assert proc.returncode != 0
     assert not old_tree.exists() and not old_tree.parent.exists()
     assert str(old_tree) not in _worktrees()
+
+
+def test_cvxpy_baseline_keeps_the_finite_half_of_partial_bounds():
+    pytest.importorskip("cvxpy")
+    from c3bf.filter import SafetyFilter
+    from c3bf.models import make_model
+
+    model = make_model("point2d")
+    filt = SafetyFilter(model, "c3bf", u_min=[-1.0, -np.inf], u_max=[np.inf, 1.0])
+    prob, set_values, u = bench._cvxpy_problem(filt, 1)
+    set_values((np.zeros((1, 2)), np.array([-1.0]), np.array([-5.0, 5.0])))  # the row always holds
+    prob.solve()
+    np.testing.assert_allclose(u.value, [-1.0, 1.0], atol=1e-4)

@@ -60,7 +60,8 @@ from c3bf.filter import SafetyFilter
 from c3bf.geometry import Obstacle
 from c3bf.models import make_model
 
-__all__ = ["run_benchmarks", "format_table", "plot_growth", "targets", "strict_records", "to_json", "main"]
+__all__ = ["run_benchmarks", "finish_records", "format_table", "plot_growth", "targets", "strict_records", "to_json",
+           "main"]
 
 MODELS = ("unicycle", "bicycle", "point2d", "point3d", "quadrotor")
 #: the projection-barrier case: quadrotor, ``c3bf-projection``, 10 long cylinders
@@ -203,10 +204,11 @@ def _cvxpy_problem(filt: SafetyFilter, n_obs: int):
         cost = cp.quad_form(u - ur, filt.W)
     cons = [A @ u >= b]
     lo, hi = filt.u_min, filt.u_max
-    if np.all(np.isfinite(lo)):
-        cons.append(u >= lo)
-    if np.all(np.isfinite(hi)):
-        cons.append(u <= hi)
+    lower, upper = np.flatnonzero(np.isfinite(lo)), np.flatnonzero(np.isfinite(hi))  # inf entries: no bound
+    if lower.size:
+        cons.append(u[lower] >= lo[lower])
+    if upper.size:
+        cons.append(u[upper] <= hi[upper])
     prob = cp.Problem(cp.Minimize(cost), cons)
 
     def set_values(row: tuple) -> None:
@@ -308,7 +310,9 @@ def _batch_arrays(probs: list) -> tuple[np.ndarray, ...]:
     return X, U, C, V, R
 
 
-def _batched_model_rows(quick: bool, records: list, models: tuple[str, ...] = MODELS, batch: int | None = None) -> None:
+def _batched_model_rows(
+    quick: bool, records: list, models: tuple[str, ...] = MODELS, batch: int | None = None
+) -> None:
     """The batched filter on every model, 10 obstacles, problems drawn as the single-call ones, per backend.
 
     A model (or backend) the batched filter rejects gets a record with ``median_us = None`` and the
