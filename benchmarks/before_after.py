@@ -99,8 +99,9 @@ def compare(
 ) -> list[dict[str, Any]]:
     """One row per case: old/new medians (median over rounds), ``ratio = new/old``, spread, flag.
 
-    ``spread`` is the largest (max - min) / median over rounds of either side; ``flag`` is ``"SLOWER"``
-    when ``ratio > 1 + noise``, ``"-"`` when a side has no time (its error is in ``note``), else ``""``.
+    ``spread`` is the largest (max - min) / median over rounds of either side (None with one round);
+    ``flag`` is ``"SLOWER"`` when ``ratio > 1 + noise``, ``"-"`` when a side has no time (its error is in
+    ``note``, once when both sides fail alike), else ``""``.
     """
     names: list[str] = []
     for run in old_runs + new_runs:
@@ -108,8 +109,8 @@ def compare(
     rows = []
     for name in names:
         side: dict[str, Any] = {}
-        notes = []
-        spread = 0.0
+        notes: dict[str, str] = {}
+        spread: float | None = None
         for label, runs in (("old", old_runs), ("new", new_runs)):
             vals = [r[name]["median_us"] for r in runs if "median_us" in r.get(name, {})]
             errs = [r[name]["error"] for r in runs if "error" in r.get(name, {})]
@@ -117,16 +118,22 @@ def compare(
                 med = _median(vals)
                 side[label] = med
                 if len(vals) > 1 and med > 0:
-                    spread = max(spread, (max(vals) - min(vals)) / med)
+                    spread = max(spread or 0.0, (max(vals) - min(vals)) / med)
             else:
                 side[label] = None
-                notes.append(f"{label}: {errs[0] if errs else 'not run'}")
+                notes[label] = errs[0] if errs else "not run"
         old, new = side["old"], side["new"]
         ratio = new / old if old and new is not None else None
         flag = "-" if ratio is None else ("SLOWER" if ratio > 1.0 + noise else "")
         rows.append({"case": name, "old_median_us": old, "new_median_us": new, "new_over_old": ratio,
-                     "spread": spread, "flag": flag, "note": "; ".join(notes)})
+                     "spread": spread, "flag": flag, "note": _note(notes)})
     return rows
+
+
+def _note(notes: dict[str, str]) -> str:
+    if len(notes) == 2 and notes["old"] == notes["new"]:
+        return f"both: {notes['old']}"
+    return "; ".join(f"{side}: {text}" for side, text in notes.items())
 
 
 def format_comparison(rows: list[dict[str, Any]], old_label: str = "old", new_label: str = "new",
@@ -140,12 +147,12 @@ def format_comparison(rows: list[dict[str, Any]], old_label: str = "old", new_la
              "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['case']} | {num(r['old_median_us'], '.3g')} | {num(r['new_median_us'], '.3g')} | "
-                     f"{num(r['new_over_old'], '.2f')} | {r['spread']:.0%} | {r['flag']} | {r['note']} |")
+                     f"{num(r['new_over_old'], '.2f')} | {num(r['spread'], '.0%')} | {r['flag']} | {r['note']} |")
     slower = [r["case"] for r in rows if r["flag"] == "SLOWER"]
     lines.append("")
     lines.append(f"{len(slower)} case(s) slower than {old_label} by more than {noise:.0%}"
                  + (": " + ", ".join(slower) if slower else ""))
-    spread = max((r["spread"] for r in rows), default=0.0)
+    spread = max((r["spread"] for r in rows if r["spread"] is not None), default=0.0)
     if spread > noise:
         lines.append(f"warning: round-to-round spread up to {spread:.0%}, above the {noise:.0%} noise threshold: "
                      "the machine is too busy for this comparison")

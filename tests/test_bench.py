@@ -273,7 +273,8 @@ def test_comparison_flags_slower_cases():
     assert rows["a"]["flag"] == "SLOWER" and rows["a"]["new_over_old"] == pytest.approx(1.2)
     assert rows["b"]["flag"] == "" and rows["b"]["old_median_us"] == pytest.approx(11.0)
     assert rows["b"]["spread"] == pytest.approx(2.0 / 11.0)
-    assert rows["c"]["flag"] == "-" and "planar only" in rows["c"]["note"] and rows["c"]["new_median_us"] == 3.0
+    assert rows["c"]["flag"] == "-" and rows["c"]["note"] == "old: C3BFInputError: planar only"
+    assert rows["c"]["new_median_us"] == 3.0
     table = ba.format_comparison(list(rows.values()), "old abc123", "new", 0.10)
     lines = table.splitlines()
     assert lines[0].startswith("| case | old abc123 median_us | new median_us | new/old |")
@@ -281,7 +282,10 @@ def test_comparison_flags_slower_cases():
     assert "| b | 11 | 10.5 | 0.95 | 18% |  |" in table
     assert lines[-2] == "1 case(s) slower than old abc123 by more than 10%: a"
     assert lines[-1].startswith("warning: round-to-round spread up to 18%")  # b's old rounds: 10 and 12
-    quiet = ba.format_comparison(ba.compare(old[:1], new[:1]), "old", "new", 0.10)
+    one_round = ba.compare(old[:1], [{**new[0], "c": old[0]["c"]}])
+    assert one_round[0]["spread"] is None and one_round[2]["note"] == "both: C3BFInputError: planar only"
+    quiet = ba.format_comparison(one_round, "old", "new", 0.10)
+    assert "| a | 10 | 12 | 1.20 | - | SLOWER |" in quiet
     assert quiet.splitlines()[-1] == "1 case(s) slower than old by more than 10%: a"
 
 
