@@ -49,10 +49,13 @@ def _synthetic_records():
         {"case": "quadrotor/10obs [numba]", "impl": "c3bf-batched", "median_us": None, "p95_us": None,
          "per_second": None, "group": "batched-per-model", "model": "quadrotor", "backend": "numba",
          "reason": "not supported: planar models only"},
-        {"case": "closed loop", "impl": "c3bf-batched", "median_us": 1.0, "p95_us": 1.0, "per_second": 1e5,
-         "group": "compare-vs-simulator", "role": "simulator"},
-        {"case": "closed loop", "impl": "c3bf compare", "median_us": 1.0, "p95_us": 1.0, "per_second": 2e4,
-         "group": "compare-vs-simulator", "role": "compare"},  # 5x > 2x: FAIL
+        {"case": "closed-loop unicycle/10obs [numpy]", "impl": "c3bf-batched", "median_us": 1.0, "p95_us": 1.0,
+         "per_second": 4e4},
+        {"case": "closed-loop unicycle/10obs [numba]", "impl": "c3bf-batched", "median_us": 1.0, "p95_us": 1.0,
+         "per_second": 1e5},  # the fastest simulator row is the one compared
+        {"case": "closed-loop unicycle/10obs", "impl": "c3bf", "median_us": 1.0, "p95_us": 1.0, "per_second": 1e6},
+        {"case": "closed-loop compare unicycle/c3bf", "impl": "c3bf compare", "median_us": 1.0, "p95_us": 1.0,
+         "per_second": 2e4},  # 1e5 / 2e4 = 5x > 2x: FAIL
     ]
     return recs
 
@@ -76,7 +79,7 @@ def test_targets_mark_failing_ratios():
     assert quad["result"] == "-" and "planar models only" in quad["reason"]
     assert got["point2d/10obs: batched (numba) vs single call, per state"]["result"] == "-"
     cl = got["closed loop: batched simulator vs c3bf compare, steps/s"]
-    assert cl["result"] == "FAIL" and cl["measured"] == pytest.approx(5.0)
+    assert cl["result"] == "FAIL" and cl["measured"] == pytest.approx(5.0) and "[numba]" in cl["note"]
 
 
 def test_targets_pass_at_the_threshold_and_fail_just_below():

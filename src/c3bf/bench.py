@@ -1,41 +1,42 @@
 """Benchmarks of the safety filter: single call, peers (cvxpy, OSQP), batched, closed loop, growth, targets.
 
 Run ``python -m c3bf.bench [--quick] [--json] [--plot growth.png]`` (or ``c3bf bench``).  Each
-record is a dict with at least ``case``, ``impl``, ``median_us``, ``p95_us``,
-``per_second`` (and ``p95_over_median``, ``infeasible_share``, ``speed_up_vs_cvxpy``, ``note``
-where they apply):
+record is a dict with at least ``case``, ``impl``, ``median_us``, ``p95_us``, ``per_second`` (and
+``p95_over_median``, ``infeasible_share``, ``speed_up_vs_cvxpy``, ``note`` where they apply):
 
 * ``impl = "c3bf"``: one :class:`c3bf.SafetyFilter` call (barrier + QP +
   diagnostics) per problem, timed call by call with ``perf_counter_ns`` over
   a fixed set of 64 seeded problems (obstacles 0.8-4 m around the robot, some
-  approaching; input bounds on), every problem timed equally often, infeasible
-  ones included (``infeasible_share`` = share of calls whose status is
-  ``"infeasible"``); the case ``quadrotor/10cyl [c3bf-projection]`` is the
-  quadrotor with the projection barrier among 10 long cylinders;
+  approaching; input bounds on), each timed equally often, infeasible ones
+  included (``infeasible_share`` = share of calls with status ``"infeasible"``);
+  case ``quadrotor/10cyl [c3bf-projection]``: the quadrotor with the projection
+  barrier among 10 long cylinders;
 * ``"cvxpy"``: the same QP as a cvxpy problem with Parameters, compiled once
-  (the common peer formulation), timed for ``prob.solve()`` alone: the
-  parameter values, and the constraint rows computed by c3bf, are set before
-  the timer starts; ``speed_up_vs_cvxpy`` on every record of a case = cvxpy's
-  median over that record's median, same run;
+  (the common peer formulation), timed for ``prob.solve()`` alone: the parameter
+  values, and the constraint rows computed by c3bf, are set before the timer;
+  ``speed_up_vs_cvxpy`` on each record of a case = cvxpy's median over its median;
 * ``"osqp"``: the same QP through ``qpsolvers.solve_problem(..., solver="osqp")``,
   the problem matrices built before the timer (qpsolvers sets OSQP up inside
   each solve: that setup is timed);
 * ``"c3bf-batched"``: :class:`c3bf.batch.BatchSafetyFilter` on B states at
-  once (``median_us`` per state), once per backend (field ``backend`` and
-  ``[numpy]`` / ``[numba]`` in the case): on the single-call problems of every
-  model (group ``batched-per-model``; a model the batched filter rejects at run
-  time is a record with ``median_us`` None and the error as ``reason``), on
-  states taken from a closed-loop run ("closed-loop states") and on random
-  states ("random states", many active and infeasible rows); ``[numba,
-  parallel]`` is the compiled kernel with ``parallel=True``; the ``first
+  once (``median_us`` per state), on states taken from a closed-loop run
+  ("closed-loop states") and on random states ("random states", many active
+  and infeasible rows), once per backend (field ``backend`` and ``[numpy]`` /
+  ``[numba]`` in the case: the NumPy backend is the baseline of the compiled
+  one, both timed in the same run; ``[numba, parallel]`` is the compiled
+  kernel with ``parallel=True``, rows spread over all cores); the ``first
   call`` rows give the one-off JIT cost (compilation, or loading numba's cache);
 * closed loop: ``c3bf`` (Python loop, one scenario, SafetyFilter + RK4) and
   ``c3bf-batched`` (:class:`c3bf.batch.BatchSimulator`, per backend),
   ``per_second`` in scenario-steps per second;
-* growth with the number of obstacles (single) and of agents (batched);
-* ``impl = "target"``: the issue's speed targets computed from the records of
-  the same run (:func:`targets`), each ``pass``, ``FAIL`` or ``-`` (not measured,
-  with the reason).
+* growth with the number of obstacles (single) and of agents (batched).
+
+Also ``group = "batched-per-model"``: the batched filter on every model's
+single-call problems (10 obstacles), per backend; a model the batched filter
+rejects at run time is a record with ``median_us`` None and the error as
+``reason``.  Last, ``impl = "target"``: the issue's speed targets computed from
+the records of the same run (:func:`targets`), each ``pass``, ``FAIL`` or ``-``
+(not measured, with the reason).
 
 cvxpy/qpsolvers are optional (extra ``baselines``): without them those rows
 are skipped and a record with ``impl = "skipped"`` says why.  The records are
@@ -570,8 +571,9 @@ def targets(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     * ``p95/median`` of c3bf's call time in those cases (its ``infeasible_share`` in the note);
     * ``batched vs single`` = single-call median (``MODEL/10obs``) / the compiled batched filter's median per
       state (group ``batched-per-model``, backend ``numba``), for every model of :data:`MODELS`;
-    * ``simulator vs compare`` = the batched simulator's scenario-steps/s / ``c3bf compare``'s, from the two
-      records of group ``compare-vs-simulator`` with ``role`` ``"simulator"`` and ``"compare"``.
+    * ``simulator vs compare`` = the fastest batched simulator's scenario-steps/s (records ``impl =
+      "c3bf-batched"`` whose case starts with ``"closed-loop "``) / ``c3bf compare``'s (``impl = "c3bf
+      compare"``), both from the closed-loop rows of this run.
     """
     out: list[dict[str, Any]] = []
 
@@ -607,12 +609,15 @@ def targets(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
         reason = None if value is not None else (_missing(batch, "batched numba") if b is None
                                                  else _missing(single, "single call"))
         add(f"{model_name}/10obs: batched (numba) vs single call, per state", ">=", BATCH_TARGET, value, reason)
-    sim = _find(records, group="compare-vs-simulator", role="simulator")
-    cmp_ = _find(records, group="compare-vs-simulator", role="compare")
+    sims = [r for r in records if r.get("impl") == "c3bf-batched" and str(r.get("case", "")).startswith("closed-loop ")
+            and _number(r, "per_second") is not None]
+    sim = max(sims, key=lambda r: r["per_second"]) if sims else None
+    cmp_ = _find(records, impl="c3bf compare")
     a, b = _number(sim, "per_second"), _number(cmp_, "per_second")
     value = a / b if a is not None and b else None
     reason = None if value is not None else (_missing(sim, "simulator") if a is None else _missing(cmp_, "compare"))
-    add("closed loop: batched simulator vs c3bf compare, steps/s", "<=", COMPARE_TARGET, value, reason)
+    add("closed loop: batched simulator vs c3bf compare, steps/s", "<=", COMPARE_TARGET, value, reason,
+        "" if sim is None else f"simulator: {sim['case']}")
     add("no case slower than before the merge", "<=", 1.1, None,
         "measured by a separate run: python benchmarks/before_after.py --old REV")
     return out
