@@ -172,8 +172,11 @@ def main(argv: list[str] | None = None) -> int:
     if rounds < 1:
         ap.error(f"--rounds: expected an integer >= 1, got {rounds}")
     cases = [c.strip() for c in args.cases.split(",") if c.strip()] if args.cases else None
-    new_tree = Path(_git(HERE, "rev-parse", "--show-toplevel").strip())
-    old_rev = _git(new_tree, "rev-parse", "--short", args.old).strip()
+    try:
+        new_tree = Path(_git(HERE, "rev-parse", "--show-toplevel").strip())
+        old_rev = _git(new_tree, "rev-parse", "--short", "--verify", f"{args.old}^{{commit}}").strip()
+    except subprocess.CalledProcessError as exc:
+        ap.error(f"--old: expected a commit of the repository holding {HERE}, got {args.old!r} ({exc.stderr.strip()})")
     head = _git(new_tree, "rev-parse", "--short", "HEAD").strip()
     with temporary_worktree(new_tree, old_rev) as old_tree:
         print(f"old tree: {old_tree} (temporary)", file=sys.stderr)

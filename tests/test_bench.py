@@ -303,6 +303,14 @@ def _git_checkout() -> bool:
     return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True).returncode == 0
 
 
+@pytest.mark.skipif(not _git_checkout(), reason="needs a git checkout")
+def test_before_after_rejects_an_unknown_revision(capsys):
+    ba = _load("before_after")
+    with pytest.raises(SystemExit) as exc:
+        ba.main(["--old", "no-such-revision-xyz", "--quick"])
+    assert exc.value.code == 2 and "--old: expected a commit" in capsys.readouterr().err
+
+
 def _worktrees() -> str:
     return subprocess.run(["git", "-C", str(ROOT), "worktree", "list", "--porcelain"], capture_output=True,
                           text=True, check=True).stdout
