@@ -239,3 +239,91 @@ def test_check_state_and_input_messages():
         model.check_state([0, 0, 0])
     with pytest.raises(C3BFInputError, match="finite"):
         model.check_input([np.nan, 0])
+
+
+def _rows_of(tools, name, model, shape, rng):
+    base = name.replace("-exact", "")
+    X = np.array([tools.random_state(base, model, rng) for _ in range(int(np.prod(shape)))]).reshape(shape + (model.n,))
+    U = rng.uniform(model.u_min, model.u_max, size=shape + (model.m,))
+    return X, U
+
+
+# A batch is computed with numpy's trigonometric functions, a single state with math's; they can differ in
+# the last bit (np.tan vs math.tan here), hence the tight tolerance instead of equality.
+_TIGHT = dict(rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_batched_model_equals_row_by_row(tools, name):
+    """point / f / g / dynamics / plant dynamics over a (4, 3, n) batch equal the single-state values."""
+    model = c3bf.make_model(name)
+    plant = model.plant()
+    rng = np.random.default_rng(11)
+    X, U = _rows_of(tools, name, model, (4, 3), rng)
+    n, m, d = model.n, model.m, model.dim
+    F, G, XD, PD = model.f(X), model.g(X), model.dynamics(X, U), plant.dynamics(X, U)
+    pk = model.point(X)
+    assert F.shape == (4, 3, n) and G.shape == (4, 3, n, m) and XD.shape == PD.shape == (4, 3, n)
+    assert pk.position.shape == pk.velocity.shape == pk.accel_drift.shape == (4, 3, d)
+    assert pk.accel_input.shape == (4, 3, d, m)
+    assert (pk.vel_input is None) == (not model.input_in_velocity)
+    for i in range(4):
+        for j in range(3):
+            x, u = X[i, j], U[i, j]
+            np.testing.assert_allclose(F[i, j], model.f(x), **_TIGHT)
+            np.testing.assert_allclose(G[i, j], model.g(x), **_TIGHT)
+            np.testing.assert_allclose(XD[i, j], model.dynamics(x, u), **_TIGHT)
+            np.testing.assert_allclose(PD[i, j], plant.dynamics(x, u), **_TIGHT)
+            one = model.point(x)
+            for field in ("position", "velocity", "accel_drift", "accel_input", "vel_input"):
+                got, want = getattr(pk, field), getattr(one, field)
+                if want is None:
+                    assert got is None
+                else:
+                    np.testing.assert_allclose(got[i, j], want, **_TIGHT, err_msg=field)
+    # an input shared by the whole batch broadcasts like a per-row input
+    np.testing.assert_allclose(plant.dynamics(X, U[0, 0]), plant.dynamics(X, np.broadcast_to(U[0, 0], U.shape)),
+                               **_TIGHT)
+    # an empty batch keeps its shape
+    assert model.point(X[:0]).position.shape == (0, 3, d) and model.f(X[:0]).shape == (0, 3, n)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_point_unpacks_in_field_order(name):
+    model = c3bf.make_model(name)
+    x = np.zeros(model.n)
+    pk = model.point(x)
+    p, v, a0, Bv, Bp = pk
+    assert p is pk.position and v is pk.velocity and a0 is pk.accel_drift
+    assert Bv is pk.accel_input and Bp is pk.vel_input
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_batched_model_rejects_wrong_last_axis(name):
+    model = c3bf.make_model(name)
+    with pytest.raises(C3BFInputError, match=rf"expected shape \({model.n},\) or \(\.\.\., {model.n}\)"):
+        model.point(np.zeros((3, model.n + 1)))
+    with pytest.raises(C3BFInputError, match="expected shape"):
+        model.f(np.zeros((2, 3, model.n - 1)))
+
+
+def test_rotation_zyx_over_batch_axes():
+    rng = np.random.default_rng(12)
+    ang = rng.uniform(-1, 1, (5, 2, 3))
+    R = rotation_zyx(ang[..., 0], ang[..., 1], ang[..., 2])
+    assert R.shape == (5, 2, 3, 3)
+    for i in range(5):
+        for j in range(2):
+            np.testing.assert_allclose(R[i, j], rotation_zyx(*ang[i, j].tolist()), **_TIGHT)
+    # a scalar angle broadcasts against arrays
+    np.testing.assert_allclose(rotation_zyx(0.3, ang[:, 0, 1], 0.0)[2], rotation_zyx(0.3, float(ang[2, 0, 1]), 0.0),
+                               **_TIGHT)
+
+
+def test_check_states_accepts_batches_and_rejects_non_finite():
+    model = c3bf.make_model("unicycle")
+    assert model.check_states(np.zeros((2, 3, 5))).shape == (2, 3, 5)
+    with pytest.raises(C3BFInputError, match="finite"):
+        model.check_states(np.full((2, 5), np.nan))
+    with pytest.raises(C3BFInputError, match="expected shape"):
+        model.check_states(np.zeros((2, 4)))

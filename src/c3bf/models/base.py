@@ -17,6 +17,16 @@ these, through :class:`PointKinematics`:
 velocity ``v (cos th, sin th)`` is not the true velocity of its centre of mass
 (notes, section 3).  Models know nothing of barriers; barriers know nothing
 of a model's state layout.
+
+Batch axes
+----------
+``f``, ``g``, ``dynamics`` and ``point`` take a state of shape ``(n,)`` or
+``(..., n)`` (any number of leading batch axes) and return arrays with the same
+leading axes: ``f`` (..., n), ``g`` (..., n, m), ``dynamics`` (..., n) for an
+input (..., m) (batch axes broadcast), ``point`` arrays (..., d) and (..., d, m).
+A single state is computed with :mod:`math` on Python floats, a batch with the
+same expressions in numpy; row ``i`` of a batch equals the single-state value
+of row ``i`` (to the last bit where :mod:`math` and numpy agree).
 """
 
 from __future__ import annotations
@@ -24,9 +34,12 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
+import math
+
 import numpy as np
 
 from c3bf._checks import Registry
+from c3bf._math import matvec
 from c3bf.errors import C3BFInputError
 
 __all__ = [
@@ -41,19 +54,23 @@ __all__ = [
 
 @dataclass(frozen=True, slots=True)
 class PointKinematics:
-    """Kinematics of the vehicle reference point at one state.
+    """Kinematics of the vehicle reference point at one state or a batch of states.
+
+    For a state of shape ``(..., n)`` every array carries the same leading
+    batch axes ``...`` (none for a single state).  Unpacking gives the five
+    fields in order: ``p, v, a0, Bv, Bp = model.point(x)``.
 
     Attributes
     ----------
-    position : ndarray, shape (d,)
+    position : ndarray, shape (..., d)
         ``p_v``, position of the reference point, m.
-    velocity : ndarray, shape (d,)
+    velocity : ndarray, shape (..., d)
         ``v_v``, velocity entering the relative velocity ``v = c_dot - v_v``, m/s.
-    accel_drift : ndarray, shape (d,)
+    accel_drift : ndarray, shape (..., d)
         ``a_0(x)``, input-free part of ``dv_v/dt``, m/s^2.
-    accel_input : ndarray, shape (d, m)
+    accel_input : ndarray, shape (..., d, m)
         ``B_v(x)``, input matrix of ``dv_v/dt``.
-    vel_input : ndarray, shape (d, m) or None
+    vel_input : ndarray, shape (..., d, m) or None
         ``B_p(x)``, input matrix of ``dp_v/dt - v_v``; ``None`` when it is zero.
     """
 
@@ -62,6 +79,69 @@ class PointKinematics:
     accel_drift: np.ndarray
     accel_input: np.ndarray
     vel_input: np.ndarray | None = None
+
+    def __iter__(self):
+        """``(position, velocity, accel_drift, accel_input, vel_input)``, for unpacking."""
+        return iter((self.position, self.velocity, self.accel_drift, self.accel_input, self.vel_input))
+
+
+# -- helpers for writing a model's expressions once, for one state or a batch --------------------
+
+
+def unpack_state(x: Any, size: int, what: str) -> tuple[np.ndarray, tuple[int, ...], list]:
+    """Split ``x`` of shape ``(size,)`` or ``(..., size)`` into its components.
+
+    Returns ``(array, batch_shape, columns)``: ``columns[i]`` is ``x[..., i]``,
+    a Python float for a single state (so that the model's expressions run on
+    floats with :mod:`math`) and an ndarray of shape ``batch_shape`` otherwise.
+
+    Raises
+    ------
+    C3BFInputError
+        If the last axis is not ``size`` long (``what`` names the argument).
+    """
+    arr = np.asarray(x, dtype=float)
+    if arr.ndim == 0 or arr.shape[-1] != size:
+        raise C3BFInputError(f"{what}: expected shape ({size},) or (..., {size}), got shape {arr.shape}")
+    if arr.ndim == 1:
+        return arr, (), arr.tolist()
+    return arr, arr.shape[:-1], [arr[..., i] for i in range(size)]
+
+
+def cos(a):
+    """``cos a``: :func:`math.cos` for a float, :func:`numpy.cos` for an array."""
+    return math.cos(a) if isinstance(a, float) else np.cos(a)
+
+
+def sin(a):
+    """``sin a``: :func:`math.sin` for a float, :func:`numpy.sin` for an array."""
+    return math.sin(a) if isinstance(a, float) else np.sin(a)
+
+
+def tan(a):
+    """``tan a``: :func:`math.tan` for a float, :func:`numpy.tan` for an array."""
+    return math.tan(a) if isinstance(a, float) else np.tan(a)
+
+
+def stack_vector(items: list, shape: tuple[int, ...]) -> np.ndarray:
+    """Array of shape ``shape + (len(items),)`` with ``out[..., i] = items[i]`` (floats or arrays)."""
+    if not shape:
+        return np.array(items, dtype=float)
+    out = np.empty(shape + (len(items),))
+    for i, item in enumerate(items):
+        out[..., i] = item
+    return out
+
+
+def stack_matrix(rows: list, shape: tuple[int, ...]) -> np.ndarray:
+    """Array of shape ``shape + (len(rows), len(rows[0]))`` with ``out[..., i, j] = rows[i][j]``."""
+    if not shape:
+        return np.array(rows, dtype=float)
+    out = np.empty(shape + (len(rows), len(rows[0])))
+    for i, row in enumerate(rows):
+        for j, item in enumerate(row):
+            out[..., i, j] = item
+    return out
 
 
 def as_vector(value: Any, size: int, what: str) -> np.ndarray:
@@ -150,15 +230,15 @@ class Model:
         raise NotImplementedError
 
     def f(self, x: np.ndarray) -> np.ndarray:
-        """Drift ``f(x)``, shape (n,)."""
+        """Drift ``f(x)`` for ``x`` (..., n); shape (..., n)."""
         raise NotImplementedError
 
     def g(self, x: np.ndarray) -> np.ndarray:
-        """Input matrix ``g(x)``, shape (n, m)."""
+        """Input matrix ``g(x)`` for ``x`` (..., n); shape (..., n, m)."""
         raise NotImplementedError
 
     def point(self, x: np.ndarray) -> PointKinematics:
-        """Reference-point kinematics at ``x`` (see module docstring)."""
+        """Reference-point kinematics at ``x`` (..., n) (see module docstring)."""
         raise NotImplementedError
 
     def _point_lists(self, x: list) -> tuple:
@@ -176,36 +256,17 @@ class Model:
         bp = None if pk.vel_input is None else pk.vel_input.T.tolist()
         return pk.position.tolist(), pk.velocity.tolist(), pk.accel_drift.tolist(), pk.accel_input.T.tolist(), bp
 
-    def _point_batch(self, X: np.ndarray) -> tuple:
-        """:meth:`point` for a batch of states ``X`` (B, n), vectorised (batched filter).
-
-        Returns ``(position (B, d), velocity (B, d), accel_drift (B, d),
-        B_v (B, d, m), B_p (B, d, m) or None)``.  Concrete models override
-        this with array code computing exactly what :meth:`point` computes;
-        this generic version loops over :meth:`point`.
-        """
-        pks = [self.point(x) for x in np.asarray(X, dtype=float)]
-        d, m = self.dim, self.m
-        if not pks:
-            z = np.zeros((0, d))
-            return z, z.copy(), z.copy(), np.zeros((0, d, m)), None
-        bp = None if pks[0].vel_input is None else np.stack([pk.vel_input for pk in pks])
-        return (
-            np.stack([pk.position for pk in pks]),
-            np.stack([pk.velocity for pk in pks]),
-            np.stack([pk.accel_drift for pk in pks]),
-            np.stack([pk.accel_input for pk in pks]),
-            bp,
-        )
-
     # -- shared -------------------------------------------------------------
     @property
     def default_radius(self) -> float:
         return float(self.params.radius)
 
     def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """``x_dot = f(x) + g(x) u`` (the plant, unless :meth:`plant` says otherwise)."""
-        return self.f(x) + self.g(x) @ u
+        """``x_dot = f(x) + g(x) u`` (the plant, unless :meth:`plant` says otherwise).
+
+        ``x`` (..., n) and ``u`` (..., m) with broadcasting batch axes; returns (..., n).
+        """
+        return self.f(x) + matvec(self.g(x), np.asarray(u, dtype=float))
 
     def plant(self) -> "Model":
         """The model used to *simulate* this vehicle (itself, except the bicycle)."""
@@ -222,6 +283,13 @@ class Model:
     def check_state(self, x: Any, what: str = "state x") -> np.ndarray:
         """Validate a state vector: shape (n,), finite."""
         return as_vector(x, self.n, f"{self.name} {what} {list(self.state_names)}")
+
+    def check_states(self, x: Any, what: str = "states x") -> np.ndarray:
+        """Validate a state or a batch of states: shape (n,) or (..., n), finite."""
+        arr, _, _ = unpack_state(x, self.n, f"{self.name} {what} {list(self.state_names)}")
+        if not np.all(np.isfinite(arr)):
+            raise C3BFInputError(f"{self.name} {what}: expected finite values, got non-finite entries")
+        return arr
 
     def check_input(self, u: Any, what: str = "input u") -> np.ndarray:
         """Validate an input vector: shape (m,), finite."""

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from c3bf.errors import C3BFInputError
-from c3bf.models.base import Model, PointKinematics, register_model
+from c3bf.models.base import Model, PointKinematics, cos, register_model, sin, stack_matrix, stack_vector, unpack_state
 
 
 @dataclass(frozen=True)
@@ -112,15 +112,16 @@ class _BicycleBase(Model):
         return slip_to_steering(beta, self.params.l_f, self.params.l_r)
 
     def point(self, x: np.ndarray) -> PointKinematics:
-        th, v = float(x[2]), float(x[3])
-        c, s = math.cos(th), math.sin(th)
+        """CoM kinematics with the heading velocity (module docstring), over batch axes."""
+        _, shape, (x0, y0, th, v) = unpack_state(x, 4, f"{self.name} state x")
+        c, s = cos(th), sin(th)
         k = v * v / self.params.l_r
         return PointKinematics(
-            position=np.array([x[0], x[1]], dtype=float),
-            velocity=np.array([v * c, v * s]),
-            accel_drift=np.zeros(2),
-            accel_input=np.array([[c, -k * s], [s, k * c]]),
-            vel_input=np.array([[0.0, -v * s], [0.0, v * c]]),
+            position=stack_vector([x0, y0], shape),
+            velocity=stack_vector([v * c, v * s], shape),
+            accel_drift=np.zeros(shape + (2,)),
+            accel_input=stack_matrix([[c, -k * s], [s, k * c]], shape),
+            vel_input=stack_matrix([[0.0, -v * s], [0.0, v * c]], shape),
         )
 
     def _point_lists(self, x: list) -> tuple:
@@ -130,22 +131,6 @@ class _BicycleBase(Model):
         k = v * v / self.params.l_r
         return [x[0], x[1]], [v * c, v * s], [0.0, 0.0], [[c, s], [-k * s, k * c]], [[0.0, 0.0], [-v * s, v * c]]
 
-    def _point_batch(self, X: np.ndarray) -> tuple:
-        # vectorised twin of point() for X of shape (B, 4)
-        th, v = X[:, 2], X[:, 3]
-        c, s = np.cos(th), np.sin(th)
-        k = v * v / self.params.l_r
-        B = X.shape[0]
-        Bv = np.empty((B, 2, 2))
-        Bv[:, 0, 0] = c
-        Bv[:, 0, 1] = -k * s
-        Bv[:, 1, 0] = s
-        Bv[:, 1, 1] = k * c
-        Bp = np.zeros((B, 2, 2))
-        Bp[:, 0, 1] = -v * s
-        Bp[:, 1, 1] = v * c
-        return X[:, 0:2].copy(), np.stack([v * c, v * s], axis=1), np.zeros((B, 2)), Bv, Bp
-
 
 @register_model("bicycle")
 class Bicycle(_BicycleBase):
@@ -154,13 +139,15 @@ class Bicycle(_BicycleBase):
     input_in_velocity = True
 
     def f(self, x: np.ndarray) -> np.ndarray:
-        th, v = x[2], x[3]
-        return np.array([v * math.cos(th), v * math.sin(th), 0.0, 0.0])
+        """``f(x) = [v cos th, v sin th, 0, 0]`` (eq. 4) for ``x`` (..., 4); shape (..., 4)."""
+        _, shape, (_, _, th, v) = unpack_state(x, 4, f"{self.name} state x")
+        return stack_vector([v * cos(th), v * sin(th), 0.0, 0.0], shape)
 
     def g(self, x: np.ndarray) -> np.ndarray:
-        th, v = x[2], x[3]
-        return np.array(
-            [[0.0, -v * math.sin(th)], [0.0, v * math.cos(th)], [0.0, v / self.params.l_r], [1.0, 0.0]]
+        """Small-slip input matrix (eq. 4) for ``x`` (..., 4); shape (..., 4, 2)."""
+        _, shape, (_, _, th, v) = unpack_state(x, 4, f"{self.name} state x")
+        return stack_matrix(
+            [[0.0, -v * sin(th)], [0.0, v * cos(th)], [0.0, v / self.params.l_r], [1.0, 0.0]], shape
         )
 
     def plant(self) -> Model:
@@ -182,8 +169,10 @@ class BicycleExact(_BicycleBase):
     g = Bicycle.g
 
     def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        th, v = x[2], x[3]
-        a, beta = u[0], u[1]
-        return np.array(
-            [v * math.cos(th + beta), v * math.sin(th + beta), v / self.params.l_r * math.sin(beta), a]
+        """Exact kinematic bicycle, eq. (2), for ``x`` (..., 4) and ``u`` (..., 2); shape (..., 4)."""
+        _, xshape, (_, _, th, v) = unpack_state(x, 4, f"{self.name} state x")
+        _, ushape, (a, beta) = unpack_state(u, 2, f"{self.name} input u")
+        shape = np.broadcast_shapes(xshape, ushape)
+        return stack_vector(
+            [v * cos(th + beta), v * sin(th + beta), v / self.params.l_r * sin(beta), a], shape
         )

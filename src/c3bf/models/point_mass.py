@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from c3bf.errors import C3BFInputError
-from c3bf.models.base import Model, PointKinematics, register_model
+from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
 
 
 @dataclass(frozen=True)
@@ -46,35 +46,38 @@ class _PointMass(Model):
         return -a * np.ones(self.dim), a * np.ones(self.dim)
 
     def f(self, x: np.ndarray) -> np.ndarray:
+        """``f(x) = [v, 0]`` for ``x`` (..., 2d); shape (..., 2d)."""
         d = self.dim
-        out = np.zeros(2 * d)
-        out[:d] = x[d:]
+        X, shape, _ = unpack_state(x, 2 * d, f"{self.name} state x")
+        out = np.zeros(shape + (2 * d,))
+        out[..., :d] = X[..., d:]
         return out
 
     def g(self, x: np.ndarray) -> np.ndarray:
+        """``g = [0, I]^T`` (constant) for ``x`` (..., 2d); shape (..., 2d, d)."""
         d = self.dim
-        G = np.zeros((2 * d, d))
-        G[d:, :] = np.eye(d)
+        _, shape, _ = unpack_state(x, 2 * d, f"{self.name} state x")
+        G = np.zeros(shape + (2 * d, d))
+        G[..., d:, :] = np.eye(d)
         return G
 
     def point(self, x: np.ndarray) -> PointKinematics:
+        """``p_v = p``, ``v_v = v``, ``a_0 = 0``, ``B_v = I`` over batch axes (fresh, writable arrays)."""
         d = self.dim
+        X, shape, _ = unpack_state(x, 2 * d, f"{self.name} state x")
+        Bv = np.zeros(shape + (d, d))
+        Bv[..., :, :] = np.eye(d)
         return PointKinematics(
-            position=np.array(x[:d], dtype=float),
-            velocity=np.array(x[d:], dtype=float),
-            accel_drift=np.zeros(d),
-            accel_input=np.eye(d),
+            position=X[..., :d].copy(),
+            velocity=X[..., d:].copy(),
+            accel_drift=np.zeros(shape + (d,)),
+            accel_input=Bv,
         )
 
     def _point_lists(self, x: list) -> tuple:
         d = self.dim
         eye = [[1.0 if i == j else 0.0 for i in range(d)] for j in range(d)]
         return list(x[:d]), list(x[d:]), [0.0] * d, eye, None
-
-    def _point_batch(self, X: np.ndarray) -> tuple:
-        d = self.dim
-        B = X.shape[0]
-        return X[:, :d].copy(), X[:, d:].copy(), np.zeros((B, d)), np.broadcast_to(np.eye(d), (B, d, d)), None
 
 
 @register_model("point2d")

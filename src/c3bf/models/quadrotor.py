@@ -38,8 +38,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from c3bf._math import matvec
 from c3bf.errors import C3BFInputError
-from c3bf.models.base import Model, PointKinematics, register_model
+from c3bf.models.base import Model, PointKinematics, cos, register_model, sin, stack_matrix, stack_vector, tan, unpack_state
 
 GRAVITY = 9.81
 #: ``S @ w == cross(w, e3)``
@@ -90,17 +91,31 @@ class QuadrotorParams:
     v_max: float = 1.0
 
 
-def rotation_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
-    """Body-to-world rotation ``R = Rz(psi) Ry(theta) Rx(phi)``."""
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    return np.array(
+def rotation_zyx(phi, theta, psi) -> np.ndarray:
+    """Body-to-world rotation ``R = Rz(psi) Ry(theta) Rx(phi)``.
+
+    Parameters
+    ----------
+    phi, theta, psi : float or ndarray
+        Roll, pitch, yaw, rad; arrays broadcast against each other.
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+        ``...`` is the broadcast shape of the angles (none for floats).
+    """
+    if not all(isinstance(a, float) for a in (phi, theta, psi)):
+        phi, theta, psi = (np.asarray(a, dtype=float) for a in (phi, theta, psi))
+    cf, sf = cos(phi), sin(phi)
+    ct, st = cos(theta), sin(theta)
+    cp, sp = cos(psi), sin(psi)
+    return stack_matrix(
         [
             [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
             [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
             [-st, ct * sf, ct * cf],
-        ]
+        ],
+        np.broadcast_shapes(np.shape(phi), np.shape(theta), np.shape(psi)),
     )
 
 
@@ -140,6 +155,8 @@ class Quadrotor(Model):
         self.I_inv = 1.0 / self.I
         self._Iinv_M = self.I_inv[:, None] * self.mixer
         self._rate_input = _CROSS_E3 @ self._Iinv_M  # d(omega_dot x e3)/du
+        # body-frame input matrix of dv_v/dt: B_v = R K, K = e3 1^T / m + l d(omega_dot x e3)/du
+        self._accel_input_body = np.outer(np.array([0.0, 0.0, 1.0 / p.mass]), np.ones(4)) + p.l * self._rate_input
 
     def _default_bounds(self):
         p = self.params
@@ -152,48 +169,53 @@ class Quadrotor(Model):
         return self.params.mass * self.params.g / 4.0
 
     def rotation(self, x: np.ndarray) -> np.ndarray:
-        """Body-to-world rotation at state ``x``."""
-        return rotation_zyx(float(x[6]), float(x[7]), float(x[8]))
+        """Body-to-world rotation at state ``x`` (..., 12); shape (..., 3, 3)."""
+        _, _, c = unpack_state(x, 12, "quadrotor state x")
+        return rotation_zyx(c[6], c[7], c[8])
 
     def _omega_dot_drift(self, w: np.ndarray) -> np.ndarray:
+        """``-I^-1 (omega x I omega)`` for body rates ``w`` (..., 3)."""
         return -self.I_inv * np.cross(w, self.I * w)
 
     def f(self, x: np.ndarray) -> np.ndarray:
-        phi, th = float(x[6]), float(x[7])
-        w = np.asarray(x[9:12], dtype=float)
-        sf, cf, tt, ct = math.sin(phi), math.cos(phi), math.tan(th), math.cos(th)
-        out = np.empty(12)
-        out[0:3] = x[3:6]
-        out[3:6] = (0.0, 0.0, -self.params.g)
-        out[6] = w[0] + sf * tt * w[1] + cf * tt * w[2]
-        out[7] = cf * w[1] - sf * w[2]
-        out[8] = (sf * w[1] + cf * w[2]) / ct
-        out[9:12] = self._omega_dot_drift(w)
+        """Drift of eq. (5) (gravity, Euler-angle rates ``W^-1 omega``, gyroscopic term), shape (..., 12)."""
+        X, shape, c = unpack_state(x, 12, "quadrotor state x")
+        phi, th, w0, w1, w2 = c[6], c[7], c[9], c[10], c[11]
+        sf, cf, tt, ct = sin(phi), cos(phi), tan(th), cos(th)
+        out = np.empty(shape + (12,))
+        out[..., 0:3] = X[..., 3:6]
+        out[..., 3:6] = (0.0, 0.0, -self.params.g)
+        out[..., 6] = w0 + sf * tt * w1 + cf * tt * w2
+        out[..., 7] = cf * w1 - sf * w2
+        out[..., 8] = (sf * w1 + cf * w2) / ct
+        out[..., 9:12] = self._omega_dot_drift(X[..., 9:12])
         return out
 
     def g(self, x: np.ndarray) -> np.ndarray:
+        """Input matrix of eq. (5): ``R e3 1^T / m`` on ``p_ddot``, ``I^-1 M`` on ``omega_dot``; (..., 12, 4)."""
         R = self.rotation(x)
-        G = np.zeros((12, 4))
-        G[3:6, :] = (R[:, 2] / self.params.mass)[:, None]
-        G[9:12, :] = self._Iinv_M
+        G = np.zeros(R.shape[:-2] + (12, 4))
+        G[..., 3:6, :] = (R[..., :, 2] / self.params.mass)[..., None]
+        G[..., 9:12, :] = self._Iinv_M
         return G
 
     def point(self, x: np.ndarray) -> PointKinematics:
+        """Kinematics of ``p_v = p + l R e3`` (eq. 19 and the module docstring), over batch axes."""
         p = self.params
-        R = self.rotation(x)
-        w = np.asarray(x[9:12], dtype=float)
+        X, shape, c = unpack_state(x, 12, "quadrotor state x")
+        R = rotation_zyx(c[6], c[7], c[8])
+        w = X[..., 9:12]
         l = p.l
-        w_x_e3 = np.array([w[1], -w[0], 0.0])
+        w_x_e3 = stack_vector([c[10], -c[9], 0.0], shape)
         wd0 = self._omega_dot_drift(w)
-        inner = np.cross(w, w_x_e3) + np.array([wd0[1], -wd0[0], 0.0])
-        a0 = l * (R @ inner)
-        a0[2] -= p.g
-        Bv = R @ (np.outer(np.array([0.0, 0.0, 1.0 / p.mass]), np.ones(4)) + l * self._rate_input)
+        inner = np.cross(w, w_x_e3) + stack_vector([wd0[..., 1], -wd0[..., 0], 0.0], shape)
+        a0 = l * matvec(R, inner)
+        a0[..., 2] -= p.g
         return PointKinematics(
-            position=np.asarray(x[0:3], dtype=float) + l * R[:, 2],
-            velocity=np.asarray(x[3:6], dtype=float) + l * (R @ w_x_e3),
+            position=X[..., 0:3] + l * R[..., :, 2],
+            velocity=X[..., 3:6] + l * matvec(R, w_x_e3),
             accel_drift=a0,
-            accel_input=Bv,
+            accel_input=R @ self._accel_input_body,
         )
 
     def _point_lists(self, x: list) -> tuple:

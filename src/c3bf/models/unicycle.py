@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from c3bf.errors import C3BFInputError
-from c3bf.models.base import Model, PointKinematics, register_model
+from c3bf.models.base import Model, PointKinematics, cos, register_model, sin, stack_matrix, stack_vector, unpack_state
 
 
 @dataclass(frozen=True)
@@ -84,24 +84,28 @@ class Unicycle(Model):
         return np.array([-p.a_max, -p.alpha_max]), np.array([p.a_max, p.alpha_max])
 
     def f(self, x: np.ndarray) -> np.ndarray:
-        th, v, w = x[2], x[3], x[4]
-        return np.array([v * math.cos(th), v * math.sin(th), w, 0.0, 0.0])
+        """``f(x) = [v cos th, v sin th, omega, 0, 0]`` for ``x`` (..., 5); shape (..., 5)."""
+        _, shape, (_, _, th, v, w) = unpack_state(x, 5, "unicycle state x")
+        return stack_vector([v * cos(th), v * sin(th), w, 0.0, 0.0], shape)
 
     def g(self, x: np.ndarray) -> np.ndarray:
-        G = np.zeros((5, 2))
-        G[3, 0] = 1.0
-        G[4, 1] = 1.0
+        """``g = [0, 0, 0, e_1, e_2]^T`` (constant) for ``x`` (..., 5); shape (..., 5, 2)."""
+        _, shape, _ = unpack_state(x, 5, "unicycle state x")
+        G = np.zeros(shape + (5, 2))
+        G[..., 3, 0] = 1.0
+        G[..., 4, 1] = 1.0
         return G
 
     def point(self, x: np.ndarray) -> PointKinematics:
+        """Body-centre kinematics, paper eqs. (12)-(13) and the module docstring, over batch axes."""
         l = self.params.l
-        th, v, w = float(x[2]), float(x[3]), float(x[4])
-        c, s = math.cos(th), math.sin(th)
+        _, shape, (x0, y0, th, v, w) = unpack_state(x, 5, "unicycle state x")
+        c, s = cos(th), sin(th)
         return PointKinematics(
-            position=np.array([x[0] + l * c, x[1] + l * s]),
-            velocity=np.array([v * c - l * w * s, v * s + l * w * c]),
-            accel_drift=np.array([-v * w * s - l * w * w * c, v * w * c - l * w * w * s]),
-            accel_input=np.array([[c, -l * s], [s, l * c]]),
+            position=stack_vector([x0 + l * c, y0 + l * s], shape),
+            velocity=stack_vector([v * c - l * w * s, v * s + l * w * c], shape),
+            accel_drift=stack_vector([-v * w * s - l * w * w * c, v * w * c - l * w * w * s], shape),
+            accel_input=stack_matrix([[c, -l * s], [s, l * c]], shape),
         )
 
     def _point_lists(self, x: list) -> tuple:
@@ -116,18 +120,3 @@ class Unicycle(Model):
             [[c, s], [-l * s, l * c]],
             None,
         )
-
-    def _point_batch(self, X: np.ndarray) -> tuple:
-        # vectorised twin of point() for X of shape (B, 5)
-        l = self.params.l
-        th, v, w = X[:, 2], X[:, 3], X[:, 4]
-        c, s = np.cos(th), np.sin(th)
-        pos = np.stack([X[:, 0] + l * c, X[:, 1] + l * s], axis=1)
-        vel = np.stack([v * c - l * w * s, v * s + l * w * c], axis=1)
-        a0 = np.stack([-v * w * s - l * w * w * c, v * w * c - l * w * w * s], axis=1)
-        Bv = np.empty((X.shape[0], 2, 2))
-        Bv[:, 0, 0] = c
-        Bv[:, 0, 1] = -l * s
-        Bv[:, 1, 0] = s
-        Bv[:, 1, 1] = l * c
-        return pos, vel, a0, Bv, None
