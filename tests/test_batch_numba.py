@@ -39,7 +39,7 @@ def _batch(rng, model, B, N, spread=1.5):
         q = B // 8
         X[:q, 2 if model.name == "point2d" else 3:] = 0.0  # robot at rest ...
         V[:q] = 0.0  # ... and static obstacles: |v| = 0
-        pos = model._point_batch(X)[0]
+        pos = model.point(X).position
         C[q : 2 * q, 0] = pos[q : 2 * q] + 0.05  # inside the inflated obstacle
         rad = R[2 * q : 3 * q, 0] + model.default_radius
         C[2 * q : 3 * q, 0] = pos[2 * q : 3 * q] + np.stack([rad * 1.0001, 0 * rad], 1)  # boundary band

@@ -354,7 +354,7 @@ class BatchSafetyFilter:
 
     def _lie(self, X, C, V, R, Ax):
         B, N = C.shape[0], C.shape[1]
-        pos, vel, a0, Bv, Bp = self.model._point_batch(X)
+        pos, vel, a0, Bv, Bp = self.model.point(X)
         P = C - pos[:, None, :]
         Vr = V - vel[:, None, :]
         rr, mg = self.robot_radius, self.margin

@@ -129,7 +129,7 @@ def pd_reference(model: Model, X: np.ndarray, goals: np.ndarray, gains: PDGains 
         law = _REFERENCES[model.name]
     except KeyError:
         raise C3BFInputError(f"pd_reference: no reference for model {model.name!r}; expected one of {sorted(_REFERENCES)}") from None
-    pos = model._point_batch(X)[0]
+    pos = model.point(X).position
     e = goals - pos
     d = np.hypot(e[:, 0], e[:, 1])
     vd = v_des * np.minimum(1.0, d / gains.slow_radius)
@@ -353,7 +353,7 @@ class BatchSimulator:
         path = np.zeros(B)
         infeasible = np.zeros(B, dtype=np.int64)
         modified = np.zeros(B, dtype=np.int64)
-        pos = model._point_batch(X)[0]
+        pos = model.point(X).position
         positions = [pos.copy()] if record else None
 
         def observe(pos: np.ndarray, C: np.ndarray, t: float) -> None:
@@ -386,7 +386,7 @@ class BatchSimulator:
             for _ in range(self.substeps):
                 X = rk4_batch(model, X, U, self.dt)
                 t += self.dt
-                new_pos = model._point_batch(X)[0]
+                new_pos = model.point(X).position
                 step_len = np.hypot(new_pos[:, 0] - pos[:, 0], new_pos[:, 1] - pos[:, 1])
                 path += np.where(reached, 0.0, step_len)
                 pos = new_pos

@@ -81,7 +81,7 @@ class _BatchModel:
 
     def kinematics(self, X: np.ndarray):
         """``p_v, v_v, a_0, B_v, B_p`` (``B_p`` None when zero), batched: the model's own vectorised kinematics."""
-        return self.model._point_batch(X)
+        return tuple(self.model.point(X))
 
     def reference(self, X: np.ndarray) -> np.ndarray:
         raise NotImplementedError
