@@ -1,4 +1,4 @@
-"""Shared helpers for the c3bf tests: an RK4 step, seeded state and obstacle samplers.
+"""Shared helpers for the c3bf tests: an RK4 step of f + g u, seeded state and obstacle samplers.
 
 The helpers are plain functions exposed through the ``tools`` fixture so that
 test modules do not import ``conftest`` directly.
@@ -12,22 +12,18 @@ import numpy as np
 import pytest
 
 import c3bf
+from c3bf.sim.integrate import rk4_step
 
 MODELS = ("unicycle", "bicycle", "quadrotor", "point2d", "point3d")
 BARRIERS = ("c3bf", "c3bf-projection", "hocbf", "ho-sqrt", "ellipse")
 
 
 def rk4(model, x, u, dt):
-    """One RK4 step of ``x_dot = f(x) + g(x) u`` (``dt`` may be negative)."""
+    """One RK4 step of the control-affine model ``x_dot = f(x) + g(x) u`` (``dt`` may be negative).
 
-    def fx(z):
-        return model.f(z) + model.g(z) @ u
-
-    k1 = fx(x)
-    k2 = fx(x + 0.5 * dt * k1)
-    k3 = fx(x + 0.5 * dt * k2)
-    k4 = fx(x + dt * k3)
-    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    Uses ``f + g u`` rather than ``model.dynamics``, which for the exact bicycle is not control-affine.
+    """
+    return rk4_step(lambda z, w: model.f(z) + model.g(z) @ w, x, u, dt)
 
 
 def random_state(name, model, rng):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import warnings
 
 import numpy as np
@@ -28,17 +27,6 @@ def _point2d(obstacles=(), **top):
     }
     data.update(top)
     return parse_scenario(data, "test.toml")
-
-
-def test_rk4_is_fourth_order():
-    f = lambda x, u: np.array([x[1], -x[0]])  # harmonic oscillator, exact solution cos/sin
-    errs = []
-    for dt in (0.1, 0.05):
-        x = np.array([1.0, 0.0])
-        for _ in range(int(round(1.0 / dt))):
-            x = rk4_step(f, x, None, dt)
-        errs.append(abs(x[0] - math.cos(1.0)) + abs(x[1] + math.sin(1.0)))
-    assert 12.0 < errs[0] / errs[1] < 20.0  # ~2^4
 
 
 @pytest.mark.parametrize("name", ["unicycle_turning", "bicycle_turning", "quadrotor_sphere", "point3d_multi"])

@@ -4,7 +4,7 @@ Time stepping
 -------------
 The plant of every robot (``model.plant().dynamics``, the exact kinematic
 bicycle for the bicycle) is integrated with the classical fixed-step RK4 at
-``dt``:
+``dt`` (:func:`c3bf.sim.integrate.rk4_step`):
 
 .. math::
 
@@ -15,7 +15,8 @@ bicycle for the bicycle) is integrated with the classical fixed-step RK4 at
 
 The reference controller and the filter run at ``control_rate`` (period
 ``T_c = N dt``, ``N`` an integer) and their output is held constant over the
-``N`` RK4 steps (zero-order hold): ``u(t) = u(t_j)`` for ``t_j <= t < t_j + T_c``.
+``N`` RK4 steps (zero-order hold, :func:`c3bf.sim.integrate.hold`):
+``u(t) = u(t_j)`` for ``t_j <= t < t_j + T_c``.
 Obstacles move with constant velocity, ``c(t) = c_0 + c_dot t``.
 
 Multi-agent
@@ -53,18 +54,10 @@ from c3bf.filter import SafetyFilter
 from c3bf.geometry import Obstacle
 from c3bf.models import make_model
 from c3bf.scenarios.loader import AgentSpec, Scenario, load_scenario
+from c3bf.sim.integrate import hold
 from c3bf.sim.result import AgentTrace, SimResult
 
-__all__ = ["simulate", "rk4_step"]
-
-
-def rk4_step(dynamics, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
-    """One classical RK4 step of ``x_dot = dynamics(x, u)`` with ``u`` held (module docstring)."""
-    k1 = dynamics(x, u)
-    k2 = dynamics(x + 0.5 * dt * k1, u)
-    k3 = dynamics(x + 0.5 * dt * k2, u)
-    k4 = dynamics(x + dt * k3, u)
-    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+__all__ = ["simulate"]
 
 
 class _Agent:
@@ -204,9 +197,7 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
                 _trim(agents, centers)
             break
         for ag in agents:
-            x = ag.x
-            for _ in range(nsub):
-                x = rk4_step(ag.plant.dynamics, x, ag.u, step)
+            x = hold(ag.plant.dynamics, ag.x, ag.u, Tc, nsub)
             if not np.all(np.isfinite(x)):
                 aborted = f"non-finite state of agent {ag.name!r} after t = {t:.4f} s"
                 break
