@@ -1,9 +1,11 @@
 """Small numerical helpers shared by the layers (no c3bf imports).
 
-Each helper takes a Python float (returns a float, via :mod:`math`, for the
-single-state paths) or an ndarray of any shape (returns an ndarray of that
-shape, via numpy, for the batched paths); both give the same value to the last
-bit where :mod:`math` and numpy agree.
+They let an expression be written once for a single state and for a batch:
+each takes Python/numpy floats (and then computes with :mod:`math` or on 1-D
+arrays, exactly as the single-state code always has) or ndarrays with leading
+batch axes (and then computes with numpy over those axes).  The two paths give
+the same value to the last bit where :mod:`math` and numpy agree (``sin``,
+``cos``; ``tan``, ``atan2`` may differ in the last bit).
 """
 
 from __future__ import annotations
@@ -13,7 +15,21 @@ from typing import overload
 
 import numpy as np
 
-__all__ = ["wrap_angle", "matvec"]
+__all__ = [
+    "wrap_angle",
+    "matvec",
+    "cos",
+    "sin",
+    "tan",
+    "atan2",
+    "asin",
+    "select",
+    "columns",
+    "norm_last",
+    "dot_last",
+    "stack_vector",
+    "stack_matrix",
+]
 
 _PI = math.pi
 
@@ -68,3 +84,79 @@ def matvec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
     if A.ndim == 2 and v.ndim == 1:
         return A @ v
     return np.matmul(A, v[..., None])[..., 0]
+
+
+def cos(a):
+    """``cos a``: :func:`math.cos` for a float, :func:`numpy.cos` for an array."""
+    return math.cos(a) if isinstance(a, float) else np.cos(a)
+
+
+def sin(a):
+    """``sin a``: :func:`math.sin` for a float, :func:`numpy.sin` for an array."""
+    return math.sin(a) if isinstance(a, float) else np.sin(a)
+
+
+def tan(a):
+    """``tan a``: :func:`math.tan` for a float, :func:`numpy.tan` for an array."""
+    return math.tan(a) if isinstance(a, float) else np.tan(a)
+
+
+def asin(a):
+    """``asin a``: :func:`math.asin` for a float, :func:`numpy.arcsin` for an array."""
+    return math.asin(a) if isinstance(a, float) else np.arcsin(a)
+
+
+def atan2(y, x):
+    """``atan2(y, x)``: :func:`math.atan2` for two floats, :func:`numpy.arctan2` otherwise."""
+    if isinstance(y, float) and isinstance(x, float):
+        return math.atan2(y, x)
+    return np.arctan2(y, x)
+
+
+def select(cond, a, b):
+    """``a`` where ``cond`` else ``b``: a Python ``if`` for a scalar condition, :func:`numpy.where` otherwise."""
+    if np.ndim(cond) == 0:
+        return a if cond else b
+    return np.where(cond, a, b)
+
+
+def columns(a: np.ndarray) -> list:
+    """``[a[..., 0], a[..., 1], ...]``: Python floats for a 1-D array, arrays of shape ``a.shape[:-1]`` otherwise."""
+    if a.ndim == 1:
+        return a.tolist()
+    return [a[..., i] for i in range(a.shape[-1])]
+
+
+def norm_last(v: np.ndarray):
+    """Euclidean norm over the last axis, ``|v| = sqrt(sum_i v_i^2)``: a float for a 1-D ``v``."""
+    if v.ndim == 1:
+        return float(np.linalg.norm(v))
+    return np.linalg.norm(v, axis=-1)
+
+
+def dot_last(a: np.ndarray, b: np.ndarray):
+    """``sum_i a_i b_i`` over the last axis (batch axes broadcast): ``a @ b`` for two 1-D arrays."""
+    if a.ndim == 1 and b.ndim == 1:
+        return float(a @ b)
+    return np.sum(a * b, axis=-1)
+
+
+def stack_vector(items: list, shape: tuple[int, ...]) -> np.ndarray:
+    """Array of shape ``shape + (len(items),)`` with ``out[..., i] = items[i]`` (floats or arrays)."""
+    if not shape:
+        return np.array(items, dtype=float)
+    out = np.empty(shape + (len(items),))
+    for i, item in enumerate(items):
+        out[..., i] = item
+    return out
+
+
+def stack_matrix(rows: list, shape: tuple[int, ...]) -> np.ndarray:
+    """Array of shape ``shape + (len(rows), len(rows[0]))`` with ``out[..., i, j] = rows[i][j]``."""
+    if not shape:
+        return np.array(rows, dtype=float)
+    out = np.empty(shape + (len(rows), len(rows[0])))
+    for i, row in enumerate(rows):
+        for j, item in enumerate(row):
+            out[..., i, j] = item
+    return out

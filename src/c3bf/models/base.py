@@ -34,12 +34,10 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
-import math
-
 import numpy as np
 
 from c3bf._checks import Registry
-from c3bf._math import matvec
+from c3bf._math import columns, matvec
 from c3bf.errors import C3BFInputError
 
 __all__ = [
@@ -100,48 +98,15 @@ def unpack_state(x: Any, size: int, what: str) -> tuple[np.ndarray, tuple[int, .
     C3BFInputError
         If the last axis is not ``size`` long (``what`` names the argument).
     """
-    arr = np.asarray(x, dtype=float)
+    try:
+        arr = np.asarray(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise C3BFInputError(
+            f"{what}: expected a numeric array of shape ({size},) or (..., {size}), got {type(x).__name__} ({exc})"
+        ) from None
     if arr.ndim == 0 or arr.shape[-1] != size:
         raise C3BFInputError(f"{what}: expected shape ({size},) or (..., {size}), got shape {arr.shape}")
-    if arr.ndim == 1:
-        return arr, (), arr.tolist()
-    return arr, arr.shape[:-1], [arr[..., i] for i in range(size)]
-
-
-def cos(a):
-    """``cos a``: :func:`math.cos` for a float, :func:`numpy.cos` for an array."""
-    return math.cos(a) if isinstance(a, float) else np.cos(a)
-
-
-def sin(a):
-    """``sin a``: :func:`math.sin` for a float, :func:`numpy.sin` for an array."""
-    return math.sin(a) if isinstance(a, float) else np.sin(a)
-
-
-def tan(a):
-    """``tan a``: :func:`math.tan` for a float, :func:`numpy.tan` for an array."""
-    return math.tan(a) if isinstance(a, float) else np.tan(a)
-
-
-def stack_vector(items: list, shape: tuple[int, ...]) -> np.ndarray:
-    """Array of shape ``shape + (len(items),)`` with ``out[..., i] = items[i]`` (floats or arrays)."""
-    if not shape:
-        return np.array(items, dtype=float)
-    out = np.empty(shape + (len(items),))
-    for i, item in enumerate(items):
-        out[..., i] = item
-    return out
-
-
-def stack_matrix(rows: list, shape: tuple[int, ...]) -> np.ndarray:
-    """Array of shape ``shape + (len(rows), len(rows[0]))`` with ``out[..., i, j] = rows[i][j]``."""
-    if not shape:
-        return np.array(rows, dtype=float)
-    out = np.empty(shape + (len(rows), len(rows[0])))
-    for i, row in enumerate(rows):
-        for j, item in enumerate(row):
-            out[..., i, j] = item
-    return out
+    return arr, arr.shape[:-1], columns(arr)
 
 
 def as_vector(value: Any, size: int, what: str) -> np.ndarray:

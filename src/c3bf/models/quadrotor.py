@@ -38,9 +38,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from c3bf._math import matvec
+from c3bf._math import cos, matvec, sin, stack_matrix, stack_vector, tan
 from c3bf.errors import C3BFInputError
-from c3bf.models.base import Model, PointKinematics, cos, register_model, sin, stack_matrix, stack_vector, tan, unpack_state
+from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
 
 GRAVITY = 9.81
 #: ``S @ w == cross(w, e3)``

@@ -27,8 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from c3bf._math import cos, sin, stack_matrix, stack_vector
 from c3bf.errors import C3BFInputError
-from c3bf.models.base import Model, PointKinematics, cos, register_model, sin, stack_matrix, stack_vector, unpack_state
+from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
 
 
 @dataclass(frozen=True)
