@@ -2,7 +2,19 @@
 
 Every controller is a small class with ``__call__(t, x) -> u_ref`` and
 validated parameters; :func:`make_reference` builds the right one for a model
-from a scenario's ``[reference]`` table.  None of them knows about obstacles:
+from a scenario's ``[reference]`` table.  The class attribute ``defaults`` of
+each controller is the one source of its gains.
+
+Batch axes
+----------
+Every controller is vectorised.  Built from ``x0`` of shape ``(..., n)`` and a
+goal or target velocity of shape ``(d,)`` or ``(..., d)`` (batch axes
+broadcast; the result is :attr:`~ReferenceController.batch_shape`), it holds
+one task per row, and ``ctrl(t, x)`` with ``x`` of shape ``(..., n)`` returns
+``(..., m)``: row ``i`` equals the output of the controller built from row
+``i`` alone.  A single state is computed with :mod:`math` on floats, exactly as
+before; a batch with the same expressions in numpy (``if`` becomes
+:func:`numpy.where`).  None of them knows about obstacles:
 left alone they drive straight into whatever is in the way, which is what
 makes a scenario test the filter.
 
@@ -12,7 +24,9 @@ Two kinds of task (``kind``):
 * ``"velocity"``: hold a target velocity ``v_t`` (speed and heading).
 
 Each controller exposes ``direction`` (unit vector of the nominal motion, used
-by the behaviour metrics), ``goal`` (or ``None``) and ``speed``.
+by the behaviour metrics), ``goal`` (or ``None``) and ``speed``; for a batch
+they carry the batch axes (``speed`` is one number for a goal task, ``|v_t|``
+per row for a velocity task).
 
 Control laws (``wrap`` maps an angle to ``(-pi, pi]``):
 
@@ -32,9 +46,10 @@ Control laws (``wrap`` maps an angle to ``(-pi, pi]``):
 * **Quadrotor** (:class:`QuadrotorPD`), cascaded: position -> velocity command
   ``v_c = sat_V(k_p (p_g - p))`` (or ``v_t``), desired acceleration
   ``a_d = k_v (v_c - v)`` (horizontal part saturated), desired force
-  ``F = m (a_d + g e_3)``, collective thrust ``T = F . R e_3``, desired attitude
+  ``F = m (a_d + g e_3)``, collective thrust ``T = max(F . R e_3, 0)``, desired attitude
   (yaw ``psi_d = 0``, ZYX): ``phi_d = asin((F_x sin psi - F_y cos psi)/|F|)``,
-  ``theta_d = atan2(F_x cos psi + F_y sin psi, F_z)``; attitude PD
+  ``theta_d = atan2(F_x cos psi + F_y sin psi, F_z)`` (level, ``phi_d = theta_d = 0``,
+  in the degenerate free fall ``F = 0``); attitude PD
   ``tau = I (k_a (eta_d - eta) - k_r omega)``; rotor thrusts from the inverse of
   the thrust/torque map ``[T; tau] = [1^T; M] f`` and clipped to the rotor
   bounds (reference only: the filter certifies with the bounds inside its QP).
@@ -52,8 +67,9 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
+from c3bf._math import asin, atan2, columns, cos, dot_last, matvec, norm_last, select, sin, stack_vector, wrap_angle
 from c3bf.errors import C3BFInputError
-from c3bf.models.base import Model
+from c3bf.models.base import Model, unpack_state
 
 __all__ = [
     "ReferenceController",
@@ -67,11 +83,6 @@ __all__ = [
 ]
 
 
-def wrap_angle(a: float) -> float:
-    """Angle wrapped to ``(-pi, pi]``, rad."""
-    return math.atan2(math.sin(a), math.cos(a))
-
-
 def _gain(value: Any, what: str, allow_zero: bool = False) -> float:
     try:
         v = float(value)
@@ -82,14 +93,30 @@ def _gain(value: Any, what: str, allow_zero: bool = False) -> float:
     return v
 
 
-def _vec(value: Any, size: int, what: str) -> np.ndarray:
+def _task_vector(value: Any, size: int, what: str) -> np.ndarray:
+    """A goal / target velocity: shape (size,) or (..., size), finite."""
     try:
-        arr = np.asarray(value, dtype=float).reshape(-1)
+        arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise C3BFInputError(f"{what}: expected {size} numbers, got {value!r}") from None
-    if arr.size != size or not np.all(np.isfinite(arr)):
-        raise C3BFInputError(f"{what}: expected {size} finite numbers, got {value!r}")
+        raise C3BFInputError(f"{what}: expected {size} numbers (or an array (..., {size})), got {value!r}") from None
+    if arr.ndim == 0 or arr.shape[-1] != size or not np.all(np.isfinite(arr)):
+        raise C3BFInputError(f"{what}: expected {size} finite numbers (or an array (..., {size})), got {value!r}")
     return arr
+
+
+def _batch_shape(what: str, *shapes: tuple[int, ...]) -> tuple[int, ...]:
+    try:
+        return np.broadcast_shapes(*shapes)
+    except ValueError:
+        raise C3BFInputError(f"{what}: batch shapes {list(shapes)} do not broadcast") from None
+
+
+def _unit_or(vec: np.ndarray, norm, tol: float, fallback: np.ndarray) -> np.ndarray:
+    """``vec / norm`` where ``norm > tol``, ``fallback`` elsewhere (per row)."""
+    if np.ndim(norm) == 0:
+        return vec / norm if norm > tol else fallback.copy()
+    ok = norm > tol
+    return np.where(ok[..., None], vec / np.where(ok, norm, 1.0)[..., None], fallback)
 
 
 class ReferenceController:
@@ -98,20 +125,31 @@ class ReferenceController:
     Parameters
     ----------
     model : Model
-    x0 : array_like
-        Initial state (sets the start point and, without a goal, the line to follow).
+    x0 : array_like, shape (n,) or (..., n)
+        Initial state(s) (sets the start point and, without a goal, the line to follow).
     kind : {"goal", "velocity"}
-    goal : array_like, shape (d,), optional
+    goal : array_like, shape (d,) or (..., d), optional
         Goal position of the reference point (``kind="goal"``), m.
-    velocity : array_like, shape (d,), optional
+    velocity : array_like, shape (d,) or (..., d), optional
         Target velocity (``kind="velocity"``), m/s.
     speed : float, optional
         Cruise speed towards a goal, m/s (default: the model's ``v_max``).
+    **gains
+        Overrides of the entries of :attr:`defaults` (floats).
+
+    Attributes
+    ----------
+    batch_shape : tuple of int
+        Broadcast of the batch axes of ``x0`` and of the goal / velocity (``()`` for one task).
+    start, direction : ndarray, shape batch_shape + (d,)
+        Reference point at ``x0``, m, and unit vector of the nominal motion.
+    goal, target_velocity : ndarray, shape batch_shape + (d,), or None
+    speed : float or ndarray of shape batch_shape
     """
 
     #: model registry names this controller serves
     models: ClassVar[tuple[str, ...]] = ()
-    #: gain names and defaults (overridable by keyword)
+    #: gain names and defaults (overridable by keyword): the one source of the gains
     defaults: ClassVar[dict[str, float]] = {}
 
     def __init__(
@@ -127,9 +165,12 @@ class ReferenceController:
         if not isinstance(model, Model):
             raise C3BFInputError(f"{type(self).__name__}: expected a c3bf Model, got {type(model).__name__}")
         self.model = model
-        self.x0 = model.check_state(x0, "initial state")
+        try:
+            batched = np.ndim(x0) > 1
+        except ValueError:  # ragged nesting: let check_state say what arrived
+            batched = False
+        self.x0 = model.check_states(x0, "initial state") if batched else model.check_state(x0, "initial state")
         d = model.dim
-        self.start = np.asarray(model.position(self.x0), dtype=float)
         unknown = sorted(set(gains) - set(self.defaults))
         if unknown:
             raise C3BFInputError(
@@ -137,29 +178,35 @@ class ReferenceController:
             )
         for name, default in self.defaults.items():
             setattr(self, name, _gain(gains.get(name, default), f"{type(self).__name__} gain {name}"))
+        start = np.asarray(model.position(self.x0), dtype=float)
+        heading = self._heading_direction()
         if kind == "goal":
             if goal is None or velocity is not None:
                 raise C3BFInputError("reference kind 'goal': expected a goal and no velocity")
-            self.goal: np.ndarray | None = _vec(goal, d, "reference goal")
+            goal_arr = _task_vector(goal, d, "reference goal")
+            shape = _batch_shape("reference x0 and goal", start.shape[:-1], goal_arr.shape[:-1])
+            self.goal: np.ndarray | None = np.broadcast_to(goal_arr, shape + (d,)).copy()
             vmax = getattr(model.params, "v_max", 1.0)
             self.speed = _gain(vmax if speed is None else speed, "reference speed")
+            self.start = np.broadcast_to(start, shape + (d,)).copy()
             delta = self.goal - self.start
-            dist = float(np.linalg.norm(delta))
-            self.direction = delta / dist if dist > 1e-9 else self._heading_direction()
+            self.direction = _unit_or(delta, norm_last(delta), 1e-9, heading)
             self.target_velocity: np.ndarray | None = None
         elif kind == "velocity":
             if velocity is None or goal is not None:
                 raise C3BFInputError("reference kind 'velocity': expected a velocity and no goal")
             if speed is not None:
                 raise C3BFInputError("reference kind 'velocity': the speed is |velocity|; do not give 'speed'")
+            vel = _task_vector(velocity, d, "reference velocity")
+            shape = _batch_shape("reference x0 and velocity", start.shape[:-1], vel.shape[:-1])
             self.goal = None
-            self.target_velocity = _vec(velocity, d, "reference velocity")
-            self.speed = float(np.linalg.norm(self.target_velocity))
-            self.direction = (
-                self.target_velocity / self.speed if self.speed > 1e-12 else self._heading_direction()
-            )
+            self.target_velocity = np.broadcast_to(vel, shape + (d,)).copy()
+            self.start = np.broadcast_to(start, shape + (d,)).copy()
+            self.speed = norm_last(self.target_velocity)
+            self.direction = _unit_or(self.target_velocity, self.speed, 1e-12, heading)
         else:
             raise C3BFInputError(f"reference kind: expected 'goal' or 'velocity', got {kind!r}")
+        self.batch_shape: tuple[int, ...] = shape
         self.kind = kind
 
     def _heading_direction(self) -> np.ndarray:
@@ -167,21 +214,34 @@ class ReferenceController:
         e[0] = 1.0
         return e
 
+    def _state(self, x: Any) -> tuple[np.ndarray, tuple[int, ...], list]:
+        """``(array, output batch shape, columns)`` of the state(s) ``x`` (..., n)."""
+        X, xshape, cols = unpack_state(x, self.model.n, f"{type(self).__name__} state x")
+        if xshape == self.batch_shape:
+            return X, xshape, cols
+        return X, _batch_shape(f"{type(self).__name__}: state x and the controller's tasks", xshape,
+                               self.batch_shape), cols
+
     def velocity_command(self, p: np.ndarray) -> np.ndarray:
-        """``v_c = sat_V(k_p (p_g - p))`` for a goal, ``v_t`` otherwise (m/s)."""
+        """``v_c = sat_V(k_p (p_g - p))`` for a goal, ``v_t`` otherwise (m/s); ``p`` (..., d)."""
         if self.goal is None:
             return self.target_velocity
         vc = getattr(self, "kp_pos", 1.0) * (self.goal - p)
-        n = float(np.linalg.norm(vc))
-        return vc * (self.speed / n) if n > self.speed else vc
+        n = norm_last(vc)
+        if np.ndim(n) == 0:
+            return vc * (self.speed / n) if n > self.speed else vc
+        big = n > self.speed
+        return np.where(big[..., None], vc * (self.speed / np.where(big, n, 1.0))[..., None], vc)
 
     def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        """Reference input ``u_ref`` (..., m) at time ``t`` (s) and state(s) ``x`` (..., n)."""
         raise NotImplementedError
 
     def __repr__(self) -> str:
         g = ", ".join(f"{k}={getattr(self, k)}" for k in self.defaults)
         task = f"goal={self.goal.tolist()}" if self.goal is not None else f"velocity={self.target_velocity.tolist()}"
-        return f"{type(self).__name__}({task}, speed={self.speed}, {g})"
+        speed = self.speed.tolist() if isinstance(self.speed, np.ndarray) else self.speed
+        return f"{type(self).__name__}({task}, speed={speed}, {g})"
 
 
 class UnicyclePD(ReferenceController):
@@ -192,23 +252,24 @@ class UnicyclePD(ReferenceController):
                 "fold_radius": 0.3}
 
     def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
-        th, v, w = float(x[2]), float(x[3]), float(x[4])
+        X, shape, c = self._state(x)
+        th, v, w = c[2], c[3], c[4]
         if self.goal is None:
-            th_d = math.atan2(self.direction[1], self.direction[0])
+            d0, d1 = columns(self.direction)
+            th_d = atan2(d1, d0)
             v_d = self.speed
         else:
-            dp = self.goal - self.model.position(x)
-            dist = float(np.hypot(dp[0], dp[1]))
+            dx, dy = columns(self.goal - self.model.position(X))
+            dist = np.hypot(dx, dy)
             # inside stop_radius: no heading control (atan2 of a tiny vector would spin the robot)
-            th_d = math.atan2(dp[1], dp[0]) if dist > self.stop_radius else th
-            c = math.cos(th_d - th)
-            if dist < self.fold_radius and c < 0.0:
-                # goal just behind (overshoot): back up to it instead of turning around
-                th_d += math.pi
-                v_d = min(self.speed, self.k_goal * dist) * c
-            else:
-                v_d = min(self.speed, self.k_goal * dist) * max(c, 0.0)
-        u = np.array([self.k_v * (v_d - v), self.k_theta * wrap_angle(th_d - th) - self.k_omega * w])
+            th_d = select(dist > self.stop_radius, atan2(dy, dx), th)
+            c_err = cos(th_d - th)
+            # goal just behind (overshoot): back up to it instead of turning around
+            fold = (dist < self.fold_radius) & (c_err < 0.0)
+            v_goal = np.minimum(self.speed, self.k_goal * dist)
+            v_d = select(fold, v_goal * c_err, v_goal * np.maximum(c_err, 0.0))
+            th_d = select(fold, th_d + math.pi, th_d)
+        u = stack_vector([self.k_v * (v_d - v), self.k_theta * wrap_angle(th_d - th) - self.k_omega * w], shape)
         return np.clip(u, self.model.u_min, self.model.u_max)
 
 
@@ -219,22 +280,24 @@ class BicycleStanley(ReferenceController):
     defaults = {"k_v": 1.5, "k_stanley": 0.2, "softening": 0.5, "delta_max": 0.4, "k_goal": 0.35}
 
     def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
-        th, v = float(x[2]), float(x[3])
-        prm = self.model.params
-        d = self.direction
-        th_d = math.atan2(d[1], d[0])
-        front = np.array([x[0] + prm.l_f * math.cos(th), x[1] + prm.l_f * math.sin(th)])
-        rel = front - self.start
-        e = float(d[1] * rel[0] - d[0] * rel[1])  # > 0 when right of the line
-        delta = wrap_angle(th_d - th) + math.atan2(self.k_stanley * e, self.softening + abs(v))
-        delta = min(max(delta, -self.delta_max), self.delta_max)
+        X, shape, c = self._state(x)
+        th, v = c[2], c[3]
+        l_f = self.model.params.l_f
+        d0, d1 = columns(self.direction)
+        s0, s1 = columns(self.start)
+        th_d = atan2(d1, d0)
+        # front axle relative to the start, and its cross-track error (> 0 when right of the line)
+        r0, r1 = (c[0] + l_f * cos(th)) - s0, (c[1] + l_f * sin(th)) - s1
+        e = d1 * r0 - d0 * r1
+        delta = wrap_angle(th_d - th) + atan2(self.k_stanley * e, self.softening + abs(v))
+        delta = np.minimum(np.maximum(delta, -self.delta_max), self.delta_max)
         if self.goal is None:
             v_d = self.speed
         else:
-            along = float((self.goal - np.asarray(x[:2])) @ d)
-            v_d = min(self.speed, self.k_goal * max(along, 0.0))
-        beta = float(self.model.steering_to_slip(delta))
-        u = np.array([self.k_v * (v_d - v), beta])
+            along = dot_last(self.goal - X[..., :2], self.direction)
+            v_d = np.minimum(self.speed, self.k_goal * np.maximum(along, 0.0))
+        beta = self.model.steering_to_slip(delta)
+        u = stack_vector([self.k_v * (v_d - v), beta], shape)
         return np.clip(u, self.model.u_min, self.model.u_max)
 
 
@@ -265,32 +328,37 @@ class QuadrotorPD(ReferenceController):
 
     def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
         prm = self.model.params
-        p, v = self.model.position(x), np.asarray(x[3:6])  # goal refers to the reference point
-        phi, th, psi = float(x[6]), float(x[7]), float(x[8])
-        w = np.asarray(x[9:12])
-        vc = self.velocity_command(p)
-        a_d = self.k_vel * (vc - v)
-        ah = float(np.hypot(a_d[0], a_d[1]))
-        if ah > self.a_max:
-            a_d[0:2] *= self.a_max / ah
+        X, shape, c = self._state(x)
+        phi, th, psi = c[6], c[7], c[8]
+        w = X[..., 9:12]
+        vc = self.velocity_command(self.model.position(X))  # the goal refers to the reference point
+        a_d = self.k_vel * (vc - X[..., 3:6])
+        ah = np.hypot(a_d[..., 0], a_d[..., 1])
+        big = ah > self.a_max
+        a_d[..., 0:2] *= np.asarray(select(big, self.a_max / select(big, ah, 1.0), 1.0))[..., None]
         F = prm.mass * (a_d + np.array([0.0, 0.0, prm.g]))
-        Fn = float(np.linalg.norm(F))
-        sp, cp = math.sin(psi), math.cos(psi)
-        phi_d = math.asin(max(-1.0, min(1.0, (F[0] * sp - F[1] * cp) / Fn)))
-        th_d = math.atan2(F[0] * cp + F[1] * sp, F[2])
-        R = self.model.rotation(x)
-        T = max(float(F @ R[:, 2]), 0.0)
-        eta_err = np.array([phi_d - phi, th_d - th, wrap_angle(0.0 - psi)])
-        acc = np.array(
+        Fn = norm_last(F)
+        F0, F1, F2 = columns(F)
+        sp, cp = sin(psi), cos(psi)
+        # F = 0 (free fall commanded): no direction to align with, ask for level attitude
+        ratio = (F0 * sp - F1 * cp) / select(Fn > 0.0, Fn, 1.0)
+        phi_d = asin(np.maximum(-1.0, np.minimum(1.0, ratio)))
+        th_d = atan2(F0 * cp + F1 * sp, F2)
+        R = self.model.rotation(X)
+        T = np.maximum(dot_last(F, R[..., :, 2]), 0.0)
+        acc = stack_vector(
             [
-                self.k_att * eta_err[0] - self.k_rate * w[0],
-                self.k_att * eta_err[1] - self.k_rate * w[1],
-                self.k_yaw * eta_err[2] - self.k_yaw_rate * w[2],
-            ]
+                self.k_att * (phi_d - phi) - self.k_rate * c[9],
+                self.k_att * (th_d - th) - self.k_rate * c[10],
+                self.k_yaw * wrap_angle(0.0 - psi) - self.k_yaw_rate * c[11],
+            ],
+            shape,
         )
         tau = self._I * acc + np.cross(w, self._I * w)
-        f = self._alloc_inv @ np.concatenate(([T], tau))
-        return np.clip(f, self._fmin, self._fmax)
+        wrench = np.empty(shape + (4,))
+        wrench[..., 0] = T
+        wrench[..., 1:] = tau
+        return np.clip(matvec(self._alloc_inv, wrench), self._fmin, self._fmax)
 
 
 class PointMassPD(ReferenceController):
@@ -301,8 +369,9 @@ class PointMassPD(ReferenceController):
 
     def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
         d = self.model.dim
-        vc = self.velocity_command(np.asarray(x[:d]))
-        return np.clip(self.k_vel * (vc - np.asarray(x[d:])), self.model.u_min, self.model.u_max)
+        X, _, _ = self._state(x)
+        vc = self.velocity_command(X[..., :d])
+        return np.clip(self.k_vel * (vc - X[..., d:]), self.model.u_min, self.model.u_max)
 
 
 _REGISTRY: dict[str, type[ReferenceController]] = {}
@@ -325,11 +394,12 @@ def make_reference(model: Model, x0: Any, spec: Mapping[str, Any]) -> ReferenceC
     Parameters
     ----------
     model : Model
-    x0 : array_like
-        Initial state.
+    x0 : array_like, shape (n,) or (..., n)
+        Initial state(s).
     spec : mapping
-        ``type`` (``"goal"`` or ``"velocity"``), ``goal`` / ``velocity``,
-        optional ``speed`` and ``gains`` (a mapping of gain names).
+        ``type`` (``"goal"`` or ``"velocity"``), ``goal`` / ``velocity``
+        (shape (d,) or (..., d): one task per row of a batch), optional
+        ``speed`` and ``gains`` (a mapping of gain names).
     """
     try:
         cls = _REGISTRY[model.name]
