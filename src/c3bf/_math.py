@@ -11,9 +11,12 @@ the same value to the last bit where :mod:`math` and numpy agree (``sin``,
 from __future__ import annotations
 
 import math
-from typing import overload
+from typing import Any, Union, overload
 
 import numpy as np
+
+#: a Python/numpy float (single-state path) or an ndarray (batched path)
+FloatOrArray = Union[float, np.ndarray]
 
 __all__ = [
     "wrap_angle",
@@ -40,7 +43,7 @@ def wrap_angle(a: float) -> float: ...
 def wrap_angle(a: np.ndarray) -> np.ndarray: ...
 
 
-def wrap_angle(a):
+def wrap_angle(a: FloatOrArray) -> FloatOrArray:
     """Angle wrapped to ``(-pi, pi]``, rad.
 
     .. math:: \\operatorname{wrap}(a) = \\operatorname{atan2}(\\sin a, \\cos a),
@@ -86,34 +89,34 @@ def matvec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.matmul(A, v[..., None])[..., 0]
 
 
-def cos(a):
+def cos(a: FloatOrArray) -> FloatOrArray:
     """``cos a``: :func:`math.cos` for a float, :func:`numpy.cos` for an array."""
     return math.cos(a) if isinstance(a, float) else np.cos(a)
 
 
-def sin(a):
+def sin(a: FloatOrArray) -> FloatOrArray:
     """``sin a``: :func:`math.sin` for a float, :func:`numpy.sin` for an array."""
     return math.sin(a) if isinstance(a, float) else np.sin(a)
 
 
-def tan(a):
+def tan(a: FloatOrArray) -> FloatOrArray:
     """``tan a``: :func:`math.tan` for a float, :func:`numpy.tan` for an array."""
     return math.tan(a) if isinstance(a, float) else np.tan(a)
 
 
-def asin(a):
+def asin(a: FloatOrArray) -> FloatOrArray:
     """``asin a``: :func:`math.asin` for a float, :func:`numpy.arcsin` for an array."""
     return math.asin(a) if isinstance(a, float) else np.arcsin(a)
 
 
-def atan2(y, x):
+def atan2(y: FloatOrArray, x: FloatOrArray) -> FloatOrArray:
     """``atan2(y, x)``: :func:`math.atan2` for two floats, :func:`numpy.arctan2` otherwise."""
     if isinstance(y, float) and isinstance(x, float):
         return math.atan2(y, x)
     return np.arctan2(y, x)
 
 
-def select(cond, a, b):
+def select(cond: Any, a: Any, b: Any) -> Any:
     """``a`` where ``cond`` else ``b``: a Python ``if`` for a scalar condition, :func:`numpy.where` otherwise."""
     if np.ndim(cond) == 0:
         return a if cond else b
@@ -127,14 +130,14 @@ def columns(a: np.ndarray) -> list:
     return [a[..., i] for i in range(a.shape[-1])]
 
 
-def norm_last(v: np.ndarray):
+def norm_last(v: np.ndarray) -> FloatOrArray:
     """Euclidean norm over the last axis, ``|v| = sqrt(sum_i v_i^2)``: a float for a 1-D ``v``."""
     if v.ndim == 1:
         return float(np.linalg.norm(v))
     return np.linalg.norm(v, axis=-1)
 
 
-def dot_last(a: np.ndarray, b: np.ndarray):
+def dot_last(a: np.ndarray, b: np.ndarray) -> FloatOrArray:
     """``sum_i a_i b_i`` over the last axis (batch axes broadcast): ``a @ b`` for two 1-D arrays."""
     if a.ndim == 1 and b.ndim == 1:
         return float(a @ b)

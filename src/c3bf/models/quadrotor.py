@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from c3bf._math import cos, matvec, sin, stack_matrix, stack_vector, tan
+from c3bf._math import FloatOrArray, cos, matvec, sin, stack_matrix, stack_vector, tan
 from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
 
@@ -91,7 +91,7 @@ class QuadrotorParams:
     v_max: float = 1.0
 
 
-def rotation_zyx(phi, theta, psi) -> np.ndarray:
+def rotation_zyx(phi: FloatOrArray, theta: FloatOrArray, psi: FloatOrArray) -> np.ndarray:
     """Body-to-world rotation ``R = Rz(psi) Ry(theta) Rx(phi)``.
 
     Parameters
