@@ -327,3 +327,17 @@ def test_check_states_accepts_batches_and_rejects_non_finite():
         model.check_states(np.full((2, 5), np.nan))
     with pytest.raises(C3BFInputError, match="expected shape"):
         model.check_states(np.zeros((2, 4)))
+
+
+@pytest.mark.parametrize("name", ["unicycle", "bicycle", "quadrotor", "point2d", "point3d"])
+def test_dynamics_is_f_plus_g_u(tools, name):
+    """Models that write x_dot out (for speed) still give exactly f(x) + g(x) u, single and batched."""
+    model = c3bf.make_model(name)
+    rng = np.random.default_rng(13)
+    X, U = _rows_of(tools, name, model, (4, 3), rng)
+    want = model.f(X) + np.einsum("...ij,...j->...i", model.g(X), U)
+    np.testing.assert_allclose(model.dynamics(X, U), want, rtol=1e-15, atol=1e-15)
+    for x, u in zip(X.reshape(-1, model.n), U.reshape(-1, model.m)):
+        np.testing.assert_allclose(model.dynamics(x, u), model.f(x) + model.g(x) @ u, rtol=1e-15, atol=1e-15)
+    with pytest.raises(C3BFInputError, match="expected shape"):
+        model.dynamics(X, U[..., :-1])

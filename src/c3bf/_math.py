@@ -27,7 +27,11 @@ __all__ = [
     "atan2",
     "asin",
     "select",
+    "minimum",
+    "maximum",
     "columns",
+    "broadcast_shape",
+    "cross",
     "norm_last",
     "dot_last",
     "stack_vector",
@@ -118,9 +122,23 @@ def atan2(y: FloatOrArray, x: FloatOrArray) -> FloatOrArray:
 
 def select(cond: Any, a: Any, b: Any) -> Any:
     """``a`` where ``cond`` else ``b``: a Python ``if`` for a scalar condition, :func:`numpy.where` otherwise."""
-    if np.ndim(cond) == 0:
-        return a if cond else b
-    return np.where(cond, a, b)
+    if isinstance(cond, np.ndarray) and cond.ndim:
+        return np.where(cond, a, b)
+    return a if cond else b
+
+
+def minimum(a: FloatOrArray, b: FloatOrArray) -> FloatOrArray:
+    """Elementwise ``min(a, b)``: Python :func:`min` for two scalars, :func:`numpy.minimum` otherwise."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.minimum(a, b)
+    return min(a, b)
+
+
+def maximum(a: FloatOrArray, b: FloatOrArray) -> FloatOrArray:
+    """Elementwise ``max(a, b)``: Python :func:`max` for two scalars, :func:`numpy.maximum` otherwise."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.maximum(a, b)
+    return max(a, b)
 
 
 def columns(a: np.ndarray) -> list:
@@ -128,6 +146,27 @@ def columns(a: np.ndarray) -> list:
     if a.ndim == 1:
         return a.tolist()
     return [a[..., i] for i in range(a.shape[-1])]
+
+
+def broadcast_shape(*shapes: tuple[int, ...]) -> tuple[int, ...]:
+    """:func:`numpy.broadcast_shapes`, short-cut when all shapes are equal (the common, cheap case)."""
+    first = shapes[0]
+    if all(s == first for s in shapes[1:]):
+        return first
+    return np.broadcast_shapes(*shapes)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (length 3), batch axes broadcast.
+
+    .. math:: a \\times b = (a_1 b_2 - a_2 b_1,\\ a_2 b_0 - a_0 b_2,\\ a_0 b_1 - a_1 b_0),
+
+    the same operations as :func:`numpy.cross` (so the same values), on floats for two 1-D vectors.
+    """
+    a0, a1, a2 = columns(a)
+    b0, b1, b2 = columns(b)
+    shape = broadcast_shape(a.shape[:-1], b.shape[:-1])
+    return stack_vector([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], shape)
 
 
 def norm_last(v: np.ndarray) -> FloatOrArray:

@@ -67,7 +67,22 @@ from typing import Any, ClassVar, Mapping
 
 import numpy as np
 
-from c3bf._math import asin, atan2, columns, cos, dot_last, matvec, norm_last, select, sin, stack_vector, wrap_angle
+from c3bf._math import (
+    asin,
+    atan2,
+    columns,
+    cos,
+    cross,
+    dot_last,
+    matvec,
+    maximum,
+    minimum,
+    norm_last,
+    select,
+    sin,
+    stack_vector,
+    wrap_angle,
+)
 from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model, unpack_state
 
@@ -266,8 +281,8 @@ class UnicyclePD(ReferenceController):
             c_err = cos(th_d - th)
             # goal just behind (overshoot): back up to it instead of turning around
             fold = (dist < self.fold_radius) & (c_err < 0.0)
-            v_goal = np.minimum(self.speed, self.k_goal * dist)
-            v_d = select(fold, v_goal * c_err, v_goal * np.maximum(c_err, 0.0))
+            v_goal = minimum(self.speed, self.k_goal * dist)
+            v_d = select(fold, v_goal * c_err, v_goal * maximum(c_err, 0.0))
             th_d = select(fold, th_d + math.pi, th_d)
         u = stack_vector([self.k_v * (v_d - v), self.k_theta * wrap_angle(th_d - th) - self.k_omega * w], shape)
         return np.clip(u, self.model.u_min, self.model.u_max)
@@ -290,12 +305,12 @@ class BicycleStanley(ReferenceController):
         r0, r1 = (c[0] + l_f * cos(th)) - s0, (c[1] + l_f * sin(th)) - s1
         e = d1 * r0 - d0 * r1
         delta = wrap_angle(th_d - th) + atan2(self.k_stanley * e, self.softening + abs(v))
-        delta = np.minimum(np.maximum(delta, -self.delta_max), self.delta_max)
+        delta = minimum(maximum(delta, -self.delta_max), self.delta_max)
         if self.goal is None:
             v_d = self.speed
         else:
             along = dot_last(self.goal - X[..., :2], self.direction)
-            v_d = np.minimum(self.speed, self.k_goal * np.maximum(along, 0.0))
+            v_d = minimum(self.speed, self.k_goal * maximum(along, 0.0))
         beta = self.model.steering_to_slip(delta)
         u = stack_vector([self.k_v * (v_d - v), beta], shape)
         return np.clip(u, self.model.u_min, self.model.u_max)
@@ -342,10 +357,10 @@ class QuadrotorPD(ReferenceController):
         sp, cp = sin(psi), cos(psi)
         # F = 0 (free fall commanded): no direction to align with, ask for level attitude
         ratio = (F0 * sp - F1 * cp) / select(Fn > 0.0, Fn, 1.0)
-        phi_d = asin(np.maximum(-1.0, np.minimum(1.0, ratio)))
+        phi_d = asin(maximum(-1.0, minimum(1.0, ratio)))
         th_d = atan2(F0 * cp + F1 * sp, F2)
         R = self.model.rotation(X)
-        T = np.maximum(dot_last(F, R[..., :, 2]), 0.0)
+        T = maximum(dot_last(F, R[..., :, 2]), 0.0)
         acc = stack_vector(
             [
                 self.k_att * (phi_d - phi) - self.k_rate * c[9],
@@ -354,7 +369,7 @@ class QuadrotorPD(ReferenceController):
             ],
             shape,
         )
-        tau = self._I * acc + np.cross(w, self._I * w)
+        tau = self._I * acc + cross(w, self._I * w)
         wrench = np.empty(shape + (4,))
         wrench[..., 0] = T
         wrench[..., 1:] = tau

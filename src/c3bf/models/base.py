@@ -231,7 +231,8 @@ class Model:
 
         ``x`` (..., n) and ``u`` (..., m) with broadcasting batch axes; returns (..., n).
         """
-        return self.f(x) + matvec(self.g(x), np.asarray(u, dtype=float))
+        U, _, _ = unpack_state(u, self.m, f"{self.name} input u")
+        return self.f(x) + matvec(self.g(x), U)
 
     def plant(self) -> "Model":
         """The model used to *simulate* this vehicle (itself, except the bicycle)."""

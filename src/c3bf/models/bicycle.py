@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from c3bf._math import cos, sin, stack_matrix, stack_vector
+from c3bf._math import broadcast_shape, cos, sin, stack_matrix, stack_vector
 from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
 
@@ -173,7 +173,7 @@ class BicycleExact(_BicycleBase):
         """Exact kinematic bicycle, eq. (2), for ``x`` (..., 4) and ``u`` (..., 2); shape (..., 4)."""
         _, xshape, (_, _, th, v) = unpack_state(x, 4, f"{self.name} state x")
         _, ushape, (a, beta) = unpack_state(u, 2, f"{self.name} input u")
-        shape = np.broadcast_shapes(xshape, ushape)
+        shape = broadcast_shape(xshape, ushape)
         return stack_vector(
             [v * cos(th + beta), v * sin(th + beta), v / self.params.l_r * sin(beta), a], shape
         )

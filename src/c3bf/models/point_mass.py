@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from c3bf._math import broadcast_shape
 from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
 
@@ -60,6 +61,16 @@ class _PointMass(Model):
         G = np.zeros(shape + (2 * d, d))
         G[..., d:, :] = np.eye(d)
         return G
+
+    def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``x_dot = [v, u]`` (exactly ``f + g u``) for ``x`` (..., 2d), ``u`` (..., d); shape (..., 2d)."""
+        d = self.dim
+        X, xshape, _ = unpack_state(x, 2 * d, f"{self.name} state x")
+        U, ushape, _ = unpack_state(u, d, f"{self.name} input u")
+        out = np.empty((broadcast_shape(xshape, ushape)) + (2 * d,))
+        out[..., :d] = X[..., d:]
+        out[..., d:] = U
+        return out
 
     def point(self, x: np.ndarray) -> PointKinematics:
         """``p_v = p``, ``v_v = v``, ``a_0 = 0``, ``B_v = I`` over batch axes (fresh, writable arrays)."""

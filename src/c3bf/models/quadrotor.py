@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from c3bf._math import FloatOrArray, cos, matvec, sin, stack_matrix, stack_vector, tan
+from c3bf._math import FloatOrArray, broadcast_shape, cos, cross, matvec, sin, stack_matrix, stack_vector, tan
 from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
 
@@ -104,8 +104,11 @@ def rotation_zyx(phi: FloatOrArray, theta: FloatOrArray, psi: FloatOrArray) -> n
     ndarray, shape (..., 3, 3)
         ``...`` is the broadcast shape of the angles (none for floats).
     """
-    if not all(isinstance(a, float) for a in (phi, theta, psi)):
+    if isinstance(phi, float) and isinstance(theta, float) and isinstance(psi, float):
+        shape: tuple[int, ...] = ()
+    else:
         phi, theta, psi = (np.asarray(a, dtype=float) for a in (phi, theta, psi))
+        shape = broadcast_shape(phi.shape, theta.shape, psi.shape)
     cf, sf = cos(phi), sin(phi)
     ct, st = cos(theta), sin(theta)
     cp, sp = cos(psi), sin(psi)
@@ -115,7 +118,7 @@ def rotation_zyx(phi: FloatOrArray, theta: FloatOrArray, psi: FloatOrArray) -> n
             [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
             [-st, ct * sf, ct * cf],
         ],
-        np.broadcast_shapes(np.shape(phi), np.shape(theta), np.shape(psi)),
+        shape,
     )
 
 
@@ -175,7 +178,7 @@ class Quadrotor(Model):
 
     def _omega_dot_drift(self, w: np.ndarray) -> np.ndarray:
         """``-I^-1 (omega x I omega)`` for body rates ``w`` (..., 3)."""
-        return -self.I_inv * np.cross(w, self.I * w)
+        return -self.I_inv * cross(w, self.I * w)
 
     def f(self, x: np.ndarray) -> np.ndarray:
         """Drift of eq. (5) (gravity, Euler-angle rates ``W^-1 omega``, gyroscopic term), shape (..., 12)."""
@@ -208,7 +211,7 @@ class Quadrotor(Model):
         l = p.l
         w_x_e3 = stack_vector([c[10], -c[9], 0.0], shape)
         wd0 = self._omega_dot_drift(w)
-        inner = np.cross(w, w_x_e3) + stack_vector([wd0[..., 1], -wd0[..., 0], 0.0], shape)
+        inner = cross(w, w_x_e3) + stack_vector([wd0[..., 1], -wd0[..., 0], 0.0], shape)
         a0 = l * matvec(R, inner)
         a0[..., 2] -= p.g
         return PointKinematics(

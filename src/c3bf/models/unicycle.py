@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from c3bf._math import cos, sin, stack_matrix, stack_vector
+from c3bf._math import broadcast_shape, cos, sin, stack_matrix, stack_vector
 from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
 
@@ -96,6 +96,16 @@ class Unicycle(Model):
         G[..., 3, 0] = 1.0
         G[..., 4, 1] = 1.0
         return G
+
+    def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Eq. (1) written out, ``x_dot = [v cos th, v sin th, omega, a, alpha]`` (exactly ``f + g u``).
+
+        ``x`` (..., 5) and ``u`` (..., 2) with broadcasting batch axes; returns (..., 5).
+        """
+        _, xshape, (_, _, th, v, w) = unpack_state(x, 5, "unicycle state x")
+        _, ushape, (a, alpha) = unpack_state(u, 2, "unicycle input u")
+        shape = broadcast_shape(xshape, ushape)
+        return stack_vector([v * cos(th), v * sin(th), w, a, alpha], shape)
 
     def point(self, x: np.ndarray) -> PointKinematics:
         """Body-centre kinematics, paper eqs. (12)-(13) and the module docstring, over batch axes."""
