@@ -305,6 +305,10 @@ def test_batched_model_rejects_wrong_last_axis(name):
         model.point(np.zeros((3, model.n + 1)))
     with pytest.raises(C3BFInputError, match="expected shape"):
         model.f(np.zeros((2, 3, model.n - 1)))
+    with pytest.raises(C3BFInputError, match="expected shape"):
+        model.g(1.0)
+    with pytest.raises(C3BFInputError, match="numeric"):
+        model.point([["a"] * model.n])
 
 
 def test_rotation_zyx_over_batch_axes():
