@@ -1,4 +1,4 @@
-"""Shared helpers for the c3bf tests: an RK4 step of f + g u, seeded state and obstacle samplers.
+"""Shared helpers for the c3bf tests: an RK4 step, seeded state and obstacle samplers.
 
 The helpers are plain functions exposed through the ``tools`` fixture so that
 test modules do not import ``conftest`` directly.
