@@ -1,4 +1,4 @@
-"""Batched filter == single-state filter row by row; batched simulator == a scalar loop."""
+"""Batched filter == single-state filter row by row; lockstep batch simulator == a scalar loop, masks, horizons."""
 
 from __future__ import annotations
 
@@ -11,7 +11,9 @@ import pytest
 
 import c3bf
 from c3bf import Obstacle, SafetyFilter
-from c3bf.batch import BatchSafetyFilter, BatchSimulator, pd_reference, random_scenarios, rk4_batch, solve_qp2
+from c3bf.batch import BatchSafetyFilter, solve_qp2
+from c3bf.control import make_reference
+from c3bf.sim.batch import BatchSimulator, random_scenarios
 from c3bf.errors import C3BFInputError
 
 PLANAR = ("unicycle", "bicycle", "point2d")
@@ -132,14 +134,16 @@ def test_batch_bad_input():
         BatchSafetyFilter(c3bf.make_model("quadrotor"))
 
 
-def _scalar_run(model_name, barrier, sc, duration, dt=0.01, control_dt=0.05):
-    """The same closed loop, one scenario at a time, with SafetyFilter and the model's own plant."""
+def _scalar_run(model_name, barrier, sc, duration, control_dt=0.05, substeps=5):
+    """The same closed loop, one scenario at a time: SafetyFilter, c3bf.control's law, the model's own plant."""
     model = c3bf.make_model(model_name)
     plant = model.plant()
     filt = None if barrier is None else SafetyFilter(model, barrier)
+    dt = control_dt / substeps
     out = []
     for b in range(sc["x0"].shape[0]):
         x = sc["x0"][b].copy()
+        ref = make_reference(model, x, {"type": "goal", "goal": sc["goals"][b]})
         min_clear = (np.linalg.norm(model.position(x) - sc["centers"][b], axis=1) - sc["radii"][b]
                      - model.default_radius).min()
         inf_steps = 0
@@ -147,13 +151,13 @@ def _scalar_run(model_name, barrier, sc, duration, dt=0.01, control_dt=0.05):
             t = k * control_dt
             C = sc["centers"][b] + sc["velocities"][b] * t
             obs = [Obstacle(C[j], velocity=sc["velocities"][b][j], radius=sc["radii"][b][j]) for j in range(C.shape[0])]
-            u_ref = pd_reference(model, x[None, :], sc["goals"][b][None, :])[0]
+            u_ref = ref(t, x)
             if filt is None:
                 u = np.clip(u_ref, model.u_min, model.u_max)
             else:
                 u, info = filt(x, u_ref, obs)
                 inf_steps += info.status != "optimal"
-            for s in range(int(round(control_dt / dt))):
+            for s in range(substeps):
                 k1 = plant.dynamics(x, u)
                 k2 = plant.dynamics(x + 0.5 * dt * k1, u)
                 k3 = plant.dynamics(x + 0.5 * dt * k2, u)
@@ -172,8 +176,9 @@ def _scalar_run(model_name, barrier, sc, duration, dt=0.01, control_dt=0.05):
 def test_simulator_matches_scalar_loop(model_name):
     sc = random_scenarios(model_name, 6, 4, seed=3)
     for barrier in ("c3bf", None):
-        res = BatchSimulator(model_name, barrier, duration=3.0).run(**sc)
+        res = BatchSimulator(model_name, barrier, duration=3.0, backend="numpy").run(**sc)
         ref = _scalar_run(model_name, barrier, sc, 3.0)
+        assert np.all(res.steps == 60) and not res.reached_goal.any()  # no row stopped early
         for b, (x, mc, inf_steps) in enumerate(ref):
             np.testing.assert_allclose(res.final_state[b], x, rtol=1e-7, atol=1e-8)
             assert res.min_clearance[b] == pytest.approx(mc, abs=1e-8)
@@ -181,46 +186,116 @@ def test_simulator_matches_scalar_loop(model_name):
 
 
 def test_simulator_metrics_and_filter_effect():
-    sc = random_scenarios("unicycle", 200, 6, seed=5, speed=0.05)
-    free = BatchSimulator("unicycle", None, duration=25.0).run(**sc)
-    safe = BatchSimulator("unicycle", "c3bf", duration=25.0).run(**sc, record=True)
+    sc = random_scenarios("unicycle", 120, 6, seed=5, speed=0.05)
+    free = BatchSimulator("unicycle", None, duration=40.0, backend="numpy").run(**sc)
+    safe = BatchSimulator("unicycle", "c3bf", duration=40.0, backend="numpy").run(**sc, record=True)
     assert free.reached_goal.mean() > 0.9 and free.collided.mean() > 0.5
     assert safe.collided.mean() < 0.25 * free.collided.mean()
     assert np.all(safe.min_clearance[~safe.collided] >= 0)
+    assert not safe.crashed.any() and not free.crashed.any()  # stop_clearance = -inf: never stopped
     t = safe.time_to_goal
     assert np.all(np.isnan(t) == ~safe.reached_goal) and np.all(t[safe.reached_goal] > 0)
-    assert np.all(safe.path_length[safe.reached_goal] >= 4.0 - 0.1 - 1e-9)  # at least the straight distance
-    assert safe.positions.shape == (safe.control_steps + 1, 200, 2)
+    np.testing.assert_allclose(t[safe.reached_goal], 0.05 * safe.steps[safe.reached_goal], rtol=1e-12)
+    straight = 4.0 - c3bf.make_model("unicycle").params.l - 0.1  # start point to the goal circle
+    assert np.all(safe.path_length[safe.reached_goal] >= straight - 1e-9)
+    assert safe.positions.shape == (safe.steps.max() + 1, 120, 2)
+    assert np.all(free.peak_speed <= 0.22 + 1e-9) and np.all(free.peak_speed > 0.2)  # cruise at v_max
     rec = safe.to_records()
-    assert len(rec) == 200 and set(rec[0]) >= {"collided", "min_clearance", "reached_goal", "time_to_goal_s"}
+    assert len(rec) == 120 and set(rec[0]) >= {"collided", "crashed", "min_clearance_m", "reached_goal", "steps"}
     assert safe.scenario_steps_per_second > 0
 
 
-def test_rk4_batch_matches_model_plant():
-    rng = np.random.default_rng(1)
-    for name in PLANAR:
-        model = c3bf.make_model(name)
-        X = rng.normal(size=(5, model.n))
-        U = rng.normal(size=(5, 2)) * 0.1
-        Y = rk4_batch(model, X, U, 0.02)
-        for i in range(5):
-            f = model.plant().dynamics
-            x, u, dt = X[i], U[i], 0.02
-            k1 = f(x, u)
-            k2 = f(x + dt / 2 * k1, u)
-            k3 = f(x + dt / 2 * k2, u)
-            k4 = f(x + dt * k3, u)
-            np.testing.assert_allclose(Y[i], x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4), rtol=1e-13, atol=1e-14)
+def _padded(sc, counts, extra):
+    """The scenarios with ``counts[b]`` obstacles each, padded to N + extra with junk entries masked out."""
+    B, N = sc["radii"].shape
+    K = N + extra
+    C = np.full((B, K, 2), 0.3)  # junk right next to the robot's path: must neither constrain nor collide
+    V = np.zeros((B, K, 2))
+    R = np.full((B, K), 0.5)
+    M = np.zeros((B, K), dtype=bool)
+    for b, k in enumerate(counts):
+        C[b, :k], V[b, :k], R[b, :k], M[b, :k] = sc["centers"][b, :k], sc["velocities"][b, :k], sc["radii"][b, :k], True
+    return C, V, R, M
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_masked_padding_is_neutral(backend):
+    """A sample's result with masked padding equals its result alone, with only its own obstacles."""
+    if backend == "numba":
+        pytest.importorskip("numba")
+    sc = random_scenarios("unicycle", 8, 5, seed=7, half_width=0.5)
+    counts = np.array([5, 1, 3, 0, 2, 5, 4, 1])
+    C, V, R, M = _padded(sc, counts, 2)
+    sim = BatchSimulator("unicycle", "c3bf", duration=6.0, backend=backend, stop_clearance=-1e-3)
+    res = sim.run(sc["x0"], sc["goals"], C, V, R, mask=M)
+    assert res.modified_steps.sum() > 0 and np.isfinite(res.min_clearance[counts != 0]).all()
+    for b, k in enumerate(counts):
+        alone = sim.run(sc["x0"][b:b + 1], sc["goals"][b], sc["centers"][b, :k], sc["velocities"][b, :k],
+                        sc["radii"][b, :k])
+        np.testing.assert_array_equal(res.final_state[b], alone.final_state[0])
+        for f in ("min_clearance", "path_length", "steps", "infeasible_steps", "modified_steps", "collided"):
+            assert getattr(res, f)[b] == getattr(alone, f)[0], (b, f)
+    assert res.min_clearance[3] == np.inf  # no obstacle present at all
+
+
+def test_result_independent_of_batch_mates():
+    sc = random_scenarios("bicycle", 10, 4, seed=9)
+    sim = BatchSimulator("bicycle", "c3bf", duration=3.0, stop_clearance=-1e-3, backend="numpy")
+    full = sim.run(**sc)
+    order = np.array([7, 2, 9])
+    part = sim.run(**{k: v[order] for k, v in sc.items()})
+    np.testing.assert_array_equal(part.final_state, full.final_state[order])
+    np.testing.assert_array_equal(part.infeasible_steps, full.infeasible_steps[order])
+    np.testing.assert_array_equal(part.path_length, full.path_length[order])
+
+
+def test_per_sample_horizon():
+    sc = random_scenarios("point2d", 4, 2, seed=1)
+    horizon = np.array([0.5, 1.0, 0.27, 2.0])
+    res = BatchSimulator("point2d", "c3bf", backend="numpy").run(**sc, horizon=horizon, record=True)
+    np.testing.assert_array_equal(res.steps, [10, 20, 6, 40])  # ceil(T / 0.05) control steps
+    assert res.positions.shape[0] == 41
+    np.testing.assert_array_equal(res.positions[-1, 0], res.positions[10, 0])  # frozen after its horizon
+    assert not np.array_equal(res.positions[11, 3], res.positions[10, 3])
+    short = BatchSimulator("point2d", "c3bf", duration=0.5, backend="numpy").run(**sc)
+    np.testing.assert_array_equal(short.final_state[0], res.final_state[0])
+
+
+def test_stop_on_clearance():
+    """A run stops at the end of the control period in which its clearance fell below stop_clearance."""
+    sc = random_scenarios("point2d", 1, 1, seed=0)
+    C = np.array([[2.0, 0.0]])
+    free = BatchSimulator("point2d", None, duration=8.0, backend="numpy")
+    through = free.run(sc["x0"], sc["goals"], C, radii=[0.3], record=True)
+    assert through.collided[0] and not through.crashed[0] and through.reached_goal[0]
+    stop = BatchSimulator("point2d", None, duration=8.0, backend="numpy", stop_clearance=-0.01)
+    res = stop.run(sc["x0"], sc["goals"], C, radii=[0.3], record=True)
+    assert res.crashed[0] and res.collided[0] and not res.reached_goal[0]
+    k = int(res.steps[0])
+    clear = np.linalg.norm(through.positions[:, 0] - C[0], axis=1) - 0.3 - 0.1
+    assert clear[k] < -0.01 and clear[k - 1] >= -0.01 + 0.0  # stopped in the first period that went below
+    assert -0.01 > res.min_clearance[0] >= clear[k] - 0.05
+    np.testing.assert_array_equal(res.positions[-1, 0], through.positions[k, 0])
 
 
 def test_simulator_bad_input():
-    with pytest.raises(C3BFInputError, match="expected one of"):
+    with pytest.raises(C3BFInputError, match="planar model with 2 inputs"):
         BatchSimulator("quadrotor")
-    with pytest.raises(C3BFInputError, match="multiple"):
-        BatchSimulator("unicycle", dt=0.03, control_dt=0.05)
+    with pytest.raises(C3BFInputError, match="substeps"):
+        BatchSimulator("unicycle", substeps=0)
+    with pytest.raises(C3BFInputError, match="stop_clearance"):
+        BatchSimulator("unicycle", stop_clearance=0.1)
+    with pytest.raises(C3BFInputError, match="backend"):
+        BatchSimulator("unicycle", backend="cuda")
     sim = BatchSimulator("unicycle", duration=0.1)
     with pytest.raises(C3BFInputError, match="x0"):
         sim.run(np.zeros((2, 4)), [1, 0], np.zeros((1, 2)), radii=[0.2])
+    with pytest.raises(C3BFInputError, match="mask"):
+        sim.run(np.zeros((2, 5)), [1, 0], np.zeros((1, 2)), radii=[0.2], mask=[1])
+    with pytest.raises(C3BFInputError, match="horizon"):
+        sim.run(np.zeros((2, 5)), [1, 0], np.zeros((1, 2)), radii=[0.2], horizon=[1.0, -1.0])
+    with pytest.raises(C3BFInputError, match="radii"):
+        sim.run(np.zeros((2, 5)), [1, 0], np.zeros((1, 2)))
 
 
 def test_batch_works_without_numba():
@@ -231,7 +306,8 @@ def test_batch_works_without_numba():
     code = (
         "import sys; sys.modules['numba'] = None\n"
         "import numpy as np, c3bf\n"
-        "from c3bf.batch import BatchSafetyFilter, BatchSimulator, random_scenarios\n"
+        "from c3bf.batch import BatchSafetyFilter\n"
+        "from c3bf.sim.batch import BatchSimulator, random_scenarios\n"
         "from c3bf.errors import C3BFInputError\n"
         "m = c3bf.make_model('unicycle')\n"
         "bf = BatchSafetyFilter(m)\n"
@@ -239,13 +315,14 @@ def test_batch_works_without_numba():
         "u, info = bf(np.zeros((2, 5)), np.zeros((2, 2)), [[1.0, 0.0]], radii=[0.2])\n"
         "assert np.all(np.isfinite(u))\n"
         "assert BatchSimulator('unicycle', duration=0.1).run(**random_scenarios('unicycle', 2, 2)).meta['backend'] == 'numpy'\n"
-        "try:\n"
-        "    BatchSafetyFilter(m, backend='numba')\n"
-        "except C3BFInputError as e:\n"
-        "    assert 'c3bf[fast]' in str(e)\n"
-        "else:\n"
-        "    raise SystemExit('no error')\n"
-        "assert 'c3bf.batch._kernels' not in sys.modules\n"
+        "for make in (lambda: BatchSafetyFilter(m, backend='numba'), lambda: BatchSimulator(m, backend='numba')):\n"
+        "    try:\n"
+        "        make()\n"
+        "    except C3BFInputError as e:\n"
+        "        assert 'c3bf[fast]' in str(e)\n"
+        "    else:\n"
+        "        raise SystemExit('no error')\n"
+        "assert 'c3bf.batch._kernels' not in sys.modules and 'c3bf._numba.sim' not in sys.modules\n"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr

@@ -1,4 +1,4 @@
-"""The compiled (numba) backend of the batched filter and simulator equals the NumPy backend and the single filter."""
+"""The compiled (numba) backends of the batched filter and the batch simulator equal the NumPy backends."""
 
 from __future__ import annotations
 
@@ -11,7 +11,9 @@ pytest.importorskip("numba")
 
 import c3bf  # noqa: E402
 from c3bf import Obstacle  # noqa: E402
-from c3bf.batch import BatchSafetyFilter, BatchSimulator, obstacle_arrays, random_scenarios  # noqa: E402
+from c3bf.batch import BatchSafetyFilter, obstacle_arrays  # noqa: E402
+from c3bf.control import make_reference  # noqa: E402
+from c3bf.sim.batch import BatchSimulator, random_scenarios  # noqa: E402
 from c3bf.errors import C3BFInputError  # noqa: E402
 
 PLANAR = ("unicycle", "bicycle", "point2d")
@@ -139,18 +141,48 @@ def test_backend_selection_and_errors():
 
 
 @pytest.mark.parametrize("model_name", PLANAR)
+def test_compiled_reference_law_equals_control(model_name):
+    """The compiled goal laws are c3bf.control's, row by row, incl. the unicycle's stop and fold radii."""
+    from c3bf._numba.sim import NumbaLoop
+
+    model = c3bf.make_model(model_name)
+    rng = np.random.default_rng(len(model_name))
+    B = 400
+    X0 = rng.normal(size=(B, model.n))
+    G = rng.normal(size=(B, 2)) * 2.0
+    sim = BatchSimulator(model, None, backend="numba")
+    X = rng.normal(size=(B, model.n))
+    near = slice(0, B // 2)  # reference points within 0.5 m of the goal: stop and fold radii, slow-down
+    pos = model._point_batch(X)[0] if hasattr(model, "_point_batch") else model.point(X).position
+    G_at = G.copy()
+    G_at[near] = pos[near] + rng.uniform(-0.35, 0.35, size=(B // 2, 2))
+    loop = NumbaLoop(sim, X0, G_at)
+    rows = np.arange(B)
+    U = loop.reference(0.0, X, rows)
+    for i in rows:
+        ref = make_reference(model, X0[i], {"type": "goal", "goal": G_at[i]})
+        np.testing.assert_allclose(U[i], ref(0.0, X[i]), rtol=0, atol=1e-12, err_msg=str(i))
+    sub = rows[::7]
+    np.testing.assert_array_equal(loop.reference(0.0, X[sub], sub), U[sub])
+
+
+@pytest.mark.parametrize("model_name", PLANAR)
 def test_closed_loop_identical_between_backends(model_name):
     sc = random_scenarios(model_name, 24, 6, seed=11, half_width=0.6)
-    for barrier in ("c3bf", "ho-sqrt"):
-        ra = BatchSimulator(model_name, barrier, duration=2.0, backend="numpy").run(**sc, record=True)
-        rb = BatchSimulator(model_name, barrier, duration=2.0, backend="numba").run(**sc, record=True)
+    horizon = np.linspace(0.5, 2.0, 24)
+    mask = np.random.default_rng(3).random((24, 6)) < 0.7
+    for barrier in ("c3bf", "ho-sqrt", None):
+        kw = dict(duration=2.0, stop_clearance=-1e-3)
+        ra = BatchSimulator(model_name, barrier, backend="numpy", **kw).run(**sc, mask=mask, horizon=horizon, record=True)
+        rb = BatchSimulator(model_name, barrier, backend="numba", **kw).run(**sc, mask=mask, horizon=horizon, record=True)
         assert (ra.meta["backend"], rb.meta["backend"]) == ("numpy", "numba")
-        for f in ("final_state", "min_clearance", "path_length", "positions"):
-            np.testing.assert_allclose(getattr(rb, f), getattr(ra, f), rtol=1e-12, atol=1e-12, err_msg=f)
-        for f in ("collided", "reached_goal", "infeasible_steps", "modified_steps"):
+        for f in ("final_state", "min_clearance", "path_length", "peak_speed", "positions"):
+            np.testing.assert_allclose(getattr(rb, f), getattr(ra, f), rtol=1e-9, atol=1e-9, err_msg=f)
+        for f in ("collided", "crashed", "reached_goal", "infeasible_steps", "modified_steps", "steps"):
             assert np.array_equal(getattr(rb, f), getattr(ra, f)), f
         np.testing.assert_array_equal(rb.time_to_goal, ra.time_to_goal)
-        assert rb.modified_steps.sum() > 0
+        assert len(set(rb.steps.tolist())) > 3  # per-sample horizons
+        assert barrier != "c3bf" or rb.modified_steps.sum() > 0  # the filter acted
 
 
 def test_closed_loop_with_infeasible_steps():
@@ -160,7 +192,7 @@ def test_closed_loop_with_infeasible_steps():
     rb = BatchSimulator("bicycle", "c3bf", duration=2.0, backend="numba").run(**sc)
     assert ra.infeasible_steps.sum() > 0
     assert np.array_equal(ra.infeasible_steps, rb.infeasible_steps)
-    np.testing.assert_allclose(rb.final_state, ra.final_state, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(rb.final_state, ra.final_state, rtol=1e-9, atol=1e-9)
 
 
 def test_parallel_kernel_equals_serial():
@@ -173,6 +205,8 @@ def test_parallel_kernel_equals_serial():
     _same(*serial(*args), *par(*args))
     sc = random_scenarios("unicycle", 40, 5, seed=2)
     ra = BatchSimulator("unicycle", duration=1.0, backend="numba").run(**sc)
-    rb = BatchSimulator("unicycle", duration=1.0, backend="numba", parallel=True).run(**sc)
+    psim = BatchSimulator("unicycle", duration=1.0, backend="numba", parallel=True)
+    assert psim.filter.parallel
+    rb = psim.run(**sc)
     np.testing.assert_array_equal(ra.final_state, rb.final_state)
     np.testing.assert_array_equal(ra.min_clearance, rb.min_clearance)

@@ -1,0 +1,244 @@
+"""Compiled closed loop of :class:`c3bf.sim.batch.BatchSimulator` (backend ``"numba"``).
+
+Imported only when numba is importable.  Row by row, in the same floating
+point operations as the NumPy backend:
+
+* :func:`reference_rows`: the goal laws of :mod:`c3bf.control` with their
+  gains (``kind`` 0 :class:`~c3bf.control.UnicyclePD`, 1
+  :class:`~c3bf.control.BicycleStanley`, 2 :class:`~c3bf.control.PointMassPD`),
+  clipped to the model's bounds;
+* :func:`hold_rows`: zero-order hold of ``u`` over one control period,
+  ``substeps`` classical RK4 steps of the plant (unicycle, *exact* kinematic
+  bicycle, planar double integrator), after each step the reference point,
+  the path length and the true clearance ``min_j |p_v - c_j(t)| - r_j - w/2``
+  over the present obstacles.
+
+The filter between the two is :class:`c3bf.batch.BatchSafetyFilter`'s own
+compiled backend.  Task data (goal, start point, task direction, speed, gains)
+are read from the :mod:`c3bf.control` controllers themselves, so both backends
+use the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numba import njit
+
+from c3bf.control import BicycleStanley, PointMassPD, UnicyclePD, make_reference
+
+if TYPE_CHECKING:  # pragma: no cover
+    from c3bf.sim.batch import BatchSimulator
+
+_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+
+#: kernel kind of each reference-law class (the plant and reference point follow the model)
+_LAWS = {UnicyclePD: 0, BicycleStanley: 1, PointMassPD: 2}
+
+
+@njit(**_JIT)
+def _wrap(a):
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+@njit(**_JIT)
+def _position(kind, mpar, x):
+    """Reference point ``p_v``: unicycle offset ``l`` ahead of the axle, else ``(x, y)``."""
+    if kind == 0:
+        l = mpar[0]
+        th = x[2]
+        return x[0] + l * math.cos(th), x[1] + l * math.sin(th)
+    return x[0], x[1]
+
+
+@njit(**_JIT)
+def reference_rows(kind, mpar, gains, rows, X, goal, start, direction, speed, lo, hi, out):
+    """``u_ref`` of rows ``rows`` at states ``X`` (len(rows), n) into ``out`` (len(rows), 2).
+
+    ``mpar``: unicycle ``[l]``, bicycle ``[l_f, l_r]``; ``gains`` in the order of
+    the controller's ``defaults``; ``goal``, ``start``, ``direction`` (B, 2) are
+    indexed by the original row numbers.
+    """
+    for q in range(rows.size):
+        i = rows[q]
+        x = X[q]
+        if kind == 0:  # UnicyclePD: k_v, k_theta, k_omega, k_goal, stop_radius, fold_radius
+            k_v, k_th, k_w, k_g, stop_r, fold_r = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5]
+            th, v, w = x[2], x[3], x[4]
+            px, py = _position(kind, mpar, x)
+            dx = goal[i, 0] - px
+            dy = goal[i, 1] - py
+            dist = math.hypot(dx, dy)
+            th_d = math.atan2(dy, dx) if dist > stop_r else th
+            c = math.cos(th_d - th)
+            if dist < fold_r and c < 0.0:
+                th_d += math.pi
+                v_d = min(speed, k_g * dist) * c
+            else:
+                v_d = min(speed, k_g * dist) * max(c, 0.0)
+            u0 = k_v * (v_d - v)
+            u1 = k_th * _wrap(th_d - th) - k_w * w
+        elif kind == 1:  # BicycleStanley: k_v, k_stanley, softening, delta_max, k_goal
+            k_v, k_s, soft, d_max, k_g = gains[0], gains[1], gains[2], gains[3], gains[4]
+            l_f, l_r = mpar[0], mpar[1]
+            th, v = x[2], x[3]
+            d0, d1 = direction[i, 0], direction[i, 1]
+            th_d = math.atan2(d1, d0)
+            r0 = (x[0] + l_f * math.cos(th)) - start[i, 0]
+            r1 = (x[1] + l_f * math.sin(th)) - start[i, 1]
+            e = d1 * r0 - d0 * r1
+            delta = _wrap(th_d - th) + math.atan2(k_s * e, soft + abs(v))
+            delta = min(max(delta, -d_max), d_max)
+            along = (goal[i, 0] - x[0]) * d0 + (goal[i, 1] - x[1]) * d1
+            v_d = min(speed, k_g * max(along, 0.0))
+            u0 = k_v * (v_d - v)
+            u1 = math.atan(l_r * math.tan(delta) / (l_f + l_r))
+        else:  # PointMassPD: kp_pos, k_vel
+            kp, k_vel = gains[0], gains[1]
+            c0 = kp * (goal[i, 0] - x[0])
+            c1 = kp * (goal[i, 1] - x[1])
+            nrm = math.sqrt(c0 * c0 + c1 * c1)
+            if nrm > speed:
+                c0 = c0 * (speed / nrm)
+                c1 = c1 * (speed / nrm)
+            u0 = k_vel * (c0 - x[2])
+            u1 = k_vel * (c1 - x[3])
+        out[q, 0] = min(max(u0, lo[0]), hi[0])
+        out[q, 1] = min(max(u1, lo[1]), hi[1])
+
+
+@njit(**_JIT)
+def _plant(kind, mpar, x, u0, u1, out):
+    """``x_dot`` of the plant: unicycle, exact kinematic bicycle (``mpar[1] = l_r``), double integrator."""
+    if kind == 0:
+        th, v = x[2], x[3]
+        out[0] = v * math.cos(th)
+        out[1] = v * math.sin(th)
+        out[2] = x[4]
+        out[3] = u0
+        out[4] = u1
+    elif kind == 1:
+        th, v = x[2], x[3]
+        out[0] = v * math.cos(th + u1)
+        out[1] = v * math.sin(th + u1)
+        out[2] = v / mpar[1] * math.sin(u1)
+        out[3] = u0
+    else:
+        out[0] = x[2]
+        out[1] = x[3]
+        out[2] = u0
+        out[3] = u1
+
+
+@njit(**_JIT)
+def hold_rows(kind, mpar, rows, X, U, t0, period, substeps, pos, path, C0, V, clear_r, M, cl_min):
+    """Zero-order hold of ``U`` over ``period`` for the rows ``rows`` (states ``X`` updated in place).
+
+    ``pos`` (B, 2) holds ``p_v`` of every row and ``path`` (B,) its path length
+    (both updated); ``cl_min`` (len(rows),) receives the smallest clearance after
+    the RK4 steps of this period.
+    """
+    n = X.shape[1]
+    N = C0.shape[1]
+    k1 = np.empty(n)
+    k2 = np.empty(n)
+    k3 = np.empty(n)
+    k4 = np.empty(n)
+    y = np.empty(n)
+    h = period / substeps
+    h2 = 0.5 * h
+    h6 = h / 6.0
+    for q in range(rows.size):
+        i = rows[q]
+        x = X[q]
+        u0, u1 = U[q, 0], U[q, 1]
+        best = np.inf
+        for j in range(substeps):
+            _plant(kind, mpar, x, u0, u1, k1)
+            for s in range(n):
+                y[s] = x[s] + h2 * k1[s]
+            _plant(kind, mpar, y, u0, u1, k2)
+            for s in range(n):
+                y[s] = x[s] + h2 * k2[s]
+            _plant(kind, mpar, y, u0, u1, k3)
+            for s in range(n):
+                y[s] = x[s] + h * k3[s]
+            _plant(kind, mpar, y, u0, u1, k4)
+            for s in range(n):
+                x[s] = x[s] + h6 * (((k1[s] + 2.0 * k2[s]) + 2.0 * k3[s]) + k4[s])
+            px, py = _position(kind, mpar, x)
+            path[i] += math.hypot(px - pos[i, 0], py - pos[i, 1])
+            pos[i, 0] = px
+            pos[i, 1] = py
+            t = t0 + (j + 1) * h
+            for o in range(N):
+                if M[i, o]:
+                    dx = (C0[i, o, 0] + V[i, o, 0] * t) - px
+                    dy = (C0[i, o, 1] + V[i, o, 1] * t) - py
+                    cl = math.sqrt(dx * dx + dy * dy) - clear_r[i, o]
+                    if cl < best:
+                        best = cl
+        cl_min[q] = best
+
+
+def covers(model) -> bool:
+    """Whether the compiled loop has the plant, reference point and reference law of ``model``."""
+    return _model_kind(model) is not None
+
+
+def _model_kind(model):
+    from c3bf.models.bicycle import Bicycle, BicycleExact
+    from c3bf.models.point_mass import PointMass2D
+    from c3bf.models.unicycle import Unicycle
+
+    t = type(model)  # exact classes only: a subclass may change its plant or kinematics
+    if t is Unicycle:
+        return 0, np.array([float(model.params.l)])
+    if t is Bicycle or t is BicycleExact:
+        return 1, np.array([float(model.params.l_f), float(model.params.l_r)])
+    if t is PointMass2D:
+        return 2, np.zeros(0)
+    return None
+
+
+class NumbaLoop:
+    """The compiled reference law and hold of one :meth:`BatchSimulator.run` call.
+
+    The task of every row is taken from the controller :mod:`c3bf.control` builds
+    for it (``make_reference(model, x0, {"type": "goal", "goal": g})``).
+    """
+
+    def __init__(self, sim: "BatchSimulator", x0: np.ndarray, goals: np.ndarray) -> None:
+        model = sim.model
+        kind, self.mpar = _model_kind(model)
+        ctrls = [make_reference(model, x, {"type": "goal", "goal": g}) for x, g in zip(x0, goals)]
+        B = x0.shape[0]
+        law = type(ctrls[0]) if ctrls else None
+        if B and _LAWS.get(law) != kind:
+            raise TypeError(f"no compiled reference law for {law.__name__} on {model.name}")  # pragma: no cover
+        self.kind = kind
+        self.gains = np.array([getattr(ctrls[0], k) for k in law.defaults], dtype=float) if B else np.zeros(0)
+        self.speed = float(ctrls[0].speed) if B else 0.0
+        self.goal = np.ascontiguousarray([c.goal for c in ctrls], dtype=float).reshape(B, 2)
+        self.start = np.ascontiguousarray([c.start for c in ctrls], dtype=float).reshape(B, 2)
+        self.direction = np.ascontiguousarray([c.direction for c in ctrls], dtype=float).reshape(B, 2)
+        self.lo = np.ascontiguousarray(model.u_min, dtype=float)
+        self.hi = np.ascontiguousarray(model.u_max, dtype=float)
+        self.period, self.substeps = sim.control_dt, sim.substeps
+
+    def reference(self, t: float, X: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """``u_ref`` (len(rows), 2) of the rows ``rows`` at their states ``X``."""
+        out = np.empty((rows.size, 2))
+        reference_rows(self.kind, self.mpar, self.gains, rows.astype(np.int64), np.ascontiguousarray(X),
+                       self.goal, self.start, self.direction, self.speed, self.lo, self.hi, out)
+        return out
+
+    def hold(self, X, U, rows, t, pos, path, C0, V, clear_r, M):
+        """States after one control period, ``p_v`` of the rows and their smallest clearance in it."""
+        X = np.ascontiguousarray(X, dtype=float)
+        cl_min = np.empty(rows.size)
+        hold_rows(self.kind, self.mpar, rows.astype(np.int64), X, np.ascontiguousarray(U, dtype=float), t,
+                  self.period, self.substeps, pos, path, C0, V, clear_r, M, cl_min)
+        return X, pos[rows], cl_min
