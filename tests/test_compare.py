@@ -1,4 +1,4 @@
-"""Monte-Carlo comparison: generators, lockstep runner, statistics, determinism, claims."""
+"""Monte-Carlo comparison: generators, the batch simulator under compare, statistics, determinism, claims."""
 
 from __future__ import annotations
 
@@ -12,10 +12,8 @@ import numpy as np
 import pytest
 
 from c3bf.errors import C3BFInputError
-from c3bf.filter import SafetyFilter
-from c3bf.study.compare import RUN_COLUMNS, run_compare, run_rows
-from c3bf.study.generators import generate_sample, generate_samples, sample_rng
-from c3bf.study.lockstep import BATCH_MODELS, LockstepRunner, solve_batch_qp
+from c3bf.study.compare import CRASH_CLEARANCE, RUN_COLUMNS, run_compare, run_rows, simulate_samples
+from c3bf.study.generators import MODEL_SPECS, generate_sample, generate_samples, sample_rng
 from c3bf.study.stats import bootstrap_interval, wilson_interval
 
 FAST_TOWARD = dict(approach="toward", speed_ratio=(1.5, 2.0), n_obstacles=(1, 3))
@@ -39,7 +37,7 @@ def test_sample_is_independent_of_chunking():
     assert np.random.default_rng(child).random() == sample_rng(7, 3).random()
 
 
-@pytest.mark.parametrize("model", sorted(BATCH_MODELS))
+@pytest.mark.parametrize("model", sorted(MODEL_SPECS))
 def test_generator_ranges_and_start_flags(model):
     S = generate_samples(model, 3, 60)
     assert all(1 <= s.n_obstacles <= 20 for s in S)
@@ -61,58 +59,20 @@ def test_generator_rejects_bad_input():
         generate_sample("unicycle", 0, 0, n_obstacles=(0, 3))
 
 
-# ------------------------------------------------------------- lockstep = filter
-@pytest.mark.parametrize("model", sorted(BATCH_MODELS))
-@pytest.mark.parametrize("barrier", ["c3bf", "hocbf", "ho-sqrt", "ellipse"])
-def test_batch_filter_matches_safety_filter(model, barrier):
-    """The runner's vectorised constraints and exact QP give SafetyFilter's input, moving obstacles included."""
-    warnings.simplefilter("ignore")
-    S = generate_samples(model, 11, 25)
-    run = LockstepRunner(model, barrier)
-    bm = BATCH_MODELS[model](run.model)
-    rng = np.random.default_rng(1)
-    X = np.stack([s.x0 for s in S]) + rng.normal(0.0, 0.3, (len(S), run.model.n))
-    bm.setup(X, np.stack([s.goal for s in S]))
-    K = max(s.n_obstacles for s in S)
-    C = np.full((len(S), K, 2), 1e6)
-    V = np.zeros((len(S), K, 2))
-    R = np.full((len(S), K), 0.1)
-    M = np.zeros((len(S), K), dtype=bool)
-    for i, s in enumerate(S):
-        k = s.n_obstacles
-        C[i, :k], V[i, :k], R[i, :k], M[i, :k] = s.centers, s.velocities, s.radii, True
-    U_ref = np.clip(bm.reference(X) + rng.normal(0.0, 0.5, (len(S), 2)), bm.lo, bm.hi)
-    U, feas = run._filter(bm, X, U_ref, C, V, R + run.R, M)
-    flt = SafetyFilter(run.model, barrier)
-    n_opt = 0
-    for i, s in enumerate(S):
-        u, info = flt(X[i], U_ref[i], s.obstacles())
-        assert feas[i] == (info.status == "optimal")
-        if info.ok:
-            n_opt += 1
-            np.testing.assert_allclose(U[i], u, atol=1e-8)
-    assert n_opt >= 5
-
-
-def test_batch_qp_exact_on_random_problems():
-    """Active-set enumeration equals the library's DAQP/closed form on random 2-input QPs."""
-    from c3bf.qp import solve_daqp
-
-    rng = np.random.default_rng(5)
-    B, K = 200, 6
-    A = rng.normal(size=(B, K, 2))
-    b = rng.normal(size=(B, K))
-    u_ref = rng.normal(size=(B, 2)) * 2
-    lo, hi = np.array([-1.5, -1.0]), np.array([1.5, 1.0])
-    U, feas = solve_batch_qp(u_ref, A, b, lo, hi)
-    agree = 0
-    for i in range(B):
-        res = solve_daqp(np.eye(2), u_ref[i], A[i], b[i], lo, hi)
-        assert feas[i] == (res.status == "optimal"), i
-        if feas[i]:
-            np.testing.assert_allclose(U[i], res.u, atol=1e-7)
-            agree += 1
-    assert 20 < agree < B
+# ------------------------------------------------------- compare's simulation
+def test_compare_runs_each_sample_as_alone():
+    """Padding by masks, per-sample horizons, crash stop: a sample's run does not depend on its chunk."""
+    samples = generate_samples("unicycle", 3, 12)
+    counts = {s.n_obstacles for s in samples}
+    assert len(counts) > 2  # the chunk really is padded
+    batch = simulate_samples("unicycle", "c3bf", samples)
+    assert set(batch.steps.tolist()) != {batch.steps.max()}  # rows stopped at different times
+    for i in (0, 5, 11):
+        alone = simulate_samples("unicycle", "c3bf", samples[i : i + 1])
+        assert batch.steps[i] == alone.steps[0] <= math.ceil(samples[i].horizon_s / 0.05)
+        np.testing.assert_array_equal(batch.final_state[i], alone.final_state[0])
+        assert batch.min_clearance[i] == alone.min_clearance[0]
+    assert np.array_equal(batch.crashed, batch.min_clearance < CRASH_CLEARANCE)
 
 
 # ---------------------------------------------------------------------- stats

@@ -1,11 +1,13 @@
 """Monte-Carlo comparison of barriers on the same random encounters (``c3bf compare``).
 
 For ``samples`` encounters of :mod:`c3bf.study.generators` (seeded) and each
-barrier, the encounter is simulated by the vectorised lockstep runner
-(:mod:`c3bf.study.lockstep`: the library's barriers and an exact CBF-QP,
-identical to :class:`c3bf.filter.SafetyFilter` with ``W = I``), plus once
-without obstacles to get the obstacle-free reference path.  Outputs in
-``out_dir``:
+barrier, the encounter is simulated by the lockstep batch simulator
+(:class:`c3bf.sim.batch.BatchSimulator`: the reference laws of
+:mod:`c3bf.control`, the batched CBF-QP :class:`c3bf.batch.BatchSafetyFilter`
+with ``W = I``, control period 0.05 s held over two RK4 steps of the plant,
+the sample's own horizon, obstacle lists padded with masked entries, a run
+stopped at a crash), plus once without obstacles to get the obstacle-free
+reference path.  Outputs in ``out_dir``:
 
 ``runs.csv``
     one row per (sample, barrier), sorted by sample then barrier order:
@@ -50,11 +52,11 @@ import numpy as np
 
 from c3bf.barriers.base import available_barriers
 from c3bf.errors import C3BFInputError
-from c3bf.study.generators import generate_sample
-from c3bf.study.lockstep import BATCH_MODELS, LockstepRunner
+from c3bf.sim.batch import BatchResult, BatchSimulator
+from c3bf.study.generators import MODEL_SPECS, Sample, generate_sample
 from c3bf.study.stats import RATE_METRICS, format_summary, summarize, wilson_interval
 
-__all__ = ["run_compare", "run_chunk", "run_rows", "write_rows", "read_rows", "RUN_COLUMNS", "plot_compare"]
+__all__ = ["run_compare", "run_chunk", "simulate_samples", "run_rows", "write_rows", "read_rows", "RUN_COLUMNS", "plot_compare"]
 
 #: outcome columns of runs.csv (the sample's features follow)
 RUN_COLUMNS = (
@@ -78,6 +80,41 @@ DEFAULT_BARRIERS = ("c3bf", "hocbf", "ho-sqrt", "ellipse")
 DEFAULT_CHUNK = 50
 #: a run with true clearance below this is a crash (and stops), m; any clearance < 0 is a collision
 CRASH_CLEARANCE = -1e-3
+#: control period (s) and RK4 steps per period of the simulated encounters
+CONTROL_DT = 0.05
+SUBSTEPS = 2
+
+
+def simulate_samples(
+    model: str, barrier: str | None, samples: Sequence[Sample], gamma: float = 1.0, margin: float = 0.0,
+    with_obstacles: bool = True, backend: str = "auto",
+) -> BatchResult:
+    """Simulate ``samples`` with one barrier (``None``/``"none"``: unfiltered) in one lockstep batch.
+
+    Obstacle lists are padded to the batch's largest count with masked entries
+    (absent: they neither constrain nor collide); each sample runs for its own
+    ``horizon_s`` and stops at a crash (clearance < :data:`CRASH_CLEARANCE`) or
+    at its goal (``MODEL_SPECS[model].goal_tol``).  ``with_obstacles=False``
+    gives the obstacle-free reference runs.
+    """
+    B = len(samples)
+    d = 2
+    K = max((s.n_obstacles for s in samples), default=0) if with_obstacles else 0
+    C = np.zeros((B, K, d))
+    V = np.zeros((B, K, d))
+    R = np.ones((B, K))
+    M = np.zeros((B, K), dtype=bool)
+    for i, s in enumerate(samples[:B] if K else ()):
+        k = s.n_obstacles
+        C[i, :k], V[i, :k], R[i, :k], M[i, :k] = s.centers, s.velocities, s.radii, True
+    sim = BatchSimulator(
+        model, None if barrier in (None, "none") else barrier, gamma, margin, control_dt=CONTROL_DT,
+        substeps=SUBSTEPS, stop_clearance=CRASH_CLEARANCE, goal_tol=MODEL_SPECS[model].goal_tol, backend=backend,
+    )
+    return sim.run(
+        np.stack([s.x0 for s in samples]).astype(float), np.stack([s.goal for s in samples]).astype(float), C, V, R,
+        mask=M, horizon=np.array([s.horizon_s for s in samples], dtype=float),
+    )
 
 
 def _r(x: float) -> float:
@@ -101,36 +138,33 @@ def run_chunk(
     warnings.simplefilter("ignore")  # relative-degree warnings of the ellipse barrier: reported in the docs
     opts = dict(sample_options or {})
     samples = [generate_sample(model, seed, int(i), margin=margin, **opts) for i in indices]
-    ref = LockstepRunner(model, None, gamma, margin, stop_clearance=CRASH_CLEARANCE).run(samples, with_obstacles=False)
+    ref = simulate_samples(model, None, samples, gamma, margin, with_obstacles=False)
     rows: list[dict[str, Any]] = []
-    per_barrier = {}
-    for b in barriers:
-        runner = LockstepRunner(model, None if b == "none" else b, gamma, margin, stop_clearance=CRASH_CLEARANCE)
-        per_barrier[b] = runner.run(samples)
+    per_barrier = {b: simulate_samples(model, b, samples, gamma, margin) for b in barriers}
     for i, s in enumerate(samples):
         feats = s.features()
         for b in barriers:
             r = per_barrier[b]
             reached = bool(r.reached_goal[i])
             steps = int(r.steps[i])
-            ref_len = float(ref.path_length_m[i]) if ref.reached_goal[i] else math.nan
-            ratio = float(r.path_length_m[i]) / ref_len if reached and ref_len > 0 else math.nan
+            ref_len = float(ref.path_length[i]) if ref.reached_goal[i] else math.nan
+            ratio = float(r.path_length[i]) / ref_len if reached and ref_len > 0 else math.nan
             row = {
                 "sample": s.index,
                 "barrier": b,
                 "collided": bool(r.collided[i]),
-                "crashed": bool(r.min_clearance_m[i] < CRASH_CLEARANCE),
+                "crashed": bool(r.crashed[i]),
                 "infeasible_steps": int(r.infeasible_steps[i]),
                 "steps": steps,
                 "infeasible_step_frac": _r(r.infeasible_steps[i] / steps) if steps else 0.0,
                 "any_infeasible": bool(r.infeasible_steps[i] > 0),
                 "reached_goal": reached,
-                "time_to_goal_s": _r(r.time_to_goal_s[i]) if reached else math.nan,
-                "min_clearance_m": _r(r.min_clearance_m[i]),
-                "path_length_m": _r(r.path_length_m[i]),
+                "time_to_goal_s": _r(r.time_to_goal[i]) if reached else math.nan,
+                "min_clearance_m": _r(r.min_clearance[i]),
+                "path_length_m": _r(r.path_length[i]),
                 "ref_path_length_m": _r(ref_len),
                 "path_length_ratio": _r(ratio),
-                "max_speed_mps": _r(r.max_speed_mps[i]),
+                "max_speed_mps": _r(r.peak_speed[i]),
             }
             row.update(feats)
             rows.append(row)
@@ -220,8 +254,8 @@ def _execute(
 
 
 def _check_common(model: str, samples: int, jobs: int | None, executor: str, barriers: Iterable[str]) -> tuple[int, tuple[str, ...]]:
-    if model not in BATCH_MODELS:
-        raise C3BFInputError(f"compare --model: expected one of {sorted(BATCH_MODELS)}, got {model!r}")
+    if model not in MODEL_SPECS:
+        raise C3BFInputError(f"compare --model: expected one of {sorted(MODEL_SPECS)}, got {model!r}")
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
         raise C3BFInputError(f"compare --samples: expected an integer >= 1, got {samples!r}")
     if jobs is None:
