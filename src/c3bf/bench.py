@@ -21,9 +21,11 @@ record is a dict with at least ``case``, ``impl``, ``median_us``, ``p95_us``,
   one, both timed in the same run; ``[numba, parallel]`` is the compiled
   kernel with ``parallel=True``, rows spread over all cores); the ``first
   call`` rows give the one-off JIT cost (compilation, or loading numba's cache);
-* closed loop: ``c3bf`` (Python loop, one scenario, SafetyFilter + RK4) and
-  ``c3bf-batched`` (:class:`c3bf.batch.BatchSimulator`, per backend),
-  ``per_second`` in scenario-steps per second;
+* closed loop: ``c3bf`` (Python loop, one scenario, SafetyFilter + RK4),
+  ``c3bf-batched`` (:class:`c3bf.sim.batch.BatchSimulator`, per backend) and
+  ``c3bf compare`` (:func:`c3bf.study.compare.run_rows` on that simulator, in
+  the same run, ``ratio`` = simulator over compare), ``per_second`` in
+  scenario-steps per second;
 * growth with the number of obstacles (single) and of agents (batched).
 
 cvxpy/qpsolvers are optional (extra ``baselines``): without them those rows
@@ -174,23 +176,28 @@ def _single_rows(quick: bool, records: list, peers: dict) -> None:
                                        note="qpsolvers.solve_qp(solver='osqp'), eps 1e-9, no warm start"))
 
 
+def _goal_references(model, x0: np.ndarray, goals: np.ndarray) -> list:
+    """The c3bf.control goal law of every row (the simulator's law and gains)."""
+    from c3bf.control import make_reference
+
+    return [make_reference(model, x, {"type": "goal", "goal": g}) for x, g in zip(x0, goals)]
+
+
 def _closed_loop_states(B: int, n_obs: int, seconds: float, seed: int):
     """States, references and obstacles after ``seconds`` of a filtered closed loop (realistic workload)."""
-    from c3bf.batch import BatchSafetyFilter, pd_reference, random_scenarios, rk4_batch
+    from c3bf.batch import BatchSafetyFilter
+    from c3bf.sim.batch import BatchSimulator, random_scenarios
 
     model = make_model("unicycle")
     bf = BatchSafetyFilter(model, "c3bf")
     sc = random_scenarios(model, B, n_obs, seed=seed, **SPARSE)
-    X = sc["x0"]
-    dt, cdt = 0.01, 0.05
-    for k in range(int(round(seconds / cdt))):
-        C = sc["centers"] + sc["velocities"] * (k * cdt)
-        U, _ = bf(X, pd_reference(model, X, sc["goals"]), C, sc["velocities"], sc["radii"])
-        for _ in range(5):
-            X = rk4_batch(model, X, U, dt)
-    k = int(round(seconds / cdt))
-    C = sc["centers"] + sc["velocities"] * (k * cdt)
-    return bf, X, pd_reference(model, X, sc["goals"]), C, sc["velocities"], sc["radii"]
+    res = BatchSimulator(model, "c3bf", duration=seconds, substeps=5).run(**sc)
+    X = res.final_state
+    t = res.steps * 0.05  # rows that reached their goal stopped earlier
+    refs = _goal_references(model, sc["x0"], sc["goals"])
+    U = np.stack([ref(tb, x) for ref, tb, x in zip(refs, t, X)])
+    C = sc["centers"] + sc["velocities"] * t[:, None, None]
+    return bf, X, U, C, sc["velocities"], sc["radii"]
 
 
 def _time_batch(bf, args, reps: int) -> np.ndarray:
@@ -215,7 +222,8 @@ def _backends() -> tuple[tuple[str, dict], ...]:
 
 def _jit_rows(records: list) -> None:
     """Time of the first numba call in this process (compilation, or loading the on-disk cache)."""
-    from c3bf.batch import BatchSafetyFilter, BatchSimulator, random_scenarios
+    from c3bf.batch import BatchSafetyFilter
+    from c3bf.sim.batch import BatchSimulator, random_scenarios
 
     if len(_backends()) == 1:
         records.append({"case": "batched", "impl": "skipped", "median_us": math.nan, "p95_us": math.nan,
@@ -271,12 +279,15 @@ def _batched_rows(quick: bool, records: list) -> None:
 
 
 def _closed_loop_rows(quick: bool, records: list) -> None:
-    from c3bf.batch import BatchSimulator, pd_reference, random_scenarios
+    from c3bf.sim import rk4_step
+    from c3bf.sim.batch import BatchSimulator, random_scenarios
+    from c3bf.study.compare import run_rows
 
     model = make_model("unicycle")
     plant = model.plant()
     filt = SafetyFilter(model, "c3bf")
     sc = random_scenarios(model, 4, 10, seed=2, **SPARSE)
+    refs = _goal_references(model, sc["x0"], sc["goals"])
     steps_done = 0
     t0 = time.perf_counter()
     per_step = []
@@ -287,31 +298,42 @@ def _closed_loop_rows(quick: bool, records: list) -> None:
             t = k * 0.05
             C = sc["centers"][b] + sc["velocities"][b] * t
             obs = [Obstacle(C[j], velocity=sc["velocities"][b][j], radius=sc["radii"][b][j]) for j in range(10)]
-            u, _ = filt(x, pd_reference(model, x[None, :], sc["goals"][b][None, :])[0], obs)
+            u, _ = filt(x, refs[b](t, x), obs)
             for _ in range(5):
-                dt = 0.01
-                k1 = plant.dynamics(x, u)
-                k2 = plant.dynamics(x + 0.5 * dt * k1, u)
-                k3 = plant.dynamics(x + 0.5 * dt * k2, u)
-                k4 = plant.dynamics(x + dt * k3, u)
-                x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                x = rk4_step(plant.dynamics, x, u, 0.01)
             per_step.append((time.perf_counter_ns() - ts) * 1e-3)
             steps_done += 1
     wall = time.perf_counter() - t0
     records.append(_record("closed-loop unicycle/10obs", "c3bf", np.array(per_step), per_second=steps_done / wall,
-                           note="one scenario at a time: SafetyFilter + PD + 5 RK4 substeps per control step"))
+                           note="one scenario at a time: SafetyFilter + c3bf.control PD + 5 RK4 substeps per control step"))
     B = 1000 if quick else 5000
     duration = 2.0 if quick else 5.0
     sc = random_scenarios("unicycle", B, 10, seed=3, **SPARSE)
+    sim_rate = {}
     for backend, kw in _backends():
-        sim = BatchSimulator("unicycle", "c3bf", duration=duration, **kw)
+        sim = BatchSimulator("unicycle", "c3bf", duration=duration, substeps=5, **kw)
         res = sim.run(**sc)
-        per = res.wall_time_s / (B * res.control_steps) * 1e6
+        steps = int(res.steps.sum())
+        per = res.wall_time_s / steps * 1e6
+        sim_rate[backend] = res.scenario_steps_per_second
         records.append({"case": f"closed-loop unicycle/10obs [{backend}]", "impl": "c3bf-batched", "backend": backend,
                         "median_us": per, "p95_us": per, "per_second": res.scenario_steps_per_second, "batch": B,
-                        "note": f"BatchSimulator, B={B}, {res.control_steps} control steps x 5 RK4 substeps; "
-                                f"collided {res.collided.mean():.1%}, infeasible steps {res.infeasible_steps.sum()}, "
-                                f"8 x 6 m field"})
+                        "note": f"BatchSimulator, B={B}, {steps} scenario-steps (<= {int(res.steps.max())} control "
+                                f"steps x 5 RK4 substeps each); collided {res.collided.mean():.1%}, infeasible steps "
+                                f"{res.infeasible_steps.sum()}, 8 x 6 m field"})
+    # c3bf compare (one process, one barrier) on the same simulator, measured in this run
+    samples = 50 if quick else 200
+    t0 = time.perf_counter()
+    rows = run_rows("unicycle", ("c3bf",), samples=samples, seed=0, jobs=1)
+    wall = time.perf_counter() - t0
+    steps = sum(int(r["steps"]) for r in rows)
+    rate = steps / wall
+    best = max(sim_rate.values())
+    records.append({"case": "closed-loop compare unicycle/c3bf", "impl": "c3bf compare", "median_us": wall / steps * 1e6,
+                    "p95_us": wall / steps * 1e6, "per_second": rate, "ratio": best / rate,
+                    "note": f"run_rows, {samples} samples, jobs=1, chunks of 50: scenario-steps of the c3bf runs "
+                            f"({steps}) over the whole wall time (sample generation and the obstacle-free reference "
+                            f"runs included); ratio = fastest BatchSimulator row above / this (target <= 2)"})
 
 
 def _growth_rows(quick: bool, records: list) -> None:

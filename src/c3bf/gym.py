@@ -29,11 +29,12 @@ try:
 except ImportError as exc:  # optional dependency
     raise ImportError("c3bf.gym needs gymnasium: pip install 'c3bf[gym]'") from exc
 
-from c3bf.batch import BatchSafetyFilter, rk4_batch
+from c3bf.batch import BatchSafetyFilter
 from c3bf.errors import C3BFInputError
 from c3bf.filter import SafetyFilter
 from c3bf.geometry import Obstacle
 from c3bf.models import make_model
+from c3bf.sim import rk4_step
 
 __all__ = ["SafetyFilterWrapper", "SafetyFilterVectorWrapper", "C3BFNavEnv", "nav_state", "nav_obstacles"]
 
@@ -234,12 +235,11 @@ class C3BFNavEnv(gymnasium.Env):
     def step(self, action: Any):
         u = np.clip(np.asarray(action, dtype=float).reshape(2), self.model.u_min, self.model.u_max)
         before = float(np.linalg.norm(self.goal - self.position()))
-        X = self.state[None, :]
+        plant = self.model.plant().dynamics
         collided = False
         for _ in range(self.substeps):
-            X = rk4_batch(self.model, X, u[None, :], self.dt)
+            self.state = rk4_step(plant, self.state, u, self.dt)
             self.centers = self.centers + self.velocities * self.dt
-            self.state = X[0]
             collided |= self.clearance() < 0.0
         self.steps += 1
         dist = float(np.linalg.norm(self.goal - self.position()))

@@ -1,21 +1,19 @@
-"""Batched safety filtering and lockstep simulation of many scenarios (NumPy-vectorised, or compiled).
+"""Batched safety filtering of many states at once (NumPy-vectorised, or compiled).
 
 * :class:`BatchSafetyFilter`: B states filtered in one call, the same answers
-  as :class:`c3bf.SafetyFilter` row by row (planar two-input models).
-* :class:`BatchSimulator`: B scenarios run in lockstep (vectorised RK4, PD
-  reference to a goal, constant-velocity obstacles, zero-order hold), with
-  per-scenario metrics for Monte-Carlo studies.
-
-Both take ``backend="auto" | "numba" | "numpy"``: with the optional extra
-``fast`` (numba) installed, ``"auto"`` runs compiled kernels that perform the
-same operations as the NumPy code (tests check u to 1e-9 and the diagnostics
-to 1e-12; in practice the results are bit-identical);
-without numba everything runs on NumPy.
+  as :class:`c3bf.SafetyFilter` row by row (planar two-input models);
+  ``backend="auto" | "numba" | "numpy"``: with the optional extra ``fast``
+  (numba) installed, ``"auto"`` runs compiled kernels that perform the same
+  operations as the NumPy code; without numba everything runs on NumPy.
+* :class:`BatchSimulator`, :class:`BatchResult`, :func:`random_scenarios` are
+  re-exported from :mod:`c3bf.sim.batch` (the lockstep batch simulator) for
+  compatibility.
 """
+
+from typing import Any
 
 from c3bf.batch.filter import BatchInfo, BatchSafetyFilter, numba_available, obstacle_arrays
 from c3bf.batch.qp2 import solve_qp2
-from c3bf.batch.sim import BatchResult, BatchSimulator, PDGains, pd_reference, plant_dynamics, random_scenarios, rk4_batch
 
 __all__ = [
     "BatchSafetyFilter",
@@ -25,9 +23,16 @@ __all__ = [
     "solve_qp2",
     "BatchSimulator",
     "BatchResult",
-    "PDGains",
-    "pd_reference",
-    "plant_dynamics",
     "random_scenarios",
-    "rk4_batch",
 ]
+
+_FROM_SIM = ("BatchSimulator", "BatchResult", "random_scenarios")
+
+
+def __getattr__(name: str) -> Any:
+    # lazy: c3bf.sim.batch imports c3bf.batch.filter, so an eager import here would be circular
+    if name in _FROM_SIM:
+        from c3bf.sim import batch
+
+        return getattr(batch, name)
+    raise AttributeError(f"module 'c3bf.batch' has no attribute {name!r}")
