@@ -41,7 +41,7 @@ def _batch(rng, model, B, N, spread=1.5):
         q = B // 8
         X[:q, 2 if model.name == "point2d" else 3:] = 0.0  # robot at rest ...
         V[:q] = 0.0  # ... and static obstacles: |v| = 0
-        pos = model._point_batch(X)[0]
+        pos = model.point(X).position
         C[q : 2 * q, 0] = pos[q : 2 * q] + 0.05  # inside the inflated obstacle
         rad = R[2 * q : 3 * q, 0] + model.default_radius
         C[2 * q : 3 * q, 0] = pos[2 * q : 3 * q] + np.stack([rad * 1.0001, 0 * rad], 1)  # boundary band
@@ -153,7 +153,7 @@ def test_compiled_reference_law_equals_control(model_name):
     sim = BatchSimulator(model, None, backend="numba")
     X = rng.normal(size=(B, model.n))
     near = slice(0, B // 2)  # reference points within 0.5 m of the goal: stop and fold radii, slow-down
-    pos = model._point_batch(X)[0] if hasattr(model, "_point_batch") else model.point(X).position
+    pos = model.point(X).position
     G_at = G.copy()
     G_at[near] = pos[near] + rng.uniform(-0.35, 0.35, size=(B // 2, 2))
     loop = NumbaLoop(sim, X0, G_at)

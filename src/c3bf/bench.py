@@ -176,17 +176,10 @@ def _single_rows(quick: bool, records: list, peers: dict) -> None:
                                        note="qpsolvers.solve_qp(solver='osqp'), eps 1e-9, no warm start"))
 
 
-def _goal_references(model, x0: np.ndarray, goals: np.ndarray) -> list:
-    """The c3bf.control goal law of every row (the simulator's law and gains)."""
-    from c3bf.control import make_reference
-
-    return [make_reference(model, x, {"type": "goal", "goal": g}) for x, g in zip(x0, goals)]
-
-
 def _closed_loop_states(B: int, n_obs: int, seconds: float, seed: int):
     """States, references and obstacles after ``seconds`` of a filtered closed loop (realistic workload)."""
     from c3bf.batch import BatchSafetyFilter
-    from c3bf.sim.batch import BatchSimulator, random_scenarios
+    from c3bf.sim.batch import BatchSimulator, goal_reference, random_scenarios
 
     model = make_model("unicycle")
     bf = BatchSafetyFilter(model, "c3bf")
@@ -194,8 +187,7 @@ def _closed_loop_states(B: int, n_obs: int, seconds: float, seed: int):
     res = BatchSimulator(model, "c3bf", duration=seconds, substeps=5).run(**sc)
     X = res.final_state
     t = res.steps * 0.05  # rows that reached their goal stopped earlier
-    refs = _goal_references(model, sc["x0"], sc["goals"])
-    U = np.stack([ref(tb, x) for ref, tb, x in zip(refs, t, X)])
+    U = goal_reference(model, sc["x0"], sc["goals"])(seconds, X)  # the goal laws do not depend on t
     C = sc["centers"] + sc["velocities"] * t[:, None, None]
     return bf, X, U, C, sc["velocities"], sc["radii"]
 
@@ -279,15 +271,15 @@ def _batched_rows(quick: bool, records: list) -> None:
 
 
 def _closed_loop_rows(quick: bool, records: list) -> None:
-    from c3bf.sim import rk4_step
-    from c3bf.sim.batch import BatchSimulator, random_scenarios
+    from c3bf.sim.batch import BatchSimulator, goal_reference, random_scenarios
+    from c3bf.sim.integrate import hold
     from c3bf.study.compare import run_rows
 
     model = make_model("unicycle")
     plant = model.plant()
     filt = SafetyFilter(model, "c3bf")
     sc = random_scenarios(model, 4, 10, seed=2, **SPARSE)
-    refs = _goal_references(model, sc["x0"], sc["goals"])
+    refs = [goal_reference(model, x, g) for x, g in zip(sc["x0"], sc["goals"])]
     steps_done = 0
     t0 = time.perf_counter()
     per_step = []
@@ -299,8 +291,7 @@ def _closed_loop_rows(quick: bool, records: list) -> None:
             C = sc["centers"][b] + sc["velocities"][b] * t
             obs = [Obstacle(C[j], velocity=sc["velocities"][b][j], radius=sc["radii"][b][j]) for j in range(10)]
             u, _ = filt(x, refs[b](t, x), obs)
-            for _ in range(5):
-                x = rk4_step(plant.dynamics, x, u, 0.01)
+            x = hold(plant.dynamics, x, u, 0.05, 5)
             per_step.append((time.perf_counter_ns() - ts) * 1e-3)
             steps_done += 1
     wall = time.perf_counter() - t0

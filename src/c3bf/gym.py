@@ -34,7 +34,7 @@ from c3bf.errors import C3BFInputError
 from c3bf.filter import SafetyFilter
 from c3bf.geometry import Obstacle
 from c3bf.models import make_model
-from c3bf.sim import rk4_step
+from c3bf.sim.integrate import rk4_step
 
 __all__ = ["SafetyFilterWrapper", "SafetyFilterVectorWrapper", "C3BFNavEnv", "nav_state", "nav_obstacles"]
 

@@ -206,24 +206,27 @@ def _model_kind(model):
 class NumbaLoop:
     """The compiled reference law and hold of one :meth:`BatchSimulator.run` call.
 
-    The task of every row is taken from the controller :mod:`c3bf.control` builds
-    for it (``make_reference(model, x0, {"type": "goal", "goal": g})``).
+    The tasks of the rows are taken from the vectorised controller
+    :mod:`c3bf.control` builds for them (``make_reference(model, x0, {"type":
+    "goal", "goal": goals})``): same goal, start point, direction, speed, gains.
     """
 
     def __init__(self, sim: "BatchSimulator", x0: np.ndarray, goals: np.ndarray) -> None:
         model = sim.model
         kind, self.mpar = _model_kind(model)
-        ctrls = [make_reference(model, x, {"type": "goal", "goal": g}) for x, g in zip(x0, goals)]
         B = x0.shape[0]
-        law = type(ctrls[0]) if ctrls else None
-        if B and _LAWS.get(law) != kind:
-            raise TypeError(f"no compiled reference law for {law.__name__} on {model.name}")  # pragma: no cover
         self.kind = kind
-        self.gains = np.array([getattr(ctrls[0], k) for k in law.defaults], dtype=float) if B else np.zeros(0)
-        self.speed = float(ctrls[0].speed) if B else 0.0
-        self.goal = np.ascontiguousarray([c.goal for c in ctrls], dtype=float).reshape(B, 2)
-        self.start = np.ascontiguousarray([c.start for c in ctrls], dtype=float).reshape(B, 2)
-        self.direction = np.ascontiguousarray([c.direction for c in ctrls], dtype=float).reshape(B, 2)
+        self.goal = self.start = self.direction = np.zeros((B, 2))
+        self.gains, self.speed = np.zeros(0), 0.0
+        if B:
+            ctrl = make_reference(model, x0, {"type": "goal", "goal": goals})
+            law = type(ctrl)
+            if _LAWS.get(law) != kind:
+                raise TypeError(f"no compiled reference law for {law.__name__} on {model.name}")  # pragma: no cover
+            self.gains = np.array([getattr(ctrl, k) for k in law.defaults], dtype=float)
+            self.speed = float(ctrl.speed)
+            self.goal, self.start, self.direction = (
+                np.ascontiguousarray(a, dtype=float).reshape(B, 2) for a in (ctrl.goal, ctrl.start, ctrl.direction))
         self.lo = np.ascontiguousarray(model.u_min, dtype=float)
         self.hi = np.ascontiguousarray(model.u_max, dtype=float)
         self.period, self.substeps = sim.control_dt, sim.substeps

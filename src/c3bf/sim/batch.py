@@ -40,16 +40,17 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from c3bf.batch.filter import BatchSafetyFilter, numba_available
-from c3bf.control import make_reference
+from c3bf.control import ReferenceController, make_reference
 from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model, make_model
+from c3bf.sim.integrate import hold
 
-__all__ = ["BatchSimulator", "BatchResult", "random_scenarios"]
+__all__ = ["BatchSimulator", "BatchResult", "random_scenarios", "goal_reference"]
 
 BACKENDS = ("auto", "numba", "numpy")
 #: a row whose horizon ends within this of a control instant does not take that step, s
@@ -59,52 +60,13 @@ _TIME_TOL = 1e-12
 # ----------------------------------------------------------------- model adapters
 def _point(model: Model, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Reference point ``p_v`` (B, d) and its velocity ``v_v`` (B, d) of states X (B, n)."""
-    legacy = getattr(model, "_point_batch", None)  # until models accept batch axes in point()
-    if legacy is not None:
-        pos, vel = legacy(X)[:2]
-        return pos, vel
     pk = model.point(X)
     return pk.position, pk.velocity
 
 
-def _plant_dynamics(model: Model) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-    """``x_dot = F(x, u)`` of ``model.plant()`` for X (B, n), U (B, m)."""
-    plant = model.plant()
-
-    def rows(X: np.ndarray, U: np.ndarray) -> np.ndarray:  # until plants accept batch axes
-        return np.stack([plant.dynamics(x, u) for x, u in zip(X, U)]) if X.shape[0] else np.zeros_like(X)
-
-    return rows
-
-
-class _Reference:
-    """The :mod:`c3bf.control` law of ``model`` for B rows: ``ref(t, X) -> U_ref`` (B, m)."""
-
-    def __init__(self, model: Model, x0: np.ndarray, goals: np.ndarray) -> None:
-        spec = {"type": "goal"}
-        self.rows = [make_reference(model, x, dict(spec, goal=g)) for x, g in zip(x0, goals)]
-        self.m = model.m
-
-    def __call__(self, t: float, X: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """Reference inputs (len(rows), m) of the rows ``rows`` (indices) of the states ``X`` (B, n)."""
-        if rows.size == 0:
-            return np.zeros((0, self.m))
-        return np.stack([self.rows[i](t, X[i]) for i in rows])
-
-
-def hold(dynamics, x: np.ndarray, u: np.ndarray, period: float, substeps: int,
-         on_substep: Callable[[np.ndarray, int], None] | None = None) -> np.ndarray:
-    """Zero-order hold of ``u`` over ``period``: ``substeps`` RK4 steps, ``on_substep(x, k)`` after each."""
-    h = period / substeps
-    for k in range(substeps):
-        k1 = dynamics(x, u)
-        k2 = dynamics(x + 0.5 * h * k1, u)
-        k3 = dynamics(x + 0.5 * h * k2, u)
-        k4 = dynamics(x + h * k3, u)
-        x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        if on_substep is not None:
-            on_substep(x, k)
-    return x
+def goal_reference(model: Model, x0: np.ndarray, goals: np.ndarray) -> ReferenceController:
+    """The :mod:`c3bf.control` goal law of ``model`` for B rows: ``ref(t, X (B, n)) -> U_ref (B, m)``."""
+    return make_reference(model, x0, {"type": "goal", "goal": goals})
 
 
 # ------------------------------------------------------------------------ result
@@ -447,9 +409,9 @@ class BatchSimulator:
             from c3bf._numba.sim import NumbaLoop
 
             loop = NumbaLoop(self, X, G)
-        else:
-            ref = _Reference(model, X, G)
-            dyn = _plant_dynamics(model)
+        elif B:
+            ref = goal_reference(model, X, G)
+            dyn = model.plant().dynamics
 
         for k in range(n_steps):
             t = k * cdt
@@ -460,7 +422,7 @@ class BatchSimulator:
                     positions.append(pos.copy())
                 continue
             Xa = X[act]
-            U_ref = loop.reference(t, Xa, act) if self.backend == "numba" else ref(t, X, act)
+            U_ref = loop.reference(t, Xa, act) if self.backend == "numba" else ref(t, X)[act]
             if self.filter is not None and N:
                 U, status, mod = self._filter(Xa, U_ref, C0[act] + V[act] * t, V[act], R[act], M[act])
                 infeasible[act] += status != "optimal"
