@@ -233,16 +233,21 @@ def qp2(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
 
 
 @njit(**_JIT)
-def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg, boxG, boxg, fixc, fixv, Winv, W,
-                lo, hi, n1diag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes):
+def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv,
+                Winv, W, lo, hi, wdiag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified,
+                has_axes, has_mask):
     """Lie derivatives, QP and diagnostics of rows ``start..stop-1`` (writes every output array there).
 
-    Without ``has_axes`` the semi-axes are the radii (``Ax`` is not read).  ``code``: 0 optimal,
-    1 infeasible (closed-form fallback done), 2 error, 3 the row needs the caller's least-violation
-    fallback, then :func:`finish_rows`.
+    Without ``has_axes`` the semi-axes are the radii (``Ax`` is not read); without ``has_mask`` every
+    obstacle is present (``M`` is not read).  A masked pair is not read: it reports ``h = inf``,
+    ``L_f h = L_g h = 0``, ``b = -inf``, flags 0, ``r = 0``, and the QP is built from the present
+    pairs only, in their order (so the row is solved exactly as the row without the masked pairs).
+    ``code``: 0 optimal, 1 infeasible (closed-form fallback done, one present obstacle and ``wdiag``),
+    2 error, 3 the row needs the caller's least-violation fallback, then :func:`finish_rows`.
     """
     N = C.shape[1]
-    K = max(N + boxg.shape[0], 1)
+    kb = boxg.shape[0]
+    K = max(N + kb, 1)
     G = np.empty((K, 2))
     gg = np.empty(K)
     gl = np.empty(K)
@@ -250,14 +255,27 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr,
     cs = np.empty((K, 4))
     viol1 = np.empty((K, K), dtype=np.bool_)
     xs = np.empty((K * K, 4))
+    fixc = np.empty(K, dtype=np.int64)
+    fixv = np.empty(K)
     for i in range(start, stop):
         ia = i if has_axes else 0
+        im = i if has_mask else 0
         ur0 = U[i, 0]
         ur1 = U[i, 1]
         px, py, wx, wy, a0x, a0y, b00, b01, b10, b11, c00, c01, c10, c11, has_bp = point(kind, mpar, X[i])
         gam = gamma
         noin = consts[_NOIN]
+        k = 0  # present pairs so far (rows of the QP)
         for j in range(N):
+            if has_mask and not M[im, j]:
+                h[i, j] = np.inf
+                Lf[i, j] = 0.0
+                Lg[i, j, 0] = 0.0
+                Lg[i, j, 1] = 0.0
+                b[i, j] = -np.inf
+                flags[i, j] = 0
+                rad[i, j] = 0.0
+                continue
             p0 = C[i, j, 0] - px
             p1 = C[i, j, 1] - py
             v0 = V[i, j, 0] - wx
@@ -287,23 +305,28 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr,
             b[i, j] = bj
             flags[i, j] = fl
             rad[i, j] = r
-            G[j, 0] = g0
-            G[j, 1] = g1
-            gg[j] = bj
-        kb = boxg.shape[0]
-        for k in range(kb):
-            G[N + k, 0] = boxG[k, 0]
-            G[N + k, 1] = boxG[k, 1]
-            gg[N + k] = boxg[k]
-        if N == 0:
+            G[k, 0] = g0
+            G[k, 1] = g1
+            gg[k] = bj
+            fixc[k] = -1
+            fixv[k] = 0.0
+            k += 1
+        n_present = k
+        for q in range(kb):
+            G[n_present + q, 0] = boxG[q, 0]
+            G[n_present + q, 1] = boxG[q, 1]
+            gg[n_present + q] = boxg[q]
+            fixc[n_present + q] = boxfixc[q]
+            fixv[n_present + q] = boxfixv[q]
+        if n_present == 0:
             u0, u1, ok = ur0, ur1, True
         else:
-            u0, u1, ok = qp2(ur0, ur1, G, gg, N + kb, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs)
+            u0, u1, ok = qp2(ur0, ur1, G, gg, n_present + kb, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs)
         u0 = min(max(u0, lo[0]), hi[0])
         u1 = min(max(u1, lo[1]), hi[1])
         code[i] = 0
         if not ok:
-            if n1diag:  # closed form's fallback: the box point maximising a.u (ties toward u_ref)
+            if wdiag and n_present == 1:  # closed form's fallback: the box point maximising a.u (ties toward u_ref)
                 ga, gb = G[0, 0], G[0, 1]
                 uc0 = min(max(ur0, lo[0]), hi[0])
                 uc1 = min(max(ur1, lo[1]), hi[1])
@@ -319,36 +342,45 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr,
 
 
 @njit(**_JIT)
-def filter_batch(kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg, boxG, boxg, fixc, fixv, Winv, W, lo, hi,
-                 n1diag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes):
+def filter_batch(kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv, Winv, W,
+                 lo, hi, wdiag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes,
+                 has_mask):
     """:func:`filter_rows` over the whole batch, in this thread."""
-    filter_rows(0, X.shape[0], kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg,
-                boxG, boxg, fixc, fixv, Winv, W, lo, hi, n1diag, consts, h, Lf, Lg, b, flags, rad, u, code,
-                residual, active, slack, modified, has_axes)
+    filter_rows(0, X.shape[0], kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc,
+                boxfixv, Winv, W, lo, hi, wdiag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
+                modified, has_axes, has_mask)
 
 
 @njit(**_JIT, parallel=True)
-def filter_batch_parallel(kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg, boxG, boxg, fixc, fixv, Winv, W,
-                          lo, hi, n1diag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
-                          modified, has_axes):
+def filter_batch_parallel(kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv,
+                          Winv, W, lo, hi, wdiag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
+                          modified, has_axes, has_mask):
     """:func:`filter_rows` on chunks of rows run in parallel (``prange``; rows are independent)."""
     B = X.shape[0]
     nchunk = min(B, 64)
     for c in prange(nchunk):
-        filter_rows(c * B // nchunk, (c + 1) * B // nchunk, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg,
-                    boxG, boxg, fixc, fixv, Winv, W, lo, hi, n1diag, consts, h, Lf, Lg, b, flags, rad, u, code,
-                    residual, active, slack, modified, has_axes)
+        filter_rows(c * B // nchunk, (c + 1) * B // nchunk, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr,
+                    mg, boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, consts, h, Lf, Lg, b, flags, rad, u,
+                    code, residual, active, slack, modified, has_axes, has_mask)
 
 
 @njit(**_INL)
 def finish_row(i, ur0, ur1, Lg, b, lo, hi, ftol, u, code, residual, active, slack, modified):
-    """Never-NaN guard, residuals, slack, active set, status (0 optimal, 1 infeasible, 2 error), modified."""
+    """Never-NaN guard, residuals, slack, active set, status (0 optimal, 1 infeasible, 2 error), modified.
+
+    A masked pair (``b = -inf``) reports residual 0, slack 0, not active.
+    """
     if not (math.isfinite(u[i, 0]) and math.isfinite(u[i, 1])):
         u[i, 0] = min(max(ur0, lo[0]), hi[0])
         u[i, 1] = min(max(ur1, lo[1]), hi[1])
         code[i] = 2
     viol = False
     for j in range(b.shape[1]):
+        if b[i, j] == -np.inf:
+            residual[i, j] = 0.0
+            slack[i, j] = 0.0
+            active[i, j] = False
+            continue
         res = (Lg[i, j, 0] * u[i, 0] + Lg[i, j, 1] * u[i, 1]) - b[i, j]
         residual[i, j] = res
         sl = max(-res, 0.0)
@@ -370,10 +402,12 @@ def finish_rows(rows, U, Lg, b, lo, hi, consts, u, code, residual, active, slack
 
 
 @njit(**_JIT)
-def check_obstacles(C, V, R, Ax, has_axes):
-    """All obstacle data finite, radii (and axes) > 0."""
+def check_obstacles(C, V, R, Ax, M, has_axes, has_mask):
+    """All present obstacle data finite, radii (and axes) > 0 (masked entries are not read)."""
     for i in range(C.shape[0]):
         for j in range(C.shape[1]):
+            if has_mask and not M[i, j]:
+                continue
             if not (math.isfinite(C[i, j, 0]) and math.isfinite(C[i, j, 1]) and math.isfinite(V[i, j, 0])
                     and math.isfinite(V[i, j, 1]) and math.isfinite(R[i, j]) and R[i, j] > 0):
                 return False

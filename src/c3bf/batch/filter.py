@@ -289,7 +289,9 @@ class BatchSafetyFilter:
         self.parallel = bool(parallel)
 
     # ------------------------------------------------------------------
-    def _obstacles(self, B: int, centers: Any, velocities: Any, radii: Any, axes: Any, check: bool = True):
+    def _obstacles(self, B: int, centers: Any, velocities: Any, radii: Any, axes: Any, check: bool = True,
+                   mask: Any = None):
+        """Obstacle arrays broadcast to (B, N, ...) and the mask (B, N) or None; values checked if ``check``."""
         C = np.asarray(centers, dtype=float)
         if C.ndim == 2:
             C = np.broadcast_to(C, (B,) + C.shape)
@@ -324,24 +326,49 @@ class BatchSafetyFilter:
             if R.shape != (B, N):
                 raise C3BFInputError(f"BatchSafetyFilter radii: expected shape ({N},) or ({B}, {N}), got {R.shape}")
             Ax = np.broadcast_to(R[..., None], (B, N, 2))
-        if not check:  # shapes only (the numba backend checks the values in compiled code)
-            return C, V, R, Ax
-        for name, arr in (("centers", C), ("velocities", V), ("radii", R), ("axes", Ax)):
+        M = self._mask(B, N, mask)
+        if check:  # else shapes only (the numba backend checks the values in compiled code)
+            self._check_values(C, V, R, Ax, M)
+        return C, V, R, Ax, M
+
+    @staticmethod
+    def _check_values(C, V, R, Ax, mask) -> None:
+        """Finite obstacle data, radii and axes > 0, on the present entries (masked ones are never read)."""
+        if mask is None:
+            sel = (C, V, R, Ax)
+        else:
+            sel = (C[mask], V[mask], R[mask], Ax[mask])
+        for name, arr in zip(("centers", "velocities", "radii", "axes"), sel):
             if not np.all(np.isfinite(arr)):
                 raise C3BFInputError(f"BatchSafetyFilter {name}: expected finite values")
-        if np.any(R <= 0) or np.any(Ax <= 0):
+        if np.any(sel[2] <= 0) or np.any(sel[3] <= 0):
             raise C3BFInputError("BatchSafetyFilter: expected radii and axes > 0")
-        return C, V, R, Ax
 
-    def lie(self, x: Any, centers: Any, velocities: Any = None, radii: Any = None, axes: Any = None):
+    @staticmethod
+    def _mask(B: int, N: int, mask: Any) -> np.ndarray | None:
+        """The obstacle mask as (B, N) bool (True = present), or None when every entry is present."""
+        if mask is None:
+            return None
+        M = np.asarray(mask)
+        if M.dtype != np.bool_:
+            raise C3BFInputError(f"BatchSafetyFilter mask: expected a bool array, got dtype {M.dtype}")
+        if M.shape == (N,):
+            M = np.broadcast_to(M, (B, N))
+        if M.shape != (B, N):
+            raise C3BFInputError(f"BatchSafetyFilter mask: expected shape ({N},) or ({B}, {N}), got {M.shape}")
+        return None if M.all() else np.ascontiguousarray(M)
+
+    def lie(self, x: Any, centers: Any, velocities: Any = None, radii: Any = None, axes: Any = None,
+            mask: Any = None):
         """``h, L_f h, L_g h`` (B, N), (B, N), (B, N, 2), flags (B, N), enclosing radius (B, N).
 
-        Same maths as :meth:`c3bf.barriers.Barrier.lie_batch`, over all (robot, obstacle) pairs.
+        Same maths as :meth:`c3bf.barriers.Barrier.lie_batch`, over all (robot, obstacle) pairs;
+        masked entries (``mask`` False) report ``h = inf``, ``L_f h = 0``, ``L_g h = 0``, flags 0, r 0.
         """
         X = self._states(x)
         B = X.shape[0]
-        C, V, R, Ax = self._obstacles(B, centers, velocities, radii, axes)
-        return self._lie(X, C, V, R, Ax)
+        C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, mask=mask)
+        return self._lie(X, C, V, R, Ax, M)
 
     def _states(self, x: Any) -> np.ndarray:
         X = np.asarray(x, dtype=float)
@@ -352,34 +379,53 @@ class BatchSafetyFilter:
             raise C3BFInputError("BatchSafetyFilter x: expected finite values")
         return X
 
-    def _lie(self, X, C, V, R, Ax):
+    def _lie(self, X, C, V, R, Ax, M=None):
+        """Lie derivatives of every present (row, obstacle) pair; masked pairs get the neutral values."""
         B, N = C.shape[0], C.shape[1]
         pos, vel, a0, Bv, Bp = self.model._point_batch(X)
-        P = C - pos[:, None, :]
-        Vr = V - vel[:, None, :]
         rr, mg = self.robot_radius, self.margin
-        r = R + rr + mg
-        axes = Ax + rr + mg
-        h, hp, hv, flags = self.barrier.value_and_grad(
-            P.reshape(B * N, 2), Vr.reshape(B * N, 2), r.reshape(B * N), axes.reshape(B * N, 2)
-        )
-        h = h.reshape(B, N)
-        hp = hp.reshape(B, N, 2)
-        hv = hv.reshape(B, N, 2)
-        flags = np.array(flags, dtype=np.int64).reshape(B, N)
-        Lf = (hp[..., 0] * Vr[..., 0] + hp[..., 1] * Vr[..., 1]) - (
-            hv[..., 0] * a0[:, None, 0] + hv[..., 1] * a0[:, None, 1]
-        )
-        Lg = np.empty((B, N, 2))
+        # the pairs evaluated: all, or the present ones (masked data is never read: it may be padding)
+        bi, oj = (np.repeat(np.arange(B), N), np.tile(np.arange(N), B)) if M is None else np.nonzero(M)
+        P = C[bi, oj] - pos[bi]
+        Vr = V[bi, oj] - vel[bi]
+        r = R[bi, oj] + rr + mg
+        hh, hp, hv, fl = self.barrier.value_and_grad(P, Vr, r, Ax[bi, oj] + rr + mg)
+        fl = np.array(fl, dtype=np.int64)
+        a0p = a0[bi]
+        lf = (hp[:, 0] * Vr[:, 0] + hp[:, 1] * Vr[:, 1]) - (hv[:, 0] * a0p[:, 0] + hv[:, 1] * a0p[:, 1])
+        Bvp = Bv[bi]
+        lg = np.empty((bi.size, 2))
         for j in range(2):
-            Lg[..., j] = -(hv[..., 0] * Bv[:, None, 0, j] + hv[..., 1] * Bv[:, None, 1, j])
+            lg[:, j] = -(hv[:, 0] * Bvp[:, 0, j] + hv[:, 1] * Bvp[:, 1, j])
             if Bp is not None:
-                Lg[..., j] -= hp[..., 0] * Bp[:, None, 0, j] + hp[..., 1] * Bp[:, None, 1, j]
-        scale = (np.abs(hp[..., 0]) + np.abs(hp[..., 1])) + (np.abs(hv[..., 0]) + np.abs(hv[..., 1])) + 1e-300
-        no_input = np.maximum(np.abs(Lg[..., 0]), np.abs(Lg[..., 1])) <= NO_INPUT_TOL * scale
-        if no_input.any():
-            flags[no_input] |= FLAG_NO_INPUT
-        return h, Lf, Lg, flags, r
+                Bpp = Bp[bi]
+                lg[:, j] -= hp[:, 0] * Bpp[:, 0, j] + hp[:, 1] * Bpp[:, 1, j]
+        scale = (np.abs(hp[:, 0]) + np.abs(hp[:, 1])) + (np.abs(hv[:, 0]) + np.abs(hv[:, 1])) + 1e-300
+        no_input = np.maximum(np.abs(lg[:, 0]), np.abs(lg[:, 1])) <= NO_INPUT_TOL * scale
+        fl[no_input] |= FLAG_NO_INPUT
+        h = np.full((B, N), math.inf)
+        Lf = np.zeros((B, N))
+        Lg = np.zeros((B, N, 2))
+        flags = np.zeros((B, N), dtype=np.int64)
+        rad = np.zeros((B, N))
+        h[bi, oj], Lf[bi, oj], Lg[bi, oj], flags[bi, oj], rad[bi, oj] = hh, lf, lg, fl, r
+        return h, Lf, Lg, flags, rad
+
+    def _least_violation(self, rows: np.ndarray, U, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
+        """The single filter's least-violation fallback on ``rows``, each with its present constraints only.
+
+        One row per call: the row's answer must not depend on the other rows (a matrix product over
+        several rows may round differently from the same product over one).
+        """
+        single = self.single
+        u = np.empty((rows.size, 2))
+        status = np.empty(rows.size, dtype=object)
+        for k, i in enumerate(rows):
+            keep = slice(None) if M is None else M[i]
+            uk, sk = solve_least_violation_rows(single.W, U[i : i + 1], Lg[i : i + 1, keep], b[i : i + 1, keep],
+                                                single._lo, single._hi)
+            u[k], status[k] = uk[0], sk[0]
+        return u, status
 
     def __call__(
         self,
@@ -389,6 +435,7 @@ class BatchSafetyFilter:
         velocities: Any = None,
         radii: Any = None,
         axes: Any = None,
+        mask: Any = None,
     ) -> tuple[np.ndarray, BatchInfo]:
         """Filter ``u_ref`` (B, 2) at states ``x`` (B, n) against N obstacles per row.
 
@@ -404,6 +451,12 @@ class BatchSafetyFilter:
             Obstacle radii (largest semi-axis), m, before the robot radius and margin are added.
         axes : array_like, shape (N, 2) or (B, N, 2), optional
             Semi-axes (ellipse barrier); default ``radii`` in both axes.
+        mask : array_like of bool, shape (N,) or (B, N), optional
+            True where an obstacle is present (default: all).  A masked entry is
+            padding: its data is not read or checked, it never enters the QP (the
+            row's ``u`` and status are those of the same row without it), and it
+            reports ``h = inf``, ``Lf_h = 0``, ``Lg_h = 0``, ``residual = 0``,
+            ``slack = 0``, ``active = False``, ``flags = 0``, ``r = 0``.
 
         Returns
         -------
@@ -419,47 +472,55 @@ class BatchSafetyFilter:
         if not np.all(np.isfinite(U)):
             raise C3BFInputError("BatchSafetyFilter u_ref: expected finite values")
         if self.backend == "numba":
-            return self._call_numba(X, U, centers, velocities, radii, axes)
-        C, V, R, Ax = self._obstacles(B, centers, velocities, radii, axes)
+            return self._call_numba(X, U, centers, velocities, radii, axes, mask)
+        C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, mask=mask)
         N = C.shape[1]
-        h, Lf, Lg, flags, r = self._lie(X, C, V, R, Ax)
-        b = -(Lf + self.gamma * h)
+        h, Lf, Lg, flags, r = self._lie(X, C, V, R, Ax, M)
+        b = -(Lf + self.gamma * h)  # -inf on masked entries: a row no input can violate
         lo, hi = self.u_min, self.u_max
         status = np.full(B, "optimal", dtype=object)
-        if N == 0:
-            u = np.clip(U, lo, hi)
-        else:
+        n_present = np.full(B, N) if M is None else M.sum(axis=1)
+        u = np.clip(U, lo, hi)  # rows without a present obstacle: as the single filter without obstacles
+        qp_rows = np.flatnonzero(n_present > 0)
+        if qp_rows.size:
             kb = self._box_g.shape[0]
-            G = np.concatenate([Lg, np.broadcast_to(self._box_G, (B, kb, 2))], axis=1)
-            g = np.concatenate([b, np.broadcast_to(self._box_g, (B, kb))], axis=1)
+            Bq = qp_rows.size
+            G = np.concatenate([Lg[qp_rows], np.broadcast_to(self._box_G, (Bq, kb, 2))], axis=1)
+            g = np.concatenate([b[qp_rows], np.broadcast_to(self._box_g, (Bq, kb))], axis=1)
             fixed = np.array([(-1, 0.0)] * N + [(c, v) for c, v in self._box_fixed], dtype=float).reshape(-1, 2)
-            u, ok = solve_qp2(self.Winv, self.W, U, G, g, fixed)
-            u = np.clip(u, lo, hi)
-            bad = np.flatnonzero(~ok)
+            uq, ok = solve_qp2(self.Winv, self.W, U[qp_rows], G, g, fixed)
+            u[qp_rows] = np.clip(uq, lo, hi)
+            bad = qp_rows[~ok]
             if bad.size:
-                single = self.single
-                if N == 1 and single._w_diag is not None:
-                    a = Lg[bad, 0, :]
-                    u0 = np.clip(U[bad], lo, hi)
-                    u[bad] = np.where(a > 0, hi, np.where(a < 0, lo, u0))
-                    status[bad] = "infeasible"
-                else:
-                    u[bad], status[bad] = solve_least_violation_rows(single.W, U[bad], Lg[bad], b[bad], single._lo, single._hi)
+                closed = (n_present[bad] == 1) & (self.single._w_diag is not None)
+                cf = bad[closed]
+                if cf.size:  # the closed form's fallback: the box point maximising a.u (ties toward u_ref)
+                    a = Lg[cf].sum(axis=1)  # the one present row (masked rows are zero)
+                    u0 = np.clip(U[cf], lo, hi)
+                    u[cf] = np.where(a > 0, hi, np.where(a < 0, lo, u0))
+                    status[cf] = "infeasible"
+                lv = bad[~closed]
+                if lv.size:
+                    u[lv], status[lv] = self._least_violation(lv, U, Lg, b, M)
         bad_u = ~np.all(np.isfinite(u), axis=1)
         if np.any(bad_u):  # never hand NaN to an actuator
             u[bad_u] = np.clip(U[bad_u], lo, hi)
             status[bad_u] = "error"
-        residual = np.einsum("bnd,bd->bn", Lg, u) - b
+        with np.errstate(invalid="ignore"):
+            residual = np.einsum("bnd,bd->bn", Lg, u) - b
+        absent = np.isneginf(b)  # the masked entries (a present entry has a finite b)
+        residual[absent] = 0.0
         slack = np.maximum(-residual, 0.0)
         viol = np.any(slack > FEAS_TOL * (1.0 + np.abs(b)), axis=1)
         status[(status == "optimal") & viol] = "infeasible"
+        active = (np.abs(residual) <= 1e-6 * (1.0 + np.abs(b))) & ~absent
         info = BatchInfo(
             status=status.astype(str),
             h=h,
             Lf_h=Lf,
             Lg_h=Lg,
             residual=residual,
-            active=np.abs(residual) <= 1e-6 * (1.0 + np.abs(b)),
+            active=active,
             slack=slack,
             flags=flags,
             modified=np.any(u != U, axis=1),
@@ -467,11 +528,16 @@ class BatchSafetyFilter:
         )
         return u, info
 
-    def _solve_numba(self, X, U, C, V, R, Ax, has_axes: bool):
-        """Compiled filter on validated arrays: ``u, status codes, h, Lf, Lg, b, flags, r`` and diagnostics."""
+    def _solve_numba(self, X, U, C, V, R, Ax, has_axes: bool, M: np.ndarray | None = None):
+        """Compiled filter on validated arrays: ``u, status codes, h, Lf, Lg, b, flags, r`` and diagnostics.
+
+        ``M`` (B, N) bool or None: the obstacle mask (see :meth:`__call__`).
+        """
         kern = self._kern
         X, U, C, V, R = (np.ascontiguousarray(a, dtype=float) for a in (X, U, C, V, R))
         Ax = np.ascontiguousarray(Ax, dtype=float) if has_axes else np.zeros((1, 1, 2))
+        has_mask = M is not None
+        Mc = np.ascontiguousarray(M, dtype=np.bool_) if has_mask else np.ones((1, 1), dtype=np.bool_)
         B, N = C.shape[0], C.shape[1]
         h, Lf, b, r, residual, slack = (np.empty((B, N)) for _ in range(6))
         Lg = np.empty((B, N, 2))
@@ -482,32 +548,32 @@ class BatchSafetyFilter:
         modified = np.empty(B, dtype=bool)
         single = self.single
         run = kern.filter_batch_parallel if self.parallel else kern.filter_batch
-        run(self._kind, self._mpar, self._bk, self._bpar, self.gamma, X, U, C, V, R, Ax,
-                          self.robot_radius, self.margin, self._box_G, self._box_g,
-                          np.concatenate([np.full(N, -1, dtype=np.int64), self._fixc]),
-                          np.concatenate([np.zeros(N), self._fixv]),
-                          self.Winv, self.W, self.u_min, self.u_max, bool(N == 1 and single._w_diag is not None),
-                          self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack, modified, has_axes)
+        run(self._kind, self._mpar, self._bk, self._bpar, self.gamma, X, U, C, V, R, Ax, Mc,
+            self.robot_radius, self.margin, self._box_G, self._box_g, self._fixc, self._fixv,
+            self.Winv, self.W, self.u_min, self.u_max, single._w_diag is not None,
+            self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack, modified, has_axes, has_mask)
         bad = np.flatnonzero(code == 3)
         if bad.size:  # the least-violation QP of the numpy backend (DAQP), then the same diagnostics
-            ub, sb = solve_least_violation_rows(single.W, U[bad], Lg[bad], b[bad], single._lo, single._hi)
+            ub, sb = self._least_violation(bad, U, Lg, b, M)
             u[bad] = ub
             code[bad] = [_STATUS_CODE[str(st)] for st in sb]
             kern.finish_rows(bad, U, Lg, b, self.u_min, self.u_max, self._consts, u, code, residual, active, slack,
                              modified)
         return u, code, h, Lf, Lg, b, flags, r, residual, active, slack, modified
 
-    def _call_numba(self, X, U, centers, velocities, radii, axes) -> tuple[np.ndarray, BatchInfo]:
+    def _call_numba(self, X, U, centers, velocities, radii, axes, mask) -> tuple[np.ndarray, BatchInfo]:
         B = X.shape[0]
-        C, V, R, Ax = self._obstacles(B, centers, velocities, radii, axes, check=False)
+        C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, check=False, mask=mask)
         has_axes = axes is not None
         C, V, R = (np.ascontiguousarray(a, dtype=float) for a in (C, V, R))
         if has_axes:
             Ax = np.ascontiguousarray(Ax, dtype=float)
-        if not self._kern.check_obstacles(C, V, R, Ax if has_axes else np.zeros((1, 1, 2)), has_axes):
-            self._obstacles(B, centers, velocities, radii, axes)  # raises the numpy backend's message
+        Mc = M if M is not None else np.ones((1, 1), dtype=np.bool_)
+        if not self._kern.check_obstacles(C, V, R, Ax if has_axes else np.zeros((1, 1, 2)), Mc, has_axes,
+                                          M is not None):
+            self._check_values(C, V, R, Ax, M)  # raises the numpy backend's message
         u, code, h, Lf, Lg, b, flags, r, residual, active, slack, modified = self._solve_numba(
-            X, U, C, V, R, Ax, has_axes)
+            X, U, C, V, R, Ax, has_axes, M)
         info = BatchInfo(status=np.array(STATUS_NAMES)[code], h=h, Lf_h=Lf, Lg_h=Lg, residual=residual,
                          active=active, slack=slack, flags=flags, modified=modified, r=r)
         return u, info
