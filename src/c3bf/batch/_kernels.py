@@ -32,6 +32,16 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from c3bf.batch.filter import Status
+
+# status codes written to ``code`` (values of :class:`c3bf.batch.filter.Status`)
+OPTIMAL = int(Status.OPTIMAL)
+INFEASIBLE = int(Status.INFEASIBLE)
+ERROR = int(Status.ERROR)
+RELAXED = int(Status.RELAXED)
+#: internal code, never reported: the row still needs the caller's least-violation QP
+NEEDS_LEAST_VIOLATION = 4
+
 # indices into ``consts``
 _BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL = range(8)
 
@@ -242,8 +252,9 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, 
     obstacle is present (``M`` is not read).  A masked pair is not read: it reports ``h = inf``,
     ``L_f h = L_g h = 0``, ``b = -inf``, flags 0, ``r = 0``, and the QP is built from the present
     pairs only, in their order (so the row is solved exactly as the row without the masked pairs).
-    ``code``: 0 optimal, 1 infeasible (closed-form fallback done, one present obstacle and ``wdiag``),
-    2 error, 3 the row needs the caller's least-violation fallback, then :func:`finish_rows`.
+    ``code``: OPTIMAL, INFEASIBLE (closed-form fallback done: one present obstacle and ``wdiag``),
+    ERROR, or NEEDS_LEAST_VIOLATION (the caller solves the row's least-violation QP, then
+    :func:`finish_rows`).
     """
     N = C.shape[1]
     kb = boxg.shape[0]
@@ -324,7 +335,7 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, 
             u0, u1, ok = qp2(ur0, ur1, G, gg, n_present + kb, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs)
         u0 = min(max(u0, lo[0]), hi[0])
         u1 = min(max(u1, lo[1]), hi[1])
-        code[i] = 0
+        code[i] = OPTIMAL
         if not ok:
             if wdiag and n_present == 1:  # closed form's fallback: the box point maximising a.u (ties toward u_ref)
                 ga, gb = G[0, 0], G[0, 1]
@@ -332,12 +343,12 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, 
                 uc1 = min(max(ur1, lo[1]), hi[1])
                 u0 = hi[0] if ga > 0 else (lo[0] if ga < 0 else uc0)
                 u1 = hi[1] if gb > 0 else (lo[1] if gb < 0 else uc1)
-                code[i] = 1
+                code[i] = INFEASIBLE
             else:
-                code[i] = 3  # needs the least-violation QP (caller)
+                code[i] = NEEDS_LEAST_VIOLATION
         u[i, 0] = u0
         u[i, 1] = u1
-        if code[i] != 3:
+        if code[i] != NEEDS_LEAST_VIOLATION:
             finish_row(i, ur0, ur1, Lg, b, lo, hi, consts[_FTOL], u, code, residual, active, slack, modified)
 
 
@@ -366,14 +377,14 @@ def filter_batch_parallel(kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr,
 
 @njit(**_INL)
 def finish_row(i, ur0, ur1, Lg, b, lo, hi, ftol, u, code, residual, active, slack, modified):
-    """Never-NaN guard, residuals, slack, active set, status (0 optimal, 1 infeasible, 2 error), modified.
+    """Never-NaN guard (status ERROR), residuals, slack, active set, INFEASIBLE on violation, modified.
 
     A masked pair (``b = -inf``) reports residual 0, slack 0, not active.
     """
     if not (math.isfinite(u[i, 0]) and math.isfinite(u[i, 1])):
         u[i, 0] = min(max(ur0, lo[0]), hi[0])
         u[i, 1] = min(max(ur1, lo[1]), hi[1])
-        code[i] = 2
+        code[i] = ERROR
     viol = False
     for j in range(b.shape[1]):
         if b[i, j] == -np.inf:
@@ -389,8 +400,8 @@ def finish_row(i, ur0, ur1, Lg, b, lo, hi, ftol, u, code, residual, active, slac
         active[i, j] = abs(res) <= 1e-6 * tol
         if sl > ftol * tol:
             viol = True
-    if viol and code[i] == 0:
-        code[i] = 1
+    if viol and code[i] == OPTIMAL:
+        code[i] = INFEASIBLE
     modified[i] = u[i, 0] != ur0 or u[i, 1] != ur1
 
 

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import IntEnum
 from typing import Any, Sequence
 
 import numpy as np
@@ -58,10 +59,34 @@ from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.qp import solve_least_violation_rows
 
-__all__ = ["BatchSafetyFilter", "BatchInfo", "obstacle_arrays"]
+__all__ = ["BatchSafetyFilter", "BatchInfo", "Status", "obstacle_arrays"]
 
-STATUS_NAMES = ("optimal", "infeasible", "error")
-_STATUS_CODE = {name: i for i, name in enumerate(STATUS_NAMES)}
+
+
+class Status(IntEnum):
+    """Status of a filter call; the integer codes the compiled kernels write.
+
+    Temporary twin of ``c3bf.filter.Status`` (branch filter-single, interface F): same members and
+    values; replaced by an import of that one when the branches merge.
+    """
+
+    OPTIMAL = 0
+    INFEASIBLE = 1
+    ERROR = 2
+    RELAXED = 3
+
+    @property
+    def label(self) -> str:
+        """The status string of :class:`BatchInfo` / :class:`c3bf.FilterInfo` (``"optimal"`` ...)."""
+        return self.name.lower()
+
+    def __str__(self) -> str:
+        return self.label
+
+
+#: status strings indexed by code
+_LABELS = np.array([s.label for s in sorted(Status)])
+_CODE_OF = {s.label: int(s) for s in Status}
 BACKENDS = ("auto", "numba", "numpy")
 
 
@@ -552,11 +577,11 @@ class BatchSafetyFilter:
             self.robot_radius, self.margin, self._box_G, self._box_g, self._fixc, self._fixv,
             self.Winv, self.W, self.u_min, self.u_max, single._w_diag is not None,
             self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack, modified, has_axes, has_mask)
-        bad = np.flatnonzero(code == 3)
+        bad = np.flatnonzero(code == kern.NEEDS_LEAST_VIOLATION)
         if bad.size:  # the least-violation QP of the numpy backend (DAQP), then the same diagnostics
             ub, sb = self._least_violation(bad, U, Lg, b, M)
             u[bad] = ub
-            code[bad] = [_STATUS_CODE[str(st)] for st in sb]
+            code[bad] = [_CODE_OF[str(st)] for st in sb]
             kern.finish_rows(bad, U, Lg, b, self.u_min, self.u_max, self._consts, u, code, residual, active, slack,
                              modified)
         return u, code, h, Lf, Lg, b, flags, r, residual, active, slack, modified
@@ -574,7 +599,7 @@ class BatchSafetyFilter:
             self._check_values(C, V, R, Ax, M)  # raises the numpy backend's message
         u, code, h, Lf, Lg, b, flags, r, residual, active, slack, modified = self._solve_numba(
             X, U, C, V, R, Ax, has_axes, M)
-        info = BatchInfo(status=np.array(STATUS_NAMES)[code], h=h, Lf_h=Lf, Lg_h=Lg, residual=residual,
+        info = BatchInfo(status=_LABELS[code], h=h, Lf_h=Lf, Lg_h=Lg, residual=residual,
                          active=active, slack=slack, flags=flags, modified=modified, r=r)
         return u, info
 
