@@ -19,4 +19,66 @@ def test_status_enum_values_and_labels():
 
         codes = (_kernels.OPTIMAL, _kernels.INFEASIBLE, _kernels.ERROR, _kernels.RELAXED)
         assert codes == tuple(int(s) for s in Status)
-        assert _kernels.NEEDS_LEAST_VIOLATION not in codes
+        assert _kernels.NEEDS_CALLER_QP not in codes
+
+
+import itertools  # noqa: E402
+import warnings  # noqa: E402
+
+import pytest  # noqa: E402
+
+import c3bf  # noqa: E402
+from c3bf import Obstacle  # noqa: E402
+from c3bf.batch import BatchSafetyFilter  # noqa: E402
+
+OPTIONS = [
+    dict(zip(("slack_penalty", "fallback", "weights", "bounds"), combo))
+    for combo in itertools.product((None, 30.0), ("penalty", "exact"), ("diag", "full"), ("model", "half-open"))
+]
+
+
+def _kwargs(opt):
+    kw = {"slack_penalty": opt["slack_penalty"], "fallback": opt["fallback"], "gamma": 1.2, "margin": 0.02}
+    kw["weights"] = [0.7, 2.0] if opt["weights"] == "diag" else [[2.0, 0.5], [0.5, 1.0]]
+    if opt["bounds"] == "half-open":
+        kw["u_min"], kw["u_max"] = [-1.0, -np.inf], [0.8, 2.5]
+    return kw
+
+
+def _problems(rng, model, B, N):
+    X = rng.normal(size=(B, model.n)) * 0.5
+    U = rng.uniform(-3.0, 3.0, size=(B, 2))
+    pos = np.array([model.point(x).position for x in X])
+    C = rng.normal(size=(B, N, 2)) * 0.9 + pos[:, None, :]
+    V = rng.normal(size=(B, N, 2)) * 0.6
+    R = rng.uniform(0.1, 0.4, size=(B, N))
+    M = rng.random((B, N)) < 0.75
+    return X, U, C, V, R, M
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("model_name", ["unicycle", "bicycle"])
+def test_every_option_combination_matches_single_filter(backend, model_name):
+    """Row i of the batch == SafetyFilter on row i: u to 1e-7 relative, same status."""
+    rng = np.random.default_rng(100 + len(model_name))
+    model = c3bf.make_model(model_name)
+    for opt in OPTIONS:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            bf = BatchSafetyFilter(model, "c3bf", backend=backend, **_kwargs(opt))
+        single = c3bf.SafetyFilter(model, "c3bf", **_kwargs(opt))
+        assert (bf.slack_penalty, bf.fallback) == (opt["slack_penalty"], opt["fallback"])
+        seen = set()
+        for N in (1, 4):
+            X, U, C, V, R, M = _problems(rng, model, 40, N)
+            u, info = bf(X, U, C, V, R, mask=M)
+            for i in range(X.shape[0]):
+                obs = [Obstacle(C[i, j], velocity=V[i, j], radius=R[i, j]) for j in range(N) if M[i, j]]
+                us, si = single(X[i], U[i], obs)
+                assert info.status[i] == si.status, (opt, N, i)
+                np.testing.assert_allclose(u[i], us, rtol=1e-7, atol=1e-7, err_msg=f"{opt} N={N} row {i}")
+                seen.add(si.status)
+        if opt["slack_penalty"] is None:
+            assert "infeasible" in seen and "optimal" in seen, (opt, seen)
+        else:
+            assert "relaxed" in seen and "optimal" in seen, (opt, seen)

@@ -39,8 +39,8 @@ OPTIMAL = int(Status.OPTIMAL)
 INFEASIBLE = int(Status.INFEASIBLE)
 ERROR = int(Status.ERROR)
 RELAXED = int(Status.RELAXED)
-#: internal code, never reported: the row still needs the caller's least-violation QP
-NEEDS_LEAST_VIOLATION = 4
+#: internal code, never reported: the row still needs the caller's QP (least violation, or the slack QP)
+NEEDS_CALLER_QP = 4
 
 # indices into ``consts``
 _BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL = range(8)
@@ -244,7 +244,7 @@ def qp2(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
 
 @njit(**_JIT)
 def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv,
-                Winv, W, lo, hi, wdiag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified,
+                Winv, W, lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified,
                 has_axes, has_mask):
     """Lie derivatives, QP and diagnostics of rows ``start..stop-1`` (writes every output array there).
 
@@ -253,8 +253,8 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, 
     ``L_f h = L_g h = 0``, ``b = -inf``, flags 0, ``r = 0``, and the QP is built from the present
     pairs only, in their order (so the row is solved exactly as the row without the masked pairs).
     ``code``: OPTIMAL, INFEASIBLE (closed-form fallback done: one present obstacle and ``wdiag``),
-    ERROR, or NEEDS_LEAST_VIOLATION (the caller solves the row's least-violation QP, then
-    :func:`finish_rows`).
+    ERROR, or NEEDS_CALLER_QP: the caller solves the row's least-violation QP, or with ``relaxed``
+    (``slack_penalty`` set) the slack QP of every row with a present obstacle, then :func:`finish_rows`.
     """
     N = C.shape[1]
     kb = boxg.shape[0]
@@ -331,6 +331,11 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, 
             fixv[n_present + q] = boxfixv[q]
         if n_present == 0:
             u0, u1, ok = ur0, ur1, True
+        elif relaxed:  # the slack QP: solved by the caller
+            code[i] = NEEDS_CALLER_QP
+            u[i, 0] = ur0
+            u[i, 1] = ur1
+            continue
         else:
             u0, u1, ok = qp2(ur0, ur1, G, gg, n_present + kb, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs)
         u0 = min(max(u0, lo[0]), hi[0])
@@ -345,39 +350,42 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, 
                 u1 = hi[1] if gb > 0 else (lo[1] if gb < 0 else uc1)
                 code[i] = INFEASIBLE
             else:
-                code[i] = NEEDS_LEAST_VIOLATION
+                code[i] = NEEDS_CALLER_QP
         u[i, 0] = u0
         u[i, 1] = u1
-        if code[i] != NEEDS_LEAST_VIOLATION:
-            finish_row(i, ur0, ur1, Lg, b, lo, hi, consts[_FTOL], u, code, residual, active, slack, modified)
+        if code[i] != NEEDS_CALLER_QP:
+            finish_row(i, ur0, ur1, Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack,
+                       modified)
 
 
 @njit(**_JIT)
 def filter_batch(kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv, Winv, W,
-                 lo, hi, wdiag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes,
+                 lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes,
                  has_mask):
     """:func:`filter_rows` over the whole batch, in this thread."""
     filter_rows(0, X.shape[0], kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc,
-                boxfixv, Winv, W, lo, hi, wdiag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
+                boxfixv, Winv, W, lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
                 modified, has_axes, has_mask)
 
 
 @njit(**_JIT, parallel=True)
 def filter_batch_parallel(kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv,
-                          Winv, W, lo, hi, wdiag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
+                          Winv, W, lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
                           modified, has_axes, has_mask):
     """:func:`filter_rows` on chunks of rows run in parallel (``prange``; rows are independent)."""
     B = X.shape[0]
     nchunk = min(B, 64)
     for c in prange(nchunk):
         filter_rows(c * B // nchunk, (c + 1) * B // nchunk, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr,
-                    mg, boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, consts, h, Lf, Lg, b, flags, rad, u,
+                    mg, boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u,
                     code, residual, active, slack, modified, has_axes, has_mask)
 
 
 @njit(**_INL)
-def finish_row(i, ur0, ur1, Lg, b, lo, hi, ftol, u, code, residual, active, slack, modified):
-    """Never-NaN guard (status ERROR), residuals, slack, active set, INFEASIBLE on violation, modified.
+def finish_row(i, ur0, ur1, Lg, b, lo, hi, relaxed, ftol, u, code, residual, active, slack, modified):
+    """Never-NaN guard (status ERROR), residuals, slack, active set, status on violation, modified.
+
+    An OPTIMAL row that violates a constraint becomes RELAXED with ``relaxed`` (slack QP), else INFEASIBLE.
 
     A masked pair (``b = -inf``) reports residual 0, slack 0, not active.
     """
@@ -401,15 +409,16 @@ def finish_row(i, ur0, ur1, Lg, b, lo, hi, ftol, u, code, residual, active, slac
         if sl > ftol * tol:
             viol = True
     if viol and code[i] == OPTIMAL:
-        code[i] = INFEASIBLE
+        code[i] = RELAXED if relaxed else INFEASIBLE
     modified[i] = u[i, 0] != ur0 or u[i, 1] != ur1
 
 
 @njit(**_JIT)
-def finish_rows(rows, U, Lg, b, lo, hi, consts, u, code, residual, active, slack, modified):
-    """:func:`finish_row` for the listed rows (those solved by the caller's fallback)."""
+def finish_rows(rows, U, Lg, b, lo, hi, relaxed, consts, u, code, residual, active, slack, modified):
+    """:func:`finish_row` for the listed rows (those solved by the caller)."""
     for i in rows:
-        finish_row(i, U[i, 0], U[i, 1], Lg, b, lo, hi, consts[_FTOL], u, code, residual, active, slack, modified)
+        finish_row(i, U[i, 0], U[i, 1], Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack,
+                   modified)
 
 
 @njit(**_JIT)

@@ -16,7 +16,9 @@ kinematics, i.e. the same maths as :meth:`c3bf.barriers.Barrier.lie_batch`.
 The QP is solved exactly by :func:`c3bf.batch.qp2.solve_qp2` (active-set
 enumeration with KKT checks; the box edges are constraint rows).
 
-Fallbacks, as the single-state filter:
+Options as the single-state filter: ``slack_penalty`` (every row with an obstacle is solved as
+its slack QP, DAQP row by row, status ``"relaxed"`` where slack was used) and ``fallback``
+(the least-violation method).  Fallbacks, as the single-state filter:
 
 * one obstacle (``N = 1``) and diagonal ``W``: an infeasible row returns the
   box point maximising ``a.u`` (ties toward ``u_ref``), as the closed form;
@@ -57,7 +59,7 @@ from c3bf.errors import C3BFInputError
 from c3bf.filter import FEAS_TOL, SafetyFilter
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
-from c3bf.qp import solve_least_violation_rows
+from c3bf.qp import solve_daqp, solve_least_violation_rows
 
 __all__ = ["BatchSafetyFilter", "BatchInfo", "Status", "obstacle_arrays"]
 
@@ -243,6 +245,12 @@ class BatchSafetyFilter:
         ``w/2``, m (default: the model's).
     margin : float
         Added to every enclosing radius, m.
+    slack_penalty : float, optional
+        ``rho`` of the relaxed QP (as :class:`c3bf.SafetyFilter`): every row with an obstacle is
+        solved as the single filter's slack QP (DAQP, row by row), status ``"relaxed"`` where
+        slack was used.  ``None`` (default): hard constraints.
+    fallback : {"penalty", "exact"}
+        The least-violation method for infeasible rows (as :class:`c3bf.SafetyFilter`).
     max_obstacles : int
         Largest ``N`` accepted (the enumeration grows as ``N^3`` on rows that
         need two active constraints), default 20.
@@ -266,12 +274,15 @@ class BatchSafetyFilter:
         u_max: Any = None,
         robot_radius: float | None = None,
         margin: float = 0.0,
+        slack_penalty: float | None = None,
+        fallback: str = "penalty",
         max_obstacles: int = 20,
         backend: str = "auto",
         parallel: bool = False,
     ) -> None:
         # the single-state filter validates everything and is the fallback for infeasible rows
-        self.single = SafetyFilter(model, barrier, gamma, weights, u_min, u_max, robot_radius, margin)
+        self.single = SafetyFilter(model, barrier, gamma, weights, u_min, u_max, robot_radius, margin,
+                                   slack_penalty, fallback)
         if model.m != 2 or model.dim != 2:
             raise C3BFInputError(
                 f"BatchSafetyFilter: expected a planar model with 2 inputs (unicycle, bicycle, point2d), "
@@ -285,6 +296,7 @@ class BatchSafetyFilter:
         self.Winv = np.linalg.inv(s.W)
         self.u_min, self.u_max = s.u_min, s.u_max
         self.robot_radius, self.margin = s.robot_radius, s.margin
+        self.slack_penalty, self.fallback = s.slack_penalty, s.fallback
         self.max_obstacles = int(max_obstacles)
         self.relative_degree = s.relative_degree
         rows, fixed = [], []
@@ -436,20 +448,48 @@ class BatchSafetyFilter:
         h[bi, oj], Lf[bi, oj], Lg[bi, oj], flags[bi, oj], rad[bi, oj] = hh, lf, lg, fl, r
         return h, Lf, Lg, flags, rad
 
+    def _row_constraints(self, i: int, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
+        """``A = L_g h``, ``b`` of row ``i``'s present obstacles (in order)."""
+        if M is None:
+            return Lg[i], b[i]
+        return Lg[i, M[i]], b[i, M[i]]
+
+    def _least_violation_row(self, i: int, U, A, bb) -> tuple[np.ndarray, str]:
+        """The single filter's least-violation fallback (its ``fallback`` option) on one row."""
+        single = self.single
+        if self.fallback == "penalty":
+            uk, sk = solve_least_violation_rows(single.W, U[i : i + 1], A[None], bb[None], single._lo, single._hi)
+            return uk[0], str(sk[0])
+        res = single._least_violation(single.W, U[i], A, bb, single._lo, single._hi)
+        return res.u, res.status
+
     def _least_violation(self, rows: np.ndarray, U, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
-        """The single filter's least-violation fallback on ``rows``, each with its present constraints only.
+        """The least-violation fallback on ``rows``, each with its present constraints only.
 
         One row per call: the row's answer must not depend on the other rows (a matrix product over
         several rows may round differently from the same product over one).
+        """
+        u = np.empty((rows.size, 2))
+        status = np.empty(rows.size, dtype=object)
+        for k, i in enumerate(rows):
+            u[k], status[k] = self._least_violation_row(i, U, *self._row_constraints(i, Lg, b, M))
+        return u, status
+
+    def _relaxed(self, rows: np.ndarray, U, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
+        """Rows solved as the single filter's slack QP (``slack_penalty``), each with its present constraints.
+
+        ``min (u - u_ref)^T W (u - u_ref) + rho |s|^2`` s.t. ``L_f h_j + L_g h_j u + gamma h_j + s_j >= 0``,
+        ``s >= 0``, ``u_min <= u <= u_max`` (DAQP); a failed solve takes the least-violation fallback.
         """
         single = self.single
         u = np.empty((rows.size, 2))
         status = np.empty(rows.size, dtype=object)
         for k, i in enumerate(rows):
-            keep = slice(None) if M is None else M[i]
-            uk, sk = solve_least_violation_rows(single.W, U[i : i + 1], Lg[i : i + 1, keep], b[i : i + 1, keep],
-                                                single._lo, single._hi)
-            u[k], status[k] = uk[0], sk[0]
+            A, bb = self._row_constraints(i, Lg, b, M)
+            res = solve_daqp(single.W, U[i], A, bb, single._lo, single._hi, self.slack_penalty)
+            u[k], status[k] = res.u, res.status
+            if res.status == "infeasible":
+                u[k], status[k] = self._least_violation_row(i, U, A, bb)
         return u, status
 
     def __call__(
@@ -507,7 +547,9 @@ class BatchSafetyFilter:
         n_present = np.full(B, N) if M is None else M.sum(axis=1)
         u = np.clip(U, lo, hi)  # rows without a present obstacle: as the single filter without obstacles
         qp_rows = np.flatnonzero(n_present > 0)
-        if qp_rows.size:
+        if qp_rows.size and self.slack_penalty is not None:
+            u[qp_rows], status[qp_rows] = self._relaxed(qp_rows, U, Lg, b, M)
+        elif qp_rows.size:
             kb = self._box_g.shape[0]
             Bq = qp_rows.size
             G = np.concatenate([Lg[qp_rows], np.broadcast_to(self._box_G, (Bq, kb, 2))], axis=1)
@@ -537,7 +579,7 @@ class BatchSafetyFilter:
         residual[absent] = 0.0
         slack = np.maximum(-residual, 0.0)
         viol = np.any(slack > FEAS_TOL * (1.0 + np.abs(b)), axis=1)
-        status[(status == "optimal") & viol] = "infeasible"
+        status[(status == "optimal") & viol] = "infeasible" if self.slack_penalty is None else "relaxed"
         active = (np.abs(residual) <= 1e-6 * (1.0 + np.abs(b))) & ~absent
         info = BatchInfo(
             status=status.astype(str),
@@ -572,18 +614,19 @@ class BatchSafetyFilter:
         code = np.empty(B, dtype=np.int8)
         modified = np.empty(B, dtype=bool)
         single = self.single
+        relaxed = self.slack_penalty is not None
         run = kern.filter_batch_parallel if self.parallel else kern.filter_batch
         run(self._kind, self._mpar, self._bk, self._bpar, self.gamma, X, U, C, V, R, Ax, Mc,
             self.robot_radius, self.margin, self._box_G, self._box_g, self._fixc, self._fixv,
-            self.Winv, self.W, self.u_min, self.u_max, single._w_diag is not None,
+            self.Winv, self.W, self.u_min, self.u_max, single._w_diag is not None, relaxed,
             self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack, modified, has_axes, has_mask)
-        bad = np.flatnonzero(code == kern.NEEDS_LEAST_VIOLATION)
-        if bad.size:  # the least-violation QP of the numpy backend (DAQP), then the same diagnostics
-            ub, sb = self._least_violation(bad, U, Lg, b, M)
+        bad = np.flatnonzero(code == kern.NEEDS_CALLER_QP)
+        if bad.size:  # the numpy backend's DAQP solves (slack QP or least violation), then the same diagnostics
+            ub, sb = (self._relaxed if relaxed else self._least_violation)(bad, U, Lg, b, M)
             u[bad] = ub
             code[bad] = [_CODE_OF[str(st)] for st in sb]
-            kern.finish_rows(bad, U, Lg, b, self.u_min, self.u_max, self._consts, u, code, residual, active, slack,
-                             modified)
+            kern.finish_rows(bad, U, Lg, b, self.u_min, self.u_max, relaxed, self._consts, u, code, residual, active,
+                             slack, modified)
         return u, code, h, Lf, Lg, b, flags, r, residual, active, slack, modified
 
     def _call_numba(self, X, U, centers, velocities, radii, axes, mask) -> tuple[np.ndarray, BatchInfo]:
