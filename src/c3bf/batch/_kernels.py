@@ -4,11 +4,11 @@ Imported only by :mod:`c3bf.batch.filter` / :mod:`c3bf.batch.sim` when numba
 is importable.  Each kernel computes, row by row and in the same floating
 point operations, exactly what the NumPy backend computes:
 
-* reference-point kinematics of the model (``kind`` 0 unicycle with offset
-  ``l``, 1 small-slip bicycle with ``l_r`` including the ``B_p`` beta term,
-  2 point2d), as the models' ``_point_batch``;
-* ``h``, ``dh/dp``, ``dh/dv`` and flags of the barrier (``bk`` 0 c3bf,
-  1 hocbf (``k1``), 2 ho-sqrt (``k``), 3 ellipse), as the barriers'
+* reference-point kinematics of the model (``model_kind``: UNICYCLE with
+  offset ``l``, BICYCLE small-slip with ``l_r`` including the ``B_p`` beta
+  term, POINT2D), as the models' ``point``;
+* ``h``, ``dh/dp``, ``dh/dv`` and flags of the barrier (``barrier_kind``:
+  C3BF, HOCBF (``k1``), HO_SQRT (``k``), ELLIPSE), as the barriers'
   ``value_and_grad`` (same tangent-length band / inside extension, same
   ``SPEED_EPS`` regularisation, same flags);
 * ``L_f h = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h = -dh/dp^T B_p - dh/dv^T B_v``
@@ -32,7 +32,16 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from c3bf.batch.filter import Status
+from c3bf.batch.filter import BarrierKind, ModelKind, Status
+
+# kinematics and barrier codes (values of c3bf.batch.filter.ModelKind / BarrierKind)
+UNICYCLE = int(ModelKind.UNICYCLE)
+BICYCLE = int(ModelKind.BICYCLE)
+POINT2D = int(ModelKind.POINT2D)
+C3BF = int(BarrierKind.C3BF)
+HOCBF = int(BarrierKind.HOCBF)
+HO_SQRT = int(BarrierKind.HO_SQRT)
+ELLIPSE = int(BarrierKind.ELLIPSE)
 
 # status codes written to ``code`` (values of :class:`c3bf.batch.filter.Status`)
 OPTIMAL = int(Status.OPTIMAL)
@@ -51,27 +60,36 @@ _INL = dict(_JIT, inline="always")
 
 
 @njit(**_INL)
-def point(kind, mpar, x):
-    """``(px, py, wx, wy, a0x, a0y, Bv00, Bv01, Bv10, Bv11, Bp00, Bp01, Bp10, Bp11, has_bp)``."""
-    if kind == 0:
-        l = mpar
+def point(model_kind, model_param, x):
+    """Reference-point kinematics as the model's ``point``, flattened for one state ``x``.
+
+    Returns ``(px, py, wx, wy, a0x, a0y, Bv00, Bv01, Bv10, Bv11, Bp00, Bp01, Bp10, Bp11, has_bp)``:
+    position ``p_v``, velocity ``v_v``, drift acceleration ``a_0``, ``B_v`` and ``B_p`` (input maps of
+    ``dv_v/dt`` and ``dp_v/dt``), with ``dv_v/dt = a_0 + B_v u`` (notes section 2).
+    """
+    if model_kind == UNICYCLE:
+        l = model_param
         th, v, w = x[2], x[3], x[4]
         c, s = math.cos(th), math.sin(th)
         return (x[0] + l * c, x[1] + l * s, v * c - l * w * s, v * s + l * w * c,
                 -v * w * s - l * w * w * c, v * w * c - l * w * w * s,
                 c, -l * s, s, l * c, 0.0, 0.0, 0.0, 0.0, False)
-    if kind == 1:
+    if model_kind == BICYCLE:
         th, v = x[2], x[3]
         c, s = math.cos(th), math.sin(th)
-        k = v * v / mpar
+        k = v * v / model_param
         return (x[0], x[1], v * c, v * s, 0.0, 0.0, c, -k * s, s, k * c, 0.0, -v * s, 0.0, v * c, True)
     return (x[0], x[1], x[2], x[3], 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, False)
 
 
 @njit(**_INL)
-def barrier(bk, bpar, p0, p1, v0, v1, r, ax0, ax1, consts):
-    """``(h, hp0, hp1, hv0, hv1, flags)`` of one (robot, obstacle) pair."""
-    if bk == 3:  # ellipse
+def barrier(barrier_kind, barrier_param, p0, p1, v0, v1, r, ax0, ax1, consts):
+    """``(h, hp0, hp1, hv0, hv1, flags)`` of one (robot, obstacle) pair, as the barrier's ``value_and_grad``.
+
+    ``p = c - p_v``, ``v`` relative velocity, ``r`` enclosing radius, ``ax`` semi-axes (ellipse);
+    C3BF ``h = <p, v> + |v| s`` with ``s = sqrt(|p|^2 - r^2)`` (notes section 1).
+    """
+    if barrier_kind == ELLIPSE:
         z0 = p0 / ax0
         z1 = p1 / ax1
         h = (z0 * z0 + z1 * z1) - 1.0
@@ -97,18 +115,19 @@ def barrier(bk, bpar, p0, p1, v0, v1, r, ax0, ax1, consts):
     flags = 1 if vv < consts[_LOW2] else 0
     if q < delta * delta:
         flags |= 2 if q <= 0.0 else 4
-    if bk == 0:  # c3bf
+    if barrier_kind == C3BF:
         eps = consts[_SEPS]
         root = math.sqrt(vv + eps * eps)
         speed = root - eps
         kp = 2.0 * speed * ds
         kv = s / root
         return pv + speed * s, v0 + kp * p0, v1 + kp * p1, p0 + kv * v0, p1 + kv * v1, flags
-    if bk == 1:  # hocbf, h = psi_1
-        k2 = 2.0 * bpar
-        return 2.0 * pv + bpar * (pp - r * r), 2.0 * v0 + k2 * p0, 2.0 * v1 + k2 * p1, 2.0 * p0, 2.0 * p1, flags & ~1
-    kp = 2.0 * bpar * ds  # ho-sqrt
-    return pv + bpar * s, v0 + kp * p0, v1 + kp * p1, p0, p1, flags & ~1
+    if barrier_kind == HOCBF:  # h = psi_1
+        k2 = 2.0 * barrier_param
+        return (2.0 * pv + barrier_param * (pp - r * r), 2.0 * v0 + k2 * p0, 2.0 * v1 + k2 * p1, 2.0 * p0, 2.0 * p1,
+                flags & ~1)
+    kp = 2.0 * barrier_param * ds  # HO_SQRT
+    return pv + barrier_param * s, v0 + kp * p0, v1 + kp * p1, p0, p1, flags & ~1
 
 
 @njit(**_INL)
@@ -145,7 +164,7 @@ def _best_candidate(cs, n, rowmax, G, gl, K, frel):
 
 
 @njit(**_INL)
-def qp2(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
+def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
     """One row of :func:`c3bf.batch.qp2.solve_qp2`: ``(u0, u1, ok)``.
 
     Scratch: ``gl`` (K,), ``vi`` (K,) int, ``cs`` (K, 4), ``viol1`` (K, K) bool, ``xs`` (K * K, 4).
@@ -243,7 +262,7 @@ def qp2(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
 
 
 @njit(**_JIT)
-def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv,
+def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv,
                 Winv, W, lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified,
                 has_axes, has_mask):
     """Lie derivatives, QP and diagnostics of rows ``start..stop-1`` (writes every output array there).
@@ -273,7 +292,7 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, 
         im = i if has_mask else 0
         ur0 = U[i, 0]
         ur1 = U[i, 1]
-        px, py, wx, wy, a0x, a0y, b00, b01, b10, b11, c00, c01, c10, c11, has_bp = point(kind, mpar, X[i])
+        px, py, wx, wy, a0x, a0y, b00, b01, b10, b11, c00, c01, c10, c11, has_bp = point(model_kind, model_param, X[i])
         gam = gamma
         noin = consts[_NOIN]
         k = 0  # present pairs so far (rows of the QP)
@@ -298,7 +317,7 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, 
             else:
                 e0 = r
                 e1 = r
-            hh, hp0, hp1, hv0, hv1, fl = barrier(bk, bpar, p0, p1, v0, v1, r, e0, e1, consts)
+            hh, hp0, hp1, hv0, hv1, fl = barrier(barrier_kind, barrier_param, p0, p1, v0, v1, r, e0, e1, consts)
             lf = (hp0 * v0 + hp1 * v1) - (hv0 * a0x + hv1 * a0y)
             g0 = -(hv0 * b00 + hv1 * b10)
             g1 = -(hv0 * b01 + hv1 * b11)
@@ -337,7 +356,7 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, 
             u[i, 1] = ur1
             continue
         else:
-            u0, u1, ok = qp2(ur0, ur1, G, gg, n_present + kb, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs)
+            u0, u1, ok = solve_two_input_row(ur0, ur1, G, gg, n_present + kb, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs)
         u0 = min(max(u0, lo[0]), hi[0])
         u1 = min(max(u1, lo[1]), hi[1])
         code[i] = OPTIMAL
@@ -359,24 +378,24 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, 
 
 
 @njit(**_JIT)
-def filter_batch(kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv, Winv, W,
+def filter_batch(model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv, Winv, W,
                  lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes,
                  has_mask):
     """:func:`filter_rows` over the whole batch, in this thread."""
-    filter_rows(0, X.shape[0], kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc,
+    filter_rows(0, X.shape[0], model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc,
                 boxfixv, Winv, W, lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
                 modified, has_axes, has_mask)
 
 
 @njit(**_JIT, parallel=True)
-def filter_batch_parallel(kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv,
+def filter_batch_parallel(model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv,
                           Winv, W, lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
                           modified, has_axes, has_mask):
     """:func:`filter_rows` on chunks of rows run in parallel (``prange``; rows are independent)."""
     B = X.shape[0]
     nchunk = min(B, 64)
     for c in prange(nchunk):
-        filter_rows(c * B // nchunk, (c + 1) * B // nchunk, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, M, rr,
+        filter_rows(c * B // nchunk, (c + 1) * B // nchunk, model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr,
                     mg, boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u,
                     code, residual, active, slack, modified, has_axes, has_mask)
 

@@ -86,6 +86,23 @@ class Status(IntEnum):
         return self.label
 
 
+class ModelKind(IntEnum):
+    """Reference-point kinematics compiled in :mod:`c3bf.batch._kernels`."""
+
+    UNICYCLE = 0
+    BICYCLE = 1
+    POINT2D = 2
+
+
+class BarrierKind(IntEnum):
+    """Barriers compiled in :mod:`c3bf.batch._kernels`."""
+
+    C3BF = 0
+    HOCBF = 1
+    HO_SQRT = 2
+    ELLIPSE = 3
+
+
 #: status strings indexed by code
 _LABELS = np.array([s.label for s in sorted(Status)])
 _CODE_OF = {s.label: int(s) for s in Status}
@@ -101,7 +118,7 @@ def numba_available() -> bool:
     return True
 
 
-def _numba_model(model: Model) -> tuple[int, float] | None:
+def _numba_model(model: Model) -> tuple[ModelKind, float] | None:
     """``(kind, parameter)`` of the compiled kinematics, or None for a model the kernels do not cover."""
     from c3bf.models.bicycle import Bicycle, BicycleExact
     from c3bf.models.point_mass import PointMass2D
@@ -109,15 +126,15 @@ def _numba_model(model: Model) -> tuple[int, float] | None:
 
     t = type(model)  # exact classes only: a subclass may change point()
     if t is Unicycle:
-        return 0, float(model.params.l)
+        return ModelKind.UNICYCLE, float(model.params.l)
     if t is Bicycle or t is BicycleExact:
-        return 1, float(model.params.l_r)
+        return ModelKind.BICYCLE, float(model.params.l_r)
     if t is PointMass2D:
-        return 2, 0.0
+        return ModelKind.POINT2D, 0.0
     return None
 
 
-def _numba_barrier(barrier: Barrier) -> tuple[int, float] | None:
+def _numba_barrier(barrier: Barrier) -> tuple[BarrierKind, float] | None:
     """``(kind, parameter)`` of the compiled barrier, or None."""
     from c3bf.barriers.cone import CollisionConeCBF, ProjectionC3BF
     from c3bf.barriers.ellipse import EllipseCBF
@@ -125,13 +142,13 @@ def _numba_barrier(barrier: Barrier) -> tuple[int, float] | None:
 
     t = type(barrier)  # ProjectionC3BF equals c3bf on planar obstacles (it projects cylinders only)
     if t is CollisionConeCBF or t is ProjectionC3BF:
-        return 0, 0.0
+        return BarrierKind.C3BF, 0.0
     if t is HOCBF:
-        return 1, float(barrier.k1)
+        return BarrierKind.HOCBF, float(barrier.k1)
     if t is HOSqrtCBF:
-        return 2, float(barrier.k)
+        return BarrierKind.HO_SQRT, float(barrier.k)
     if t is EllipseCBF:
-        return 3, 0.0
+        return BarrierKind.ELLIPSE, 0.0
     return None
 
 
@@ -319,9 +336,11 @@ class BatchSafetyFilter:
         if self.backend == "numba":
             from c3bf.batch import _kernels
 
-            self._kern = _kernels
-            self._kind, self._mpar = _numba_model(model)
-            self._bk, self._bpar = _numba_barrier(s.barrier)
+            self._kernels = _kernels
+            kind, self._model_param = _numba_model(model)
+            self._model_kind = int(kind)
+            bkind, self._barrier_param = _numba_barrier(s.barrier)
+            self._barrier_kind = int(bkind)
             self._consts = _numba_consts()
         self.parallel = bool(parallel)
 
@@ -600,7 +619,7 @@ class BatchSafetyFilter:
 
         ``M`` (B, N) bool or None: the obstacle mask (see :meth:`__call__`).
         """
-        kern = self._kern
+        kern = self._kernels
         X, U, C, V, R = (np.ascontiguousarray(a, dtype=float) for a in (X, U, C, V, R))
         Ax = np.ascontiguousarray(Ax, dtype=float) if has_axes else np.zeros((1, 1, 2))
         has_mask = M is not None
@@ -616,7 +635,7 @@ class BatchSafetyFilter:
         single = self.single
         relaxed = self.slack_penalty is not None
         run = kern.filter_batch_parallel if self.parallel else kern.filter_batch
-        run(self._kind, self._mpar, self._bk, self._bpar, self.gamma, X, U, C, V, R, Ax, Mc,
+        run(self._model_kind, self._model_param, self._barrier_kind, self._barrier_param, self.gamma, X, U, C, V, R, Ax, Mc,
             self.robot_radius, self.margin, self._box_G, self._box_g, self._fixc, self._fixv,
             self.Winv, self.W, self.u_min, self.u_max, single._w_diag is not None, relaxed,
             self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack, modified, has_axes, has_mask)
@@ -637,7 +656,7 @@ class BatchSafetyFilter:
         if has_axes:
             Ax = np.ascontiguousarray(Ax, dtype=float)
         Mc = M if M is not None else np.ones((1, 1), dtype=np.bool_)
-        if not self._kern.check_obstacles(C, V, R, Ax if has_axes else np.zeros((1, 1, 2)), Mc, has_axes,
+        if not self._kernels.check_obstacles(C, V, R, Ax if has_axes else np.zeros((1, 1, 2)), Mc, has_axes,
                                           M is not None):
             self._check_values(C, V, R, Ax, M)  # raises the numpy backend's message
         u, code, h, Lf, Lg, b, flags, r, residual, active, slack, modified = self._solve_numba(
@@ -645,6 +664,19 @@ class BatchSafetyFilter:
         info = BatchInfo(status=_LABELS[code], h=h, Lf_h=Lf, Lg_h=Lg, residual=residual,
                          active=active, slack=slack, flags=flags, modified=modified, r=r)
         return u, info
+
+    # c3bf.batch.sim (replaced by sim-batch's c3bf.sim.batch) still reads the old private names
+    @property
+    def _kern(self):
+        return self._kernels
+
+    @property
+    def _kind(self) -> int:
+        return self._model_kind
+
+    @property
+    def _mpar(self) -> float:
+        return self._model_param
 
     def __repr__(self) -> str:
         return f"BatchSafetyFilter(model={self.model.name!r}, barrier={self.barrier!r}, gamma={self.gamma})"
