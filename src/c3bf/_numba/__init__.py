@@ -1,0 +1,1 @@
+"""Compiled (numba) accelerators of the numpy core; optional (extra ``fast``)."""

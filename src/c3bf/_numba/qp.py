@@ -1,0 +1,1133 @@
+"""Compiled dense QP and exact least-violation solvers (numba), for small inputs ``m`` (tuned for ``m <= 4``).
+
+Two problems, in the notation of :mod:`c3bf.qp`.
+
+**The CBF-QP** (:func:`solve_qp`), strictly convex:
+
+.. math::
+
+    \\min_u\\ (u - u_{ref})^T W (u - u_{ref})
+    \\quad\\text{s.t.}\\quad A u \\ge b \\ (K \\text{ rows}),\\quad u_{min} \\le u \\le u_{max}.
+
+Solved by the dual active-set method of Goldfarb and Idnani: start from the
+unconstrained minimum ``u_ref``; repeatedly take the most violated constraint
+``p`` (rows normalised to unit length, so the violation is a distance) and
+move along the primal direction ``z = L^{-T} (I - Q Q^T) L^{-1} n_p`` and the
+dual direction ``r = R^{-1} Q^T L^{-1} n_p``, where ``W = L L^T`` and
+``L^{-1} N_A = Q R`` is the thin QR factorisation of the active rows.  The
+full step ``t_2 = -s_p(u) / |(I - Q Q^T) L^{-1} n_p|^2`` makes ``p`` active;
+the partial step ``t_1 = min_{r_j > 0} lambda_j / r_j`` drops the active
+constraint whose multiplier reaches zero first.  If ``n_p`` depends on the
+active rows (``z = 0``) and no ``r_j > 0``, no ``u`` meets every constraint:
+status 1 (infeasible).  After each full step the iterate is recomputed from
+the active set (the equality-constrained optimum
+``u = u_ref + L^{-T} Q R^{-T} (b_A - N_A u_ref)``, multipliers
+``lambda = R^{-1} R^{-T} (b_A - N_A u_ref)``), so rounding does not
+accumulate along the iterations.  Work per iteration: ``O(m K)`` for the
+constraint scan plus ``O(m^3)`` for the factorisation.  The iteration count is
+bounded (``max_iter``); running out gives status 2 (error).
+
+**The least-violation problem** (:func:`least_violation`), the fallback for
+an infeasible CBF-QP, the same problem as
+:func:`c3bf.qp.solve_least_violation_exact`: a minimiser of
+
+.. math::
+
+    V(u) = \\sum_j \\max(0,\\ b_j - A_j u)^2
+    \\quad\\text{over}\\quad u_{min} \\le u \\le u_{max},
+
+and among the minimisers the one nearest ``u_ref`` in the ``W`` metric.  In
+scaled variables ``u = c + D v`` (a finite box becomes ``[-1, 1]^m``; an
+unbounded coordinate gets a unit-norm column of ``A``; ``A, b`` divided by
+their largest entry):
+
+1. ``v1 = argmin V``: projected Newton with bound fixing and exact
+   piecewise-quadratic line search, first on ``V(v) + 1e-7 |v - v_ref|^2``
+   (the slack QP of :mod:`c3bf.qp` with the slack eliminated, strictly
+   convex), then on ``V`` itself from there.  The Newton step on the free
+   coordinates ``F`` is the least-squares solution of
+   ``A_{J,F} d_F = r_J`` (``J`` the violated rows) by Householder QR with
+   column pivoting.
+2. Tie-break (skipped when the violated rows have full column rank, pivoted
+   QR ``|R_kk| > 1e-6 |R_00|``; then the minimiser is unique): :func:`solve_qp`
+   with ``W_v = D W D`` and the rows ``A_j v >= b_j - s*_j - tau_j``,
+   ``s* = max(0, b - A v1)``, ``tau_j = eps (|b_j| + |A_j| |v1|)``,
+   ``eps = 1e-13`` (then ``1e-11``, ``1e-9`` if the QP fails); taken if it
+   does not raise ``V`` by more than ``1e-8`` relative.
+
+Conventions shared by every kernel: a bound beyond ``+-1e29`` (``c3bf.qp.INF``)
+or infinite is no bound; a row with ``b_j = -inf`` is inert (masked
+obstacles), and so is a zero row with ``b_j <= 0`` (a zero row with ``b_j > 0``
+makes the QP infeasible); status codes are those of ``c3bf.filter.Status``
+(0 optimal, 1 infeasible, 2 error).  The returned ``u`` is always finite and in
+the box: ``clip(u_ref)`` when the QP is infeasible or fails (``clip(0)`` if
+``u_ref`` is not finite).  Tolerances are arguments (no globals are read, so
+cached compilations never hold stale values).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from c3bf.errors import C3BFInputError
+
+__all__ = [
+    "OPTIMAL",
+    "INFEASIBLE",
+    "ERROR",
+    "FEAS_REL",
+    "DEP_TOL",
+    "solve_qp",
+    "solve_qp_into",
+    "least_violation",
+    "least_violation_into",
+    "solve_qp_rows",
+    "least_violation_rows",
+    "solve_qp_checked",
+    "least_violation_checked",
+    "solve_qp_rows_checked",
+    "least_violation_rows_checked",
+    "default_max_iter",
+]
+
+#: status codes, the values of ``c3bf.filter.Status``
+OPTIMAL, INFEASIBLE, ERROR = 0, 1, 2
+#: a constraint counts as violated when ``A_j u - b_j < -FEAS_REL (|b_j| + |A_j| |u|)``
+FEAS_REL = 1e-12
+#: a row depends on the active rows when its component orthogonal to them is below ``DEP_TOL`` of its norm
+#: (in the ``W^{-1}`` metric)
+DEP_TOL = 1e-10
+
+_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_JIT_PAR = dict(_JIT, parallel=True)
+
+
+def default_max_iter(k: int, m: int) -> int:
+    """Iteration bound of the active-set method: ``10 (K + 2 m) + 50`` (add or drop steps)."""
+    return 10 * (k + 2 * m) + 50
+
+
+# ---------------------------------------------------------------------------------------------------------
+# small dense linear algebra
+
+
+@njit(**_JIT)
+def _cholesky(W, L):
+    """``L`` lower triangular with ``L L^T = (W + W^T) / 2``; False if not positive definite."""
+    m = W.shape[0]
+    for i in range(m):
+        for j in range(m):
+            L[i, j] = 0.0
+    for j in range(m):
+        s = W[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not (s > 0.0 and math.isfinite(s)):
+            return False
+        d = math.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, m):
+            t = 0.5 * (W[i, j] + W[j, i])
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t / d
+    return True
+
+
+@njit(**_JIT)
+def _forward(L, a, out):
+    """Solve ``L out = a`` (``L`` lower triangular)."""
+    m = L.shape[0]
+    for i in range(m):
+        s = a[i]
+        for k in range(i):
+            s -= L[i, k] * out[k]
+        out[i] = s / L[i, i]
+
+
+@njit(**_JIT)
+def _backward_t(L, a, out):
+    """Solve ``L^T out = a`` (``L`` lower triangular)."""
+    m = L.shape[0]
+    for i in range(m - 1, -1, -1):
+        s = a[i]
+        for k in range(i + 1, m):
+            s -= L[k, i] * out[k]
+        out[i] = s / L[i, i]
+
+
+@njit(**_JIT)
+def _factor(V, act, q, Q, R):
+    """Thin QR of ``M = [V[act[0]], ..., V[act[q-1]]]`` (m x q), Gram-Schmidt applied twice; False if singular."""
+    m = V.shape[1]
+    for c in range(q):
+        for i in range(m):
+            Q[i, c] = V[act[c], i]
+        for e in range(q):
+            R[e, c] = 0.0
+        for _ in range(2):
+            for e in range(c):
+                s = 0.0
+                for i in range(m):
+                    s += Q[i, e] * Q[i, c]
+                R[e, c] += s
+                for i in range(m):
+                    Q[i, c] -= s * Q[i, e]
+        s = 0.0
+        for i in range(m):
+            s += Q[i, c] * Q[i, c]
+        d = math.sqrt(s)
+        if not d > 0.0:
+            return False
+        R[c, c] = d
+        for i in range(m):
+            Q[i, c] /= d
+    return True
+
+
+@njit(**_JIT)
+def _lstsq(M, y, nr, nc, rank_tol, x, piv):
+    """Basic least-squares solution of ``M[:nr, :nc] x = y[:nr]``; returns the numerical rank.
+
+    Householder QR with column pivoting (largest remaining column first);
+    the factorisation stops at the first ``|R_kk| <= rank_tol |R_00|`` and the
+    remaining unknowns are set to zero.  ``M`` and ``y`` are overwritten.
+    """
+    for c in range(nc):
+        piv[c] = c
+        x[c] = 0.0
+    rank = 0
+    r00 = 0.0
+    for k in range(min(nr, nc)):
+        best = k
+        bn = -1.0
+        for c in range(k, nc):
+            s = 0.0
+            for i in range(k, nr):
+                s += M[i, c] * M[i, c]
+            if s > bn:
+                bn = s
+                best = c
+        if best != k:
+            for i in range(nr):
+                t = M[i, k]
+                M[i, k] = M[i, best]
+                M[i, best] = t
+            t2 = piv[k]
+            piv[k] = piv[best]
+            piv[best] = t2
+        alpha = math.sqrt(bn)
+        if k == 0:
+            r00 = alpha
+        if not alpha > rank_tol * r00 or alpha == 0.0:
+            break
+        x0 = M[k, k]
+        sgn = 1.0 if x0 >= 0.0 else -1.0
+        vk = x0 + sgn * alpha
+        vtv = vk * vk
+        for i in range(k + 1, nr):
+            vtv += M[i, k] * M[i, k]
+        M[k, k] = -sgn * alpha
+        for c in range(k + 1, nc):
+            s = vk * M[k, c]
+            for i in range(k + 1, nr):
+                s += M[i, k] * M[i, c]
+            f = 2.0 * s / vtv
+            M[k, c] -= f * vk
+            for i in range(k + 1, nr):
+                M[i, c] -= f * M[i, k]
+        s = vk * y[k]
+        for i in range(k + 1, nr):
+            s += M[i, k] * y[i]
+        f = 2.0 * s / vtv
+        y[k] -= f * vk
+        for i in range(k + 1, nr):
+            y[i] -= f * M[i, k]
+        rank += 1
+    for k in range(rank - 1, -1, -1):  # R z = (Q^T y)[:rank], z stored in y
+        s = y[k]
+        for c in range(k + 1, rank):
+            s -= M[k, c] * y[c]
+        y[k] = s / M[k, k]
+    for k in range(rank):
+        x[piv[k]] = y[k]
+    return rank
+
+
+# ---------------------------------------------------------------------------------------------------------
+# the strictly convex QP
+
+
+@njit(**_JIT)
+def _fallback_point(u_ref, lo, hi, u):
+    """``clip(u_ref)`` (``clip(0)`` where ``u_ref`` is not finite) into ``u``."""
+    for i in range(u_ref.shape[0]):
+        x = u_ref[i] if math.isfinite(u_ref[i]) else 0.0
+        if x < lo[i]:
+            x = lo[i]
+        if x > hi[i]:
+            x = hi[i]
+        u[i] = x
+
+
+@njit(**_JIT)
+def _constraint_rows(A, b, lo, hi, L, N, beta, V, src, scale):
+    """Normalised constraints ``N_k u >= beta_k`` (the rows of ``A`` then the finite bounds); ``(p, code)``.
+
+    ``V_k = L^{-1} N_k``; ``src_k`` is the row of ``A`` (``K + i`` for ``u_i >= lo_i``, ``K + m + i`` for
+    ``u_i <= hi_i``); ``scale_k = |A_j|``.  ``code`` 1: a zero row with ``b_j > 0``; 2: non-finite data.
+    """
+    K, m = A.shape
+    p = 0
+    code = OPTIMAL
+    for j in range(K):
+        bj = b[j]
+        if bj == -np.inf:
+            continue
+        finite = math.isfinite(bj)
+        amax = 0.0
+        for i in range(m):
+            a = A[j, i]
+            if not math.isfinite(a):
+                finite = False
+            elif abs(a) > amax:
+                amax = abs(a)
+        if not finite:
+            return p, ERROR
+        if amax == 0.0:
+            if bj > 0.0:
+                code = INFEASIBLE
+            continue
+        ss = 0.0
+        for i in range(m):
+            t = A[j, i] / amax
+            ss += t * t
+        nrm = amax * math.sqrt(ss)
+        for i in range(m):
+            N[p, i] = A[j, i] / nrm
+        beta[p] = bj / nrm
+        src[p] = j
+        scale[p] = nrm
+        p += 1
+    for i in range(m):
+        for side in range(2):
+            if side == 0 and not lo[i] > -1e29:
+                continue
+            if side == 1 and not hi[i] < 1e29:
+                continue
+            for e in range(m):
+                N[p, e] = 0.0
+            N[p, i] = 1.0 if side == 0 else -1.0
+            beta[p] = lo[i] if side == 0 else -hi[i]
+            src[p] = K + i + side * m
+            scale[p] = 1.0
+            p += 1
+    for k in range(p):
+        _forward(L, N[k], V[k])
+    return p, code
+
+
+@njit(**_JIT)
+def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out, active):
+    """Goldfarb-Idnani on prepared constraints (see the module docstring); returns the status.
+
+    On success ``x`` is the optimum, ``lam_out[k]`` the multiplier of constraint ``k`` for the cost
+    ``(1/2) (u - u_ref)^T W (u - u_ref)`` and ``active[k]`` whether it is in the final active set.
+    """
+    m = u_ref.shape[0]
+    act = np.empty(m, dtype=np.int64)
+    lam = np.zeros(m + 1)
+    Q = np.zeros((m, m))
+    R = np.zeros((m, m))
+    d1 = np.zeros(m)
+    w = np.empty(m)
+    z = np.empty(m)
+    r = np.zeros(m)
+    y = np.zeros(m)
+    for k in range(p):
+        active[k] = False
+        lam_out[k] = 0.0
+    for i in range(m):
+        x[i] = u_ref[i]
+    q = 0
+    it = 0
+    while True:
+        # 1. the most violated constraint (unit rows: the violation is a distance)
+        jp = -1
+        worst = 0.0
+        for k in range(p):
+            if active[k]:
+                continue
+            s = -beta[k]
+            tol = abs(beta[k])
+            for i in range(m):
+                t = N[k, i] * x[i]
+                s += t
+                tol += abs(t)
+            if s < -feas_rel * tol and -s > worst:
+                worst = -s
+                jp = k
+        if jp < 0:
+            for c in range(q):
+                lam_out[act[c]] = lam[c]
+            return OPTIMAL
+        lamp = 0.0
+        while True:
+            it += 1
+            if it > max_iter:
+                return ERROR
+            v = V[jp]
+            # d1 = Q^T v and w = (I - Q Q^T) v, Gram-Schmidt twice
+            vn2 = 0.0
+            for i in range(m):
+                w[i] = v[i]
+                vn2 += v[i] * v[i]
+            for c in range(q):
+                d1[c] = 0.0
+            for _ in range(2):
+                for c in range(q):
+                    s = 0.0
+                    for i in range(m):
+                        s += Q[i, c] * w[i]
+                    d1[c] += s
+                    for i in range(m):
+                        w[i] -= s * Q[i, c]
+            wn2 = 0.0
+            for i in range(m):
+                wn2 += w[i] * w[i]
+            dependent = q == m or wn2 <= dep_tol * dep_tol * vn2
+            for c in range(q - 1, -1, -1):  # r = R^{-1} d1
+                s = d1[c]
+                for e in range(c + 1, q):
+                    s -= R[c, e] * r[e]
+                r[c] = s / R[c, c]
+            t1 = np.inf
+            kdrop = -1
+            for c in range(q):
+                if r[c] > 0.0:
+                    ratio = lam[c] / r[c]
+                    if ratio < t1:
+                        t1 = ratio
+                        kdrop = c
+            if dependent:
+                if kdrop < 0:
+                    return INFEASIBLE
+                t = t1  # step in the dual space only
+                full = False
+            else:
+                s = -beta[jp]
+                for i in range(m):
+                    s += N[jp, i] * x[i]
+                t2 = -s / wn2
+                if t2 < 0.0:
+                    t2 = 0.0
+                full = t2 <= t1
+                t = t2 if full else t1
+                _backward_t(L, w, z)
+                for i in range(m):
+                    x[i] += t * z[i]
+            for c in range(q):
+                lam[c] -= t * r[c]
+            lamp += t
+            if full:
+                act[q] = jp
+                lam[q] = lamp
+                q += 1
+                active[jp] = True
+                if not _factor(V, act, q, Q, R):
+                    return ERROR
+                # recompute the iterate from the active set: R^T y = b_A - N_A u_ref, u = u_ref + L^{-T} Q y
+                for c in range(q):
+                    k = act[c]
+                    s = beta[k]
+                    for i in range(m):
+                        s -= N[k, i] * u_ref[i]
+                    for e in range(c):
+                        s -= R[e, c] * y[e]
+                    y[c] = s / R[c, c]
+                for c in range(q - 1, -1, -1):  # lambda = R^{-1} y
+                    s = y[c]
+                    for e in range(c + 1, q):
+                        s -= R[c, e] * r[e]
+                    r[c] = s / R[c, c]
+                for c in range(q):
+                    lam[c] = r[c] if r[c] > 0.0 else 0.0
+                for i in range(m):
+                    s = 0.0
+                    for c in range(q):
+                        s += Q[i, c] * y[c]
+                    w[i] = s
+                _backward_t(L, w, z)
+                for i in range(m):
+                    x[i] = u_ref[i] + z[i]
+                break
+            # drop the constraint whose multiplier reached zero
+            active[act[kdrop]] = False
+            for c in range(kdrop, q - 1):
+                act[c] = act[c + 1]
+                lam[c] = lam[c + 1]
+            q -= 1
+            if not _factor(V, act, q, Q, R):
+                return ERROR
+
+
+@njit(**_JIT)
+def solve_qp_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult):
+    """:func:`solve_qp` writing ``u`` (m,) and the multipliers ``mult`` (K,) in place; returns the status.
+
+    ``mult_j >= 0`` is the multiplier of row ``j`` for the cost ``(u - u_ref)^T W (u - u_ref)``
+    (stationarity ``2 W (u - u_ref) = A^T mult + (bound multipliers)``), 0 for inactive and inert rows
+    and whenever the status is not 0.
+    """
+    m = u_ref.shape[0]
+    K = A.shape[0]
+    _fallback_point(u_ref, lo, hi, u)
+    for j in range(K):
+        mult[j] = 0.0
+    for i in range(m):
+        if not math.isfinite(u_ref[i]):
+            return ERROR
+    L = np.empty((m, m))
+    if not _cholesky(W, L):
+        return ERROR
+    pmax = K + 2 * m
+    N = np.empty((pmax, m))
+    beta = np.empty(pmax)
+    V = np.empty((pmax, m))
+    src = np.empty(pmax, dtype=np.int64)
+    scale = np.empty(pmax)
+    p, code = _constraint_rows(A, b, lo, hi, L, N, beta, V, src, scale)
+    if code != OPTIMAL:
+        return code
+    x = np.empty(m)
+    lam = np.empty(p)
+    active = np.empty(p, dtype=np.bool_)
+    status = _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam, active)
+    if status != OPTIMAL:
+        return status
+    for k in range(p):
+        j = src[k]
+        if j < K:
+            mult[j] = 2.0 * lam[k] / scale[k]
+        elif active[k]:  # an active bound holds exactly
+            i = (j - K) % m
+            x[i] = lo[i] if j - K < m else hi[i]
+    for i in range(m):
+        xi = x[i]
+        if xi < lo[i]:
+            xi = lo[i]
+        if xi > hi[i]:
+            xi = hi[i]
+        if not math.isfinite(xi):
+            _fallback_point(u_ref, lo, hi, u)
+            for j in range(K):
+                mult[j] = 0.0
+            return ERROR
+        x[i] = xi
+    for i in range(m):
+        u[i] = x[i]
+    return OPTIMAL
+
+
+@njit(**_JIT)
+def solve_qp(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter):
+    """Strictly convex QP ``min (u - u_ref)^T W (u - u_ref)``, ``A u >= b``, ``lo <= u <= hi``: ``(u, status)``.
+
+    Goldfarb-Idnani dual active set (module docstring).  ``W`` (m, m) symmetric positive definite,
+    ``u_ref`` (m,), ``A`` (K, m), ``b`` (K,), ``lo``/``hi`` (m,) (``+-inf`` or beyond ``+-1e29``: no bound).
+    ``feas_rel``: relative feasibility tolerance (:data:`FEAS_REL`); ``dep_tol``: linear-dependence
+    tolerance (:data:`DEP_TOL`); ``max_iter``: bound on add/drop steps (:func:`default_max_iter`).
+    Status 0 optimal, 1 infeasible, 2 error; ``u`` is ``clip(u_ref)`` unless 0.
+    """
+    u = np.empty(u_ref.shape[0])
+    mult = np.empty(A.shape[0])
+    status = solve_qp_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult)
+    return u, status
+
+
+# ---------------------------------------------------------------------------------------------------------
+# least violation
+
+
+@njit(**_JIT)
+def _violation(A, b, u):
+    """``V(u) = sum_j max(0, b_j - A_j u)^2`` over the non-inert rows."""
+    total = 0.0
+    for j in range(A.shape[0]):
+        if b[j] == -np.inf:
+            continue
+        s = b[j]
+        for i in range(A.shape[1]):
+            s -= A[j, i] * u[i]
+        if s > 0.0:
+            total += s * s
+    return total
+
+
+@njit(**_JIT)
+def _phi_slope(r, q, k, t, c1, c2):
+    """``g(t) = -phi'(t) / 2 = sum_j q_j max(0, r_j - t q_j) + c1 - c2 t``."""
+    g = c1 - c2 * t
+    for j in range(k):
+        e = r[j] - t * q[j]
+        if e > 0.0:
+            g += q[j] * e
+    return g
+
+
+@njit(**_JIT)
+def _line_search(r, q, k, tmax, c1, c2, bp):
+    """Exact ``argmin_{0 <= t <= tmax} phi(t)``, ``phi(t) = sum_j max(0, r_j - t q_j)^2 + c2 t^2 - 2 c1 t``.
+
+    ``phi`` is convex and piecewise quadratic with breakpoints ``r_j / q_j``;
+    ``g = -phi' / 2`` is non-increasing, so the segment between breakpoints
+    holding its root is found by bisection over the sorted breakpoints, and on
+    it the root is ``(c1 + sum_J q_j r_j) / (c2 + sum_J q_j^2)`` (``J`` the
+    positive terms), clamped to the segment.
+    """
+    if _phi_slope(r, q, k, 0.0, c1, c2) <= 0.0:
+        return 0.0
+    if tmax < np.inf and _phi_slope(r, q, k, tmax, c1, c2) >= 0.0:
+        return tmax
+    nb = 0
+    for j in range(k):
+        if q[j] != 0.0:
+            t = r[j] / q[j]
+            if t > 0.0 and t < tmax:
+                # insertion into the sorted list
+                pos = nb
+                while pos > 0 and bp[pos - 1] > t:
+                    bp[pos] = bp[pos - 1]
+                    pos -= 1
+                bp[pos] = t
+                nb += 1
+    a, e = 0, nb  # smallest index with g(bp) <= 0
+    while a < e:
+        mid = (a + e) // 2
+        if _phi_slope(r, q, k, bp[mid], c1, c2) <= 0.0:
+            e = mid
+        else:
+            a = mid + 1
+    left = bp[a - 1] if a > 0 else 0.0
+    right = bp[a] if a < nb else tmax
+    tm = 0.5 * (left + right) if right < np.inf else left + 1.0 + abs(left)
+    s1 = c1
+    s2 = c2
+    for j in range(k):
+        if r[j] - tm * q[j] > 0.0:
+            s1 += q[j] * r[j]
+            s2 += q[j] * q[j]
+    if not s2 > 0.0:
+        return left
+    t = s1 / s2
+    if t < left:
+        t = left
+    if t > right:
+        t = right
+    return t
+
+
+@njit(**_JIT)
+def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
+    """Minimise ``V(v) + delta |v - v0|^2`` over ``vlo <= v <= vhi`` from ``v`` (in place).
+
+    ``V(v) = sum_j max(0, bs_j - As_j v)^2``.  At ``v``: ``r = bs - As v``,
+    ``J = {r_j > 0}``, gradient ``g = -2 As_J^T r_J + 2 delta (v - v0)``.  A
+    coordinate on a bound with the gradient pushing outward is fixed; on the
+    free coordinates the Newton step of the current quadratic piece is the
+    least-squares solution of ``[As_{J,F}; sqrt(delta) I] d_F = [r_J;
+    -sqrt(delta) (v - v0)_F]``.  Coordinates whose step leaves the box at once
+    are fixed too and the step recomputed; then the exact line search along
+    ``d`` up to the first bound.  Stops when the projected gradient vanishes
+    (to rounding) or a step changes nothing.
+    """
+    m = v.shape[0]
+    r = np.empty(k)
+    q = np.empty(k)
+    g = np.empty(m)
+    d = np.empty(m)
+    tm = np.empty(m)
+    free = np.empty(m, dtype=np.bool_)
+    M = np.empty((k + m, m))
+    y = np.empty(k + m)
+    sol = np.empty(m)
+    piv = np.empty(m, dtype=np.int64)
+    fidx = np.empty(m, dtype=np.int64)
+    bp = np.empty(k)
+    vn = np.empty(m)
+    sd = math.sqrt(delta)
+    for _ in range(iters):
+        nJ = 0
+        rr = 0.0
+        for j in range(k):
+            s = bs[j]
+            for i in range(m):
+                s -= As[j, i] * v[i]
+            r[j] = s
+            if s > 0.0:
+                nJ += 1
+                rr += s * s
+        if nJ == 0 and delta == 0.0:
+            return
+        for i in range(m):
+            s = 2.0 * delta * (v[i] - v0[i])
+            for j in range(k):
+                if r[j] > 0.0:
+                    s -= 2.0 * As[j, i] * r[j]
+            g[i] = s
+        nf = 0
+        gmax = 0.0
+        for i in range(m):
+            fixed = (v[i] <= vlo[i] and g[i] > 0.0) or (v[i] >= vhi[i] and g[i] < 0.0)
+            free[i] = not fixed
+            if not fixed:
+                nf += 1
+                gi = abs(g[i]) * max(1.0, abs(v[i]))
+                if gi > gmax:
+                    gmax = gi
+        if nf == 0 or gmax <= 1e-15 * max(1.0, rr):
+            return
+        while True:
+            nf = 0
+            for i in range(m):
+                if free[i]:
+                    fidx[nf] = i
+                    nf += 1
+            nr = 0
+            for j in range(k):
+                if r[j] > 0.0:
+                    for c in range(nf):
+                        M[nr, c] = As[j, fidx[c]]
+                    y[nr] = r[j]
+                    nr += 1
+            if delta > 0.0:
+                for c in range(nf):
+                    for e in range(nf):
+                        M[nr, e] = 0.0
+                    M[nr, c] = sd
+                    y[nr] = -sd * (v[fidx[c]] - v0[fidx[c]])
+                    nr += 1
+            _lstsq(M, y, nr, nf, 1e-13, sol, piv)
+            for i in range(m):
+                d[i] = 0.0
+            for c in range(nf):
+                d[fidx[c]] = sol[c]
+            gd = 0.0
+            for i in range(m):
+                gd += g[i] * d[i]
+            if not gd < 0.0:  # rounding: not a descent direction, use steepest descent
+                for i in range(m):
+                    d[i] = -g[i] if free[i] else 0.0
+            jam = False
+            for i in range(m):
+                t = np.inf
+                if d[i] > 0.0:
+                    t = (vhi[i] - v[i]) / d[i]
+                elif d[i] < 0.0:
+                    t = (vlo[i] - v[i]) / d[i]
+                tm[i] = t
+                if free[i] and t <= 0.0:
+                    free[i] = False
+                    jam = True
+            if not jam:
+                break
+            nf = 0
+            for i in range(m):
+                if free[i]:
+                    nf += 1
+            if nf == 0:
+                return
+        tmax = np.inf
+        for i in range(m):
+            if tm[i] < tmax:
+                tmax = tm[i]
+        for j in range(k):
+            s = 0.0
+            for i in range(m):
+                s += As[j, i] * d[i]
+            q[j] = s
+        c1 = 0.0
+        c2 = 0.0
+        if delta > 0.0:
+            for i in range(m):
+                c1 -= delta * (v[i] - v0[i]) * d[i]
+                c2 += delta * d[i] * d[i]
+        t = _line_search(r, q, k, tmax, c1, c2, bp)
+        if not t > 0.0:
+            return
+        same = True
+        for i in range(m):
+            x = v[i] + t * d[i]
+            if t == tmax and tm[i] <= tmax:  # land exactly on the bound(s) that stopped the step
+                x = vhi[i] if d[i] > 0.0 else vlo[i]
+            if x < vlo[i]:
+                x = vlo[i]
+            if x > vhi[i]:
+                x = vhi[i]
+            if x != v[i]:
+                same = False
+            vn[i] = x
+        if same:
+            return
+        for i in range(m):
+            v[i] = vn[i]
+
+
+@njit(**_JIT)
+def _least_violating_candidate(A, b, lo, hi, u_ref, u):
+    """Last resort: the least violating of ``clip(u_ref)``, each row's box maximiser and (m <= 6) the vertices."""
+    m = u_ref.shape[0]
+    K = A.shape[0]
+    best = np.empty(m)
+    c = np.empty(m)
+    _fallback_point(u_ref, lo, hi, best)
+    bv = _violation(A, b, best)
+    for j in range(K):
+        for i in range(m):
+            a = A[j, i]
+            c[i] = hi[i] if a > 0.0 else (lo[i] if a < 0.0 else best[i])
+        cv = _violation(A, b, c)
+        if cv < bv and math.isfinite(cv):
+            bv = cv
+            best[:] = c
+    if m <= 6:
+        for mask in range(1 << m):
+            for i in range(m):
+                c[i] = hi[i] if (mask >> i) & 1 else lo[i]
+            cv = _violation(A, b, c)
+            if cv < bv and math.isfinite(cv):
+                bv = cv
+                best[:] = c
+    for i in range(m):
+        u[i] = best[i] if math.isfinite(best[i]) else 0.0
+
+
+@njit(**_JIT)
+def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u):
+    """:func:`least_violation` writing ``u`` (m,) in place; returns the status (1, or 2 on failure)."""
+    m = u_ref.shape[0]
+    K = A.shape[0]
+    _fallback_point(u_ref, lo, hi, u)
+    ok = True
+    for i in range(m):
+        if not math.isfinite(u_ref[i]):
+            ok = False
+    keep = np.empty(K, dtype=np.int64)
+    k = 0
+    for j in range(K):
+        if b[j] == -np.inf:
+            continue
+        if not math.isfinite(b[j]):
+            ok = False
+        nz = False
+        for i in range(m):
+            if not math.isfinite(A[j, i]):
+                ok = False
+            elif A[j, i] != 0.0:
+                nz = True
+        if nz:
+            keep[k] = j
+            k += 1
+    if ok:
+        L = np.empty((m, m))
+        ok = _cholesky(W, L)
+    if not ok:
+        _least_violating_candidate(A, b, lo, hi, u_ref, u)
+        return ERROR
+    if k == 0:  # V is constant
+        return INFEASIBLE
+    # scaled variables u = c + D v
+    cc = np.empty(m)
+    D = np.empty(m)
+    vlo = np.empty(m)
+    vhi = np.empty(m)
+    for i in range(m):
+        has_lo = lo[i] > -1e29
+        has_hi = hi[i] < 1e29
+        if has_lo and has_hi:
+            cc[i] = 0.5 * (lo[i] + hi[i])
+            D[i] = 0.5 * (hi[i] - lo[i])
+        else:
+            cc[i] = 0.0
+            cn = 0.0
+            for e in range(k):
+                cn += A[keep[e], i] * A[keep[e], i]
+            cn = math.sqrt(cn)
+            D[i] = 1.0 / cn if cn > 0.0 else 1.0
+        if not D[i] > 0.0 or not math.isfinite(D[i]):
+            D[i] = 1.0
+        vlo[i] = (lo[i] - cc[i]) / D[i] if has_lo else -np.inf
+        vhi[i] = (hi[i] - cc[i]) / D[i] if has_hi else np.inf
+    As = np.empty((k, m))
+    bs = np.empty(k)
+    sig = 1e-300
+    for e in range(k):
+        j = keep[e]
+        s = b[j]
+        for i in range(m):
+            As[e, i] = A[j, i] * D[i]
+            s -= A[j, i] * cc[i]
+            if abs(As[e, i]) > sig:
+                sig = abs(As[e, i])
+        bs[e] = s
+        if abs(s) > sig:
+            sig = abs(s)
+    for e in range(k):
+        bs[e] /= sig
+        for i in range(m):
+            As[e, i] /= sig
+    vref = np.empty(m)
+    v0 = np.empty(m)
+    v = np.empty(m)
+    for i in range(m):
+        vref[i] = (u_ref[i] - cc[i]) / D[i]
+        x = vref[i]
+        if x < vlo[i]:
+            x = vlo[i]
+        if x > vhi[i]:
+            x = vhi[i]
+        v0[i] = x
+        v[i] = x
+    # stage 1: argmin V, warm-started on V + delta |v - v0|^2
+    iters = 50 + 5 * (m + k)
+    _projected_newton(As, bs, k, v, vlo, vhi, v0, 1e-7, iters)
+    _projected_newton(As, bs, k, v, vlo, vhi, v0, 0.0, iters)
+    u1 = np.empty(m)
+    for i in range(m):
+        if not math.isfinite(v[i]):
+            _least_violating_candidate(A, b, lo, hi, u_ref, u)
+            return ERROR
+        x = cc[i] + D[i] * v[i]
+        if x < lo[i]:
+            x = lo[i]
+        if x > hi[i]:
+            x = hi[i]
+        u1[i] = x
+    V1 = _violation(A, b, u1)
+    if not math.isfinite(V1):
+        _least_violating_candidate(A, b, lo, hi, u_ref, u)
+        return ERROR
+    for i in range(m):
+        u[i] = u1[i]
+    # stage 2: nearest point to u_ref (W metric) on the optimal face
+    r1 = np.empty(k)
+    size = np.empty(k)
+    nJ = 0
+    for e in range(k):
+        s = bs[e]
+        z = abs(bs[e])
+        for i in range(m):
+            s -= As[e, i] * v[i]
+            z += abs(As[e, i]) * abs(v[i])
+        r1[e] = s
+        size[e] = z
+        if s > 1e-12 * z:
+            nJ += 1
+    if nJ >= m:
+        # the violated rows have full column rank: V is strictly convex near v1, the minimiser is unique
+        M = np.empty((nJ, m))
+        y = np.zeros(nJ)
+        sol = np.empty(m)
+        piv = np.empty(m, dtype=np.int64)
+        n = 0
+        for e in range(k):
+            if r1[e] > 1e-12 * size[e]:
+                for i in range(m):
+                    M[n, i] = As[e, i]
+                n += 1
+        if _lstsq(M, y, nJ, m, 1e-6, sol, piv) == m:
+            return INFEASIBLE
+    Wv = np.empty((m, m))
+    for i in range(m):
+        for e in range(m):
+            Wv[i, e] = D[i] * 0.5 * (W[i, e] + W[e, i]) * D[e]
+    b2 = np.empty(k)
+    x2 = np.empty(m)
+    mult = np.empty(k)
+    u2 = np.empty(m)
+    for attempt in range(3):
+        loosen = 1e-13 if attempt == 0 else (1e-11 if attempt == 1 else 1e-9)
+        for e in range(k):
+            s = r1[e] if r1[e] > 0.0 else 0.0
+            b2[e] = bs[e] - s - loosen * size[e]
+        st = solve_qp_into(Wv, vref, As, b2, vlo, vhi, feas_rel, dep_tol, max_iter, x2, mult)
+        if st != OPTIMAL:
+            continue
+        for i in range(m):
+            x = cc[i] + D[i] * x2[i]
+            if x < lo[i]:
+                x = lo[i]
+            if x > hi[i]:
+                x = hi[i]
+            u2[i] = x
+        if _violation(A, b, u2) <= V1 * (1.0 + 1e-8):
+            for i in range(m):
+                u[i] = u2[i]
+            return INFEASIBLE
+    return INFEASIBLE
+
+
+@njit(**_JIT)
+def least_violation(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter):
+    """Exact least-violating input (module docstring; as :func:`c3bf.qp.solve_least_violation_exact`): ``(u, status)``.
+
+    Minimises ``V(u) = sum_j max(0, b_j - A_j u)^2`` over ``lo <= u <= hi``, ties broken toward ``u_ref`` in
+    the ``W`` metric.  Arguments as :func:`solve_qp` (``max_iter`` is the tie-break QP's).  Status 1
+    (``infeasible``: the fallback answer) or 2 (``error``: non-finite data or a failed stage 1; then the least
+    violating of a few box points).  ``u`` is finite and in the box.
+    """
+    u = np.empty(u_ref.shape[0])
+    status = least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
+    return u, status
+
+
+# ---------------------------------------------------------------------------------------------------------
+# rows in parallel
+
+
+@njit(**_JIT_PAR)
+def solve_qp_rows(W, U, A, b, lo, hi, feas_rel, dep_tol, max_iter):
+    """:func:`solve_qp` for each row: ``U`` (R, m), ``A`` (R, K, m), ``b`` (R, K); ``W``, ``lo``, ``hi`` shared.
+
+    Returns ``(u (R, m), status (R,) int8)``; rows run in parallel (``prange``).
+    """
+    R, m = U.shape
+    K = A.shape[1]
+    out = np.empty((R, m))
+    status = np.empty(R, dtype=np.int8)
+    for i in prange(R):
+        mult = np.empty(K)
+        status[i] = solve_qp_into(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol, max_iter, out[i], mult)
+    return out, status
+
+
+@njit(**_JIT_PAR)
+def least_violation_rows(W, U, A, b, lo, hi, feas_rel, dep_tol, max_iter):
+    """:func:`least_violation` for each row (shapes as :func:`solve_qp_rows`): ``(u (R, m), status (R,) int8)``."""
+    R, m = U.shape
+    out = np.empty((R, m))
+    status = np.empty(R, dtype=np.int8)
+    for i in prange(R):
+        status[i] = least_violation_into(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol, max_iter, out[i])
+    return out, status
+
+
+# ---------------------------------------------------------------------------------------------------------
+# validated entry points (NumPy arrays in, NumPy arrays out)
+
+
+def _float_array(name: str, value, shape: tuple, allow_neg_inf: bool = False) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise C3BFInputError(f"{name}: expected a float array of shape {shape}, got {type(value).__name__}") from exc
+    if arr.shape != shape:
+        raise C3BFInputError(f"{name}: expected shape {shape}, got {arr.shape}")
+    bad = np.isnan(arr) | (arr == np.inf) | ((arr == -np.inf) & (not allow_neg_inf))
+    if bad.any():
+        what = "finite values or -inf (inert row)" if allow_neg_inf else "finite values"
+        raise C3BFInputError(f"{name}: expected {what}, got {arr[bad].flat[0]!r}")
+    return np.ascontiguousarray(arr)
+
+
+def _check_common(W, m: int, lo, hi) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if m < 1:
+        raise C3BFInputError(f"u_ref: expected at least one input, got {m}")
+    W = _float_array("W", W, (m, m))
+    Ws = 0.5 * (W + W.T)
+    eig = np.linalg.eigvalsh(Ws)
+    if not eig[0] > 1e-14 * max(abs(eig[-1]), 1e-300):
+        raise C3BFInputError(f"W: expected a symmetric positive definite matrix, got eigenvalues {eig}")
+    if lo is None:
+        lo_ = np.full(m, -np.inf)
+    else:
+        lo_ = np.asarray(lo, dtype=float)
+        if lo_.shape != (m,) or np.isnan(lo_).any() or (lo_ == np.inf).any():
+            raise C3BFInputError(f"lo: expected shape ({m},) without NaN or +inf, got {lo_!r}")
+    if hi is None:
+        hi_ = np.full(m, np.inf)
+    else:
+        hi_ = np.asarray(hi, dtype=float)
+        if hi_.shape != (m,) or np.isnan(hi_).any() or (hi_ == -np.inf).any():
+            raise C3BFInputError(f"hi: expected shape ({m},) without NaN or -inf, got {hi_!r}")
+    if np.any(lo_ > hi_):
+        raise C3BFInputError(f"lo, hi: expected lo <= hi, got lo={lo_}, hi={hi_}")
+    return W, np.ascontiguousarray(lo_), np.ascontiguousarray(hi_)
+
+
+def _check_problem(W, u_ref, A, b, lo, hi):
+    u_ref = np.asarray(u_ref, dtype=float)
+    if u_ref.ndim != 1:
+        raise C3BFInputError(f"u_ref: expected shape (m,), got {u_ref.shape}")
+    m = u_ref.shape[0]
+    W, lo_, hi_ = _check_common(W, m, lo, hi)
+    u_ref = _float_array("u_ref", u_ref, (m,))
+    A = np.asarray(A, dtype=float)
+    if A.ndim != 2 or A.shape[1] != m:
+        raise C3BFInputError(f"A: expected shape (K, {m}), got {A.shape}")
+    k = A.shape[0]
+    A = _float_array("A", A, (k, m))
+    b = _float_array("b", b, (k,), allow_neg_inf=True)
+    return W, u_ref, A, b, lo_, hi_
+
+
+def _check_rows(W, U, A, b, lo, hi):
+    U = np.asarray(U, dtype=float)
+    if U.ndim != 2:
+        raise C3BFInputError(f"U: expected shape (R, m), got {U.shape}")
+    R, m = U.shape
+    W, lo_, hi_ = _check_common(W, m, lo, hi)
+    U = _float_array("U", U, (R, m))
+    A = np.asarray(A, dtype=float)
+    if A.ndim != 3 or A.shape[0] != R or A.shape[2] != m:
+        raise C3BFInputError(f"A: expected shape ({R}, K, {m}), got {A.shape}")
+    A = _float_array("A", A, A.shape)
+    b = _float_array("b", b, A.shape[:2], allow_neg_inf=True)
+    return W, U, A, b, lo_, hi_
+
+
+def solve_qp_checked(W, u_ref, A, b, lo=None, hi=None, *, feas_rel: float = FEAS_REL, dep_tol: float = DEP_TOL,
+                     max_iter: int | None = None) -> tuple[np.ndarray, int]:
+    """Validate the arrays and call :func:`solve_qp`; returns ``(u, status)`` (``lo``/``hi`` None: no bound).
+
+    Raises
+    ------
+    C3BFInputError
+        On a shape mismatch, NaN or +inf data, ``W`` not symmetric positive definite or ``lo > hi``.
+    """
+    W, u_ref, A, b, lo_, hi_ = _check_problem(W, u_ref, A, b, lo, hi)
+    it = default_max_iter(A.shape[0], u_ref.shape[0]) if max_iter is None else int(max_iter)
+    u, status = solve_qp(W, u_ref, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
+    return u, int(status)
+
+
+def least_violation_checked(W, u_ref, A, b, lo=None, hi=None, *, feas_rel: float = FEAS_REL,
+                            dep_tol: float = DEP_TOL, max_iter: int | None = None) -> tuple[np.ndarray, int]:
+    """Validate the arrays and call :func:`least_violation`; returns ``(u, status)``.
+
+    ``slack = max(0, b - A u)`` is the caller's to compute.  Raises as :func:`solve_qp_checked`.
+    """
+    W, u_ref, A, b, lo_, hi_ = _check_problem(W, u_ref, A, b, lo, hi)
+    it = default_max_iter(A.shape[0], u_ref.shape[0]) if max_iter is None else int(max_iter)
+    u, status = least_violation(W, u_ref, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
+    return u, int(status)
+
+
+def solve_qp_rows_checked(W, U, A, b, lo=None, hi=None, *, feas_rel: float = FEAS_REL, dep_tol: float = DEP_TOL,
+                          max_iter: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Validate and call :func:`solve_qp_rows`: ``U`` (R, m), ``A`` (R, K, m), ``b`` (R, K) -> ``(u, status)``."""
+    W, U, A, b, lo_, hi_ = _check_rows(W, U, A, b, lo, hi)
+    it = default_max_iter(A.shape[1], U.shape[1]) if max_iter is None else int(max_iter)
+    return solve_qp_rows(W, U, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
+
+
+def least_violation_rows_checked(W, U, A, b, lo=None, hi=None, *, feas_rel: float = FEAS_REL,
+                                 dep_tol: float = DEP_TOL, max_iter: int | None = None
+                                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Validate and call :func:`least_violation_rows` (shapes as :func:`solve_qp_rows_checked`)."""
+    W, U, A, b, lo_, hi_ = _check_rows(W, U, A, b, lo, hi)
+    it = default_max_iter(A.shape[1], U.shape[1]) if max_iter is None else int(max_iter)
+    return least_violation_rows(W, U, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
