@@ -32,6 +32,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from c3bf._numba import qp as compiled_qp
 from c3bf.batch.filter import BarrierKind, ModelKind, Status
 
 # kinematics and barrier codes (values of c3bf.batch.filter.ModelKind / BarrierKind)
@@ -52,11 +53,13 @@ RELAXED = int(Status.RELAXED)
 NEEDS_CALLER_QP = 4
 
 # indices into ``consts``
-_BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL = range(8)
+_BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL, _LV_FREL, _LV_DEP = range(10)
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 #: row helpers are inlined into the batch loops (no per-call reference counting of ~30 array arguments)
 _INL = dict(_JIT, inline="always")
+#: iteration bound of the compiled least-violation's tie-break QP, the one formula of c3bf._numba.qp
+_lv_max_iter = njit(**_INL)(compiled_qp.default_max_iter)
 
 
 @njit(**_INL)
@@ -263,17 +266,21 @@ def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs
 
 @njit(**_JIT)
 def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv,
-                Winv, W, lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified,
-                has_axes, has_mask):
+                Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual,
+                active, slack, modified, has_axes, has_mask):
     """Lie derivatives, QP and diagnostics of rows ``start..stop-1`` (writes every output array there).
 
     Without ``has_axes`` the semi-axes are the radii (``Ax`` is not read); without ``has_mask`` every
     obstacle is present (``M`` is not read).  A masked pair is not read: it reports ``h = inf``,
     ``L_f h = L_g h = 0``, ``b = -inf``, flags 0, ``r = 0``, and the QP is built from the present
     pairs only, in their order (so the row is solved exactly as the row without the masked pairs).
-    ``code``: OPTIMAL, INFEASIBLE (closed-form fallback done: one present obstacle and ``wdiag``),
-    ERROR, or NEEDS_CALLER_QP: the caller solves the row's least-violation QP, or with ``relaxed``
-    (``slack_penalty`` set) the slack QP of every row with a present obstacle, then :func:`finish_rows`.
+    An infeasible row (no candidate of the enumeration) takes, as the single filter: with one present
+    obstacle and ``wdiag`` the closed form's fallback (the box point maximising ``a.u``); else, with
+    ``compiled_fallback``, the exact least-violating input of :func:`c3bf._numba.qp.least_violation_into`
+    (``fallback="exact"``, here in the loop); else the caller's least-violation QP.
+    ``code``: OPTIMAL, INFEASIBLE, ERROR, or NEEDS_CALLER_QP: the caller solves the row's
+    least-violation QP, or with ``relaxed`` (``slack_penalty`` set) the slack QP of every row with a
+    present obstacle, then :func:`finish_rows`.
     """
     N = C.shape[1]
     kb = boxg.shape[0]
@@ -287,6 +294,8 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
     xs = np.empty((K * K, 4))
     fixc = np.empty(K, dtype=np.int64)
     fixv = np.empty(K)
+    ur_vec = np.empty(2)
+    lv_u = np.empty(2)
     for i in range(start, stop):
         ia = i if has_axes else 0
         im = i if has_mask else 0
@@ -368,6 +377,14 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
                 u0 = hi[0] if ga > 0 else (lo[0] if ga < 0 else uc0)
                 u1 = hi[1] if gb > 0 else (lo[1] if gb < 0 else uc1)
                 code[i] = INFEASIBLE
+            elif compiled_fallback:  # min sum max(0, b - A u)^2 over the box, ties toward u_ref (W metric)
+                ur_vec[0] = ur0
+                ur_vec[1] = ur1
+                code[i] = compiled_qp.least_violation_into(
+                    W, ur_vec, G[:n_present], gg[:n_present], lo, hi, consts[_LV_FREL], consts[_LV_DEP],
+                    _lv_max_iter(n_present, 2), lv_u)
+                u0 = lv_u[0]
+                u1 = lv_u[1]
             else:
                 code[i] = NEEDS_CALLER_QP
         u[i, 0] = u0
@@ -378,26 +395,27 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
 
 
 @njit(**_JIT)
-def filter_batch(model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv, Winv, W,
-                 lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes,
-                 has_mask):
+def filter_batch(model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG,
+                 boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b,
+                 flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask):
     """:func:`filter_rows` over the whole batch, in this thread."""
-    filter_rows(0, X.shape[0], model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc,
-                boxfixv, Winv, W, lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
-                modified, has_axes, has_mask)
+    filter_rows(0, X.shape[0], model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr,
+                mg, boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf,
+                Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask)
 
 
 @njit(**_JIT, parallel=True)
-def filter_batch_parallel(model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv,
-                          Winv, W, lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
-                          modified, has_axes, has_mask):
+def filter_batch_parallel(model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg,
+                          boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h,
+                          Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask):
     """:func:`filter_rows` on chunks of rows run in parallel (``prange``; rows are independent)."""
     B = X.shape[0]
     nchunk = min(B, 64)
     for c in prange(nchunk):
-        filter_rows(c * B // nchunk, (c + 1) * B // nchunk, model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr,
-                    mg, boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, relaxed, consts, h, Lf, Lg, b, flags, rad, u,
-                    code, residual, active, slack, modified, has_axes, has_mask)
+        filter_rows(c * B // nchunk, (c + 1) * B // nchunk, model_kind, model_param, barrier_kind, barrier_param,
+                    gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag,
+                    relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
+                    modified, has_axes, has_mask)
 
 
 @njit(**_INL)

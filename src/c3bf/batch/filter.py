@@ -36,8 +36,13 @@ Backends (``backend=``): ``"numpy"`` is the vectorised implementation above;
 ``"numba"`` (optional extra ``fast``: ``pip install 'c3bf[fast]'``) runs
 compiled kernels (:mod:`c3bf.batch._kernels`) that compute the same
 kinematics, barrier, Lie derivatives and enumeration row by row, with the
-same floating-point operations and tolerances; rows that need the
-least-violation QP still go through the same DAQP fallback.  ``"auto"``
+same floating-point operations and tolerances.  Infeasible rows with
+``fallback="exact"`` get the exact least-violating input inside the compiled
+row loop (:func:`c3bf._numba.qp.least_violation_into`, the compiled twin of
+:func:`c3bf.qp.solve_least_violation_exact` that the numpy backend calls:
+equal to about 1e-7 of the box); with ``fallback="penalty"`` they go through
+the single filter's DAQP slack QP in Python, row by row, as do all rows with
+``slack_penalty``.  ``"auto"``
 (default) takes numba when it is importable and the model and barrier are
 built-in ones it covers (unicycle, bicycle, bicycle-exact, point2d;
 c3bf, c3bf-projection, hocbf, ho-sqrt, ellipse), numpy otherwise.  The first
@@ -46,6 +51,7 @@ numba call compiles the kernels (a few seconds, cached on disk afterwards).
 
 from __future__ import annotations
 
+import inspect
 import math
 from dataclasses import dataclass
 from enum import IntEnum
@@ -107,6 +113,8 @@ class BarrierKind(IntEnum):
 _LABELS = np.array([s.label for s in sorted(Status)])
 _CODE_OF = {s.label: int(s) for s in Status}
 BACKENDS = ("auto", "numba", "numpy")
+#: the default least-violation method: the single filter's (one source)
+_SINGLE_FALLBACK = inspect.signature(SafetyFilter).parameters["fallback"].default
 
 
 def numba_available() -> bool:
@@ -156,8 +164,10 @@ def _numba_consts() -> np.ndarray:
     from c3bf.barriers import base
     from c3bf.batch import qp2
 
+    from c3bf._numba import qp as compiled_qp
+
     return np.array([base.BAND, base.LOW_SPEED * base.LOW_SPEED, base.SPEED_EPS, NO_INPUT_TOL, qp2.FEAS_REL,
-                     qp2.MULT_TOL, qp2.DET_TOL, FEAS_TOL])
+                     qp2.MULT_TOL, qp2.DET_TOL, FEAS_TOL, compiled_qp.FEAS_REL, compiled_qp.DEP_TOL])
 
 
 def _resolve_backend(backend: str, model: Model, barrier: Barrier) -> str:
@@ -292,7 +302,7 @@ class BatchSafetyFilter:
         robot_radius: float | None = None,
         margin: float = 0.0,
         slack_penalty: float | None = None,
-        fallback: str = "penalty",
+        fallback: str = _SINGLE_FALLBACK,
         max_obstacles: int = 20,
         backend: str = "auto",
         parallel: bool = False,
@@ -637,7 +647,7 @@ class BatchSafetyFilter:
         run = kern.filter_batch_parallel if self.parallel else kern.filter_batch
         run(self._model_kind, self._model_param, self._barrier_kind, self._barrier_param, self.gamma, X, U, C, V, R, Ax, Mc,
             self.robot_radius, self.margin, self._box_G, self._box_g, self._fixc, self._fixv,
-            self.Winv, self.W, self.u_min, self.u_max, single._w_diag is not None, relaxed,
+            self.Winv, self.W, self.u_min, self.u_max, single._w_diag is not None, relaxed, self.fallback == "exact",
             self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack, modified, has_axes, has_mask)
         bad = np.flatnonzero(code == kern.NEEDS_CALLER_QP)
         if bad.size:  # the numpy backend's DAQP solves (slack QP or least violation), then the same diagnostics
