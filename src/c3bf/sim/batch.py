@@ -328,7 +328,7 @@ class BatchSimulator:
                 raise C3BFInputError(f"BatchSimulator horizon: expected finite values > 0 (s) of shape () or ({B},), "
                                      f"got {np.asarray(horizon).tolist()!r}")
             T = np.broadcast_to(T, (B,)).copy()
-        # masked entries: neutral finite values (they are never used, but stay well-defined)
+        # masked entries: neutral finite values (never read by the filter or the clearance)
         C0 = np.where(M[..., None], C0, 0.0)
         V = np.where(M[..., None], V, 0.0)
         R = np.where(M, R, 1.0)
@@ -469,17 +469,9 @@ class BatchSimulator:
         )
 
     def _filter(self, X, U_ref, C, V, R, M) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Filtered inputs, status strings and modified flags of the rows, absent obstacles left out."""
-        U = np.empty_like(U_ref)
-        status = np.empty(X.shape[0], dtype=object)
-        mod = np.empty(X.shape[0], dtype=bool)
-        # one filter call per distinct presence pattern (until the filter takes a mask)
-        patterns, inverse = np.unique(M, axis=0, return_inverse=True)
-        for p, m in enumerate(patterns):
-            rows = np.flatnonzero(inverse.reshape(-1) == p)
-            u, info = self.filter(X[rows], U_ref[rows], C[rows][:, m], V[rows][:, m], R[rows][:, m])
-            U[rows], status[rows], mod[rows] = u, info.status, info.modified
-        return U, status, mod
+        """Filtered inputs, status strings and modified flags of the rows (absent obstacles masked out)."""
+        u, info = self.filter(X, U_ref, C, V, R, mask=M)
+        return u, info.status, info.modified
 
     def __repr__(self) -> str:
         bar = None if self.filter is None else self.filter.barrier.name
