@@ -54,6 +54,20 @@ def _position(kind, mpar, x):
 
 
 @njit(**_JIT)
+def _speed(kind, mpar, x):
+    """``|v_v|``, speed of the reference point (unicycle ``v_v = v e_th + l w e_th^perp``)."""
+    if kind == 0:
+        l = mpar[0]
+        th, v, w = x[2], x[3], x[4]
+        c, s = math.cos(th), math.sin(th)
+        return math.hypot(v * c - l * w * s, v * s + l * w * c)
+    if kind == 1:
+        th, v = x[2], x[3]
+        return math.hypot(v * math.cos(th), v * math.sin(th))
+    return math.hypot(x[2], x[3])
+
+
+@njit(**_JIT)
 def reference_rows(kind, mpar, gains, rows, X, goal, start, direction, speed, lo, hi, out):
     """``u_ref`` of rows ``rows`` at states ``X`` (len(rows), n) into ``out`` (len(rows), 2).
 
@@ -133,12 +147,12 @@ def _plant(kind, mpar, x, u0, u1, out):
 
 
 @njit(**_JIT)
-def hold_rows(kind, mpar, rows, X, U, t0, period, substeps, pos, path, C0, V, clear_r, M, cl_min):
+def hold_rows(kind, mpar, rows, X, U, t0, period, substeps, pos, path, C0, V, clear_r, M, cl_min, speed):
     """Zero-order hold of ``U`` over ``period`` for the rows ``rows`` (states ``X`` updated in place).
 
     ``pos`` (B, 2) holds ``p_v`` of every row and ``path`` (B,) its path length
     (both updated); ``cl_min`` (len(rows),) receives the smallest clearance after
-    the RK4 steps of this period.
+    the RK4 steps of this period and ``speed`` (len(rows),) ``|v_v|`` at its end.
     """
     n = X.shape[1]
     N = C0.shape[1]
@@ -181,6 +195,7 @@ def hold_rows(kind, mpar, rows, X, U, t0, period, substeps, pos, path, C0, V, cl
                     if cl < best:
                         best = cl
         cl_min[q] = best
+        speed[q] = _speed(kind, mpar, x)
 
 
 def covers(model) -> bool:
@@ -239,9 +254,10 @@ class NumbaLoop:
         return out
 
     def hold(self, X, U, rows, t, pos, path, C0, V, clear_r, M):
-        """States after one control period, ``p_v`` of the rows and their smallest clearance in it."""
+        """States after one control period, ``p_v`` of the rows, their smallest clearance in it, final ``|v_v|``."""
         X = np.ascontiguousarray(X, dtype=float)
         cl_min = np.empty(rows.size)
+        speed = np.empty(rows.size)
         hold_rows(self.kind, self.mpar, rows.astype(np.int64), X, np.ascontiguousarray(U, dtype=float), t,
-                  self.period, self.substeps, pos, path, C0, V, clear_r, M, cl_min)
-        return X, pos[rows], cl_min
+                  self.period, self.substeps, pos, path, C0, V, clear_r, M, cl_min, speed)
+        return X, pos[rows], cl_min, speed

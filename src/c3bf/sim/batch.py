@@ -431,7 +431,7 @@ class BatchSimulator:
                 U = np.clip(U_ref, self.u_min, self.u_max)
                 modified[act] += np.any(U != U_ref, axis=1)
             if self.backend == "numba":
-                Xa, pa, cl_min = loop.hold(Xa, U, act, t, pos, path, C0, V, clear_r, M)
+                Xa, pa, cl_min, speed = loop.hold(Xa, U, act, t, pos, path, C0, V, clear_r, M)
                 pos[act] = pa
             else:
                 cl_min = np.full(act.size, np.inf)
@@ -445,9 +445,10 @@ class BatchSimulator:
 
                 Xa = hold(dyn, Xa, U, cdt, nsub, on_substep)
                 pos[act] = state["p"]
+                speed = np.hypot.reduce(_point(model, Xa)[1], axis=1)
             X[act] = Xa
             steps[act] += 1
-            peak[act] = np.maximum(peak[act], np.hypot.reduce(_point(model, Xa)[1], axis=1))
+            peak[act] = np.maximum(peak[act], speed)
             min_clear[act] = np.minimum(min_clear[act], cl_min)
             collided[act] |= cl_min < 0.0
             hit = cl_min < self.stop_clearance
