@@ -305,6 +305,10 @@ def test_batched_model_rejects_wrong_last_axis(name):
         model.point(np.zeros((3, model.n + 1)))
     with pytest.raises(C3BFInputError, match="expected shape"):
         model.f(np.zeros((2, 3, model.n - 1)))
+    with pytest.raises(C3BFInputError, match="expected shape"):
+        model.g(1.0)
+    with pytest.raises(C3BFInputError, match="numeric"):
+        model.point([["a"] * model.n])
 
 
 def test_rotation_zyx_over_batch_axes():
@@ -327,3 +331,17 @@ def test_check_states_accepts_batches_and_rejects_non_finite():
         model.check_states(np.full((2, 5), np.nan))
     with pytest.raises(C3BFInputError, match="expected shape"):
         model.check_states(np.zeros((2, 4)))
+
+
+@pytest.mark.parametrize("name", ["unicycle", "bicycle", "quadrotor", "point2d", "point3d"])
+def test_dynamics_is_f_plus_g_u(tools, name):
+    """Models that write x_dot out (for speed) still give exactly f(x) + g(x) u, single and batched."""
+    model = c3bf.make_model(name)
+    rng = np.random.default_rng(13)
+    X, U = _rows_of(tools, name, model, (4, 3), rng)
+    want = model.f(X) + np.einsum("...ij,...j->...i", model.g(X), U)
+    np.testing.assert_allclose(model.dynamics(X, U), want, rtol=1e-15, atol=1e-15)
+    for x, u in zip(X.reshape(-1, model.n), U.reshape(-1, model.m)):
+        np.testing.assert_allclose(model.dynamics(x, u), model.f(x) + model.g(x) @ u, rtol=1e-15, atol=1e-15)
+    with pytest.raises(C3BFInputError, match="expected shape"):
+        model.dynamics(X, U[..., :-1])
