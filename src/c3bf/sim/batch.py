@@ -99,8 +99,9 @@ class BatchResult:
     final_state : ndarray, shape (B, n)
         State when the scenario stopped.
     wall_time_s : float
-    positions : ndarray, shape (T + 1, B, d) or None
-        ``p_v`` at every control instant (frozen once a row stops) with ``record=True``.
+    positions : ndarray, shape (S + 1, B, d) or None
+        ``p_v`` at every control instant ``k = 0 .. S`` (``S = steps.max()``;
+        frozen once a row stops) with ``record=True``.
     meta : dict
         Model, barrier, periods, backend.
     """
@@ -417,10 +418,8 @@ class BatchSimulator:
             t = k * cdt
             active &= t < T - _TIME_TOL
             act = np.flatnonzero(active)
-            if act.size == 0:
-                if record:
-                    positions.append(pos.copy())
-                continue
+            if act.size == 0:  # rows only ever stop
+                break
             Xa = X[act]
             U_ref = loop.reference(t, Xa, act) if self.backend == "numba" else ref(t, X)[act]
             if self.filter is not None and N:
