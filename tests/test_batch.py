@@ -244,9 +244,9 @@ def test_result_independent_of_batch_mates():
     full = sim.run(**sc)
     order = np.array([7, 2, 9])
     part = sim.run(**{k: v[order] for k, v in sc.items()})
-    np.testing.assert_array_equal(part.final_state, full.final_state[order])
-    np.testing.assert_array_equal(part.infeasible_steps, full.infeasible_steps[order])
-    np.testing.assert_array_equal(part.path_length, full.path_length[order])
+    for f in ("final_state", "min_clearance", "path_length", "peak_speed", "infeasible_steps", "steps", "crashed",
+              "reached_goal"):
+        np.testing.assert_array_equal(getattr(part, f), getattr(full, f)[order], err_msg=f)
 
 
 def test_per_sample_horizon():
