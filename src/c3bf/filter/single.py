@@ -49,7 +49,8 @@ from c3bf.barriers.base import (
     paired,
     stack_obstacles,
 )
-from c3bf.errors import C3BFInputError
+from c3bf.filter.config import FilterConfig
+from c3bf.filter.info import FEAS_TOL, FilterInfo
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.qp import (
@@ -64,114 +65,7 @@ from c3bf.qp import (
 )
 from c3bf.qp.floats import closed_form_2, closed_form_floats
 
-__all__ = ["SafetyFilter", "FilterInfo"]
-
-#: the least-violation fallbacks selectable with ``SafetyFilter(fallback=...)``
-_FALLBACKS = {"penalty": solve_least_violation, "exact": solve_least_violation_exact}
-
-#: constraint residual tolerance for "satisfied"
-FEAS_TOL = 1e-7
-
-
-@dataclass(frozen=True)
-class FilterInfo:
-    """Diagnostics of one filter call.
-
-    Attributes
-    ----------
-    status : str
-        ``"optimal"`` (every constraint and bound holds), ``"relaxed"`` (slack
-        was needed), ``"infeasible"`` (fallback used) or ``"error"``.
-    h, Lf_h : ndarray, shape (N,)
-    Lg_h : ndarray, shape (N, m)
-    residual : ndarray, shape (N,)
-        ``Lf_h + Lg_h u + gamma h`` at the returned ``u`` (>= 0 when satisfied).
-    active : ndarray of bool, shape (N,)
-        Constraints holding with equality at ``u``.
-    slack : ndarray, shape (N,)
-        Violation left (slack used, or the fallback's violation); zeros when optimal.
-    flags : tuple of tuple of str
-        Per-obstacle flags: ``low_speed``, ``inside``, ``boundary_band``, ``no_input``.
-    modified : bool
-        ``u`` differs from ``u_ref``.
-    solver : str
-        ``"none"`` (no obstacle), ``"closed_form"`` or ``"daqp"``.
-    solve_time_s : float
-        Wall time of the whole call, s.
-    lie : LieBatch or None
-        The raw barrier data (relative position/velocity, radii, gradients).
-    """
-
-    status: str
-    h: np.ndarray
-    Lf_h: np.ndarray
-    Lg_h: np.ndarray
-    residual: np.ndarray
-    active: np.ndarray
-    slack: np.ndarray
-    flags: tuple[tuple[str, ...], ...]
-    modified: bool
-    solver: str
-    solve_time_s: float
-    lie: LieBatch | None = field(default_factory=lambda: None)
-
-    @property
-    def ok(self) -> bool:
-        """Every constraint holds (status optimal)."""
-        return self.status == "optimal"
-
-    @property
-    def min_h(self) -> float:
-        """Smallest barrier value, ``inf`` without obstacles."""
-        d = self.__dict__
-        if "h" not in d and "_lazy" in d:
-            rows = d["_lazy"][0]
-            return min([row[0] for row in rows]) if rows else math.inf
-        return float(self.h.min()) if self.h.size else math.inf
-
-    def __getattr__(self, name: str) -> Any:
-        # Only reached for fields the fast path left to be built on first access.
-        d = self.__dict__
-        if name.startswith("_") or "_lazy" not in d or name not in _LAZY_FIELDS:
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        value = _LAZY_FIELDS[name](self, d["_lazy"])
-        object.__setattr__(self, name, value)
-        return value
-
-
-def _lazy_lie(info: FilterInfo, z: tuple) -> LieBatch:
-    rows, _res, m, d = z
-    k = len(rows)
-    return LieBatch(
-        info.h,
-        info.Lf_h,
-        info.Lg_h,
-        np.array([row[3] for row in rows], dtype=np.int64),
-        np.array([row[4] for row in rows], dtype=float).reshape(k, d),
-        np.array([row[5] for row in rows], dtype=float).reshape(k, d),
-        np.array([row[6] for row in rows], dtype=float).reshape(k, d),
-        np.array([row[7] for row in rows], dtype=float).reshape(k, d),
-        np.array([row[8] for row in rows], dtype=float),
-    )
-
-
-def _lazy_active(info: FilterInfo, z: tuple) -> np.ndarray:
-    b = np.array([row[9] for row in z[0]], dtype=float)
-    return np.abs(info.residual) <= 1e-6 * (1.0 + np.abs(b))
-
-
-# lazy FilterInfo fields of the fast path: name -> builder(info, data); data = (rows, residual, m, d),
-# rows[j] = (h, Lf_h, Lg_h, flags, dh_dp, dh_dv, p, v, r, b) for obstacle j
-_LAZY_FIELDS = {
-    "h": lambda info, z: np.array([row[0] for row in z[0]], dtype=float),
-    "Lf_h": lambda info, z: np.array([row[1] for row in z[0]], dtype=float),
-    "Lg_h": lambda info, z: np.array([row[2] for row in z[0]], dtype=float).reshape(len(z[0]), z[2]),
-    "residual": lambda info, z: np.array(z[1], dtype=float),
-    "slack": lambda info, z: np.maximum(-info.residual, 0.0),
-    "active": _lazy_active,
-    "flags": lambda info, z: tuple(flag_names(row[3]) for row in z[0]),
-    "lie": _lazy_lie,
-}
+__all__ = ["SafetyFilter"]
 
 
 class SafetyFilter:
@@ -214,69 +108,26 @@ class SafetyFilter:
         robot_radius: float | None = None,
         margin: float = 0.0,
         slack_penalty: float | None = None,
-        fallback: str = "penalty",
+        fallback: str | None = None,
     ) -> None:
-        if not isinstance(model, Model):
-            raise C3BFInputError(f"SafetyFilter: expected a c3bf Model, got {type(model).__name__}")
-        self.model = model
-        self.barrier = make_barrier(barrier) if isinstance(barrier, str) else barrier
-        if not isinstance(self.barrier, Barrier):
-            raise C3BFInputError(f"SafetyFilter: expected a Barrier or a barrier name, got {barrier!r}")
-        try:
-            self.gamma = float(gamma)
-        except (TypeError, ValueError):
-            raise C3BFInputError(f"SafetyFilter gamma: expected a number > 0, got {gamma!r}") from None
-        if not (math.isfinite(self.gamma) and self.gamma > 0):
-            raise C3BFInputError(f"SafetyFilter gamma: expected a finite number > 0, got {gamma!r}")
-        m = model.m
-        self.m = m
-        self.W, self._w_diag = self._check_weights(weights, m)
-        lo = model.u_min if u_min is None else _bound(u_min, m, "u_min")
-        hi = model.u_max if u_max is None else _bound(u_max, m, "u_max")
-        if np.any(lo > hi):
-            raise C3BFInputError(f"SafetyFilter: expected u_min <= u_max, got u_min={lo.tolist()} u_max={hi.tolist()}")
-        self.u_min, self.u_max = lo.copy(), hi.copy()
-        self._has_box = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
-        self._lo = np.where(np.isfinite(lo), lo, -1e30) if self._has_box else None
-        self._hi = np.where(np.isfinite(hi), hi, 1e30) if self._has_box else None
-        self.robot_radius = model.default_radius if robot_radius is None else check_radius(robot_radius, "robot_radius")
-        self.margin = check_radius(margin, "margin")
-        if slack_penalty is not None:
-            slack_penalty = float(slack_penalty)
-            if not (math.isfinite(slack_penalty) and slack_penalty > 0):
-                raise C3BFInputError(f"SafetyFilter slack_penalty: expected a number > 0 or None, got {slack_penalty}")
-        self.slack_penalty = slack_penalty
-        if fallback not in _FALLBACKS:
-            raise C3BFInputError(f"SafetyFilter fallback: expected one of {sorted(_FALLBACKS)}, got {fallback!r}")
-        self.fallback = fallback
-        self._least_violation = _FALLBACKS[fallback]
+        cfg = FilterConfig.from_args(
+            model, barrier, gamma, weights, u_min, u_max, robot_radius, margin, slack_penalty, fallback
+        )
+        self.config = cfg
+        self.model = cfg.model
+        self.barrier = cfg.barrier
+        self.gamma = cfg.gamma
+        self.m = cfg.model.m
+        self.W, self._w_diag = cfg.W, cfg.w_diag
+        self.u_min, self.u_max = cfg.u_min, cfg.u_max
+        self._lo, self._hi = cfg.lo, cfg.hi
+        self.robot_radius = cfg.robot_radius
+        self.margin = cfg.margin
+        self.slack_penalty = cfg.slack_penalty
+        self.fallback = cfg.fallback
+        self._least_violation = cfg.least_violation
         self._fast: Any = None  # fast-path state, built on first call
-        self.relative_degree = self.barrier.relative_degree(model)
-        if self.relative_degree > 1:
-            warnings.warn(
-                f"barrier {self.barrier.name!r} has relative degree {self.relative_degree} for model "
-                f"{model.name!r}: L_g h = 0, so the filter cannot act on it and reports 'infeasible' "
-                "whenever L_f h + gamma h < 0 (it is not a valid CBF for this model, paper Table I)",
-                stacklevel=2,
-            )
-
-    @staticmethod
-    def _check_weights(weights: Any, m: int) -> tuple[np.ndarray, np.ndarray | None]:
-        if weights is None:
-            return np.eye(m), np.ones(m)
-        W = np.asarray(weights, dtype=float)
-        if W.shape == (m,):
-            if not np.all(np.isfinite(W)) or np.any(W <= 0):
-                raise C3BFInputError(f"SafetyFilter weights: expected {m} finite values > 0, got {W.tolist()}")
-            return np.diag(W), W.copy()
-        if W.shape != (m, m):
-            raise C3BFInputError(f"SafetyFilter weights: expected shape ({m},) or ({m}, {m}), got {W.shape}")
-        if not np.all(np.isfinite(W)) or not np.allclose(W, W.T):
-            raise C3BFInputError("SafetyFilter weights: expected a finite symmetric matrix")
-        if np.linalg.eigvalsh(W).min() <= 0:
-            raise C3BFInputError("SafetyFilter weights: expected a positive-definite matrix")
-        diag = np.diag(W).copy() if np.count_nonzero(W - np.diag(np.diag(W))) == 0 else None
-        return W, diag
+        self.relative_degree = cfg.relative_degree
 
     # ------------------------------------------------------------------
     def constraints(self, x: np.ndarray, obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray, LieBatch]:
@@ -713,17 +564,3 @@ def _fast_info(
         "solve_time_s": time.perf_counter() - t0,
     })
     return info
-
-
-def _bound(value: Any, m: int, what: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"SafetyFilter {what}: expected {m} numbers, got {value!r}") from None
-    if arr.shape == ():
-        arr = np.full(m, float(arr))
-    if arr.shape != (m,):
-        raise C3BFInputError(f"SafetyFilter {what}: expected shape ({m},), got {arr.shape}")
-    if np.any(np.isnan(arr)):
-        raise C3BFInputError(f"SafetyFilter {what}: expected numbers (inf allowed), got NaN in {arr.tolist()}")
-    return arr

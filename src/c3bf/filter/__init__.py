@@ -1,0 +1,20 @@
+"""The CBF-QP safety filter, paper eq. (10).
+
+.. math::
+
+    u^* = \\arg\\min_u\\ (u - u_{ref})^T W (u - u_{ref})
+    \\quad\\text{s.t.}\\quad L_f h_j + L_g h_j\\, u + \\gamma h_j \\ge 0 \\ \\ (j = 1..N),
+    \\quad u_{min} \\le u \\le u_{max}.
+
+* :mod:`c3bf.filter.config`: :class:`FilterConfig`, the validated options
+  (shared with the batched filter);
+* :mod:`c3bf.filter.info`: :class:`FilterInfo` (diagnostics of one call) and
+  :class:`Status`;
+* :mod:`c3bf.filter.single`: :class:`SafetyFilter`, one state per call.
+"""
+
+from c3bf.filter.config import FilterConfig
+from c3bf.filter.info import FEAS_TOL, FilterInfo, Status
+from c3bf.filter.single import SafetyFilter
+
+__all__ = ["SafetyFilter", "FilterInfo", "FilterConfig", "Status", "FEAS_TOL"]

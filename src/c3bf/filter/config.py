@@ -1,0 +1,243 @@
+"""The validated options of a CBF-QP safety filter, shared by the single and the batched filter.
+
+:class:`FilterConfig` holds everything that defines the QP of paper eq. (10)
+
+.. math::
+
+    u^* = \\arg\\min_u\\ (u - u_{ref})^T W (u - u_{ref})
+    \\quad\\text{s.t.}\\quad L_f h_j + L_g h_j\\, u + \\gamma h_j \\ge 0,
+    \\quad u_{min} \\le u \\le u_{max},
+
+apart from the state and the obstacles: the model, the barrier, ``gamma``,
+``W``, the bounds, the radii (m) and the infeasible-step options.  It is built
+once per filter by :meth:`FilterConfig.from_args`, which does all the
+validation; :class:`~c3bf.filter.SafetyFilter` and
+:class:`~c3bf.batch.BatchSafetyFilter` both build one from the same keyword
+options.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from c3bf._checks import non_negative_length
+from c3bf.barriers.base import Barrier, make_barrier
+from c3bf.errors import C3BFInputError
+from c3bf.models.base import Model
+from c3bf.qp import INF, solve_least_violation, solve_least_violation_exact
+
+__all__ = ["FilterConfig", "FALLBACKS", "DEFAULT_FALLBACK"]
+
+#: the least-violation fallbacks selectable with ``fallback=...``: name -> numpy solver
+FALLBACKS: dict[str, Callable[..., Any]] = {
+    "penalty": solve_least_violation,
+    "exact": solve_least_violation_exact,
+}
+#: the fallback used when none is given
+DEFAULT_FALLBACK = "penalty"
+
+
+@dataclass(frozen=True, eq=False)
+class FilterConfig:
+    """Validated options of a safety filter (build it with :meth:`from_args`).
+
+    Attributes
+    ----------
+    model : Model
+    barrier : Barrier
+    gamma : float
+        Gain of ``kappa(h) = gamma h``, 1/s.
+    W : ndarray, shape (m, m)
+        Symmetric positive-definite tracking weight.
+    w_diag : ndarray, shape (m,), or None
+        The diagonal of ``W`` when ``W`` is diagonal (closed form allowed), else None.
+    u_min, u_max : ndarray, shape (m,)
+        Input bounds as given (``+-inf`` entries: no bound).
+    lo, hi : ndarray, shape (m,), or None
+        The bounds as the QP solvers take them (``+-inf`` replaced by ``+-INF``),
+        or None when no bound is finite.
+    robot_radius : float
+        Vehicle enclosing radius ``w/2``, m.
+    margin : float
+        Extra safety margin added to every enclosing radius, m.
+    slack_penalty : float or None
+        ``rho`` of the relaxed QP; None: hard constraints.
+    fallback : str
+        Name of the least-violation fallback (a key of :data:`FALLBACKS`).
+    relative_degree : int
+        Relative degree of the barrier for the model (1 or 2).
+    """
+
+    model: Model
+    barrier: Barrier
+    gamma: float
+    W: np.ndarray
+    w_diag: np.ndarray | None
+    u_min: np.ndarray
+    u_max: np.ndarray
+    lo: np.ndarray | None
+    hi: np.ndarray | None
+    robot_radius: float
+    margin: float
+    slack_penalty: float | None
+    fallback: str
+    relative_degree: int
+
+    @property
+    def m(self) -> int:
+        """Input dimension."""
+        return self.model.m
+
+    @property
+    def least_violation(self) -> Callable[..., Any]:
+        """The numpy least-violation solver selected by :attr:`fallback`."""
+        return FALLBACKS[self.fallback]
+
+    @classmethod
+    def from_args(
+        cls,
+        model: Model,
+        barrier: Barrier | str = "c3bf",
+        gamma: float = 1.0,
+        weights: Any = None,
+        u_min: Any = None,
+        u_max: Any = None,
+        robot_radius: float | None = None,
+        margin: float = 0.0,
+        slack_penalty: float | None = None,
+        fallback: str | None = None,
+        *,
+        owner: str = "SafetyFilter",
+        warn: bool = True,
+    ) -> "FilterConfig":
+        """Validate the filter options and build the config.
+
+        Parameters
+        ----------
+        model : Model
+        barrier : Barrier or str
+            A barrier object or a name for :func:`~c3bf.barriers.make_barrier`.
+        gamma : float
+            ``gamma > 0`` of ``kappa(h) = gamma h`` (paper: 1), 1/s.
+        weights : array_like, optional
+            Diagonal (m,) or full (m, m) symmetric positive-definite ``W``; default identity.
+        u_min, u_max : array_like, optional
+            Input bounds (default: the model's); scalars broadcast; ``np.inf`` entries remove a bound.
+        robot_radius : float, optional
+            Vehicle enclosing radius ``w/2`` (default: the model's), m.
+        margin : float
+            Extra safety margin added to every enclosing radius, m.
+        slack_penalty : float, optional
+            ``rho > 0`` of the relaxed QP; None means hard constraints.
+        fallback : {"penalty", "exact"}, optional
+            The least-violation fallback of infeasible steps (default :data:`DEFAULT_FALLBACK`).
+        owner : str
+            Name used in error messages (the class being built).
+        warn : bool
+            Warn when the barrier has relative degree > 1 for the model.
+
+        Raises
+        ------
+        C3BFInputError
+            Naming the option, what was expected and what arrived.
+        """
+        if not isinstance(model, Model):
+            raise C3BFInputError(f"{owner}: expected a c3bf Model, got {type(model).__name__}")
+        bar = make_barrier(barrier) if isinstance(barrier, str) else barrier
+        if not isinstance(bar, Barrier):
+            raise C3BFInputError(f"{owner}: expected a Barrier or a barrier name, got {barrier!r}")
+        try:
+            g = float(gamma)
+        except (TypeError, ValueError):
+            raise C3BFInputError(f"{owner} gamma: expected a number > 0, got {gamma!r}") from None
+        if not (math.isfinite(g) and g > 0):
+            raise C3BFInputError(f"{owner} gamma: expected a finite number > 0, got {gamma!r}")
+        m = model.m
+        W, w_diag = _weights(weights, m, owner)
+        lo = np.array(model.u_min, dtype=float) if u_min is None else _bound(u_min, m, "u_min", owner)
+        hi = np.array(model.u_max, dtype=float) if u_max is None else _bound(u_max, m, "u_max", owner)
+        if np.any(lo > hi):
+            raise C3BFInputError(f"{owner}: expected u_min <= u_max, got u_min={lo.tolist()} u_max={hi.tolist()}")
+        has_box = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
+        rr = model.default_radius if robot_radius is None else non_negative_length(robot_radius, "robot_radius")
+        mg = non_negative_length(margin, "margin")
+        if slack_penalty is not None:
+            try:
+                rho = float(slack_penalty)
+            except (TypeError, ValueError):
+                raise C3BFInputError(
+                    f"{owner} slack_penalty: expected a number > 0 or None, got {slack_penalty!r}"
+                ) from None
+            if not (math.isfinite(rho) and rho > 0):
+                raise C3BFInputError(f"{owner} slack_penalty: expected a number > 0 or None, got {slack_penalty}")
+            slack_penalty = rho
+        fallback = DEFAULT_FALLBACK if fallback is None else fallback
+        if not isinstance(fallback, str) or fallback not in FALLBACKS:
+            raise C3BFInputError(f"{owner} fallback: expected one of {sorted(FALLBACKS)}, got {fallback!r}")
+        degree = bar.relative_degree(model)
+        if warn and degree > 1:
+            warnings.warn(
+                f"barrier {bar.name!r} has relative degree {degree} for model {model.name!r}: L_g h = 0, so the "
+                "filter cannot act on it and reports 'infeasible' whenever L_f h + gamma h < 0 (it is not a "
+                "valid CBF for this model, paper Table I)",
+                stacklevel=3,
+            )
+        return cls(
+            model=model,
+            barrier=bar,
+            gamma=g,
+            W=W,
+            w_diag=w_diag,
+            u_min=lo,
+            u_max=hi,
+            lo=np.where(np.isfinite(lo), lo, -INF) if has_box else None,
+            hi=np.where(np.isfinite(hi), hi, INF) if has_box else None,
+            robot_radius=float(rr),
+            margin=mg,
+            slack_penalty=slack_penalty,
+            fallback=fallback,
+            relative_degree=degree,
+        )
+
+
+def _weights(weights: Any, m: int, owner: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """``W`` and its diagonal (None unless ``W`` is diagonal) from (m,) or (m, m) weights."""
+    if weights is None:
+        return np.eye(m), np.ones(m)
+    try:
+        W = np.asarray(weights, dtype=float)
+    except (TypeError, ValueError):
+        raise C3BFInputError(f"{owner} weights: expected {m} numbers or an ({m}, {m}) matrix, got {weights!r}") from None
+    if W.shape == (m,):
+        if not np.all(np.isfinite(W)) or np.any(W <= 0):
+            raise C3BFInputError(f"{owner} weights: expected {m} finite values > 0, got {W.tolist()}")
+        return np.diag(W), W.copy()
+    if W.shape != (m, m):
+        raise C3BFInputError(f"{owner} weights: expected shape ({m},) or ({m}, {m}), got {W.shape}")
+    if not np.all(np.isfinite(W)) or not np.allclose(W, W.T):
+        raise C3BFInputError(f"{owner} weights: expected a finite symmetric matrix, got {W.tolist()}")
+    if np.linalg.eigvalsh(W).min() <= 0:
+        raise C3BFInputError(f"{owner} weights: expected a positive-definite matrix, got {W.tolist()}")
+    W = W.copy()
+    diag = np.diag(W).copy() if np.count_nonzero(W - np.diag(np.diag(W))) == 0 else None
+    return W, diag
+
+
+def _bound(value: Any, m: int, what: str, owner: str) -> np.ndarray:
+    """An input bound: ``m`` numbers (a scalar broadcasts), ``+-inf`` allowed, no NaN."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise C3BFInputError(f"{owner} {what}: expected {m} numbers, got {value!r}") from None
+    if arr.shape == ():
+        arr = np.full(m, float(arr))
+    if arr.shape != (m,):
+        raise C3BFInputError(f"{owner} {what}: expected shape ({m},), got {arr.shape}")
+    if np.any(np.isnan(arr)):
+        raise C3BFInputError(f"{owner} {what}: expected numbers (inf allowed), got NaN in {arr.tolist()}")
+    return arr
