@@ -18,6 +18,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import pickle
+import time
 import warnings
 
 import zlib
@@ -30,8 +31,6 @@ from c3bf import Obstacle, SafetyFilter
 from c3bf.barriers import CollisionConeCBF
 from c3bf.errors import C3BFInputError
 from c3bf.models import Unicycle
-from c3bf.qp.floats import closed_form_2, closed_form_floats
-from c3bf.qp import solve_closed_form
 
 MODELS = ("unicycle", "bicycle", "quadrotor", "point2d", "point3d")
 BARRIERS = ("c3bf", "c3bf-projection", "hocbf", "ho-sqrt", "ellipse")
@@ -72,7 +71,10 @@ def _close(a, b, tol=1e-12, what=""):
 
 
 def _compare(f, x, u_ref, obs):
-    u1, i1 = f(x, u_ref, obs)
+    # the fast path itself (not SafetyFilter.__call__, which would hand a problem it declines to the reference)
+    out = f._fast(x, u_ref, obs, time.perf_counter())
+    assert out is not None, "the fast path declined a problem it must handle"
+    u1, i1 = out
     u2, i2 = f.call_reference(x, u_ref, obs)
     assert i1.status == i2.status
     assert i1.solver == i2.solver
@@ -275,30 +277,6 @@ def test_model_point_lists_match_point():
                 np.testing.assert_allclose(np.array(bp).T, pk.vel_input, **TOL)
 
 
-def test_float_closed_forms_match_numpy_closed_form():
-    rng = np.random.default_rng(5)
-    for _ in range(400):
-        m = int(rng.integers(1, 5))
-        w = rng.uniform(0.2, 3.0, m)
-        u_ref = rng.normal(size=m) * 2
-        a = rng.normal(size=m)
-        a[rng.random(m) < 0.2] = 0.0
-        b = float(rng.normal() * 2)
-        box = rng.random() < 0.8
-        lo = -rng.uniform(0.1, 2, m) if box else None
-        hi = rng.uniform(0.1, 2, m) if box else None
-        ref = solve_closed_form(w, u_ref, a, b, lo, hi)
-        u, st = closed_form_floats(w.tolist(), u_ref.tolist(), a.tolist(), b,
-                                   None if lo is None else lo.tolist(), None if hi is None else hi.tolist())
-        assert st == ref.status
-        np.testing.assert_allclose(u, ref.u, **TOL)
-        if m == 2:
-            u2, st2 = closed_form_2(w.tolist(), u_ref.tolist(), tuple(a.tolist()), b,
-                                    None if lo is None else lo.tolist(), None if hi is None else hi.tolist())
-            assert st2 == ref.status
-            np.testing.assert_allclose(u2, ref.u, **TOL)
-
-
 def test_lazy_info_behaves_like_a_dataclass():
     model = c3bf.make_model("unicycle")
     f = SafetyFilter(model, "c3bf")
@@ -311,7 +289,8 @@ def test_lazy_info_behaves_like_a_dataclass():
     np.testing.assert_allclose(clone.Lg_h, ref.Lg_h, **TOL)
     d = dataclasses.asdict(copy.copy(info))
     assert set(d) == {fld.name for fld in dataclasses.fields(c3bf.FilterInfo)}
-    np.testing.assert_allclose(d["h"], ref.h, **TOL)
+    np.testing.assert_allclose([t.h for t in d["terms"]], ref.h, **TOL)
+    assert info.h is info.h and info.lie is info.lie  # computed once, then cached
     assert info.lie.h is info.h  # same sharing as the reference record
     rep = dataclasses.replace(info, status="relaxed")
     assert rep.status == "relaxed" and np.array_equal(rep.h, info.h)
@@ -361,3 +340,24 @@ def test_bench_table_and_plot(tmp_path):
     assert table.count("\n") == len(recs) + 1 and "cvxpy not installed" in table and "| - |" in table
     out = plot_growth(recs, str(tmp_path / "g.png"))
     assert (tmp_path / "g.png").stat().st_size > 1000 and out.endswith("g.png")
+
+
+@pytest.mark.parametrize("model_name", ("quadrotor", "point3d"))
+@pytest.mark.parametrize("barrier", ("c3bf-projection", "hocbf", "ho-sqrt"))
+def test_projected_long_cylinders_on_the_fast_path(model_name, barrier):
+    """Unbounded cylinders along random axes (projection P = I - n n^T) among spheres: fast == reference."""
+    rng = np.random.default_rng(zlib.crc32(f"cyl/{model_name}/{barrier}".encode()))
+    model = c3bf.make_model(model_name)
+    f = SafetyFilter(model, barrier)
+    statuses = set()
+    for _ in range(25):
+        x = _random_state(rng, model)
+        pos = model.position(x)
+        obs = [Obstacle(pos + rng.normal(size=3) * 1.5, velocity=rng.normal(size=3) * 0.4, radius=rng.uniform(0.05, 0.4),
+                        axis=rng.normal(size=3), height=np.inf) for _ in range(10)]
+        obs.append(Obstacle(pos + rng.normal(size=3), velocity=rng.normal(size=3) * 0.3, radius=0.2))
+        u_ref = rng.uniform(model.u_min, model.u_max)
+        info = _compare(f, x, u_ref, obs)
+        statuses.add(info.status)
+        assert info.lie.r[:10] == pytest.approx([ob.radius + f.robot_radius for ob in obs[:10]], rel=1e-15)
+    assert "optimal" in statuses

@@ -164,8 +164,8 @@ class FilterConfig:
         if np.any(lo > hi):
             raise C3BFInputError(f"{owner}: expected u_min <= u_max, got u_min={lo.tolist()} u_max={hi.tolist()}")
         has_box = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
-        rr = model.default_radius if robot_radius is None else non_negative_length(robot_radius, "robot_radius")
-        mg = non_negative_length(margin, "margin")
+        rr = model.default_radius if robot_radius is None else non_negative_length(robot_radius, f"{owner} robot_radius")
+        mg = non_negative_length(margin, f"{owner} margin")
         if slack_penalty is not None:
             try:
                 rho = float(slack_penalty)

@@ -3,18 +3,21 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
-from typing import Any
+from functools import cached_property
+from typing import NamedTuple, Sequence
 
 import numpy as np
 
 from c3bf.barriers.base import LieBatch, flag_names
 
-__all__ = ["FilterInfo", "Status", "FEAS_TOL"]
+__all__ = ["FilterInfo", "ObstacleTerms", "Status", "FEAS_TOL", "ACTIVE_TOL"]
 
 #: constraint residual tolerance for "satisfied": ``residual_j >= -FEAS_TOL (1 + |b_j|)``
 FEAS_TOL = 1e-7
+#: a constraint is active when ``|residual_j| <= ACTIVE_TOL (1 + |b_j|)``
+ACTIVE_TOL = 1e-6
 
 
 class Status(IntEnum):
@@ -37,47 +40,90 @@ class Status(IntEnum):
         return self.name.lower()
 
 
+class ObstacleTerms(NamedTuple):
+    """The terms of one obstacle's constraint ``L_g h u >= b`` at one state.
+
+    Attributes
+    ----------
+    h : float
+        Barrier value.
+    Lf_h : float
+        ``L_f h`` (with the obstacle's motion).
+    Lg_h : tuple of float, length m
+        ``L_g h``.
+    b : float
+        ``-(L_f h + gamma h)``: the constraint is ``L_g h u >= b``.
+    flags : int
+        Flag bits (:data:`~c3bf.barriers.base.FLAG_LOW_SPEED` ...).
+    dh_dp, dh_dv : tuple of float, length d
+        Partial derivatives of ``h`` (after projection for projected obstacles).
+    p, v : tuple of float, length d
+        Relative position ``c - p_v`` and velocity ``c_dot - v_v`` (before projection), m and m/s.
+    r : float
+        Enclosing radius used, m.
+    """
+
+    h: float
+    Lf_h: float
+    Lg_h: Sequence[float]
+    b: float
+    flags: int
+    dh_dp: Sequence[float]
+    dh_dv: Sequence[float]
+    p: Sequence[float]
+    v: Sequence[float]
+    r: float
+
+
 @dataclass(frozen=True)
 class FilterInfo:
     """Diagnostics of one filter call.
+
+    Built from the per-obstacle :class:`ObstacleTerms` and the constraint
+    residuals; the array fields (``h``, ``Lf_h``, ``Lg_h``, ``residual``,
+    ``active``, ``slack``, ``flags``, ``lie``) are computed from them when
+    first read and then cached.
 
     Attributes
     ----------
     status : str
         ``"optimal"`` (every constraint and bound holds), ``"relaxed"`` (slack
-        was needed), ``"infeasible"`` (fallback used) or ``"error"``.
-    h, Lf_h : ndarray, shape (N,)
-    Lg_h : ndarray, shape (N, m)
-    residual : ndarray, shape (N,)
-        ``Lf_h + Lg_h u + gamma h`` at the returned ``u`` (>= 0 when satisfied).
-    active : ndarray of bool, shape (N,)
-        Constraints holding with equality at ``u``.
-    slack : ndarray, shape (N,)
-        Violation left (slack used, or the fallback's violation); zeros when optimal.
-    flags : tuple of tuple of str
-        Per-obstacle flags: ``low_speed``, ``inside``, ``boundary_band``, ``no_input``.
+        was needed), ``"infeasible"`` (fallback used) or ``"error"``
+        (the labels of :class:`Status`).
     modified : bool
         ``u`` differs from ``u_ref``.
     solver : str
         ``"none"`` (no obstacle), ``"closed_form"`` or ``"daqp"``.
     solve_time_s : float
         Wall time of the whole call, s.
-    lie : LieBatch or None
+    terms : tuple of ObstacleTerms
+        One per obstacle, in the order given.
+    constraint_residuals : tuple of float
+        ``L_g h_j u - b_j`` at the returned ``u``, per obstacle.
+    m, d : int
+        Input and workspace dimension (shapes of the empty arrays).
+    h, Lf_h : ndarray, shape (N,)
+    Lg_h : ndarray, shape (N, m)
+    residual : ndarray, shape (N,)
+        ``Lf_h + Lg_h u + gamma h`` at the returned ``u`` (>= 0 when satisfied).
+    active : ndarray of bool, shape (N,)
+        Constraints holding with equality at ``u`` (``|residual| <= ACTIVE_TOL (1 + |b|)``).
+    slack : ndarray, shape (N,)
+        ``max(0, -residual)``: violation left (slack used, or the fallback's violation).
+    flags : tuple of tuple of str
+        Per-obstacle flag names: ``low_speed``, ``inside``, ``boundary_band``, ``no_input``.
+    lie : LieBatch
         The raw barrier data (relative position/velocity, radii, gradients).
     """
 
     status: str
-    h: np.ndarray
-    Lf_h: np.ndarray
-    Lg_h: np.ndarray
-    residual: np.ndarray
-    active: np.ndarray
-    slack: np.ndarray
-    flags: tuple[tuple[str, ...], ...]
     modified: bool
     solver: str
     solve_time_s: float
-    lie: LieBatch | None = field(default_factory=lambda: None)
+    terms: tuple = ()
+    constraint_residuals: tuple = ()
+    m: int = 0
+    d: int = 0
 
     @property
     def ok(self) -> bool:
@@ -87,54 +133,77 @@ class FilterInfo:
     @property
     def min_h(self) -> float:
         """Smallest barrier value, ``inf`` without obstacles."""
-        d = self.__dict__
-        if "h" not in d and "_lazy" in d:
-            rows = d["_lazy"][0]
-            return min([row[0] for row in rows]) if rows else math.inf
-        return float(self.h.min()) if self.h.size else math.inf
+        terms = self.terms
+        return min([t.h for t in terms]) if terms else math.inf
 
-    def __getattr__(self, name: str) -> Any:
-        # Only reached for fields the fast path left to be built on first access.
-        d = self.__dict__
-        if name.startswith("_") or "_lazy" not in d or name not in _LAZY_FIELDS:
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        value = _LAZY_FIELDS[name](self, d["_lazy"])
-        object.__setattr__(self, name, value)
-        return value
+    @cached_property
+    def h(self) -> np.ndarray:
+        return np.array([t.h for t in self.terms], dtype=float).reshape(len(self.terms))
+
+    @cached_property
+    def Lf_h(self) -> np.ndarray:
+        return np.array([t.Lf_h for t in self.terms], dtype=float).reshape(len(self.terms))
+
+    @cached_property
+    def Lg_h(self) -> np.ndarray:
+        return np.array([t.Lg_h for t in self.terms], dtype=float).reshape(len(self.terms), self.m)
+
+    @cached_property
+    def b(self) -> np.ndarray:
+        """``-(L_f h + gamma h)`` per obstacle (the constraints are ``L_g h u >= b``)."""
+        return np.array([t.b for t in self.terms], dtype=float).reshape(len(self.terms))
+
+    @cached_property
+    def residual(self) -> np.ndarray:
+        return np.array(self.constraint_residuals, dtype=float).reshape(len(self.terms))
+
+    @cached_property
+    def slack(self) -> np.ndarray:
+        return np.maximum(-self.residual, 0.0)
+
+    @cached_property
+    def active(self) -> np.ndarray:
+        return np.abs(self.residual) <= ACTIVE_TOL * (1.0 + np.abs(self.b))
+
+    @cached_property
+    def flags(self) -> tuple[tuple[str, ...], ...]:
+        return tuple(flag_names(t.flags) for t in self.terms)
+
+    @cached_property
+    def lie(self) -> LieBatch:
+        terms = self.terms
+        k, d = len(terms), self.d
+
+        def vectors(values: list) -> np.ndarray:
+            return np.array(values, dtype=float).reshape(k, d)
+
+        return LieBatch(
+            self.h,
+            self.Lf_h,
+            self.Lg_h,
+            np.array([t.flags for t in terms], dtype=np.int64).reshape(k),
+            vectors([t.dh_dp for t in terms]),
+            vectors([t.dh_dv for t in terms]),
+            vectors([t.p for t in terms]),
+            vectors([t.v for t in terms]),
+            np.array([t.r for t in terms], dtype=float).reshape(k),
+        )
 
 
-def _lazy_lie(info: FilterInfo, z: tuple) -> LieBatch:
-    rows, _res, m, d = z
-    k = len(rows)
-    return LieBatch(
-        info.h,
-        info.Lf_h,
-        info.Lg_h,
-        np.array([row[3] for row in rows], dtype=np.int64),
-        np.array([row[4] for row in rows], dtype=float).reshape(k, d),
-        np.array([row[5] for row in rows], dtype=float).reshape(k, d),
-        np.array([row[6] for row in rows], dtype=float).reshape(k, d),
-        np.array([row[7] for row in rows], dtype=float).reshape(k, d),
-        np.array([row[8] for row in rows], dtype=float),
-    )
-
-
-def _lazy_active(info: FilterInfo, z: tuple) -> np.ndarray:
-    b = np.array([row[9] for row in z[0]], dtype=float)
-    return np.abs(info.residual) <= 1e-6 * (1.0 + np.abs(b))
-
-
-# lazy FilterInfo fields of the fast path: name -> builder(info, data); data = (rows, residual, m, d),
-# rows[j] = (h, Lf_h, Lg_h, flags, dh_dp, dh_dv, p, v, r, b) for obstacle j
-_LAZY_FIELDS = {
-    "h": lambda info, z: np.array([row[0] for row in z[0]], dtype=float),
-    "Lf_h": lambda info, z: np.array([row[1] for row in z[0]], dtype=float),
-    "Lg_h": lambda info, z: np.array([row[2] for row in z[0]], dtype=float).reshape(len(z[0]), z[2]),
-    "residual": lambda info, z: np.array(z[1], dtype=float),
-    "slack": lambda info, z: np.maximum(-info.residual, 0.0),
-    "active": _lazy_active,
-    "flags": lambda info, z: tuple(flag_names(row[3]) for row in z[0]),
-    "lie": _lazy_lie,
-}
-
-
+def new_info(
+    status: str, modified: bool, solver: str, solve_time_s: float, terms: tuple, residuals: tuple, m: int, d: int
+) -> FilterInfo:
+    """``FilterInfo(status, modified, solver, solve_time_s, terms, residuals, m, d)`` without the
+    per-field cost of a frozen dataclass's ``__init__`` (the filter builds one per call)."""
+    info = object.__new__(FilterInfo)
+    object.__setattr__(info, "__dict__", {
+        "status": status,
+        "modified": modified,
+        "solver": solver,
+        "solve_time_s": solve_time_s,
+        "terms": terms,
+        "constraint_residuals": residuals,
+        "m": m,
+        "d": d,
+    })
+    return info
