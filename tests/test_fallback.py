@@ -17,7 +17,14 @@ import pytest
 
 import c3bf
 from c3bf import Obstacle, SafetyFilter
-from c3bf.qp import _violation, solve_daqp, solve_least_violation, solve_least_violation_exact
+from c3bf.qp import (
+    _violation,
+    solve_daqp,
+    solve_least_violation,
+    solve_least_violation_auto,
+    solve_least_violation_exact,
+)
+from c3bf.qp import least_violation as lv
 
 cp = pytest.importorskip("cvxpy")
 
@@ -155,7 +162,7 @@ def test_filter_exact_fallback_never_worse_than_penalty(model_name):
     rng = np.random.default_rng(5)
     model = c3bf.make_model(model_name)
     exact = SafetyFilter(model, "c3bf", fallback="exact")
-    penalty = SafetyFilter(model, "c3bf")
+    penalty = SafetyFilter(model, "c3bf", fallback="penalty")
     seen = 0
     for _ in range(200):
         if seen >= 8:
@@ -184,11 +191,55 @@ def test_filter_exact_fallback_never_worse_than_penalty(model_name):
             assert ie.status == "infeasible"
             assert np.all(np.isfinite(ue)) and np.all(ue >= model.u_min - 1e-12) and np.all(ue <= model.u_max + 1e-12)
             assert _violation(A, b, ue) <= _violation(A, b, up) * (1 + 1e-6) + 1e-12
+            # the compiled kernel (numba installed) or the numpy method: same answer to 1e-7 of the box
             direct = solve_least_violation_exact(exact.W, u_ref, A, b, exact._lo, exact._hi)
-            np.testing.assert_allclose(ue, direct.u, rtol=0, atol=1e-9)
+            np.testing.assert_allclose(ue, direct.u, rtol=0, atol=1e-7 * float(np.max(model.u_max - model.u_min)))
     assert seen >= 3
 
 
 def test_filter_fallback_option_is_validated():
     with pytest.raises(c3bf.C3BFInputError, match="fallback"):
         SafetyFilter(c3bf.make_model("unicycle"), "c3bf", fallback="fastest")
+
+
+def test_default_fallback_is_the_exact_one():
+    f = SafetyFilter(c3bf.make_model("unicycle"), "c3bf")
+    assert f.fallback == "exact" and f.config.least_violation is solve_least_violation_auto
+    assert SafetyFilter(c3bf.make_model("unicycle"), "c3bf", fallback="penalty").config.least_violation is solve_least_violation
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["numba", "numpy"])
+def test_exact_fallback_compiled_and_numpy_agree(compiled, monkeypatch):
+    """``fallback="exact"``: the compiled kernel when numba imports, else the numpy method; same answers.
+
+    Tolerance: the violation ``V`` never above the numpy method's by more than 1e-6 relative, ``u`` within
+    1e-7 of the box width (the tie-break picks the same minimiser); status always "infeasible".
+    """
+    calls = []
+    if compiled:
+        pytest.importorskip("numba")
+        kernels = lv._compiled_kernels()
+        assert kernels is not None
+        kernel = kernels.least_violation
+
+        def spy(*args):
+            calls.append(1)
+            return kernel(*args)
+
+        monkeypatch.setattr(kernels, "least_violation", spy)
+    else:
+        monkeypatch.setattr(lv, "_compiled", False)  # as without numba
+    problems = (_filter_problems("quadrotor", 40, seed=31) + _filter_problems("unicycle", 40, seed=37)
+                + _synthetic_problems(150, seed=41))
+    worst_v = worst_u = 0.0
+    for W, u_ref, A, b, lo, hi in problems:
+        res = solve_least_violation_auto(W, u_ref, A, b, lo, hi)
+        ref = solve_least_violation_exact(W, u_ref, A, b, lo, hi)
+        assert res.status == "infeasible" == ref.status
+        assert np.all(np.isfinite(res.u)) and np.all(res.u >= lo) and np.all(res.u <= hi)
+        np.testing.assert_allclose(res.slack, np.maximum(b - A @ res.u, 0.0), rtol=0, atol=0)
+        ours, theirs = _viol(A, b, res.u), _viol(A, b, ref.u)
+        worst_v = max(worst_v, (ours - theirs) / max(theirs, 1e-300))
+        worst_u = max(worst_u, float(np.max(np.abs(res.u - ref.u) / (hi - lo))))
+    assert worst_v <= 1e-6 and worst_u <= 1e-7, (worst_v, worst_u)
+    assert len(calls) == (len(problems) if compiled else 0)

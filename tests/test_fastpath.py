@@ -1,17 +1,16 @@
 """The fast single-call path of SafetyFilter gives the reference (vectorised NumPy) answers.
 
-``SafetyFilter.__call__`` runs on Python floats (model ``_point_lists``,
-barrier ``scalar_value_and_grad``, float closed form, DAQP on preallocated
-buffers, lazily built FilterInfo arrays); ``SafetyFilter.call_reference`` is
-the original vectorised implementation.  Here both are run on random
-problems for every model and barrier and must agree to 1e-12 (relative and
-absolute) in h, Lf_h, Lg_h, u and everything else FilterInfo carries.
+The fast path (``SafetyFilter._fast``: model ``_point_lists``, barrier
+``scalar_value_and_grad``, projection of cylinders in floats) and
+``SafetyFilter.call_reference`` (``Barrier.lie_batch``) build the same
+constraints; both then go through the same QP stage.  Here both are run on
+random problems for every model and barrier (projected cylinders included)
+and must agree to 1e-12 (relative and absolute) in h, Lf_h, Lg_h, u and
+everything else FilterInfo carries.
 
 One documented exception: on *infeasible* steps the least-violation fallback
-solves a slack QP whose penalty (~1e8 relative) amplifies the 1e-16
-differences of the inputs, so there ``u`` agrees to 1e-7 only (h, Lf_h,
-Lg_h still to 1e-12).
-"""
+can have non-unique minimisers, so there the violation reached is compared
+(1e-6 relative), not ``u``."""
 
 from __future__ import annotations
 

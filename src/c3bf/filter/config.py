@@ -29,17 +29,18 @@ from c3bf._checks import non_negative_length
 from c3bf.barriers.base import Barrier, make_barrier
 from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model
-from c3bf.qp import INF, solve_least_violation, solve_least_violation_exact
+from c3bf.qp import INF, solve_least_violation, solve_least_violation_auto
 
 __all__ = ["FilterConfig", "FALLBACKS", "DEFAULT_FALLBACK"]
 
-#: the least-violation fallbacks selectable with ``fallback=...``: name -> numpy solver
+#: the least-violation fallbacks selectable with ``fallback=...``: name -> solver
+#: (``"exact"``: compiled when numba is installed, else the numpy two-stage method)
 FALLBACKS: dict[str, Callable[..., Any]] = {
     "penalty": solve_least_violation,
-    "exact": solve_least_violation_exact,
+    "exact": solve_least_violation_auto,
 }
 #: the fallback used when none is given
-DEFAULT_FALLBACK = "penalty"
+DEFAULT_FALLBACK = "exact"
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,7 +96,7 @@ class FilterConfig:
 
     @property
     def least_violation(self) -> Callable[..., Any]:
-        """The numpy least-violation solver selected by :attr:`fallback`."""
+        """The least-violation solver selected by :attr:`fallback` (NumPy arrays in, QPResult out)."""
         return FALLBACKS[self.fallback]
 
     @classmethod

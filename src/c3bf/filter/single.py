@@ -81,13 +81,14 @@ class SafetyFilter:
         Extra safety margin added to every enclosing radius, m.
     slack_penalty : float, optional
         ``rho`` of the relaxed QP; ``None`` (default) means hard constraints.
-    fallback : {"penalty", "exact"}, optional
+    fallback : {"exact", "penalty"}, optional
         How an infeasible QP's least-violating input is computed:
-        ``"penalty"`` one large-penalty slack QP through DAQP with a retry
-        ladder (:func:`c3bf.qp.solve_least_violation`; badly conditioned for
-        large ``|L_g h|``, e.g. the quadrotor with many obstacles); ``"exact"``
-        the two-stage exact method (:func:`c3bf.qp.solve_least_violation_exact`).
-        Default: :data:`c3bf.filter.config.DEFAULT_FALLBACK`.
+        ``"exact"`` (default) the exact two-stage method, compiled when numba is
+        installed (:func:`c3bf.qp.solve_least_violation_auto`), else in NumPy
+        (:func:`c3bf.qp.solve_least_violation_exact`); ``"penalty"`` one
+        large-penalty slack QP through DAQP with a retry ladder
+        (:func:`c3bf.qp.solve_least_violation`; badly conditioned for large
+        ``|L_g h|``, e.g. the quadrotor with many obstacles).
 
     The options are validated once into :attr:`config`
     (:class:`~c3bf.filter.config.FilterConfig`); assigning an option attribute

@@ -22,6 +22,7 @@ from c3bf.qp.daqp import DAQP_PRIMAL_TOL, DaqpDriver, slack_qp, solve_daqp
 from c3bf.qp.least_violation import (
     _violation,
     solve_least_violation,
+    solve_least_violation_auto,
     solve_least_violation_exact,
     solve_least_violation_rows,
 )
@@ -36,6 +37,7 @@ __all__ = [
     "DaqpDriver",
     "solve_least_violation",
     "solve_least_violation_exact",
+    "solve_least_violation_auto",
     "solve_least_violation_rows",
     "INF",
     "DAQP_PRIMAL_TOL",

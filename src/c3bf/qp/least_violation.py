@@ -10,7 +10,8 @@ returns a minimiser of the violation
 
 ties broken toward ``u_ref``: :func:`solve_least_violation` (one
 large-penalty slack QP through DAQP, with a retry ladder) or
-:func:`solve_least_violation_exact` (two exact stages).
+:func:`solve_least_violation_exact` (two exact stages; compiled by
+:func:`solve_least_violation_auto` when numba is installed).
 """
 
 from __future__ import annotations
@@ -20,7 +21,12 @@ import numpy as np
 from c3bf.qp.daqp import solve_daqp
 from c3bf.qp.result import INF, QPResult, clip
 
-__all__ = ["solve_least_violation", "solve_least_violation_exact", "solve_least_violation_rows"]
+__all__ = [
+    "solve_least_violation",
+    "solve_least_violation_exact",
+    "solve_least_violation_auto",
+    "solve_least_violation_rows",
+]
 
 
 def solve_least_violation(
@@ -338,3 +344,56 @@ def solve_least_violation_rows(
         res = solve_least_violation(W, U[i], A[i], b[i], lo, hi)
         out[i], status[i] = res.u, res.status
     return out, status
+
+
+_compiled: object = None  # c3bf._numba.qp once imported, False when numba is not available
+
+
+def _compiled_kernels():
+    """The compiled kernels module :mod:`c3bf._numba.qp`, or None without numba (imported on first use)."""
+    global _compiled
+    if _compiled is None:
+        try:
+            from c3bf._numba import qp as kernels
+        except ImportError:
+            kernels = False
+        _compiled = kernels
+    return _compiled or None
+
+
+def solve_least_violation_auto(
+    W: np.ndarray, u_ref: np.ndarray, A: np.ndarray, b: np.ndarray, lo, hi
+) -> QPResult:
+    """The exact least-violation fallback (``fallback="exact"``), compiled when numba is installed.
+
+    Same problem and answer as :func:`solve_least_violation_exact` (a
+    minimiser of ``V(u) = sum_j max(0, b_j - A_j u)^2`` over the box, the one
+    nearest ``u_ref`` in the ``W`` metric), computed by the compiled kernel
+    :func:`c3bf._numba.qp.least_violation` when numba imports, else by
+    :func:`solve_least_violation_exact`.  The two agree to ``1e-6`` relative in
+    ``V`` and ``1e-7`` of the box width in ``u`` (tests/test_fallback.py).  A
+    problem the kernel cannot finish (non-finite data, status ``error``) goes
+    to :func:`solve_least_violation_exact`.
+
+    Returns
+    -------
+    QPResult
+        ``status`` ``"infeasible"`` (the fallback answer) or ``"error"``;
+        ``slack = max(0, b - A u)``; ``u`` finite and in the box.
+    """
+    kernels = _compiled_kernels()
+    if kernels is not None:
+        u_ref = np.ascontiguousarray(u_ref, dtype=float)
+        A = np.ascontiguousarray(A, dtype=float)
+        b = np.ascontiguousarray(b, dtype=float)
+        m, k = u_ref.shape[0], b.shape[0]
+        if k and np.all(np.isfinite(A)) and np.all(np.isfinite(b)) and np.all(np.isfinite(u_ref)):
+            lo_ = np.full(m, -np.inf) if lo is None else np.ascontiguousarray(lo, dtype=float)
+            hi_ = np.full(m, np.inf) if hi is None else np.ascontiguousarray(hi, dtype=float)
+            u, status = kernels.least_violation(
+                np.ascontiguousarray(W, dtype=float), u_ref, A, b, lo_, hi_,
+                kernels.FEAS_REL, kernels.DEP_TOL, kernels.default_max_iter(k, m),
+            )
+            if status == kernels.INFEASIBLE and np.all(np.isfinite(u)):
+                return QPResult(u, "infeasible", np.maximum(b - A @ u, 0.0))
+    return solve_least_violation_exact(W, u_ref, A, b, lo, hi)
