@@ -17,6 +17,9 @@ def test_status_codes_and_labels():
     assert [int(s) for s in (Status.OPTIMAL, Status.INFEASIBLE, Status.ERROR, Status.RELAXED)] == [0, 1, 2, 3]
     assert [str(s) for s in Status] == ["optimal", "infeasible", "error", "relaxed"]
     assert [s.label for s in Status] == ["optimal", "infeasible", "error", "relaxed"]
+    f = SafetyFilter(c3bf.make_model("unicycle"), "c3bf")
+    _, info = f(np.zeros(5), [0.0, 0.0], [])
+    assert info.code is Status.OPTIMAL and str(info.code) == info.status
     assert FEAS_TOL == 1e-7
 
 

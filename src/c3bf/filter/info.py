@@ -131,6 +131,11 @@ class FilterInfo:
         return self.status == "optimal"
 
     @property
+    def code(self) -> Status:
+        """:attr:`status` as a :class:`Status`."""
+        return Status[self.status.upper()]
+
+    @property
     def min_h(self) -> float:
         """Smallest barrier value, ``inf`` without obstacles."""
         terms = self.terms

@@ -122,7 +122,7 @@ class SafetyFilter:
         self._config = config
         self._solver = _StepSolver(config)
         self._fast = _FastPath(config, self._solver)
-        if self._fast.kernel is None:
+        if self._fast.value_and_grad is None:
             self._fast = None
 
     def _replace(self, **changes: Any) -> None:
@@ -273,15 +273,15 @@ class _StepSolver:
             status = "error"
         if self.m == 2:
             u0, u1 = u
-            res = tuple([(t.Lg_h[0] * u0 + t.Lg_h[1] * u1) - t.b for t in terms])
+            residuals = tuple([(t.Lg_h[0] * u0 + t.Lg_h[1] * u1) - t.b for t in terms])
         else:
-            res = tuple([sum([a * e for a, e in zip(t.Lg_h, u)]) - t.b for t in terms])
+            residuals = tuple([sum([a * e for a, e in zip(t.Lg_h, u)]) - t.b for t in terms])
         if status == "optimal":
-            for rj, t in zip(res, terms):
+            for rj, t in zip(residuals, terms):
                 if -rj > FEAS_TOL * (1.0 + abs(t.b)):
                     status = "relaxed" if self.slack_penalty is not None else "infeasible"
                     break
-        info = new_info(status, u != ur, solver, time.perf_counter() - t0, terms, res, self.m, self.d)
+        info = new_info(status, u != ur, solver, time.perf_counter() - t0, terms, residuals, self.m, self.d)
         return np.array(u), info
 
     def _solve_daqp(self, ur: list, terms: tuple) -> tuple[list, str]:
@@ -294,11 +294,11 @@ class _StepSolver:
         A = np.array([t.Lg_h for t in terms], dtype=float).reshape(len(terms), self.m)
         b = np.array([t.b for t in terms], dtype=float)
         if c.slack_penalty is not None:
-            res = solve_daqp(c.W, np.array(ur), A, b, c.lo, c.hi, c.slack_penalty)
-            if res.status != "infeasible":
-                return res.u.tolist(), res.status
-        res = self.least_violation(c.W, np.array(ur), A, b, c.lo, c.hi)
-        return res.u.tolist(), res.status
+            relaxed = solve_daqp(c.W, np.array(ur), A, b, c.lo, c.hi, c.slack_penalty)
+            if relaxed.status != "infeasible":
+                return relaxed.u.tolist(), relaxed.status
+        least = self.least_violation(c.W, np.array(ur), A, b, c.lo, c.hi)
+        return least.u.tolist(), least.status
 
 
 class _FastPath:
@@ -329,7 +329,7 @@ class _FastPath:
         model, barrier = config.model, config.barrier
         self.solver = solver
         self.check_state, self.check_input = model.check_state, model.check_input
-        self.kernel: Callable | None = barrier.fast_kernel()
+        self.value_and_grad: Callable | None = barrier.fast_kernel()
         self.kin = model._point_lists if paired(type(model), "point", "_point_lists") else (
             lambda x, _m=model: Model._point_lists(_m, x)
         )
@@ -355,7 +355,7 @@ class _FastPath:
 
     def evaluate_planar(self, xl: list, obstacles: Sequence[Obstacle]) -> tuple | None:
         """Per-obstacle :class:`ObstacleTerms` for a 2D workspace (circles, ellipses), or None."""
-        kern, needs_axes, gamma, m = self.kernel, self.needs_axes, self.gamma, self.m
+        value_and_grad, needs_axes, gamma, m = self.value_and_grad, self.needs_axes, self.gamma, self.m
         rr, mg = self.rr, self.mg
         (px, py), (wx, wy), (ax, ay), bv, bp = self.kin(xl)
         if m == 2:
@@ -377,7 +377,7 @@ class _FastPath:
             r = ob.radius + rr + mg
             p = (cx - px, cy - py)
             v = (vx - wx, vy - wy)
-            h, (hp0, hp1), (hv0, hv1), fl = kern(p, v, r, [a + rr + mg for a in ob.axes.tolist()] if needs_axes else None)
+            h, (hp0, hp1), (hv0, hv1), fl = value_and_grad(p, v, r, [a + rr + mg for a in ob.axes.tolist()] if needs_axes else None)
             lf = (hp0 * v[0] + hp1 * v[1]) - (hv0 * ax + hv1 * ay)
             if m == 2:
                 g0 = -(hv0 * b00 + hv1 * b10)
@@ -400,7 +400,7 @@ class _FastPath:
 
     def evaluate_spatial(self, xl: list, obstacles: Sequence[Obstacle]) -> tuple | None:
         """Per-obstacle :class:`ObstacleTerms` for a 3D workspace (spheres, ellipsoids, cylinders), or None."""
-        kern, needs_axes, gamma, m = self.kernel, self.needs_axes, self.gamma, self.m
+        value_and_grad, needs_axes, gamma, m = self.value_and_grad, self.needs_axes, self.gamma, self.m
         rr, mg = self.rr, self.mg
         (px, py, pz), (wx, wy, wz), (ax, ay, az), bv, bp = self.kin(xl)
         unroll = bp is None and (m == 3 or m == 4)
@@ -437,7 +437,7 @@ class _FastPath:
             v = (vx - wx, vy - wy, vz - wz)
             axes = [a + rr + mg for a in ob.axes.tolist()] if needs_axes else None
             if axis is None:
-                h, hp, hv, fl = kern(p, v, r, axes)
+                h, hp, hv, fl = value_and_grad(p, v, r, axes)
                 hp0, hp1, hp2 = hp
                 hv0, hv1, hv2 = hv
             else:  # h(P p, P v) with P = I - n n^T; dh/dp = P dh/dp', dh/dv = P dh/dv' (P symmetric)
@@ -446,7 +446,7 @@ class _FastPath:
                 pq = (p[0] - s * n0, p[1] - s * n1, p[2] - s * n2)
                 s = n0 * v[0] + n1 * v[1] + n2 * v[2]
                 vq = (v[0] - s * n0, v[1] - s * n1, v[2] - s * n2)
-                h, (q0, q1, q2), (t0, t1, t2), fl = kern(pq, vq, r, axes)
+                h, (q0, q1, q2), (t0, t1, t2), fl = value_and_grad(pq, vq, r, axes)
                 s = n0 * q0 + n1 * q1 + n2 * q2
                 hp0, hp1, hp2 = q0 - s * n0, q1 - s * n1, q2 - s * n2
                 s = n0 * t0 + n1 * t1 + n2 * t2

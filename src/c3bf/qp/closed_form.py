@@ -16,7 +16,8 @@ With bounds the KKT conditions give ``u(t) = clip(u_ref + t W^{-1} a)`` for a
 multiplier ``t >= 0`` (``t = lambda / 2``); ``phi(t) = a^T u(t)`` is
 continuous, non-decreasing and piecewise linear, with breakpoints where a
 coordinate reaches a bound, so ``t`` is found exactly on the segment where
-``phi`` crosses ``b``.  If ``max_box a^T u < b`` the problem is infeasible and
+``phi`` crosses ``b`` (first: if the unbounded solution is in the box, it is
+the answer).  If ``max_box a^T u < b`` the problem is infeasible and
 the least-violating box point (the maximiser of ``a^T u``, coordinates with
 ``a_i = 0`` at ``clip(u_ref)``) is returned.
 
@@ -61,7 +62,7 @@ def closed_form(
         den = 0.0
         for ai, wi, ri in zip(a, w, u_ref):
             phi += ai * ri
-            den += ai * ai / wi
+            den += ai * (ai / wi)
         if phi >= b:
             return list(u_ref), "optimal"
         if den <= 0.0:
@@ -76,6 +77,24 @@ def closed_form(
         phi0 += ai * ui
     if phi0 >= b:
         return u0, "optimal"
+    # exact shortcut: if the unbounded solution u_ref + t W^-1 a (t >= 0) lies in the box, it meets the
+    # KKT conditions of the bounded problem (box multipliers 0), so it is the solution
+    phi = 0.0
+    den = 0.0
+    for ai, wi, ri in zip(a, w, u_ref):
+        phi += ai * ri
+        den += ai * (ai / wi)
+    if den > 0.0:
+        t = (b - phi) / den
+        if t >= 0.0:
+            u = [ri + (ai / wi) * t for ai, wi, ri in zip(a, w, u_ref)]
+            inside = True
+            for ui, li, hi_i in zip(u, lo, hi):
+                if ui < li or ui > hi_i:
+                    inside = False
+                    break
+            if inside:
+                return u, "optimal"
     # the box point maximising a.u; infeasible if even it misses b
     umax = []
     phimax = 0.0
