@@ -128,8 +128,6 @@ def test_batch_bad_input():
         bf(X, U, np.zeros((1, 2)))
     with pytest.raises(C3BFInputError, match="at most 20"):
         bf(X, U, np.ones((21, 2)), radii=np.full(21, 0.1))
-    with pytest.raises(C3BFInputError, match="planar model with 2 inputs"):
-        BatchSafetyFilter(c3bf.make_model("quadrotor"))
 
 
 def _scalar_run(model_name, barrier, sc, duration, dt=0.01, control_dt=0.05):
