@@ -130,8 +130,6 @@ def test_batch_bad_input():
         bf(X, U, np.zeros((1, 2)))
     with pytest.raises(C3BFInputError, match="at most 20"):
         bf(X, U, np.ones((21, 2)), radii=np.full(21, 0.1))
-    with pytest.raises(C3BFInputError, match="planar model with 2 inputs"):
-        BatchSafetyFilter(c3bf.make_model("quadrotor"))
 
 
 def _scalar_run(model_name, barrier, sc, duration, control_dt=0.05, substeps=5):
@@ -183,6 +181,24 @@ def test_simulator_matches_scalar_loop(model_name):
             np.testing.assert_allclose(res.final_state[b], x, rtol=1e-7, atol=1e-8)
             assert res.min_clearance[b] == pytest.approx(mc, abs=1e-8)
             assert res.infeasible_steps[b] == inf_steps
+
+
+def test_simulator_matches_scalar_loop_quadrotor():
+    """Any model the batched filter takes: the quadrotor among spheres, against the scalar loop."""
+    x0 = np.zeros((3, 12))
+    x0[:, 2] = 1.0
+    sc = {"x0": x0, "goals": np.array([[3.0, 0.0, 1.0], [3.0, 0.5, 1.2], [2.5, -0.3, 0.8]]),
+          "centers": np.array([[[1.5, 0.05, 1.0]], [[1.5, 0.4, 1.2]], [[1.2, -0.3, 0.8]]]),
+          "velocities": np.zeros((3, 1, 3)), "radii": np.full((3, 1), 0.2)}
+    for barrier in ("c3bf", None):
+        sim = BatchSimulator("quadrotor", barrier, duration=1.5, control_dt=0.02, substeps=2)
+        res = sim.run(**sc)
+        ref = _scalar_run("quadrotor", barrier, sc, 1.5, control_dt=0.02, substeps=2)
+        for b, (x, mc, inf_steps) in enumerate(ref):
+            np.testing.assert_allclose(res.final_state[b], x, rtol=1e-7, atol=1e-8)
+            assert res.min_clearance[b] == pytest.approx(mc, abs=1e-8)
+            assert res.infeasible_steps[b] == inf_steps
+    assert np.all(res.min_clearance < 0.5)  # the obstacles are in the way
 
 
 def test_simulator_metrics_and_filter_effect():
@@ -279,8 +295,10 @@ def test_stop_on_clearance():
 
 
 def test_simulator_bad_input():
-    with pytest.raises(C3BFInputError, match="planar model with 2 inputs"):
-        BatchSimulator("quadrotor")
+    with pytest.raises(C3BFInputError, match="unknown model"):
+        BatchSimulator("boat")
+    with pytest.raises(C3BFInputError, match="backend='numba'"):
+        BatchSimulator("quadrotor", backend="numba")  # the compiled loop is planar
     with pytest.raises(C3BFInputError, match="substeps"):
         BatchSimulator("unicycle", substeps=0)
     with pytest.raises(C3BFInputError, match="stop_clearance"):

@@ -6,7 +6,7 @@ import importlib.util
 
 import numpy as np
 
-from c3bf.batch.filter import Status
+from c3bf.filter import Status
 
 BACKENDS = ["numpy"] + (["numba"] if importlib.util.find_spec("numba") else [])
 

@@ -33,7 +33,8 @@ import numpy as np
 from numba import njit, prange
 
 from c3bf._numba import qp as compiled_qp
-from c3bf.batch.filter import BarrierKind, ModelKind, Status
+from c3bf.batch.filter import BarrierKind, ModelKind
+from c3bf.filter import Status
 
 # kinematics and barrier codes (values of c3bf.batch.filter.ModelKind / BarrierKind)
 UNICYCLE = int(ModelKind.UNICYCLE)
@@ -44,7 +45,7 @@ HOCBF = int(BarrierKind.HOCBF)
 HO_SQRT = int(BarrierKind.HO_SQRT)
 ELLIPSE = int(BarrierKind.ELLIPSE)
 
-# status codes written to ``code`` (values of :class:`c3bf.batch.filter.Status`)
+# status codes written to ``code`` (values of :class:`c3bf.filter.Status`)
 OPTIMAL = int(Status.OPTIMAL)
 INFEASIBLE = int(Status.INFEASIBLE)
 ERROR = int(Status.ERROR)
@@ -58,7 +59,7 @@ _BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL, _LV_FREL, _LV_DEP = rang
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 #: row helpers are inlined into the batch loops (no per-call reference counting of ~30 array arguments)
 _INL = dict(_JIT, inline="always")
-#: iteration bound of the compiled least-violation's tie-break QP, the one formula of c3bf._numba.qp
+#: iteration bound of the compiled QPs, the one formula of c3bf._numba.qp
 _lv_max_iter = njit(**_INL)(compiled_qp.default_max_iter)
 
 
@@ -385,6 +386,8 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
                     _lv_max_iter(n_present, 2), lv_u)
                 u0 = lv_u[0]
                 u1 = lv_u[1]
+                if code[i] != INFEASIBLE:  # the kernel could not finish: the caller's exact fallback decides
+                    code[i] = NEEDS_CALLER_QP
             else:
                 code[i] = NEEDS_CALLER_QP
         u[i, 0] = u0
@@ -456,6 +459,23 @@ def finish_rows(rows, U, Lg, b, lo, hi, relaxed, consts, u, code, residual, acti
     for i in rows:
         finish_row(i, U[i, 0], U[i, 1], Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack,
                    modified)
+
+
+@njit(**_JIT)
+def solve_qp_batch(W, U, A, b, lo, hi, feas_rel, dep_tol, out):
+    """:func:`c3bf._numba.qp.solve_qp_into` on each row, serially: ``out`` (R, m) and the codes (R,) int8.
+
+    ``min (u - u_ref)^T W (u - u_ref)`` s.t. ``A_i u >= b_i``, ``lo <= u <= hi`` for row ``i``
+    (``U`` (R, m), ``A`` (R, K, m), ``b`` (R, K); a row with ``b = -inf`` is inert).
+    """
+    R, m = U.shape
+    K = A.shape[1]
+    code = np.empty(R, dtype=np.int8)
+    mult = np.empty(K)
+    it = _lv_max_iter(K, m)
+    for i in range(R):
+        code[i] = compiled_qp.solve_qp_into(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol, it, out[i], mult)
+    return code
 
 
 @njit(**_JIT)

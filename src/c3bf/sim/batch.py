@@ -165,9 +165,10 @@ class BatchSimulator:
     Parameters
     ----------
     model : Model or str
-        A planar two-input model with a filter (``"unicycle"``, ``"bicycle"``,
-        ``"point2d"``); without a barrier any model whose plant and reference
-        law accept batch axes.
+        Any model whose plant, reference point and goal law take batch axes
+        (all built-in ones) and, with a barrier, that
+        :class:`~c3bf.batch.BatchSafetyFilter` accepts; the compiled loop
+        covers ``"unicycle"``, ``"bicycle"`` and ``"point2d"``.
     barrier : str, Barrier or None
         Barrier of the filter; ``None`` or ``"none"`` runs unfiltered.
     gamma : float
