@@ -9,14 +9,21 @@ For every row ``b`` of the batch the filter solves the QP of
     \\ \\text{s.t.}\\ L_f h_{bj} + L_g h_{bj} u + \\gamma h_{bj} \\ge 0,\\
     u_{min} \\le u \\le u_{max},
 
-for planar models with two inputs (unicycle, bicycle, point2d).  The Lie
+for every model (``d``-dimensional workspace, ``m`` inputs).  The Lie
 derivatives are the barrier's vectorised ``value_and_grad`` over all
-``B x N`` (robot, obstacle) pairs with the model's vectorised point
-kinematics, i.e. the same maths as :meth:`c3bf.barriers.Barrier.lie_batch`.
-The QP is solved exactly by :func:`c3bf.batch.qp2.solve_qp2` (active-set
-enumeration with KKT checks; the box edges are constraint rows).
+``B x N`` (robot, obstacle) pairs with the model's ``point`` over the batch
+axis, i.e. the same maths as :meth:`c3bf.barriers.Barrier.lie_batch`
+(cylinders the barrier projects: ``P = I - n n^T`` from ``projection_axes``).
+For planar two-input models (unicycle, bicycle, point2d) the QP is solved
+exactly by :func:`c3bf.batch.qp2.solve_qp2` (active-set enumeration with KKT
+checks; the box edges are constraint rows); for the others (point3d,
+quadrotor) by the compiled dense QP of :mod:`c3bf._numba.qp` when numba is
+installed, else by DAQP, row by row.  The single filter's closed form for one
+obstacle is exact, so is each of these.
 
-Fallbacks, as the single-state filter:
+Options as the single-state filter: ``slack_penalty`` (every row with an obstacle is solved as
+its slack QP, DAQP row by row, status ``"relaxed"`` where slack was used) and ``fallback``
+(the least-violation method).  Fallbacks, as the single-state filter:
 
 * one obstacle (``N = 1``) and diagonal ``W``: an infeasible row returns the
   box point maximising ``a.u`` (ties toward ``u_ref``), as the closed form;
@@ -34,8 +41,13 @@ Backends (``backend=``): ``"numpy"`` is the vectorised implementation above;
 ``"numba"`` (optional extra ``fast``: ``pip install 'c3bf[fast]'``) runs
 compiled kernels (:mod:`c3bf.batch._kernels`) that compute the same
 kinematics, barrier, Lie derivatives and enumeration row by row, with the
-same floating-point operations and tolerances; rows that need the
-least-violation QP still go through the same DAQP fallback.  ``"auto"``
+same floating-point operations and tolerances.  Infeasible rows with
+``fallback="exact"`` get the exact least-violating input inside the compiled
+row loop (:func:`c3bf._numba.qp.least_violation_into`, the compiled twin of
+:func:`c3bf.qp.solve_least_violation_exact` that the numpy backend calls:
+equal to about 1e-7 of the box); with ``fallback="penalty"`` they go through
+the single filter's DAQP slack QP in Python, row by row, as do all rows with
+``slack_penalty``.  ``"auto"``
 (default) takes numba when it is importable and the model and barrier are
 built-in ones it covers (unicycle, bicycle, bicycle-exact, point2d;
 c3bf, c3bf-projection, hocbf, ho-sqrt, ellipse), numpy otherwise.  The first
@@ -46,23 +58,61 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import IntEnum
 from typing import Any, Sequence
 
 import numpy as np
 
-from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, flag_names
+from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, flag_names, make_barrier
 from c3bf.batch.qp2 import solve_qp2
 from c3bf.errors import C3BFInputError
-from c3bf.filter import FEAS_TOL, SafetyFilter
+from c3bf.filter import FEAS_TOL, FilterConfig, SafetyFilter, Status
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
-from c3bf.qp import solve_least_violation_rows
+from c3bf.qp import solve_daqp
 
 __all__ = ["BatchSafetyFilter", "BatchInfo", "obstacle_arrays"]
 
-STATUS_NAMES = ("optimal", "infeasible", "error")
-_STATUS_CODE = {name: i for i, name in enumerate(STATUS_NAMES)}
+
+
+class ModelKind(IntEnum):
+    """Reference-point kinematics compiled in :mod:`c3bf.batch._kernels`."""
+
+    UNICYCLE = 0
+    BICYCLE = 1
+    POINT2D = 2
+
+
+class BarrierKind(IntEnum):
+    """Barriers compiled in :mod:`c3bf.batch._kernels`."""
+
+    C3BF = 0
+    HOCBF = 1
+    HO_SQRT = 2
+    ELLIPSE = 3
+
+
+#: status strings indexed by code
+_LABELS = np.array([s.label for s in sorted(Status)])
+_CODE_OF = {s.label: int(s) for s in Status}
 BACKENDS = ("auto", "numba", "numpy")
+
+
+
+def _single_filter(config: FilterConfig) -> SafetyFilter:
+    """The :class:`SafetyFilter` of an already validated config (no second validation, no second warning)."""
+    single = SafetyFilter.__new__(SafetyFilter)
+    single._set_config(config)
+    return single
+
+
+def _compiled_qp():
+    """:mod:`c3bf.batch._kernels` (its compiled dense QP over rows), or None without numba."""
+    if not numba_available():
+        return None
+    from c3bf.batch import _kernels
+
+    return _kernels
 
 
 def numba_available() -> bool:
@@ -74,7 +124,7 @@ def numba_available() -> bool:
     return True
 
 
-def _numba_model(model: Model) -> tuple[int, float] | None:
+def _numba_model(model: Model) -> tuple[ModelKind, float] | None:
     """``(kind, parameter)`` of the compiled kinematics, or None for a model the kernels do not cover."""
     from c3bf.models.bicycle import Bicycle, BicycleExact
     from c3bf.models.point_mass import PointMass2D
@@ -82,15 +132,15 @@ def _numba_model(model: Model) -> tuple[int, float] | None:
 
     t = type(model)  # exact classes only: a subclass may change point()
     if t is Unicycle:
-        return 0, float(model.params.l)
+        return ModelKind.UNICYCLE, float(model.params.l)
     if t is Bicycle or t is BicycleExact:
-        return 1, float(model.params.l_r)
+        return ModelKind.BICYCLE, float(model.params.l_r)
     if t is PointMass2D:
-        return 2, 0.0
+        return ModelKind.POINT2D, 0.0
     return None
 
 
-def _numba_barrier(barrier: Barrier) -> tuple[int, float] | None:
+def _numba_barrier(barrier: Barrier) -> tuple[BarrierKind, float] | None:
     """``(kind, parameter)`` of the compiled barrier, or None."""
     from c3bf.barriers.cone import CollisionConeCBF, ProjectionC3BF
     from c3bf.barriers.ellipse import EllipseCBF
@@ -98,13 +148,13 @@ def _numba_barrier(barrier: Barrier) -> tuple[int, float] | None:
 
     t = type(barrier)  # ProjectionC3BF equals c3bf on planar obstacles (it projects cylinders only)
     if t is CollisionConeCBF or t is ProjectionC3BF:
-        return 0, 0.0
+        return BarrierKind.C3BF, 0.0
     if t is HOCBF:
-        return 1, float(barrier.k1)
+        return BarrierKind.HOCBF, float(barrier.k1)
     if t is HOSqrtCBF:
-        return 2, float(barrier.k)
+        return BarrierKind.HO_SQRT, float(barrier.k)
     if t is EllipseCBF:
-        return 3, 0.0
+        return BarrierKind.ELLIPSE, 0.0
     return None
 
 
@@ -112,8 +162,10 @@ def _numba_consts() -> np.ndarray:
     from c3bf.barriers import base
     from c3bf.batch import qp2
 
+    from c3bf._numba import qp as compiled_qp
+
     return np.array([base.BAND, base.LOW_SPEED * base.LOW_SPEED, base.SPEED_EPS, NO_INPUT_TOL, qp2.FEAS_REL,
-                     qp2.MULT_TOL, qp2.DET_TOL, FEAS_TOL])
+                     qp2.MULT_TOL, qp2.DET_TOL, FEAS_TOL, compiled_qp.FEAS_REL, compiled_qp.DEP_TOL])
 
 
 def _resolve_backend(backend: str, model: Model, barrier: Barrier) -> str:
@@ -182,23 +234,38 @@ class BatchInfo:
         return flag_names(int(self.flags[row, obstacle]))
 
 
-def obstacle_arrays(obstacles: Sequence[Obstacle]) -> dict[str, np.ndarray]:
-    """Circles/ellipses as the arrays :meth:`BatchSafetyFilter.__call__` takes.
+def obstacle_arrays(obstacles: Sequence[Obstacle], barrier: Barrier | str | None = None) -> dict[str, np.ndarray]:
+    """Obstacles of one dimension ``d`` as the arrays :meth:`BatchSafetyFilter.__call__` takes.
 
-    Returns ``{"centers": (N, 2), "velocities": (N, 2), "radii": (N,), "axes": (N, 2)}``
-    (``radii`` is the largest semi-axis, as :attr:`c3bf.Obstacle.radius`).
+    Returns ``{"centers": (N, d), "velocities": (N, d), "radii": (N,), "axes": (N, d)}`` and, when
+    ``barrier`` projects cylinders (``"c3bf-projection"``) and there is one, ``"projection_axes"``
+    (N, d) (zero rows for the obstacles not projected).  ``radii`` is the largest semi-axis
+    (:attr:`c3bf.Obstacle.radius`); for a cylinder that is not projected, the radius of the sphere
+    enclosing it (:meth:`c3bf.Obstacle.enclosing_radius`), as :class:`c3bf.SafetyFilter` uses.
     """
     obs = list(obstacles)
+    bar = make_barrier(barrier) if isinstance(barrier, str) else barrier
+    projects = bar is not None and "cylinder" in bar.project_kinds
+    dims = {ob.dim for ob in obs if isinstance(ob, Obstacle)}
+    d = dims.pop() if len(dims) == 1 else 2
     for i, ob in enumerate(obs):
-        if not isinstance(ob, Obstacle) or ob.dim != 2 or ob.kind not in ("circle", "ellipse"):
-            raise C3BFInputError(f"obstacle {i}: expected a planar c3bf.Obstacle (circle or ellipse), got {ob!r}")
+        if not isinstance(ob, Obstacle) or ob.dim != d:
+            raise C3BFInputError(f"obstacle {i}: expected a {d}D c3bf.Obstacle (all of one dimension), got {ob!r}")
     n = len(obs)
-    return {
-        "centers": np.array([ob.center for ob in obs], dtype=float).reshape(n, 2),
-        "velocities": np.array([ob.velocity for ob in obs], dtype=float).reshape(n, 2),
-        "radii": np.array([ob.radius for ob in obs], dtype=float).reshape(n),
-        "axes": np.array([ob.axes for ob in obs], dtype=float).reshape(n, 2),
+    radii = np.array([ob.enclosing_radius(0.0, 0.0, projected=projects) for ob in obs], dtype=float).reshape(n)
+    if not np.all(np.isfinite(radii)):
+        raise C3BFInputError("obstacle_arrays: expected cylinders of finite height (or barrier 'c3bf-projection')")
+    out = {
+        "centers": np.array([ob.center for ob in obs], dtype=float).reshape(n, d),
+        "velocities": np.array([ob.velocity for ob in obs], dtype=float).reshape(n, d),
+        "radii": radii,
+        "axes": np.array([ob.axes for ob in obs], dtype=float).reshape(n, d),
     }
+    cyl = [ob.kind == "cylinder" for ob in obs]
+    if projects and any(cyl):
+        out["projection_axes"] = np.array([ob.axis if c else np.zeros(d) for ob, c in zip(obs, cyl)],
+                                          dtype=float).reshape(n, d)
+    return out
 
 
 class BatchSafetyFilter:
@@ -207,17 +274,25 @@ class BatchSafetyFilter:
     Parameters
     ----------
     model : Model
-        A planar two-input model (``unicycle``, ``bicycle``, ``point2d``).
+        Any model; the numba backend covers the planar two-input ones (``unicycle``, ``bicycle``,
+        ``point2d``).
     barrier : Barrier or str
     gamma : float
     weights : array_like, optional
-        Diagonal (2,) or full (2, 2) SPD ``W``.
+        Diagonal (m,) or full (m, m) SPD ``W``.
     u_min, u_max : array_like, optional
         Input bounds (default: the model's); ``inf`` entries remove a bound.
     robot_radius : float, optional
         ``w/2``, m (default: the model's).
     margin : float
         Added to every enclosing radius, m.
+    slack_penalty : float, optional
+        ``rho`` of the relaxed QP (as :class:`c3bf.SafetyFilter`): every row with an obstacle is
+        solved as the single filter's slack QP (DAQP, row by row), status ``"relaxed"`` where
+        slack was used.  ``None`` (default): hard constraints.
+    fallback : {"penalty", "exact"}, optional
+        The least-violation method for infeasible rows (as :class:`c3bf.SafetyFilter`; default
+        :data:`c3bf.filter.config.DEFAULT_FALLBACK`).
     max_obstacles : int
         Largest ``N`` accepted (the enumeration grows as ``N^3`` on rows that
         need two active constraints), default 20.
@@ -241,36 +316,38 @@ class BatchSafetyFilter:
         u_max: Any = None,
         robot_radius: float | None = None,
         margin: float = 0.0,
+        slack_penalty: float | None = None,
+        fallback: str | None = None,
         max_obstacles: int = 20,
         backend: str = "auto",
         parallel: bool = False,
     ) -> None:
-        # the single-state filter validates everything and is the fallback for infeasible rows
-        self.single = SafetyFilter(model, barrier, gamma, weights, u_min, u_max, robot_radius, margin)
-        if model.m != 2 or model.dim != 2:
-            raise C3BFInputError(
-                f"BatchSafetyFilter: expected a planar model with 2 inputs (unicycle, bicycle, point2d), "
-                f"got {model.name!r} with m={model.m}, dim={model.dim}"
-            )
-        s = self.single
-        if s.barrier.projects(Obstacle([0.0, 0.0], radius=1.0)):
-            raise C3BFInputError(f"BatchSafetyFilter: barrier {s.barrier.name!r} projects planar obstacles")
-        self.model, self.barrier, self.gamma = model, s.barrier, s.gamma
-        self.W = s.W
-        self.Winv = np.linalg.inv(s.W)
-        self.u_min, self.u_max = s.u_min, s.u_max
-        self.robot_radius, self.margin = s.robot_radius, s.margin
+        config = FilterConfig.from_args(model, barrier, gamma, weights, u_min, u_max, robot_radius, margin,
+                                        slack_penalty, fallback, owner="BatchSafetyFilter")
+        self.config = config
+        # the single-state filter on the same options: the reference the batch equals row by row
+        self.single = _single_filter(config)
+        self.model, self.barrier, self.gamma = config.model, config.barrier, config.gamma
+        self.m, self.d = config.model.m, config.model.dim
+        self.W = config.W
+        self.Winv = np.linalg.inv(config.W)
+        self.u_min, self.u_max = config.u_min, config.u_max
+        self.robot_radius, self.margin = config.robot_radius, config.margin
+        self.slack_penalty, self.fallback = config.slack_penalty, config.fallback
         self.max_obstacles = int(max_obstacles)
-        self.relative_degree = s.relative_degree
+        self.relative_degree = config.relative_degree
+        #: planar two-input models: the exact enumeration (:func:`solve_qp2`); others: a dense QP per row
+        self.planar2 = self.m == 2 and self.d == 2
+        self.projects_cylinders = "cylinder" in config.barrier.project_kinds
         rows, fixed = [], []
-        for i in range(2):
+        for i in range(self.m):
             if math.isfinite(self.u_min[i]):
                 rows.append((i, 1.0, self.u_min[i]))
                 fixed.append((i, self.u_min[i]))
             if math.isfinite(self.u_max[i]):
                 rows.append((i, -1.0, -self.u_max[i]))
                 fixed.append((i, self.u_max[i]))
-        self._box_G = np.zeros((len(rows), 2))
+        self._box_G = np.zeros((len(rows), self.m))
         self._box_g = np.zeros(len(rows))
         for k, (i, sgn, val) in enumerate(rows):
             self._box_G[k, i] = sgn
@@ -278,42 +355,34 @@ class BatchSafetyFilter:
         self._box_fixed = fixed
         self._fixc = np.array([c for c, _v in fixed], dtype=np.int64)
         self._fixv = np.array([v for _c, v in fixed], dtype=float)
-        self.backend = _resolve_backend(backend, model, s.barrier)
+        self.backend = _resolve_backend(backend, model, config.barrier)
         if self.backend == "numba":
             from c3bf.batch import _kernels
 
-            self._kern = _kernels
-            self._kind, self._mpar = _numba_model(model)
-            self._bk, self._bpar = _numba_barrier(s.barrier)
+            self._kernels = _kernels
+            kind, self._model_param = _numba_model(model)
+            self._model_kind = int(kind)
+            bkind, self._barrier_param = _numba_barrier(config.barrier)
+            self._barrier_kind = int(bkind)
             self._consts = _numba_consts()
         self.parallel = bool(parallel)
 
     # ------------------------------------------------------------------
-    def _obstacles(self, B: int, centers: Any, velocities: Any, radii: Any, axes: Any, check: bool = True):
+    def _obstacles(self, B: int, centers: Any, velocities: Any, radii: Any, axes: Any, check: bool = True,
+                   mask: Any = None):
+        """Obstacle arrays broadcast to (B, N, ...) and the mask (B, N) or None; values checked if ``check``."""
+        d = self.d
         C = np.asarray(centers, dtype=float)
         if C.ndim == 2:
             C = np.broadcast_to(C, (B,) + C.shape)
-        if C.ndim != 3 or C.shape[0] != B or C.shape[2] != 2:
-            raise C3BFInputError(f"BatchSafetyFilter centers: expected shape (N, 2) or ({B}, N, 2), got {C.shape}")
+        if C.ndim != 3 or C.shape[0] != B or C.shape[2] != d:
+            raise C3BFInputError(f"BatchSafetyFilter centers: expected shape (N, {d}) or ({B}, N, {d}), got {C.shape}")
         N = C.shape[1]
         if N > self.max_obstacles:
             raise C3BFInputError(f"BatchSafetyFilter: expected at most {self.max_obstacles} obstacles, got {N}")
-        if velocities is None:
-            V = np.zeros((B, N, 2))
-        else:
-            V = np.asarray(velocities, dtype=float)
-            if V.ndim == 2:
-                V = np.broadcast_to(V, (B,) + V.shape)
-            if V.shape != (B, N, 2):
-                raise C3BFInputError(
-                    f"BatchSafetyFilter velocities: expected shape ({N}, 2) or ({B}, {N}, 2), got {V.shape}"
-                )
+        V = np.zeros((B, N, d)) if velocities is None else self._per_obstacle(velocities, B, N, "velocities")
         if axes is not None:
-            Ax = np.asarray(axes, dtype=float)
-            if Ax.ndim == 2:
-                Ax = np.broadcast_to(Ax, (B,) + Ax.shape)
-            if Ax.shape != (B, N, 2):
-                raise C3BFInputError(f"BatchSafetyFilter axes: expected shape ({N}, 2) or ({B}, {N}, 2), got {Ax.shape}")
+            Ax = self._per_obstacle(axes, B, N, "axes")
             R = Ax.max(axis=2) if radii is None else np.broadcast_to(np.asarray(radii, dtype=float), (B, N))
         else:
             if radii is None:
@@ -323,25 +392,78 @@ class BatchSafetyFilter:
                 R = np.broadcast_to(R, (B, N)) if R.shape == (N,) else R
             if R.shape != (B, N):
                 raise C3BFInputError(f"BatchSafetyFilter radii: expected shape ({N},) or ({B}, {N}), got {R.shape}")
-            Ax = np.broadcast_to(R[..., None], (B, N, 2))
-        if not check:  # shapes only (the numba backend checks the values in compiled code)
-            return C, V, R, Ax
-        for name, arr in (("centers", C), ("velocities", V), ("radii", R), ("axes", Ax)):
+            Ax = np.broadcast_to(R[..., None], (B, N, d))
+        M = self._mask(B, N, mask)
+        if check:  # else shapes only (the numba backend checks the values in compiled code)
+            self._check_values(C, V, R, Ax, M)
+        return C, V, R, Ax, M
+
+    def _per_obstacle(self, value: Any, B: int, N: int, name: str) -> np.ndarray:
+        """An (N, d) or (B, N, d) per-obstacle vector array, broadcast to (B, N, d)."""
+        d = self.d
+        arr = np.asarray(value, dtype=float)
+        if arr.ndim == 2:
+            arr = np.broadcast_to(arr, (B,) + arr.shape)
+        if arr.shape != (B, N, d):
+            raise C3BFInputError(f"BatchSafetyFilter {name}: expected shape ({N}, {d}) or ({B}, {N}, {d}), got {arr.shape}")
+        return arr
+
+    def _projection_axes(self, B: int, N: int, value: Any, M: np.ndarray | None) -> np.ndarray | None:
+        """Unit axes ``n`` (B, N, d) of the obstacles projected by ``P = I - n n^T`` (zero rows: not projected)."""
+        if value is None:
+            return None
+        if not self.projects_cylinders:
+            raise C3BFInputError(
+                f"BatchSafetyFilter projection_axes: barrier {self.barrier.name!r} does not project cylinders "
+                "(expected projection_axes=None, or barrier 'c3bf-projection')")
+        n = np.array(self._per_obstacle(value, B, N, "projection_axes"))
+        if M is not None:
+            n[~M] = 0.0
+        if not np.all(np.isfinite(n)):
+            raise C3BFInputError("BatchSafetyFilter projection_axes: expected finite values")
+        norm = np.linalg.norm(n, axis=2)
+        nz = norm > 0
+        n[nz] /= norm[nz][:, None]
+        return n if nz.any() else None
+
+    @staticmethod
+    def _check_values(C, V, R, Ax, mask) -> None:
+        """Finite obstacle data, radii and axes > 0, on the present entries (masked ones are never read)."""
+        if mask is None:
+            sel = (C, V, R, Ax)
+        else:
+            sel = (C[mask], V[mask], R[mask], Ax[mask])
+        for name, arr in zip(("centers", "velocities", "radii", "axes"), sel):
             if not np.all(np.isfinite(arr)):
                 raise C3BFInputError(f"BatchSafetyFilter {name}: expected finite values")
-        if np.any(R <= 0) or np.any(Ax <= 0):
+        if np.any(sel[2] <= 0) or np.any(sel[3] <= 0):
             raise C3BFInputError("BatchSafetyFilter: expected radii and axes > 0")
-        return C, V, R, Ax
 
-    def lie(self, x: Any, centers: Any, velocities: Any = None, radii: Any = None, axes: Any = None):
-        """``h, L_f h, L_g h`` (B, N), (B, N), (B, N, 2), flags (B, N), enclosing radius (B, N).
+    @staticmethod
+    def _mask(B: int, N: int, mask: Any) -> np.ndarray | None:
+        """The obstacle mask as (B, N) bool (True = present), or None when every entry is present."""
+        if mask is None:
+            return None
+        M = np.asarray(mask)
+        if M.dtype != np.bool_:
+            raise C3BFInputError(f"BatchSafetyFilter mask: expected a bool array, got dtype {M.dtype}")
+        if M.shape == (N,):
+            M = np.broadcast_to(M, (B, N))
+        if M.shape != (B, N):
+            raise C3BFInputError(f"BatchSafetyFilter mask: expected shape ({N},) or ({B}, {N}), got {M.shape}")
+        return None if M.all() else np.ascontiguousarray(M)
 
-        Same maths as :meth:`c3bf.barriers.Barrier.lie_batch`, over all (robot, obstacle) pairs.
+    def lie(self, x: Any, centers: Any, velocities: Any = None, radii: Any = None, axes: Any = None,
+            mask: Any = None, projection_axes: Any = None):
+        """``h, L_f h, L_g h`` (B, N), (B, N), (B, N, m), flags (B, N), enclosing radius (B, N).
+
+        Same maths as :meth:`c3bf.barriers.Barrier.lie_batch`, over all (robot, obstacle) pairs;
+        masked entries (``mask`` False) report ``h = inf``, ``L_f h = 0``, ``L_g h = 0``, flags 0, r 0.
         """
         X = self._states(x)
         B = X.shape[0]
-        C, V, R, Ax = self._obstacles(B, centers, velocities, radii, axes)
-        return self._lie(X, C, V, R, Ax)
+        C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, mask=mask)
+        return self._lie(X, C, V, R, Ax, M, self._projection_axes(B, C.shape[1], projection_axes, M))
 
     def _states(self, x: Any) -> np.ndarray:
         X = np.asarray(x, dtype=float)
@@ -352,34 +474,114 @@ class BatchSafetyFilter:
             raise C3BFInputError("BatchSafetyFilter x: expected finite values")
         return X
 
-    def _lie(self, X, C, V, R, Ax):
+    def _lie(self, X, C, V, R, Ax, M=None, Pn=None):
+        """Lie derivatives of every present (row, obstacle) pair; masked pairs get the neutral values.
+
+        With the model's point kinematics ``p_v, v_v, a_0, B_v, B_p`` over the batch and, per pair,
+        ``p = c - p_v``, ``v = c_dot - v_v`` (for a projected obstacle ``P p``, ``P v`` with
+        ``P = I - n n^T``, and ``dh/dp = P dh/dp'``, ``dh/dv = P dh/dv'``):
+        ``L_f h = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h = -dh/dp^T B_p - dh/dv^T B_v``.
+        """
         B, N = C.shape[0], C.shape[1]
+        m = self.m
         pos, vel, a0, Bv, Bp = self.model.point(X)
-        P = C - pos[:, None, :]
-        Vr = V - vel[:, None, :]
         rr, mg = self.robot_radius, self.margin
-        r = R + rr + mg
-        axes = Ax + rr + mg
-        h, hp, hv, flags = self.barrier.value_and_grad(
-            P.reshape(B * N, 2), Vr.reshape(B * N, 2), r.reshape(B * N), axes.reshape(B * N, 2)
-        )
-        h = h.reshape(B, N)
-        hp = hp.reshape(B, N, 2)
-        hv = hv.reshape(B, N, 2)
-        flags = np.array(flags, dtype=np.int64).reshape(B, N)
-        Lf = (hp[..., 0] * Vr[..., 0] + hp[..., 1] * Vr[..., 1]) - (
-            hv[..., 0] * a0[:, None, 0] + hv[..., 1] * a0[:, None, 1]
-        )
-        Lg = np.empty((B, N, 2))
-        for j in range(2):
-            Lg[..., j] = -(hv[..., 0] * Bv[:, None, 0, j] + hv[..., 1] * Bv[:, None, 1, j])
-            if Bp is not None:
-                Lg[..., j] -= hp[..., 0] * Bp[:, None, 0, j] + hp[..., 1] * Bp[:, None, 1, j]
-        scale = (np.abs(hp[..., 0]) + np.abs(hp[..., 1])) + (np.abs(hv[..., 0]) + np.abs(hv[..., 1])) + 1e-300
-        no_input = np.maximum(np.abs(Lg[..., 0]), np.abs(Lg[..., 1])) <= NO_INPUT_TOL * scale
-        if no_input.any():
-            flags[no_input] |= FLAG_NO_INPUT
-        return h, Lf, Lg, flags, r
+        # the pairs evaluated: all, or the present ones (masked data is never read: it may be padding)
+        bi, oj = (np.repeat(np.arange(B), N), np.tile(np.arange(N), B)) if M is None else np.nonzero(M)
+        P = C[bi, oj] - pos[bi]
+        Vr = V[bi, oj] - vel[bi]
+        r = R[bi, oj] + rr + mg
+        if Pn is None:
+            hh, hp, hv, fl = self.barrier.value_and_grad(P, Vr, r, Ax[bi, oj] + rr + mg)
+        else:
+            n = Pn[bi, oj]
+            proj = np.eye(self.d) - n[:, :, None] * n[:, None, :]  # identity where n = 0
+            pp = np.einsum("kij,kj->ki", proj, P)
+            vp = np.einsum("kij,kj->ki", proj, Vr)
+            hh, hp, hv, fl = self.barrier.value_and_grad(pp, vp, r, Ax[bi, oj] + rr + mg)
+            hp = np.einsum("kij,kj->ki", proj, hp)
+            hv = np.einsum("kij,kj->ki", proj, hv)
+        fl = np.array(fl, dtype=np.int64)
+        lf = (hp * Vr).sum(axis=1) - (hv * a0[bi]).sum(axis=1)
+        lg = -(hv[:, :, None] * Bv[bi]).sum(axis=1)
+        if Bp is not None:
+            lg = lg - (hp[:, :, None] * Bp[bi]).sum(axis=1)
+        scale = np.abs(hp).sum(axis=1) + np.abs(hv).sum(axis=1) + 1e-300
+        no_input = np.abs(lg).max(axis=1, initial=0.0) <= NO_INPUT_TOL * scale
+        fl[no_input] |= FLAG_NO_INPUT
+        h = np.full((B, N), math.inf)
+        Lf = np.zeros((B, N))
+        Lg = np.zeros((B, N, m))
+        flags = np.zeros((B, N), dtype=np.int64)
+        rad = np.zeros((B, N))
+        h[bi, oj], Lf[bi, oj], Lg[bi, oj], flags[bi, oj], rad[bi, oj] = hh, lf, lg, fl, r
+        return h, Lf, Lg, flags, rad
+
+    def _row_constraints(self, i: int, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
+        """``A = L_g h``, ``b`` of row ``i``'s present obstacles (in order)."""
+        if M is None:
+            return Lg[i], b[i]
+        return Lg[i, M[i]], b[i, M[i]]
+
+    def _least_violation_row(self, i: int, U, A, bb) -> tuple[np.ndarray, str]:
+        """The single filter's least-violation fallback (its ``fallback`` option) on one row."""
+        c = self.config
+        res = c.least_violation(c.W, U[i], A, bb, c.lo, c.hi)
+        return res.u, res.status
+
+    def _least_violation(self, rows: np.ndarray, U, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
+        """The least-violation fallback on ``rows``, each with its present constraints only.
+
+        One row per call: the row's answer must not depend on the other rows (a matrix product over
+        several rows may round differently from the same product over one).
+        """
+        u = np.empty((rows.size, self.m))
+        status = np.empty(rows.size, dtype=object)
+        for k, i in enumerate(rows):
+            u[k], status[k] = self._least_violation_row(i, U, *self._row_constraints(i, Lg, b, M))
+        return u, status
+
+    def _relaxed(self, rows: np.ndarray, U, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
+        """Rows solved as the single filter's slack QP (``slack_penalty``), each with its present constraints.
+
+        ``min (u - u_ref)^T W (u - u_ref) + rho |s|^2`` s.t. ``L_f h_j + L_g h_j u + gamma h_j + s_j >= 0``,
+        ``s >= 0``, ``u_min <= u <= u_max`` (DAQP); a failed solve takes the least-violation fallback.
+        """
+        c = self.config
+        u = np.empty((rows.size, self.m))
+        status = np.empty(rows.size, dtype=object)
+        for k, i in enumerate(rows):
+            A, bb = self._row_constraints(i, Lg, b, M)
+            res = solve_daqp(c.W, U[i], A, bb, c.lo, c.hi, self.slack_penalty)
+            u[k], status[k] = res.u, res.status
+            if res.status == "infeasible":
+                u[k], status[k] = self._least_violation_row(i, U, A, bb)
+        return u, status
+
+    def _dense_qp(self, rows: np.ndarray, U, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
+        """The hard-constraint QP of ``rows`` for any ``m``: ``u`` and a status code per row.
+
+        The compiled dense QP :func:`c3bf._numba.qp.solve_qp_into` (masked rows have ``b = -inf``:
+        inert) when numba imports, else DAQP on the present rows, one row at a time.  Codes: OPTIMAL,
+        INFEASIBLE (no input meets every constraint; ``u`` is ``clip(u_ref)``) or ERROR.
+        """
+        c = self.config
+        compiled = _compiled_qp()
+        if compiled is not None:
+            u = np.empty((rows.size, self.m))
+            code = compiled.solve_qp_batch(np.ascontiguousarray(c.W), np.ascontiguousarray(U[rows]),
+                                           np.ascontiguousarray(Lg[rows]), np.ascontiguousarray(b[rows]),
+                                           np.ascontiguousarray(c.u_min), np.ascontiguousarray(c.u_max),
+                                           compiled.compiled_qp.FEAS_REL, compiled.compiled_qp.DEP_TOL, u)
+            return u, code
+        u = np.empty((rows.size, self.m))
+        code = np.empty(rows.size, dtype=np.int8)
+        for k, i in enumerate(rows):
+            A, bb = self._row_constraints(i, Lg, b, M)
+            res = solve_daqp(c.W, U[i], A, bb, c.lo, c.hi)
+            u[k] = res.u
+            code[k] = _CODE_OF[res.status]
+        return u, code
 
     def __call__(
         self,
@@ -389,77 +591,107 @@ class BatchSafetyFilter:
         velocities: Any = None,
         radii: Any = None,
         axes: Any = None,
+        mask: Any = None,
+        projection_axes: Any = None,
     ) -> tuple[np.ndarray, BatchInfo]:
-        """Filter ``u_ref`` (B, 2) at states ``x`` (B, n) against N obstacles per row.
+        """Filter ``u_ref`` (B, m) at states ``x`` (B, n) against N obstacles per row.
 
         Parameters
         ----------
         x : array_like, shape (B, n)
-        u_ref : array_like, shape (B, 2)
-        centers : array_like, shape (N, 2) (shared) or (B, N, 2)
+        u_ref : array_like, shape (B, m)
+        centers : array_like, shape (N, d) (shared) or (B, N, d)
             Obstacle centres, m.
-        velocities : array_like, shape (N, 2) or (B, N, 2), optional
+        velocities : array_like, shape (N, d) or (B, N, d), optional
             Obstacle velocities, m/s (default: static).
         radii : array_like, shape (N,) or (B, N)
-            Obstacle radii (largest semi-axis), m, before the robot radius and margin are added.
-        axes : array_like, shape (N, 2) or (B, N, 2), optional
-            Semi-axes (ellipse barrier); default ``radii`` in both axes.
+            Obstacle radii (largest semi-axis; a cylinder the barrier does not project: the radius
+            of its enclosing sphere), m, before the robot radius and margin are added.
+        axes : array_like, shape (N, d) or (B, N, d), optional
+            Semi-axes (ellipse barrier); default ``radii`` in every axis.
+        mask : array_like of bool, shape (N,) or (B, N), optional
+            True where an obstacle is present (default: all).  A masked entry is
+            padding: its data is not read or checked, it never enters the QP (the
+            row's ``u`` and status are those of the same row without it), and it
+            reports ``h = inf``, ``Lf_h = 0``, ``Lg_h = 0``, ``residual = 0``,
+            ``slack = 0``, ``active = False``, ``flags = 0``, ``r = 0``.
+        projection_axes : array_like, shape (N, d) or (B, N, d), optional
+            Axis of each cylinder the barrier projects (``c3bf-projection``): ``h(P p, P v)`` with
+            ``P = I - n n^T``, ``n`` the normalised axis; a zero row is not projected.  numpy backend.
 
         Returns
         -------
-        u : ndarray, shape (B, 2)
+        u : ndarray, shape (B, m)
             Safe inputs, never NaN.
         info : BatchInfo
         """
         X = self._states(x)
         B = X.shape[0]
+        m = self.m
         U = np.asarray(u_ref, dtype=float)
-        if U.shape != (B, 2):
-            raise C3BFInputError(f"BatchSafetyFilter u_ref: expected shape ({B}, 2), got {U.shape}")
+        if U.shape != (B, m):
+            raise C3BFInputError(f"BatchSafetyFilter u_ref: expected shape ({B}, {m}), got {U.shape}")
         if not np.all(np.isfinite(U)):
             raise C3BFInputError("BatchSafetyFilter u_ref: expected finite values")
         if self.backend == "numba":
-            return self._call_numba(X, U, centers, velocities, radii, axes)
-        C, V, R, Ax = self._obstacles(B, centers, velocities, radii, axes)
+            if projection_axes is not None:
+                raise C3BFInputError("BatchSafetyFilter projection_axes: expected backend='numpy'")
+            return self._call_numba(X, U, centers, velocities, radii, axes, mask)
+        C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, mask=mask)
         N = C.shape[1]
-        h, Lf, Lg, flags, r = self._lie(X, C, V, R, Ax)
-        b = -(Lf + self.gamma * h)
+        h, Lf, Lg, flags, r = self._lie(X, C, V, R, Ax, M, self._projection_axes(B, N, projection_axes, M))
+        b = -(Lf + self.gamma * h)  # -inf on masked entries: a row no input can violate
         lo, hi = self.u_min, self.u_max
         status = np.full(B, "optimal", dtype=object)
-        if N == 0:
-            u = np.clip(U, lo, hi)
-        else:
-            kb = self._box_g.shape[0]
-            G = np.concatenate([Lg, np.broadcast_to(self._box_G, (B, kb, 2))], axis=1)
-            g = np.concatenate([b, np.broadcast_to(self._box_g, (B, kb))], axis=1)
-            fixed = np.array([(-1, 0.0)] * N + [(c, v) for c, v in self._box_fixed], dtype=float).reshape(-1, 2)
-            u, ok = solve_qp2(self.Winv, self.W, U, G, g, fixed)
-            u = np.clip(u, lo, hi)
-            bad = np.flatnonzero(~ok)
+        n_present = np.full(B, N) if M is None else M.sum(axis=1)
+        u = np.clip(U, lo, hi)  # rows without a present obstacle: as the single filter without obstacles
+        qp_rows = np.flatnonzero(n_present > 0)
+        if qp_rows.size and self.slack_penalty is not None:
+            u[qp_rows], status[qp_rows] = self._relaxed(qp_rows, U, Lg, b, M)
+        elif qp_rows.size:
+            if self.planar2:
+                kb = self._box_g.shape[0]
+                Bq = qp_rows.size
+                G = np.concatenate([Lg[qp_rows], np.broadcast_to(self._box_G, (Bq, kb, 2))], axis=1)
+                g = np.concatenate([b[qp_rows], np.broadcast_to(self._box_g, (Bq, kb))], axis=1)
+                fixed = np.array([(-1, 0.0)] * N + [(c, v) for c, v in self._box_fixed], dtype=float).reshape(-1, 2)
+                uq, ok = solve_qp2(self.Winv, self.W, U[qp_rows], G, g, fixed)
+            else:
+                uq, code = self._dense_qp(qp_rows, U, Lg, b, M)
+                ok = code != int(Status.INFEASIBLE)
+                status[qp_rows[code == int(Status.ERROR)]] = "error"
+            u[qp_rows] = np.clip(uq, lo, hi)
+            bad = qp_rows[~ok]
             if bad.size:
-                single = self.single
-                if N == 1 and single._w_diag is not None:
-                    a = Lg[bad, 0, :]
-                    u0 = np.clip(U[bad], lo, hi)
-                    u[bad] = np.where(a > 0, hi, np.where(a < 0, lo, u0))
-                    status[bad] = "infeasible"
-                else:
-                    u[bad], status[bad] = solve_least_violation_rows(single.W, U[bad], Lg[bad], b[bad], single._lo, single._hi)
+                closed = (n_present[bad] == 1) & (self.config.w_diag is not None)
+                cf = bad[closed]
+                if cf.size:  # the closed form's fallback: the box point maximising a.u (ties toward u_ref)
+                    a = Lg[cf].sum(axis=1)  # the one present row (masked rows are zero)
+                    u0 = np.clip(U[cf], lo, hi)
+                    u[cf] = np.where(a > 0, hi, np.where(a < 0, lo, u0))
+                    status[cf] = "infeasible"
+                lv = bad[~closed]
+                if lv.size:
+                    u[lv], status[lv] = self._least_violation(lv, U, Lg, b, M)
         bad_u = ~np.all(np.isfinite(u), axis=1)
         if np.any(bad_u):  # never hand NaN to an actuator
             u[bad_u] = np.clip(U[bad_u], lo, hi)
             status[bad_u] = "error"
-        residual = np.einsum("bnd,bd->bn", Lg, u) - b
+        with np.errstate(invalid="ignore"):
+            residual = np.einsum("bnd,bd->bn", Lg, u) - b
+        absent = np.isneginf(b)  # the masked entries (a present entry has a finite b)
+        residual[absent] = 0.0
         slack = np.maximum(-residual, 0.0)
         viol = np.any(slack > FEAS_TOL * (1.0 + np.abs(b)), axis=1)
-        status[(status == "optimal") & viol] = "infeasible"
+        status[(status == "optimal") & viol] = "infeasible" if self.slack_penalty is None else "relaxed"
+        active = (np.abs(residual) <= 1e-6 * (1.0 + np.abs(b))) & ~absent
         info = BatchInfo(
             status=status.astype(str),
             h=h,
             Lf_h=Lf,
             Lg_h=Lg,
             residual=residual,
-            active=np.abs(residual) <= 1e-6 * (1.0 + np.abs(b)),
+            active=active,
             slack=slack,
             flags=flags,
             modified=np.any(u != U, axis=1),
@@ -467,11 +699,16 @@ class BatchSafetyFilter:
         )
         return u, info
 
-    def _solve_numba(self, X, U, C, V, R, Ax, has_axes: bool):
-        """Compiled filter on validated arrays: ``u, status codes, h, Lf, Lg, b, flags, r`` and diagnostics."""
-        kern = self._kern
+    def _solve_numba(self, X, U, C, V, R, Ax, has_axes: bool, M: np.ndarray | None = None):
+        """Compiled filter on validated arrays: ``u, status codes, h, Lf, Lg, b, flags, r`` and diagnostics.
+
+        ``M`` (B, N) bool or None: the obstacle mask (see :meth:`__call__`).
+        """
+        kern = self._kernels
         X, U, C, V, R = (np.ascontiguousarray(a, dtype=float) for a in (X, U, C, V, R))
         Ax = np.ascontiguousarray(Ax, dtype=float) if has_axes else np.zeros((1, 1, 2))
+        has_mask = M is not None
+        Mc = np.ascontiguousarray(M, dtype=np.bool_) if has_mask else np.ones((1, 1), dtype=np.bool_)
         B, N = C.shape[0], C.shape[1]
         h, Lf, b, r, residual, slack = (np.empty((B, N)) for _ in range(6))
         Lg = np.empty((B, N, 2))
@@ -481,36 +718,50 @@ class BatchSafetyFilter:
         code = np.empty(B, dtype=np.int8)
         modified = np.empty(B, dtype=bool)
         single = self.single
+        relaxed = self.slack_penalty is not None
         run = kern.filter_batch_parallel if self.parallel else kern.filter_batch
-        run(self._kind, self._mpar, self._bk, self._bpar, self.gamma, X, U, C, V, R, Ax,
-                          self.robot_radius, self.margin, self._box_G, self._box_g,
-                          np.concatenate([np.full(N, -1, dtype=np.int64), self._fixc]),
-                          np.concatenate([np.zeros(N), self._fixv]),
-                          self.Winv, self.W, self.u_min, self.u_max, bool(N == 1 and single._w_diag is not None),
-                          self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack, modified, has_axes)
-        bad = np.flatnonzero(code == 3)
-        if bad.size:  # the least-violation QP of the numpy backend (DAQP), then the same diagnostics
-            ub, sb = solve_least_violation_rows(single.W, U[bad], Lg[bad], b[bad], single._lo, single._hi)
+        run(self._model_kind, self._model_param, self._barrier_kind, self._barrier_param, self.gamma, X, U, C, V, R, Ax, Mc,
+            self.robot_radius, self.margin, self._box_G, self._box_g, self._fixc, self._fixv,
+            self.Winv, self.W, self.u_min, self.u_max, self.config.w_diag is not None, relaxed, self.fallback == "exact",
+            self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack, modified, has_axes, has_mask)
+        bad = np.flatnonzero(code == kern.NEEDS_CALLER_QP)
+        if bad.size:  # the numpy backend's DAQP solves (slack QP or least violation), then the same diagnostics
+            ub, sb = (self._relaxed if relaxed else self._least_violation)(bad, U, Lg, b, M)
             u[bad] = ub
-            code[bad] = [_STATUS_CODE[str(st)] for st in sb]
-            kern.finish_rows(bad, U, Lg, b, self.u_min, self.u_max, self._consts, u, code, residual, active, slack,
-                             modified)
+            code[bad] = [_CODE_OF[str(st)] for st in sb]
+            kern.finish_rows(bad, U, Lg, b, self.u_min, self.u_max, relaxed, self._consts, u, code, residual, active,
+                             slack, modified)
         return u, code, h, Lf, Lg, b, flags, r, residual, active, slack, modified
 
-    def _call_numba(self, X, U, centers, velocities, radii, axes) -> tuple[np.ndarray, BatchInfo]:
+    def _call_numba(self, X, U, centers, velocities, radii, axes, mask) -> tuple[np.ndarray, BatchInfo]:
         B = X.shape[0]
-        C, V, R, Ax = self._obstacles(B, centers, velocities, radii, axes, check=False)
+        C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, check=False, mask=mask)
         has_axes = axes is not None
         C, V, R = (np.ascontiguousarray(a, dtype=float) for a in (C, V, R))
         if has_axes:
             Ax = np.ascontiguousarray(Ax, dtype=float)
-        if not self._kern.check_obstacles(C, V, R, Ax if has_axes else np.zeros((1, 1, 2)), has_axes):
-            self._obstacles(B, centers, velocities, radii, axes)  # raises the numpy backend's message
+        Mc = M if M is not None else np.ones((1, 1), dtype=np.bool_)
+        if not self._kernels.check_obstacles(C, V, R, Ax if has_axes else np.zeros((1, 1, 2)), Mc, has_axes,
+                                          M is not None):
+            self._check_values(C, V, R, Ax, M)  # raises the numpy backend's message
         u, code, h, Lf, Lg, b, flags, r, residual, active, slack, modified = self._solve_numba(
-            X, U, C, V, R, Ax, has_axes)
-        info = BatchInfo(status=np.array(STATUS_NAMES)[code], h=h, Lf_h=Lf, Lg_h=Lg, residual=residual,
+            X, U, C, V, R, Ax, has_axes, M)
+        info = BatchInfo(status=_LABELS[code], h=h, Lf_h=Lf, Lg_h=Lg, residual=residual,
                          active=active, slack=slack, flags=flags, modified=modified, r=r)
         return u, info
+
+    # c3bf.batch.sim (replaced by sim-batch's c3bf.sim.batch) still reads the old private names
+    @property
+    def _kern(self):
+        return self._kernels
+
+    @property
+    def _kind(self) -> int:
+        return self._model_kind
+
+    @property
+    def _mpar(self) -> float:
+        return self._model_param
 
     def __repr__(self) -> str:
         return f"BatchSafetyFilter(model={self.model.name!r}, barrier={self.barrier!r}, gamma={self.gamma})"
