@@ -17,14 +17,7 @@ import pytest
 
 import c3bf
 from c3bf import Obstacle, SafetyFilter
-from c3bf.qp import (
-    _violation,
-    solve_daqp,
-    solve_least_violation,
-    solve_least_violation_auto,
-    solve_least_violation_exact,
-)
-from c3bf.qp import least_violation as lv
+from c3bf.qp import _violation, solve_daqp, solve_least_violation, solve_least_violation_exact
 
 cp = pytest.importorskip("cvxpy")
 
@@ -200,6 +193,11 @@ def test_filter_exact_fallback_never_worse_than_penalty(model_name):
 def test_filter_fallback_option_is_validated():
     with pytest.raises(c3bf.C3BFInputError, match="fallback"):
         SafetyFilter(c3bf.make_model("unicycle"), "c3bf", fallback="fastest")
+
+
+# ------------------------------------------------------------------ the default: compiled when numba imports
+from c3bf.qp import least_violation as lv  # noqa: E402
+from c3bf.qp import solve_least_violation_auto  # noqa: E402
 
 
 def test_default_fallback_is_the_exact_one():
