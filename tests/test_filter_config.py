@@ -97,3 +97,18 @@ def test_info_fields_are_named_and_cached():
     np.testing.assert_allclose(info.residual, info.Lf_h + info.Lg_h @ u + f.gamma * info.h, rtol=0, atol=1e-9)
     assert info.h is h and info.__dict__["h"] is h  # then cached
     assert info.lie.h is h and info.lie.Lg_h is info.Lg_h
+
+
+def test_filter_pickles_and_copies():
+    import copy
+    import pickle
+
+    f = SafetyFilter(c3bf.make_model("bicycle"), "c3bf", gamma=1.5, fallback="penalty", u_max=[1.0, 0.3])
+    x = np.array([0.0, 0.0, 0.1, 0.8])
+    obs = [Obstacle([1.2, 0.1], velocity=[-0.3, 0.0], radius=0.3), Obstacle([1.0, -0.4], radius=0.2)]
+    u, info = f(x, [0.5, 0.0], obs)
+    for g in (pickle.loads(pickle.dumps(f)), copy.deepcopy(f)):
+        assert g.config.gamma == 1.5 and g.fallback == "penalty"
+        ug, ig = g(x, [0.5, 0.0], obs)
+        np.testing.assert_array_equal(ug, u)
+        assert ig.status == info.status

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import time
+from functools import partial
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -124,6 +125,12 @@ class SafetyFilter:
         self._fast = _FastPath(config, self._solver)
         if self._fast.value_and_grad is None:
             self._fast = None
+
+    def __getstate__(self) -> dict:
+        return {"config": self._config}  # the solver stages are rebuilt from it
+
+    def __setstate__(self, state: dict) -> None:
+        self._set_config(state["config"])
 
     def _replace(self, **changes: Any) -> None:
         c = self._config
@@ -330,8 +337,9 @@ class _FastPath:
         self.solver = solver
         self.check_state, self.check_input = model.check_state, model.check_input
         self.value_and_grad: Callable | None = barrier.fast_kernel()
-        self.kin = model._point_lists if paired(type(model), "point", "_point_lists") else (
-            lambda x, _m=model: Model._point_lists(_m, x)
+        # the model's float twin of point(), or (a subclass that overrides point() alone) the generic one
+        self.kin = model._point_lists if paired(type(model), "point", "_point_lists") else partial(
+            Model._point_lists, model
         )
         self.n, self.m, self.d = model.n, model.m, model.dim
         self.needs_axes = bool(getattr(barrier, "scalar_needs_axes", False))

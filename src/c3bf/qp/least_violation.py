@@ -373,7 +373,9 @@ def solve_least_violation_auto(
     :func:`solve_least_violation_exact`.  The two agree to ``1e-6`` relative in
     ``V`` and ``1e-7`` of the box width in ``u`` (tests/test_fallback.py).  A
     problem the kernel cannot finish (non-finite data, status ``error``) goes
-    to :func:`solve_least_violation_exact`.
+    to :func:`solve_least_violation_exact`.  The first call in a process
+    imports numba and loads the kernel from numba's on-disk cache (or compiles
+    it when there is no cache yet): a one-off delay.
 
     Returns
     -------
