@@ -360,3 +360,20 @@ def test_projected_long_cylinders_on_the_fast_path(model_name, barrier):
         statuses.add(info.status)
         assert info.lie.r[:10] == pytest.approx([ob.radius + f.robot_radius for ob in obs[:10]], rel=1e-15)
     assert "optimal" in statuses
+
+
+def test_obstacle_iterators_are_read_once_by_both_paths():
+    """A generator of obstacles: a problem the fast path declines must reach the reference path intact."""
+    model = c3bf.make_model("point3d")
+    f = SafetyFilter(model, "c3bf")
+    x = np.array([0.0, 0.0, 0.0, 0.5, 0.0, 0.0])
+    ok = [Obstacle([1.0, 0.05, 0.0], velocity=[-0.5, 0.0, 0.0], radius=0.3)]
+    u_list, _ = f(x, [0.0, 0.0, 0.0], ok)
+    u_gen, info = f(x, [0.0, 0.0, 0.0], (ob for ob in ok))
+    np.testing.assert_array_equal(u_gen, u_list)
+    assert info.h.shape == (1,)
+    unbounded = Obstacle([1.0, 0.0, 0.0], radius=0.2, axis=[0.0, 0.0, 1.0], height=np.inf)
+    with pytest.raises(c3bf.UnsupportedObstacleError):
+        f(x, [0.0, 0.0, 0.0], (ob for ob in ok + [unbounded]))
+    with pytest.raises(C3BFInputError, match="obstacle 1"):
+        f(x, [0.0, 0.0, 0.0], iter(ok + ["rock"]))

@@ -200,6 +200,8 @@ class SafetyFilter:
         info : FilterInfo
         """
         t0 = time.perf_counter()
+        if type(obstacles) is not tuple and type(obstacles) is not list and not isinstance(obstacles, Obstacle):
+            obstacles = tuple(obstacles)  # an iterator: the reference path must see the same obstacles
         fast = self._fast
         if fast is not None:
             out = fast(x, u_ref, obstacles, t0)
