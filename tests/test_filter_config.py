@@ -112,3 +112,18 @@ def test_filter_pickles_and_copies():
         ug, ig = g(x, [0.5, 0.0], obs)
         np.testing.assert_array_equal(ug, u)
         assert ig.status == info.status
+
+
+def test_config_replace_revalidates():
+    model = c3bf.make_model("unicycle")
+    cfg = FilterConfig.from_args(model, "hocbf", 2.0, [1.0, 2.0], margin=0.1, fallback="penalty")
+    again = FilterConfig.from_args(**cfg.options())
+    for name in ("gamma", "robot_radius", "margin", "slack_penalty", "fallback", "relative_degree"):
+        assert getattr(again, name) == getattr(cfg, name)
+    np.testing.assert_array_equal(again.W, cfg.W)
+    new = cfg.replace(gamma=0.5, u_max=[0.2, 0.2])
+    assert new.gamma == 0.5 and new.hi.tolist() == [0.2, 0.2] and new.margin == 0.1 and cfg.gamma == 2.0
+    with pytest.raises(C3BFInputError, match="gamma"):
+        cfg.replace(gamma=-2.0)
+    with pytest.raises(TypeError, match="unknown option"):
+        cfg.replace(gama=1.0)

@@ -99,6 +99,22 @@ class FilterConfig:
         """The least-violation solver selected by :attr:`fallback` (NumPy arrays in, QPResult out)."""
         return FALLBACKS[self.fallback]
 
+    def options(self) -> dict[str, Any]:
+        """The keyword options that rebuild this config with :meth:`from_args`."""
+        return dict(
+            model=self.model, barrier=self.barrier, gamma=self.gamma,
+            weights=self.W if self.w_diag is None else self.w_diag, u_min=self.u_min, u_max=self.u_max,
+            robot_radius=self.robot_radius, margin=self.margin, slack_penalty=self.slack_penalty,
+            fallback=self.fallback,
+        )
+
+    def replace(self, owner: str = "SafetyFilter", **changes: Any) -> "FilterConfig":
+        """A new config with some options changed (keyword names of :meth:`from_args`), validated again."""
+        unknown = sorted(set(changes) - set(self.options()))
+        if unknown:
+            raise TypeError(f"{owner}: unknown option(s) {unknown}; expected some of {sorted(self.options())}")
+        return FilterConfig.from_args(**{**self.options(), **changes}, owner=owner, warn=False)
+
     @classmethod
     def from_args(
         cls,

@@ -133,14 +133,7 @@ class SafetyFilter:
         self._set_config(state["config"])
 
     def _replace(self, **changes: Any) -> None:
-        c = self._config
-        args = dict(
-            model=c.model, barrier=c.barrier, gamma=c.gamma, weights=c.W if c.w_diag is None else c.w_diag,
-            u_min=c.u_min, u_max=c.u_max, robot_radius=c.robot_radius, margin=c.margin,
-            slack_penalty=c.slack_penalty, fallback=c.fallback,
-        )
-        args.update(changes)
-        self._set_config(FilterConfig.from_args(**args, warn=False))
+        self._set_config(self._config.replace(**changes))
 
     model = _option("model", doc="The vehicle model.")
     barrier = _option("barrier", doc="The barrier function.")
