@@ -12,13 +12,16 @@ and returns a :class:`QPResult` (or ``(u, status)`` for the float entry points):
 * :mod:`c3bf.qp.closed_form`: one constraint with a diagonal ``W`` (with or
   without bounds), exactly;
 * :mod:`c3bf.qp.daqp`: the general case (and the slack QP) through DAQP;
-* :mod:`c3bf.qp.least_violation`: the fallbacks of an infeasible QP.
+* :mod:`c3bf.qp.least_violation`: the fallbacks of an infeasible QP;
+* :mod:`c3bf.qp.enumeration`: two inputs, many problems at once, by
+  enumeration of active sets (:func:`~c3bf.qp.enumeration.solve_two_input`).
 """
 
 from __future__ import annotations
 
 from c3bf.qp.closed_form import closed_form, solve_closed_form
 from c3bf.qp.daqp import DAQP_PRIMAL_TOL, DaqpDriver, slack_qp, solve_daqp
+from c3bf.qp.enumeration import solve_two_input
 from c3bf.qp.least_violation import (
     _violation,
     solve_least_violation,
@@ -35,6 +38,7 @@ __all__ = [
     "solve_daqp",
     "slack_qp",
     "DaqpDriver",
+    "solve_two_input",
     "solve_least_violation",
     "solve_least_violation_exact",
     "solve_least_violation_auto",

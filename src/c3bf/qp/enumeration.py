@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["solve_qp2"]
+__all__ = ["solve_two_input"]
 
 #: feasibility tolerance, relative to ``1 + |g_i| + |G_i| |u|``
 FEAS_REL = 1e-10
@@ -129,7 +129,7 @@ def _take_best(
     return has
 
 
-def solve_qp2(
+def solve_two_input(
     Winv: np.ndarray, W: np.ndarray, u_ref: np.ndarray, G: np.ndarray, g: np.ndarray, fixed: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Solve B two-input QPs exactly (see module docstring).
