@@ -120,8 +120,8 @@ class FilterInfo:
     modified: bool
     solver: str
     solve_time_s: float
-    terms: tuple = ()
-    constraint_residuals: tuple = ()
+    terms: tuple[ObstacleTerms, ...] = ()
+    constraint_residuals: tuple[float, ...] = ()
     m: int = 0
     d: int = 0
 

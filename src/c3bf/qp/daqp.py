@@ -14,8 +14,8 @@ is ``H = 2 W``, ``f = -2 W u_ref``, the box as simple bounds and the rows
 
 :func:`solve_daqp` takes NumPy arrays; :class:`DaqpDriver` holds one filter's
 constants (``H``, bound vectors per number of rows) for repeated calls with
-Python-float data.  Both read DAQP's answer through one function,
-:func:`_answer`.
+Python-float data.  Both call DAQP and read its answer through one
+function, :func:`_run`.
 """
 
 from __future__ import annotations
@@ -33,13 +33,19 @@ __all__ = ["DAQP_PRIMAL_TOL", "DaqpDriver", "slack_qp", "solve_daqp"]
 DAQP_PRIMAL_TOL = 1e-9
 
 
-def _answer(x: list, exitflag: int, m: int, u_ref: list, lo: list | None, hi: list | None) -> tuple[list, str]:
-    """``(u, status)`` from DAQP's primal ``x`` and exit flag.
+def _run(
+    solve, H: np.ndarray, f: np.ndarray, A: np.ndarray, bupper: np.ndarray, blower: np.ndarray, sense: np.ndarray,
+    m: int, u_ref: list, lo: list | None, hi: list | None,
+) -> tuple[list, str, list]:
+    """Call DAQP and read its answer: ``(u, status, x)``; the one place the CBF-QP meets DAQP.
 
     Solved (exit flag 1 or 2) with a finite ``x``: its first ``m`` entries
     clipped to the box (DAQP meets the bounds to its tolerance), ``"optimal"``;
     otherwise ``clip(u_ref)`` with ``"infeasible"`` (exit flag -1) or ``"error"``.
+    ``x`` is DAQP's full primal (``(u, s)`` for the slack QP).
     """
+    x, _fval, exitflag, _info = solve(H, f, A, bupper, blower, sense, primal_tol=DAQP_PRIMAL_TOL)
+    x = x.tolist()
     if (exitflag == 1 or exitflag == 2) and sum(x) * 0.0 == 0.0:
         u = x[:m]
         status = "optimal"
@@ -49,7 +55,7 @@ def _answer(x: list, exitflag: int, m: int, u_ref: list, lo: list | None, hi: li
     if lo is not None:
         u = [a if a > l else l for a, l in zip(u, lo)]
         u = [a if a < h else h for a, h in zip(u, hi)]
-    return u, status
+    return u, status, x
 
 
 def slack_qp(
@@ -113,10 +119,9 @@ def solve_daqp(
         sense = np.zeros(m + k, dtype=np.int32)
     else:
         H, f, Ac, bupper, blower, sense = slack_qp(W, u_ref, A, b, lo, hi, slack_penalty)
-    x, _fval, exitflag, _info = daqp.solve(H, f, Ac, bupper, blower, sense, primal_tol=DAQP_PRIMAL_TOL)
-    xl = np.asarray(x, dtype=float).tolist()
-    u, status = _answer(
-        xl, exitflag, m, u_ref.tolist(), None if lo is None else list(lo), None if hi is None else list(hi)
+    u, status, xl = _run(
+        daqp.solve, H, f, Ac, bupper, blower, sense, m, u_ref.tolist(),
+        None if lo is None else list(lo), None if hi is None else list(hi),
     )
     slack = None
     if slack_penalty is not None and status == "optimal":
@@ -174,5 +179,5 @@ class DaqpDriver:
         else:
             f = np.array([-2.0 * sum([wij * uj for wij, uj in zip(row, u_ref)]) for row in self.W_rows])
         Ac = np.array(A, dtype=float).reshape(k, m)
-        x, _fval, exitflag, _info = self._solve(self.H, f, Ac, bupper, blower, sense, primal_tol=DAQP_PRIMAL_TOL)
-        return _answer(x.tolist(), exitflag, m, u_ref, self.lo, self.hi)
+        u, status, _x = _run(self._solve, self.H, f, Ac, bupper, blower, sense, m, u_ref, self.lo, self.hi)
+        return u, status
