@@ -94,7 +94,7 @@ def _compare(f, x, u_ref, obs):
         np.testing.assert_allclose(i1.residual, i2.residual, rtol=0, atol=tol * terms)
         np.testing.assert_allclose(i1.slack, i2.slack, rtol=0, atol=tol * terms)
         # ``modified`` is an exact comparison with u_ref: DAQP may return u_ref up to rounding
-        if i2.solver != "daqp" or np.max(np.abs(u2 - np.asarray(u_ref, dtype=float))) > 1e-9:
+        if i2.solver not in ("daqp", "active_set") or np.max(np.abs(u2 - np.asarray(u_ref, dtype=float))) > 1e-9:
             assert i1.modified == i2.modified
         assert np.array_equal(i1.active, i2.active)
     else:
@@ -136,7 +136,7 @@ def test_fast_equals_reference_random(model_name, barrier):
         info = _compare(f, x, u_ref, obs)
         statuses.add(info.status)
         solvers.add(info.solver)
-    assert {"closed_form", "daqp"} <= solvers or model_name == "quadrotor"
+    assert ("closed_form" in solvers and solvers & {"daqp", "active_set"}) or model_name == "quadrotor"
     assert "optimal" in statuses
 
 
@@ -377,3 +377,31 @@ def test_obstacle_iterators_are_read_once_by_both_paths():
         f(x, [0.0, 0.0, 0.0], (ob for ob in ok + [unbounded]))
     with pytest.raises(C3BFInputError, match="obstacle 1"):
         f(x, [0.0, 0.0, 0.0], iter(ok + ["rock"]))
+
+
+@pytest.mark.parametrize("model_name", ("unicycle", "quadrotor"))
+def test_compiled_qp_and_daqp_give_the_same_step(model_name, monkeypatch):
+    """Several obstacles: the compiled active-set QP (numba installed) and DAQP (without) agree."""
+    pytest.importorskip("numba")
+    from c3bf.qp import least_violation as lv
+
+    rng = np.random.default_rng(zlib.crc32(f"qp/{model_name}".encode()))
+    model = c3bf.make_model(model_name)
+    compiled = SafetyFilter(model, "c3bf", weights=rng.uniform(0.5, 2.0, model.m))
+    cases = []
+    for _ in range(60):
+        x = _random_state(rng, model) * 0.5
+        obs = _random_obstacles(rng, model.dim, int(rng.integers(2, 9)), model.position(x))
+        cases.append((x, rng.uniform(model.u_min, model.u_max), obs))
+    first = [compiled(x, u_ref, obs) for x, u_ref, obs in cases]
+    monkeypatch.setattr(lv, "_compiled", False)  # as without numba
+    plain = SafetyFilter(model, "c3bf", weights=compiled.config.w_diag)
+    solvers = set()
+    for (x, u_ref, obs), (u1, i1) in zip(cases, first):
+        u2, i2 = plain(x, u_ref, obs)
+        solvers.add((i1.solver, i2.solver))
+        assert i1.status == i2.status
+        if i2.status == "optimal":
+            scale = 1.0 + float(np.max(np.abs(u2)))
+            np.testing.assert_allclose(u1, u2, rtol=0, atol=1e-8 * scale)
+    assert ("active_set", "daqp") in solvers

@@ -93,7 +93,8 @@ class FilterInfo:
     modified : bool
         ``u`` differs from ``u_ref``.
     solver : str
-        ``"none"`` (no obstacle), ``"closed_form"`` or ``"daqp"``.
+        ``"none"`` (no obstacle), ``"closed_form"``, ``"active_set"`` (the compiled
+        QP, numba installed) or ``"daqp"``.
     solve_time_s : float
         Wall time of the whole call, s.
     terms : tuple of ObstacleTerms

@@ -8,7 +8,8 @@
 
 Bounds are *inside* the QP, so the returned input is certified as it is
 (no clipping afterwards).  One constraint with a diagonal ``W`` is solved in
-closed form (exactly, bounds included); otherwise DAQP.  Optional slack:
+closed form (exactly, bounds included); otherwise by the compiled dual
+active-set QP when numba is installed, else DAQP.  Optional slack:
 ``L_f h_j + L_g h_j u + gamma h_j + s_j >= 0``, ``s_j >= 0``, cost
 ``+ rho |s|^2``.
 
@@ -42,7 +43,7 @@ from c3bf.filter.config import FilterConfig
 from c3bf.filter.info import FEAS_TOL, FilterInfo, ObstacleTerms, new_info
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
-from c3bf.qp import DaqpDriver, closed_form, solve_daqp
+from c3bf.qp import ActiveSetDriver, DaqpDriver, closed_form, solve_daqp
 
 __all__ = ["SafetyFilter"]
 
@@ -236,9 +237,10 @@ class _StepSolver:
     Given the reference input and the per-obstacle terms (constraints
     ``L_g h_j u >= b_j``): no obstacle -> ``clip(u_ref)``; hard constraints,
     one obstacle, diagonal ``W`` -> the closed form
-    (:func:`c3bf.qp.closed_form`); otherwise DAQP (:class:`c3bf.qp.DaqpDriver`,
-    or the slack QP); an infeasible DAQP answer -> the configured
-    least-violation fallback.  Then the final check: a non-finite ``u`` is
+    (:func:`c3bf.qp.closed_form`); otherwise the compiled dual active-set
+    solver (:class:`c3bf.qp.ActiveSetDriver`, numba installed) or DAQP
+    (:class:`c3bf.qp.DaqpDriver`; also the slack QP); an infeasible answer ->
+    the configured least-violation fallback.  Then the final check: a non-finite ``u`` is
     replaced by ``clip(u_ref)`` (status ``"error"``); an ``"optimal"`` answer
     violating a constraint by more than ``FEAS_TOL (1 + |b_j|)`` is reported
     ``"relaxed"`` (slack QP) or ``"infeasible"``.
@@ -254,6 +256,7 @@ class _StepSolver:
         self.slack_penalty = config.slack_penalty
         self.closed_form_ok = self.w is not None and config.slack_penalty is None
         self.daqp = DaqpDriver(config.W, config.w_diag, config.lo, config.hi)
+        self.active_set = ActiveSetDriver(config.W, config.lo, config.hi)
         self.least_violation = config.least_violation
 
     def solve(self, ur: list, terms: tuple, t0: float) -> tuple[np.ndarray, FilterInfo]:
@@ -268,8 +271,7 @@ class _StepSolver:
             t = terms[0]
             u, status = closed_form(self.w, ur, t.Lg_h, t.b, self.lo, self.hi)
         else:
-            solver = "daqp"
-            u, status = self._solve_daqp(ur, terms)
+            u, status, solver = self._solve_general(ur, terms)
         if not sum(u) * 0.0 == 0.0 and not all(map(math.isfinite, u)):  # never hand NaN to an actuator
             u = [min(max(a, lo), hi) for a, lo, hi in zip(ur, self.umin, self.umax)]
             status = "error"
@@ -286,21 +288,32 @@ class _StepSolver:
         info = new_info(status, u != ur, solver, time.perf_counter() - t0, terms, residuals, self.m, self.d)
         return np.array(u), info
 
-    def _solve_daqp(self, ur: list, terms: tuple) -> tuple[list, str]:
-        """DAQP (or the slack QP) on the stacked rows, then the least-violation fallback if infeasible."""
+    def _solve_general(self, ur: list, terms: tuple) -> tuple[list, str, str]:
+        """``(u, status, solver)``: the compiled active-set QP (numba installed; else, or if it fails, DAQP),
+        or the slack QP through DAQP; then the least-violation fallback if infeasible."""
         c = self.config
         if c.slack_penalty is None:
-            u, status = self.daqp.solve(ur, [t.Lg_h for t in terms], [t.b for t in terms])
+            A = [t.Lg_h for t in terms]
+            b = [t.b for t in terms]
+            out = self.active_set.solve(ur, A, b)
+            if out is not None:
+                solver = "active_set"
+                u, status = out
+            else:
+                solver = "daqp"
+                u, status = self.daqp.solve(ur, A, b)
             if status != "infeasible":
-                return u, status
+                return u, status, solver
+        else:
+            solver = "daqp"
         A = np.array([t.Lg_h for t in terms], dtype=float).reshape(len(terms), self.m)
         b = np.array([t.b for t in terms], dtype=float)
         if c.slack_penalty is not None:
             relaxed = solve_daqp(c.W, np.array(ur), A, b, c.lo, c.hi, c.slack_penalty)
             if relaxed.status != "infeasible":
-                return relaxed.u.tolist(), relaxed.status
+                return relaxed.u.tolist(), relaxed.status, solver
         least = self.least_violation(c.W, np.array(ur), A, b, c.lo, c.hi)
-        return least.u.tolist(), least.status
+        return least.u.tolist(), least.status, solver
 
 
 class _FastPath:

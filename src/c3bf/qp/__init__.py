@@ -11,6 +11,8 @@ and returns a :class:`QPResult` (or ``(u, status)`` for the float entry points):
 
 * :mod:`c3bf.qp.closed_form`: one constraint with a diagonal ``W`` (with or
   without bounds), exactly;
+* :mod:`c3bf.qp.active_set`: the general case by the compiled dual
+  active-set kernel (numba installed);
 * :mod:`c3bf.qp.daqp`: the general case (and the slack QP) through DAQP;
 * :mod:`c3bf.qp.least_violation`: the fallbacks of an infeasible QP;
 * :mod:`c3bf.qp.enumeration`: two inputs, many problems at once, by
@@ -19,6 +21,7 @@ and returns a :class:`QPResult` (or ``(u, status)`` for the float entry points):
 
 from __future__ import annotations
 
+from c3bf.qp.active_set import ActiveSetDriver, compiled_available
 from c3bf.qp.closed_form import closed_form, solve_closed_form
 from c3bf.qp.daqp import DAQP_PRIMAL_TOL, DaqpDriver, slack_qp, solve_daqp
 from c3bf.qp.enumeration import solve_two_input
@@ -38,6 +41,8 @@ __all__ = [
     "solve_daqp",
     "slack_qp",
     "DaqpDriver",
+    "ActiveSetDriver",
+    "compiled_available",
     "solve_two_input",
     "solve_least_violation",
     "solve_least_violation_exact",
