@@ -405,3 +405,22 @@ def test_compiled_qp_and_daqp_give_the_same_step(model_name, monkeypatch):
             scale = 1.0 + float(np.max(np.abs(u2)))
             np.testing.assert_allclose(u1, u2, rtol=0, atol=1e-8 * scale)
     assert ("active_set", "daqp") in solvers
+
+
+def test_degenerate_feasible_point_is_not_called_infeasible():
+    """Robot at rest among static obstacles on all sides: b = 0 and the only feasible input is u = 0.
+
+    The compiled active-set kernel can call this degenerate problem infeasible; the filter must still find
+    u = 0 ("optimal"), as DAQP and the batched enumeration do.
+    """
+    model = c3bf.make_model("unicycle")
+    f = SafetyFilter(model, "c3bf")
+    x = np.array([0.0, 0.0, 0.4, 0.0, 0.0])
+    pos = model.position(x)
+    angles = np.linspace(0.0, 2 * np.pi, 12, endpoint=False) + 0.1
+    obs = [Obstacle(pos + 1.2 * np.array([np.cos(a), np.sin(a)]), radius=0.2) for a in angles]
+    u, info = f(x, [-0.75, 6.2], obs)
+    assert np.allclose(info.b, 0.0) and info.status == "optimal"
+    np.testing.assert_allclose(u, [0.0, 0.0], rtol=0, atol=1e-9)
+    _, ref = f.call_reference(x, [-0.75, 6.2], obs)
+    assert ref.status == "optimal"

@@ -289,17 +289,20 @@ class _StepSolver:
         return np.array(u), info
 
     def _solve_general(self, ur: list, terms: tuple) -> tuple[list, str, str]:
-        """``(u, status, solver)``: the compiled active-set QP (numba installed; else, or if it fails, DAQP),
-        or the slack QP through DAQP; then the least-violation fallback if infeasible."""
+        """``(u, status, solver)``: the compiled active-set QP (numba installed; else, or if it fails or
+        finds the problem infeasible, DAQP), or the slack QP through DAQP; then the least-violation fallback
+        if infeasible."""
         c = self.config
         if c.slack_penalty is None:
             A = [t.Lg_h for t in terms]
             b = [t.b for t in terms]
             out = self.active_set.solve(ur, A, b)
-            if out is not None:
+            if out is not None and out[1] == "optimal":
                 solver = "active_set"
                 u, status = out
-            else:
+            else:  # no kernel, a kernel error, or an infeasible verdict: DAQP decides (a second opinion on the
+                # degenerate problems, e.g. a feasible set that is a single point, where the kernel can call a
+                # feasible problem infeasible)
                 solver = "daqp"
                 u, status = self.daqp.solve(ur, A, b)
             if status != "infeasible":
