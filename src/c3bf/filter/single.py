@@ -28,7 +28,6 @@ Bad *input* (wrong shapes, NaN/inf in the state, reference or an obstacle,
 (a ``ValueError``) naming what was expected and what arrived.
 """
 
-
 from __future__ import annotations
 
 import math
@@ -157,7 +156,7 @@ class SafetyFilter:
         """Relative degree of the barrier for the model."""
         return self._config.relative_degree
 
-    # read by c3bf.batch.filter (until it builds its own FilterConfig)
+    # the QP-ready values under their former names (tests and callers of the old attributes read them)
     @property
     def _w_diag(self) -> np.ndarray | None:
         return self._config.w_diag
