@@ -97,6 +97,35 @@ def test_random_feasible_qps_meet_kkt_and_agree_with_daqp(m):
     assert worst_daqp <= 1e-9, f"differs from DAQP by {worst_daqp:.3g}"
 
 
+@pytest.mark.parametrize("m", [2, 3, 4])
+def test_known_optimum_with_near_active_rows_is_exact(m):
+    """QPs built around a known optimum ``u*`` (KKT by construction), with rows that pass through ``u*``
+    with zero multiplier (degenerate) or miss it by 1e-10..1e-6 relative: ``u`` equals ``u*`` to 1e-11."""
+    rng = np.random.default_rng(200 + m)
+    worst = 0.0
+    for i in range(500):
+        Q = rng.normal(size=(m, m))
+        W = Q @ Q.T + 0.3 * np.eye(m) if i % 2 else np.diag(rng.uniform(0.2, 3.0, m))
+        u_star = rng.normal(size=m)
+        n_act = int(rng.integers(1, m + 1))
+        A_act = rng.normal(size=(n_act, m))
+        mu = rng.uniform(0.1, 2.0, n_act)
+        u_ref = u_star - 0.5 * np.linalg.solve(W, A_act.T @ mu)  # 2 W (u* - u_ref) = A_act^T mu
+        k_extra = int(rng.integers(1, 25))
+        A_ex = rng.normal(size=(k_extra, m))
+        size = np.abs(A_ex) @ np.abs(u_star) + 1.0
+        kind = rng.integers(0, 3, k_extra)
+        miss = np.where(kind == 0, 0.0, np.where(kind == 1, 10.0 ** rng.uniform(-10, -6, k_extra), 1.0)) * size
+        A = np.vstack([A_act, A_ex])
+        b = np.concatenate([A_act @ u_star, A_ex @ u_star - miss])
+        perm = rng.permutation(A.shape[0])
+        lo, hi = u_star - rng.uniform(0.01, 2.0, m), u_star + rng.uniform(0.01, 2.0, m)
+        u, st = nq.solve_qp_checked(W, u_ref, A[perm], b[perm], lo, hi)
+        assert st == nq.OPTIMAL, i
+        worst = max(worst, float(np.max(np.abs(u - u_star)) / (1.0 + np.max(np.abs(u_star)))))
+    assert worst <= 1e-11, f"{worst:.3g} from the known optimum"
+
+
 def test_rows_kernel_solves_each_row():
     """``solve_qp_rows`` (prange) gives, row by row, the single-problem answer; mixed feasible / infeasible."""
     rng = np.random.default_rng(7)
