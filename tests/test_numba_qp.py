@@ -148,6 +148,31 @@ def test_rows_kernel_solves_each_row():
             np.testing.assert_allclose(ui, ref.u, rtol=0, atol=1e-7)
 
 
+def test_workspace_reused_across_problems():
+    """One :func:`qp_workspace` sized for the largest ``K`` serves every smaller problem (stale contents do not
+    leak between calls); a workspace that is too small gives status 2, not a wrong answer."""
+    rng = np.random.default_rng(13)
+    m = 4
+    fws, iws = nq.qp_workspace(m, 30)
+    fws[:] = np.nan  # stale garbage must not matter
+    iws[:] = -7
+    for i in range(300):
+        k = int(rng.integers(1, 31))
+        W, u_ref, A, b, lo, hi = _random_feasible(rng, m, k, full_w=bool(i % 2), inf_bounds=i % 3 == 0)
+        u, mult = np.empty(m), np.empty(k)
+        st = nq.solve_qp_ws(W, u_ref, A, b, lo, hi, nq.FEAS_REL, nq.DEP_TOL, nq.default_max_iter(k, m), u, mult,
+                            fws, iws)
+        u1, mult1, st1 = _solve(W, u_ref, A, b, lo, hi)
+        assert st == st1 == nq.OPTIMAL
+        np.testing.assert_array_equal(u, u1)
+        np.testing.assert_array_equal(mult, mult1)
+    small_f, small_i = nq.qp_workspace(m, 3)
+    W, u_ref, A, b, lo, hi = _random_feasible(rng, m, 10, full_w=True, inf_bounds=False)
+    st = nq.solve_qp_ws(W, u_ref, A, b, lo, hi, nq.FEAS_REL, nq.DEP_TOL, 100, np.empty(m), np.empty(10), small_f,
+                        small_i)
+    assert st == nq.ERROR
+
+
 def _lp_margin(A, b, lo, hi) -> float:
     """``max t`` s.t. ``A_j u - t |A_j| >= b_j``, ``lo <= u <= hi``, ``t <= 1``: > 0 feasible, < 0 infeasible."""
     k, m = A.shape

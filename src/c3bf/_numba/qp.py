@@ -82,6 +82,8 @@ __all__ = [
     "DEP_TOL",
     "solve_qp",
     "solve_qp_into",
+    "solve_qp_ws",
+    "qp_workspace",
     "least_violation",
     "least_violation_into",
     "solve_qp_rows",
@@ -331,24 +333,17 @@ def _constraint_rows(A, b, lo, hi, L, N, beta, V, src, scale):
 
 
 @njit(**_JIT)
-def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out, active):
+def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out, active, act, lam, Q, R, d1, w, z,
+                r, y):
     """Goldfarb-Idnani on prepared constraints (see the module docstring); returns the status.
 
     On success ``x`` is the optimum, ``lam_out[k]`` the multiplier of constraint ``k`` for the cost
-    ``(1/2) (u - u_ref)^T W (u - u_ref)`` and ``active[k]`` whether it is in the final active set.
+    ``(1/2) (u - u_ref)^T W (u - u_ref)`` and ``active[k]`` (0/1) whether it is in the final active set.
+    Scratch: ``act`` (m,) int, ``lam`` (m + 1,), ``Q``, ``R`` (m, m), ``d1``, ``w``, ``z``, ``r``, ``y`` (m,).
     """
     m = u_ref.shape[0]
-    act = np.empty(m, dtype=np.int64)
-    lam = np.zeros(m + 1)
-    Q = np.zeros((m, m))
-    R = np.zeros((m, m))
-    d1 = np.zeros(m)
-    w = np.empty(m)
-    z = np.empty(m)
-    r = np.zeros(m)
-    y = np.zeros(m)
     for k in range(p):
-        active[k] = False
+        active[k] = 0
         lam_out[k] = 0.0
     for i in range(m):
         x[i] = u_ref[i]
@@ -359,7 +354,7 @@ def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out
         jp = -1
         worst = 0.0
         for k in range(p):
-            if active[k]:
+            if active[k] != 0:
                 continue
             s = -beta[k]
             tol = abs(beta[k])
@@ -436,7 +431,7 @@ def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out
                 act[q] = jp
                 lam[q] = lamp
                 q += 1
-                active[jp] = True
+                active[jp] = 1
                 if not _factor(V, act, q, Q, R):
                     return ERROR
                 # recompute the iterate from the active set: R^T y = b_A - N_A u_ref, u = u_ref + L^{-T} Q y
@@ -465,7 +460,7 @@ def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out
                     x[i] = u_ref[i] + z[i]
                 break
             # drop the constraint whose multiplier reached zero
-            active[act[kdrop]] = False
+            active[act[kdrop]] = 0
             for c in range(kdrop, q - 1):
                 act[c] = act[c + 1]
                 lam[c] = lam[c + 1]
@@ -474,45 +469,88 @@ def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out
                 return ERROR
 
 
-@njit(**_JIT)
-def solve_qp_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult):
-    """:func:`solve_qp` writing ``u`` (m,) and the multipliers ``mult`` (K,) in place; returns the status.
+def _qp_work_sizes(m, K):
+    """Lengths ``(floats, ints)`` of the workspace of :func:`solve_qp_ws`."""
+    pmax = K + 2 * m
+    return 3 * m * m + 2 * pmax * m + 3 * pmax + 7 * m + 1, 2 * pmax + m
 
-    ``mult_j >= 0`` is the multiplier of row ``j`` for the cost ``(u - u_ref)^T W (u - u_ref)``
-    (stationarity ``2 W (u - u_ref) = A^T mult + (bound multipliers)``), 0 for inactive and inert rows
-    and whenever the status is not 0.
+
+_qp_work_sizes_jit = njit(**_JIT)(_qp_work_sizes)
+
+
+@njit(**_JIT)
+def qp_workspace(m, K):
+    """Workspace ``(fws, iws)`` of :func:`solve_qp_ws` for ``m`` inputs and up to ``K`` rows (reusable)."""
+    nf, ni = _qp_work_sizes_jit(m, K)
+    return np.empty(nf), np.empty(ni, dtype=np.int64)
+
+
+@njit(**_JIT)
+def solve_qp_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fws, iws):
+    """:func:`solve_qp_into` on a caller's workspace (:func:`qp_workspace`): no allocation; returns the status.
+
+    A workspace too small for ``(m, K)`` gives status 2 (error).
     """
     m = u_ref.shape[0]
     K = A.shape[0]
     _fallback_point(u_ref, lo, hi, u)
     for j in range(K):
         mult[j] = 0.0
+    nf, ni = _qp_work_sizes_jit(m, K)
+    if fws.shape[0] < nf or iws.shape[0] < ni:
+        return ERROR
     for i in range(m):
         if not math.isfinite(u_ref[i]):
             return ERROR
-    L = np.empty((m, m))
+    pmax = K + 2 * m
+    o = 0
+    L = fws[o:o + m * m].reshape((m, m))
+    o += m * m
+    N = fws[o:o + pmax * m].reshape((pmax, m))
+    o += pmax * m
+    V = fws[o:o + pmax * m].reshape((pmax, m))
+    o += pmax * m
+    beta = fws[o:o + pmax]
+    o += pmax
+    scale = fws[o:o + pmax]
+    o += pmax
+    lam_c = fws[o:o + pmax]
+    o += pmax
+    Q = fws[o:o + m * m].reshape((m, m))
+    o += m * m
+    R = fws[o:o + m * m].reshape((m, m))
+    o += m * m
+    lam = fws[o:o + m + 1]
+    o += m + 1
+    x = fws[o:o + m]
+    d1 = fws[o + m:o + 2 * m]
+    w = fws[o + 2 * m:o + 3 * m]
+    z = fws[o + 3 * m:o + 4 * m]
+    r = fws[o + 4 * m:o + 5 * m]
+    y = fws[o + 5 * m:o + 6 * m]
+    src = iws[0:pmax]
+    active = iws[pmax:2 * pmax]
+    act = iws[2 * pmax:2 * pmax + m]
     if not _cholesky(W, L):
         return ERROR
-    pmax = K + 2 * m
-    N = np.empty((pmax, m))
-    beta = np.empty(pmax)
-    V = np.empty((pmax, m))
-    src = np.empty(pmax, dtype=np.int64)
-    scale = np.empty(pmax)
     p, code = _constraint_rows(A, b, lo, hi, L, N, beta, V, src, scale)
     if code != OPTIMAL:
         return code
-    x = np.empty(m)
-    lam = np.empty(p)
-    active = np.empty(p, dtype=np.bool_)
-    status = _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam, active)
+    for c in range(m + 1):
+        lam[c] = 0.0
+    for i in range(m):
+        r[i] = 0.0
+        y[i] = 0.0
+        d1[i] = 0.0
+    status = _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_c, active, act, lam, Q, R,
+                         d1, w, z, r, y)
     if status != OPTIMAL:
         return status
     for k in range(p):
         j = src[k]
         if j < K:
-            mult[j] = 2.0 * lam[k] / scale[k]
-        elif active[k]:  # an active bound holds exactly
+            mult[j] = 2.0 * lam_c[k] / scale[k]
+        elif active[k] != 0:  # an active bound holds exactly
             i = (j - K) % m
             x[i] = lo[i] if j - K < m else hi[i]
     for i in range(m):
@@ -530,6 +568,18 @@ def solve_qp_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult):
     for i in range(m):
         u[i] = x[i]
     return OPTIMAL
+
+
+@njit(**_JIT)
+def solve_qp_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult):
+    """:func:`solve_qp` writing ``u`` (m,) and the multipliers ``mult`` (K,) in place; returns the status.
+
+    ``mult_j >= 0`` is the multiplier of row ``j`` for the cost ``(u - u_ref)^T W (u - u_ref)``
+    (stationarity ``2 W (u - u_ref) = A^T mult + (bound multipliers)``), 0 for inactive and inert rows
+    and whenever the status is not 0.  Allocates its workspace; :func:`solve_qp_ws` does not.
+    """
+    fws, iws = qp_workspace(u_ref.shape[0], A.shape[0])
+    return solve_qp_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fws, iws)
 
 
 @njit(**_JIT)
@@ -992,15 +1042,19 @@ def least_violation(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter):
 def solve_qp_rows(W, U, A, b, lo, hi, feas_rel, dep_tol, max_iter):
     """:func:`solve_qp` for each row: ``U`` (R, m), ``A`` (R, K, m), ``b`` (R, K); ``W``, ``lo``, ``hi`` shared.
 
-    Returns ``(u (R, m), status (R,) int8)``; rows run in parallel (``prange``).
+    Returns ``(u (R, m), status (R,) int8)``; chunks of rows run in parallel (``prange``), one workspace each.
     """
     R, m = U.shape
     K = A.shape[1]
     out = np.empty((R, m))
     status = np.empty(R, dtype=np.int8)
-    for i in prange(R):
+    chunk = 32
+    for c in prange((R + chunk - 1) // chunk):
+        fws, iws = qp_workspace(m, K)
         mult = np.empty(K)
-        status[i] = solve_qp_into(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol, max_iter, out[i], mult)
+        for i in range(c * chunk, min(R, (c + 1) * chunk)):
+            status[i] = solve_qp_ws(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol, max_iter, out[i], mult, fws,
+                                    iws)
     return out, status
 
 
