@@ -350,6 +350,27 @@ def test_fixed_coordinate_and_no_rows():
     np.testing.assert_allclose(u, [1.0, 0.5], rtol=0, atol=1e-15)
 
 
+def test_least_violation_workspace_reused():
+    """:func:`lv_workspace` sized for the largest ``K`` serves every problem; garbage in it does not leak; too small
+    gives status 2 with a finite point in the box."""
+    test_fallback = pytest.importorskip("test_fallback", reason="reuses tests/test_fallback.py (needs cvxpy)")
+    probs = [p for p in test_fallback._synthetic_problems(120, seed=37) if p[2].shape[1] == 3]
+    fws, iws = nq.lv_workspace(3, max(p[2].shape[0] for p in probs))
+    fws[:] = np.nan
+    iws[:] = -3
+    for W, u_ref, A, b, lo, hi in probs:
+        u = np.empty(3)
+        st = nq.least_violation_ws(W, u_ref, A, b, lo, hi, nq.FEAS_REL, nq.DEP_TOL, 500, u, fws, iws)
+        u1, st1 = nq.least_violation(W, u_ref, A, b, lo, hi, nq.FEAS_REL, nq.DEP_TOL, 500)
+        assert st == st1 == nq.INFEASIBLE
+        np.testing.assert_array_equal(u, u1)
+    W, u_ref, A, b, lo, hi = probs[0]
+    small_f, small_i = nq.lv_workspace(3, 1)
+    u = np.empty(3)
+    assert nq.least_violation_ws(W, u_ref, A, b, lo, hi, nq.FEAS_REL, nq.DEP_TOL, 500, u, small_f, small_i) == 2
+    assert np.all(np.isfinite(u)) and np.all(u >= lo) and np.all(u <= hi)
+
+
 def test_least_violation_degenerate_rows():
     """Duplicated, inert and uniformly rescaled rows: the minimiser of ``V`` does not change."""
     W = np.diag([1.0, 2.0])

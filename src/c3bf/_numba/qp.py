@@ -86,6 +86,8 @@ __all__ = [
     "qp_workspace",
     "least_violation",
     "least_violation_into",
+    "least_violation_ws",
+    "lv_workspace",
     "solve_qp_rows",
     "least_violation_rows",
     "solve_qp_checked",
@@ -469,19 +471,18 @@ def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out
                 return ERROR
 
 
+@njit(**_JIT)
 def _qp_work_sizes(m, K):
     """Lengths ``(floats, ints)`` of the workspace of :func:`solve_qp_ws`."""
     pmax = K + 2 * m
     return 3 * m * m + 2 * pmax * m + 3 * pmax + 7 * m + 1, 2 * pmax + m
 
 
-_qp_work_sizes_jit = njit(**_JIT)(_qp_work_sizes)
-
 
 @njit(**_JIT)
 def qp_workspace(m, K):
     """Workspace ``(fws, iws)`` of :func:`solve_qp_ws` for ``m`` inputs and up to ``K`` rows (reusable)."""
-    nf, ni = _qp_work_sizes_jit(m, K)
+    nf, ni = _qp_work_sizes(m, K)
     return np.empty(nf), np.empty(ni, dtype=np.int64)
 
 
@@ -496,7 +497,7 @@ def solve_qp_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fw
     _fallback_point(u_ref, lo, hi, u)
     for j in range(K):
         mult[j] = 0.0
-    nf, ni = _qp_work_sizes_jit(m, K)
+    nf, ni = _qp_work_sizes(m, K)
     if fws.shape[0] < nf or iws.shape[0] < ni:
         return ERROR
     for i in range(m):
@@ -681,7 +682,8 @@ def _line_search(r, q, k, tmax, c1, c2, bp):
 
 
 @njit(**_JIT)
-def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
+def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters, r, q, g, d, tm, free, M, y, sol, piv, fidx, bp,
+                      vn):
     """Minimise ``V(v) + delta |v - v0|^2`` over ``vlo <= v <= vhi`` from ``v`` (in place).
 
     ``V(v) = sum_j max(0, bs_j - As_j v)^2``.  At ``v``: ``r = bs - As v``,
@@ -692,22 +694,10 @@ def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
     -sqrt(delta) (v - v0)_F]``.  Coordinates whose step leaves the box at once
     are fixed too and the step recomputed; then the exact line search along
     ``d`` up to the first bound.  Stops when the projected gradient vanishes
-    (to rounding) or a step changes nothing.
+    (to rounding) or a step changes nothing.  Scratch: ``r``, ``q``, ``bp`` (k,); ``g``, ``d``, ``tm``,
+    ``sol``, ``vn`` (m,); ``free``, ``piv``, ``fidx`` (m,) int; ``M`` (k + m, m); ``y`` (k + m,).
     """
     m = v.shape[0]
-    r = np.empty(k)
-    q = np.empty(k)
-    g = np.empty(m)
-    d = np.empty(m)
-    tm = np.empty(m)
-    free = np.empty(m, dtype=np.bool_)
-    M = np.empty((k + m, m))
-    y = np.empty(k + m)
-    sol = np.empty(m)
-    piv = np.empty(m, dtype=np.int64)
-    fidx = np.empty(m, dtype=np.int64)
-    bp = np.empty(k)
-    vn = np.empty(m)
     sd = math.sqrt(delta)
     for _ in range(iters):
         nJ = 0
@@ -732,7 +722,7 @@ def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
         gmax = 0.0
         for i in range(m):
             fixed = (v[i] <= vlo[i] and g[i] > 0.0) or (v[i] >= vhi[i] and g[i] < 0.0)
-            free[i] = not fixed
+            free[i] = 0 if fixed else 1
             if not fixed:
                 nf += 1
                 gi = abs(g[i]) * max(1.0, abs(v[i]))
@@ -743,7 +733,7 @@ def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
         while True:
             nf = 0
             for i in range(m):
-                if free[i]:
+                if free[i] != 0:
                     fidx[nf] = i
                     nf += 1
             nr = 0
@@ -770,7 +760,7 @@ def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
                 gd += g[i] * d[i]
             if not gd < 0.0:  # rounding: not a descent direction, use steepest descent
                 for i in range(m):
-                    d[i] = -g[i] if free[i] else 0.0
+                    d[i] = -g[i] if free[i] != 0 else 0.0
             jam = False
             for i in range(m):
                 t = np.inf
@@ -779,14 +769,14 @@ def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
                 elif d[i] < 0.0:
                     t = (vlo[i] - v[i]) / d[i]
                 tm[i] = t
-                if free[i] and t <= 0.0:
-                    free[i] = False
+                if free[i] != 0 and t <= 0.0:
+                    free[i] = 0
                     jam = True
             if not jam:
                 break
             nf = 0
             for i in range(m):
-                if free[i]:
+                if free[i] != 0:
                     nf += 1
             if nf == 0:
                 return
@@ -827,12 +817,13 @@ def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
 
 
 @njit(**_JIT)
-def _least_violating_candidate(A, b, lo, hi, u_ref, u):
-    """Last resort: the least violating of ``clip(u_ref)``, each row's box maximiser and (m <= 6) the vertices."""
+def _least_violating_candidate(A, b, lo, hi, u_ref, u, best, c):
+    """Last resort: the least violating of ``clip(u_ref)``, each row's box maximiser and (m <= 6) the vertices.
+
+    Scratch ``best``, ``c`` (m,).
+    """
     m = u_ref.shape[0]
     K = A.shape[0]
-    best = np.empty(m)
-    c = np.empty(m)
     _fallback_point(u_ref, lo, hi, best)
     bv = _violation(A, b, best)
     for j in range(K):
@@ -856,16 +847,72 @@ def _least_violating_candidate(A, b, lo, hi, u_ref, u):
 
 
 @njit(**_JIT)
-def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u):
-    """:func:`least_violation` writing ``u`` (m,) in place; returns the status (1, or 2 on failure)."""
+def least_violation_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, fws, iws):
+    """:func:`least_violation_into` on a caller's workspace (:func:`lv_workspace`): no allocation.
+
+    Returns the status (1, or 2 on failure or a workspace too small for ``(m, K)``).
+    """
     m = u_ref.shape[0]
     K = A.shape[0]
     _fallback_point(u_ref, lo, hi, u)
+    nf, ni = _lv_work_sizes(m, K)
+    if fws.shape[0] < nf or iws.shape[0] < ni:
+        return ERROR
+    qf, qi = _qp_work_sizes(m, K)
+    qfws = fws[:qf]
+    qiws = iws[:qi]
+    o = qf
+    L = fws[o:o + m * m].reshape((m, m))
+    o += m * m
+    Wv = fws[o:o + m * m].reshape((m, m))
+    o += m * m
+    As = fws[o:o + K * m].reshape((K, m))
+    o += K * m
+    Mr = fws[o:o + K * m].reshape((K, m))
+    o += K * m
+    Mn = fws[o:o + (K + m) * m].reshape((K + m, m))
+    o += (K + m) * m
+    yn = fws[o:o + K + m]
+    o += K + m
+    bs = fws[o + 0 * K:o + 1 * K]
+    r1 = fws[o + 1 * K:o + 2 * K]
+    size = fws[o + 2 * K:o + 3 * K]
+    b2 = fws[o + 3 * K:o + 4 * K]
+    mult = fws[o + 4 * K:o + 5 * K]
+    yr = fws[o + 5 * K:o + 6 * K]
+    rn = fws[o + 6 * K:o + 7 * K]
+    qn = fws[o + 7 * K:o + 8 * K]
+    bpn = fws[o + 8 * K:o + 9 * K]
+    o += 9 * K
+    cc = fws[o + 0 * m:o + 1 * m]
+    D = fws[o + 1 * m:o + 2 * m]
+    vlo = fws[o + 2 * m:o + 3 * m]
+    vhi = fws[o + 3 * m:o + 4 * m]
+    vref = fws[o + 4 * m:o + 5 * m]
+    v0 = fws[o + 5 * m:o + 6 * m]
+    v = fws[o + 6 * m:o + 7 * m]
+    u1 = fws[o + 7 * m:o + 8 * m]
+    x2 = fws[o + 8 * m:o + 9 * m]
+    u2 = fws[o + 9 * m:o + 10 * m]
+    best = fws[o + 10 * m:o + 11 * m]
+    cand = fws[o + 11 * m:o + 12 * m]
+    solr = fws[o + 12 * m:o + 13 * m]
+    gn = fws[o + 13 * m:o + 14 * m]
+    dn = fws[o + 14 * m:o + 15 * m]
+    tmn = fws[o + 15 * m:o + 16 * m]
+    soln = fws[o + 16 * m:o + 17 * m]
+    vnn = fws[o + 17 * m:o + 18 * m]
+    o = qi
+    keep = iws[o:o + K]
+    o += K
+    pivr = iws[o + 0 * m:o + 1 * m]
+    freen = iws[o + 1 * m:o + 2 * m]
+    pivn = iws[o + 2 * m:o + 3 * m]
+    fidxn = iws[o + 3 * m:o + 4 * m]
     ok = True
     for i in range(m):
         if not math.isfinite(u_ref[i]):
             ok = False
-    keep = np.empty(K, dtype=np.int64)
     k = 0
     for j in range(K):
         if b[j] == -np.inf:
@@ -882,18 +929,13 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
             keep[k] = j
             k += 1
     if ok:
-        L = np.empty((m, m))
         ok = _cholesky(W, L)
     if not ok:
-        _least_violating_candidate(A, b, lo, hi, u_ref, u)
+        _least_violating_candidate(A, b, lo, hi, u_ref, u, best, cand)
         return ERROR
     if k == 0:  # V is constant
         return INFEASIBLE
     # scaled variables u = c + D v
-    cc = np.empty(m)
-    D = np.empty(m)
-    vlo = np.empty(m)
-    vhi = np.empty(m)
     for i in range(m):
         has_lo = lo[i] > -1e29
         has_hi = hi[i] < 1e29
@@ -911,8 +953,6 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
             D[i] = 1.0
         vlo[i] = (lo[i] - cc[i]) / D[i] if has_lo else -np.inf
         vhi[i] = (hi[i] - cc[i]) / D[i] if has_hi else np.inf
-    As = np.empty((k, m))
-    bs = np.empty(k)
     sig = 1e-300
     for e in range(k):
         j = keep[e]
@@ -929,9 +969,6 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
         bs[e] /= sig
         for i in range(m):
             As[e, i] /= sig
-    vref = np.empty(m)
-    v0 = np.empty(m)
-    v = np.empty(m)
     for i in range(m):
         vref[i] = (u_ref[i] - cc[i]) / D[i]
         x = vref[i]
@@ -943,12 +980,13 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
         v[i] = x
     # stage 1: argmin V, warm-started on V + delta |v - v0|^2
     iters = 50 + 5 * (m + k)
-    _projected_newton(As, bs, k, v, vlo, vhi, v0, 1e-7, iters)
-    _projected_newton(As, bs, k, v, vlo, vhi, v0, 0.0, iters)
-    u1 = np.empty(m)
+    _projected_newton(As, bs, k, v, vlo, vhi, v0, 1e-7, iters, r1, qn, gn, dn, tmn, freen, Mn, yn,
+                      soln, pivn, fidxn, bpn, vnn)
+    _projected_newton(As, bs, k, v, vlo, vhi, v0, 0.0, iters, r1, qn, gn, dn, tmn, freen, Mn, yn,
+                      soln, pivn, fidxn, bpn, vnn)
     for i in range(m):
         if not math.isfinite(v[i]):
-            _least_violating_candidate(A, b, lo, hi, u_ref, u)
+            _least_violating_candidate(A, b, lo, hi, u_ref, u, best, cand)
             return ERROR
         x = cc[i] + D[i] * v[i]
         if x < lo[i]:
@@ -958,13 +996,11 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
         u1[i] = x
     V1 = _violation(A, b, u1)
     if not math.isfinite(V1):
-        _least_violating_candidate(A, b, lo, hi, u_ref, u)
+        _least_violating_candidate(A, b, lo, hi, u_ref, u, best, cand)
         return ERROR
     for i in range(m):
         u[i] = u1[i]
     # stage 2: nearest point to u_ref (W metric) on the optimal face
-    r1 = np.empty(k)
-    size = np.empty(k)
     nJ = 0
     for e in range(k):
         s = bs[e]
@@ -978,32 +1014,25 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
             nJ += 1
     if nJ >= m:
         # the violated rows have full column rank: V is strictly convex near v1, the minimiser is unique
-        M = np.empty((nJ, m))
-        y = np.zeros(nJ)
-        sol = np.empty(m)
-        piv = np.empty(m, dtype=np.int64)
         n = 0
         for e in range(k):
             if r1[e] > 1e-12 * size[e]:
                 for i in range(m):
-                    M[n, i] = As[e, i]
+                    Mr[n, i] = As[e, i]
+                yr[n] = 0.0
                 n += 1
-        if _lstsq(M, y, nJ, m, 1e-6, sol, piv) == m:
+        if _lstsq(Mr, yr, nJ, m, 1e-6, solr, pivr) == m:
             return INFEASIBLE
-    Wv = np.empty((m, m))
     for i in range(m):
         for e in range(m):
             Wv[i, e] = D[i] * 0.5 * (W[i, e] + W[e, i]) * D[e]
-    b2 = np.empty(k)
-    x2 = np.empty(m)
-    mult = np.empty(k)
-    u2 = np.empty(m)
     for attempt in range(3):
         loosen = 1e-13 if attempt == 0 else (1e-11 if attempt == 1 else 1e-9)
         for e in range(k):
             s = r1[e] if r1[e] > 0.0 else 0.0
             b2[e] = bs[e] - s - loosen * size[e]
-        st = solve_qp_into(Wv, vref, As, b2, vlo, vhi, feas_rel, dep_tol, max_iter, x2, mult)
+        st = solve_qp_ws(Wv, vref, As[:k], b2[:k], vlo, vhi, feas_rel, dep_tol, max_iter, x2, mult[:k], qfws,
+                         qiws)
         if st != OPTIMAL:
             continue
         for i in range(m):
@@ -1018,6 +1047,31 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
                 u[i] = u2[i]
             return INFEASIBLE
     return INFEASIBLE
+
+
+@njit(**_JIT)
+def _lv_work_sizes(m, K):
+    """Lengths ``(floats, ints)`` of the workspace of :func:`least_violation_ws` (it holds a QP workspace)."""
+    qf, qi = _qp_work_sizes(m, K)
+    return qf + 2 * m * m + 2 * K * m + (K + m) * m + (K + m) + 9 * K + 18 * m, qi + K + 4 * m
+
+
+
+@njit(**_JIT)
+def lv_workspace(m, K):
+    """Workspace ``(fws, iws)`` of :func:`least_violation_ws` for ``m`` inputs and up to ``K`` rows (reusable)."""
+    nf, ni = _lv_work_sizes(m, K)
+    return np.empty(nf), np.empty(ni, dtype=np.int64)
+
+
+@njit(**_JIT)
+def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u):
+    """:func:`least_violation` writing ``u`` (m,) in place; returns the status (1, or 2 on failure).
+
+    Allocates its workspace; :func:`least_violation_ws` does not.
+    """
+    fws, iws = lv_workspace(u_ref.shape[0], A.shape[0])
+    return least_violation_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, fws, iws)
 
 
 @njit(**_JIT)
@@ -1062,10 +1116,15 @@ def solve_qp_rows(W, U, A, b, lo, hi, feas_rel, dep_tol, max_iter):
 def least_violation_rows(W, U, A, b, lo, hi, feas_rel, dep_tol, max_iter):
     """:func:`least_violation` for each row (shapes as :func:`solve_qp_rows`): ``(u (R, m), status (R,) int8)``."""
     R, m = U.shape
+    K = A.shape[1]
     out = np.empty((R, m))
     status = np.empty(R, dtype=np.int8)
-    for i in prange(R):
-        status[i] = least_violation_into(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol, max_iter, out[i])
+    chunk = 8
+    for c in prange((R + chunk - 1) // chunk):
+        fws, iws = lv_workspace(m, K)
+        for i in range(c * chunk, min(R, (c + 1) * chunk)):
+            status[i] = least_violation_ws(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol, max_iter, out[i], fws,
+                                           iws)
     return out, status
 
 
