@@ -126,6 +126,21 @@ def test_known_optimum_with_near_active_rows_is_exact(m):
     assert worst <= 1e-11, f"{worst:.3g} from the known optimum"
 
 
+def test_row_scales_1e8_do_not_change_the_answer():
+    """Each row multiplied by ``10^U(-8, 8)`` (and ``W`` by ``10^U(-6, 6)``): same problem, same ``u`` to 1e-12."""
+    rng = np.random.default_rng(41)
+    worst = 0.0
+    for i in range(600):
+        m, k = int(rng.integers(2, 5)), int(rng.integers(1, 31))
+        W, u_ref, A, b, lo, hi = _random_feasible(rng, m, k, full_w=bool(i % 2), inf_bounds=i % 3 == 0)
+        u0, st0 = nq.solve_qp_checked(W, u_ref, A, b, lo, hi)
+        sc = 10.0 ** rng.uniform(-8, 8, k)
+        u1, st1 = nq.solve_qp_checked(W * 10.0 ** rng.uniform(-6, 6), u_ref, A * sc[:, None], b * sc, lo, hi)
+        assert st0 == st1 == nq.OPTIMAL
+        worst = max(worst, float(np.max(np.abs(u1 - u0)) / (1.0 + np.max(np.abs(u0)))))
+    assert worst <= 1e-12, f"{worst:.3g}"
+
+
 def test_rows_kernel_solves_each_row():
     """``solve_qp_rows`` (prange) gives, row by row, the single-problem answer; mixed feasible / infeasible."""
     rng = np.random.default_rng(7)
@@ -336,6 +351,23 @@ def test_degenerate_rows_infeasible_cases():
         np.testing.assert_array_equal(u, np.clip(u_ref, lo, hi), err_msg=name)
     # exactly touching the box edge is feasible
     u, st = nq.solve_qp_checked(W, u_ref, np.vstack([A, [0.0, 1.0, 0.0]]), np.concatenate([b, [0.6]]), lo, hi)
+    assert st == 0 and u[1] == 0.6
+
+
+def test_feasible_reference_returned_as_is_and_only_then():
+    W, u_ref, A, b, lo, hi = _base_problem()
+    u_in = np.array([1.0, 0.5, -0.2])
+    b_tight = A @ u_in  # u_in meets every row with equality
+    u, st = nq.solve_qp_checked(W, u_in, A, b_tight, lo, hi)
+    assert st == 0 and np.array_equal(u, u_in)
+    for j in range(3):  # one row violated by 1e-9 relative: u must move onto it
+        b2 = b_tight.copy()
+        b2[j] += 1e-9 * (abs(b2[j]) + np.abs(A[j]) @ np.abs(u_in))
+        u, st = nq.solve_qp_checked(W, u_in, A, b2, lo, hi)
+        assert st == 0
+        assert np.all(A @ u - b2 >= -1e-14 * (np.abs(b2) + np.abs(A) @ np.abs(u)))
+        assert not np.array_equal(u, u_in)
+    u, st = nq.solve_qp_checked(W, np.array([1.0, 0.6 + 1e-15, -0.2]), A, b_tight - 1.0, lo, hi)  # above hi
     assert st == 0 and u[1] == 0.6
 
 

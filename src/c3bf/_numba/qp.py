@@ -335,6 +335,30 @@ def _constraint_rows(A, b, lo, hi, L, N, beta, V, src, scale):
 
 
 @njit(**_JIT)
+def _feasible_reference(u_ref, A, b, lo, hi, feas_rel):
+    """``u_ref`` in the box and meeting every row to the tolerance of :func:`_active_set` (then it is the optimum).
+
+    Non-finite rows answer False (the full path reports them).
+    """
+    m = u_ref.shape[0]
+    for i in range(m):
+        if u_ref[i] < lo[i] or u_ref[i] > hi[i]:
+            return False
+    for j in range(A.shape[0]):
+        if b[j] == -np.inf:
+            continue
+        s = -b[j]
+        tol = abs(b[j])
+        for i in range(m):
+            t = A[j, i] * u_ref[i]
+            s += t
+            tol += abs(t)
+        if not s >= -feas_rel * tol:  # also False for NaN
+            return False
+    return True
+
+
+@njit(**_JIT)
 def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out, active, act, lam, Q, R, d1, w, z,
                 r, y):
     """Goldfarb-Idnani on prepared constraints (see the module docstring); returns the status.
@@ -534,6 +558,10 @@ def solve_qp_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fw
     act = iws[2 * pmax:2 * pmax + m]
     if not _cholesky(W, L):
         return ERROR
+    if _feasible_reference(u_ref, A, b, lo, hi, feas_rel):
+        for i in range(m):
+            u[i] = u_ref[i]
+        return OPTIMAL
     p, code = _constraint_rows(A, b, lo, hi, L, N, beta, V, src, scale)
     if code != OPTIMAL:
         return code
