@@ -126,6 +126,27 @@ def test_known_optimum_with_near_active_rows_is_exact(m):
     assert worst <= 1e-11, f"{worst:.3g} from the known optimum"
 
 
+def test_degenerate_vertices_do_not_cycle():
+    """m = 1..6, K up to 50, 60 % of the rows through one point, integer rows (exact duplicates and dependent
+    rows): always optimal within the iteration bound, KKT to 1e-12."""
+    rng = np.random.default_rng(43)
+    worst = 0.0
+    for i in range(1000):
+        m, k = int(rng.integers(1, 7)), int(rng.integers(1, 51))
+        Q = rng.normal(size=(m, m))
+        W = Q @ Q.T + 0.1 * np.eye(m)
+        u_star = rng.normal(size=m)
+        A = np.round(rng.normal(size=(k, m)) * (1.0 + 2.0 * (i % 2)))
+        b = A @ u_star - np.where(rng.random(k) < 0.6, 0.0, rng.uniform(0.0, 1.0, k))
+        lo = np.where(rng.random(m) < 0.7, u_star - rng.uniform(0.0, 1.0, m), -np.inf)
+        hi = u_star + rng.uniform(0.0, 1.0, m)
+        u_ref = rng.normal(size=m) * 3.0
+        u, mult, st = _solve(W, u_ref, A, b, lo, hi)
+        assert st == nq.OPTIMAL, i
+        worst = max(worst, _kkt_violation(W, u_ref, A, b, lo, hi, u, mult))
+    assert worst <= KKT_TOL, f"KKT violated by {worst:.3g}"
+
+
 def test_row_scales_1e8_do_not_change_the_answer():
     """Each row multiplied by ``10^U(-8, 8)`` (and ``W`` by ``10^U(-6, 6)``): same problem, same ``u`` to 1e-12."""
     rng = np.random.default_rng(41)
@@ -349,6 +370,15 @@ def test_degenerate_rows_infeasible_cases():
         u, st = nq.solve_qp_checked(W, u_ref, A2, b2, lo, hi)
         assert st == nq.INFEASIBLE, name
         np.testing.assert_array_equal(u, np.clip(u_ref, lo, hi), err_msg=name)
+    # without a box the verdict comes from a dependent row with r <= 0 alone (q < m active rows)
+    rng = np.random.default_rng(47)
+    for _ in range(200):
+        a = rng.normal(size=3) * 10.0 ** rng.uniform(-3, 3)
+        c = rng.normal(size=(2, 3))
+        A2 = np.vstack([a, c[0], -2.0 * a, c[1]])
+        b2 = np.array([1.0, -50.0, 1e-6 * abs(a).sum(), -50.0])  # a.u >= 1 and a.u <= -5e-7 |a|_1
+        u, st = nq.solve_qp_checked(W, rng.normal(size=3) * 0.1, A2, b2)
+        assert st == nq.INFEASIBLE
     # exactly touching the box edge is feasible
     u, st = nq.solve_qp_checked(W, u_ref, np.vstack([A, [0.0, 1.0, 0.0]]), np.concatenate([b, [0.6]]), lo, hi)
     assert st == 0 and u[1] == 0.6
