@@ -487,3 +487,42 @@ def test_checked_entry_points_validate():
         nq.solve_qp_rows_checked(W, u_ref, A[None], b[None], lo, hi)
     with pytest.raises(ValueError):  # C3BFInputError is a ValueError
         nq.solve_qp_checked(W, u_ref, A, b[:2], lo, hi)
+
+
+# ------------------------------------------------------------------------------------------------ line search
+
+
+def test_exact_line_search_is_the_minimiser():
+    """``argmin_{0 <= t <= tmax} sum max(0, r - t q)^2 + c2 t^2 - 2 c1 t``: interior roots have ``phi' = 0``
+    and no point of a fine grid or of a bounded scalar search is lower."""
+    from scipy.optimize import minimize_scalar
+
+    rng = np.random.default_rng(53)
+    for i in range(400):
+        k = int(rng.integers(1, 40))
+        r = rng.normal(size=k)
+        q = rng.normal(size=k)
+        q[rng.random(k) < 0.15] = 0.0
+        if i % 3 == 0:
+            r[: k // 2] = r[0]  # repeated breakpoints
+            q[: k // 2] = q[0]
+        c2 = 0.0 if i % 2 else rng.uniform(0, 1e-3)
+        c1 = 0.0 if i % 2 else rng.normal() * 1e-3
+        tmax = np.inf if i % 4 == 0 else float(rng.uniform(0.01, 5.0))
+        bp = np.empty(k)
+        t = nq._line_search(r, q, k, tmax, c1, c2, bp)
+
+        def phi(s):
+            return float(np.sum(np.maximum(r - s * q, 0.0) ** 2) + c2 * s * s - 2.0 * c1 * s)
+
+        def slope(s):  # -phi'(s) / 2
+            return float(q @ np.maximum(r - s * q, 0.0) + c1 - c2 * s)
+
+        assert 0.0 <= t <= tmax
+        scale = 1.0 + float(np.abs(q) @ np.abs(r))
+        if 0.0 < t < tmax:
+            assert abs(slope(t)) <= 1e-12 * scale, (i, slope(t))
+        hi = tmax if np.isfinite(tmax) else 10.0 * (1.0 + t)
+        grid = np.linspace(0.0, hi, 2001)
+        best = minimize_scalar(phi, bounds=(0.0, hi), method="bounded", options={"xatol": 1e-12}).fun
+        assert phi(t) <= min(min(phi(s) for s in grid), best) + 1e-13 * (1.0 + phi(0.0)), i

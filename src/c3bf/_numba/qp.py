@@ -658,12 +658,44 @@ def _phi_slope(r, q, k, t, c1, c2):
 
 
 @njit(**_JIT)
+def _sift_down(a, start, end):
+    """Restore the max-heap property of ``a[start:end]`` below ``start``."""
+    root = start
+    while True:
+        child = 2 * root + 1
+        if child >= end:
+            return
+        if child + 1 < end and a[child] < a[child + 1]:
+            child += 1
+        if a[root] < a[child]:
+            t = a[root]
+            a[root] = a[child]
+            a[child] = t
+            root = child
+        else:
+            return
+
+
+@njit(**_JIT)
+def _heapsort(a, n):
+    """Sort ``a[:n]`` ascending in place, ``O(n log n)`` without allocation."""
+    for start in range(n // 2 - 1, -1, -1):
+        _sift_down(a, start, n)
+    for end in range(n - 1, 0, -1):
+        t = a[0]
+        a[0] = a[end]
+        a[end] = t
+        _sift_down(a, 0, end)
+
+
+@njit(**_JIT)
 def _line_search(r, q, k, tmax, c1, c2, bp):
     """Exact ``argmin_{0 <= t <= tmax} phi(t)``, ``phi(t) = sum_j max(0, r_j - t q_j)^2 + c2 t^2 - 2 c1 t``.
 
     ``phi`` is convex and piecewise quadratic with breakpoints ``r_j / q_j``;
     ``g = -phi' / 2`` is non-increasing, so the segment between breakpoints
-    holding its root is found by bisection over the sorted breakpoints, and on
+    holding its root is found by bisection over the sorted breakpoints
+    (``O(k log k)``), and on
     it the root is ``(c1 + sum_J q_j r_j) / (c2 + sum_J q_j^2)`` (``J`` the
     positive terms), clamped to the segment.
     """
@@ -676,13 +708,9 @@ def _line_search(r, q, k, tmax, c1, c2, bp):
         if q[j] != 0.0:
             t = r[j] / q[j]
             if t > 0.0 and t < tmax:
-                # insertion into the sorted list
-                pos = nb
-                while pos > 0 and bp[pos - 1] > t:
-                    bp[pos] = bp[pos - 1]
-                    pos -= 1
-                bp[pos] = t
+                bp[nb] = t
                 nb += 1
+    _heapsort(bp, nb)
     a, e = 0, nb  # smallest index with g(bp) <= 0
     while a < e:
         mid = (a + e) // 2
