@@ -13,14 +13,14 @@
 from typing import Any
 
 from c3bf.batch.filter import BatchInfo, BatchSafetyFilter, numba_available, obstacle_arrays
-from c3bf.batch.qp2 import solve_qp2
+from c3bf.qp.enumeration import solve_two_input
 
 __all__ = [
     "BatchSafetyFilter",
     "BatchInfo",
     "obstacle_arrays",
     "numba_available",
-    "solve_qp2",
+    "solve_two_input",
     "BatchSimulator",
     "BatchResult",
     "random_scenarios",
