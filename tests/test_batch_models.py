@@ -18,7 +18,8 @@ CASES = [
     ("point3d", "c3bf"), ("point3d", "hocbf"), ("point3d", "c3bf-projection"),
     ("quadrotor", "c3bf"), ("quadrotor", "ho-sqrt"), ("quadrotor", "c3bf-projection"),
 ]
-QP = ["compiled"] * bool(importlib.util.find_spec("numba")) + ["daqp"]
+# (backend, QP of the numpy backend)
+QP = [("numpy", "daqp")] + [("numpy", "compiled"), ("numba", "compiled")] * bool(importlib.util.find_spec("numba"))
 
 
 def _state(rng, model):
@@ -44,15 +45,16 @@ def _obstacles(rng, model, pos, N, cylinders):
 @pytest.mark.parametrize("qp", QP)
 @pytest.mark.parametrize("model_name, barrier", CASES)
 def test_every_model_matches_single_filter(model_name, barrier, qp, monkeypatch):
+    backend, qp = qp
     if qp == "daqp":  # the fallback without numba: DAQP per row
         monkeypatch.setattr(batch_filter, "_compiled_qp", lambda: None)
     rng = np.random.default_rng(sum(map(ord, model_name + barrier)))
     model = c3bf.make_model(model_name)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        bf = BatchSafetyFilter(model, barrier, gamma=1.1)
+        bf = BatchSafetyFilter(model, barrier, gamma=1.1, backend=backend)
         single = c3bf.SafetyFilter(model, barrier, gamma=1.1)
-    assert bf.backend == "numpy"
+    assert bf.backend == backend
     seen, modified = set(), 0
     for N, cyl in ((1, False), (4, True), (6, False)):
         B = 40
@@ -90,3 +92,46 @@ def test_projection_axes_only_for_projecting_barriers():
         bf(np.zeros((1, 6)), np.zeros((1, 3)), arr["centers"], radii=arr["radii"], projection_axes=arr["projection_axes"])
     with pytest.raises(C3BFInputError, match=r"u_ref: expected shape \(1, 3\)"):
         bf(np.zeros((1, 6)), np.zeros((1, 2)), arr["centers"], radii=arr["radii"])
+
+
+NUMBA = importlib.util.find_spec("numba") is not None
+FIELDS = ("h", "Lf_h", "Lg_h", "residual", "slack", "r")
+
+
+@pytest.mark.skipif(not NUMBA, reason="numba not installed")
+@pytest.mark.parametrize("model_name, barrier", CASES + [("unicycle", "c3bf"), ("bicycle", "ho-sqrt")])
+def test_general_numba_kernel_equals_numpy(model_name, barrier):
+    """The compiled kernel for any model (kinematics from model.point) == the numpy backend, row by row."""
+    rng = np.random.default_rng(7 + len(model_name + barrier))
+    model = c3bf.make_model(model_name)
+    if model.dim == 2:  # a subclass: its point() may differ, so it takes the general kernel, not the planar one
+        model = type("Sub" + type(model).__name__, (type(model),), {})()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        a = BatchSafetyFilter(model, barrier, backend="numpy", fallback="exact")
+        b = BatchSafetyFilter(model, barrier, backend="numba", fallback="exact")
+    assert b.backend == "numba" and b._planar_kernel is False
+    d = model.dim
+    for N in (1, 5):
+        B = 60
+        X = np.array([_state(rng, model) for _ in range(B)])
+        U = rng.uniform(model.u_min, model.u_max, size=(B, model.m)) * 1.2 - 0.1 * model.u_max
+        pos = model.point(X).position
+        C = pos[:, None, :] + rng.normal(size=(B, N, d)) * 0.7
+        V = rng.normal(size=(B, N, d)) * 0.6
+        R = rng.uniform(0.1, 0.3, size=(B, N))
+        M = rng.random((B, N)) < 0.8
+        kw = {}
+        if d == 3 and barrier != "c3bf":
+            n = rng.normal(size=(B, N, 3))
+            n[:, ::2] = 0.0  # every other obstacle not projected
+            kw["projection_axes"] = n
+        ua, ia = a(X, U, C, V, R, mask=M, **kw)
+        ub, ib = b(X, U, C, V, R, mask=M, **kw)
+        assert np.array_equal(ia.status, ib.status)
+        np.testing.assert_allclose(ub, ua, rtol=1e-9, atol=1e-9 * (1 + np.abs(ua).max()))
+        for f in FIELDS:
+            x, y = getattr(ia, f), getattr(ib, f)
+            np.testing.assert_allclose(y, x, rtol=1e-11, atol=1e-11 * (1 + np.abs(x[np.isfinite(x)]).max()), err_msg=f)
+        assert np.array_equal(ia.flags, ib.flags) and np.array_equal(ia.active, ib.active)
+        assert np.array_equal(ia.modified, ib.modified)

@@ -117,13 +117,20 @@ def test_backend_selection_and_errors():
     assert BatchSafetyFilter(model).backend == "numba"  # auto, numba importable
     assert BatchSafetyFilter(model, "c3bf-projection").backend == "numba"
 
-    class Shifted(type(model)):  # a subclass may change the kinematics: not compiled
+    class Shifted(type(model)):  # a subclass may change the kinematics: the general kernel, fed by its point()
         pass
 
     sub = Shifted()
-    assert BatchSafetyFilter(sub).backend == "numpy"
+    assert BatchSafetyFilter(sub).backend == "numba" and not BatchSafetyFilter(sub)._planar_kernel
+    assert BatchSafetyFilter(model)._planar_kernel
+    from c3bf.barriers.cone import CollisionConeCBF
+
+    class MyBarrier(CollisionConeCBF):  # a subclass may change h: not compiled
+        name = "my-c3bf"
+
+    assert BatchSafetyFilter(model, MyBarrier()).backend == "numpy"
     with pytest.raises(C3BFInputError, match="backend='numba'"):
-        BatchSafetyFilter(sub, backend="numba")
+        BatchSafetyFilter(model, MyBarrier(), backend="numba")
     with pytest.raises(C3BFInputError, match="backend"):
         BatchSafetyFilter(model, backend="cuda")
     bf = BatchSafetyFilter(model, backend="numba")

@@ -461,6 +461,274 @@ def finish_rows(rows, U, Lg, b, lo, hi, relaxed, consts, u, code, residual, acti
                    modified)
 
 
+@njit(**_INL)
+def barrier_nd(barrier_kind, barrier_param, p, v, r, ax, consts, hp, hv):
+    """:func:`barrier` in any dimension ``d``: returns ``(h, flags)``, writes ``dh/dp``, ``dh/dv`` into ``hp``, ``hv``.
+
+    Same formulas and summation order as the barriers' ``value_and_grad`` (``rowdot``).
+    """
+    d = p.shape[0]
+    if barrier_kind == ELLIPSE:
+        h = 0.0
+        for k in range(d):
+            z = p[k] / ax[k]
+            h += z * z
+            hp[k] = 2.0 * z / ax[k]
+            hv[k] = 0.0
+        h = h - 1.0
+        return h, 2 if h <= 0.0 else 0
+    pp = 0.0
+    vv = 0.0
+    pv = 0.0
+    for k in range(d):
+        pp += p[k] * p[k]
+        vv += v[k] * v[k]
+        pv += p[k] * v[k]
+    q = pp - r * r
+    delta = consts[_BAND] * r
+    fdelta = delta if delta >= 1e-9 else 1e-9
+    d2 = fdelta * fdelta
+    if q >= d2:
+        s = math.sqrt(q)
+        ds = 0.5 / s
+    elif q >= 0.0:
+        t = (q - d2) / d2
+        s = fdelta * (1.0 + 0.5 * t - 0.5 * t * t)
+        ds = (0.5 - t) / fdelta
+    else:
+        s = 1.5 * q / fdelta
+        ds = 1.5 / fdelta
+    flags = 1 if vv < consts[_LOW2] else 0
+    if q < delta * delta:
+        flags |= 2 if q <= 0.0 else 4
+    if barrier_kind == C3BF:
+        eps = consts[_SEPS]
+        root = math.sqrt(vv + eps * eps)
+        speed = root - eps
+        kp = 2.0 * speed * ds
+        kv = s / root
+        for k in range(d):
+            hp[k] = v[k] + kp * p[k]
+            hv[k] = p[k] + kv * v[k]
+        return pv + speed * s, flags
+    if barrier_kind == HOCBF:  # h = psi_1
+        k2 = 2.0 * barrier_param
+        for k in range(d):
+            hp[k] = 2.0 * v[k] + k2 * p[k]
+            hv[k] = 2.0 * p[k]
+        return 2.0 * pv + barrier_param * (pp - r * r), flags & ~1
+    kp = 2.0 * barrier_param * ds  # HO_SQRT
+    for k in range(d):
+        hp[k] = v[k] + kp * p[k]
+        hv[k] = p[k]
+    return pv + barrier_param * s, flags & ~1
+
+
+@njit(**_INL)
+def _project(n, a):
+    """``a <- P a`` with ``P = I - n n^T`` (``n`` unit, or zero: no projection)."""
+    na = 0.0
+    for k in range(a.shape[0]):
+        na += n[k] * a[k]
+    for k in range(a.shape[0]):
+        a[k] = a[k] - n[k] * na
+
+
+@njit(**_JIT)
+def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Ax,
+                        PN, M, rr, mg, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad,
+                        u, code, residual, active, slack, modified, has_axes, has_mask, has_proj):
+    """The filter of rows ``start..stop-1`` for any model: ``d``-dimensional workspace, ``m`` inputs.
+
+    The point kinematics come in evaluated (``POS``, ``VEL``, ``A0`` (B, d), ``BV``, ``BP`` (B, d, m): the
+    model's own ``point`` over the batch, so any model is covered); per present pair ``p = c - p_v``,
+    ``v = c_dot - v_v``, for a projected obstacle (``has_proj``, ``PN[i, j]`` its unit axis) ``P p``,
+    ``P v`` into the barrier and ``dh/dp <- P dh/dp``, ``dh/dv <- P dh/dv``; then
+    ``L_f h = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h = -dh/dv^T B_v - dh/dp^T B_p``.  The QP of the
+    present rows by :func:`c3bf._numba.qp.solve_qp_into`; an infeasible row takes the closed form's
+    fallback (one present obstacle and ``wdiag``), or the compiled exact least violation
+    (``compiled_fallback``), or is handed back (NEEDS_CALLER_QP), as are all rows with ``relaxed``.
+    Masked pairs as in :func:`filter_rows`.
+    """
+    N = C.shape[1]
+    d = C.shape[2]
+    m = U.shape[1]
+    Kc = max(N, 1)
+    G = np.empty((Kc, m))
+    gg = np.empty(Kc)
+    mult = np.empty(Kc)
+    urv = np.empty(m)
+    uv = np.empty(m)
+    pvec = np.empty(d)
+    vvec = np.empty(d)
+    hp = np.empty(d)
+    hv = np.empty(d)
+    ppv = np.empty(d)
+    vpv = np.empty(d)
+    axv = np.empty(d)
+    noin = consts[_NOIN]
+    for i in range(start, stop):
+        ia = i if has_axes else 0
+        im = i if has_mask else 0
+        for k in range(m):
+            urv[k] = U[i, k]
+        k_present = 0
+        for j in range(N):
+            if has_mask and not M[im, j]:
+                h[i, j] = np.inf
+                Lf[i, j] = 0.0
+                for k in range(m):
+                    Lg[i, j, k] = 0.0
+                b[i, j] = -np.inf
+                flags[i, j] = 0
+                rad[i, j] = 0.0
+                continue
+            for k in range(d):
+                pvec[k] = C[i, j, k] - POS[i, k]
+                vvec[k] = V[i, j, k] - VEL[i, k]
+            r = R[i, j] + rr + mg
+            for k in range(d):
+                ppv[k] = pvec[k]
+                vpv[k] = vvec[k]
+                axv[k] = Ax[ia, j, k] + rr + mg if has_axes else r
+            if has_proj:
+                _project(PN[i, j], ppv)
+                _project(PN[i, j], vpv)
+            hh, fl = barrier_nd(barrier_kind, barrier_param, ppv, vpv, r, axv, consts, hp, hv)
+            if has_proj:
+                _project(PN[i, j], hp)
+                _project(PN[i, j], hv)
+            lf = 0.0
+            la = 0.0
+            sc_p = 0.0
+            sc_v = 0.0
+            for k in range(d):
+                lf += hp[k] * vvec[k]
+                la += hv[k] * A0[i, k]
+                sc_p += abs(hp[k])
+                sc_v += abs(hv[k])
+            lf = lf - la
+            gmax = 0.0
+            for q in range(m):
+                gv = 0.0
+                for k in range(d):
+                    gv += hv[k] * BV[i, k, q]
+                g = -gv
+                if has_bp:
+                    gp = 0.0
+                    for k in range(d):
+                        gp += hp[k] * BP[i, k, q]
+                    g = g - gp
+                Lg[i, j, q] = g
+                G[k_present, q] = g
+                if abs(g) > gmax:
+                    gmax = abs(g)
+            if gmax <= noin * (sc_p + sc_v + 1e-300):
+                fl |= 8
+            bj = -(lf + gamma * hh)
+            h[i, j] = hh
+            Lf[i, j] = lf
+            b[i, j] = bj
+            flags[i, j] = fl
+            rad[i, j] = r
+            gg[k_present] = bj
+            k_present += 1
+        code[i] = OPTIMAL
+        if k_present == 0:
+            for k in range(m):
+                u[i, k] = min(max(urv[k], lo[k]), hi[k])
+        elif relaxed:  # the slack QP: solved by the caller
+            code[i] = NEEDS_CALLER_QP
+            for k in range(m):
+                u[i, k] = urv[k]
+            continue
+        else:
+            st = compiled_qp.solve_qp_into(W, urv, G[:k_present], gg[:k_present], lo, hi, consts[_LV_FREL],
+                                           consts[_LV_DEP], _lv_max_iter(k_present, m), uv, mult)
+            if st == INFEASIBLE:
+                if wdiag and k_present == 1:  # closed form's fallback: the box point maximising a.u
+                    for k in range(m):
+                        uc = min(max(urv[k], lo[k]), hi[k])
+                        uv[k] = hi[k] if G[0, k] > 0 else (lo[k] if G[0, k] < 0 else uc)
+                    code[i] = INFEASIBLE
+                elif compiled_fallback:
+                    code[i] = compiled_qp.least_violation_into(W, urv, G[:k_present], gg[:k_present], lo, hi,
+                                                               consts[_LV_FREL], consts[_LV_DEP],
+                                                               _lv_max_iter(k_present, m), uv)
+                    if code[i] != INFEASIBLE:
+                        code[i] = NEEDS_CALLER_QP
+                else:
+                    code[i] = NEEDS_CALLER_QP
+            elif st == ERROR:
+                code[i] = ERROR
+            for k in range(m):
+                u[i, k] = min(max(uv[k], lo[k]), hi[k])
+        if code[i] != NEEDS_CALLER_QP:
+            finish_row_general(i, U, Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack,
+                               modified)
+
+
+@njit(**_JIT, parallel=True)
+def filter_rows_general_parallel(barrier_kind, barrier_param, gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Ax,
+                                 PN, M, rr, mg, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b,
+                                 flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask,
+                                 has_proj):
+    """:func:`filter_rows_general` on chunks of rows in parallel (``prange``)."""
+    B = U.shape[0]
+    nchunk = min(B, 64)
+    for c in prange(nchunk):
+        filter_rows_general(c * B // nchunk, (c + 1) * B // nchunk, barrier_kind, barrier_param, gamma, POS, VEL,
+                            A0, BV, BP, has_bp, U, C, V, R, Ax, PN, M, rr, mg, W, lo, hi, wdiag, relaxed,
+                            compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
+                            modified, has_axes, has_mask, has_proj)
+
+
+@njit(**_INL)
+def finish_row_general(i, U, Lg, b, lo, hi, relaxed, ftol, u, code, residual, active, slack, modified):
+    """:func:`finish_row` for ``m`` inputs."""
+    m = U.shape[1]
+    finite = True
+    for k in range(m):
+        if not math.isfinite(u[i, k]):
+            finite = False
+    if not finite:
+        for k in range(m):
+            u[i, k] = min(max(U[i, k], lo[k]), hi[k])
+        code[i] = ERROR
+    viol = False
+    for j in range(b.shape[1]):
+        if b[i, j] == -np.inf:
+            residual[i, j] = 0.0
+            slack[i, j] = 0.0
+            active[i, j] = False
+            continue
+        res = 0.0
+        for k in range(m):
+            res += Lg[i, j, k] * u[i, k]
+        res = res - b[i, j]
+        residual[i, j] = res
+        sl = max(-res, 0.0)
+        slack[i, j] = sl
+        tol = 1.0 + abs(b[i, j])
+        active[i, j] = abs(res) <= 1e-6 * tol
+        if sl > ftol * tol:
+            viol = True
+    if viol and code[i] == OPTIMAL:
+        code[i] = RELAXED if relaxed else INFEASIBLE
+    mod = False
+    for k in range(m):
+        if u[i, k] != U[i, k]:
+            mod = True
+    modified[i] = mod
+
+
+@njit(**_JIT)
+def finish_rows_general(rows, U, Lg, b, lo, hi, relaxed, consts, u, code, residual, active, slack, modified):
+    """:func:`finish_row_general` for the listed rows (those solved by the caller)."""
+    for i in rows:
+        finish_row_general(i, U, Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack, modified)
+
+
 @njit(**_JIT)
 def solve_qp_batch(W, U, A, b, lo, hi, feas_rel, dep_tol, out):
     """:func:`c3bf._numba.qp.solve_qp_into` on each row, serially: ``out`` (R, m) and the codes (R,) int8.
@@ -472,9 +740,13 @@ def solve_qp_batch(W, U, A, b, lo, hi, feas_rel, dep_tol, out):
     K = A.shape[1]
     code = np.empty(R, dtype=np.int8)
     mult = np.empty(K)
-    it = _lv_max_iter(K, m)
     for i in range(R):
-        code[i] = compiled_qp.solve_qp_into(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol, it, out[i], mult)
+        k_present = 0
+        for j in range(K):
+            if b[i, j] != -np.inf:
+                k_present += 1
+        code[i] = compiled_qp.solve_qp_into(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol,
+                                            _lv_max_iter(k_present, m), out[i], mult)
     return code
 
 

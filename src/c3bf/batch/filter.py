@@ -39,18 +39,21 @@ about that tolerance (1e-6 relative) on nearly-degenerate rows; the
 
 Backends (``backend=``): ``"numpy"`` is the vectorised implementation above;
 ``"numba"`` (optional extra ``fast``: ``pip install 'c3bf[fast]'``) runs
-compiled kernels (:mod:`c3bf.batch._kernels`) that compute the same
-kinematics, barrier, Lie derivatives and enumeration row by row, with the
-same floating-point operations and tolerances.  Infeasible rows with
+compiled kernels (:mod:`c3bf.batch._kernels`).  For the built-in planar
+two-input models (unicycle, bicycle, bicycle-exact, point2d) the kinematics,
+barrier, Lie derivatives and enumeration are compiled row by row with the
+same floating-point operations and tolerances as the numpy backend.  For any
+other model (point3d, quadrotor, subclasses) the kinematics are the model's own
+``point`` evaluated over the batch in numpy, and the barrier, the projection of
+cylinders, the Lie derivatives, the dense QP (:func:`c3bf._numba.qp.solve_qp_into`)
+and the fallbacks run in one compiled row loop.  Infeasible rows with
 ``fallback="exact"`` get the exact least-violating input inside the compiled
-row loop (:func:`c3bf._numba.qp.least_violation_into`, the compiled twin of
-:func:`c3bf.qp.solve_least_violation_exact` that the numpy backend calls:
-equal to about 1e-7 of the box); with ``fallback="penalty"`` they go through
-the single filter's DAQP slack QP in Python, row by row, as do all rows with
-``slack_penalty``.  ``"auto"``
-(default) takes numba when it is importable and the model and barrier are
-built-in ones it covers (unicycle, bicycle, bicycle-exact, point2d;
-c3bf, c3bf-projection, hocbf, ho-sqrt, ellipse), numpy otherwise.  The first
+loop (:func:`c3bf._numba.qp.least_violation_into`, the compiled twin of
+:func:`c3bf.qp.solve_least_violation_exact`: equal to about 1e-7 of the box);
+with ``fallback="penalty"`` they go through the single filter's DAQP slack QP
+in Python, row by row, as do all rows with ``slack_penalty``.  ``"auto"``
+(default) takes numba when it is importable and the barrier is a built-in one
+(c3bf, c3bf-projection, hocbf, ho-sqrt, ellipse), numpy otherwise.  The first
 numba call compiles the kernels (a few seconds, cached on disk afterwards).
 """
 
@@ -173,15 +176,15 @@ def _resolve_backend(backend: str, model: Model, barrier: Barrier) -> str:
         raise C3BFInputError(f"BatchSafetyFilter backend: expected one of {BACKENDS}, got {backend!r}")
     if backend == "numpy":
         return "numpy"
-    covered = _numba_model(model) is not None and _numba_barrier(barrier) is not None
+    covered = _numba_barrier(barrier) is not None  # any model: the general kernel takes its point() values
     if backend == "auto":
         return "numba" if covered and numba_available() else "numpy"
     if not numba_available():
         raise C3BFInputError("BatchSafetyFilter backend='numba': numba is not installed (pip install 'c3bf[fast]')")
     if not covered:
         raise C3BFInputError(
-            f"BatchSafetyFilter backend='numba': expected a built-in unicycle/bicycle/point2d model and a "
-            f"c3bf/hocbf/ho-sqrt/ellipse barrier, got {type(model).__name__} with {type(barrier).__name__}"
+            f"BatchSafetyFilter backend='numba': expected a built-in c3bf/c3bf-projection/hocbf/ho-sqrt/ellipse "
+            f"barrier, got {type(barrier).__name__}"
         )
     return "numba"
 
@@ -360,7 +363,10 @@ class BatchSafetyFilter:
             from c3bf.batch import _kernels
 
             self._kernels = _kernels
-            kind, self._model_param = _numba_model(model)
+            planar = _numba_model(model)
+            #: the planar two-input kernel (compiled kinematics, enumeration) or the general one
+            self._planar_kernel = planar is not None
+            kind, self._model_param = planar if planar is not None else (-1, 0.0)
             self._model_kind = int(kind)
             bkind, self._barrier_param = _numba_barrier(config.barrier)
             self._barrier_kind = int(bkind)
@@ -617,7 +623,7 @@ class BatchSafetyFilter:
             ``slack = 0``, ``active = False``, ``flags = 0``, ``r = 0``.
         projection_axes : array_like, shape (N, d) or (B, N, d), optional
             Axis of each cylinder the barrier projects (``c3bf-projection``): ``h(P p, P v)`` with
-            ``P = I - n n^T``, ``n`` the normalised axis; a zero row is not projected.  numpy backend.
+            ``P = I - n n^T``, ``n`` the normalised axis; a zero row is not projected.
 
         Returns
         -------
@@ -634,9 +640,9 @@ class BatchSafetyFilter:
         if not np.all(np.isfinite(U)):
             raise C3BFInputError("BatchSafetyFilter u_ref: expected finite values")
         if self.backend == "numba":
-            if projection_axes is not None:
-                raise C3BFInputError("BatchSafetyFilter projection_axes: expected backend='numpy'")
-            return self._call_numba(X, U, centers, velocities, radii, axes, mask)
+            if self._planar_kernel and projection_axes is None:
+                return self._call_numba(X, U, centers, velocities, radii, axes, mask)
+            return self._call_numba_general(X, U, centers, velocities, radii, axes, mask, projection_axes)
         C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, mask=mask)
         N = C.shape[1]
         h, Lf, Lg, flags, r = self._lie(X, C, V, R, Ax, M, self._projection_axes(B, N, projection_axes, M))
@@ -748,6 +754,53 @@ class BatchSafetyFilter:
             X, U, C, V, R, Ax, has_axes, M)
         info = BatchInfo(status=_LABELS[code], h=h, Lf_h=Lf, Lg_h=Lg, residual=residual,
                          active=active, slack=slack, flags=flags, modified=modified, r=r)
+        return u, info
+
+    def _call_numba_general(self, X, U, centers, velocities, radii, axes, mask, projection_axes):
+        """The compiled filter for any model: kinematics from ``model.point`` (numpy, over the batch), the rest
+        (barrier, Lie derivatives, dense QP, fallbacks) in :func:`c3bf.batch._kernels.filter_rows_general`."""
+        kern = self._kernels
+        B, m = U.shape
+        C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, mask=mask)
+        N = C.shape[1]
+        Pn = self._projection_axes(B, N, projection_axes, M)
+        pos, vel, a0, Bv, Bp = self.model.point(X)
+        has_bp = Bp is not None
+        f64 = (lambda a: np.ascontiguousarray(a, dtype=float))
+        POS, VEL, A0, BV = f64(pos), f64(vel), f64(a0), f64(Bv)
+        BP = f64(Bp) if has_bp else np.zeros((1, 1, 1))
+        C, V, R, U = f64(C), f64(V), f64(R), f64(U)
+        has_axes = axes is not None
+        Axc = f64(Ax) if has_axes else np.zeros((1, 1, self.d))
+        has_mask = M is not None
+        Mc = M if has_mask else np.ones((1, 1), dtype=np.bool_)
+        PN = f64(Pn) if Pn is not None else np.zeros((1, 1, self.d))
+        h, Lf, b, r, residual, slack = (np.empty((B, N)) for _ in range(6))
+        Lg = np.empty((B, N, m))
+        flags = np.empty((B, N), dtype=np.int64)
+        active = np.empty((B, N), dtype=bool)
+        u = np.empty((B, m))
+        code = np.empty(B, dtype=np.int8)
+        modified = np.empty(B, dtype=bool)
+        relaxed = self.slack_penalty is not None
+        lo, hi = f64(self.u_min), f64(self.u_max)
+        args = (self._barrier_kind, self._barrier_param, self.gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Axc,
+                PN, Mc, self.robot_radius, self.margin, f64(self.W), lo, hi, self.config.w_diag is not None, relaxed,
+                self.fallback == "exact", self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack,
+                modified, has_axes, has_mask, Pn is not None)
+        if self.parallel:
+            kern.filter_rows_general_parallel(*args)
+        else:
+            kern.filter_rows_general(0, B, *args)
+        bad = np.flatnonzero(code == kern.NEEDS_CALLER_QP)
+        if bad.size:  # the numpy backend's DAQP solves (slack QP or least violation), then the same diagnostics
+            ub, sb = (self._relaxed if relaxed else self._least_violation)(bad, U, Lg, b, M)
+            u[bad] = ub
+            code[bad] = [_CODE_OF[str(st)] for st in sb]
+            kern.finish_rows_general(bad, U, Lg, b, lo, hi, relaxed, self._consts, u, code, residual, active, slack,
+                                     modified)
+        info = BatchInfo(status=_LABELS[code], h=h, Lf_h=Lf, Lg_h=Lg, residual=residual, active=active,
+                         slack=slack, flags=flags, modified=modified, r=r)
         return u, info
 
     # c3bf.batch.sim (replaced by sim-batch's c3bf.sim.batch) still reads the old private names
