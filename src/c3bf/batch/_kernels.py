@@ -266,7 +266,8 @@ def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs
 
 
 @njit(**_JIT)
-def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv,
+def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr,
+                mg, boxG, boxg, box_fixed_coord, box_fixed_value,
                 Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual,
                 active, slack, modified, has_axes, has_mask):
     """Lie derivatives, QP and diagnostics of rows ``start..stop-1`` (writes every output array there).
@@ -356,8 +357,8 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
             G[n_present + q, 0] = boxG[q, 0]
             G[n_present + q, 1] = boxG[q, 1]
             gg[n_present + q] = boxg[q]
-            fixc[n_present + q] = boxfixc[q]
-            fixv[n_present + q] = boxfixv[q]
+            fixc[n_present + q] = box_fixed_coord[q]
+            fixv[n_present + q] = box_fixed_value[q]
         if n_present == 0:
             u0, u1, ok = ur0, ur1, True
         elif relaxed:  # the slack QP: solved by the caller
@@ -366,12 +367,13 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
             u[i, 1] = ur1
             continue
         else:
-            u0, u1, ok = solve_two_input_row(ur0, ur1, G, gg, n_present + kb, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs)
+            u0, u1, ok = solve_two_input_row(ur0, ur1, G, gg, n_present + kb, fixc, fixv, Winv, W, consts, gl, vi, cs,
+                                             viol1, xs)
         u0 = min(max(u0, lo[0]), hi[0])
         u1 = min(max(u1, lo[1]), hi[1])
         code[i] = OPTIMAL
         if not ok:
-            if wdiag and n_present == 1:  # closed form's fallback: the box point maximising a.u (ties toward u_ref)
+            if wdiag and n_present == 1:  # closed form's fallback: the box point maximising a.u (ties to u_ref)
                 ga, gb = G[0, 0], G[0, 1]
                 uc0 = min(max(ur0, lo[0]), hi[0])
                 uc1 = min(max(ur1, lo[1]), hi[1])
@@ -399,26 +401,27 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
 
 @njit(**_JIT)
 def filter_batch(model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG,
-                 boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b,
-                 flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask):
+                 boxg, box_fixed_coord, box_fixed_value, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts,
+                 h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask):
     """:func:`filter_rows` over the whole batch, in this thread."""
     filter_rows(0, X.shape[0], model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr,
-                mg, boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf,
-                Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask)
+                mg, boxG, boxg, box_fixed_coord, box_fixed_value, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback,
+                consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask)
 
 
 @njit(**_JIT, parallel=True)
 def filter_batch_parallel(model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg,
-                          boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h,
-                          Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask):
+                          boxG, boxg, box_fixed_coord, box_fixed_value, Winv, W, lo, hi, wdiag, relaxed,
+                          compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
+                          modified, has_axes, has_mask):
     """:func:`filter_rows` on chunks of rows run in parallel (``prange``; rows are independent)."""
     B = X.shape[0]
     nchunk = min(B, 64)
     for c in prange(nchunk):
         filter_rows(c * B // nchunk, (c + 1) * B // nchunk, model_kind, model_param, barrier_kind, barrier_param,
-                    gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag,
-                    relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
-                    modified, has_axes, has_mask)
+                    gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, box_fixed_coord, box_fixed_value, Winv, W, lo, hi,
+                    wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active,
+                    slack, modified, has_axes, has_mask)
 
 
 @njit(**_INL)

@@ -356,8 +356,8 @@ class BatchSafetyFilter:
             self._box_G[k, i] = sgn
             self._box_g[k] = val
         self._box_fixed = fixed
-        self._fixc = np.array([c for c, _v in fixed], dtype=np.int64)
-        self._fixv = np.array([v for _c, v in fixed], dtype=float)
+        self._box_fixed_coord = np.array([c for c, _v in fixed], dtype=np.int64)
+        self._box_fixed_value = np.array([v for _c, v in fixed], dtype=float)
         self.backend = _resolve_backend(backend, model, config.barrier)
         if self.backend == "numba":
             from c3bf.batch import _kernels
@@ -411,7 +411,8 @@ class BatchSafetyFilter:
         if arr.ndim == 2:
             arr = np.broadcast_to(arr, (B,) + arr.shape)
         if arr.shape != (B, N, d):
-            raise C3BFInputError(f"BatchSafetyFilter {name}: expected shape ({N}, {d}) or ({B}, {N}, {d}), got {arr.shape}")
+            raise C3BFInputError(
+                f"BatchSafetyFilter {name}: expected shape ({N}, {d}) or ({B}, {N}, {d}), got {arr.shape}")
         return arr
 
     def _projection_axes(self, B: int, N: int, value: Any, M: np.ndarray | None) -> np.ndarray | None:
@@ -726,10 +727,11 @@ class BatchSafetyFilter:
         single = self.single
         relaxed = self.slack_penalty is not None
         run = kern.filter_batch_parallel if self.parallel else kern.filter_batch
-        run(self._model_kind, self._model_param, self._barrier_kind, self._barrier_param, self.gamma, X, U, C, V, R, Ax, Mc,
-            self.robot_radius, self.margin, self._box_G, self._box_g, self._fixc, self._fixv,
-            self.Winv, self.W, self.u_min, self.u_max, self.config.w_diag is not None, relaxed, self.fallback == "exact",
-            self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack, modified, has_axes, has_mask)
+        run(self._model_kind, self._model_param, self._barrier_kind, self._barrier_param, self.gamma, X, U, C, V, R,
+            Ax, Mc, self.robot_radius, self.margin, self._box_G, self._box_g, self._box_fixed_coord,
+            self._box_fixed_value, self.Winv, self.W, self.u_min, self.u_max, self.config.w_diag is not None, relaxed,
+            self.fallback == "exact", self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack,
+            modified, has_axes, has_mask)
         bad = np.flatnonzero(code == kern.NEEDS_CALLER_QP)
         if bad.size:  # the numpy backend's DAQP solves (slack QP or least violation), then the same diagnostics
             ub, sb = (self._relaxed if relaxed else self._least_violation)(bad, U, Lg, b, M)
