@@ -526,3 +526,22 @@ def test_exact_line_search_is_the_minimiser():
         grid = np.linspace(0.0, hi, 2001)
         best = minimize_scalar(phi, bounds=(0.0, hi), method="bounded", options={"xatol": 1e-12}).fun
         assert phi(t) <= min(min(phi(s) for s in grid), best) + 1e-13 * (1.0 + phi(0.0)), i
+
+
+def test_singular_ratio_matches_svd():
+    """The rank test of the tie-break stage: ``sigma_min / sigma_max`` as numpy's SVD, down to 1e-10."""
+    rng = np.random.default_rng(59)
+    for i in range(300):
+        m = int(rng.integers(1, 7))
+        n = int(rng.integers(m, 40))
+        U, _ = np.linalg.qr(rng.normal(size=(n, m)))
+        V, _ = np.linalg.qr(rng.normal(size=(m, m)))
+        sv = 10.0 ** rng.uniform(-10, 0, m)
+        sv[0] = 1.0
+        if i % 5 == 0 and m > 1:
+            sv[-1] = 0.0
+        M = (U * sv) @ V.T * 10.0 ** rng.uniform(-5, 5)
+        ref = np.linalg.svd(M, compute_uv=False)
+        got = nq._singular_ratio(M.copy(), n, m)
+        want = ref[-1] / ref[0]
+        assert abs(got - want) <= 1e-6 * want + 1e-15, (i, got, want)

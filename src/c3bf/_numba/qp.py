@@ -48,8 +48,9 @@ their largest entry):
    coordinates ``F`` is the least-squares solution of
    ``A_{J,F} d_F = r_J`` (``J`` the violated rows) by Householder QR with
    column pivoting.
-2. Tie-break (skipped when the violated rows have full column rank, pivoted
-   QR ``|R_kk| > 1e-6 |R_00|``; then the minimiser is unique): :func:`solve_qp`
+2. Tie-break (skipped when the violated rows have full column rank,
+   ``sigma_min / sigma_max > 1e-6`` by one-sided Jacobi; then the minimiser
+   is unique): :func:`solve_qp`
    with ``W_v = D W D`` and the rows ``A_j v >= b_j - s*_j - tau_j``,
    ``s* = max(0, b - A v1)``, ``tau_j = eps (|b_j| + |A_j| |v1|)``,
    ``eps = 1e-13`` (then ``1e-11``, ``1e-9`` if the QP fails); taken if it
@@ -259,6 +260,54 @@ def _lstsq(M, y, nr, nc, rank_tol, x, piv):
     for k in range(rank):
         x[piv[k]] = y[k]
     return rank
+
+
+@njit(**_JIT)
+def _singular_ratio(M, nr, nc):
+    """``sigma_min / sigma_max`` of ``M[:nr, :nc]`` (``nr >= nc``) by one-sided Jacobi; ``M`` is overwritten.
+
+    Column pairs are rotated until orthogonal (Hestenes); the column norms are then the singular values
+    (to rounding relative to ``sigma_max``, ample for the ``1e-6`` test).  ``O(nr nc^2)`` per sweep.
+    """
+    for _ in range(40):
+        off = 0.0
+        for a in range(nc - 1):
+            for c in range(a + 1, nc):
+                alpha = 0.0
+                beta = 0.0
+                gamma = 0.0
+                for i in range(nr):
+                    alpha += M[i, a] * M[i, a]
+                    beta += M[i, c] * M[i, c]
+                    gamma += M[i, a] * M[i, c]
+                den = math.sqrt(alpha) * math.sqrt(beta)
+                if not den > 0.0 or abs(gamma) <= 1e-15 * den:
+                    continue
+                if abs(gamma) / den > off:
+                    off = abs(gamma) / den
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                cs = 1.0 / math.sqrt(1.0 + t * t)
+                sn = cs * t
+                for i in range(nr):
+                    x = M[i, a]
+                    y = M[i, c]
+                    M[i, a] = cs * x - sn * y
+                    M[i, c] = sn * x + cs * y
+        if off <= 1e-15:
+            break
+    smax = 0.0
+    smin = np.inf
+    for c in range(nc):
+        s = 0.0
+        for i in range(nr):
+            s += M[i, c] * M[i, c]
+        s = math.sqrt(s)
+        if s > smax:
+            smax = s
+        if s < smin:
+            smin = s
+    return smin / smax if smax > 0.0 else 0.0
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -1075,9 +1124,8 @@ def least_violation_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, f
             if r1[e] > 1e-12 * size[e]:
                 for i in range(m):
                     Mr[n, i] = As[e, i]
-                yr[n] = 0.0
                 n += 1
-        if _lstsq(Mr, yr, nJ, m, 1e-6, solr, pivr) == m:
+        if _singular_ratio(Mr, nJ, m) > 1e-6:
             return INFEASIBLE
     for i in range(m):
         for e in range(m):
