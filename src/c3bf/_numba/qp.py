@@ -48,8 +48,9 @@ their largest entry):
    coordinates ``F`` is the least-squares solution of
    ``A_{J,F} d_F = r_J`` (``J`` the violated rows) by Householder QR with
    column pivoting.
-2. Tie-break (skipped when the violated rows have full column rank, pivoted
-   QR ``|R_kk| > 1e-6 |R_00|``; then the minimiser is unique): :func:`solve_qp`
+2. Tie-break (skipped when the violated rows have full column rank,
+   ``sigma_min / sigma_max > 1e-6`` by one-sided Jacobi; then the minimiser
+   is unique): :func:`solve_qp`
    with ``W_v = D W D`` and the rows ``A_j v >= b_j - s*_j - tau_j``,
    ``s* = max(0, b - A v1)``, ``tau_j = eps (|b_j| + |A_j| |v1|)``,
    ``eps = 1e-13`` (then ``1e-11``, ``1e-9`` if the QP fails); taken if it
@@ -82,8 +83,12 @@ __all__ = [
     "DEP_TOL",
     "solve_qp",
     "solve_qp_into",
+    "solve_qp_ws",
+    "qp_workspace",
     "least_violation",
     "least_violation_into",
+    "least_violation_ws",
+    "lv_workspace",
     "solve_qp_rows",
     "least_violation_rows",
     "solve_qp_checked",
@@ -257,6 +262,54 @@ def _lstsq(M, y, nr, nc, rank_tol, x, piv):
     return rank
 
 
+@njit(**_JIT)
+def _singular_ratio(M, nr, nc):
+    """``sigma_min / sigma_max`` of ``M[:nr, :nc]`` (``nr >= nc``) by one-sided Jacobi; ``M`` is overwritten.
+
+    Column pairs are rotated until orthogonal (Hestenes); the column norms are then the singular values
+    (to rounding relative to ``sigma_max``, ample for the ``1e-6`` test).  ``O(nr nc^2)`` per sweep.
+    """
+    for _ in range(40):
+        off = 0.0
+        for a in range(nc - 1):
+            for c in range(a + 1, nc):
+                alpha = 0.0
+                beta = 0.0
+                gamma = 0.0
+                for i in range(nr):
+                    alpha += M[i, a] * M[i, a]
+                    beta += M[i, c] * M[i, c]
+                    gamma += M[i, a] * M[i, c]
+                den = math.sqrt(alpha) * math.sqrt(beta)
+                if not den > 0.0 or abs(gamma) <= 1e-15 * den:
+                    continue
+                if abs(gamma) / den > off:
+                    off = abs(gamma) / den
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = (1.0 if zeta >= 0.0 else -1.0) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                cs = 1.0 / math.sqrt(1.0 + t * t)
+                sn = cs * t
+                for i in range(nr):
+                    x = M[i, a]
+                    y = M[i, c]
+                    M[i, a] = cs * x - sn * y
+                    M[i, c] = sn * x + cs * y
+        if off <= 1e-15:
+            break
+    smax = 0.0
+    smin = np.inf
+    for c in range(nc):
+        s = 0.0
+        for i in range(nr):
+            s += M[i, c] * M[i, c]
+        s = math.sqrt(s)
+        if s > smax:
+            smax = s
+        if s < smin:
+            smin = s
+    return smin / smax if smax > 0.0 else 0.0
+
+
 # ---------------------------------------------------------------------------------------------------------
 # the strictly convex QP
 
@@ -331,24 +384,41 @@ def _constraint_rows(A, b, lo, hi, L, N, beta, V, src, scale):
 
 
 @njit(**_JIT)
-def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out, active):
+def _feasible_reference(u_ref, A, b, lo, hi, feas_rel):
+    """``u_ref`` in the box and meeting every row to the tolerance of :func:`_active_set` (then it is the optimum).
+
+    Non-finite rows answer False (the full path reports them).
+    """
+    m = u_ref.shape[0]
+    for i in range(m):
+        if u_ref[i] < lo[i] or u_ref[i] > hi[i]:
+            return False
+    for j in range(A.shape[0]):
+        if b[j] == -np.inf:
+            continue
+        s = -b[j]
+        tol = abs(b[j])
+        for i in range(m):
+            t = A[j, i] * u_ref[i]
+            s += t
+            tol += abs(t)
+        if not s >= -feas_rel * tol:  # also False for NaN
+            return False
+    return True
+
+
+@njit(**_JIT)
+def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out, active, act, lam, Q, R, d1, w, z,
+                r, y):
     """Goldfarb-Idnani on prepared constraints (see the module docstring); returns the status.
 
     On success ``x`` is the optimum, ``lam_out[k]`` the multiplier of constraint ``k`` for the cost
-    ``(1/2) (u - u_ref)^T W (u - u_ref)`` and ``active[k]`` whether it is in the final active set.
+    ``(1/2) (u - u_ref)^T W (u - u_ref)`` and ``active[k]`` (0/1) whether it is in the final active set.
+    Scratch: ``act`` (m,) int, ``lam`` (m + 1,), ``Q``, ``R`` (m, m), ``d1``, ``w``, ``z``, ``r``, ``y`` (m,).
     """
     m = u_ref.shape[0]
-    act = np.empty(m, dtype=np.int64)
-    lam = np.zeros(m + 1)
-    Q = np.zeros((m, m))
-    R = np.zeros((m, m))
-    d1 = np.zeros(m)
-    w = np.empty(m)
-    z = np.empty(m)
-    r = np.zeros(m)
-    y = np.zeros(m)
     for k in range(p):
-        active[k] = False
+        active[k] = 0
         lam_out[k] = 0.0
     for i in range(m):
         x[i] = u_ref[i]
@@ -359,7 +429,7 @@ def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out
         jp = -1
         worst = 0.0
         for k in range(p):
-            if active[k]:
+            if active[k] != 0:
                 continue
             s = -beta[k]
             tol = abs(beta[k])
@@ -436,7 +506,7 @@ def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out
                 act[q] = jp
                 lam[q] = lamp
                 q += 1
-                active[jp] = True
+                active[jp] = 1
                 if not _factor(V, act, q, Q, R):
                     return ERROR
                 # recompute the iterate from the active set: R^T y = b_A - N_A u_ref, u = u_ref + L^{-T} Q y
@@ -465,7 +535,7 @@ def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out
                     x[i] = u_ref[i] + z[i]
                 break
             # drop the constraint whose multiplier reached zero
-            active[act[kdrop]] = False
+            active[act[kdrop]] = 0
             for c in range(kdrop, q - 1):
                 act[c] = act[c + 1]
                 lam[c] = lam[c + 1]
@@ -475,44 +545,90 @@ def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out
 
 
 @njit(**_JIT)
-def solve_qp_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult):
-    """:func:`solve_qp` writing ``u`` (m,) and the multipliers ``mult`` (K,) in place; returns the status.
+def _qp_work_sizes(m, K):
+    """Lengths ``(floats, ints)`` of the workspace of :func:`solve_qp_ws`."""
+    pmax = K + 2 * m
+    return 3 * m * m + 2 * pmax * m + 3 * pmax + 7 * m + 1, 2 * pmax + m
 
-    ``mult_j >= 0`` is the multiplier of row ``j`` for the cost ``(u - u_ref)^T W (u - u_ref)``
-    (stationarity ``2 W (u - u_ref) = A^T mult + (bound multipliers)``), 0 for inactive and inert rows
-    and whenever the status is not 0.
+
+
+@njit(**_JIT)
+def qp_workspace(m, K):
+    """Workspace ``(fws, iws)`` of :func:`solve_qp_ws` for ``m`` inputs and up to ``K`` rows (reusable)."""
+    nf, ni = _qp_work_sizes(m, K)
+    return np.empty(nf), np.empty(ni, dtype=np.int64)
+
+
+@njit(**_JIT)
+def solve_qp_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fws, iws):
+    """:func:`solve_qp_into` on a caller's workspace (:func:`qp_workspace`): no allocation; returns the status.
+
+    A workspace too small for ``(m, K)`` gives status 2 (error).
     """
     m = u_ref.shape[0]
     K = A.shape[0]
     _fallback_point(u_ref, lo, hi, u)
     for j in range(K):
         mult[j] = 0.0
+    nf, ni = _qp_work_sizes(m, K)
+    if fws.shape[0] < nf or iws.shape[0] < ni:
+        return ERROR
     for i in range(m):
         if not math.isfinite(u_ref[i]):
             return ERROR
-    L = np.empty((m, m))
+    pmax = K + 2 * m
+    o = 0
+    L = fws[o:o + m * m].reshape((m, m))
+    o += m * m
+    N = fws[o:o + pmax * m].reshape((pmax, m))
+    o += pmax * m
+    V = fws[o:o + pmax * m].reshape((pmax, m))
+    o += pmax * m
+    beta = fws[o:o + pmax]
+    o += pmax
+    scale = fws[o:o + pmax]
+    o += pmax
+    lam_c = fws[o:o + pmax]
+    o += pmax
+    Q = fws[o:o + m * m].reshape((m, m))
+    o += m * m
+    R = fws[o:o + m * m].reshape((m, m))
+    o += m * m
+    lam = fws[o:o + m + 1]
+    o += m + 1
+    x = fws[o:o + m]
+    d1 = fws[o + m:o + 2 * m]
+    w = fws[o + 2 * m:o + 3 * m]
+    z = fws[o + 3 * m:o + 4 * m]
+    r = fws[o + 4 * m:o + 5 * m]
+    y = fws[o + 5 * m:o + 6 * m]
+    src = iws[0:pmax]
+    active = iws[pmax:2 * pmax]
+    act = iws[2 * pmax:2 * pmax + m]
     if not _cholesky(W, L):
         return ERROR
-    pmax = K + 2 * m
-    N = np.empty((pmax, m))
-    beta = np.empty(pmax)
-    V = np.empty((pmax, m))
-    src = np.empty(pmax, dtype=np.int64)
-    scale = np.empty(pmax)
+    if _feasible_reference(u_ref, A, b, lo, hi, feas_rel):
+        for i in range(m):
+            u[i] = u_ref[i]
+        return OPTIMAL
     p, code = _constraint_rows(A, b, lo, hi, L, N, beta, V, src, scale)
     if code != OPTIMAL:
         return code
-    x = np.empty(m)
-    lam = np.empty(p)
-    active = np.empty(p, dtype=np.bool_)
-    status = _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam, active)
+    for c in range(m + 1):
+        lam[c] = 0.0
+    for i in range(m):
+        r[i] = 0.0
+        y[i] = 0.0
+        d1[i] = 0.0
+    status = _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_c, active, act, lam, Q, R,
+                         d1, w, z, r, y)
     if status != OPTIMAL:
         return status
     for k in range(p):
         j = src[k]
         if j < K:
-            mult[j] = 2.0 * lam[k] / scale[k]
-        elif active[k]:  # an active bound holds exactly
+            mult[j] = 2.0 * lam_c[k] / scale[k]
+        elif active[k] != 0:  # an active bound holds exactly
             i = (j - K) % m
             x[i] = lo[i] if j - K < m else hi[i]
     for i in range(m):
@@ -530,6 +646,18 @@ def solve_qp_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult):
     for i in range(m):
         u[i] = x[i]
     return OPTIMAL
+
+
+@njit(**_JIT)
+def solve_qp_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult):
+    """:func:`solve_qp` writing ``u`` (m,) and the multipliers ``mult`` (K,) in place; returns the status.
+
+    ``mult_j >= 0`` is the multiplier of row ``j`` for the cost ``(u - u_ref)^T W (u - u_ref)``
+    (stationarity ``2 W (u - u_ref) = A^T mult + (bound multipliers)``), 0 for inactive and inert rows
+    and whenever the status is not 0.  Allocates its workspace; :func:`solve_qp_ws` does not.
+    """
+    fws, iws = qp_workspace(u_ref.shape[0], A.shape[0])
+    return solve_qp_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fws, iws)
 
 
 @njit(**_JIT)
@@ -579,12 +707,44 @@ def _phi_slope(r, q, k, t, c1, c2):
 
 
 @njit(**_JIT)
+def _sift_down(a, start, end):
+    """Restore the max-heap property of ``a[start:end]`` below ``start``."""
+    root = start
+    while True:
+        child = 2 * root + 1
+        if child >= end:
+            return
+        if child + 1 < end and a[child] < a[child + 1]:
+            child += 1
+        if a[root] < a[child]:
+            t = a[root]
+            a[root] = a[child]
+            a[child] = t
+            root = child
+        else:
+            return
+
+
+@njit(**_JIT)
+def _heapsort(a, n):
+    """Sort ``a[:n]`` ascending in place, ``O(n log n)`` without allocation."""
+    for start in range(n // 2 - 1, -1, -1):
+        _sift_down(a, start, n)
+    for end in range(n - 1, 0, -1):
+        t = a[0]
+        a[0] = a[end]
+        a[end] = t
+        _sift_down(a, 0, end)
+
+
+@njit(**_JIT)
 def _line_search(r, q, k, tmax, c1, c2, bp):
     """Exact ``argmin_{0 <= t <= tmax} phi(t)``, ``phi(t) = sum_j max(0, r_j - t q_j)^2 + c2 t^2 - 2 c1 t``.
 
     ``phi`` is convex and piecewise quadratic with breakpoints ``r_j / q_j``;
     ``g = -phi' / 2`` is non-increasing, so the segment between breakpoints
-    holding its root is found by bisection over the sorted breakpoints, and on
+    holding its root is found by bisection over the sorted breakpoints
+    (``O(k log k)``), and on
     it the root is ``(c1 + sum_J q_j r_j) / (c2 + sum_J q_j^2)`` (``J`` the
     positive terms), clamped to the segment.
     """
@@ -597,13 +757,9 @@ def _line_search(r, q, k, tmax, c1, c2, bp):
         if q[j] != 0.0:
             t = r[j] / q[j]
             if t > 0.0 and t < tmax:
-                # insertion into the sorted list
-                pos = nb
-                while pos > 0 and bp[pos - 1] > t:
-                    bp[pos] = bp[pos - 1]
-                    pos -= 1
-                bp[pos] = t
+                bp[nb] = t
                 nb += 1
+    _heapsort(bp, nb)
     a, e = 0, nb  # smallest index with g(bp) <= 0
     while a < e:
         mid = (a + e) // 2
@@ -631,7 +787,8 @@ def _line_search(r, q, k, tmax, c1, c2, bp):
 
 
 @njit(**_JIT)
-def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
+def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters, r, q, g, d, tm, free, M, y, sol, piv, fidx, bp,
+                      vn):
     """Minimise ``V(v) + delta |v - v0|^2`` over ``vlo <= v <= vhi`` from ``v`` (in place).
 
     ``V(v) = sum_j max(0, bs_j - As_j v)^2``.  At ``v``: ``r = bs - As v``,
@@ -642,22 +799,10 @@ def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
     -sqrt(delta) (v - v0)_F]``.  Coordinates whose step leaves the box at once
     are fixed too and the step recomputed; then the exact line search along
     ``d`` up to the first bound.  Stops when the projected gradient vanishes
-    (to rounding) or a step changes nothing.
+    (to rounding) or a step changes nothing.  Scratch: ``r``, ``q``, ``bp`` (k,); ``g``, ``d``, ``tm``,
+    ``sol``, ``vn`` (m,); ``free``, ``piv``, ``fidx`` (m,) int; ``M`` (k + m, m); ``y`` (k + m,).
     """
     m = v.shape[0]
-    r = np.empty(k)
-    q = np.empty(k)
-    g = np.empty(m)
-    d = np.empty(m)
-    tm = np.empty(m)
-    free = np.empty(m, dtype=np.bool_)
-    M = np.empty((k + m, m))
-    y = np.empty(k + m)
-    sol = np.empty(m)
-    piv = np.empty(m, dtype=np.int64)
-    fidx = np.empty(m, dtype=np.int64)
-    bp = np.empty(k)
-    vn = np.empty(m)
     sd = math.sqrt(delta)
     for _ in range(iters):
         nJ = 0
@@ -682,7 +827,7 @@ def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
         gmax = 0.0
         for i in range(m):
             fixed = (v[i] <= vlo[i] and g[i] > 0.0) or (v[i] >= vhi[i] and g[i] < 0.0)
-            free[i] = not fixed
+            free[i] = 0 if fixed else 1
             if not fixed:
                 nf += 1
                 gi = abs(g[i]) * max(1.0, abs(v[i]))
@@ -693,7 +838,7 @@ def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
         while True:
             nf = 0
             for i in range(m):
-                if free[i]:
+                if free[i] != 0:
                     fidx[nf] = i
                     nf += 1
             nr = 0
@@ -720,7 +865,7 @@ def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
                 gd += g[i] * d[i]
             if not gd < 0.0:  # rounding: not a descent direction, use steepest descent
                 for i in range(m):
-                    d[i] = -g[i] if free[i] else 0.0
+                    d[i] = -g[i] if free[i] != 0 else 0.0
             jam = False
             for i in range(m):
                 t = np.inf
@@ -729,14 +874,14 @@ def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
                 elif d[i] < 0.0:
                     t = (vlo[i] - v[i]) / d[i]
                 tm[i] = t
-                if free[i] and t <= 0.0:
-                    free[i] = False
+                if free[i] != 0 and t <= 0.0:
+                    free[i] = 0
                     jam = True
             if not jam:
                 break
             nf = 0
             for i in range(m):
-                if free[i]:
+                if free[i] != 0:
                     nf += 1
             if nf == 0:
                 return
@@ -777,12 +922,13 @@ def _projected_newton(As, bs, k, v, vlo, vhi, v0, delta, iters):
 
 
 @njit(**_JIT)
-def _least_violating_candidate(A, b, lo, hi, u_ref, u):
-    """Last resort: the least violating of ``clip(u_ref)``, each row's box maximiser and (m <= 6) the vertices."""
+def _least_violating_candidate(A, b, lo, hi, u_ref, u, best, c):
+    """Last resort: the least violating of ``clip(u_ref)``, each row's box maximiser and (m <= 6) the vertices.
+
+    Scratch ``best``, ``c`` (m,).
+    """
     m = u_ref.shape[0]
     K = A.shape[0]
-    best = np.empty(m)
-    c = np.empty(m)
     _fallback_point(u_ref, lo, hi, best)
     bv = _violation(A, b, best)
     for j in range(K):
@@ -806,16 +952,72 @@ def _least_violating_candidate(A, b, lo, hi, u_ref, u):
 
 
 @njit(**_JIT)
-def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u):
-    """:func:`least_violation` writing ``u`` (m,) in place; returns the status (1, or 2 on failure)."""
+def least_violation_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, fws, iws):
+    """:func:`least_violation_into` on a caller's workspace (:func:`lv_workspace`): no allocation.
+
+    Returns the status (1, or 2 on failure or a workspace too small for ``(m, K)``).
+    """
     m = u_ref.shape[0]
     K = A.shape[0]
     _fallback_point(u_ref, lo, hi, u)
+    nf, ni = _lv_work_sizes(m, K)
+    if fws.shape[0] < nf or iws.shape[0] < ni:
+        return ERROR
+    qf, qi = _qp_work_sizes(m, K)
+    qfws = fws[:qf]
+    qiws = iws[:qi]
+    o = qf
+    L = fws[o:o + m * m].reshape((m, m))
+    o += m * m
+    Wv = fws[o:o + m * m].reshape((m, m))
+    o += m * m
+    As = fws[o:o + K * m].reshape((K, m))
+    o += K * m
+    Mr = fws[o:o + K * m].reshape((K, m))
+    o += K * m
+    Mn = fws[o:o + (K + m) * m].reshape((K + m, m))
+    o += (K + m) * m
+    yn = fws[o:o + K + m]
+    o += K + m
+    bs = fws[o + 0 * K:o + 1 * K]
+    r1 = fws[o + 1 * K:o + 2 * K]
+    size = fws[o + 2 * K:o + 3 * K]
+    b2 = fws[o + 3 * K:o + 4 * K]
+    mult = fws[o + 4 * K:o + 5 * K]
+    yr = fws[o + 5 * K:o + 6 * K]
+    rn = fws[o + 6 * K:o + 7 * K]
+    qn = fws[o + 7 * K:o + 8 * K]
+    bpn = fws[o + 8 * K:o + 9 * K]
+    o += 9 * K
+    cc = fws[o + 0 * m:o + 1 * m]
+    D = fws[o + 1 * m:o + 2 * m]
+    vlo = fws[o + 2 * m:o + 3 * m]
+    vhi = fws[o + 3 * m:o + 4 * m]
+    vref = fws[o + 4 * m:o + 5 * m]
+    v0 = fws[o + 5 * m:o + 6 * m]
+    v = fws[o + 6 * m:o + 7 * m]
+    u1 = fws[o + 7 * m:o + 8 * m]
+    x2 = fws[o + 8 * m:o + 9 * m]
+    u2 = fws[o + 9 * m:o + 10 * m]
+    best = fws[o + 10 * m:o + 11 * m]
+    cand = fws[o + 11 * m:o + 12 * m]
+    solr = fws[o + 12 * m:o + 13 * m]
+    gn = fws[o + 13 * m:o + 14 * m]
+    dn = fws[o + 14 * m:o + 15 * m]
+    tmn = fws[o + 15 * m:o + 16 * m]
+    soln = fws[o + 16 * m:o + 17 * m]
+    vnn = fws[o + 17 * m:o + 18 * m]
+    o = qi
+    keep = iws[o:o + K]
+    o += K
+    pivr = iws[o + 0 * m:o + 1 * m]
+    freen = iws[o + 1 * m:o + 2 * m]
+    pivn = iws[o + 2 * m:o + 3 * m]
+    fidxn = iws[o + 3 * m:o + 4 * m]
     ok = True
     for i in range(m):
         if not math.isfinite(u_ref[i]):
             ok = False
-    keep = np.empty(K, dtype=np.int64)
     k = 0
     for j in range(K):
         if b[j] == -np.inf:
@@ -832,18 +1034,13 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
             keep[k] = j
             k += 1
     if ok:
-        L = np.empty((m, m))
         ok = _cholesky(W, L)
     if not ok:
-        _least_violating_candidate(A, b, lo, hi, u_ref, u)
+        _least_violating_candidate(A, b, lo, hi, u_ref, u, best, cand)
         return ERROR
     if k == 0:  # V is constant
         return INFEASIBLE
     # scaled variables u = c + D v
-    cc = np.empty(m)
-    D = np.empty(m)
-    vlo = np.empty(m)
-    vhi = np.empty(m)
     for i in range(m):
         has_lo = lo[i] > -1e29
         has_hi = hi[i] < 1e29
@@ -861,8 +1058,6 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
             D[i] = 1.0
         vlo[i] = (lo[i] - cc[i]) / D[i] if has_lo else -np.inf
         vhi[i] = (hi[i] - cc[i]) / D[i] if has_hi else np.inf
-    As = np.empty((k, m))
-    bs = np.empty(k)
     sig = 1e-300
     for e in range(k):
         j = keep[e]
@@ -879,9 +1074,6 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
         bs[e] /= sig
         for i in range(m):
             As[e, i] /= sig
-    vref = np.empty(m)
-    v0 = np.empty(m)
-    v = np.empty(m)
     for i in range(m):
         vref[i] = (u_ref[i] - cc[i]) / D[i]
         x = vref[i]
@@ -893,12 +1085,13 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
         v[i] = x
     # stage 1: argmin V, warm-started on V + delta |v - v0|^2
     iters = 50 + 5 * (m + k)
-    _projected_newton(As, bs, k, v, vlo, vhi, v0, 1e-7, iters)
-    _projected_newton(As, bs, k, v, vlo, vhi, v0, 0.0, iters)
-    u1 = np.empty(m)
+    _projected_newton(As, bs, k, v, vlo, vhi, v0, 1e-7, iters, r1, qn, gn, dn, tmn, freen, Mn, yn,
+                      soln, pivn, fidxn, bpn, vnn)
+    _projected_newton(As, bs, k, v, vlo, vhi, v0, 0.0, iters, r1, qn, gn, dn, tmn, freen, Mn, yn,
+                      soln, pivn, fidxn, bpn, vnn)
     for i in range(m):
         if not math.isfinite(v[i]):
-            _least_violating_candidate(A, b, lo, hi, u_ref, u)
+            _least_violating_candidate(A, b, lo, hi, u_ref, u, best, cand)
             return ERROR
         x = cc[i] + D[i] * v[i]
         if x < lo[i]:
@@ -908,13 +1101,11 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
         u1[i] = x
     V1 = _violation(A, b, u1)
     if not math.isfinite(V1):
-        _least_violating_candidate(A, b, lo, hi, u_ref, u)
+        _least_violating_candidate(A, b, lo, hi, u_ref, u, best, cand)
         return ERROR
     for i in range(m):
         u[i] = u1[i]
     # stage 2: nearest point to u_ref (W metric) on the optimal face
-    r1 = np.empty(k)
-    size = np.empty(k)
     nJ = 0
     for e in range(k):
         s = bs[e]
@@ -928,32 +1119,24 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
             nJ += 1
     if nJ >= m:
         # the violated rows have full column rank: V is strictly convex near v1, the minimiser is unique
-        M = np.empty((nJ, m))
-        y = np.zeros(nJ)
-        sol = np.empty(m)
-        piv = np.empty(m, dtype=np.int64)
         n = 0
         for e in range(k):
             if r1[e] > 1e-12 * size[e]:
                 for i in range(m):
-                    M[n, i] = As[e, i]
+                    Mr[n, i] = As[e, i]
                 n += 1
-        if _lstsq(M, y, nJ, m, 1e-6, sol, piv) == m:
+        if _singular_ratio(Mr, nJ, m) > 1e-6:
             return INFEASIBLE
-    Wv = np.empty((m, m))
     for i in range(m):
         for e in range(m):
             Wv[i, e] = D[i] * 0.5 * (W[i, e] + W[e, i]) * D[e]
-    b2 = np.empty(k)
-    x2 = np.empty(m)
-    mult = np.empty(k)
-    u2 = np.empty(m)
     for attempt in range(3):
         loosen = 1e-13 if attempt == 0 else (1e-11 if attempt == 1 else 1e-9)
         for e in range(k):
             s = r1[e] if r1[e] > 0.0 else 0.0
             b2[e] = bs[e] - s - loosen * size[e]
-        st = solve_qp_into(Wv, vref, As, b2, vlo, vhi, feas_rel, dep_tol, max_iter, x2, mult)
+        st = solve_qp_ws(Wv, vref, As[:k], b2[:k], vlo, vhi, feas_rel, dep_tol, max_iter, x2, mult[:k], qfws,
+                         qiws)
         if st != OPTIMAL:
             continue
         for i in range(m):
@@ -968,6 +1151,31 @@ def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u)
                 u[i] = u2[i]
             return INFEASIBLE
     return INFEASIBLE
+
+
+@njit(**_JIT)
+def _lv_work_sizes(m, K):
+    """Lengths ``(floats, ints)`` of the workspace of :func:`least_violation_ws` (it holds a QP workspace)."""
+    qf, qi = _qp_work_sizes(m, K)
+    return qf + 2 * m * m + 2 * K * m + (K + m) * m + (K + m) + 9 * K + 18 * m, qi + K + 4 * m
+
+
+
+@njit(**_JIT)
+def lv_workspace(m, K):
+    """Workspace ``(fws, iws)`` of :func:`least_violation_ws` for ``m`` inputs and up to ``K`` rows (reusable)."""
+    nf, ni = _lv_work_sizes(m, K)
+    return np.empty(nf), np.empty(ni, dtype=np.int64)
+
+
+@njit(**_JIT)
+def least_violation_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u):
+    """:func:`least_violation` writing ``u`` (m,) in place; returns the status (1, or 2 on failure).
+
+    Allocates its workspace; :func:`least_violation_ws` does not.
+    """
+    fws, iws = lv_workspace(u_ref.shape[0], A.shape[0])
+    return least_violation_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, fws, iws)
 
 
 @njit(**_JIT)
@@ -992,15 +1200,19 @@ def least_violation(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter):
 def solve_qp_rows(W, U, A, b, lo, hi, feas_rel, dep_tol, max_iter):
     """:func:`solve_qp` for each row: ``U`` (R, m), ``A`` (R, K, m), ``b`` (R, K); ``W``, ``lo``, ``hi`` shared.
 
-    Returns ``(u (R, m), status (R,) int8)``; rows run in parallel (``prange``).
+    Returns ``(u (R, m), status (R,) int8)``; chunks of rows run in parallel (``prange``), one workspace each.
     """
     R, m = U.shape
     K = A.shape[1]
     out = np.empty((R, m))
     status = np.empty(R, dtype=np.int8)
-    for i in prange(R):
+    chunk = 32
+    for c in prange((R + chunk - 1) // chunk):
+        fws, iws = qp_workspace(m, K)
         mult = np.empty(K)
-        status[i] = solve_qp_into(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol, max_iter, out[i], mult)
+        for i in range(c * chunk, min(R, (c + 1) * chunk)):
+            status[i] = solve_qp_ws(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol, max_iter, out[i], mult, fws,
+                                    iws)
     return out, status
 
 
@@ -1008,10 +1220,15 @@ def solve_qp_rows(W, U, A, b, lo, hi, feas_rel, dep_tol, max_iter):
 def least_violation_rows(W, U, A, b, lo, hi, feas_rel, dep_tol, max_iter):
     """:func:`least_violation` for each row (shapes as :func:`solve_qp_rows`): ``(u (R, m), status (R,) int8)``."""
     R, m = U.shape
+    K = A.shape[1]
     out = np.empty((R, m))
     status = np.empty(R, dtype=np.int8)
-    for i in prange(R):
-        status[i] = least_violation_into(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol, max_iter, out[i])
+    chunk = 8
+    for c in prange((R + chunk - 1) // chunk):
+        fws, iws = lv_workspace(m, K)
+        for i in range(c * chunk, min(R, (c + 1) * chunk)):
+            status[i] = least_violation_ws(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol, max_iter, out[i], fws,
+                                           iws)
     return out, status
 
 
