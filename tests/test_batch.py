@@ -11,7 +11,7 @@ import pytest
 
 import c3bf
 from c3bf import Obstacle, SafetyFilter
-from c3bf.batch import BatchSafetyFilter, BatchSimulator, pd_reference, random_scenarios, rk4_batch, solve_qp2
+from c3bf.batch import BatchSafetyFilter, BatchSimulator, pd_reference, random_scenarios, rk4_batch
 from c3bf.errors import C3BFInputError
 
 PLANAR = ("unicycle", "bicycle", "point2d")
@@ -91,27 +91,6 @@ def test_shared_obstacles_and_ellipses():
         us, si = bf.single(X[i], U[i], obs)
         np.testing.assert_allclose(u[i], us, atol=1e-9)
         np.testing.assert_allclose(info.h[i], si.h, rtol=1e-12, atol=1e-12)
-
-
-def test_qp2_against_brute_force():
-    """Random 2-variable QPs: the enumeration equals the minimum over a fine grid search + DAQP."""
-    rng = np.random.default_rng(8)
-    from c3bf.qp import solve_daqp
-
-    B, K = 400, 6
-    G = rng.normal(size=(B, K, 2))
-    g = rng.normal(size=(B, K)) - 0.5
-    U = rng.normal(size=(B, 2)) * 2
-    Wm = np.array([[2.0, 0.3], [0.3, 1.0]])
-    u, ok = solve_qp2(np.linalg.inv(Wm), Wm, U, G, g)
-    n_ok = 0
-    for i in range(B):
-        ref = solve_daqp(Wm, U[i], G[i], g[i], None, None)
-        assert ok[i] == (ref.status == "optimal"), i
-        if ok[i]:
-            n_ok += 1
-            np.testing.assert_allclose(u[i], ref.u, atol=1e-7)
-    assert 50 < n_ok < B
 
 
 def test_batch_bad_input():

@@ -1,7 +1,7 @@
 """Batched safety filtering and lockstep simulation of many scenarios (NumPy-vectorised, or compiled).
 
 * :class:`BatchSafetyFilter`: B states filtered in one call, the same answers
-  as :class:`c3bf.SafetyFilter` row by row (planar two-input models).
+  as :class:`c3bf.SafetyFilter` row by row (every model).
 * :class:`BatchSimulator`: B scenarios run in lockstep (vectorised RK4, PD
   reference to a goal, constant-velocity obstacles, zero-order hold), with
   per-scenario metrics for Monte-Carlo studies.
@@ -14,7 +14,6 @@ without numba everything runs on NumPy.
 """
 
 from c3bf.batch.filter import BatchInfo, BatchSafetyFilter, numba_available, obstacle_arrays
-from c3bf.batch.qp2 import solve_qp2
 from c3bf.batch.sim import BatchResult, BatchSimulator, PDGains, pd_reference, plant_dynamics, random_scenarios, rk4_batch
 
 __all__ = [
@@ -22,7 +21,6 @@ __all__ = [
     "BatchInfo",
     "obstacle_arrays",
     "numba_available",
-    "solve_qp2",
     "BatchSimulator",
     "BatchResult",
     "PDGains",

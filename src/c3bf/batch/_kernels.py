@@ -14,7 +14,7 @@ point operations, exactly what the NumPy backend computes:
 * ``L_f h = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h = -dh/dp^T B_p - dh/dv^T B_v``
   and the ``no_input`` flag, as :meth:`BatchSafetyFilter._lie`;
 * the two-variable QP by the same active-set enumeration as
-  :func:`c3bf.batch.qp2.solve_qp2` (same tolerances, same pruning, same
+  :func:`c3bf.qp.enumeration.solve_two_input` (same tolerances, same pruning, same
   tie-breaking order), then the clip to the bounds and, for one obstacle and
   diagonal ``W``, the closed form's infeasible fallback.  Rows still
   infeasible are left to the caller (least-violation QP, DAQP).
@@ -136,7 +136,7 @@ def barrier(barrier_kind, barrier_param, p0, p1, v0, v1, r, ax0, ax1, consts):
 
 @njit(**_INL)
 def _violated(G, gl, K, k, c0, c1, frel):
-    """Row ``k`` violated at ``(c0, c1)``; ``gl = g - FEAS_REL (1 + |g|)`` (as ``qp2._Rows.violated``)."""
+    """Row ``k`` violated at ``(c0, c1)``; ``gl = g - FEAS_REL (1 + |g|)`` (as ``enumeration._Rows.violated``)."""
     lhs = G[k, 0] * c0 + G[k, 1] * c1
     lhs += frel * (abs(G[k, 0]) * abs(c0) + abs(G[k, 1]) * abs(c1))
     return lhs < gl[k]
@@ -154,7 +154,7 @@ def _any_violated(G, gl, K, c0, c1, frel):
 def _best_candidate(cs, n, rowmax, G, gl, K, frel):
     """Index of the cheapest feasible candidate among the valid ones of largest cost (ties 1e-9), or -1.
 
-    ``cs[m] = (u0, u1, cost, valid)``; as in :func:`c3bf.batch.qp2._take_best`.
+    ``cs[m] = (u0, u1, cost, valid)``; as in :func:`c3bf.qp.enumeration._take_best`.
     """
     thr = rowmax * (1.0 - 1e-9)
     best = -1
@@ -169,7 +169,7 @@ def _best_candidate(cs, n, rowmax, G, gl, K, frel):
 
 @njit(**_INL)
 def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
-    """One row of :func:`c3bf.batch.qp2.solve_qp2`: ``(u0, u1, ok)``.
+    """One row of :func:`c3bf.qp.enumeration.solve_two_input`: ``(u0, u1, ok)``.
 
     Scratch: ``gl`` (K,), ``vi`` (K,) int, ``cs`` (K, 4), ``viol1`` (K, K) bool, ``xs`` (K * K, 4).
     """

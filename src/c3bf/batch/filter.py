@@ -15,7 +15,7 @@ derivatives are the barrier's vectorised ``value_and_grad`` over all
 axis, i.e. the same maths as :meth:`c3bf.barriers.Barrier.lie_batch`
 (cylinders the barrier projects: ``P = I - n n^T`` from ``projection_axes``).
 For planar two-input models (unicycle, bicycle, point2d) the QP is solved
-exactly by :func:`c3bf.batch.qp2.solve_qp2` (active-set enumeration with KKT
+exactly by :func:`c3bf.qp.enumeration.solve_two_input` (active-set enumeration with KKT
 checks; the box edges are constraint rows); for the others (point3d,
 quadrotor) by the compiled dense QP of :mod:`c3bf._numba.qp` when numba is
 installed, else by DAQP, row by row.  The single filter's closed form for one
@@ -67,12 +67,12 @@ from typing import Any, Sequence
 import numpy as np
 
 from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, flag_names, make_barrier
-from c3bf.batch.qp2 import solve_qp2
 from c3bf.errors import C3BFInputError
 from c3bf.filter import FEAS_TOL, FilterConfig, SafetyFilter, Status
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
-from c3bf.qp import solve_daqp
+from c3bf.qp import enumeration, solve_daqp
+from c3bf.qp.enumeration import solve_two_input
 
 __all__ = ["BatchSafetyFilter", "BatchInfo", "obstacle_arrays"]
 
@@ -163,12 +163,11 @@ def _numba_barrier(barrier: Barrier) -> tuple[BarrierKind, float] | None:
 
 def _numba_consts() -> np.ndarray:
     from c3bf.barriers import base
-    from c3bf.batch import qp2
 
     from c3bf._numba import qp as compiled_qp
 
-    return np.array([base.BAND, base.LOW_SPEED * base.LOW_SPEED, base.SPEED_EPS, NO_INPUT_TOL, qp2.FEAS_REL,
-                     qp2.MULT_TOL, qp2.DET_TOL, FEAS_TOL, compiled_qp.FEAS_REL, compiled_qp.DEP_TOL])
+    return np.array([base.BAND, base.LOW_SPEED * base.LOW_SPEED, base.SPEED_EPS, NO_INPUT_TOL,
+                     enumeration.FEAS_REL, enumeration.MULT_TOL, enumeration.DET_TOL, FEAS_TOL, compiled_qp.FEAS_REL, compiled_qp.DEP_TOL])
 
 
 def _resolve_backend(backend: str, model: Model, barrier: Barrier) -> str:
@@ -339,7 +338,7 @@ class BatchSafetyFilter:
         self.slack_penalty, self.fallback = config.slack_penalty, config.fallback
         self.max_obstacles = int(max_obstacles)
         self.relative_degree = config.relative_degree
-        #: planar two-input models: the exact enumeration (:func:`solve_qp2`); others: a dense QP per row
+        #: planar two-input models: the exact enumeration (:func:`solve_two_input`); others: a dense QP per row
         self.planar2 = self.m == 2 and self.d == 2
         self.projects_cylinders = "cylinder" in config.barrier.project_kinds
         rows, fixed = [], []
@@ -662,7 +661,7 @@ class BatchSafetyFilter:
                 G = np.concatenate([Lg[qp_rows], np.broadcast_to(self._box_G, (Bq, kb, 2))], axis=1)
                 g = np.concatenate([b[qp_rows], np.broadcast_to(self._box_g, (Bq, kb))], axis=1)
                 fixed = np.array([(-1, 0.0)] * N + [(c, v) for c, v in self._box_fixed], dtype=float).reshape(-1, 2)
-                uq, ok = solve_qp2(self.Winv, self.W, U[qp_rows], G, g, fixed)
+                uq, ok = solve_two_input(self.Winv, self.W, U[qp_rows], G, g, fixed)
             else:
                 uq, code = self._dense_qp(qp_rows, U, Lg, b, M)
                 ok = code != int(Status.INFEASIBLE)
