@@ -74,6 +74,12 @@ def test_every_option_combination_matches_single_filter(backend, model_name):
             bf = BatchSafetyFilter(model, "c3bf", backend=backend, **_kwargs(opt, model.m))
         single = c3bf.SafetyFilter(model, "c3bf", **_kwargs(opt, model.m))
         assert (bf.slack_penalty, bf.fallback) == (opt["slack_penalty"], opt["fallback"])
+        if backend == "numba":  # the compiled backend solves the slack QP itself
+
+            def no_python_rows(*args):
+                raise AssertionError("slack QP rows handed back to Python")
+
+            bf._relaxed = no_python_rows
         seen = set()
         for N in (1, 4):
             X, U, C, V, R, M = _problems(rng, model, 40, N)

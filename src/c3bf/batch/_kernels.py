@@ -54,7 +54,7 @@ RELAXED = int(Status.RELAXED)
 NEEDS_CALLER_QP = 4
 
 # indices into ``consts``
-_BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL, _LV_FREL, _LV_DEP = range(10)
+_BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL, _LV_FREL, _LV_DEP, _RHO = range(11)
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 #: row helpers are inlined into the batch loops (no per-call reference counting of ~30 array arguments)
@@ -280,9 +280,10 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
     obstacle and ``wdiag`` the closed form's fallback (the box point maximising ``a.u``); else, with
     ``compiled_fallback``, the exact least-violating input of :func:`c3bf._numba.qp.least_violation_into`
     (``fallback="exact"``, here in the loop); else the caller's least-violation QP.
-    ``code``: OPTIMAL, INFEASIBLE, ERROR, or NEEDS_CALLER_QP: the caller solves the row's
-    least-violation QP, or with ``relaxed`` (``slack_penalty`` set) the slack QP of every row with a
-    present obstacle, then :func:`finish_rows`.
+    With ``relaxed`` (``slack_penalty`` set, ``consts[_RHO]``) a row with a present obstacle is
+    solved as the slack QP (:func:`solve_relaxed_into`).  ``code``: OPTIMAL, INFEASIBLE, ERROR, or
+    NEEDS_CALLER_QP: the caller solves the row (least violation, or the slack QP where the compiled
+    one failed), then :func:`finish_rows`.
     """
     N = C.shape[1]
     kb = boxg.shape[0]
@@ -361,11 +362,17 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
             fixv[n_present + q] = box_fixed_value[q]
         if n_present == 0:
             u0, u1, ok = ur0, ur1, True
-        elif relaxed:  # the slack QP: solved by the caller
-            code[i] = NEEDS_CALLER_QP
-            u[i, 0] = ur0
-            u[i, 1] = ur1
-            continue
+        elif relaxed:  # the slack QP, compiled; the caller's DAQP only if it fails
+            ur_vec[0] = ur0
+            ur_vec[1] = ur1
+            st = solve_relaxed_into(W, consts[_RHO], ur_vec, G[:n_present], gg[:n_present], lo, hi, consts[_LV_FREL],
+                                    consts[_LV_DEP], lv_u)
+            if st != OPTIMAL:
+                code[i] = NEEDS_CALLER_QP
+                u[i, 0] = ur0
+                u[i, 1] = ur1
+                continue
+            u0, u1, ok = lv_u[0], lv_u[1], True
         else:
             u0, u1, ok = solve_two_input_row(ur0, ur1, G, gg, n_present + kb, fixc, fixv, Winv, W, consts, gl, vi, cs,
                                              viol1, xs)
@@ -465,6 +472,41 @@ def finish_rows(rows, U, Lg, b, lo, hi, relaxed, consts, u, code, residual, acti
 
 
 @njit(**_INL)
+def solve_relaxed_into(W, rho, u_ref, A, b, lo, hi, feas_rel, dep_tol, u):
+    """The single filter's slack QP, compiled: writes ``u`` (m,), returns the status of the QP.
+
+    ``min (u - u_ref)^T W (u - u_ref) + rho |s|^2`` s.t. ``A u + s >= b``, ``s >= 0``,
+    ``lo <= u <= hi``: :func:`c3bf._numba.qp.solve_qp_into` on ``z = (u, s)`` with
+    ``W_z = diag(W, rho I)``, rows ``[A, I]`` and bounds ``(lo, 0) <= z <= (hi, inf)`` (strictly
+    convex, always feasible).
+    """
+    k, m = A.shape
+    n = m + k
+    Wz = np.zeros((n, n))
+    Az = np.zeros((k, n))
+    zref = np.zeros(n)
+    loz = np.zeros(n)
+    hiz = np.full(n, np.inf)
+    for a in range(m):
+        zref[a] = u_ref[a]
+        loz[a] = lo[a]
+        hiz[a] = hi[a]
+        for c in range(m):
+            Wz[a, c] = W[a, c]
+    for j in range(k):
+        Wz[m + j, m + j] = rho
+        Az[j, m + j] = 1.0
+        for a in range(m):
+            Az[j, a] = A[j, a]
+    z = np.empty(n)
+    mult = np.empty(k)
+    st = compiled_qp.solve_qp_into(Wz, zref, Az, b, loz, hiz, feas_rel, dep_tol, _lv_max_iter(k, n), z, mult)
+    for a in range(m):
+        u[a] = z[a]
+    return st
+
+
+@njit(**_INL)
 def barrier_nd(barrier_kind, barrier_param, p, v, r, ax, consts, hp, hv):
     """:func:`barrier` in any dimension ``d``: returns ``(h, flags)``, writes ``dh/dp``, ``dh/dv`` into ``hp``, ``hv``.
 
@@ -550,7 +592,8 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
     ``L_f h = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h = -dh/dv^T B_v - dh/dp^T B_p``.  The QP of the
     present rows by :func:`c3bf._numba.qp.solve_qp_into`; an infeasible row takes the closed form's
     fallback (one present obstacle and ``wdiag``), or the compiled exact least violation
-    (``compiled_fallback``), or is handed back (NEEDS_CALLER_QP), as are all rows with ``relaxed``.
+    (``compiled_fallback``), or is handed back (NEEDS_CALLER_QP); with ``relaxed`` the slack QP
+    (:func:`solve_relaxed_into`), handed back only if it fails.
     Masked pairs as in :func:`filter_rows`.
     """
     N = C.shape[1]
@@ -640,11 +683,16 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
         if k_present == 0:
             for k in range(m):
                 u[i, k] = min(max(urv[k], lo[k]), hi[k])
-        elif relaxed:  # the slack QP: solved by the caller
-            code[i] = NEEDS_CALLER_QP
+        elif relaxed:  # the slack QP, compiled; the caller's DAQP only if it fails
+            st = solve_relaxed_into(W, consts[_RHO], urv, G[:k_present], gg[:k_present], lo, hi, consts[_LV_FREL],
+                                    consts[_LV_DEP], uv)
+            if st != OPTIMAL:
+                code[i] = NEEDS_CALLER_QP
+                for k in range(m):
+                    u[i, k] = urv[k]
+                continue
             for k in range(m):
-                u[i, k] = urv[k]
-            continue
+                u[i, k] = min(max(uv[k], lo[k]), hi[k])
         else:
             st = compiled_qp.solve_qp_into(W, urv, G[:k_present], gg[:k_present], lo, hi, consts[_LV_FREL],
                                            consts[_LV_DEP], _lv_max_iter(k_present, m), uv, mult)

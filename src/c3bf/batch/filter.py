@@ -22,7 +22,7 @@ installed, else by DAQP, row by row.  The single filter's closed form for one
 obstacle is exact, so is each of these.
 
 Options as the single-state filter: ``slack_penalty`` (every row with an obstacle is solved as
-its slack QP, DAQP row by row, status ``"relaxed"`` where slack was used) and ``fallback``
+its slack QP, status ``"relaxed"`` where slack was used) and ``fallback``
 (the least-violation method).  Fallbacks, as the single-state filter:
 
 * one obstacle (``N = 1``) and diagonal ``W``: an infeasible row returns the
@@ -51,7 +51,9 @@ and the fallbacks run in one compiled row loop.  Infeasible rows with
 loop (:func:`c3bf._numba.qp.least_violation_into`, the compiled twin of
 :func:`c3bf.qp.solve_least_violation_exact`: equal to about 1e-7 of the box);
 with ``fallback="penalty"`` they go through the single filter's DAQP slack QP
-in Python, row by row, as do all rows with ``slack_penalty``.  ``"auto"``
+in Python, row by row.  With ``slack_penalty`` the slack QP of each row is
+solved in the compiled loop too (:func:`c3bf.batch._kernels.solve_relaxed_into`,
+the dense QP on ``(u, s)``), DAQP only where that fails.  ``"auto"``
 (default) takes numba when it is importable and the barrier is a built-in one
 (c3bf, c3bf-projection, hocbf, ho-sqrt, ellipse), numpy otherwise.  The first
 numba call compiles the kernels (a few seconds, cached on disk afterwards).
@@ -161,13 +163,16 @@ def _numba_barrier(barrier: Barrier) -> tuple[BarrierKind, float] | None:
     return None
 
 
-def _numba_consts() -> np.ndarray:
+def _numba_consts(slack_penalty: float | None) -> np.ndarray:
+    """Tolerances and constants the kernels read (indices in :mod:`c3bf.batch._kernels`); last: ``rho`` or 0."""
     from c3bf.barriers import base
 
     from c3bf._numba import qp as compiled_qp
 
     return np.array([base.BAND, base.LOW_SPEED * base.LOW_SPEED, base.SPEED_EPS, NO_INPUT_TOL,
-                     enumeration.FEAS_REL, enumeration.MULT_TOL, enumeration.DET_TOL, FEAS_TOL, compiled_qp.FEAS_REL, compiled_qp.DEP_TOL])
+                     enumeration.FEAS_REL, enumeration.MULT_TOL, enumeration.DET_TOL, FEAS_TOL,
+                     compiled_qp.FEAS_REL, compiled_qp.DEP_TOL,
+                     0.0 if slack_penalty is None else float(slack_penalty)])
 
 
 def _resolve_backend(backend: str, model: Model, barrier: Barrier) -> str:
@@ -290,8 +295,8 @@ class BatchSafetyFilter:
         Added to every enclosing radius, m.
     slack_penalty : float, optional
         ``rho`` of the relaxed QP (as :class:`c3bf.SafetyFilter`): every row with an obstacle is
-        solved as the single filter's slack QP (DAQP, row by row), status ``"relaxed"`` where
-        slack was used.  ``None`` (default): hard constraints.
+        solved as the single filter's slack QP (numpy backend: DAQP row by row; numba: compiled),
+        status ``"relaxed"`` where slack was used.  ``None`` (default): hard constraints.
     fallback : {"penalty", "exact"}, optional
         The least-violation method for infeasible rows (as :class:`c3bf.SafetyFilter`; default
         :data:`c3bf.filter.config.DEFAULT_FALLBACK`).
@@ -369,7 +374,7 @@ class BatchSafetyFilter:
             self._model_kind = int(kind)
             bkind, self._barrier_param = _numba_barrier(config.barrier)
             self._barrier_kind = int(bkind)
-            self._consts = _numba_consts()
+            self._consts = _numba_consts(config.slack_penalty)
         self.parallel = bool(parallel)
 
     # ------------------------------------------------------------------
