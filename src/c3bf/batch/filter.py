@@ -79,7 +79,6 @@ from c3bf.qp.enumeration import solve_two_input
 __all__ = ["BatchSafetyFilter", "BatchInfo", "obstacle_arrays"]
 
 
-
 class ModelKind(IntEnum):
     """Reference-point kinematics compiled in :mod:`c3bf.batch._kernels`."""
 
@@ -101,7 +100,6 @@ class BarrierKind(IntEnum):
 _LABELS = np.array([s.label for s in sorted(Status)])
 _CODE_OF = {s.label: int(s) for s in Status}
 BACKENDS = ("auto", "numba", "numpy")
-
 
 
 def _single_filter(config: FilterConfig) -> SafetyFilter:
@@ -200,11 +198,13 @@ class BatchInfo:
     Attributes
     ----------
     status : ndarray of str, shape (B,)
-        ``"optimal"``, ``"infeasible"`` (fallback used) or ``"error"``, as :class:`c3bf.FilterInfo`.
+        ``"optimal"``, ``"relaxed"`` (slack used), ``"infeasible"`` (fallback used) or ``"error"``,
+        as :class:`c3bf.FilterInfo` (the labels of :class:`c3bf.filter.Status`).
     h, Lf_h : ndarray, shape (B, N)
-    Lg_h : ndarray, shape (B, N, 2)
+        ``inf`` / 0 on masked entries.
+    Lg_h : ndarray, shape (B, N, m)
     residual : ndarray, shape (B, N)
-        ``Lf_h + Lg_h u + gamma h`` at the returned ``u``.
+        ``Lf_h + Lg_h u + gamma h`` at the returned ``u`` (0 on masked entries).
     active : ndarray of bool, shape (B, N)
     slack : ndarray, shape (B, N)
         Violation left (zero when optimal).
@@ -212,7 +212,7 @@ class BatchInfo:
         Bit flags (:data:`c3bf.barriers.FLAG_LOW_SPEED` ...); :meth:`flag_names` decodes one.
     modified : ndarray of bool, shape (B,)
     r : ndarray, shape (B, N)
-        Enclosing radius enforced, m.
+        Enclosing radius enforced, m (0 on masked entries).
     """
 
     status: np.ndarray
