@@ -183,3 +183,24 @@ def test_parallel_kernel_equals_serial():
     rb = BatchSimulator("unicycle", duration=1.0, backend="numba", parallel=True).run(**sc)
     np.testing.assert_array_equal(ra.final_state, rb.final_state)
     np.testing.assert_array_equal(ra.min_clearance, rb.min_clearance)
+
+
+@pytest.mark.parametrize("model_name", ("unicycle", "bicycle", "bicycle-exact", "point2d"))
+def test_planar_kinematics_kernel_equals_model_point(model_name):
+    """The compiled reference-point kinematics == model.point, state by state (p_v, v_v, a_0, B_v, B_p)."""
+    from c3bf.batch import _kernels
+    from c3bf.batch.filter import _numba_model
+
+    model = c3bf.make_model(model_name)
+    kind, param = _numba_model(model)
+    X = np.random.default_rng(3).normal(size=(200, model.n)) * 2.0
+    pk = model.point(X)
+    for i, x in enumerate(X):
+        out = _kernels.point(int(kind), param, x)
+        np.testing.assert_allclose(out[0:2], pk.position[i], rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(out[2:4], pk.velocity[i], rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(out[4:6], pk.accel_drift[i], rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(np.reshape(out[6:10], (2, 2)), pk.accel_input[i], rtol=1e-14, atol=1e-14)
+        Bp = np.zeros((2, 2)) if pk.vel_input is None else pk.vel_input[i]
+        assert out[14] == (pk.vel_input is not None)
+        np.testing.assert_allclose(np.reshape(out[10:14], (2, 2)), Bp, rtol=1e-14, atol=1e-14)
