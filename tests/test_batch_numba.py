@@ -119,13 +119,20 @@ def test_backend_selection_and_errors():
     assert BatchSafetyFilter(model).backend == "numba"  # auto, numba importable
     assert BatchSafetyFilter(model, "c3bf-projection").backend == "numba"
 
-    class Shifted(type(model)):  # a subclass may change the kinematics: not compiled
+    class Shifted(type(model)):  # a subclass may change the kinematics: the general kernel, fed by its point()
         pass
 
     sub = Shifted()
-    assert BatchSafetyFilter(sub).backend == "numpy"
+    assert BatchSafetyFilter(sub).backend == "numba" and not BatchSafetyFilter(sub)._planar_kernel
+    assert BatchSafetyFilter(model)._planar_kernel
+    from c3bf.barriers.cone import CollisionConeCBF
+
+    class MyBarrier(CollisionConeCBF):  # a subclass may change h: not compiled
+        name = "my-c3bf"
+
+    assert BatchSafetyFilter(model, MyBarrier()).backend == "numpy"
     with pytest.raises(C3BFInputError, match="backend='numba'"):
-        BatchSafetyFilter(sub, backend="numba")
+        BatchSafetyFilter(model, MyBarrier(), backend="numba")
     with pytest.raises(C3BFInputError, match="backend"):
         BatchSafetyFilter(model, backend="cuda")
     bf = BatchSafetyFilter(model, backend="numba")
@@ -210,3 +217,24 @@ def test_parallel_kernel_equals_serial():
     rb = psim.run(**sc)
     np.testing.assert_array_equal(ra.final_state, rb.final_state)
     np.testing.assert_array_equal(ra.min_clearance, rb.min_clearance)
+
+
+@pytest.mark.parametrize("model_name", ("unicycle", "bicycle", "bicycle-exact", "point2d"))
+def test_planar_kinematics_kernel_equals_model_point(model_name):
+    """The compiled reference-point kinematics == model.point, state by state (p_v, v_v, a_0, B_v, B_p)."""
+    from c3bf.batch import _kernels
+    from c3bf.batch.filter import _numba_model
+
+    model = c3bf.make_model(model_name)
+    kind, param = _numba_model(model)
+    X = np.random.default_rng(3).normal(size=(200, model.n)) * 2.0
+    pk = model.point(X)
+    for i, x in enumerate(X):
+        out = _kernels.point(int(kind), param, x)
+        np.testing.assert_allclose(out[0:2], pk.position[i], rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(out[2:4], pk.velocity[i], rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(out[4:6], pk.accel_drift[i], rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(np.reshape(out[6:10], (2, 2)), pk.accel_input[i], rtol=1e-14, atol=1e-14)
+        Bp = np.zeros((2, 2)) if pk.vel_input is None else pk.vel_input[i]
+        assert out[14] == (pk.vel_input is not None)
+        np.testing.assert_allclose(np.reshape(out[10:14], (2, 2)), Bp, rtol=1e-14, atol=1e-14)

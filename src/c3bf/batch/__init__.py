@@ -1,7 +1,7 @@
 """Batched safety filtering of many states at once (NumPy-vectorised, or compiled).
 
 * :class:`BatchSafetyFilter`: B states filtered in one call, the same answers
-  as :class:`c3bf.SafetyFilter` row by row (planar two-input models);
+  as :class:`c3bf.SafetyFilter` row by row (every model);
   ``backend="auto" | "numba" | "numpy"``: with the optional extra ``fast``
   (numba) installed, ``"auto"`` runs compiled kernels that perform the same
   operations as the NumPy code; without numba everything runs on NumPy.
@@ -13,14 +13,12 @@
 from typing import Any
 
 from c3bf.batch.filter import BatchInfo, BatchSafetyFilter, numba_available, obstacle_arrays
-from c3bf.qp.enumeration import solve_two_input
 
 __all__ = [
     "BatchSafetyFilter",
     "BatchInfo",
     "obstacle_arrays",
     "numba_available",
-    "solve_two_input",
     "BatchSimulator",
     "BatchResult",
     "random_scenarios",

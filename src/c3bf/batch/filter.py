@@ -22,7 +22,7 @@ installed, else by DAQP, row by row.  The single filter's closed form for one
 obstacle is exact, so is each of these.
 
 Options as the single-state filter: ``slack_penalty`` (every row with an obstacle is solved as
-its slack QP, DAQP row by row, status ``"relaxed"`` where slack was used) and ``fallback``
+its slack QP, status ``"relaxed"`` where slack was used) and ``fallback``
 (the least-violation method).  Fallbacks, as the single-state filter:
 
 * one obstacle (``N = 1``) and diagonal ``W``: an infeasible row returns the
@@ -39,18 +39,23 @@ about that tolerance (1e-6 relative) on nearly-degenerate rows; the
 
 Backends (``backend=``): ``"numpy"`` is the vectorised implementation above;
 ``"numba"`` (optional extra ``fast``: ``pip install 'c3bf[fast]'``) runs
-compiled kernels (:mod:`c3bf.batch._kernels`) that compute the same
-kinematics, barrier, Lie derivatives and enumeration row by row, with the
-same floating-point operations and tolerances.  Infeasible rows with
+compiled kernels (:mod:`c3bf.batch._kernels`).  For the built-in planar
+two-input models (unicycle, bicycle, bicycle-exact, point2d) the kinematics,
+barrier, Lie derivatives and enumeration are compiled row by row with the
+same floating-point operations and tolerances as the numpy backend.  For any
+other model (point3d, quadrotor, subclasses) the kinematics are the model's own
+``point`` evaluated over the batch in numpy, and the barrier, the projection of
+cylinders, the Lie derivatives, the dense QP (:func:`c3bf._numba.qp.solve_qp_into`)
+and the fallbacks run in one compiled row loop.  Infeasible rows with
 ``fallback="exact"`` get the exact least-violating input inside the compiled
-row loop (:func:`c3bf._numba.qp.least_violation_into`, the compiled twin of
-:func:`c3bf.qp.solve_least_violation_exact` that the numpy backend calls:
-equal to about 1e-7 of the box); with ``fallback="penalty"`` they go through
-the single filter's DAQP slack QP in Python, row by row, as do all rows with
-``slack_penalty``.  ``"auto"``
-(default) takes numba when it is importable and the model and barrier are
-built-in ones it covers (unicycle, bicycle, bicycle-exact, point2d;
-c3bf, c3bf-projection, hocbf, ho-sqrt, ellipse), numpy otherwise.  The first
+loop (:func:`c3bf._numba.qp.least_violation_into`, the compiled twin of
+:func:`c3bf.qp.solve_least_violation_exact`: equal to about 1e-7 of the box);
+with ``fallback="penalty"`` they go through the single filter's DAQP slack QP
+in Python, row by row.  With ``slack_penalty`` the slack QP of each row is
+solved in the compiled loop too (:func:`c3bf.batch._kernels.solve_relaxed_into`,
+the dense QP on ``(u, s)``), DAQP only where that fails.  ``"auto"``
+(default) takes numba when it is importable and the barrier is a built-in one
+(c3bf, c3bf-projection, hocbf, ho-sqrt, ellipse), numpy otherwise.  The first
 numba call compiles the kernels (a few seconds, cached on disk afterwards).
 """
 
@@ -64,15 +69,14 @@ from typing import Any, Sequence
 import numpy as np
 
 from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, flag_names, make_barrier
-from c3bf.qp.enumeration import solve_two_input
 from c3bf.errors import C3BFInputError
 from c3bf.filter import FEAS_TOL, FilterConfig, SafetyFilter, Status
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
-from c3bf.qp import solve_daqp
+from c3bf.qp import enumeration, solve_daqp
+from c3bf.qp.enumeration import solve_two_input
 
 __all__ = ["BatchSafetyFilter", "BatchInfo", "obstacle_arrays"]
-
 
 
 class ModelKind(IntEnum):
@@ -96,7 +100,6 @@ class BarrierKind(IntEnum):
 _LABELS = np.array([s.label for s in sorted(Status)])
 _CODE_OF = {s.label: int(s) for s in Status}
 BACKENDS = ("auto", "numba", "numpy")
-
 
 
 def _single_filter(config: FilterConfig) -> SafetyFilter:
@@ -158,14 +161,16 @@ def _numba_barrier(barrier: Barrier) -> tuple[BarrierKind, float] | None:
     return None
 
 
-def _numba_consts() -> np.ndarray:
+def _numba_consts(slack_penalty: float | None) -> np.ndarray:
+    """Tolerances and constants the kernels read (indices in :mod:`c3bf.batch._kernels`); last: ``rho`` or 0."""
     from c3bf.barriers import base
-    from c3bf.qp import enumeration as qp2
 
     from c3bf._numba import qp as compiled_qp
 
-    return np.array([base.BAND, base.LOW_SPEED * base.LOW_SPEED, base.SPEED_EPS, NO_INPUT_TOL, qp2.FEAS_REL,
-                     qp2.MULT_TOL, qp2.DET_TOL, FEAS_TOL, compiled_qp.FEAS_REL, compiled_qp.DEP_TOL])
+    return np.array([base.BAND, base.LOW_SPEED * base.LOW_SPEED, base.SPEED_EPS, NO_INPUT_TOL,
+                     enumeration.FEAS_REL, enumeration.MULT_TOL, enumeration.DET_TOL, FEAS_TOL,
+                     compiled_qp.FEAS_REL, compiled_qp.DEP_TOL,
+                     0.0 if slack_penalty is None else float(slack_penalty)])
 
 
 def _resolve_backend(backend: str, model: Model, barrier: Barrier) -> str:
@@ -173,15 +178,15 @@ def _resolve_backend(backend: str, model: Model, barrier: Barrier) -> str:
         raise C3BFInputError(f"BatchSafetyFilter backend: expected one of {BACKENDS}, got {backend!r}")
     if backend == "numpy":
         return "numpy"
-    covered = _numba_model(model) is not None and _numba_barrier(barrier) is not None
+    covered = _numba_barrier(barrier) is not None  # any model: the general kernel takes its point() values
     if backend == "auto":
         return "numba" if covered and numba_available() else "numpy"
     if not numba_available():
         raise C3BFInputError("BatchSafetyFilter backend='numba': numba is not installed (pip install 'c3bf[fast]')")
     if not covered:
         raise C3BFInputError(
-            f"BatchSafetyFilter backend='numba': expected a built-in unicycle/bicycle/point2d model and a "
-            f"c3bf/hocbf/ho-sqrt/ellipse barrier, got {type(model).__name__} with {type(barrier).__name__}"
+            f"BatchSafetyFilter backend='numba': expected a built-in c3bf/c3bf-projection/hocbf/ho-sqrt/ellipse "
+            f"barrier, got {type(barrier).__name__}"
         )
     return "numba"
 
@@ -193,11 +198,13 @@ class BatchInfo:
     Attributes
     ----------
     status : ndarray of str, shape (B,)
-        ``"optimal"``, ``"infeasible"`` (fallback used) or ``"error"``, as :class:`c3bf.FilterInfo`.
+        ``"optimal"``, ``"relaxed"`` (slack used), ``"infeasible"`` (fallback used) or ``"error"``,
+        as :class:`c3bf.FilterInfo` (the labels of :class:`c3bf.filter.Status`).
     h, Lf_h : ndarray, shape (B, N)
-    Lg_h : ndarray, shape (B, N, 2)
+        ``inf`` / 0 on masked entries.
+    Lg_h : ndarray, shape (B, N, m)
     residual : ndarray, shape (B, N)
-        ``Lf_h + Lg_h u + gamma h`` at the returned ``u``.
+        ``Lf_h + Lg_h u + gamma h`` at the returned ``u`` (0 on masked entries).
     active : ndarray of bool, shape (B, N)
     slack : ndarray, shape (B, N)
         Violation left (zero when optimal).
@@ -205,7 +212,7 @@ class BatchInfo:
         Bit flags (:data:`c3bf.barriers.FLAG_LOW_SPEED` ...); :meth:`flag_names` decodes one.
     modified : ndarray of bool, shape (B,)
     r : ndarray, shape (B, N)
-        Enclosing radius enforced, m.
+        Enclosing radius enforced, m (0 on masked entries).
     """
 
     status: np.ndarray
@@ -288,8 +295,8 @@ class BatchSafetyFilter:
         Added to every enclosing radius, m.
     slack_penalty : float, optional
         ``rho`` of the relaxed QP (as :class:`c3bf.SafetyFilter`): every row with an obstacle is
-        solved as the single filter's slack QP (DAQP, row by row), status ``"relaxed"`` where
-        slack was used.  ``None`` (default): hard constraints.
+        solved as the single filter's slack QP (numpy backend: DAQP row by row; numba: compiled),
+        status ``"relaxed"`` where slack was used.  ``None`` (default): hard constraints.
     fallback : {"penalty", "exact"}, optional
         The least-violation method for infeasible rows (as :class:`c3bf.SafetyFilter`; default
         :data:`c3bf.filter.config.DEFAULT_FALLBACK`).
@@ -353,18 +360,21 @@ class BatchSafetyFilter:
             self._box_G[k, i] = sgn
             self._box_g[k] = val
         self._box_fixed = fixed
-        self._fixc = np.array([c for c, _v in fixed], dtype=np.int64)
-        self._fixv = np.array([v for _c, v in fixed], dtype=float)
+        self._box_fixed_coord = np.array([c for c, _v in fixed], dtype=np.int64)
+        self._box_fixed_value = np.array([v for _c, v in fixed], dtype=float)
         self.backend = _resolve_backend(backend, model, config.barrier)
         if self.backend == "numba":
             from c3bf.batch import _kernels
 
             self._kernels = _kernels
-            kind, self._model_param = _numba_model(model)
+            planar = _numba_model(model)
+            #: the planar two-input kernel (compiled kinematics, enumeration) or the general one
+            self._planar_kernel = planar is not None
+            kind, self._model_param = planar if planar is not None else (-1, 0.0)
             self._model_kind = int(kind)
             bkind, self._barrier_param = _numba_barrier(config.barrier)
             self._barrier_kind = int(bkind)
-            self._consts = _numba_consts()
+            self._consts = _numba_consts(config.slack_penalty)
         self.parallel = bool(parallel)
 
     # ------------------------------------------------------------------
@@ -405,7 +415,8 @@ class BatchSafetyFilter:
         if arr.ndim == 2:
             arr = np.broadcast_to(arr, (B,) + arr.shape)
         if arr.shape != (B, N, d):
-            raise C3BFInputError(f"BatchSafetyFilter {name}: expected shape ({N}, {d}) or ({B}, {N}, {d}), got {arr.shape}")
+            raise C3BFInputError(
+                f"BatchSafetyFilter {name}: expected shape ({N}, {d}) or ({B}, {N}, {d}), got {arr.shape}")
         return arr
 
     def _projection_axes(self, B: int, N: int, value: Any, M: np.ndarray | None) -> np.ndarray | None:
@@ -617,7 +628,7 @@ class BatchSafetyFilter:
             ``slack = 0``, ``active = False``, ``flags = 0``, ``r = 0``.
         projection_axes : array_like, shape (N, d) or (B, N, d), optional
             Axis of each cylinder the barrier projects (``c3bf-projection``): ``h(P p, P v)`` with
-            ``P = I - n n^T``, ``n`` the normalised axis; a zero row is not projected.  numpy backend.
+            ``P = I - n n^T``, ``n`` the normalised axis; a zero row is not projected.
 
         Returns
         -------
@@ -634,9 +645,9 @@ class BatchSafetyFilter:
         if not np.all(np.isfinite(U)):
             raise C3BFInputError("BatchSafetyFilter u_ref: expected finite values")
         if self.backend == "numba":
-            if projection_axes is not None:
-                raise C3BFInputError("BatchSafetyFilter projection_axes: expected backend='numpy'")
-            return self._call_numba(X, U, centers, velocities, radii, axes, mask)
+            if self._planar_kernel and projection_axes is None:
+                return self._call_numba(X, U, centers, velocities, radii, axes, mask)
+            return self._call_numba_general(X, U, centers, velocities, radii, axes, mask, projection_axes)
         C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, mask=mask)
         N = C.shape[1]
         h, Lf, Lg, flags, r = self._lie(X, C, V, R, Ax, M, self._projection_axes(B, N, projection_axes, M))
@@ -720,10 +731,11 @@ class BatchSafetyFilter:
         single = self.single
         relaxed = self.slack_penalty is not None
         run = kern.filter_batch_parallel if self.parallel else kern.filter_batch
-        run(self._model_kind, self._model_param, self._barrier_kind, self._barrier_param, self.gamma, X, U, C, V, R, Ax, Mc,
-            self.robot_radius, self.margin, self._box_G, self._box_g, self._fixc, self._fixv,
-            self.Winv, self.W, self.u_min, self.u_max, self.config.w_diag is not None, relaxed, self.fallback == "exact",
-            self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack, modified, has_axes, has_mask)
+        run(self._model_kind, self._model_param, self._barrier_kind, self._barrier_param, self.gamma, X, U, C, V, R,
+            Ax, Mc, self.robot_radius, self.margin, self._box_G, self._box_g, self._box_fixed_coord,
+            self._box_fixed_value, self.Winv, self.W, self.u_min, self.u_max, self.config.w_diag is not None, relaxed,
+            self.fallback == "exact", self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack,
+            modified, has_axes, has_mask)
         bad = np.flatnonzero(code == kern.NEEDS_CALLER_QP)
         if bad.size:  # the numpy backend's DAQP solves (slack QP or least violation), then the same diagnostics
             ub, sb = (self._relaxed if relaxed else self._least_violation)(bad, U, Lg, b, M)
@@ -748,6 +760,53 @@ class BatchSafetyFilter:
             X, U, C, V, R, Ax, has_axes, M)
         info = BatchInfo(status=_LABELS[code], h=h, Lf_h=Lf, Lg_h=Lg, residual=residual,
                          active=active, slack=slack, flags=flags, modified=modified, r=r)
+        return u, info
+
+    def _call_numba_general(self, X, U, centers, velocities, radii, axes, mask, projection_axes):
+        """The compiled filter for any model: kinematics from ``model.point`` (numpy, over the batch), the rest
+        (barrier, Lie derivatives, dense QP, fallbacks) in :func:`c3bf.batch._kernels.filter_rows_general`."""
+        kern = self._kernels
+        B, m = U.shape
+        C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, mask=mask)
+        N = C.shape[1]
+        Pn = self._projection_axes(B, N, projection_axes, M)
+        pos, vel, a0, Bv, Bp = self.model.point(X)
+        has_bp = Bp is not None
+        f64 = (lambda a: np.ascontiguousarray(a, dtype=float))
+        POS, VEL, A0, BV = f64(pos), f64(vel), f64(a0), f64(Bv)
+        BP = f64(Bp) if has_bp else np.zeros((1, 1, 1))
+        C, V, R, U = f64(C), f64(V), f64(R), f64(U)
+        has_axes = axes is not None
+        Axc = f64(Ax) if has_axes else np.zeros((1, 1, self.d))
+        has_mask = M is not None
+        Mc = M if has_mask else np.ones((1, 1), dtype=np.bool_)
+        PN = f64(Pn) if Pn is not None else np.zeros((1, 1, self.d))
+        h, Lf, b, r, residual, slack = (np.empty((B, N)) for _ in range(6))
+        Lg = np.empty((B, N, m))
+        flags = np.empty((B, N), dtype=np.int64)
+        active = np.empty((B, N), dtype=bool)
+        u = np.empty((B, m))
+        code = np.empty(B, dtype=np.int8)
+        modified = np.empty(B, dtype=bool)
+        relaxed = self.slack_penalty is not None
+        lo, hi = f64(self.u_min), f64(self.u_max)
+        args = (self._barrier_kind, self._barrier_param, self.gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Axc,
+                PN, Mc, self.robot_radius, self.margin, f64(self.W), lo, hi, self.config.w_diag is not None, relaxed,
+                self.fallback == "exact", self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack,
+                modified, has_axes, has_mask, Pn is not None)
+        if self.parallel:
+            kern.filter_rows_general_parallel(*args)
+        else:
+            kern.filter_rows_general(0, B, *args)
+        bad = np.flatnonzero(code == kern.NEEDS_CALLER_QP)
+        if bad.size:  # the numpy backend's DAQP solves (slack QP or least violation), then the same diagnostics
+            ub, sb = (self._relaxed if relaxed else self._least_violation)(bad, U, Lg, b, M)
+            u[bad] = ub
+            code[bad] = [_CODE_OF[str(st)] for st in sb]
+            kern.finish_rows_general(bad, U, Lg, b, lo, hi, relaxed, self._consts, u, code, residual, active, slack,
+                                     modified)
+        info = BatchInfo(status=_LABELS[code], h=h, Lf_h=Lf, Lg_h=Lg, residual=residual, active=active,
+                         slack=slack, flags=flags, modified=modified, r=r)
         return u, info
 
     # c3bf.batch.sim (replaced by sim-batch's c3bf.sim.batch) still reads the old private names
