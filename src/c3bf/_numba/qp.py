@@ -72,6 +72,7 @@ import math
 
 import numpy as np
 from numba import njit, prange
+from numpy.typing import ArrayLike
 
 from c3bf.errors import C3BFInputError
 
@@ -662,13 +663,33 @@ def solve_qp_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult):
 
 @njit(**_JIT)
 def solve_qp(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter):
-    """Strictly convex QP ``min (u - u_ref)^T W (u - u_ref)``, ``A u >= b``, ``lo <= u <= hi``: ``(u, status)``.
+    """Strictly convex QP ``min (u - u_ref)^T W (u - u_ref)`` s.t. ``A u >= b``, ``lo <= u <= hi``.
 
-    Goldfarb-Idnani dual active set (module docstring).  ``W`` (m, m) symmetric positive definite,
-    ``u_ref`` (m,), ``A`` (K, m), ``b`` (K,), ``lo``/``hi`` (m,) (``+-inf`` or beyond ``+-1e29``: no bound).
-    ``feas_rel``: relative feasibility tolerance (:data:`FEAS_REL`); ``dep_tol``: linear-dependence
-    tolerance (:data:`DEP_TOL`); ``max_iter``: bound on add/drop steps (:func:`default_max_iter`).
-    Status 0 optimal, 1 infeasible, 2 error; ``u`` is ``clip(u_ref)`` unless 0.
+    Goldfarb-Idnani dual active set (module docstring).
+
+    Parameters
+    ----------
+    W : ndarray, shape (m, m)
+        Symmetric positive definite (only ``(W + W^T) / 2`` is used).
+    u_ref : ndarray, shape (m,)
+    A : ndarray, shape (K, m)
+    b : ndarray, shape (K,)
+        ``b_j = -inf``: inert row.
+    lo, hi : ndarray, shape (m,)
+        ``+-inf`` or beyond ``+-1e29``: no bound.
+    feas_rel : float
+        Relative feasibility tolerance (:data:`FEAS_REL`).
+    dep_tol : float
+        Linear-dependence tolerance (:data:`DEP_TOL`).
+    max_iter : int
+        Bound on add/drop steps (:func:`default_max_iter`).
+
+    Returns
+    -------
+    u : ndarray, shape (m,)
+        The optimum if ``status == 0``, else ``clip(u_ref)``.
+    status : int
+        0 optimal, 1 infeasible, 2 error.
     """
     u = np.empty(u_ref.shape[0])
     mult = np.empty(A.shape[0])
@@ -1236,7 +1257,7 @@ def least_violation_rows(W, U, A, b, lo, hi, feas_rel, dep_tol, max_iter):
 # validated entry points (NumPy arrays in, NumPy arrays out)
 
 
-def _float_array(name: str, value, shape: tuple, allow_neg_inf: bool = False) -> np.ndarray:
+def _float_array(name: str, value: ArrayLike, shape: tuple, allow_neg_inf: bool = False) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -1306,9 +1327,41 @@ def _check_rows(W, U, A, b, lo, hi):
     return W, U, A, b, lo_, hi_
 
 
-def solve_qp_checked(W, u_ref, A, b, lo=None, hi=None, *, feas_rel: float = FEAS_REL, dep_tol: float = DEP_TOL,
-                     max_iter: int | None = None) -> tuple[np.ndarray, int]:
-    """Validate the arrays and call :func:`solve_qp`; returns ``(u, status)`` (``lo``/``hi`` None: no bound).
+def solve_qp_checked(
+    W: ArrayLike,
+    u_ref: ArrayLike,
+    A: ArrayLike,
+    b: ArrayLike,
+    lo: ArrayLike | None = None,
+    hi: ArrayLike | None = None,
+    *,
+    feas_rel: float = FEAS_REL,
+    dep_tol: float = DEP_TOL,
+    max_iter: int | None = None,
+) -> tuple[np.ndarray, int]:
+    """The CBF-QP ``min (u - u_ref)^T W (u - u_ref)`` s.t. ``A u >= b``, ``lo <= u <= hi``, validated.
+
+    Parameters
+    ----------
+    W : array_like, shape (m, m)
+        Symmetric positive definite tracking weight.
+    u_ref : array_like, shape (m,)
+        Reference input.
+    A : array_like, shape (K, m)
+    b : array_like, shape (K,)
+        Rows ``A_j u >= b_j``; ``b_j = -inf`` marks an inert (masked) row.
+    lo, hi : array_like, shape (m,), optional
+        Input bounds; None, ``+-inf`` or beyond ``+-1e29`` for none.
+    feas_rel, dep_tol, max_iter
+        Tolerances and iteration bound of :func:`solve_qp` (defaults :data:`FEAS_REL`, :data:`DEP_TOL`,
+        :func:`default_max_iter`).
+
+    Returns
+    -------
+    u : ndarray, shape (m,)
+        The optimum (status 0), else ``clip(u_ref)``; always finite and in the box.
+    status : int
+        0 optimal, 1 infeasible, 2 error (``c3bf.filter.Status`` values).
 
     Raises
     ------
@@ -1321,11 +1374,35 @@ def solve_qp_checked(W, u_ref, A, b, lo=None, hi=None, *, feas_rel: float = FEAS
     return u, int(status)
 
 
-def least_violation_checked(W, u_ref, A, b, lo=None, hi=None, *, feas_rel: float = FEAS_REL,
-                            dep_tol: float = DEP_TOL, max_iter: int | None = None) -> tuple[np.ndarray, int]:
-    """Validate the arrays and call :func:`least_violation`; returns ``(u, status)``.
+def least_violation_checked(
+    W: ArrayLike,
+    u_ref: ArrayLike,
+    A: ArrayLike,
+    b: ArrayLike,
+    lo: ArrayLike | None = None,
+    hi: ArrayLike | None = None,
+    *,
+    feas_rel: float = FEAS_REL,
+    dep_tol: float = DEP_TOL,
+    max_iter: int | None = None,
+) -> tuple[np.ndarray, int]:
+    """The least-violating input ``argmin V(u) = sum_j max(0, b_j - A_j u)^2`` over the box, validated.
 
-    ``slack = max(0, b - A u)`` is the caller's to compute.  Raises as :func:`solve_qp_checked`.
+    Among the minimisers, the one nearest ``u_ref`` in the ``W`` metric (module docstring).  Parameters as
+    :func:`solve_qp_checked` (``max_iter`` bounds the tie-break QP).
+
+    Returns
+    -------
+    u : ndarray, shape (m,)
+        Finite and in the box; ``slack = max(0, b - A u)`` is the caller's to compute.
+    status : int
+        1 (infeasible: the fallback answer) or 2 (error: stage 1 failed; the least violating of a few box
+        points).
+
+    Raises
+    ------
+    C3BFInputError
+        As :func:`solve_qp_checked`.
     """
     W, u_ref, A, b, lo_, hi_ = _check_problem(W, u_ref, A, b, lo, hi)
     it = default_max_iter(A.shape[0], u_ref.shape[0]) if max_iter is None else int(max_iter)
@@ -1333,18 +1410,60 @@ def least_violation_checked(W, u_ref, A, b, lo=None, hi=None, *, feas_rel: float
     return u, int(status)
 
 
-def solve_qp_rows_checked(W, U, A, b, lo=None, hi=None, *, feas_rel: float = FEAS_REL, dep_tol: float = DEP_TOL,
-                          max_iter: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Validate and call :func:`solve_qp_rows`: ``U`` (R, m), ``A`` (R, K, m), ``b`` (R, K) -> ``(u, status)``."""
+def solve_qp_rows_checked(
+    W: ArrayLike,
+    U: ArrayLike,
+    A: ArrayLike,
+    b: ArrayLike,
+    lo: ArrayLike | None = None,
+    hi: ArrayLike | None = None,
+    *,
+    feas_rel: float = FEAS_REL,
+    dep_tol: float = DEP_TOL,
+    max_iter: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`solve_qp_checked` for ``R`` problems sharing ``W`` and the box, rows in parallel.
+
+    Parameters
+    ----------
+    W : array_like, shape (m, m)
+    U : array_like, shape (R, m)
+        Reference inputs.
+    A : array_like, shape (R, K, m)
+    b : array_like, shape (R, K)
+        Pad problems with fewer rows with ``b = -inf`` (inert).
+    lo, hi, feas_rel, dep_tol, max_iter
+        As :func:`solve_qp_checked`.
+
+    Returns
+    -------
+    u : ndarray, shape (R, m)
+    status : ndarray of int8, shape (R,)
+    """
     W, U, A, b, lo_, hi_ = _check_rows(W, U, A, b, lo, hi)
     it = default_max_iter(A.shape[1], U.shape[1]) if max_iter is None else int(max_iter)
     return solve_qp_rows(W, U, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
 
 
-def least_violation_rows_checked(W, U, A, b, lo=None, hi=None, *, feas_rel: float = FEAS_REL,
-                                 dep_tol: float = DEP_TOL, max_iter: int | None = None
-                                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Validate and call :func:`least_violation_rows` (shapes as :func:`solve_qp_rows_checked`)."""
+def least_violation_rows_checked(
+    W: ArrayLike,
+    U: ArrayLike,
+    A: ArrayLike,
+    b: ArrayLike,
+    lo: ArrayLike | None = None,
+    hi: ArrayLike | None = None,
+    *,
+    feas_rel: float = FEAS_REL,
+    dep_tol: float = DEP_TOL,
+    max_iter: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`least_violation_checked` for ``R`` problems (shapes as :func:`solve_qp_rows_checked`).
+
+    Returns
+    -------
+    u : ndarray, shape (R, m)
+    status : ndarray of int8, shape (R,)
+    """
     W, U, A, b, lo_, hi_ = _check_rows(W, U, A, b, lo, hi)
     it = default_max_iter(A.shape[1], U.shape[1]) if max_iter is None else int(max_iter)
     return least_violation_rows(W, U, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
