@@ -1005,11 +1005,9 @@ def least_violation_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, f
     size = fws[o + 2 * K:o + 3 * K]
     b2 = fws[o + 3 * K:o + 4 * K]
     mult = fws[o + 4 * K:o + 5 * K]
-    yr = fws[o + 5 * K:o + 6 * K]
-    rn = fws[o + 6 * K:o + 7 * K]
-    qn = fws[o + 7 * K:o + 8 * K]
-    bpn = fws[o + 8 * K:o + 9 * K]
-    o += 9 * K
+    qn = fws[o + 5 * K:o + 6 * K]
+    bpn = fws[o + 6 * K:o + 7 * K]
+    o += 7 * K
     cc = fws[o + 0 * m:o + 1 * m]
     D = fws[o + 1 * m:o + 2 * m]
     vlo = fws[o + 2 * m:o + 3 * m]
@@ -1022,19 +1020,17 @@ def least_violation_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, f
     u2 = fws[o + 9 * m:o + 10 * m]
     best = fws[o + 10 * m:o + 11 * m]
     cand = fws[o + 11 * m:o + 12 * m]
-    solr = fws[o + 12 * m:o + 13 * m]
-    gn = fws[o + 13 * m:o + 14 * m]
-    dn = fws[o + 14 * m:o + 15 * m]
-    tmn = fws[o + 15 * m:o + 16 * m]
-    soln = fws[o + 16 * m:o + 17 * m]
-    vnn = fws[o + 17 * m:o + 18 * m]
+    gn = fws[o + 12 * m:o + 13 * m]
+    dn = fws[o + 13 * m:o + 14 * m]
+    tmn = fws[o + 14 * m:o + 15 * m]
+    soln = fws[o + 15 * m:o + 16 * m]
+    vnn = fws[o + 16 * m:o + 17 * m]
     o = qi
     keep = iws[o:o + K]
     o += K
-    pivr = iws[o + 0 * m:o + 1 * m]
-    freen = iws[o + 1 * m:o + 2 * m]
-    pivn = iws[o + 2 * m:o + 3 * m]
-    fidxn = iws[o + 3 * m:o + 4 * m]
+    freen = iws[o + 0 * m:o + 1 * m]
+    pivn = iws[o + 1 * m:o + 2 * m]
+    fidxn = iws[o + 2 * m:o + 3 * m]
     ok = True
     for i in range(m):
         if not math.isfinite(u_ref[i]):
@@ -1178,7 +1174,7 @@ def least_violation_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, f
 def _lv_work_sizes(m, K):
     """Lengths ``(floats, ints)`` of the workspace of :func:`least_violation_ws` (it holds a QP workspace)."""
     qf, qi = _qp_work_sizes(m, K)
-    return qf + 2 * m * m + 2 * K * m + (K + m) * m + (K + m) + 9 * K + 18 * m, qi + K + 4 * m
+    return qf + 2 * m * m + 2 * K * m + (K + m) * m + (K + m) + 7 * K + 17 * m, qi + K + 3 * m
 
 
 
