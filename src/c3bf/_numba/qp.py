@@ -64,6 +64,13 @@ makes the QP infeasible); status codes are those of ``c3bf.filter.Status``
 the box: ``clip(u_ref)`` when the QP is infeasible or fails (``clip(0)`` if
 ``u_ref`` is not finite).  Tolerances are arguments (no globals are read, so
 cached compilations never hold stale values).
+
+Three forms of each kernel: ``solve_qp`` / ``least_violation`` return
+``(u, status)``; ``*_into`` write ``u`` into the caller's array;
+``*_ws`` also take a reusable workspace (:func:`qp_workspace`,
+:func:`lv_workspace`, sized for ``(m, K_max)``) and allocate nothing, for
+calls inside compiled row loops.  ``*_rows`` run rows in parallel;
+``*_checked`` validate NumPy input and raise ``C3BFInputError``.
 """
 
 from __future__ import annotations
