@@ -64,6 +64,13 @@ makes the QP infeasible); status codes are those of ``c3bf.filter.Status``
 the box: ``clip(u_ref)`` when the QP is infeasible or fails (``clip(0)`` if
 ``u_ref`` is not finite).  Tolerances are arguments (no globals are read, so
 cached compilations never hold stale values).
+
+Three forms of each kernel: ``solve_qp`` / ``least_violation`` return
+``(u, status)``; ``*_into`` write ``u`` into the caller's array;
+``*_ws`` also take a reusable workspace (:func:`qp_workspace`,
+:func:`lv_workspace`, sized for ``(m, K_max)``) and allocate nothing, for
+calls inside compiled row loops.  ``*_rows`` run rows in parallel;
+``*_checked`` validate NumPy input and raise ``C3BFInputError``.
 """
 
 from __future__ import annotations
@@ -72,6 +79,7 @@ import math
 
 import numpy as np
 from numba import njit, prange
+from numpy.typing import ArrayLike
 
 from c3bf.errors import C3BFInputError
 
@@ -662,13 +670,33 @@ def solve_qp_into(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult):
 
 @njit(**_JIT)
 def solve_qp(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter):
-    """Strictly convex QP ``min (u - u_ref)^T W (u - u_ref)``, ``A u >= b``, ``lo <= u <= hi``: ``(u, status)``.
+    """Strictly convex QP ``min (u - u_ref)^T W (u - u_ref)`` s.t. ``A u >= b``, ``lo <= u <= hi``.
 
-    Goldfarb-Idnani dual active set (module docstring).  ``W`` (m, m) symmetric positive definite,
-    ``u_ref`` (m,), ``A`` (K, m), ``b`` (K,), ``lo``/``hi`` (m,) (``+-inf`` or beyond ``+-1e29``: no bound).
-    ``feas_rel``: relative feasibility tolerance (:data:`FEAS_REL`); ``dep_tol``: linear-dependence
-    tolerance (:data:`DEP_TOL`); ``max_iter``: bound on add/drop steps (:func:`default_max_iter`).
-    Status 0 optimal, 1 infeasible, 2 error; ``u`` is ``clip(u_ref)`` unless 0.
+    Goldfarb-Idnani dual active set (module docstring).
+
+    Parameters
+    ----------
+    W : ndarray, shape (m, m)
+        Symmetric positive definite (only ``(W + W^T) / 2`` is used).
+    u_ref : ndarray, shape (m,)
+    A : ndarray, shape (K, m)
+    b : ndarray, shape (K,)
+        ``b_j = -inf``: inert row.
+    lo, hi : ndarray, shape (m,)
+        ``+-inf`` or beyond ``+-1e29``: no bound.
+    feas_rel : float
+        Relative feasibility tolerance (:data:`FEAS_REL`).
+    dep_tol : float
+        Linear-dependence tolerance (:data:`DEP_TOL`).
+    max_iter : int
+        Bound on add/drop steps (:func:`default_max_iter`).
+
+    Returns
+    -------
+    u : ndarray, shape (m,)
+        The optimum if ``status == 0``, else ``clip(u_ref)``.
+    status : int
+        0 optimal, 1 infeasible, 2 error.
     """
     u = np.empty(u_ref.shape[0])
     mult = np.empty(A.shape[0])
@@ -984,11 +1012,9 @@ def least_violation_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, f
     size = fws[o + 2 * K:o + 3 * K]
     b2 = fws[o + 3 * K:o + 4 * K]
     mult = fws[o + 4 * K:o + 5 * K]
-    yr = fws[o + 5 * K:o + 6 * K]
-    rn = fws[o + 6 * K:o + 7 * K]
-    qn = fws[o + 7 * K:o + 8 * K]
-    bpn = fws[o + 8 * K:o + 9 * K]
-    o += 9 * K
+    qn = fws[o + 5 * K:o + 6 * K]
+    bpn = fws[o + 6 * K:o + 7 * K]
+    o += 7 * K
     cc = fws[o + 0 * m:o + 1 * m]
     D = fws[o + 1 * m:o + 2 * m]
     vlo = fws[o + 2 * m:o + 3 * m]
@@ -1001,19 +1027,17 @@ def least_violation_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, f
     u2 = fws[o + 9 * m:o + 10 * m]
     best = fws[o + 10 * m:o + 11 * m]
     cand = fws[o + 11 * m:o + 12 * m]
-    solr = fws[o + 12 * m:o + 13 * m]
-    gn = fws[o + 13 * m:o + 14 * m]
-    dn = fws[o + 14 * m:o + 15 * m]
-    tmn = fws[o + 15 * m:o + 16 * m]
-    soln = fws[o + 16 * m:o + 17 * m]
-    vnn = fws[o + 17 * m:o + 18 * m]
+    gn = fws[o + 12 * m:o + 13 * m]
+    dn = fws[o + 13 * m:o + 14 * m]
+    tmn = fws[o + 14 * m:o + 15 * m]
+    soln = fws[o + 15 * m:o + 16 * m]
+    vnn = fws[o + 16 * m:o + 17 * m]
     o = qi
     keep = iws[o:o + K]
     o += K
-    pivr = iws[o + 0 * m:o + 1 * m]
-    freen = iws[o + 1 * m:o + 2 * m]
-    pivn = iws[o + 2 * m:o + 3 * m]
-    fidxn = iws[o + 3 * m:o + 4 * m]
+    freen = iws[o + 0 * m:o + 1 * m]
+    pivn = iws[o + 1 * m:o + 2 * m]
+    fidxn = iws[o + 2 * m:o + 3 * m]
     ok = True
     for i in range(m):
         if not math.isfinite(u_ref[i]):
@@ -1157,7 +1181,7 @@ def least_violation_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, f
 def _lv_work_sizes(m, K):
     """Lengths ``(floats, ints)`` of the workspace of :func:`least_violation_ws` (it holds a QP workspace)."""
     qf, qi = _qp_work_sizes(m, K)
-    return qf + 2 * m * m + 2 * K * m + (K + m) * m + (K + m) + 9 * K + 18 * m, qi + K + 4 * m
+    return qf + 2 * m * m + 2 * K * m + (K + m) * m + (K + m) + 7 * K + 17 * m, qi + K + 3 * m
 
 
 
@@ -1236,7 +1260,7 @@ def least_violation_rows(W, U, A, b, lo, hi, feas_rel, dep_tol, max_iter):
 # validated entry points (NumPy arrays in, NumPy arrays out)
 
 
-def _float_array(name: str, value, shape: tuple, allow_neg_inf: bool = False) -> np.ndarray:
+def _float_array(name: str, value: ArrayLike, shape: tuple, allow_neg_inf: bool = False) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -1306,9 +1330,41 @@ def _check_rows(W, U, A, b, lo, hi):
     return W, U, A, b, lo_, hi_
 
 
-def solve_qp_checked(W, u_ref, A, b, lo=None, hi=None, *, feas_rel: float = FEAS_REL, dep_tol: float = DEP_TOL,
-                     max_iter: int | None = None) -> tuple[np.ndarray, int]:
-    """Validate the arrays and call :func:`solve_qp`; returns ``(u, status)`` (``lo``/``hi`` None: no bound).
+def solve_qp_checked(
+    W: ArrayLike,
+    u_ref: ArrayLike,
+    A: ArrayLike,
+    b: ArrayLike,
+    lo: ArrayLike | None = None,
+    hi: ArrayLike | None = None,
+    *,
+    feas_rel: float = FEAS_REL,
+    dep_tol: float = DEP_TOL,
+    max_iter: int | None = None,
+) -> tuple[np.ndarray, int]:
+    """The CBF-QP ``min (u - u_ref)^T W (u - u_ref)`` s.t. ``A u >= b``, ``lo <= u <= hi``, validated.
+
+    Parameters
+    ----------
+    W : array_like, shape (m, m)
+        Symmetric positive definite tracking weight.
+    u_ref : array_like, shape (m,)
+        Reference input.
+    A : array_like, shape (K, m)
+    b : array_like, shape (K,)
+        Rows ``A_j u >= b_j``; ``b_j = -inf`` marks an inert (masked) row.
+    lo, hi : array_like, shape (m,), optional
+        Input bounds; None, ``+-inf`` or beyond ``+-1e29`` for none.
+    feas_rel, dep_tol, max_iter
+        Tolerances and iteration bound of :func:`solve_qp` (defaults :data:`FEAS_REL`, :data:`DEP_TOL`,
+        :func:`default_max_iter`).
+
+    Returns
+    -------
+    u : ndarray, shape (m,)
+        The optimum (status 0), else ``clip(u_ref)``; always finite and in the box.
+    status : int
+        0 optimal, 1 infeasible, 2 error (``c3bf.filter.Status`` values).
 
     Raises
     ------
@@ -1321,11 +1377,35 @@ def solve_qp_checked(W, u_ref, A, b, lo=None, hi=None, *, feas_rel: float = FEAS
     return u, int(status)
 
 
-def least_violation_checked(W, u_ref, A, b, lo=None, hi=None, *, feas_rel: float = FEAS_REL,
-                            dep_tol: float = DEP_TOL, max_iter: int | None = None) -> tuple[np.ndarray, int]:
-    """Validate the arrays and call :func:`least_violation`; returns ``(u, status)``.
+def least_violation_checked(
+    W: ArrayLike,
+    u_ref: ArrayLike,
+    A: ArrayLike,
+    b: ArrayLike,
+    lo: ArrayLike | None = None,
+    hi: ArrayLike | None = None,
+    *,
+    feas_rel: float = FEAS_REL,
+    dep_tol: float = DEP_TOL,
+    max_iter: int | None = None,
+) -> tuple[np.ndarray, int]:
+    """The least-violating input ``argmin V(u) = sum_j max(0, b_j - A_j u)^2`` over the box, validated.
 
-    ``slack = max(0, b - A u)`` is the caller's to compute.  Raises as :func:`solve_qp_checked`.
+    Among the minimisers, the one nearest ``u_ref`` in the ``W`` metric (module docstring).  Parameters as
+    :func:`solve_qp_checked` (``max_iter`` bounds the tie-break QP).
+
+    Returns
+    -------
+    u : ndarray, shape (m,)
+        Finite and in the box; ``slack = max(0, b - A u)`` is the caller's to compute.
+    status : int
+        1 (infeasible: the fallback answer) or 2 (error: stage 1 failed; the least violating of a few box
+        points).
+
+    Raises
+    ------
+    C3BFInputError
+        As :func:`solve_qp_checked`.
     """
     W, u_ref, A, b, lo_, hi_ = _check_problem(W, u_ref, A, b, lo, hi)
     it = default_max_iter(A.shape[0], u_ref.shape[0]) if max_iter is None else int(max_iter)
@@ -1333,18 +1413,60 @@ def least_violation_checked(W, u_ref, A, b, lo=None, hi=None, *, feas_rel: float
     return u, int(status)
 
 
-def solve_qp_rows_checked(W, U, A, b, lo=None, hi=None, *, feas_rel: float = FEAS_REL, dep_tol: float = DEP_TOL,
-                          max_iter: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Validate and call :func:`solve_qp_rows`: ``U`` (R, m), ``A`` (R, K, m), ``b`` (R, K) -> ``(u, status)``."""
+def solve_qp_rows_checked(
+    W: ArrayLike,
+    U: ArrayLike,
+    A: ArrayLike,
+    b: ArrayLike,
+    lo: ArrayLike | None = None,
+    hi: ArrayLike | None = None,
+    *,
+    feas_rel: float = FEAS_REL,
+    dep_tol: float = DEP_TOL,
+    max_iter: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`solve_qp_checked` for ``R`` problems sharing ``W`` and the box, rows in parallel.
+
+    Parameters
+    ----------
+    W : array_like, shape (m, m)
+    U : array_like, shape (R, m)
+        Reference inputs.
+    A : array_like, shape (R, K, m)
+    b : array_like, shape (R, K)
+        Pad problems with fewer rows with ``b = -inf`` (inert).
+    lo, hi, feas_rel, dep_tol, max_iter
+        As :func:`solve_qp_checked`.
+
+    Returns
+    -------
+    u : ndarray, shape (R, m)
+    status : ndarray of int8, shape (R,)
+    """
     W, U, A, b, lo_, hi_ = _check_rows(W, U, A, b, lo, hi)
     it = default_max_iter(A.shape[1], U.shape[1]) if max_iter is None else int(max_iter)
     return solve_qp_rows(W, U, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
 
 
-def least_violation_rows_checked(W, U, A, b, lo=None, hi=None, *, feas_rel: float = FEAS_REL,
-                                 dep_tol: float = DEP_TOL, max_iter: int | None = None
-                                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Validate and call :func:`least_violation_rows` (shapes as :func:`solve_qp_rows_checked`)."""
+def least_violation_rows_checked(
+    W: ArrayLike,
+    U: ArrayLike,
+    A: ArrayLike,
+    b: ArrayLike,
+    lo: ArrayLike | None = None,
+    hi: ArrayLike | None = None,
+    *,
+    feas_rel: float = FEAS_REL,
+    dep_tol: float = DEP_TOL,
+    max_iter: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`least_violation_checked` for ``R`` problems (shapes as :func:`solve_qp_rows_checked`).
+
+    Returns
+    -------
+    u : ndarray, shape (R, m)
+    status : ndarray of int8, shape (R,)
+    """
     W, U, A, b, lo_, hi_ = _check_rows(W, U, A, b, lo, hi)
     it = default_max_iter(A.shape[1], U.shape[1]) if max_iter is None else int(max_iter)
     return least_violation_rows(W, U, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
