@@ -99,7 +99,7 @@ CASES = [
     ('stops_short = true', 'flies = true', r"expect\.flies", "no such key"),
     ('control_rate = 20.0', 'control_rate = 30.0', "control_rate", "whole number"),
     ('[robot]', '[robot]\nparams = { l = -1.0 }', r"robot\.params", "l >= 0"),
-    ('[robot]', '[robot]\nparams = { wheels = 3 }', r"robot\.params", "unknown parameter"),
+    ('[robot]', '[robot]\nparams = { wheels = 3 }', r"robot\.params\.wheels", "a parameter of model 'unicycle'"),
     ('type = "goal"', 'type = "wander"', r"reference\.type", "one of"),
     ('goal = [2.0, 0.0]', 'goal = [2.0, 0.0]\ngains = { k_v = "fast" }', r"reference\.gains\.k_v", "number"),
 ]

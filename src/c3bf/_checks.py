@@ -14,6 +14,15 @@ enters the library:
   ``"my.toml: obstacles[1].radius: expected a finite number > 0, got -0.2"``).
 
 :class:`Registry` raises the same kind of message for unknown names.
+
+Documented limits (``docs/reliability.md``), each refused with one line that
+names the number and the way to go beyond it:
+
+* :data:`MAX_SCENARIO_BYTES`: size of a scenario file;
+* :data:`MAX_STEPS`: integration steps ``duration / dt`` of one simulation
+  (:func:`step_count`; ``allow_long=True``, command line ``--allow-long``);
+* :data:`MAX_OBSTACLES`: obstacles in one scenario or one filter call
+  (:func:`count_at_most`).
 """
 
 from __future__ import annotations
@@ -38,6 +47,11 @@ __all__ = [
     "finite_vector",
     "boolean",
     "fail",
+    "MAX_SCENARIO_BYTES",
+    "MAX_STEPS",
+    "MAX_OBSTACLES",
+    "step_count",
+    "count_at_most",
     "Registry",
 ]
 
@@ -184,6 +198,49 @@ def boolean(value: Any, what: str, *, path: str | None = None) -> bool:
     if isinstance(value, (bool, np.bool_)):
         return bool(value)
     raise fail(what, "true or false", value, path)
+
+
+#: largest scenario file that is read, bytes (1 MiB; the built-in ones are < 2 KiB)
+MAX_SCENARIO_BYTES = 1 << 20
+#: most RK4 steps ``duration / dt`` of one simulation unless ``allow_long`` (the built-ins need <= 4,500)
+MAX_STEPS = 1_000_000
+#: most obstacles in one scenario or one filter call (the built-ins have <= 4)
+MAX_OBSTACLES = 1_000
+
+
+def step_count(
+    duration: float, dt: float, what: str, *, path: str | None = None, allow_long: bool = False
+) -> int:
+    """The number of RK4 steps ``round(duration / dt)``, refused beyond :data:`MAX_STEPS`.
+
+    Parameters
+    ----------
+    duration, dt : float
+        Simulated time and integration step, s (already validated > 0).
+    what, path : str
+        Where the values came from, for the message.
+    allow_long : bool
+        Accept any number of steps (command line ``--allow-long``).
+    """
+    steps = duration / dt
+    if not math.isfinite(steps):
+        raise fail(what, "a finite number of steps duration / dt", f"{duration} / {dt}", path, show=False)
+    n = int(round(steps))
+    if n > MAX_STEPS and not allow_long:
+        where = f"{what}: {path}" if path else what
+        raise C3BFInputError(
+            f"{where}: duration {duration:g} s at dt = {dt:g} s is {n:,} integration steps, more than the "
+            f"limit of {MAX_STEPS:,}; shorten it, or pass --allow-long (allow_long=True) to run it anyway"
+        )
+    return n
+
+
+def count_at_most(count: int, limit: int, what: str, *, hint: str = "") -> int:
+    """``count`` if it is ``<= limit``, else an error naming both (``hint``: how to go beyond)."""
+    if count > limit:
+        tail = f"; {hint}" if hint else ""
+        raise C3BFInputError(f"{what}: expected at most {limit:,}, got {count:,}{tail}")
+    return count
 
 
 class Registry(Generic[T]):

@@ -3,27 +3,36 @@
 Sub-commands::
 
     c3bf list [--json]
-    c3bf run SCENARIO|FILE.toml [--barrier B] [--out DIR] [--animate] [--json]
+    c3bf run SCENARIO|FILE.toml [--barrier B] [--out DIR] [--animate] [--json] [--allow-long]
     c3bf paper [--out DIR] [--jobs J] [--no-animate] [--quick] [--progress|--no-progress]
     c3bf validity [--samples N] [--seed S]
     c3bf compare [--model M] [--barriers ...] [--samples N] [--seed S] [--jobs J] [--executor local|ray] ...
     c3bf sweep [--model M] [--gammas 0.5,1,2] [--margins 0,0.05] [--samples N] ...
     c3bf bench [--json] [--quick]
 
-Errors in user input (scenario files, names, options) print one line
-``c3bf: error: ...`` to stderr and exit with status 2, without a traceback.
+Errors in user input (scenario files, names, options, output folders) print
+one line ``c3bf: error: ...`` to stderr and exit with status 2, without a
+traceback, before any simulation starts.
+
+Outputs (``docs/reliability.md``): every file is written atomically
+(:mod:`c3bf._io`), the output folder is locked for the run (a second run into
+the same ``--out`` is refused), and ``manifest.json`` is written last with
+status ``"complete"``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
+import socket
 import sys
 import warnings
 from pathlib import Path
 from typing import Sequence
 
 from c3bf import _checks as checks
+from c3bf import _io
 from c3bf.errors import C3BFInputError
 
 #: the barrier name that runs the reference controller unfiltered
@@ -89,30 +98,39 @@ def _cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
+#: files ``c3bf run`` writes into its output folder (checked before the simulation)
+RUN_OUTPUTS = ("metrics.json", "trajectory.png", "timeseries.png", "3d.png", "animation.gif", "animation.mp4")
+
+
+def _command(args: argparse.Namespace) -> list[str]:
+    return ["c3bf", *getattr(args, "argv", [])]
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from c3bf.scenarios import load_scenario
     from c3bf.sim import simulate
     from c3bf.sim.metrics import compute_metrics
 
-    scenario = load_scenario(args.scenario)
-    out = Path(args.out) if args.out else Path("out") / scenario.name
-    out.mkdir(parents=True, exist_ok=True)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        result = simulate(scenario, barrier=args.barrier)
-    metrics = compute_metrics(result)
-    metrics["warnings"] = sorted({str(w.message) for w in caught})
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=_json_default))
-    images: list[str] = []
-    if not args.no_plots:
-        try:
-            from c3bf.viz import plot_run
-        except ImportError as exc:  # matplotlib is the optional extra "viz"
-            print(f"c3bf: note: pictures skipped ({exc}); install c3bf[viz]", file=sys.stderr)
-        else:
-            images = [str(p) for p in plot_run(result, out, animate=args.animate)]
+    scenario = load_scenario(args.scenario, allow_long=args.allow_long)
+    # without --out the scenario's free-form name becomes ONE safe component under out/
+    out = Path(args.out) if args.out else _io.inside(Path("out"), scenario.name)
+    with _io.RunOutput(out, _command(args), RUN_OUTPUTS) as run:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            result = simulate(scenario, barrier=args.barrier)
+        metrics = compute_metrics(result)
+        metrics["warnings"] = sorted({str(w.message) for w in caught})
+        run.write_json("metrics.json", metrics)
+        images: list[str] = []
+        if not args.no_plots:
+            try:
+                from c3bf.viz import plot_run
+            except ImportError as exc:  # matplotlib is the optional extra "viz"
+                print(f"c3bf: note: pictures skipped ({exc}); install c3bf[viz]", file=sys.stderr)
+            else:
+                images = [str(run.record(p)) for p in plot_run(result, out, animate=args.animate)]
     if args.json:
-        print(json.dumps(metrics, indent=2, default=_json_default))
+        print(_io.dumps_strict(metrics))
     else:
         _print_metrics(scenario.name, args.barrier or "(scenario's)", metrics)
         print(f"wrote {out / 'metrics.json'}" + (f" and {len(images)} picture(s)" if images else ""))
@@ -140,22 +158,11 @@ def _print_metrics(name: str, barrier: str, metrics: dict) -> None:
         print(f"  {'filter_time_us':<18} {metrics['filter_time_us']}")
 
 
-def _json_default(obj):
-    import numpy as np
-
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return str(obj)
-
-
 def _cmd_paper(args: argparse.Namespace) -> int:
     from c3bf.paper import run_paper
+    from c3bf.scenarios.loader import scenario_names
 
-    names = [n.strip() for n in args.scenarios.split(",") if n.strip()] if args.scenarios else None
+    names = list(_names_arg(args.scenarios, "--scenarios", scenario_names())) if args.scenarios is not None else None
     report = run_paper(
         Path(args.out),
         jobs=args.jobs,
@@ -163,6 +170,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
         quick=args.quick,
         progress=_progress(args),
         scenarios=names,
+        command=_command(args),
     )
     print(f"report: {report.with_suffix('.html')} (and {report.name})")
     return 0
@@ -173,27 +181,67 @@ def _cmd_validity(args: argparse.Namespace) -> int:
 
     rows = validity_table(samples=args.samples, seed=args.seed)
     if args.json:
-        print(json.dumps(rows, indent=2, default=_json_default))
+        print(_io.dumps_strict(rows))
     else:
         print(format_validity(rows))
     return 0
+
+
+#: ``ray.init`` addresses that need no host (``auto``: a running local cluster; ``local``: start one)
+RAY_KEYWORDS = ("auto", "local")
+
+
+def check_ray_address(address: str | None, executor: str, timeout: float = 3.0) -> None:
+    """Refuse a bad ``--address`` in one line before any work.
+
+    Accepted: none, ``auto``, ``local``, ``HOST:PORT`` or ``ray://HOST:PORT``
+    (port 1-65535) whose host answers a TCP connection within ``timeout`` s;
+    only with ``--executor ray``.
+    """
+    if address is None:
+        return
+    if executor != "ray":
+        raise C3BFInputError(f"--address: expected only with --executor ray, got --executor {executor}")
+    if address in RAY_KEYWORDS:
+        return
+    m = re.fullmatch(r"(?:ray://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):([0-9]{1,5})", address)
+    if not m or not 1 <= int(m.group(2)) <= 65535:
+        raise C3BFInputError(
+            f"--address: expected 'auto', 'local', HOST:PORT or ray://HOST:PORT, got {address!r}"
+        )
+    host, port = m.group(1).strip("[]"), int(m.group(2))
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        reason = exc.strerror or str(exc) or type(exc).__name__
+        raise C3BFInputError(f"--address {address}: no Ray cluster answers there ({reason})") from None
+
+
+#: files ``c3bf compare`` / ``c3bf sweep`` write directly into their folder
+COMPARE_OUTPUTS = ("runs.csv", "summary.json", "summary.md")
+SWEEP_OUTPUTS = ("sweep.csv", "sweep.png", "sweep_meta.txt")
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from c3bf.study.compare import run_compare
 
     barriers = _names_arg(args.barriers, "--barriers", barrier_choices())
-    summary = run_compare(
-        model=args.model,
-        barriers=barriers,
-        samples=args.samples,
-        seed=args.seed,
-        jobs=args.jobs,
-        executor=args.executor,
-        address=args.address,
-        out_dir=Path(args.out),
-        progress=_progress(args),
-    )
+    check_ray_address(args.address, args.executor)
+    with _io.RunOutput(Path(args.out), _command(args), COMPARE_OUTPUTS, scan=True):
+        try:
+            summary = run_compare(
+                model=args.model,
+                barriers=barriers,
+                samples=args.samples,
+                seed=args.seed,
+                jobs=args.jobs,
+                executor=args.executor,
+                address=args.address,
+                out_dir=Path(args.out),
+                progress=_progress(args),
+            )
+        except ConnectionError as exc:  # ray.init(address="auto") without a cluster
+            raise C3BFInputError(f"--executor ray: cannot connect to a Ray cluster ({exc})") from None
     print(summary)
     return 0
 
@@ -213,17 +261,20 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from c3bf.study.sweep import sweep
 
     barriers = _names_arg(args.barriers, "--barriers", barrier_choices())
-    records = sweep(
-        model=args.model,
-        gammas=_floats_arg(args.gammas, "--gammas"),
-        margins=_floats_arg(args.margins, "--margins"),
-        samples=args.samples,
-        seed=args.seed,
-        barriers=barriers,
-        jobs=args.jobs,
-        out_dir=Path(args.out),
-        progress=_progress(args),
-    )
+    gammas = _floats_arg(args.gammas, "--gammas")
+    margins = _floats_arg(args.margins, "--margins")
+    with _io.RunOutput(Path(args.out), _command(args), SWEEP_OUTPUTS, scan=True):
+        records = sweep(
+            model=args.model,
+            gammas=gammas,
+            margins=margins,
+            samples=args.samples,
+            seed=args.seed,
+            barriers=barriers,
+            jobs=args.jobs,
+            out_dir=Path(args.out),
+            progress=_progress(args),
+        )
     print(f"wrote {Path(args.out) / 'sweep.csv'} ({len(records)} grid points) and sweep.png")
     for r in records:
         print(
@@ -238,8 +289,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from c3bf.bench import format_table, run_benchmarks
 
     records = run_benchmarks(quick=args.quick)
-    if args.json:
-        print(json.dumps(records, indent=2, default=_json_default))
+    if args.json:  # strict JSON: NaN/inf -> null, named in each record's "nulls"
+        print(_io.dumps_strict(records))
     else:
         print(format_table(records))
     return 0
@@ -285,6 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--animate", action="store_true", help="also write an animation (GIF; MP4 if ffmpeg is available)")
     s.add_argument("--json", action="store_true", help="print the metrics object to stdout")
     s.add_argument("--no-plots", action="store_true", help="write metrics.json only")
+    s.add_argument("--allow-long", action="store_true",
+                   help=f"run scenarios of more than {checks.MAX_STEPS:,} integration steps (duration / dt)")
     s.set_defaults(func=_cmd_run)
 
     s = sub.add_parser("paper", help="reproduce the paper: every scenario with C3BF and the baselines, with a report")
@@ -338,7 +391,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``c3bf`` console script."""
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args.argv = argv
     try:
         return int(args.func(args) or 0)
     except C3BFInputError as exc:  # includes ScenarioError and UnsupportedObstacleError

@@ -6,11 +6,13 @@ ellipse CBF) and the unfiltered reference, writes per-run ``metrics.json``
 and pictures, then a report (``report.md`` and ``report.html``) with the
 metrics table, the pictures side by side, the Table I validity check and a
 quick Monte-Carlo comparison.
+
+Every file is written atomically and the output folder is locked for the run;
+``manifest.json`` is written last (:class:`c3bf._io.RunOutput`).
 """
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -21,6 +23,7 @@ from typing import Any, Callable, Sequence
 
 from tqdm import tqdm
 
+from c3bf import _io
 from c3bf._checks import boolean, integer_at_least
 from c3bf.errors import C3BFInputError
 
@@ -28,16 +31,6 @@ __all__ = ["run_paper", "PAPER_BASELINES"]
 
 #: barriers every scenario is also run with
 PAPER_BASELINES = ("hocbf", "ho-sqrt", "ellipse", "none")
-
-
-def _json_default(obj: Any):
-    import numpy as np
-
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return str(obj)
 
 
 def _one_run(task: tuple[str, str, str, bool]) -> dict:
@@ -48,14 +41,14 @@ def _one_run(task: tuple[str, str, str, bool]) -> dict:
     from c3bf.sim.metrics import compute_metrics
 
     scenario = load_scenario(name)
-    out = Path(out_root) / name / barrier
+    out = _io.inside(_io.inside(out_root, name), barrier)
     out.mkdir(parents=True, exist_ok=True)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = simulate(scenario, barrier=barrier)
     metrics = compute_metrics(result)
     metrics["warnings"] = sorted({str(w.message) for w in caught})
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=_json_default))
+    _io.write_json(out / "metrics.json", metrics)
     images: list[str] = []
     try:
         from c3bf.viz import plot_run
@@ -98,6 +91,7 @@ def run_paper(
     quick: bool = False,
     progress: bool | None = None,
     scenarios: Sequence[str] | None = None,
+    command: Sequence[str] | None = None,
 ) -> Path:
     """Run the whole reproduction; return the path of ``report.md`` (``report.html`` is beside it).
 
@@ -114,7 +108,16 @@ def run_paper(
     progress : bool, optional
         Show a progress bar (tqdm, on stderr); ``None``: only when stderr is a terminal.
     scenarios : sequence of str, optional
-        Only these built-in scenarios (default: all).
+        Only these built-in scenarios (default: all; an empty list is an error).
+    command : sequence of str, optional
+        The command line recorded in ``manifest.json`` (default ``sys.argv``).
+
+    Raises
+    ------
+    C3BFInputError
+        Bad arguments, unknown scenario names, or an unusable output folder
+        (an existing file, not writable, or in use by another run), all before
+        any simulation.
     """
     jobs = (os.cpu_count() or 1) if jobs is None else integer_at_least(jobs, 1, "run_paper jobs")
     animate = boolean(animate, "run_paper animate")
@@ -122,10 +125,17 @@ def run_paper(
     progress = None if progress is None else boolean(progress, "run_paper progress")
     if scenarios is not None and (isinstance(scenarios, str) or not all(isinstance(n, str) for n in scenarios)):
         raise C3BFInputError(f"run_paper scenarios: expected a list of scenario names, got {scenarios!r}")
+    if scenarios is not None and not scenarios:
+        raise C3BFInputError("run_paper scenarios: expected at least one scenario name, got none")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    tasks = _tasks(out, animate, scenarios)  # unknown names are refused before the folder is touched
+    with _io.RunOutput(out, command, ("report.md", "report.html", "runs.json"), scan=True):
+        return _run(out, tasks, jobs, quick, progress)
+
+
+def _run(out: Path, tasks: list[tuple[str, str, str, bool]], jobs: int, quick: bool, progress: bool | None) -> Path:
+    """The body of :func:`run_paper` (its folder checked and locked)."""
     t0 = time.perf_counter()
-    tasks = _tasks(out, animate, scenarios)
     entries: list[dict] = []
     bar = _progress(len(tasks), "scenarios", progress)
     if jobs > 1:
@@ -144,7 +154,7 @@ def run_paper(
     if compare_md:
         sections.append(("Monte-Carlo comparison (quick)", compare_md))
     sections.append(("Run time", f"Whole run: {time.perf_counter() - t0:.1f} s on {jobs} worker(s)."))
-    (out / "runs.json").write_text(json.dumps(entries, indent=2, default=_json_default))
+    _io.write_json(out / "runs.json", entries)
     from c3bf.viz.report import write_report
 
     return write_report(

@@ -14,6 +14,7 @@ integer (the number of RK4 steps per zero-order-hold interval).
 
 from __future__ import annotations
 
+import inspect
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -38,6 +39,8 @@ __all__ = [
     "builtin_dir",
     "scenario_names",
     "parse_scenario",
+    "read_text",
+    "barrier_options",
 ]
 
 #: behaviours an ``[expect]`` table may ask for (see c3bf.sim.metrics.check_expectations)
@@ -295,17 +298,34 @@ def _reference(ctx: _Ctx, v: Any, path: str, dim: int) -> ReferenceSpec:
     )
 
 
-def _filter(ctx: _Ctx, v: Any, path: str, m: int, base: FilterSpec | None = None) -> FilterSpec:
+def barrier_options(name: str) -> tuple[str, ...]:
+    """Keyword options the registered barrier ``name`` accepts (``[filter] options`` keys), sorted."""
+    from c3bf.barriers import make_barrier
+
+    init = type(make_barrier(name)).__init__
+    if init is object.__init__:
+        return ()
+    kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    return tuple(sorted(p.name for p in list(inspect.signature(init).parameters.values())[1:] if p.kind in kinds))
+
+
+def _filter(ctx: _Ctx, v: Any, path: str, m: int, base: FilterSpec | None = None,
+            bounds: tuple[Any, Any] | None = None) -> FilterSpec:
     t = _table(ctx, v, path, _FILTER)
     b = base or FilterSpec()
-    options = t.get("options", b.options)
-    if not isinstance(options, dict):
-        raise ctx.fail(_join(path, "options"), "a table of barrier options", options)
-    for k, o in options.items():
-        _number(ctx, o, _join(_join(path, "options"), k))
     from c3bf.barriers import available_barriers
 
     barrier = _string(ctx, t.get("barrier", b.barrier), _join(path, "barrier"), tuple(available_barriers()))
+    options = t.get("options", b.options)
+    if not isinstance(options, dict):
+        raise ctx.fail(_join(path, "options"), "a table of barrier options", options)
+    allowed = barrier_options(barrier)
+    for k, o in options.items():
+        if k not in allowed:
+            takes = f"it takes {list(allowed)}" if allowed else "it takes no options"
+            raise ctx.fail(_join(_join(path, "options"), k),
+                           f"an option of barrier {barrier!r} ({takes})", show=False)
+        _number(ctx, o, _join(_join(path, "options"), k))
 
     def vec_or(key: str, default, allow_inf=False):
         return _vector(ctx, t[key], _join(path, key), m, allow_inf) if key in t else default
@@ -313,11 +333,14 @@ def _filter(ctx: _Ctx, v: Any, path: str, m: int, base: FilterSpec | None = None
     weights = vec_or("weights", b.weights)
     if weights is not None and min(weights) <= 0:
         raise ctx.fail(_join(path, "weights"), "weights > 0", list(weights))
+    u_min = vec_or("u_min", b.u_min, True)
+    u_max = vec_or("u_max", b.u_max, True)
+    _check_bounds(ctx, path, u_min, u_max, "u_min" in t, "u_max" in t, bounds)
     return FilterSpec(
         barrier=barrier,
         gamma=_number(ctx, t.get("gamma", b.gamma), _join(path, "gamma"), positive=True),
-        u_min=vec_or("u_min", b.u_min, True),
-        u_max=vec_or("u_max", b.u_max, True),
+        u_min=u_min,
+        u_max=u_max,
         weights=weights,
         margin=_number(ctx, t.get("margin", b.margin), _join(path, "margin"), nonneg=True),
         slack_penalty=(
@@ -329,20 +352,60 @@ def _filter(ctx: _Ctx, v: Any, path: str, m: int, base: FilterSpec | None = None
     )
 
 
+def _check_bounds(ctx: _Ctx, path: str, u_min, u_max, min_given: bool, max_given: bool,
+                  bounds: tuple[Any, Any] | None) -> None:
+    """``u_min < +inf``, ``u_max > -inf`` and ``u_min <= u_max`` per entry (the model's bounds where not given)."""
+    if u_min is not None:
+        for i, lo in enumerate(u_min):
+            if lo == math.inf:
+                raise ctx.fail(f"{_join(path, 'u_min')}[{i}]", "a lower bound < inf (-inf: no bound)", lo)
+    if u_max is not None:
+        for i, hi in enumerate(u_max):
+            if hi == -math.inf:
+                raise ctx.fail(f"{_join(path, 'u_max')}[{i}]", "an upper bound > -inf (inf: no bound)", hi)
+    lo = u_min if u_min is not None else (None if bounds is None else tuple(map(float, bounds[0])))
+    hi = u_max if u_max is not None else (None if bounds is None else tuple(map(float, bounds[1])))
+    if lo is None or hi is None or not (min_given or max_given):
+        return
+    for i, (a, c) in enumerate(zip(lo, hi)):
+        if a > c:
+            key = _join(path, "u_min" if min_given else "u_max")
+            src = {True: "", False: " (the model's default)"}
+            raise ScenarioError(
+                f"{ctx.source}: {key}[{i}]: expected u_min[{i}] <= u_max[{i}], got u_min[{i}] = {a:g}"
+                f"{src[min_given]} and u_max[{i}] = {c:g}{src[max_given]}"
+            )
+
+
+def _model_params(name: str) -> dict[str, Any]:
+    """Default parameter values of model ``name`` (its Params dataclass fields)."""
+    from dataclasses import fields
+
+    model = make_model(name)
+    return {f.name: getattr(model.params, f.name) for f in fields(model.params)}
+
+
 def _model_info(ctx: _Ctx, name: Any, params: Any, path: str):
     from c3bf.models import available_models
 
     name = _string(ctx, name, _join(path, "model"), tuple(available_models()))
     if not isinstance(params, dict):
         raise ctx.fail(_join(path, "params"), "a table of model parameters", params)
+    defaults = _model_params(name)
     clean = {}
     for k, val in params.items():
-        if isinstance(val, list):
-            clean[k] = tuple(_vector(ctx, val, _join(_join(path, "params"), k)))
-        elif isinstance(val, str):
-            clean[k] = val
+        key = _join(_join(path, "params"), k)
+        if k not in defaults:
+            raise ctx.fail(key, f"a parameter of model {name!r} (one of {sorted(defaults)})", show=False)
+        default = defaults[k]
+        if isinstance(default, str):
+            clean[k] = _string(ctx, val, key)
+        elif isinstance(default, (tuple, list)):
+            clean[k] = tuple(_vector(ctx, val, key, len(default)))
+        elif isinstance(default, bool):
+            clean[k] = ctx.check(checks.boolean, val, key)
         else:
-            clean[k] = _number(ctx, val, _join(_join(path, "params"), k))
+            clean[k] = _number(ctx, val, key)
     try:
         model = make_model(name, **clean)
     except (TypeError, C3BFInputError) as exc:
@@ -388,13 +451,50 @@ def _obstacle(ctx: _Ctx, v: Any, path: str, dim: int) -> Obstacle:
         raise ScenarioError(f"{ctx.source}: {path}: {exc}") from None
 
 
-def parse_scenario(data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
+def _check_reference(ctx: _Ctx, path: str, params_path: str, model: Any, params: dict, state: Any,
+                     ref: ReferenceSpec) -> None:
+    """Build the reference controller once so that its errors name the file and the key the user wrote."""
+    from c3bf.control import make_reference
+
+    if ref.type == "goal" and ref.speed is None:
+        vmax = getattr(model.params, "v_max", None)
+        if vmax is not None and not (math.isfinite(float(vmax)) and float(vmax) > 0):
+            key = _join(params_path, "v_max") if "v_max" in params else f"{path}.speed"
+            raise ctx.fail(key, f"a speed > 0 (without {path}.speed the reference cruises at the model's v_max)",
+                           vmax)
+    spec = ref.controller_spec()
+    gains = spec.pop("gains")
+    try:
+        known = type(make_reference(model, state, spec)).defaults
+    except C3BFInputError as exc:
+        raise ScenarioError(f"{ctx.source}: {path}: {exc}") from None
+    for k in gains:
+        if k not in known:
+            raise ctx.fail(_join(_join(path, "gains"), k), f"a gain among {sorted(known)}", show=False)
+    try:
+        make_reference(model, state, ref.controller_spec())
+    except C3BFInputError as exc:
+        raise ScenarioError(f"{ctx.source}: {_join(path, 'gains')}: {exc}") from None
+
+
+def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", *, allow_long: bool = False) -> Scenario:
     """Validate a scenario table (as read from TOML) and build a :class:`Scenario`.
+
+    Parameters
+    ----------
+    data : mapping
+        The scenario table.
+    source : str
+        Where it came from (starts every error message).
+    allow_long : bool
+        Accept more than :data:`c3bf._checks.MAX_STEPS` integration steps.
 
     Raises
     ------
     ScenarioError
-        Naming ``source``, the key's path and what was expected.
+        Naming ``source``, the key's path and what was expected; also beyond
+        the limits :data:`c3bf._checks.MAX_STEPS` (steps ``duration / dt``) and
+        :data:`c3bf._checks.MAX_OBSTACLES` (obstacles).
     """
     ctx = _Ctx(source)
     top = _table(ctx, dict(data), "", _TOP)
@@ -409,6 +509,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
                        f"(1 / (control_rate dt) = {ratio:g})", rate)
     if duration * rate < 1:
         raise ctx.fail("duration", "at least one control period", duration)
+    ctx.check(checks.step_count, duration, "duration", dt, allow_long=allow_long)
     tags = top.get("tags", [])
     if not isinstance(tags, list):
         raise ctx.fail("tags", "an array of strings", tags)
@@ -419,7 +520,8 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
     state = _vector(ctx, robot["state"], "robot.state", model.n)
     radius = _number(ctx, robot["radius"], "robot.radius", nonneg=True) if "radius" in robot else None
     ref = _reference(ctx, top["reference"], "reference", model.dim)
-    filt = _filter(ctx, top.get("filter", {}), "filter", model.m)
+    _check_reference(ctx, "reference", "robot.params", model, params, state, ref)
+    filt = _filter(ctx, top.get("filter", {}), "filter", model.m, bounds=(model.u_min, model.u_max))
     rname = _string(ctx, robot["name"], "robot.name") if "name" in robot else "robot"
     agents = [AgentSpec(rname, mname, params, state, radius, ref, filt)]
 
@@ -440,9 +542,11 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
         ast = _vector(ctx, t["state"], _join(path, "state"), amodel.n)
         ar = _number(ctx, t["radius"], _join(path, "radius"), nonneg=True) if "radius" in t else None
         aref = _reference(ctx, t["reference"], _join(path, "reference"), amodel.dim)
+        _check_reference(ctx, _join(path, "reference"),
+                         _join(path if "params" in t else "robot", "params"), amodel, ap, ast, aref)
         if "filter" in t:
             afilt = _filter(ctx, t["filter"], _join(path, "filter"), amodel.m,
-                            base=filt if amodel.m == model.m else None)
+                            base=filt if amodel.m == model.m else None, bounds=(amodel.u_min, amodel.u_max))
         else:
             if amodel.m != model.m:
                 raise ctx.fail(_join(path, "filter"), "a [filter] table (its model differs from the robot's)",
@@ -457,6 +561,9 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
     raw_obs = top.get("obstacles", [])
     if not isinstance(raw_obs, list):
         raise ctx.fail("obstacles", "an array of tables ([[obstacles]])", raw_obs)
+    if len(raw_obs) > checks.MAX_OBSTACLES:
+        raise ScenarioError(
+            f"{source}: obstacles: expected at most {checks.MAX_OBSTACLES:,} obstacles, got {len(raw_obs):,}")
     obstacles = tuple(_obstacle(ctx, o, f"obstacles[{i}]", model.dim) for i, o in enumerate(raw_obs))
 
     expect = top.get("expect", {})
@@ -483,15 +590,43 @@ def builtin_dir() -> Path:
     return Path(str(resources.files("c3bf.scenarios").joinpath("builtin")))
 
 
-def _read(path: Path) -> Scenario:
+_BOM = b"\xef\xbb\xbf"
+
+
+def read_text(path: Path) -> str:
+    """The UTF-8 text of a scenario file, at most :data:`c3bf._checks.MAX_SCENARIO_BYTES` bytes.
+
+    A UTF-8 byte-order mark is stripped.  Folders, unreadable files, larger
+    files (read no further than the limit, so ``/dev/zero`` stops at once) and
+    text that is not UTF-8 raise :class:`ScenarioError` in one line.
+    """
+    limit = checks.MAX_SCENARIO_BYTES
+    if path.is_dir():
+        raise ScenarioError(f"{path}: is a directory; expected a scenario .toml file")
     try:
         with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+            raw = fh.read(limit + 1)
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read scenario file ({exc.strerror})") from None
-    return parse_scenario(data, str(path))
+    if len(raw) > limit:
+        raise ScenarioError(f"{path}: expected a scenario file of at most {limit:,} bytes, got a larger one")
+    if raw.startswith(_BOM):
+        raw = raw[len(_BOM):]
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            f"{path}: expected UTF-8 text, got byte 0x{raw[exc.start]:02x} at offset {exc.start}"
+        ) from None
+
+
+def _read(path: Path, allow_long: bool = False) -> Scenario:
+    text = read_text(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    return parse_scenario(data, str(path), allow_long=allow_long)
 
 
 def scenario_names() -> list[str]:
@@ -499,22 +634,25 @@ def scenario_names() -> list[str]:
     return sorted(x.stem for x in builtin_dir().glob("*.toml"))
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
+def load_scenario(name_or_path: str | Path, *, allow_long: bool = False) -> Scenario:
     """Load a built-in scenario by name, or a scenario file by path.
 
     Parameters
     ----------
     name_or_path : str or Path
         A built-in name (see :func:`list_scenarios`) or a path to a ``.toml`` file.
+    allow_long : bool
+        Accept more than :data:`c3bf._checks.MAX_STEPS` integration steps.
 
     Raises
     ------
     ScenarioError
-        Unknown name, unreadable file, or a schema violation (file + key path).
+        Unknown name, a folder, unreadable, too large or non-UTF-8 file, or a
+        schema violation (file + key path).
     """
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.is_file() or any(sep in str(name_or_path) for sep in ("/", "\\")):
-        return _read(p)
+    if p.suffix == ".toml" or p.exists() or any(sep in str(name_or_path) for sep in ("/", "\\")):
+        return _read(p, allow_long)
     f = builtin_dir() / f"{name_or_path}.toml"
     if not f.is_file():
         raise ScenarioError(

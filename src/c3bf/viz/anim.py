@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from c3bf._io import atomic_path
 from c3bf.errors import C3BFInputError
 from c3bf.viz import _common as C
 from c3bf.viz.plots import _cone_pieces
@@ -190,7 +191,12 @@ def animate(
 
 
 def _write_frames(frames: list, out: Path, fps: int) -> None:
-    """Encode RGB frames as MP4 (imageio-ffmpeg) or GIF (Pillow, one palette for the clip)."""
+    """Encode RGB frames as MP4 (imageio-ffmpeg) or GIF (Pillow, one palette for the clip), atomically."""
+    with atomic_path(out) as tmp:  # the clip appears whole or not at all
+        _encode_frames(frames, tmp, fps)
+
+
+def _encode_frames(frames: list, out: Path, fps: int) -> None:
     if out.suffix.lower() == ".mp4":
         import imageio.v2 as iio
 

@@ -37,6 +37,7 @@ import warnings
 from pathlib import Path
 from typing import Any, Sequence
 
+from c3bf._io import write_text
 from c3bf.errors import C3BFInputError
 
 __all__ = ["write_report", "check_expectation", "markdown_to_html"]
@@ -454,7 +455,7 @@ def write_report(
     for sec_title, text in extra:
         md += [f"## {sec_title}", "", text, ""]
     md_path = out / "report.md"
-    md_path.write_text("\n".join(md), encoding="utf-8")
+    write_text(md_path, "\n".join(md))  # atomic: temp file + rename
 
     # -------------------------------------------------------------- html
     esc = html.escape
@@ -499,5 +500,5 @@ def write_report(
         h.append(f"<h2>{esc(sec_title)}</h2>")
         h.append(markdown_to_html(text))
     h.append("</body></html>")
-    (out / "report.html").write_text("\n".join(h), encoding="utf-8")
+    write_text(out / "report.html", "\n".join(h))
     return md_path
