@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 import subprocess
 import sys
@@ -200,3 +201,184 @@ def test_progress_flag_default_follows_the_terminal(monkeypatch, flags, tty, exp
     monkeypatch.setattr("sys.stderr.isatty", lambda: tty)
     args = build_parser().parse_args(["compare", *flags])
     assert _progress(args) is expected
+
+
+# ---------------------------------------------------------------- issue 10: outputs and one-line errors
+SRC = str(ROOT / "src")
+
+
+def _one_line_error(capsys, needle: str) -> str:
+    err = capsys.readouterr().err
+    assert err.startswith("c3bf: error:") and err.count("\n") == 1 and "Traceback" not in err, err
+    assert needle in err, err
+    return err
+
+
+@pytest.fixture
+def no_simulation(monkeypatch):
+    """Make any simulation fail loudly: the refusals below must come before the work."""
+
+    def refuse(*a, **k):
+        raise AssertionError("the simulation started")
+
+    monkeypatch.setattr("c3bf.sim.simulate", refuse)
+    monkeypatch.setattr("c3bf.study.compare.run_compare", refuse)
+    monkeypatch.setattr("c3bf.study.sweep.sweep", refuse)
+
+
+@pytest.mark.parametrize("command", [["run", "unicycle_turning"], ["compare", "--samples", "2"],
+                                     ["sweep", "--samples", "2"], ["paper", "--scenarios", "unicycle_turning"]])
+def test_out_an_existing_file_is_refused_before_the_work(tmp_path, capsys, no_simulation, command):
+    f = tmp_path / "afile"
+    f.write_text("keep me")
+    assert main([*command, "--out", str(f)]) == 2
+    _one_line_error(capsys, "existing file")
+    assert f.read_text() == "keep me"
+
+
+def test_out_with_a_folder_named_metrics_json_is_refused_before_the_work(tmp_path, capsys, no_simulation):
+    (tmp_path / "metrics.json").mkdir()
+    assert main(["run", "unicycle_turning", "--out", str(tmp_path)]) == 2
+    _one_line_error(capsys, "'metrics.json' inside it is a folder")
+
+
+def test_out_unwritable_is_refused_before_the_work(capsys, no_simulation):
+    assert main(["run", "unicycle_turning", "--out", "/proc"]) == 2
+    _one_line_error(capsys, "cannot write into")
+
+
+def test_second_run_into_one_out_is_refused_with_one_line(tmp_path, capsys, no_simulation):
+    env = {**__import__("os").environ, "PYTHONPATH": SRC}
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time\nfrom c3bf._io import RunOutput\n"
+         "with RunOutput(sys.argv[1], ['c3bf', 'compare']):\n    print('held', flush=True)\n    time.sleep(120)\n",
+         str(tmp_path)], env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        for command in (["compare", "--samples", "2"], ["run", "unicycle_turning"], ["sweep", "--samples", "2"]):
+            assert main([*command, "--out", str(tmp_path)]) == 2
+            _one_line_error(capsys, f"in use by another c3bf run (pid {holder.pid})")
+        assert not (tmp_path / "runs.csv").exists() and not (tmp_path / "metrics.json").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_run_writes_strict_json_and_a_complete_manifest_last(tmp_path, capsys, monkeypatch):
+    import math
+
+    from c3bf import _io
+    from c3bf.sim import metrics as metrics_mod
+
+    real = metrics_mod.compute_metrics
+
+    def with_nonfinite(result):
+        m = real(result)
+        m["control_deviation"], m["slack_max"] = math.nan, math.inf
+        return m
+
+    monkeypatch.setattr(metrics_mod, "compute_metrics", with_nonfinite)
+    assert main(["run", "unicycle_turning", "--out", str(tmp_path), "--no-plots", "--json"]) == 0
+
+    def refuse(name):
+        raise AssertionError(f"non-standard JSON {name}")
+
+    printed = json.loads(capsys.readouterr().out, parse_constant=refuse)
+    on_disk = json.loads((tmp_path / "metrics.json").read_text(), parse_constant=refuse)
+    for m in (printed, on_disk):
+        assert m["control_deviation"] is None and m["slack_max"] is None
+        assert {"key": "control_deviation", "value": "nan"} in m["nulls"]
+        assert {"key": "slack_max", "value": "inf"} in m["nulls"]
+    manifest = _io.read_manifest(tmp_path)
+    assert manifest["status"] == "complete" and manifest["command"][:2] == ["c3bf", "run"]
+    assert [f["path"] for f in manifest["files"]] == ["metrics.json"] and _io.is_complete(tmp_path, verify=True)
+
+
+def test_bench_json_is_strict(monkeypatch, capsys):
+    monkeypatch.setattr("c3bf.bench.run_benchmarks", lambda quick=False: [{"case": "x", "speedup": math.nan}])
+    assert main(["bench", "--json"]) == 0
+
+    def refuse(name):
+        raise AssertionError(f"non-standard JSON {name}")
+
+    rows = json.loads(capsys.readouterr().out, parse_constant=refuse)
+    assert rows == [{"case": "x", "speedup": None, "nulls": [{"key": "speedup", "value": "nan"}]}]
+
+
+@pytest.mark.parametrize("name, folder", [("/abs/dir", "abs_dir"), ("../../x", "x")])
+def test_scenario_name_cannot_escape_out(tmp_path, monkeypatch, capsys, name, folder):
+    work = tmp_path / "a" / "b"
+    work.mkdir(parents=True)
+    monkeypatch.chdir(work)
+    f = tmp_path / "s.toml"
+    f.write_text(BUILTIN.replace('name = "unicycle_turning"', f'name = "{name}"'))
+    assert main(["run", str(f), "--no-plots"]) == 0
+    written = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("metrics.json"))
+    assert written == [f"a/b/out/{folder}/metrics.json"]
+
+
+@pytest.mark.parametrize("address, needle", [("nowhere.invalid:6379", "no Ray cluster answers"),
+                                              ("127.0.0.1:1", "no Ray cluster answers"),
+                                              ("not an address", "expected 'auto', 'local', HOST:PORT"),
+                                              ("host:99999", "expected 'auto', 'local', HOST:PORT")])
+def test_bad_cluster_address_is_one_line_before_the_work(capsys, tmp_path, no_simulation, address, needle):
+    assert main(["compare", "--executor", "ray", "--address", address, "--out", str(tmp_path)]) == 2
+    _one_line_error(capsys, needle)
+    assert main(["compare", "--address", "127.0.0.1:1", "--out", str(tmp_path)]) == 2
+    _one_line_error(capsys, "only with --executor ray")
+
+
+@pytest.mark.parametrize("scenarios", [",,,", ""])
+def test_paper_without_any_scenario_name_is_an_error(capsys, tmp_path, no_simulation, scenarios):
+    assert main(["paper", "--scenarios", scenarios, "--out", str(tmp_path / "p")]) == 2
+    _one_line_error(capsys, "--scenarios")
+    assert not (tmp_path / "p").exists()
+
+
+@pytest.mark.parametrize("jobs", ["-3", "0"])
+def test_paper_jobs_below_one_rejected_by_the_parser(capsys, jobs):
+    with pytest.raises(SystemExit) as done:
+        main(["paper", "--jobs", jobs])
+    assert done.value.code == 2
+    assert "argument --jobs: expected an integer >= 1" in capsys.readouterr().err
+
+
+def test_run_of_a_directory_says_so(capsys, tmp_path, no_simulation, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "scen").mkdir()
+    for arg in ("scen", str(tmp_path)):
+        assert main(["run", arg]) == 2
+        _one_line_error(capsys, "is a directory")
+
+
+def test_run_dev_zero_stops_at_the_size_limit(capsys, no_simulation):
+    t0 = __import__("time").monotonic()
+    assert main(["run", "/dev/zero"]) == 2
+    _one_line_error(capsys, "at most 1,048,576 bytes")
+    assert __import__("time").monotonic() - t0 < 30  # bounded read, not until memory runs out
+
+
+def test_non_utf8_file_is_one_line_and_a_bom_is_accepted(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(b"\xff\xfe" + BUILTIN.encode())
+    assert main(["run", str(bad), "--no-plots", "--out", str(tmp_path / "o")]) == 2
+    _one_line_error(capsys, "expected UTF-8 text, got byte 0xff at offset 0")
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + BUILTIN.replace("duration = 30.0", "duration = 0.5").encode())
+    assert main(["run", str(bom), "--no-plots", "--out", str(tmp_path / "o")]) == 0
+
+
+def test_long_runs_need_allow_long(tmp_path, capsys, no_simulation):
+    f = tmp_path / "long.toml"
+    f.write_text(BUILTIN.replace("duration = 30.0", "duration = 1e9"))
+    assert main(["run", str(f), "--out", str(tmp_path / "o")]) == 2
+    _one_line_error(capsys, "100,000,000,000 integration steps, more than the limit of 1,000,000")
+    with pytest.raises(AssertionError, match="the simulation started"):  # the flag lets it through
+        main(["run", str(f), "--out", str(tmp_path / "o"), "--allow-long"])
+
+
+def test_unknown_filter_option_is_refused_also_with_barrier_none(tmp_path, capsys, no_simulation):
+    f = tmp_path / "opt.toml"
+    f.write_text(BUILTIN + "\n[filter.options]\nfoo = 1.0\n")
+    assert main(["run", str(f), "--barrier", "none", "--out", str(tmp_path / "o")]) == 2
+    _one_line_error(capsys, "filter.options.foo: expected an option of barrier")

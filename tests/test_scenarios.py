@@ -102,6 +102,20 @@ CASES = [
     ('[robot]', '[robot]\nparams = { wheels = 3 }', r"robot\.params\.wheels", "a parameter of model 'unicycle'"),
     ('type = "goal"', 'type = "wander"', r"reference\.type", "one of"),
     ('goal = [2.0, 0.0]', 'goal = [2.0, 0.0]\ngains = { k_v = "fast" }', r"reference\.gains\.k_v", "number"),
+    # issue 10: checked at load time, with the key path the user wrote
+    ('barrier = "c3bf"', 'barrier = "c3bf"\noptions = { foo = 1.0 }', r"filter\.options\.foo",
+     "an option of barrier 'c3bf' (it takes no options)"),
+    ('barrier = "c3bf"', 'barrier = "hocbf"\noptions = { k2 = 1.0 }', r"filter\.options\.k2", "it takes ['k1']"),
+    ('gamma = 1.0', 'gamma = 1.0\nu_min = [1.0, 1.0]\nu_max = [0.0, 0.0]', r"filter\.u_min\[0\]",
+     "expected u_min[0] <= u_max[0], got u_min[0] = 1 and u_max[0] = 0"),
+    ('gamma = 1.0', 'gamma = 1.0\nu_min = [100.0, -1.0]', r"filter\.u_min\[0\]", "(the model's default)"),
+    ('gamma = 1.0', 'gamma = 1.0\nu_min = [inf, -1.0]', r"filter\.u_min\[0\]", "a lower bound < inf"),
+    ('gamma = 1.0', 'gamma = 1.0\nu_max = [1.0, -inf]', r"filter\.u_max\[1\]", "an upper bound > -inf"),
+    ('goal = [2.0, 0.0]', 'goal = [2.0, 0.0]\ngains = { foo = 1.0 }', r"reference\.gains\.foo", "a gain among"),
+    ('[robot]', '[robot]\nparams = { l = "x" }', r"robot\.params\.l", "expected a finite number, got 'x'"),
+    ('[robot]', '[robot]\nparams = { v_max = -1.0 }', r"robot\.params\.v_max", "a speed > 0"),
+    ('duration = 2.0', 'duration = 1e9', "duration", "integration steps, more than the limit"),
+    ('dt = 0.01', 'dt = 1e-9', "duration", "--allow-long"),
 ]
 
 
@@ -148,3 +162,47 @@ def test_not_toml_unknown_name_and_missing_file(tmp_path):
 def test_error_is_a_value_error(tmp_path):
     with pytest.raises(ValueError):
         load_scenario(write(tmp_path, _mutate(GOOD, "dt = 0.01", "dt = 0")))
+
+
+# ---------------------------------------------------------------- issue 10: files and limits
+def test_good_variants_of_the_checked_keys_still_load(tmp_path):
+    sc = load_scenario(write(tmp_path, _mutate(GOOD, 'barrier = "c3bf"', 'barrier = "hocbf"\noptions = { k1 = 2.0 }')))
+    assert sc.agents[0].filter.options == {"k1": 2.0}
+    sc = load_scenario(write(tmp_path, _mutate(GOOD, "gamma = 1.0", "gamma = 1.0\nu_min = [-1.0, -inf]\nu_max = [1.0, inf]")))
+    assert sc.agents[0].filter.u_max == (1.0, float("inf"))
+    sc = load_scenario(write(tmp_path, _mutate(GOOD, "[robot]", "[robot]\nparams = { v_max = 0.5 }")))
+    assert sc.agents[0].params == {"v_max": 0.5}
+
+
+def test_long_scenario_loads_with_allow_long(tmp_path):
+    f = write(tmp_path, _mutate(GOOD, "duration = 2.0", "duration = 1e5"))
+    with pytest.raises(ScenarioError, match="10,000,000 integration steps"):
+        load_scenario(f)
+    assert load_scenario(f, allow_long=True).duration == 1e5
+
+
+def test_bom_is_stripped_and_non_utf8_is_one_line(tmp_path):
+    f = tmp_path / "bom.toml"
+    f.write_bytes(b"\xef\xbb\xbf" + GOOD.encode())
+    assert load_scenario(f).name == "demo"
+    f.write_bytes(GOOD.replace("a test scenario", "caf\xe9").encode("latin-1"))
+    with pytest.raises(ScenarioError, match=r"bom\.toml: expected UTF-8 text, got byte 0xe9 at offset \d+$"):
+        load_scenario(f)
+
+
+def test_file_size_directory_and_obstacle_limits(tmp_path):
+    from c3bf import _checks
+
+    big = tmp_path / "big.toml"
+    big.write_text(GOOD + "#" * _checks.MAX_SCENARIO_BYTES)
+    with pytest.raises(ScenarioError, match="at most 1,048,576 bytes"):
+        load_scenario(big)
+    with pytest.raises(ScenarioError, match="is a directory"):
+        load_scenario(tmp_path)
+    def with_obstacles(k: int) -> str:  # GOOD has 2 of them
+        return GOOD + "".join(f'\n[[obstacles]]\nshape = "circle"\ncenter = [{5 + i}.0, 3.0]\nradius = 0.1\n'
+                              for i in range(k - 2))
+
+    assert len(load_scenario(write(tmp_path, with_obstacles(_checks.MAX_OBSTACLES))).obstacles) == _checks.MAX_OBSTACLES
+    with pytest.raises(ScenarioError, match="obstacles: expected at most 1,000 obstacles, got 1,001"):
+        load_scenario(write(tmp_path, with_obstacles(_checks.MAX_OBSTACLES + 1)))

@@ -261,12 +261,12 @@ def safe_name(name: Any, default: str = "run") -> str:
     Separators (``/``, ``\\``), ``.``/``..`` components, drive colons, control
     characters and spaces are replaced, so ``"/abs/dir"`` -> ``"abs_dir"`` and
     ``"../../x"`` -> ``"x"``; no leading dot; at most 100 characters; ``default``
-    when nothing is left.
+    when nothing but separators and replacement characters is left.
     """
     parts = [p for p in re.split(r"[\\/]+", str(name)) if p not in ("", ".", "..")]
     s = _UNSAFE.sub("_", "_".join(parts)).lstrip(".")
     s = s[:100].rstrip(".")
-    return s or default
+    return s if s.strip("_") else default
 
 
 def inside(root: str | os.PathLike, name: Any) -> Path:
