@@ -4,11 +4,11 @@ Imported only by :mod:`c3bf.batch.filter` / :mod:`c3bf.batch.sim` when numba
 is importable.  Each kernel computes, row by row and in the same floating
 point operations, exactly what the NumPy backend computes:
 
-* reference-point kinematics of the model (``kind`` 0 unicycle with offset
-  ``l``, 1 small-slip bicycle with ``l_r`` including the ``B_p`` beta term,
-  2 point2d), as the models' ``_point_batch``;
-* ``h``, ``dh/dp``, ``dh/dv`` and flags of the barrier (``bk`` 0 c3bf,
-  1 hocbf (``k1``), 2 ho-sqrt (``k``), 3 ellipse), as the barriers'
+* reference-point kinematics of the model (``model_kind``: UNICYCLE with
+  offset ``l``, BICYCLE small-slip with ``l_r`` including the ``B_p`` beta
+  term, POINT2D), as the models' ``point``;
+* ``h``, ``dh/dp``, ``dh/dv`` and flags of the barrier (``barrier_kind``:
+  C3BF, HOCBF (``k1``), HO_SQRT (``k``), ELLIPSE), as the barriers'
   ``value_and_grad`` (same tangent-length band / inside extension, same
   ``SPEED_EPS`` regularisation, same flags);
 * ``L_f h = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h = -dh/dp^T B_p - dh/dv^T B_v``
@@ -32,36 +32,68 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from c3bf._numba import qp as compiled_qp
+from c3bf.batch.filter import BarrierKind, ModelKind
+from c3bf.filter import Status
+
+# kinematics and barrier codes (values of c3bf.batch.filter.ModelKind / BarrierKind)
+UNICYCLE = int(ModelKind.UNICYCLE)
+BICYCLE = int(ModelKind.BICYCLE)
+POINT2D = int(ModelKind.POINT2D)
+C3BF = int(BarrierKind.C3BF)
+HOCBF = int(BarrierKind.HOCBF)
+HO_SQRT = int(BarrierKind.HO_SQRT)
+ELLIPSE = int(BarrierKind.ELLIPSE)
+
+# status codes written to ``code`` (values of :class:`c3bf.filter.Status`)
+OPTIMAL = int(Status.OPTIMAL)
+INFEASIBLE = int(Status.INFEASIBLE)
+ERROR = int(Status.ERROR)
+RELAXED = int(Status.RELAXED)
+#: internal code, never reported: the row still needs the caller's QP (least violation, or the slack QP)
+NEEDS_CALLER_QP = 4
+
 # indices into ``consts``
-_BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL = range(8)
+_BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL, _LV_FREL, _LV_DEP = range(10)
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 #: row helpers are inlined into the batch loops (no per-call reference counting of ~30 array arguments)
 _INL = dict(_JIT, inline="always")
+#: iteration bound of the compiled QPs, the one formula of c3bf._numba.qp
+_lv_max_iter = njit(**_INL)(compiled_qp.default_max_iter)
 
 
 @njit(**_INL)
-def point(kind, mpar, x):
-    """``(px, py, wx, wy, a0x, a0y, Bv00, Bv01, Bv10, Bv11, Bp00, Bp01, Bp10, Bp11, has_bp)``."""
-    if kind == 0:
-        l = mpar
+def point(model_kind, model_param, x):
+    """Reference-point kinematics as the model's ``point``, flattened for one state ``x``.
+
+    Returns ``(px, py, wx, wy, a0x, a0y, Bv00, Bv01, Bv10, Bv11, Bp00, Bp01, Bp10, Bp11, has_bp)``:
+    position ``p_v``, velocity ``v_v``, drift acceleration ``a_0``, ``B_v`` and ``B_p`` (input maps of
+    ``dv_v/dt`` and ``dp_v/dt``), with ``dv_v/dt = a_0 + B_v u`` (notes section 2).
+    """
+    if model_kind == UNICYCLE:
+        l = model_param
         th, v, w = x[2], x[3], x[4]
         c, s = math.cos(th), math.sin(th)
         return (x[0] + l * c, x[1] + l * s, v * c - l * w * s, v * s + l * w * c,
                 -v * w * s - l * w * w * c, v * w * c - l * w * w * s,
                 c, -l * s, s, l * c, 0.0, 0.0, 0.0, 0.0, False)
-    if kind == 1:
+    if model_kind == BICYCLE:
         th, v = x[2], x[3]
         c, s = math.cos(th), math.sin(th)
-        k = v * v / mpar
+        k = v * v / model_param
         return (x[0], x[1], v * c, v * s, 0.0, 0.0, c, -k * s, s, k * c, 0.0, -v * s, 0.0, v * c, True)
     return (x[0], x[1], x[2], x[3], 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, False)
 
 
 @njit(**_INL)
-def barrier(bk, bpar, p0, p1, v0, v1, r, ax0, ax1, consts):
-    """``(h, hp0, hp1, hv0, hv1, flags)`` of one (robot, obstacle) pair."""
-    if bk == 3:  # ellipse
+def barrier(barrier_kind, barrier_param, p0, p1, v0, v1, r, ax0, ax1, consts):
+    """``(h, hp0, hp1, hv0, hv1, flags)`` of one (robot, obstacle) pair, as the barrier's ``value_and_grad``.
+
+    ``p = c - p_v``, ``v`` relative velocity, ``r`` enclosing radius, ``ax`` semi-axes (ellipse);
+    C3BF ``h = <p, v> + |v| s`` with ``s = sqrt(|p|^2 - r^2)`` (notes section 1).
+    """
+    if barrier_kind == ELLIPSE:
         z0 = p0 / ax0
         z1 = p1 / ax1
         h = (z0 * z0 + z1 * z1) - 1.0
@@ -87,18 +119,19 @@ def barrier(bk, bpar, p0, p1, v0, v1, r, ax0, ax1, consts):
     flags = 1 if vv < consts[_LOW2] else 0
     if q < delta * delta:
         flags |= 2 if q <= 0.0 else 4
-    if bk == 0:  # c3bf
+    if barrier_kind == C3BF:
         eps = consts[_SEPS]
         root = math.sqrt(vv + eps * eps)
         speed = root - eps
         kp = 2.0 * speed * ds
         kv = s / root
         return pv + speed * s, v0 + kp * p0, v1 + kp * p1, p0 + kv * v0, p1 + kv * v1, flags
-    if bk == 1:  # hocbf, h = psi_1
-        k2 = 2.0 * bpar
-        return 2.0 * pv + bpar * (pp - r * r), 2.0 * v0 + k2 * p0, 2.0 * v1 + k2 * p1, 2.0 * p0, 2.0 * p1, flags & ~1
-    kp = 2.0 * bpar * ds  # ho-sqrt
-    return pv + bpar * s, v0 + kp * p0, v1 + kp * p1, p0, p1, flags & ~1
+    if barrier_kind == HOCBF:  # h = psi_1
+        k2 = 2.0 * barrier_param
+        return (2.0 * pv + barrier_param * (pp - r * r), 2.0 * v0 + k2 * p0, 2.0 * v1 + k2 * p1, 2.0 * p0, 2.0 * p1,
+                flags & ~1)
+    kp = 2.0 * barrier_param * ds  # HO_SQRT
+    return pv + barrier_param * s, v0 + kp * p0, v1 + kp * p1, p0, p1, flags & ~1
 
 
 @njit(**_INL)
@@ -135,7 +168,7 @@ def _best_candidate(cs, n, rowmax, G, gl, K, frel):
 
 
 @njit(**_INL)
-def qp2(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
+def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
     """One row of :func:`c3bf.batch.qp2.solve_qp2`: ``(u0, u1, ok)``.
 
     Scratch: ``gl`` (K,), ``vi`` (K,) int, ``cs`` (K, 4), ``viol1`` (K, K) bool, ``xs`` (K * K, 4).
@@ -233,16 +266,26 @@ def qp2(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
 
 
 @njit(**_JIT)
-def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg, boxG, boxg, fixc, fixv, Winv, W,
-                lo, hi, n1diag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes):
+def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv,
+                Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual,
+                active, slack, modified, has_axes, has_mask):
     """Lie derivatives, QP and diagnostics of rows ``start..stop-1`` (writes every output array there).
 
-    Without ``has_axes`` the semi-axes are the radii (``Ax`` is not read).  ``code``: 0 optimal,
-    1 infeasible (closed-form fallback done), 2 error, 3 the row needs the caller's least-violation
-    fallback, then :func:`finish_rows`.
+    Without ``has_axes`` the semi-axes are the radii (``Ax`` is not read); without ``has_mask`` every
+    obstacle is present (``M`` is not read).  A masked pair is not read: it reports ``h = inf``,
+    ``L_f h = L_g h = 0``, ``b = -inf``, flags 0, ``r = 0``, and the QP is built from the present
+    pairs only, in their order (so the row is solved exactly as the row without the masked pairs).
+    An infeasible row (no candidate of the enumeration) takes, as the single filter: with one present
+    obstacle and ``wdiag`` the closed form's fallback (the box point maximising ``a.u``); else, with
+    ``compiled_fallback``, the exact least-violating input of :func:`c3bf._numba.qp.least_violation_into`
+    (``fallback="exact"``, here in the loop); else the caller's least-violation QP.
+    ``code``: OPTIMAL, INFEASIBLE, ERROR, or NEEDS_CALLER_QP: the caller solves the row's
+    least-violation QP, or with ``relaxed`` (``slack_penalty`` set) the slack QP of every row with a
+    present obstacle, then :func:`finish_rows`.
     """
     N = C.shape[1]
-    K = max(N + boxg.shape[0], 1)
+    kb = boxg.shape[0]
+    K = max(N + kb, 1)
     G = np.empty((K, 2))
     gg = np.empty(K)
     gl = np.empty(K)
@@ -250,14 +293,29 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr,
     cs = np.empty((K, 4))
     viol1 = np.empty((K, K), dtype=np.bool_)
     xs = np.empty((K * K, 4))
+    fixc = np.empty(K, dtype=np.int64)
+    fixv = np.empty(K)
+    ur_vec = np.empty(2)
+    lv_u = np.empty(2)
     for i in range(start, stop):
         ia = i if has_axes else 0
+        im = i if has_mask else 0
         ur0 = U[i, 0]
         ur1 = U[i, 1]
-        px, py, wx, wy, a0x, a0y, b00, b01, b10, b11, c00, c01, c10, c11, has_bp = point(kind, mpar, X[i])
+        px, py, wx, wy, a0x, a0y, b00, b01, b10, b11, c00, c01, c10, c11, has_bp = point(model_kind, model_param, X[i])
         gam = gamma
         noin = consts[_NOIN]
+        k = 0  # present pairs so far (rows of the QP)
         for j in range(N):
+            if has_mask and not M[im, j]:
+                h[i, j] = np.inf
+                Lf[i, j] = 0.0
+                Lg[i, j, 0] = 0.0
+                Lg[i, j, 1] = 0.0
+                b[i, j] = -np.inf
+                flags[i, j] = 0
+                rad[i, j] = 0.0
+                continue
             p0 = C[i, j, 0] - px
             p1 = C[i, j, 1] - py
             v0 = V[i, j, 0] - wx
@@ -269,7 +327,7 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr,
             else:
                 e0 = r
                 e1 = r
-            hh, hp0, hp1, hv0, hv1, fl = barrier(bk, bpar, p0, p1, v0, v1, r, e0, e1, consts)
+            hh, hp0, hp1, hv0, hv1, fl = barrier(barrier_kind, barrier_param, p0, p1, v0, v1, r, e0, e1, consts)
             lf = (hp0 * v0 + hp1 * v1) - (hv0 * a0x + hv1 * a0y)
             g0 = -(hv0 * b00 + hv1 * b10)
             g1 = -(hv0 * b01 + hv1 * b11)
@@ -287,68 +345,101 @@ def filter_rows(start, stop, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr,
             b[i, j] = bj
             flags[i, j] = fl
             rad[i, j] = r
-            G[j, 0] = g0
-            G[j, 1] = g1
-            gg[j] = bj
-        kb = boxg.shape[0]
-        for k in range(kb):
-            G[N + k, 0] = boxG[k, 0]
-            G[N + k, 1] = boxG[k, 1]
-            gg[N + k] = boxg[k]
-        if N == 0:
+            G[k, 0] = g0
+            G[k, 1] = g1
+            gg[k] = bj
+            fixc[k] = -1
+            fixv[k] = 0.0
+            k += 1
+        n_present = k
+        for q in range(kb):
+            G[n_present + q, 0] = boxG[q, 0]
+            G[n_present + q, 1] = boxG[q, 1]
+            gg[n_present + q] = boxg[q]
+            fixc[n_present + q] = boxfixc[q]
+            fixv[n_present + q] = boxfixv[q]
+        if n_present == 0:
             u0, u1, ok = ur0, ur1, True
+        elif relaxed:  # the slack QP: solved by the caller
+            code[i] = NEEDS_CALLER_QP
+            u[i, 0] = ur0
+            u[i, 1] = ur1
+            continue
         else:
-            u0, u1, ok = qp2(ur0, ur1, G, gg, N + kb, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs)
+            u0, u1, ok = solve_two_input_row(ur0, ur1, G, gg, n_present + kb, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs)
         u0 = min(max(u0, lo[0]), hi[0])
         u1 = min(max(u1, lo[1]), hi[1])
-        code[i] = 0
+        code[i] = OPTIMAL
         if not ok:
-            if n1diag:  # closed form's fallback: the box point maximising a.u (ties toward u_ref)
+            if wdiag and n_present == 1:  # closed form's fallback: the box point maximising a.u (ties toward u_ref)
                 ga, gb = G[0, 0], G[0, 1]
                 uc0 = min(max(ur0, lo[0]), hi[0])
                 uc1 = min(max(ur1, lo[1]), hi[1])
                 u0 = hi[0] if ga > 0 else (lo[0] if ga < 0 else uc0)
                 u1 = hi[1] if gb > 0 else (lo[1] if gb < 0 else uc1)
-                code[i] = 1
+                code[i] = INFEASIBLE
+            elif compiled_fallback:  # min sum max(0, b - A u)^2 over the box, ties toward u_ref (W metric)
+                ur_vec[0] = ur0
+                ur_vec[1] = ur1
+                code[i] = compiled_qp.least_violation_into(
+                    W, ur_vec, G[:n_present], gg[:n_present], lo, hi, consts[_LV_FREL], consts[_LV_DEP],
+                    _lv_max_iter(n_present, 2), lv_u)
+                u0 = lv_u[0]
+                u1 = lv_u[1]
+                if code[i] != INFEASIBLE:  # the kernel could not finish: the caller's exact fallback decides
+                    code[i] = NEEDS_CALLER_QP
             else:
-                code[i] = 3  # needs the least-violation QP (caller)
+                code[i] = NEEDS_CALLER_QP
         u[i, 0] = u0
         u[i, 1] = u1
-        if code[i] != 3:
-            finish_row(i, ur0, ur1, Lg, b, lo, hi, consts[_FTOL], u, code, residual, active, slack, modified)
+        if code[i] != NEEDS_CALLER_QP:
+            finish_row(i, ur0, ur1, Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack,
+                       modified)
 
 
 @njit(**_JIT)
-def filter_batch(kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg, boxG, boxg, fixc, fixv, Winv, W, lo, hi,
-                 n1diag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes):
+def filter_batch(model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG,
+                 boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b,
+                 flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask):
     """:func:`filter_rows` over the whole batch, in this thread."""
-    filter_rows(0, X.shape[0], kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg,
-                boxG, boxg, fixc, fixv, Winv, W, lo, hi, n1diag, consts, h, Lf, Lg, b, flags, rad, u, code,
-                residual, active, slack, modified, has_axes)
+    filter_rows(0, X.shape[0], model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr,
+                mg, boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf,
+                Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask)
 
 
 @njit(**_JIT, parallel=True)
-def filter_batch_parallel(kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg, boxG, boxg, fixc, fixv, Winv, W,
-                          lo, hi, n1diag, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
-                          modified, has_axes):
+def filter_batch_parallel(model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg,
+                          boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h,
+                          Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask):
     """:func:`filter_rows` on chunks of rows run in parallel (``prange``; rows are independent)."""
     B = X.shape[0]
     nchunk = min(B, 64)
     for c in prange(nchunk):
-        filter_rows(c * B // nchunk, (c + 1) * B // nchunk, kind, mpar, bk, bpar, gamma, X, U, C, V, R, Ax, rr, mg,
-                    boxG, boxg, fixc, fixv, Winv, W, lo, hi, n1diag, consts, h, Lf, Lg, b, flags, rad, u, code,
-                    residual, active, slack, modified, has_axes)
+        filter_rows(c * B // nchunk, (c + 1) * B // nchunk, model_kind, model_param, barrier_kind, barrier_param,
+                    gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, boxfixc, boxfixv, Winv, W, lo, hi, wdiag,
+                    relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
+                    modified, has_axes, has_mask)
 
 
 @njit(**_INL)
-def finish_row(i, ur0, ur1, Lg, b, lo, hi, ftol, u, code, residual, active, slack, modified):
-    """Never-NaN guard, residuals, slack, active set, status (0 optimal, 1 infeasible, 2 error), modified."""
+def finish_row(i, ur0, ur1, Lg, b, lo, hi, relaxed, ftol, u, code, residual, active, slack, modified):
+    """Never-NaN guard (status ERROR), residuals, slack, active set, status on violation, modified.
+
+    An OPTIMAL row that violates a constraint becomes RELAXED with ``relaxed`` (slack QP), else INFEASIBLE.
+
+    A masked pair (``b = -inf``) reports residual 0, slack 0, not active.
+    """
     if not (math.isfinite(u[i, 0]) and math.isfinite(u[i, 1])):
         u[i, 0] = min(max(ur0, lo[0]), hi[0])
         u[i, 1] = min(max(ur1, lo[1]), hi[1])
-        code[i] = 2
+        code[i] = ERROR
     viol = False
     for j in range(b.shape[1]):
+        if b[i, j] == -np.inf:
+            residual[i, j] = 0.0
+            slack[i, j] = 0.0
+            active[i, j] = False
+            continue
         res = (Lg[i, j, 0] * u[i, 0] + Lg[i, j, 1] * u[i, 1]) - b[i, j]
         residual[i, j] = res
         sl = max(-res, 0.0)
@@ -357,23 +448,43 @@ def finish_row(i, ur0, ur1, Lg, b, lo, hi, ftol, u, code, residual, active, slac
         active[i, j] = abs(res) <= 1e-6 * tol
         if sl > ftol * tol:
             viol = True
-    if viol and code[i] == 0:
-        code[i] = 1
+    if viol and code[i] == OPTIMAL:
+        code[i] = RELAXED if relaxed else INFEASIBLE
     modified[i] = u[i, 0] != ur0 or u[i, 1] != ur1
 
 
 @njit(**_JIT)
-def finish_rows(rows, U, Lg, b, lo, hi, consts, u, code, residual, active, slack, modified):
-    """:func:`finish_row` for the listed rows (those solved by the caller's fallback)."""
+def finish_rows(rows, U, Lg, b, lo, hi, relaxed, consts, u, code, residual, active, slack, modified):
+    """:func:`finish_row` for the listed rows (those solved by the caller)."""
     for i in rows:
-        finish_row(i, U[i, 0], U[i, 1], Lg, b, lo, hi, consts[_FTOL], u, code, residual, active, slack, modified)
+        finish_row(i, U[i, 0], U[i, 1], Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack,
+                   modified)
 
 
 @njit(**_JIT)
-def check_obstacles(C, V, R, Ax, has_axes):
-    """All obstacle data finite, radii (and axes) > 0."""
+def solve_qp_batch(W, U, A, b, lo, hi, feas_rel, dep_tol, out):
+    """:func:`c3bf._numba.qp.solve_qp_into` on each row, serially: ``out`` (R, m) and the codes (R,) int8.
+
+    ``min (u - u_ref)^T W (u - u_ref)`` s.t. ``A_i u >= b_i``, ``lo <= u <= hi`` for row ``i``
+    (``U`` (R, m), ``A`` (R, K, m), ``b`` (R, K); a row with ``b = -inf`` is inert).
+    """
+    R, m = U.shape
+    K = A.shape[1]
+    code = np.empty(R, dtype=np.int8)
+    mult = np.empty(K)
+    it = _lv_max_iter(K, m)
+    for i in range(R):
+        code[i] = compiled_qp.solve_qp_into(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol, it, out[i], mult)
+    return code
+
+
+@njit(**_JIT)
+def check_obstacles(C, V, R, Ax, M, has_axes, has_mask):
+    """All present obstacle data finite, radii (and axes) > 0 (masked entries are not read)."""
     for i in range(C.shape[0]):
         for j in range(C.shape[1]):
+            if has_mask and not M[i, j]:
+                continue
             if not (math.isfinite(C[i, j, 0]) and math.isfinite(C[i, j, 1]) and math.isfinite(V[i, j, 0])
                     and math.isfinite(V[i, j, 1]) and math.isfinite(R[i, j]) and R[i, j] > 0):
                 return False
@@ -381,97 +492,3 @@ def check_obstacles(C, V, R, Ax, has_axes):
                                  and Ax[i, j, 0] > 0 and Ax[i, j, 1] > 0):
                 return False
     return True
-
-
-# ----------------------------------------------------------------------------- simulator
-@njit(**_JIT)
-def pd_batch(kind, mpar, X, goals, v_des, k_v, k_heading, k_omega, slow_radius, out):
-    """:func:`c3bf.batch.sim.pd_reference` row by row."""
-    for i in range(X.shape[0]):
-        x = X[i]
-        pt = point(kind, mpar, x)
-        e0 = goals[i, 0] - pt[0]
-        e1 = goals[i, 1] - pt[1]
-        d = math.hypot(e0, e1)
-        vd = v_des * min(1.0, d / slow_radius)
-        if kind == 2:
-            dd = max(d, 1e-12)
-            out[i, 0] = k_v * (vd * (e0 / dd) - x[2])
-            out[i, 1] = k_v * (vd * (e1 / dd) - x[3])
-        else:
-            psi = (math.atan2(e1, e0) - x[2] + np.pi) % (2.0 * np.pi) - np.pi
-            out[i, 0] = k_v * (vd * math.cos(psi) - x[3])
-            if kind == 0:
-                out[i, 1] = k_heading * psi - k_omega * x[4]
-            else:
-                out[i, 1] = k_heading * psi
-
-
-@njit(**_JIT)
-def _plant(kind, mpar, x, u0, u1, out):
-    if kind == 0:
-        th, v, w = x[2], x[3], x[4]
-        out[0] = v * math.cos(th)
-        out[1] = v * math.sin(th)
-        out[2] = w
-        out[3] = u0
-        out[4] = u1
-    elif kind == 1:  # the exact kinematic bicycle (plant)
-        th, v = x[2], x[3]
-        out[0] = v * math.cos(th + u1)
-        out[1] = v * math.sin(th + u1)
-        out[2] = v / mpar * math.sin(u1)
-        out[3] = u0
-    else:
-        out[0] = x[2]
-        out[1] = x[3]
-        out[2] = u0
-        out[3] = u1
-
-
-@njit(**_JIT)
-def integrate_batch(kind, mpar, X, U, dt, substeps, t0, C0, Vc, clear_r, goals, goal_tol, pos, min_clear, reached,
-                    t_goal, path):
-    """``substeps`` RK4 steps of every row, metrics observed after each step (as ``BatchSimulator.run``)."""
-    B, n = X.shape
-    N = C0.shape[1]
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    y = np.empty(n)
-    h2 = 0.5 * dt
-    h6 = dt / 6.0
-    for i in range(B):
-        x = X[i]
-        u0, u1 = U[i, 0], U[i, 1]
-        t = t0
-        for _s in range(substeps):
-            _plant(kind, mpar, x, u0, u1, k1)
-            for q in range(n):
-                y[q] = x[q] + h2 * k1[q]
-            _plant(kind, mpar, y, u0, u1, k2)
-            for q in range(n):
-                y[q] = x[q] + h2 * k2[q]
-            _plant(kind, mpar, y, u0, u1, k3)
-            for q in range(n):
-                y[q] = x[q] + dt * k3[q]
-            _plant(kind, mpar, y, u0, u1, k4)
-            for q in range(n):
-                x[q] = x[q] + h6 * (((k1[q] + 2.0 * k2[q]) + 2.0 * k3[q]) + k4[q])
-            t += dt
-            pt = point(kind, mpar, x)
-            nx, ny = pt[0], pt[1]
-            if not reached[i]:
-                path[i] += math.hypot(nx - pos[i, 0], ny - pos[i, 1])
-            pos[i, 0] = nx
-            pos[i, 1] = ny
-            for j in range(N):
-                cx = C0[i, j, 0] + Vc[i, j, 0] * t
-                cy = C0[i, j, 1] + Vc[i, j, 1] * t
-                dj = math.hypot(nx - cx, ny - cy) - clear_r[i, j]
-                if dj < min_clear[i]:
-                    min_clear[i] = dj
-            if not reached[i] and math.hypot(nx - goals[i, 0], ny - goals[i, 1]) <= goal_tol:
-                t_goal[i] = t
-                reached[i] = True
