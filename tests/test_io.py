@@ -273,3 +273,17 @@ def test_scan_records_files_written_by_other_code_during_the_run(tmp_path):
         (tmp_path / ".runs.csv.abc.tmp.csv").write_text("temp")
     names = [f["path"] for f in _io.read_manifest(tmp_path)["files"]]
     assert names == ["runs.csv"]  # not the stale picture, the temporary, the lock or the manifest
+
+
+# ------------------------------------------------------------------ call sites in study/
+def test_compare_rows_are_written_whole_or_not_at_all(tmp_path):
+    from c3bf.study.compare import RUN_COLUMNS, read_rows, write_rows
+
+    row = {k: 1.0 for k in RUN_COLUMNS} | {"barrier": "c3bf", "approach": "head-on"}
+    dest = write_rows([row, row], tmp_path / "runs.csv")
+    before = dest.read_text()
+    broken = [row] * 240 + [{"barrier": "c3bf"}] + [row] * 159  # row 241 fails mid-table
+    with pytest.raises(KeyError):
+        write_rows(broken, dest)
+    assert dest.read_text() == before and len(read_rows(dest)) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["runs.csv"]

@@ -206,3 +206,14 @@ def test_file_size_directory_and_obstacle_limits(tmp_path):
     assert len(load_scenario(write(tmp_path, with_obstacles(_checks.MAX_OBSTACLES))).obstacles) == _checks.MAX_OBSTACLES
     with pytest.raises(ScenarioError, match="obstacles: expected at most 1,000 obstacles, got 1,001"):
         load_scenario(write(tmp_path, with_obstacles(_checks.MAX_OBSTACLES + 1)))
+
+
+def test_simulate_refuses_too_many_steps_before_any_work(tmp_path):
+    from c3bf.errors import C3BFInputError
+    from c3bf.sim import simulate
+
+    sc = load_scenario(write(tmp_path, GOOD))
+    with pytest.raises(C3BFInputError, match=r"simulate: duration 1e\+09 s at dt = 0.01 s is 100,000,000,000"):
+        simulate(sc, duration=1e9)
+    with pytest.raises(C3BFInputError, match="--allow-long"):
+        simulate(sc, dt=1e-8, duration=1.0)

@@ -117,7 +117,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     with _io.RunOutput(out, _command(args), RUN_OUTPUTS) as run:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            result = simulate(scenario, barrier=args.barrier)
+            result = simulate(scenario, barrier=args.barrier, allow_long=args.allow_long)
         metrics = compute_metrics(result)
         metrics["warnings"] = sorted({str(w.message) for w in caught})
         run.write_json("metrics.json", metrics)

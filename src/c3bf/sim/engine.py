@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from c3bf import _checks as checks
 from c3bf.barriers import make_barrier
 from c3bf.control import make_reference
 from c3bf.errors import C3BFInputError
@@ -103,16 +104,16 @@ class _Agent:
         return Obstacle(center=pk.position, velocity=pk.velocity, radius=max(self.radius, 1e-9), name=self.name)
 
 
-def _as_scenario(scenario: Scenario | str) -> Scenario:
+def _as_scenario(scenario: Scenario | str, allow_long: bool = False) -> Scenario:
     if isinstance(scenario, Scenario):
         return scenario
     if isinstance(scenario, str):
-        return load_scenario(scenario)
+        return load_scenario(scenario, allow_long=allow_long)
     raise C3BFInputError(f"simulate: expected a Scenario or a scenario name/path, got {type(scenario).__name__}")
 
 
 def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: float | None = None,
-             dt: float | None = None) -> SimResult:
+             dt: float | None = None, allow_long: bool = False) -> SimResult:
     """Run a scenario: RK4 plant at ``dt``, reference + filter at ``control_rate`` (ZOH).
 
     Parameters
@@ -127,18 +128,24 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
     duration, dt : float, optional
         Override the scenario's duration and integration step (``dt`` must
         still divide the control period).
+    allow_long : bool
+        Run more than :data:`c3bf._checks.MAX_STEPS` integration steps
+        ``duration / dt`` (refused otherwise, before any work).
 
     Returns
     -------
     SimResult
     """
-    sc = _as_scenario(scenario)
+    sc = _as_scenario(scenario, checks.boolean(allow_long, "simulate allow_long"))
     if barrier is not None and not isinstance(barrier, str):
         raise C3BFInputError(f"simulate barrier: expected a barrier name, 'none' or None, got {barrier!r}")
     T = sc.duration if duration is None else float(duration)
     step = sc.dt if dt is None else float(dt)
     if not (math.isfinite(T) and T > 0 and math.isfinite(step) and step > 0):
         raise C3BFInputError(f"simulate: expected duration > 0 and dt > 0, got {T}, {step}")
+    checks.step_count(T, step, "simulate", allow_long=allow_long)
+    checks.count_at_most(len(sc.obstacles), checks.MAX_OBSTACLES, "simulate obstacles",
+                         hint="c3bf._checks.MAX_OBSTACLES")
     Tc = 1.0 / sc.control_rate
     nsub = int(round(Tc / step))
     if nsub < 1 or abs(nsub * step - Tc) > 1e-9 * Tc:

@@ -38,7 +38,6 @@ seed gives the same ``runs.csv`` for any executor and any number of jobs.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 import sys
@@ -50,6 +49,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from c3bf import _io
 from c3bf.barriers.base import available_barriers
 from c3bf.errors import C3BFInputError
 from c3bf.sim.batch import BatchResult, BatchSimulator
@@ -315,11 +315,10 @@ def _cell(v: Any) -> Any:
 
 
 def write_rows(rows: Sequence[dict[str, Any]], path: Path | str) -> Path:
-    """Write rows as CSV (booleans as 0/1, NaN as empty)."""
+    """Write rows as CSV (booleans as 0/1, NaN as empty), atomically (a temporary file renamed at the end)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     cols = list(RUN_COLUMNS) + [k for k in rows[0] if k not in RUN_COLUMNS] if rows else list(RUN_COLUMNS)
-    with path.open("w", newline="") as fh:
+    with _io.atomic_open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols, lineterminator="\n")
         w.writeheader()
         for r in rows:
@@ -391,7 +390,8 @@ def plot_compare(rows: Sequence[dict[str, Any]], barriers: Sequence[str], out_di
             fig.suptitle(title, fontsize=9)
         fig.tight_layout()
         p = out / f"rates_vs_{feat}.png"
-        fig.savefig(p, dpi=110)
+        with _io.atomic_path(p) as tmp:
+            fig.savefig(tmp, dpi=110)
         plt.close(fig)
         paths.append(str(p))
     fig, axs = plt.subplots(1, 2, figsize=(12, 4))
@@ -415,7 +415,8 @@ def plot_compare(rows: Sequence[dict[str, Any]], barriers: Sequence[str], out_di
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     p = out / "clearance_hist.png"
-    fig.savefig(p, dpi=110)
+    with _io.atomic_path(p) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     paths.append(str(p))
     return paths
@@ -495,11 +496,10 @@ def run_compare(
         f"c3bf compare: model={model}, {samples} samples x {len(bars)} barriers, seed={seed}, "
         f"gamma={gamma}, margin={margin} m"
     )
-    (out / "summary.json").write_text(
-        json.dumps(_nan_to_none({"meta": meta, "summary": summary}), indent=2, default=_json, allow_nan=False)
-    )
+    # strict JSON: undefined statistics (empty splits) become null, named in the object's "nulls"
+    _io.write_json(out / "summary.json", {"meta": meta, "summary": summary})
     table = format_summary(summary, title="## " + title)
-    (out / "summary.md").write_text(table + f"\nwall time {wall:.1f} s ({executor}, jobs={jobs})\n")
+    _io.write_text(out / "summary.md", table + f"\nwall time {wall:.1f} s ({executor}, jobs={jobs})\n")
     files += [str(out / "summary.json"), str(out / "summary.md")]
     note = ""
     if plots:
@@ -508,24 +508,3 @@ def run_compare(
         except ImportError:
             note = "\n(plots skipped: matplotlib is not installed; pip install 'c3bf[viz]')"
     return table + f"\nwall time {wall:.1f} s\nwritten: " + ", ".join(files) + note
-
-
-def _nan_to_none(o: Any) -> Any:
-    """JSON has no NaN: undefined statistics (empty splits) become null."""
-    if isinstance(o, dict):
-        return {k: _nan_to_none(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_nan_to_none(v) for v in o]
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    return o
-
-
-def _json(o: Any) -> Any:
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, np.bool_):
-        return bool(o)
-    raise TypeError(type(o).__name__)

@@ -24,6 +24,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from c3bf import _io
 from c3bf.errors import C3BFInputError
 from c3bf.study.compare import run_rows
 from c3bf.study.stats import bootstrap_interval, wilson_interval
@@ -166,13 +167,13 @@ def sweep(
                         "min_clearance_median_m": float(np.median([r["min_clearance_m"] for r in sel])),
                     }
                 )
-    with (out / "sweep.csv").open("w", newline="") as fh:
+    with _io.atomic_open(out / "sweep.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(SWEEP_COLUMNS), lineterminator="\n")
         w.writeheader()
         for r in records:
             w.writerow({k: (f"{r[k]:.6g}" if isinstance(r[k], float) else r[k]) for k in SWEEP_COLUMNS})
     wall = time.perf_counter() - t0
-    (out / "sweep_meta.txt").write_text(
+    meta = (
         f"model={model} samples={samples} seed={seed} barriers={','.join(barriers)} "
         f"gammas={gs} margins={ms} wall_time_s={wall:.1f}\n"
     )
@@ -180,9 +181,8 @@ def sweep(
         try:
             plot_sweep(records, out / "sweep.png", f"{model}: {samples} samples per point, seed {seed}")
         except ImportError:
-            (out / "sweep_meta.txt").write_text(
-                (out / "sweep_meta.txt").read_text() + "plot skipped: matplotlib is not installed\n"
-            )
+            meta += "plot skipped: matplotlib is not installed\n"
+    _io.write_text(out / "sweep_meta.txt", meta)
     return records
 
 
@@ -241,6 +241,7 @@ def plot_sweep(records: Sequence[dict[str, Any]], path: Path | str, title: str =
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with _io.atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     return str(path)
