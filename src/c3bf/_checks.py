@@ -202,7 +202,7 @@ def boolean(value: Any, what: str, *, path: str | None = None) -> bool:
 
 #: largest scenario file that is read, bytes (1 MiB; the built-in ones are < 2 KiB)
 MAX_SCENARIO_BYTES = 1 << 20
-#: most RK4 steps ``duration / dt`` of one simulation unless ``allow_long`` (the built-ins need <= 4,500)
+#: most RK4 steps ``duration / dt`` of one simulation unless ``allow_long`` (the built-ins need <= 6,500)
 MAX_STEPS = 1_000_000
 #: most obstacles in one scenario or one filter call (the built-ins have <= 4)
 MAX_OBSTACLES = 1_000
