@@ -217,3 +217,14 @@ def test_simulate_refuses_too_many_steps_before_any_work(tmp_path):
         simulate(sc, duration=1e9)
     with pytest.raises(C3BFInputError, match="--allow-long"):
         simulate(sc, dt=1e-8, duration=1.0)
+
+
+def test_simulate_progress_bar_on_request(tmp_path, capsys):
+    from c3bf.sim import simulate
+
+    sc = load_scenario(write(tmp_path, GOOD))
+    simulate(sc, duration=0.5, progress=True)
+    assert "simulate demo" in capsys.readouterr().err
+    simulate(sc, duration=0.5)  # short run, default: no bar
+    simulate(sc, duration=0.5, progress=False)
+    assert capsys.readouterr().err == ""

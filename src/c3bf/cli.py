@@ -117,7 +117,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     with _io.RunOutput(out, _command(args), RUN_OUTPUTS) as run:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            result = simulate(scenario, barrier=args.barrier, allow_long=args.allow_long)
+            # progress None: the engine shows a bar for long runs on a terminal
+            result = simulate(scenario, barrier=args.barrier, allow_long=args.allow_long, progress=args.progress)
         metrics = compute_metrics(result)
         metrics["warnings"] = sorted({str(w.message) for w in caught})
         run.write_json("metrics.json", metrics)
@@ -338,6 +339,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-plots", action="store_true", help="write metrics.json only")
     s.add_argument("--allow-long", action="store_true",
                    help=f"run scenarios of more than {checks.MAX_STEPS:,} integration steps (duration / dt)")
+    _add_progress(s)
     s.set_defaults(func=_cmd_run)
 
     s = sub.add_parser("paper", help="reproduce the paper: every scenario with C3BF and the baselines, with a report")
@@ -402,6 +404,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FileNotFoundError as exc:
         print(f"c3bf: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # e.g. the disk filled up while writing (the destination keeps its old content)
+        print(f"c3bf: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("c3bf: interrupted", file=sys.stderr)
         return 130

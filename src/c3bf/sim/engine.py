@@ -112,8 +112,24 @@ def _as_scenario(scenario: Scenario | str, allow_long: bool = False) -> Scenario
     raise C3BFInputError(f"simulate: expected a Scenario or a scenario name/path, got {type(scenario).__name__}")
 
 
+#: RK4 steps from which :func:`simulate` shows a progress bar by default (on a terminal)
+PROGRESS_STEPS = 100_000
+
+
+def _progress(steps: range, enabled: bool | None, rk4_steps: int, name: str):
+    """``steps`` wrapped in a tqdm bar on stderr; ``enabled=None``: on a terminal for long runs only."""
+    if enabled is None and rk4_steps < PROGRESS_STEPS:
+        return steps
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(steps, desc=f"simulate {name}", unit="step", file=sys.stderr,
+                disable=None if enabled is None else not enabled)
+
+
 def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: float | None = None,
-             dt: float | None = None, allow_long: bool = False) -> SimResult:
+             dt: float | None = None, allow_long: bool = False, progress: bool | None = None) -> SimResult:
     """Run a scenario: RK4 plant at ``dt``, reference + filter at ``control_rate`` (ZOH).
 
     Parameters
@@ -131,6 +147,9 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
     allow_long : bool
         Run more than :data:`c3bf._checks.MAX_STEPS` integration steps
         ``duration / dt`` (refused otherwise, before any work).
+    progress : bool, optional
+        Show a progress bar of the control steps on stderr; ``None``: only on
+        a terminal and from :data:`PROGRESS_STEPS` RK4 steps on.
 
     Returns
     -------
@@ -159,7 +178,7 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
     centers: list[np.ndarray] = []
     aborted: str | None = None
 
-    for k in range(nctrl + 1):
+    for k in _progress(range(nctrl + 1), progress, nctrl * nsub, sc.name):
         t = k * Tc
         now = [ob.at(t) for ob in scripted]
         discs = [a.disc() for a in agents] if len(agents) > 1 else []
