@@ -287,3 +287,21 @@ def test_compare_rows_are_written_whole_or_not_at_all(tmp_path):
         write_rows(broken, dest)
     assert dest.read_text() == before and len(read_rows(dest)) == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["runs.csv"]
+
+
+# ------------------------------------------------------------------ limits
+def test_filter_refuses_more_than_max_obstacles_per_call_at_once():
+    from c3bf import SafetyFilter, make_model
+    from c3bf._checks import MAX_OBSTACLES
+    from c3bf.geometry import Obstacle
+
+    f = SafetyFilter(make_model("unicycle"), "c3bf")
+    x, u = np.array([0.0, 0.0, 0.0, 0.2, 0.0]), np.zeros(2)
+    many = [Obstacle(center=[5.0 + 0.01 * i, 3.0], radius=0.1) for i in range(MAX_OBSTACLES + 1)]
+    for call in (f, f.call_reference):
+        t0 = time.monotonic()
+        with pytest.raises(C3BFInputError, match="obstacles per call: expected at most 1,000, got 1,001"):
+            call(x, u, many)
+        assert time.monotonic() - t0 < 1.0  # refused before any barrier evaluation
+    u_safe, info = f(x, u, many[:MAX_OBSTACLES])  # the limit itself is accepted
+    assert np.all(np.isfinite(u_safe)) and len(info.h) == MAX_OBSTACLES

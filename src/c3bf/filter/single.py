@@ -37,6 +37,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from c3bf._checks import MAX_OBSTACLES, count_at_most
 from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, LieBatch, paired, stack_obstacles
 from c3bf.filter.config import FilterConfig
 from c3bf.filter.info import FEAS_TOL, FilterInfo, ObstacleTerms, new_info
@@ -191,10 +192,18 @@ class SafetyFilter:
         u : ndarray, shape (m,)
             The safe input (never NaN).
         info : FilterInfo
+
+        Raises
+        ------
+        C3BFInputError
+            More than :data:`c3bf._checks.MAX_OBSTACLES` obstacles in one call.
         """
         t0 = time.perf_counter()
         if type(obstacles) is not tuple and type(obstacles) is not list and not isinstance(obstacles, Obstacle):
             obstacles = tuple(obstacles)  # an iterator: the reference path must see the same obstacles
+        if type(obstacles) is not Obstacle and len(obstacles) > MAX_OBSTACLES:
+            count_at_most(len(obstacles), MAX_OBSTACLES, "SafetyFilter obstacles per call",
+                          hint="split the scene or keep the nearest ones")
         fast = self._fast
         if fast is not None:
             out = fast(x, u_ref, obstacles, t0)
@@ -208,6 +217,9 @@ class SafetyFilter:
         """:meth:`__call__` with the constraints from the vectorised NumPy barrier code
         (:meth:`~c3bf.barriers.base.Barrier.lie_batch`); the reference the fast path is tested against."""
         t0 = time.perf_counter()
+        if not isinstance(obstacles, Obstacle) and len(obstacles) > MAX_OBSTACLES:
+            count_at_most(len(obstacles), MAX_OBSTACLES, "SafetyFilter obstacles per call",
+                          hint="split the scene or keep the nearest ones")
         model = self._config.model
         x = model.check_state(x)
         u_ref = model.check_input(u_ref, "reference input u_ref")
