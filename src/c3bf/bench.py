@@ -58,6 +58,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from c3bf._io import atomic_path
 from c3bf.errors import C3BFInputError
 from c3bf.filter import SafetyFilter
 from c3bf.geometry import Obstacle
@@ -773,7 +774,8 @@ def plot_growth(records: list[dict[str, Any]], path: str) -> str:
     a2.set_title("unicycle, 10 obstacles")
     a2.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path) as tmp:  # the picture appears whole or not at all
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return path
 
