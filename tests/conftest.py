@@ -19,22 +19,18 @@ import numpy as np
 import pytest
 
 import c3bf
+from c3bf.sim.integrate import rk4_step
 
 MODELS = ("unicycle", "bicycle", "quadrotor", "point2d", "point3d")
 BARRIERS = ("c3bf", "c3bf-projection", "hocbf", "ho-sqrt", "ellipse")
 
 
 def rk4(model, x, u, dt):
-    """One RK4 step of ``x_dot = f(x) + g(x) u`` (``dt`` may be negative)."""
+    """One RK4 step of the control-affine model ``x_dot = f(x) + g(x) u`` (``dt`` may be negative).
 
-    def fx(z):
-        return model.f(z) + model.g(z) @ u
-
-    k1 = fx(x)
-    k2 = fx(x + 0.5 * dt * k1)
-    k3 = fx(x + 0.5 * dt * k2)
-    k4 = fx(x + dt * k3)
-    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    Uses ``f + g u`` rather than ``model.dynamics``, which for the exact bicycle is not control-affine.
+    """
+    return rk4_step(lambda z, w: model.f(z) + model.g(z) @ w, x, u, dt)
 
 
 def random_state(name, model, rng):
