@@ -1,0 +1,159 @@
+"""Kinematic bicycle with the steering angle as a state: the car whose cone is built on its true velocity.
+
+State ``x = [x_p, y_p, theta, v, delta]`` (CoM position, heading, speed,
+steering angle of the front wheel; m, m, rad, m/s, rad), input
+``u = [a, omega_delta]`` (acceleration and steering rate; m/s^2, rad/s).
+With the slip angle at the centre of mass (paper eq. 3)
+
+.. math:: \\beta(\\delta) = \\operatorname{atan}\\Big(\\frac{l_r \\tan\\delta}{l_f + l_r}\\Big),
+          \\qquad \\psi = \\theta + \\beta(\\delta),
+
+the exact kinematic bicycle (paper eq. 2, no small-angle approximation) with
+``delta_dot = omega_delta`` is control-affine:
+
+.. math::
+
+    \\dot x = \\underbrace{[v\\cos\\psi,\\ v\\sin\\psi,\\ \\tfrac{v}{l_r}\\sin\\beta,\\ 0,\\ 0]^T}_{f(x)}
+              + \\underbrace{[0, 0, 0, e_1, e_2]^T}_{g} u .
+
+Reference point: the CoM, ``p_v = (x_p, y_p)``, with its *true* velocity
+``v_v = dp_v/dt = v (cos psi, sin psi)``, a function of the state (so
+``B_p = 0``: the barrier's ``h >= 0`` speaks about the car's real motion).
+Differentiating ``v_v`` along the dynamics, with
+``psi_dot = v sin(beta) / l_r + beta'(delta) omega_delta`` and
+
+.. math:: \\beta'(\\delta) = \\frac{l_r (l_f + l_r)}{(l_f + l_r)^2\\cos^2\\delta + l_r^2\\sin^2\\delta},
+
+gives, exactly,
+
+.. math::
+
+    \\dot v_v = \\underbrace{\\frac{v^2 \\sin\\beta}{l_r}\\begin{bmatrix}-\\sin\\psi\\\\ \\cos\\psi\\end{bmatrix}}_{a_0}
+      + \\underbrace{\\begin{bmatrix}\\cos\\psi & -v\\beta'\\sin\\psi\\\\
+                                  \\sin\\psi & v\\beta'\\cos\\psi\\end{bmatrix}}_{B_v} u .
+
+``beta`` is computed as ``atan2(l_r sin delta, (l_f + l_r) cos delta)``, equal
+to eq. (3) for ``|delta| < pi/2`` and smooth (never NaN) for every ``delta``.
+The model does not clip ``delta``: ``delta_max`` is the hardware's steering
+bound, which the reference controller respects; keeping the *filtered*
+steering inside it needs a state constraint in the QP (issue 9, item 1).
+
+Compare :class:`c3bf.models.bicycle.Bicycle` (registered ``bicycle``, the
+paper's small-slip model with the slip angle as input): there the cone is
+built on the heading velocity and ``dp_v/dt = v_v + B_p u``, so ``h >= 0`` does
+not imply that the car keeps clear (docs/validity.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from c3bf._math import atan2, cos, sin, stack_matrix, stack_vector
+from c3bf.errors import C3BFInputError
+from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
+from c3bf.models.bicycle import BicycleParams
+
+__all__ = ["BicycleSteer", "BicycleSteerParams"]
+
+
+@dataclass(frozen=True)
+class BicycleSteerParams(BicycleParams):
+    """The 1/10 car of :class:`~c3bf.models.bicycle.BicycleParams` with a steering actuator.
+
+    Attributes
+    ----------
+    l_f, l_r, radius, a_max, v_max : float
+        As :class:`~c3bf.models.bicycle.BicycleParams` (m, m, m, m/s^2, m/s).
+    delta_max : float
+        Steering-angle bound, rad: 0.4 rad, the steering clip of the paper
+        authors' car scripts (notes, section 7).  Used by the reference
+        controller; the model does not clip the state.
+    delta_rate_max : float
+        Symmetric steering-rate bound (the default bound of ``omega_delta``),
+        rad/s: 3.2 rad/s, the default steering-velocity limit (``sv_max``) of
+        the F1TENTH gym's 1/10 car.
+    """
+
+    delta_max: float = 0.4
+    delta_rate_max: float = 3.2
+
+
+@register_model("bicycle-steer")
+class BicycleSteer(Model):
+    """Exact kinematic bicycle, steering angle as state and steering rate as input (module docstring)."""
+
+    n = 5
+    m = 2
+    dim = 2
+    state_names = ("x", "y", "theta", "v", "delta")
+    input_names = ("a", "delta_rate")
+    Params = BicycleSteerParams
+
+    def _validate_params(self) -> None:
+        super()._validate_params()
+        p = self.params
+        if (p.l_f <= 0 or p.l_r <= 0 or p.radius < 0 or p.a_max <= 0 or not 0 < p.delta_max < math.pi / 2
+                or p.delta_rate_max <= 0):
+            raise C3BFInputError(
+                f"{self.name}: expected l_f > 0, l_r > 0, radius >= 0, a_max > 0, 0 < delta_max < pi/2, "
+                f"delta_rate_max > 0; got {p}"
+            )
+
+    def _default_bounds(self):
+        p = self.params
+        return np.array([-p.a_max, -p.delta_rate_max]), np.array([p.a_max, p.delta_rate_max])
+
+    def slip(self, delta):
+        """Slip angle ``beta(delta)`` (eq. 3, via atan2) and its derivative ``beta'(delta)``; rad, 1.
+
+        ``delta`` is a float or an ndarray (then both results are arrays of its shape).
+        """
+        p = self.params
+        L = p.l_f + p.l_r
+        sd, cd = sin(delta), cos(delta)
+        beta = atan2(p.l_r * sd, L * cd)
+        dbeta = p.l_r * L / (L * L * cd * cd + p.l_r * p.l_r * sd * sd)
+        return beta, dbeta
+
+    def f(self, x: np.ndarray) -> np.ndarray:
+        """``f(x) = [v cos psi, v sin psi, v sin(beta) / l_r, 0, 0]`` for ``x`` (..., 5); shape (..., 5)."""
+        _, shape, (_, _, th, v, delta) = unpack_state(x, 5, f"{self.name} state x")
+        beta, _ = self.slip(delta)
+        psi = th + beta
+        return stack_vector([v * cos(psi), v * sin(psi), v * sin(beta) / self.params.l_r, 0.0, 0.0], shape)
+
+    def g(self, x: np.ndarray) -> np.ndarray:
+        """``g = [0, 0, 0, e_1, e_2]^T`` (constant) for ``x`` (..., 5); shape (..., 5, 2)."""
+        _, shape, _ = unpack_state(x, 5, f"{self.name} state x")
+        G = np.zeros(shape + (5, 2))
+        G[..., 3, 0] = 1.0
+        G[..., 4, 1] = 1.0
+        return G
+
+    def point(self, x: np.ndarray) -> PointKinematics:
+        """CoM kinematics with the true CoM velocity (module docstring), over batch axes; ``B_p = 0``."""
+        _, shape, (x0, y0, th, v, delta) = unpack_state(x, 5, f"{self.name} state x")
+        beta, dbeta = self.slip(delta)
+        psi = th + beta
+        c, s = cos(psi), sin(psi)
+        k = v * v * sin(beta) / self.params.l_r
+        w = v * dbeta
+        return PointKinematics(
+            position=stack_vector([x0, y0], shape),
+            velocity=stack_vector([v * c, v * s], shape),
+            accel_drift=stack_vector([-k * s, k * c], shape),
+            accel_input=stack_matrix([[c, -w * s], [s, w * c]], shape),
+        )
+
+    def _point_lists(self, x: list) -> tuple:
+        # float twin of point(): same expressions, B_v given by columns
+        th, v, delta = x[2], x[3], x[4]
+        beta, dbeta = self.slip(delta)
+        psi = th + beta
+        c, s = math.cos(psi), math.sin(psi)
+        k = v * v * math.sin(beta) / self.params.l_r
+        w = v * dbeta
+        return [x[0], x[1]], [v * c, v * s], [-k * s, k * c], [[c, s], [-w * s, w * c]], None
