@@ -431,3 +431,55 @@ def make_reference(model: Model, x0: Any, spec: Mapping[str, Any]) -> ReferenceC
         raise C3BFInputError(f"reference: unknown key(s) {extra}; expected some of {sorted(allowed)}")
     return cls(model, x0, kind=kind, **spec, **gains)
 
+
+
+class BicycleSteerStanley(BicycleStanley):
+    """Stanley steering and speed PD of :class:`BicycleStanley` for the ``bicycle-steer`` model.
+
+    The model's input is the steering *rate*, so the Stanley angle becomes the
+    set point of a first-order steering loop:
+
+    .. math::
+
+        \\delta_{ref} = \\operatorname{clip}\\big(\\operatorname{wrap}(\\theta_d - \\theta)
+            + \\operatorname{atan}(k e / (k_s + |v|)),\\ \\pm\\delta_{max}\\big), \\qquad
+        u = \\operatorname{clip}\\big([k_v (v_d - v),\\ k_\\delta (\\delta_{ref} - \\delta)],\\ u_{min}, u_{max}\\big),
+
+    with ``theta_d``, ``e`` (front-axle cross-track error) and ``v_d`` exactly as
+    in :class:`BicycleStanley` and the same gains; ``k_delta`` (1/s) is the
+    project's choice: a 0.1 s steering time constant, so that a full
+    0.4 rad step saturates the model's 3.2 rad/s rate bound.
+    """
+
+    models = ("bicycle-steer",)
+    defaults = {**BicycleStanley.defaults, "k_delta": 10.0}
+
+    def steering_reference(self, c: list) -> Any:
+        """Stanley steering angle ``delta_ref`` (rad) from the state columns ``c`` (float or (...,))."""
+        th, v = c[2], c[3]
+        l_f = self.model.params.l_f
+        d0, d1 = columns(self.direction)
+        s0, s1 = columns(self.start)
+        th_d = atan2(d1, d0)
+        # front axle relative to the start, and its cross-track error (> 0 when right of the line)
+        r0, r1 = (c[0] + l_f * cos(th)) - s0, (c[1] + l_f * sin(th)) - s1
+        e = d1 * r0 - d0 * r1
+        delta = wrap_angle(th_d - th) + atan2(self.k_stanley * e, self.softening + abs(v))
+        return minimum(maximum(delta, -self.delta_max), self.delta_max)
+
+    def speed_reference(self, X: np.ndarray) -> Any:
+        """Desired speed ``v_d`` (m/s): the cruise speed, slowing to the goal along the task line."""
+        if self.goal is None:
+            return self.speed
+        along = dot_last(self.goal - X[..., :2], self.direction)
+        return minimum(self.speed, self.k_goal * maximum(along, 0.0))
+
+    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        X, shape, c = self._state(x)
+        delta_ref = self.steering_reference(c)
+        u = stack_vector([self.k_v * (self.speed_reference(X) - c[3]), self.k_delta * (delta_ref - c[4])], shape)
+        return np.clip(u, self.model.u_min, self.model.u_max)
+
+
+register_reference(BicycleSteerStanley)
+__all__ += ["BicycleSteerStanley"]
