@@ -21,7 +21,7 @@ import pytest
 import c3bf
 from c3bf.sim.integrate import rk4_step
 
-MODELS = ("unicycle", "bicycle", "quadrotor", "point2d", "point3d")
+MODELS = ("unicycle", "bicycle", "bicycle-steer", "quadrotor", "point2d", "point3d")
 BARRIERS = ("c3bf", "c3bf-projection", "hocbf", "ho-sqrt", "ellipse")
 
 
@@ -40,6 +40,9 @@ def random_state(name, model, rng):
         return np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), rng.uniform(-3, 3), v, rng.uniform(-2, 2)])
     if name == "bicycle":
         return np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), rng.uniform(-3, 3), rng.uniform(0.2, 2.0)])
+    if name == "bicycle-steer":
+        return np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), rng.uniform(-3, 3), rng.uniform(0.2, 2.0),
+                         rng.uniform(-model.params.delta_max, model.params.delta_max)])
     if name == "quadrotor":
         x = np.zeros(12)
         x[0:3] = rng.uniform(-0.2, 0.2, 3)

@@ -50,7 +50,7 @@ def run():
 def test_library_is_complete():
     """The built-in library covers what issue 3 asks for."""
     models = {load_scenario(n).model for n in NAMES}
-    assert models == {"unicycle", "bicycle", "quadrotor", "point2d", "point3d"}
+    assert models == {"unicycle", "bicycle", "bicycle-steer", "quadrotor", "point2d", "point3d"}
     for model in ("unicycle", "bicycle"):
         ex = [load_scenario(n).expect for n in NAMES if load_scenario(n).model == model]
         for key in ("turns", "stops_short", "reverse", "overtakes"):
