@@ -454,7 +454,7 @@ class BicycleSteerStanley(BicycleStanley):
     models = ("bicycle-steer",)
     defaults = {**BicycleStanley.defaults, "k_delta": 10.0}
 
-    def steering_reference(self, c: list) -> Any:
+    def steering_reference(self, c: list) -> float | np.ndarray:
         """Stanley steering angle ``delta_ref`` (rad) from the state columns ``c`` (float or (...,))."""
         th, v = c[2], c[3]
         l_f = self.model.params.l_f
@@ -467,7 +467,7 @@ class BicycleSteerStanley(BicycleStanley):
         delta = wrap_angle(th_d - th) + atan2(self.k_stanley * e, self.softening + abs(v))
         return minimum(maximum(delta, -self.delta_max), self.delta_max)
 
-    def speed_reference(self, X: np.ndarray) -> Any:
+    def speed_reference(self, X: np.ndarray) -> float | np.ndarray:
         """Desired speed ``v_d`` (m/s): the cruise speed, slowing to the goal along the task line."""
         if self.goal is None:
             return self.speed

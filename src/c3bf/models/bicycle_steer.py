@@ -51,7 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from c3bf._math import atan2, cos, sin, stack_matrix, stack_vector
+from c3bf._math import FloatOrArray, atan2, cos, sin, stack_matrix, stack_vector
 from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
 from c3bf.models.bicycle import BicycleParams
@@ -102,11 +102,11 @@ class BicycleSteer(Model):
                 f"delta_rate_max > 0; got {p}"
             )
 
-    def _default_bounds(self):
+    def _default_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         p = self.params
         return np.array([-p.a_max, -p.delta_rate_max]), np.array([p.a_max, p.delta_rate_max])
 
-    def slip(self, delta):
+    def slip(self, delta: FloatOrArray) -> tuple[FloatOrArray, FloatOrArray]:
         """Slip angle ``beta(delta)`` (eq. 3, via atan2) and its derivative ``beta'(delta)``; rad, 1.
 
         ``delta`` is a float or an ndarray (then both results are arrays of its shape).
