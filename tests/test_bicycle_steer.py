@@ -211,6 +211,17 @@ def test_lie_matches_sympy(tools, sym, monkeypatch, barrier_name):
             np.testing.assert_allclose(lie.Lg_h, Lg, rtol=0, atol=SYM_TOL * scale)
 
 
+def test_c3bf_input_never_vanishes_while_moving(tools, model):
+    """Validity on D: B_v = [e_psi, v beta' e_psi_perp] has singular values 1 and v beta', and
+    |dh/dv| = |p + s v/|v|| >= |p| - s > 0, so |L_g h| >= min(1, v beta') (|p| - s) (docs/validity.md)."""
+    rng = np.random.default_rng(25)
+    for _ in range(300):
+        _, _, x, _, _, lie = _sample(tools, NAME, "c3bf", rng, moving=bool(rng.integers(2)))
+        s = math.sqrt(lie.p @ lie.p - lie.r**2)
+        bound = min(1.0, x[3] * model.slip(x[4])[1]) * (math.sqrt(lie.p @ lie.p) - s)
+        assert bound > 0 and np.linalg.norm(lie.Lg_h) >= bound * (1 - 1e-9), (x, lie.Lg_h, bound)
+
+
 @pytest.mark.parametrize("barrier_name", BARRIERS)
 def test_filter_fast_path_matches_reference_path(tools, model, barrier_name):
     """The filter's float fast path (``_point_lists``) and its numpy path (``point``) agree."""
