@@ -97,6 +97,71 @@ def test_random_feasible_qps_meet_kkt_and_agree_with_daqp(m):
     assert worst_daqp <= 1e-9, f"differs from DAQP by {worst_daqp:.3g}"
 
 
+@pytest.mark.parametrize("m", [2, 3, 4])
+def test_known_optimum_with_near_active_rows_is_exact(m):
+    """QPs built around a known optimum ``u*`` (KKT by construction), with rows that pass through ``u*``
+    with zero multiplier (degenerate) or miss it by 1e-10..1e-6 relative: ``u`` equals ``u*`` to 1e-11."""
+    rng = np.random.default_rng(200 + m)
+    worst = 0.0
+    for i in range(500):
+        Q = rng.normal(size=(m, m))
+        W = Q @ Q.T + 0.3 * np.eye(m) if i % 2 else np.diag(rng.uniform(0.2, 3.0, m))
+        u_star = rng.normal(size=m)
+        n_act = int(rng.integers(1, m + 1))
+        A_act = rng.normal(size=(n_act, m))
+        mu = rng.uniform(0.1, 2.0, n_act)
+        u_ref = u_star - 0.5 * np.linalg.solve(W, A_act.T @ mu)  # 2 W (u* - u_ref) = A_act^T mu
+        k_extra = int(rng.integers(1, 25))
+        A_ex = rng.normal(size=(k_extra, m))
+        size = np.abs(A_ex) @ np.abs(u_star) + 1.0
+        kind = rng.integers(0, 3, k_extra)
+        miss = np.where(kind == 0, 0.0, np.where(kind == 1, 10.0 ** rng.uniform(-10, -6, k_extra), 1.0)) * size
+        A = np.vstack([A_act, A_ex])
+        b = np.concatenate([A_act @ u_star, A_ex @ u_star - miss])
+        perm = rng.permutation(A.shape[0])
+        lo, hi = u_star - rng.uniform(0.01, 2.0, m), u_star + rng.uniform(0.01, 2.0, m)
+        u, st = nq.solve_qp_checked(W, u_ref, A[perm], b[perm], lo, hi)
+        assert st == nq.OPTIMAL, i
+        worst = max(worst, float(np.max(np.abs(u - u_star)) / (1.0 + np.max(np.abs(u_star)))))
+    assert worst <= 1e-11, f"{worst:.3g} from the known optimum"
+
+
+def test_degenerate_vertices_do_not_cycle():
+    """m = 1..6, K up to 50, 60 % of the rows through one point, integer rows (exact duplicates and dependent
+    rows): always optimal within the iteration bound, KKT to 1e-12."""
+    rng = np.random.default_rng(43)
+    worst = 0.0
+    for i in range(1000):
+        m, k = int(rng.integers(1, 7)), int(rng.integers(1, 51))
+        Q = rng.normal(size=(m, m))
+        W = Q @ Q.T + 0.1 * np.eye(m)
+        u_star = rng.normal(size=m)
+        A = np.round(rng.normal(size=(k, m)) * (1.0 + 2.0 * (i % 2)))
+        b = A @ u_star - np.where(rng.random(k) < 0.6, 0.0, rng.uniform(0.0, 1.0, k))
+        lo = np.where(rng.random(m) < 0.7, u_star - rng.uniform(0.0, 1.0, m), -np.inf)
+        hi = u_star + rng.uniform(0.0, 1.0, m)
+        u_ref = rng.normal(size=m) * 3.0
+        u, mult, st = _solve(W, u_ref, A, b, lo, hi)
+        assert st == nq.OPTIMAL, i
+        worst = max(worst, _kkt_violation(W, u_ref, A, b, lo, hi, u, mult))
+    assert worst <= KKT_TOL, f"KKT violated by {worst:.3g}"
+
+
+def test_row_scales_1e8_do_not_change_the_answer():
+    """Each row multiplied by ``10^U(-8, 8)`` (and ``W`` by ``10^U(-6, 6)``): same problem, same ``u`` to 1e-12."""
+    rng = np.random.default_rng(41)
+    worst = 0.0
+    for i in range(600):
+        m, k = int(rng.integers(2, 5)), int(rng.integers(1, 31))
+        W, u_ref, A, b, lo, hi = _random_feasible(rng, m, k, full_w=bool(i % 2), inf_bounds=i % 3 == 0)
+        u0, st0 = nq.solve_qp_checked(W, u_ref, A, b, lo, hi)
+        sc = 10.0 ** rng.uniform(-8, 8, k)
+        u1, st1 = nq.solve_qp_checked(W * 10.0 ** rng.uniform(-6, 6), u_ref, A * sc[:, None], b * sc, lo, hi)
+        assert st0 == st1 == nq.OPTIMAL
+        worst = max(worst, float(np.max(np.abs(u1 - u0)) / (1.0 + np.max(np.abs(u0)))))
+    assert worst <= 1e-12, f"{worst:.3g}"
+
+
 def test_rows_kernel_solves_each_row():
     """``solve_qp_rows`` (prange) gives, row by row, the single-problem answer; mixed feasible / infeasible."""
     rng = np.random.default_rng(7)
@@ -117,6 +182,31 @@ def test_rows_kernel_solves_each_row():
         assert ref.status == ("optimal" if si == 0 else "infeasible")
         if si == 0:
             np.testing.assert_allclose(ui, ref.u, rtol=0, atol=1e-7)
+
+
+def test_workspace_reused_across_problems():
+    """One :func:`qp_workspace` sized for the largest ``K`` serves every smaller problem (stale contents do not
+    leak between calls); a workspace that is too small gives status 2, not a wrong answer."""
+    rng = np.random.default_rng(13)
+    m = 4
+    fws, iws = nq.qp_workspace(m, 30)
+    fws[:] = np.nan  # stale garbage must not matter
+    iws[:] = -7
+    for i in range(300):
+        k = int(rng.integers(1, 31))
+        W, u_ref, A, b, lo, hi = _random_feasible(rng, m, k, full_w=bool(i % 2), inf_bounds=i % 3 == 0)
+        u, mult = np.empty(m), np.empty(k)
+        st = nq.solve_qp_ws(W, u_ref, A, b, lo, hi, nq.FEAS_REL, nq.DEP_TOL, nq.default_max_iter(k, m), u, mult,
+                            fws, iws)
+        u1, mult1, st1 = _solve(W, u_ref, A, b, lo, hi)
+        assert st == st1 == nq.OPTIMAL
+        np.testing.assert_array_equal(u, u1)
+        np.testing.assert_array_equal(mult, mult1)
+    small_f, small_i = nq.qp_workspace(m, 3)
+    W, u_ref, A, b, lo, hi = _random_feasible(rng, m, 10, full_w=True, inf_bounds=False)
+    st = nq.solve_qp_ws(W, u_ref, A, b, lo, hi, nq.FEAS_REL, nq.DEP_TOL, 100, np.empty(m), np.empty(10), small_f,
+                        small_i)
+    assert st == nq.ERROR
 
 
 def _lp_margin(A, b, lo, hi) -> float:
@@ -280,8 +370,34 @@ def test_degenerate_rows_infeasible_cases():
         u, st = nq.solve_qp_checked(W, u_ref, A2, b2, lo, hi)
         assert st == nq.INFEASIBLE, name
         np.testing.assert_array_equal(u, np.clip(u_ref, lo, hi), err_msg=name)
+    # without a box the verdict comes from a dependent row with r <= 0 alone (q < m active rows)
+    rng = np.random.default_rng(47)
+    for _ in range(200):
+        a = rng.normal(size=3) * 10.0 ** rng.uniform(-3, 3)
+        c = rng.normal(size=(2, 3))
+        A2 = np.vstack([a, c[0], -2.0 * a, c[1]])
+        b2 = np.array([1.0, -50.0, 1e-6 * abs(a).sum(), -50.0])  # a.u >= 1 and a.u <= -5e-7 |a|_1
+        u, st = nq.solve_qp_checked(W, rng.normal(size=3) * 0.1, A2, b2)
+        assert st == nq.INFEASIBLE
     # exactly touching the box edge is feasible
     u, st = nq.solve_qp_checked(W, u_ref, np.vstack([A, [0.0, 1.0, 0.0]]), np.concatenate([b, [0.6]]), lo, hi)
+    assert st == 0 and u[1] == 0.6
+
+
+def test_feasible_reference_returned_as_is_and_only_then():
+    W, u_ref, A, b, lo, hi = _base_problem()
+    u_in = np.array([1.0, 0.5, -0.2])
+    b_tight = A @ u_in  # u_in meets every row with equality
+    u, st = nq.solve_qp_checked(W, u_in, A, b_tight, lo, hi)
+    assert st == 0 and np.array_equal(u, u_in)
+    for j in range(3):  # one row violated by 1e-9 relative: u must move onto it
+        b2 = b_tight.copy()
+        b2[j] += 1e-9 * (abs(b2[j]) + np.abs(A[j]) @ np.abs(u_in))
+        u, st = nq.solve_qp_checked(W, u_in, A, b2, lo, hi)
+        assert st == 0
+        assert np.all(A @ u - b2 >= -1e-14 * (np.abs(b2) + np.abs(A) @ np.abs(u)))
+        assert not np.array_equal(u, u_in)
+    u, st = nq.solve_qp_checked(W, np.array([1.0, 0.6 + 1e-15, -0.2]), A, b_tight - 1.0, lo, hi)  # above hi
     assert st == 0 and u[1] == 0.6
 
 
@@ -294,6 +410,27 @@ def test_fixed_coordinate_and_no_rows():
                                 [1.0, 0.5])
     assert st == 0
     np.testing.assert_allclose(u, [1.0, 0.5], rtol=0, atol=1e-15)
+
+
+def test_least_violation_workspace_reused():
+    """:func:`lv_workspace` sized for the largest ``K`` serves every problem; garbage in it does not leak; too small
+    gives status 2 with a finite point in the box."""
+    test_fallback = pytest.importorskip("test_fallback", reason="reuses tests/test_fallback.py (needs cvxpy)")
+    probs = [p for p in test_fallback._synthetic_problems(120, seed=37) if p[2].shape[1] == 3]
+    fws, iws = nq.lv_workspace(3, max(p[2].shape[0] for p in probs))
+    fws[:] = np.nan
+    iws[:] = -3
+    for W, u_ref, A, b, lo, hi in probs:
+        u = np.empty(3)
+        st = nq.least_violation_ws(W, u_ref, A, b, lo, hi, nq.FEAS_REL, nq.DEP_TOL, 500, u, fws, iws)
+        u1, st1 = nq.least_violation(W, u_ref, A, b, lo, hi, nq.FEAS_REL, nq.DEP_TOL, 500)
+        assert st == st1 == nq.INFEASIBLE
+        np.testing.assert_array_equal(u, u1)
+    W, u_ref, A, b, lo, hi = probs[0]
+    small_f, small_i = nq.lv_workspace(3, 1)
+    u = np.empty(3)
+    assert nq.least_violation_ws(W, u_ref, A, b, lo, hi, nq.FEAS_REL, nq.DEP_TOL, 500, u, small_f, small_i) == 2
+    assert np.all(np.isfinite(u)) and np.all(u >= lo) and np.all(u <= hi)
 
 
 def test_least_violation_degenerate_rows():
@@ -350,3 +487,42 @@ def test_checked_entry_points_validate():
         nq.solve_qp_rows_checked(W, u_ref, A[None], b[None], lo, hi)
     with pytest.raises(ValueError):  # C3BFInputError is a ValueError
         nq.solve_qp_checked(W, u_ref, A, b[:2], lo, hi)
+
+
+# ------------------------------------------------------------------------------------------------ line search
+
+
+def test_exact_line_search_is_the_minimiser():
+    """``argmin_{0 <= t <= tmax} sum max(0, r - t q)^2 + c2 t^2 - 2 c1 t``: interior roots have ``phi' = 0``
+    and no point of a fine grid or of a bounded scalar search is lower."""
+    from scipy.optimize import minimize_scalar
+
+    rng = np.random.default_rng(53)
+    for i in range(400):
+        k = int(rng.integers(1, 40))
+        r = rng.normal(size=k)
+        q = rng.normal(size=k)
+        q[rng.random(k) < 0.15] = 0.0
+        if i % 3 == 0:
+            r[: k // 2] = r[0]  # repeated breakpoints
+            q[: k // 2] = q[0]
+        c2 = 0.0 if i % 2 else rng.uniform(0, 1e-3)
+        c1 = 0.0 if i % 2 else rng.normal() * 1e-3
+        tmax = np.inf if i % 4 == 0 else float(rng.uniform(0.01, 5.0))
+        bp = np.empty(k)
+        t = nq._line_search(r, q, k, tmax, c1, c2, bp)
+
+        def phi(s):
+            return float(np.sum(np.maximum(r - s * q, 0.0) ** 2) + c2 * s * s - 2.0 * c1 * s)
+
+        def slope(s):  # -phi'(s) / 2
+            return float(q @ np.maximum(r - s * q, 0.0) + c1 - c2 * s)
+
+        assert 0.0 <= t <= tmax
+        scale = 1.0 + float(np.abs(q) @ np.abs(r))
+        if 0.0 < t < tmax:
+            assert abs(slope(t)) <= 1e-12 * scale, (i, slope(t))
+        hi = tmax if np.isfinite(tmax) else 10.0 * (1.0 + t)
+        grid = np.linspace(0.0, hi, 2001)
+        best = minimize_scalar(phi, bounds=(0.0, hi), method="bounded", options={"xatol": 1e-12}).fun
+        assert phi(t) <= min(min(phi(s) for s in grid), best) + 1e-13 * (1.0 + phi(0.0)), i

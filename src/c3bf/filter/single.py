@@ -8,7 +8,8 @@
 
 Bounds are *inside* the QP, so the returned input is certified as it is
 (no clipping afterwards).  One constraint with a diagonal ``W`` is solved in
-closed form (exactly, bounds included); otherwise DAQP.  Optional slack:
+closed form (exactly, bounds included); otherwise by the compiled dual
+active-set QP when numba is installed, else DAQP.  Optional slack:
 ``L_f h_j + L_g h_j u + gamma h_j + s_j >= 0``, ``s_j >= 0``, cost
 ``+ rho |s|^2``.
 
@@ -27,11 +28,11 @@ Bad *input* (wrong shapes, NaN/inf in the state, reference or an obstacle,
 (a ``ValueError``) naming what was expected and what arrived.
 """
 
-
 from __future__ import annotations
 
 import math
 import time
+from functools import partial
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -41,7 +42,7 @@ from c3bf.filter.config import FilterConfig
 from c3bf.filter.info import FEAS_TOL, FilterInfo, ObstacleTerms, new_info
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
-from c3bf.qp import DaqpDriver, closed_form, solve_daqp
+from c3bf.qp import ActiveSetDriver, DaqpDriver, closed_form, solve_daqp
 
 __all__ = ["SafetyFilter"]
 
@@ -125,15 +126,14 @@ class SafetyFilter:
         if self._fast.value_and_grad is None:
             self._fast = None
 
+    def __getstate__(self) -> dict:
+        return {"config": self._config}  # the solver stages are rebuilt from it
+
+    def __setstate__(self, state: dict) -> None:
+        self._set_config(state["config"])
+
     def _replace(self, **changes: Any) -> None:
-        c = self._config
-        args = dict(
-            model=c.model, barrier=c.barrier, gamma=c.gamma, weights=c.W if c.w_diag is None else c.w_diag,
-            u_min=c.u_min, u_max=c.u_max, robot_radius=c.robot_radius, margin=c.margin,
-            slack_penalty=c.slack_penalty, fallback=c.fallback,
-        )
-        args.update(changes)
-        self._set_config(FilterConfig.from_args(**args, warn=False))
+        self._set_config(self._config.replace(**changes))
 
     model = _option("model", doc="The vehicle model.")
     barrier = _option("barrier", doc="The barrier function.")
@@ -156,7 +156,7 @@ class SafetyFilter:
         """Relative degree of the barrier for the model."""
         return self._config.relative_degree
 
-    # read by c3bf.batch.filter (until it builds its own FilterConfig)
+    # the QP-ready values under their former names (tests and callers of the old attributes read them)
     @property
     def _w_diag(self) -> np.ndarray | None:
         return self._config.w_diag
@@ -193,6 +193,8 @@ class SafetyFilter:
         info : FilterInfo
         """
         t0 = time.perf_counter()
+        if type(obstacles) is not tuple and type(obstacles) is not list and not isinstance(obstacles, Obstacle):
+            obstacles = tuple(obstacles)  # an iterator: the reference path must see the same obstacles
         fast = self._fast
         if fast is not None:
             out = fast(x, u_ref, obstacles, t0)
@@ -234,9 +236,10 @@ class _StepSolver:
     Given the reference input and the per-obstacle terms (constraints
     ``L_g h_j u >= b_j``): no obstacle -> ``clip(u_ref)``; hard constraints,
     one obstacle, diagonal ``W`` -> the closed form
-    (:func:`c3bf.qp.closed_form`); otherwise DAQP (:class:`c3bf.qp.DaqpDriver`,
-    or the slack QP); an infeasible DAQP answer -> the configured
-    least-violation fallback.  Then the final check: a non-finite ``u`` is
+    (:func:`c3bf.qp.closed_form`); otherwise the compiled dual active-set
+    solver (:class:`c3bf.qp.ActiveSetDriver`, numba installed) or DAQP
+    (:class:`c3bf.qp.DaqpDriver`; also the slack QP); an infeasible answer ->
+    the configured least-violation fallback.  Then the final check: a non-finite ``u`` is
     replaced by ``clip(u_ref)`` (status ``"error"``); an ``"optimal"`` answer
     violating a constraint by more than ``FEAS_TOL (1 + |b_j|)`` is reported
     ``"relaxed"`` (slack QP) or ``"infeasible"``.
@@ -252,6 +255,7 @@ class _StepSolver:
         self.slack_penalty = config.slack_penalty
         self.closed_form_ok = self.w is not None and config.slack_penalty is None
         self.daqp = DaqpDriver(config.W, config.w_diag, config.lo, config.hi)
+        self.active_set = ActiveSetDriver(config.W, config.lo, config.hi)
         self.least_violation = config.least_violation
 
     def solve(self, ur: list, terms: tuple, t0: float) -> tuple[np.ndarray, FilterInfo]:
@@ -266,8 +270,7 @@ class _StepSolver:
             t = terms[0]
             u, status = closed_form(self.w, ur, t.Lg_h, t.b, self.lo, self.hi)
         else:
-            solver = "daqp"
-            u, status = self._solve_daqp(ur, terms)
+            u, status, solver = self._solve_general(ur, terms)
         if not sum(u) * 0.0 == 0.0 and not all(map(math.isfinite, u)):  # never hand NaN to an actuator
             u = [min(max(a, lo), hi) for a, lo, hi in zip(ur, self.umin, self.umax)]
             status = "error"
@@ -284,21 +287,35 @@ class _StepSolver:
         info = new_info(status, u != ur, solver, time.perf_counter() - t0, terms, residuals, self.m, self.d)
         return np.array(u), info
 
-    def _solve_daqp(self, ur: list, terms: tuple) -> tuple[list, str]:
-        """DAQP (or the slack QP) on the stacked rows, then the least-violation fallback if infeasible."""
+    def _solve_general(self, ur: list, terms: tuple) -> tuple[list, str, str]:
+        """``(u, status, solver)``: the compiled active-set QP (numba installed; else, or if it fails or
+        finds the problem infeasible, DAQP), or the slack QP through DAQP; then the least-violation fallback
+        if infeasible."""
         c = self.config
         if c.slack_penalty is None:
-            u, status = self.daqp.solve(ur, [t.Lg_h for t in terms], [t.b for t in terms])
+            A = [t.Lg_h for t in terms]
+            b = [t.b for t in terms]
+            out = self.active_set.solve(ur, A, b)
+            if out is not None and out[1] == "optimal":
+                solver = "active_set"
+                u, status = out
+            else:  # no kernel, a kernel error, or an infeasible verdict: DAQP decides (a second opinion on the
+                # degenerate problems, e.g. a feasible set that is a single point, where the kernel can call a
+                # feasible problem infeasible)
+                solver = "daqp"
+                u, status = self.daqp.solve(ur, A, b)
             if status != "infeasible":
-                return u, status
+                return u, status, solver
+        else:
+            solver = "daqp"
         A = np.array([t.Lg_h for t in terms], dtype=float).reshape(len(terms), self.m)
         b = np.array([t.b for t in terms], dtype=float)
         if c.slack_penalty is not None:
             relaxed = solve_daqp(c.W, np.array(ur), A, b, c.lo, c.hi, c.slack_penalty)
             if relaxed.status != "infeasible":
-                return relaxed.u.tolist(), relaxed.status
+                return relaxed.u.tolist(), relaxed.status, solver
         least = self.least_violation(c.W, np.array(ur), A, b, c.lo, c.hi)
-        return least.u.tolist(), least.status
+        return least.u.tolist(), least.status, solver
 
 
 class _FastPath:
@@ -330,8 +347,9 @@ class _FastPath:
         self.solver = solver
         self.check_state, self.check_input = model.check_state, model.check_input
         self.value_and_grad: Callable | None = barrier.fast_kernel()
-        self.kin = model._point_lists if paired(type(model), "point", "_point_lists") else (
-            lambda x, _m=model: Model._point_lists(_m, x)
+        # the model's float twin of point(), or (a subclass that overrides point() alone) the generic one
+        self.kin = model._point_lists if paired(type(model), "point", "_point_lists") else partial(
+            Model._point_lists, model
         )
         self.n, self.m, self.d = model.n, model.m, model.dim
         self.needs_axes = bool(getattr(barrier, "scalar_needs_axes", False))
