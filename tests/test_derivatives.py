@@ -21,11 +21,12 @@ import pytest
 import sympy as sp
 
 import c3bf
+from c3bf.barriers import base as base_module
 from c3bf.barriers import cone as cone_module
 from c3bf.models import mixer_matrix
 
 MODELS = ("unicycle", "bicycle", "quadrotor", "point2d", "point3d")
-BARRIERS = ("c3bf", "c3bf-projection", "hocbf", "ho-sqrt", "ellipse")
+BARRIERS = ("c3bf", "c3bf-projection", "c3bf-horizon", "hocbf", "ho-sqrt", "ellipse")
 PAIRS = [
     (m, b)
     for m in MODELS
@@ -62,8 +63,26 @@ def _sample(tools, model_name, barrier_name, rng, moving=True):
             P = P - np.outer(obs.axis, obs.axis)
         pp, vp = P @ lie.p, P @ lie.v
         if np.linalg.norm(pp) > 1.1 * lie.r and np.linalg.norm(vp) > 0.05:
+            used = barrier
+            if barrier_name == "c3bf-horizon":
+                used, lie = _horizon_case(model, x, obs, lie, rng)
+                if used is None:
+                    continue
             u = rng.uniform(model.u_min, model.u_max)
-            return model, barrier, x, u, obs, lie
+            return model, used, x, u, obs, lie
+
+
+def _horizon_case(model, x, obs, lie, rng):
+    """c3bf-horizon with ``tau`` drawn so that both branches are exercised: half the samples
+    with the closest approach beyond the horizon (``tau`` = 0.2-0.8 ``t_c``, the added term
+    active), half with it inside (``tau`` = 1.3-3 ``t_c``, or a receding obstacle: ``h = h_c3bf``)."""
+    t_c = -(lie.p @ lie.v) / (lie.v @ lie.v)
+    beyond = rng.uniform() < 0.5
+    if beyond and t_c <= 0:
+        return None, None
+    tau = (rng.uniform(0.2, 0.8) if beyond else rng.uniform(1.3, 3.0)) * t_c if t_c > 0 else rng.uniform(0.5, 3.0)
+    barrier = c3bf.make_barrier("c3bf-horizon", tau=tau)
+    return barrier, barrier.lie(model, x, obs)
 
 
 def _rel_err(value, reference, lie, u):
@@ -197,8 +216,13 @@ class SymBarrier:
         def norm(z):
             return sp.sqrt((z.T * z)[0])
 
+        tau = sp.Symbol("tau", positive=True)
         if name == "c3bf":
             h = (p.T * v)[0] + norm(v) * sp.sqrt((p.T * p)[0] - r**2)
+        elif name == "c3bf-horizon":  # C3BF + w_+^2 / (|v| s - <p, v>), w = -<p, v> - tau |v|^2
+            pv, s = (p.T * v)[0], sp.sqrt((p.T * p)[0] - r**2)
+            w = -pv - tau * (v.T * v)[0]
+            h = pv + norm(v) * s + sp.Piecewise((w**2 / (norm(v) * s - pv), w > 0), (0, True))
         elif name == "c3bf-projection":
             P = sp.eye(d) - n * n.T
             pp, vp = P * p, P * v
@@ -213,15 +237,15 @@ class SymBarrier:
             h = sum((p[i] / A[i]) ** 2 for i in range(d)) - 1
         else:  # pragma: no cover
             raise AssertionError(name)
-        args = [list(p), list(v), r, list(A), list(n)]
+        args = [list(p), list(v), r, list(A), list(n), tau]
         self._h = sp.lambdify(args, h, "numpy")
         self._hp = sp.lambdify(args, sp.Matrix([h]).jacobian(p), "numpy", cse=True)
         self._hv = sp.lambdify(args, sp.Matrix([h]).jacobian(v), "numpy", cse=True)
 
-    def __call__(self, p, v, r, A, n):
-        h = float(self._h(p, v, r, A, n))
-        hp = np.asarray(self._hp(p, v, r, A, n), float).ravel()
-        hv = np.asarray(self._hv(p, v, r, A, n), float).ravel()
+    def __call__(self, p, v, r, A, n, tau=1.0):
+        h = float(self._h(p, v, r, A, n, tau))
+        hp = np.asarray(self._hp(p, v, r, A, n, tau), float).ravel()
+        hv = np.asarray(self._hv(p, v, r, A, n, tau), float).ravel()
         return h, hp, hv
 
 
@@ -235,7 +259,7 @@ def sym_barriers():
     return {(b, d): SymBarrier(b, d) for b in BARRIERS for d in (2, 3) if not (b == "c3bf-projection" and d == 2)}
 
 
-def sym_lie(sm, sb, model, x, obs):
+def sym_lie(sm, sb, model, x, obs, barrier=None):
     """Reference ``h, Lf h, Lg h`` by the chain rule through the symbolic Jacobians."""
     rr = model.default_radius
     c, cdot = obs.center, obs.velocity
@@ -246,7 +270,8 @@ def sym_lie(sm, sb, model, x, obs):
     # cylinder (projected): its radius; circle/sphere/ellipse: the largest semi-axis; + w/2
     r = obs.radius + rr
     A = obs.axes + rr
-    h, hp, hv = sb(p, v, r, A, n)
+    tau = barrier.horizon(r) if hasattr(barrier, "horizon") else 1.0
+    h, hp, hv = sb(p, v, r, A, n, tau)
     # p = c - p_v(x), v = cdot - v_v(x), c_dot = cdot, cdot_dot = 0
     dh_dx = -(hp @ sm.Jp(x) + hv @ sm.Jv(x))
     Lf = dh_dx @ sm.f(x) + hp @ cdot
@@ -273,6 +298,7 @@ def test_symbolic_model_matches_library_functions(tools, sym_models):
 def test_lie_matches_sympy(tools, sym_models, sym_barriers, monkeypatch, model_name, barrier_name):
     # compare the exact barrier: switch the |v| regularisation off (tested separately below)
     monkeypatch.setattr(cone_module, "SPEED_EPS", 0.0)
+    monkeypatch.setattr(base_module, "SPEED_EPS", 0.0)  # read at call time by c3bf-horizon
     rng = np.random.default_rng(7 + len(model_name) * 31 + len(barrier_name))
     model = c3bf.make_model(model_name)
     sm = sym_models[model_name]
@@ -280,7 +306,7 @@ def test_lie_matches_sympy(tools, sym_models, sym_barriers, monkeypatch, model_n
     for moving in (False, True):
         for _ in range(6):
             _, barrier, x, u, obs, lie = _sample(tools, model_name, barrier_name, rng, moving=moving)
-            h, Lf, Lg = sym_lie(sm, sb, model, x, obs)
+            h, Lf, Lg = sym_lie(sm, sb, model, x, obs, barrier)
             scale = abs(Lf) + np.abs(Lg).sum() + 1e-9
             assert abs(lie.h - h) <= SYM_TOL * max(1.0, abs(h))
             assert abs(lie.Lf_h - Lf) <= SYM_TOL * scale, (lie.Lf_h, Lf)

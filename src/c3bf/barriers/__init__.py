@@ -1,4 +1,4 @@
-"""Barrier functions: collision cone (C3BF), projection C3BF, HOCBF, HO-sqrt, ellipse."""
+"""Barrier functions: collision cone (C3BF), projection C3BF, time-horizon C3BF, HOCBF, HO-sqrt, ellipse."""
 
 from c3bf.barriers.base import (
     FLAG_BOUNDARY_BAND,
@@ -18,6 +18,7 @@ from c3bf.barriers.base import (
 from c3bf.barriers.cone import CollisionConeCBF, ProjectionC3BF
 from c3bf.barriers.ellipse import EllipseCBF
 from c3bf.barriers.hocbf import HOCBF, HOSqrtCBF
+from c3bf.barriers.horizon import HorizonC3BF
 
 __all__ = [
     "Barrier",
@@ -31,6 +32,7 @@ __all__ = [
     "stack_obstacles",
     "CollisionConeCBF",
     "ProjectionC3BF",
+    "HorizonC3BF",
     "HOCBF",
     "HOSqrtCBF",
     "EllipseCBF",

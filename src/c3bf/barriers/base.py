@@ -402,7 +402,7 @@ check_radius = non_negative_length
 
 
 def make_barrier(name: str, **options: Any) -> Barrier:
-    """Build a barrier by name: ``c3bf``, ``c3bf-projection``, ``hocbf``, ``ho-sqrt``, ``ellipse``."""
+    """Build a barrier by name: ``c3bf``, ``c3bf-projection``, ``c3bf-horizon``, ``hocbf``, ``ho-sqrt``, ``ellipse``."""
     cls = _BARRIERS.get(name)
     try:
         return cls(**options)

@@ -1,0 +1,195 @@
+"""Time-horizon collision-cone CBF (``c3bf-horizon``): the cone truncated at ``t = tau``.
+
+The paper's C3BF (:mod:`c3bf.barriers.cone`) forbids every relative velocity
+that would *ever* lead to a collision along the straight relative path
+``p(t) = p + v t``.  Among many slowly drifting obstacles far away, the cones
+of several obstacles can cover every reachable relative velocity, and the QP
+becomes infeasible (issue 9).  ``c3bf-horizon`` only counts collisions that the
+straight relative motion would reach within the horizon ``tau`` (in the spirit
+of velocity obstacles with a time horizon).
+
+Construction
+------------
+With ``p = c - p_v``, ``v = c_dot - v_v``, ``s = sqrt(|p|^2 - r^2)``, the unclipped
+time of closest approach ``t_c = -<p, v>/|v|^2`` and
+``|p + v t|^2 = d_inf^2 + |v|^2 (t - t_c)^2`` (``d_inf`` the miss distance),
+the C3BF factors as
+
+.. math::
+
+    h_{c3bf} = \\langle p, v\\rangle + \\|v\\| s
+             = \\frac{\\|v\\|^2 (d_\\infty^2 - r^2)}{\\|v\\| s - \\langle p, v\\rangle}
+    \\quad (\\langle p, v\\rangle < 0).
+
+Replacing the miss distance over ``[0, inf)`` by the one over ``[0, tau]``,
+``d_tau^2 = |p + v min(t_c, tau)|^2 = d_inf^2 + |v|^2 (t_c - tau)_+^2``, gives
+
+.. math::
+
+    h_\\tau(p, v) = \\langle p, v\\rangle + \\|v\\| s
+        + \\frac{w^2}{\\|v\\| s - \\langle p, v\\rangle},
+    \\qquad w = \\left(-\\langle p, v\\rangle - \\tau \\|v\\|^2\\right)_+ ,
+
+i.e. ``h_tau = h_c3bf`` when the closest approach is within the horizon
+(``t_c <= tau``, or moving apart) and
+``h_tau = |v|^2 (|p + tau v|^2 - r^2) / (|v| s - <p, v>)`` when it is later.
+Properties (for ``|p| > r``, ``v != 0``):
+
+* ``h_tau >= 0`` iff ``|p + v t| >= r`` for every ``t`` in ``[0, tau]``
+  (``t_c <= tau``: the C3BF cone test; ``t_c > tau``: the distance decreases on
+  ``[0, tau]``, its minimum is at ``tau``);
+* ``h_tau = h_c3bf`` wherever the closest approach lies within the horizon, and
+  ``h_c3bf <= h_tau < 0`` where a collision within ``tau`` is possible but the
+  closest approach is later: ``h_tau >= h_c3bf`` everywhere (a relaxation of the
+  paper's constraint that still excludes every collision within ``tau``);
+* C1: ``(.)_+^2`` is C1, and its denominator is ``>= -<p, v> > tau |v|^2 > 0``
+  where ``w > 0``.
+
+Forward invariance and relative degree (proof in docs/validity.md)
+-------------------------------------------------------------------
+``h`` is C1 outside the inflated obstacle and Lipschitz near its boundary, so
+along a solution on which the filter enforces ``dh/dt >= -gamma h`` the
+comparison lemma gives ``h(t) >= h(0) exp(-gamma t) >= 0``.  No solution with
+``h >= 0`` can enter the obstacle: entering needs times with ``|p| < r`` and
+``<p, v> < 0`` (``d|p|^2/dt = 2 <p, v>``), and there ``s < 0`` and
+``w^2 / D < -<p, v>``, so ``h < 0``.  The relative degree is one wherever
+``dh/dv`` meets the range of the model's ``B_v`` (and ``B_p``), as for the C3BF:
+``dh/dv = p + s v/|v| != 0`` where ``h_tau = h_c3bf``; on the boundary
+``{h_tau = 0}`` beyond the horizon ``dh/dv = 2 tau |v|^2 (p + tau v) / D != 0``;
+off the boundary ``dh/dv`` vanishes only on the head-on ray ``v = -a p/|p|`` at
+one speed ``a`` (where ``h > 0``), and there ``L_f h + gamma h >= 0`` holds
+whenever ``gamma tau >= 1``; the default ``tau`` is at least :data:`TAU_MIN` = 1 s
+(the paper's ``gamma = 1``).
+
+Regularisation (conservative, never NaN, flags as the C3BF)
+-----------------------------------------------------------
+``|v|`` -> ``sqrt(|v|^2 + eps^2) - eps`` and ``s`` -> the regularised tangent
+length of :func:`~c3bf.barriers.base.tangent_length`, as in the C3BF; in the
+last term ``|v| s`` is the same regularised product ``y`` (clipped at 0 inside
+the obstacle) and the denominator gets ``+ mu``, ``mu = eps r``.  Since
+``y + w^2/(y - <p, v> + mu)`` increases with ``y`` (``w <= -<p, v>``) and decreases
+with ``mu``, the regularised ``h`` never exceeds the exact one; ``mu`` also makes
+``h`` C1 at ``v = 0`` (without it ``h ~ max(<p, v>, 0)`` there).
+
+Horizon
+-------
+``tau`` (s) is fixed by the option ``tau``; by default it is per obstacle
+``tau_j = max(TAU_MIN, TAU_FACTOR r_j / v_max)``: the time the vehicle needs at
+its speed limit ``v_max`` (option ``v_max``; :meth:`HorizonC3BF.for_model`
+takes it from the model; :data:`DEFAULT_V_MAX` otherwise) to cover
+``TAU_FACTOR = 4`` enclosing radii of that obstacle.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from c3bf._checks import positive
+from c3bf.barriers import base
+from c3bf.barriers.base import Barrier, register_barrier
+from c3bf.barriers.cone import cone_terms, cone_terms_scalar
+from c3bf.models.base import Model
+
+__all__ = ["HorizonC3BF", "TAU_MIN", "TAU_FACTOR", "DEFAULT_V_MAX"]
+
+#: smallest default horizon, s (``gamma tau >= 1`` for the paper's ``gamma = 1``)
+TAU_MIN = 1.0
+#: default horizon in enclosing radii travelled at the vehicle's speed limit
+TAU_FACTOR = 4.0
+#: speed limit used for the default horizon when none is given, m/s
+DEFAULT_V_MAX = 1.0
+
+
+@register_barrier("c3bf-horizon")
+class HorizonC3BF(Barrier):
+    """C3BF truncated at the time horizon ``tau`` (see module docstring for the maths).
+
+    Parameters
+    ----------
+    tau : float, optional
+        Horizon ``tau > 0``, s.  Default: per obstacle
+        ``max(TAU_MIN, TAU_FACTOR r / v_max)``.
+    v_max : float, optional
+        Vehicle speed limit used by the default horizon, m/s (default
+        :data:`DEFAULT_V_MAX`; :meth:`for_model` uses the model's).
+
+    Raises
+    ------
+    C3BFInputError
+        ``tau`` or ``v_max`` not a finite number > 0.
+    """
+
+    project_kinds = ()
+
+    def __init__(self, tau: float | None = None, v_max: float | None = None) -> None:
+        self.tau = None if tau is None else positive(tau, "c3bf-horizon tau", unit="s")
+        self.v_max = None if v_max is None else positive(v_max, "c3bf-horizon v_max", unit="m/s")
+
+    @classmethod
+    def for_model(cls, model: Model, tau: float | None = None) -> "HorizonC3BF":
+        """The barrier with the default horizon taken from ``model.params.v_max`` (m/s)."""
+        return cls(tau=tau, v_max=float(model.params.v_max))
+
+    def horizon(self, r: Any) -> Any:
+        """The horizon ``tau`` (s) used for enclosing radius ``r`` (float or ndarray, m)."""
+        if self.tau is not None:
+            return self.tau if np.ndim(r) == 0 else np.full(np.shape(r), self.tau)
+        vmax = DEFAULT_V_MAX if self.v_max is None else self.v_max
+        if np.ndim(r) == 0:
+            return max(TAU_MIN, TAU_FACTOR * float(r) / vmax)
+        return np.maximum(TAU_MIN, TAU_FACTOR * np.asarray(r, dtype=float) / vmax)
+
+    def value_and_grad(self, p, v, r, axes):
+        """``h_tau``, ``dh/dp``, ``dh/dv``, flags for stacked ``p, v`` (N, d) (module docstring)."""
+        eps = base.SPEED_EPS
+        pv, s, ds, vv, flags = cone_terms(p, v, r)
+        root = np.sqrt(vv + eps * eps)
+        speed = root - eps
+        y = speed * s
+        h = pv + y
+        hp = v + (2.0 * speed * ds)[:, None] * p
+        hv = p + (s / root)[:, None] * v
+        w = -pv - self.horizon(r) * vv
+        act = w > 0.0
+        if act.any():  # closest approach beyond the horizon: add w^2 / D
+            tau = self.horizon(r)[act]
+            pa, va, wa = p[act], v[act], w[act]
+            outside = y[act] > 0.0
+            ya = np.where(outside, y[act], 0.0)
+            D = ya - pv[act] + eps * r[act]
+            k = wa / D
+            # dy+/dp, dy+/dv (zero inside the obstacle, where y <= 0)
+            yp = np.where(outside, 2.0 * speed[act] * ds[act], 0.0)[:, None] * pa
+            yv = np.where(outside, s[act] / root[act], 0.0)[:, None] * va
+            h[act] += wa * k
+            hp[act] += k[:, None] * (-2.0 * va - k[:, None] * (yp - va))
+            hv[act] += k[:, None] * (-2.0 * pa - (4.0 * tau)[:, None] * va - k[:, None] * (yv - pa))
+        return h, hp, hv, flags
+
+    def scalar_value_and_grad(self, p, v, r, axes):
+        """:meth:`value_and_grad` for one obstacle in Python floats (same branches and formulas)."""
+        eps = base.SPEED_EPS
+        pv, s, ds, vv, _pp, flags = cone_terms_scalar(p, v, r)
+        root = math.sqrt(vv + eps * eps)
+        speed = root - eps
+        y = speed * s
+        kp = 2.0 * speed * ds
+        kv = s / root
+        h = pv + y
+        hp = [b + kp * a for a, b in zip(p, v)]
+        hv = [a + kv * b for a, b in zip(p, v)]
+        tau = self.horizon(r)
+        w = -pv - tau * vv
+        if w > 0.0:
+            if y > 0.0:
+                yp, yv = kp, kv
+            else:
+                y, yp, yv = 0.0, 0.0, 0.0
+            k = w / (y - pv + eps * r)
+            h += w * k
+            hp = [g - k * (2.0 * b + k * (yp * a - b)) for g, a, b in zip(hp, p, v)]
+            hv = [g - k * (2.0 * a + 4.0 * tau * b + k * (yv * b - a)) for g, a, b in zip(hv, p, v)]
+        return h, hp, hv, flags
