@@ -219,3 +219,27 @@ def test_scene_run_horizon_safe_and_reaches_goal_c3bf_stuck_infeasible():
     assert hz["infeasible_steps"] == 0 and not hz["collided"] and hz["min_clearance_m"] > 0
     assert hz["reached_goal"]
     assert cone["infeasible_steps"] > 20 and not cone["reached_goal"]
+
+
+def _head_on_critical(tau, r=0.5, rho=1.2):
+    """Point mass approaching head-on at the speed where ``dh/dv = 0`` (docstring: the one such state).
+
+    ``z = rho - tau a = (rho + sqrt(rho^2 + 3 r^2)) / 3`` is the distance at the horizon there.
+    """
+    z = (rho + math.sqrt(rho**2 + 3 * r * r)) / 3.0
+    a = (rho - z) / tau
+    model = c3bf.make_model("point2d", radius=0.0)
+    x = np.array([0.0, 0.0, a, 0.0])  # vehicle moving at +x toward a static obstacle at (rho, 0)
+    return model, x, c3bf.Obstacle([rho, 0.0], radius=r)
+
+
+@pytest.mark.parametrize("gamma_tau,holds", [(1.0, True), (2.0, True), (0.5, False)])
+def test_relative_degree_two_point_needs_gamma_tau_at_least_one(gamma_tau, holds):
+    """Where ``L_g h = 0`` (head-on, one speed) the condition ``L_f h + gamma h >= 0`` holds iff ``gamma tau`` is
+    large enough; ``gamma tau >= 1`` suffices (the default ``tau >= 1 s`` with the paper's ``gamma = 1``)."""
+    tau = 1.0
+    model, x, obs = _head_on_critical(tau)
+    lie = c3bf.make_barrier("c3bf-horizon", tau=tau).lie(model, x, obs, robot_radius=0.0)
+    assert lie.h > 0
+    assert np.abs(lie.Lg_h).max() < 1e-3 * np.abs(lie.dh_dp).sum()  # (regularisation: not exactly 0)
+    assert (lie.Lf_h + gamma_tau / tau * lie.h >= 0) is holds

@@ -127,3 +127,15 @@ def test_format_and_determinism(rows):
             validity_table(samples=bad)
     with pytest.raises(ValueError, match="validity_table gamma: expected a finite number > 0"):
         validity_table(samples=5, gamma=0.0)
+
+
+@pytest.mark.parametrize("obstacle", ["static", "moving"])
+@pytest.mark.parametrize("model", ["unicycle", "quadrotor", "point2d", "point3d", "bicycle"])
+def test_horizon_c3bf_valid_unbounded(rows, model, obstacle):
+    """c3bf-horizon (issue 9): no sampled state violates the CBF condition with unbounded input."""
+    r = _row(rows, "c3bf-horizon", model, obstacle, extra=True)
+    assert r["n"] == 400
+    assert r["fail_unbounded"] == 0.0
+    assert r["domain"] == ("C" if model == "bicycle" else "D")
+    assert r["inputs_never_entering"] == []
+    assert r["agrees"] == "n/a"

@@ -69,6 +69,7 @@ class RowSpec:
     params: dict = field(default_factory=dict)
     extra: bool = False
     label: str = ""
+    barrier_params: dict = field(default_factory=dict)
 
 
 def _paper_rows() -> list[RowSpec]:
@@ -107,6 +108,10 @@ def _extra_rows() -> list[RowSpec]:
         dict(barrier="ho-sqrt", model="quadrotor", paper="Valid CBF (Sec. III-E)", shape="cylinder"),
         dict(barrier="c3bf-projection", model="quadrotor", paper="Valid CBF in D (Thm. 4)", shape="cylinder"),
     ]
+    # the time-horizon C3BF (issue 9), default tau from each model's speed limit
+    for m, domain in (("unicycle", "D"), ("bicycle", "C"), ("quadrotor", "D"), ("point2d", "D"), ("point3d", "D")):
+        specs.append(dict(barrier="c3bf-horizon", model=m, paper="(not in paper)", domain=domain,
+                          barrier_params={"v_max": make_model(m).params.v_max}))
     for pm in ("point2d", "point3d"):
         specs += [
             dict(barrier="c3bf", model=pm, paper="Valid CBF (Sec. III-D)"),
@@ -193,7 +198,7 @@ def _judge(spec: RowSpec, fail_unbounded: float, absent: list[str]) -> tuple[str
 
 def _evaluate(spec: RowSpec, samples: int, rng: np.random.Generator, gamma: float) -> dict:
     model = make_model(spec.model, **spec.params)
-    barrier = make_barrier(spec.barrier)
+    barrier = make_barrier(spec.barrier, **spec.barrier_params)
     lo, hi = model.u_min, model.u_max
     n_unb = n_box = 0
     absent_count = np.zeros(model.m, dtype=int)
