@@ -52,7 +52,8 @@ along a solution on which the filter enforces ``dh/dt >= -gamma h`` the
 comparison lemma gives ``h(t) >= h(0) exp(-gamma t) >= 0``.  No solution with
 ``h >= 0`` can enter the obstacle: entering needs times with ``|p| < r`` and
 ``<p, v> < 0`` (``d|p|^2/dt = 2 <p, v>``), and there ``s < 0`` and
-``w^2 / D < -<p, v>``, so ``h < 0``.  The relative degree is one wherever
+``w^2 / D < -<p, v>``, so ``h < 0`` (this uses ``dp/dt = v``: not for the paper's small-slip
+bicycle, whose ``v`` is built on the heading velocity, a gap it shares with the C3BF).  The relative degree is one wherever
 ``dh/dv`` meets the range of the model's ``B_v`` (and ``B_p``), as for the C3BF:
 ``dh/dv = p + s v/|v| != 0`` where ``h_tau = h_c3bf``; on the boundary
 ``{h_tau = 0}`` beyond the horizon ``dh/dv = 2 tau |v|^2 (p + tau v) / D != 0``;
