@@ -150,7 +150,7 @@ def test_barrier_choices_come_from_the_registry(capsys):
         choices = re.search(r"--barrier \{([^}]*)\}", text).group(1).split(",")
         assert choices == [*available_barriers(), "none"]
         assert "my-test-cbf" in choices and "c3bf" in choices
-        assert "my-test-cbf" in _help(capsys, "compare")
+        assert "my-test-cbf" in re.sub(r"-\s+", "-", _help(capsys, "compare"))  # argparse wraps at hyphens
     finally:
         _BARRIERS._items.pop("my-test-cbf")
     assert "my-test-cbf" not in _help(capsys, "run")

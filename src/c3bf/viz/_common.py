@@ -32,6 +32,7 @@ INPUT_UNITS = {
 BARRIER_UNITS = {
     "c3bf": "m²/s",
     "c3bf-projection": "m²/s",
+    "c3bf-horizon": "m²/s",
     "ho-sqrt": "m²/s",
     "hocbf": "m²",
     "ellipse": "1",
