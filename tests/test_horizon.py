@@ -243,3 +243,26 @@ def test_relative_degree_two_point_needs_gamma_tau_at_least_one(gamma_tau, holds
     assert lie.h > 0
     assert np.abs(lie.Lg_h).max() < 1e-3 * np.abs(lie.dh_dp).sum()  # (regularisation: not exactly 0)
     assert (lie.Lf_h + gamma_tau / tau * lie.h >= 0) is holds
+
+
+def test_batch_filter_rows_equal_single_filter():
+    """The batched filter (numpy backend: no compiled kernel for this barrier) gives the single filter's u."""
+    from c3bf.batch import BatchSafetyFilter
+
+    sc = load_scenario(SCENE)
+    model = c3bf.make_model("unicycle")
+    barrier = HorizonC3BF.for_model(model)
+    rng = np.random.default_rng(93)
+    X = np.tile(np.array(sc.agents[0].state), (6, 1))
+    X[:, 0] += rng.uniform(-0.5, 0.5, 6)
+    X[:, 2] = rng.uniform(-1, 1, 6)
+    X[:, 3] = rng.uniform(0, 0.22, 6)
+    U_ref = rng.uniform(-1, 1, (6, 2))
+    obs = list(sc.obstacles)
+    C = np.array([o.center for o in obs])
+    V = np.array([o.velocity for o in obs])
+    R = np.array([o.radius for o in obs])
+    U = BatchSafetyFilter(model, barrier, margin=0.02)(X, U_ref, C, V, R)[0]
+    single = c3bf.SafetyFilter(model, barrier, margin=0.02)
+    for i in range(6):
+        np.testing.assert_allclose(U[i], single(X[i], U_ref[i], obs)[0], rtol=0, atol=1e-9)
