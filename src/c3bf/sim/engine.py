@@ -2,9 +2,11 @@
 
 Time stepping
 -------------
-The plant of every robot (``model.plant().dynamics``, the exact kinematic
-bicycle for the bicycle) is integrated with the classical fixed-step RK4 at
-``dt`` (:func:`c3bf.sim.integrate.rk4_step`):
+Each robot's commands act on a plant (:mod:`c3bf.sim.plants`, chosen with
+``simulate(..., plant=...)`` or the scenario's ``[plant]`` table).  The default,
+ideal plant integrates the robot's plant dynamics (``model.plant().dynamics``,
+the exact kinematic bicycle for the bicycle) with the classical fixed-step RK4
+at ``dt`` (:func:`c3bf.sim.integrate.rk4_step`):
 
 .. math::
 
@@ -17,7 +19,9 @@ The reference controller and the filter run at ``control_rate`` (period
 ``T_c = N dt``, ``N`` an integer) and their output is held constant over the
 ``N`` RK4 steps (zero-order hold, :func:`c3bf.sim.integrate.hold`):
 ``u(t) = u(t_j)`` for ``t_j <= t < t_j + T_c``.
-Obstacles move with constant velocity, ``c(t) = c_0 + c_dot t``.
+Obstacles move with constant velocity, ``c(t) = c_0 + c_dot t``.  A physics
+plant (``"mujoco"``) holds the same ``u`` over the period as actuator commands
+and reports the measured state; the filter sees only that state.
 
 Multi-agent
 -----------
@@ -54,7 +58,7 @@ from c3bf.filter import SafetyFilter
 from c3bf.geometry import Obstacle
 from c3bf.models import make_model
 from c3bf.scenarios.loader import AgentSpec, Scenario, load_scenario
-from c3bf.sim.integrate import hold
+from c3bf.sim.plants import available_plants, make_plant
 from c3bf.sim.result import AgentTrace, SimResult
 
 __all__ = ["simulate"]
@@ -63,12 +67,15 @@ __all__ = ["simulate"]
 class _Agent:
     """Run-time state of one robot."""
 
-    def __init__(self, spec: AgentSpec, barrier: str | None, scenario_barrier: str) -> None:
+    def __init__(self, spec: AgentSpec, barrier: str | None, plant: str, plant_options: dict, dt: float,
+                 obstacles: list[Obstacle]) -> None:
         self.spec = spec
         self.name = spec.name
         self.model = make_model(spec.model, **spec.params)
-        self.plant = self.model.plant()
-        self.x = np.array(spec.state, dtype=float)
+        self.plant = make_plant(plant, self.model, dt=dt, **plant_options)
+        self.plant.reset(np.array(spec.state, dtype=float), obstacles)
+        self.x = self.plant.state()
+        self.contacts: list = []
         self.radius = self.model.default_radius if spec.radius is None else float(spec.radius)
         self.ref = make_reference(self.model, self.x, spec.reference.controller_spec())
         fs = spec.filter
@@ -112,8 +119,8 @@ def _as_scenario(scenario: Scenario | str) -> Scenario:
 
 
 def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: float | None = None,
-             dt: float | None = None) -> SimResult:
-    """Run a scenario: RK4 plant at ``dt``, reference + filter at ``control_rate`` (ZOH).
+             dt: float | None = None, plant: str | None = None, plant_options: dict | None = None) -> SimResult:
+    """Run a scenario: the plant, and the reference + filter at ``control_rate`` (ZOH).
 
     Parameters
     ----------
@@ -127,10 +134,21 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
     duration, dt : float, optional
         Override the scenario's duration and integration step (``dt`` must
         still divide the control period).
+    plant : {"ideal", "mujoco"}, optional
+        What the commands act on (:func:`c3bf.sim.plants.make_plant`, one
+        plant per robot, reset to its initial state with the scripted
+        obstacles); ``None``: the scenario's ``[plant]`` table, else
+        ``"ideal"`` (the model's plant dynamics with RK4 at ``dt``).
+    plant_options : dict, optional
+        Keyword options of the plant (e.g. ``{"timestep": 0.001}``); ``None``:
+        the scenario's ``[plant]`` options when ``plant`` is ``None``, else none.
 
     Returns
     -------
     SimResult
+        ``meta["plant"]`` names the plant; ``meta["contacts"]`` (``None`` for
+        the ideal plant) holds, per robot, the engine's contacts with the
+        scripted obstacles cross-checked with the sampled clearance.
     """
     sc = _as_scenario(scenario)
     if barrier is not None and not isinstance(barrier, str):
@@ -144,9 +162,10 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
     if nsub < 1 or abs(nsub * step - Tc) > 1e-9 * Tc:
         raise C3BFInputError(f"simulate: dt = {step} s must divide the control period {Tc} s")
     nctrl = int(round(T * sc.control_rate))
+    plant_name, popts = _plant_choice(sc, plant, plant_options)
 
-    agents = [_Agent(a, barrier, a.filter.barrier) for a in sc.agents]
     scripted = list(sc.obstacles)
+    agents = [_Agent(a, barrier, plant_name, popts, step, scripted) for a in sc.agents]
     M = len(scripted)
     d = agents[0].model.dim
     centers: list[np.ndarray] = []
@@ -197,7 +216,9 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
                 _trim(agents, centers)
             break
         for ag in agents:
-            x = hold(ag.plant.dynamics, ag.x, ag.u, Tc, nsub)
+            ag.plant.step(ag.u, Tc)
+            x = ag.plant.state()
+            ag.contacts.extend(ag.plant.contacts())
             if not np.all(np.isfinite(x)):
                 aborted = f"non-finite state of agent {ag.name!r} after t = {t:.4f} s"
                 break
@@ -257,9 +278,51 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
             "barrier": barrier if barrier is not None else sc.barrier,
             "duration": T,
             "control_rate": sc.control_rate,
+            "plant": plant_name,
+            "contacts": None if plant_name == "ideal" else {
+                ag.name: _contact_check(ag.contacts, tr.clearance[:, :M]) for ag, tr in zip(agents, traces)
+            },
         },
         aborted=aborted,
     )
+
+
+def _plant_choice(sc: Scenario, plant: Any, options: Any) -> tuple[str, dict]:
+    """The plant name and options: the arguments, else the scenario's ``[plant]`` table, else ideal."""
+    if plant is None:
+        table = dict(getattr(sc, "plant", None) or {})
+        plant = table.pop("engine", "ideal")
+        if options is None:
+            options = table
+    if not isinstance(plant, str) or plant not in available_plants():
+        raise C3BFInputError(f"simulate plant: expected one of {available_plants()} or None, got {plant!r}")
+    if options is None:
+        options = {}
+    if not isinstance(options, dict):
+        raise C3BFInputError(f"simulate plant_options: expected a dict of plant options, got {type(options).__name__}")
+    return plant, dict(options)
+
+
+def _contact_check(contacts: list, clearance: np.ndarray) -> dict:
+    """Engine contacts of one robot against the clearance sampled at the control instants.
+
+    ``collided_by_contact``: the engine reported a contact between the robot's
+    footprint shell and a scripted obstacle in some physics step;
+    ``collided_by_distance``: ``min clearance < 0`` at some control instant.
+    They can differ only by a graze shorter than a control period
+    (``agree`` says whether they do).
+    """
+    by_contact = bool(contacts)
+    by_distance = bool(clearance.size and np.nanmin(clearance) < 0.0)
+    return {
+        "count": len(contacts),
+        "collided_by_contact": by_contact,
+        "collided_by_distance": by_distance,
+        "agree": by_contact == by_distance,
+        "first_contact_s": float(contacts[0].time) if contacts else None,
+        "max_depth_m": float(max(c.depth for c in contacts)) if contacts else None,
+        "obstacles": sorted({c.name for c in contacts}),
+    }
 
 
 def _trim(agents: list[_Agent], centers: list) -> None:
