@@ -1,0 +1,347 @@
+"""MuJoCo plants: the filter's commands on a simulated TurtleBot3 Burger and Crazyflie 2.x.
+
+Needs the optional extra ``physics`` (``pip install c3bf[physics]``, the
+``mujoco`` wheel).  The scenes are MJCF written by the project
+(:mod:`c3bf.sim.plants.scenes`); the scripted obstacles are mocap bodies moved
+along ``c(t) = c_0 + c_dot t`` before every physics step.
+
+Command mapping
+---------------
+* **unicycle** (TurtleBot3 Burger): the filter's input ``u = (a, alpha)``
+  becomes a ``cmd_vel`` the way a TurtleBot receives one: at each control
+  instant ``t_j`` the commanded speeds are integrated over the period and
+  clipped to the firmware limits,
+
+  .. math:: v_c \\leftarrow \\mathrm{clip}(v_c + a T_c, \\pm v_{max}), \\quad
+            \\omega_c \\leftarrow \\mathrm{clip}(\\omega_c + \\alpha T_c, \\pm\\omega_{max}),
+
+  and held as the wheel-speed commands
+  ``w_{L,R} = (v_c \\mp \\omega_c b / 2) / r_w`` (track ``b``, wheel radius ``r_w``)
+  of the two velocity-controlled, torque-limited wheels.  ``reset`` sets
+  ``(v_c, omega_c)`` to the initial state's ``(v, omega)``.
+* **quadrotor** (Crazyflie 2.x): the four thrusts are the motor commands
+  (first-order motor lag, clipped to ``[0, f_max]``).  ``reset`` starts the
+  motors at hover thrust.
+
+Measured state (MuJoCo's ``qpos``/``qvel`` in the model's layout)
+------------------------------------------------------------------
+* unicycle ``[x, y, theta, v, omega]``: the chassis frame (axle midpoint) position,
+  its yaw (unwrapped, continuous with the previous measurement), the forward
+  speed ``<v_frame, (cos th, sin th)>`` and the world yaw rate;
+* quadrotor ``[p, p_dot, phi, theta, psi, omega]``: centre of mass, its world
+  velocity, the ZYX Euler angles of ``R = Rz(psi) Ry(theta) Rx(phi)`` (yaw
+  unwrapped) and the body rates (MuJoCo's free-joint angular velocity is in the
+  body frame already).
+
+Other robots of a multi-agent scenario are not in a robot's scene (each robot
+has its own plant); their discs are still obstacles for its filter.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Sequence
+
+import numpy as np
+
+try:
+    import mujoco
+except ImportError as exc:  # pragma: no cover - exercised only without the extra
+    raise ImportError("the MuJoCo plant needs the optional extra 'physics': pip install 'c3bf[physics]'") from exc
+
+from c3bf._checks import positive
+from c3bf._math import wrap_angle
+from c3bf.errors import C3BFInputError
+from c3bf.geometry import Obstacle
+from c3bf.models.base import Model
+from c3bf.models.quadrotor import rotation_zyx
+from c3bf.sim.plants.base import Contact, Plant, register_plant
+from c3bf.sim.plants.scenes import ROBOT_BODY, SHELL_GEOM, Crazyflie2, TurtleBot3Burger
+
+__all__ = ["MujocoPlant", "SUPPORTED_MODELS"]
+
+#: models with a MuJoCo scene, and the default physics step of each, s
+SUPPORTED_MODELS = {"unicycle": 0.002, "quadrotor": 0.001}
+
+
+def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion ``(w, x, y, z)`` (body to world)."""
+    w, x, y, z = (float(a) for a in q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=float).reshape(9))
+    return q
+
+
+class _Robot:
+    """Robot-specific part of a MuJoCo plant: scene, state in/out, command mapping."""
+
+    def __init__(self, model: Model, options: dict) -> None:
+        self.model = model
+
+    def mjcf(self, obstacles: list[Obstacle], timestep: float) -> str:
+        raise NotImplementedError
+
+    def bind(self, m: Any) -> None:
+        """Look up ids once the MJCF is compiled."""
+
+    def set_state(self, m: Any, d: Any, x: np.ndarray, u0: np.ndarray | None) -> None:
+        raise NotImplementedError
+
+    def command(self, d: Any, u: np.ndarray, period: float) -> None:
+        raise NotImplementedError
+
+    def before_substep(self, m: Any, d: Any) -> None:
+        """Forces that depend on the state (drag), applied before each physics step."""
+
+    def measure(self, m: Any, d: Any) -> np.ndarray:
+        raise NotImplementedError
+
+
+class _TurtleBot(_Robot):
+    def __init__(self, model: Model, options: dict) -> None:
+        super().__init__(model, options)
+        self.hw = TurtleBot3Burger(**options)
+        p = model.params
+        self.l, self.radius = float(p.l), float(model.default_radius)
+        self.v_max, self.omega_max = float(p.v_max), float(p.omega_max)
+        self.v_cmd = self.w_cmd = 0.0
+        self._yaw = 0.0
+
+    def mjcf(self, obstacles, timestep):
+        return self.hw.mjcf(self.l, self.radius, obstacles, timestep)
+
+    def bind(self, m):
+        self.qadr_left = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "wheel_left")]
+        self.qadr_right = m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "wheel_right")]
+        self.vadr_left = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "wheel_left")]
+        self.vadr_right = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "wheel_right")]
+
+    def _wheels(self, v: float, w: float) -> tuple[float, float]:
+        hb = 0.5 * self.hw.track
+        return (v - w * hb) / self.hw.wheel_radius, (v + w * hb) / self.hw.wheel_radius
+
+    def set_state(self, m, d, x, u0):
+        x0, y0, th, v, w = (float(a) for a in x)
+        d.qpos[0:3] = (x0, y0, self.hw.wheel_radius)
+        d.qpos[3:7] = (math.cos(0.5 * th), 0.0, 0.0, math.sin(0.5 * th))
+        d.qvel[0:6] = (v * math.cos(th), v * math.sin(th), 0.0, 0.0, 0.0, w)
+        wl, wr = self._wheels(v, w)
+        d.qvel[self.vadr_left], d.qvel[self.vadr_right] = wl, wr
+        d.ctrl[0:2] = (wl, wr)
+        self.v_cmd, self.w_cmd = v, w
+        self._yaw = th
+
+    def command(self, d, u, period):
+        a, alpha = float(u[0]), float(u[1])
+        self.v_cmd = min(max(self.v_cmd + a * period, -self.v_max), self.v_max)
+        self.w_cmd = min(max(self.w_cmd + alpha * period, -self.omega_max), self.omega_max)
+        d.ctrl[0:2] = self._wheels(self.v_cmd, self.w_cmd)
+
+    def measure(self, m, d):
+        R = _quat_to_matrix(d.qpos[3:7])
+        yaw = math.atan2(R[1, 0], R[0, 0])
+        self._yaw = self._yaw + float(wrap_angle(yaw - self._yaw))
+        c, s = math.cos(self._yaw), math.sin(self._yaw)
+        v = float(d.qvel[0]) * c + float(d.qvel[1]) * s
+        w = float(R[2] @ d.qvel[3:6])
+        return np.array([float(d.qpos[0]), float(d.qpos[1]), self._yaw, v, w])
+
+
+class _Crazyflie(_Robot):
+    def __init__(self, model: Model, options: dict) -> None:
+        super().__init__(model, options)
+        self.hw = Crazyflie2(**options)
+        p = model.params
+        self.fmax = float(model.u_max[0])
+        self.hover = float(model.hover_thrust)
+        self._yaw = 0.0
+
+    def mjcf(self, obstacles, timestep):
+        p = self.model.params
+        return self.hw.mjcf(p.mass, p.inertia, self.model.mixer, self.fmax, p.g, p.l,
+                            self.model.default_radius, obstacles, timestep)
+
+    def bind(self, m):
+        self.body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, ROBOT_BODY)
+
+    def set_state(self, m, d, x, u0):
+        d.qpos[0:3] = x[0:3]
+        d.qpos[3:7] = _matrix_to_quat(rotation_zyx(float(x[6]), float(x[7]), float(x[8])))
+        d.qvel[0:3] = x[3:6]
+        d.qvel[3:6] = x[9:12]
+        f0 = np.full(4, self.hover) if u0 is None else np.clip(u0, 0.0, self.fmax)
+        d.act[0:4] = f0
+        d.ctrl[0:4] = f0
+        self._yaw = float(x[8])
+
+    def command(self, d, u, period):
+        d.ctrl[0:4] = np.clip(u, 0.0, self.fmax)
+
+    def before_substep(self, m, d):
+        R = _quat_to_matrix(d.qpos[3:7])
+        v_body = R.T @ d.qvel[0:3]
+        f = np.maximum(np.asarray(d.act[0:4]), 0.0)
+        omega_sum = (2.0 * math.pi / 60.0) * float(np.sqrt(f / self.hw.kf).sum())
+        k = np.array([self.hw.drag_xy, self.hw.drag_xy, self.hw.drag_z])
+        d.xfrc_applied[self.body, 0:3] = R @ (-k * omega_sum * v_body)
+
+    def measure(self, m, d):
+        R = _quat_to_matrix(d.qpos[3:7])
+        phi = math.atan2(R[2, 1], R[2, 2])
+        theta = math.asin(min(1.0, max(-1.0, -R[2, 0])))
+        psi = math.atan2(R[1, 0], R[0, 0])
+        self._yaw = self._yaw + float(wrap_angle(psi - self._yaw))
+        x = np.empty(12)
+        x[0:3] = d.qpos[0:3]
+        x[3:6] = d.qvel[0:3]
+        x[6:9] = (phi, theta, self._yaw)
+        x[9:12] = d.qvel[3:6]
+        return x
+
+
+_ROBOTS = {"unicycle": _TurtleBot, "quadrotor": _Crazyflie}
+
+
+@register_plant("mujoco")
+class MujocoPlant(Plant):
+    """The robot and the scripted obstacles in MuJoCo (see the module docstring).
+
+    Parameters
+    ----------
+    model : Model
+        The filter's model; ``"unicycle"`` (TurtleBot3 Burger) or
+        ``"quadrotor"`` (Crazyflie 2.x).  Its parameters (offset ``l``, radius,
+        mass, inertia, mixer, speed limits) set the robot's.
+    dt : float, optional
+        The scenario's integration step: the physics step is
+        ``min(dt, default)`` (defaults in :data:`SUPPORTED_MODELS`) unless
+        ``timestep`` is given.
+    timestep : float, optional
+        Physics step, s.  Each control period ``T_c`` takes
+        ``N = ceil(T_c / timestep)`` steps of ``T_c / N``.
+    **hardware
+        Overrides of the robot's hardware dataclass
+        (:class:`~c3bf.sim.plants.scenes.TurtleBot3Burger` or
+        :class:`~c3bf.sim.plants.scenes.Crazyflie2` fields, e.g. ``kv=0.1``,
+        ``motor_tau=0.02``).
+    """
+
+    def __init__(self, model: Model, dt: float | None = None, *, timestep: float | None = None,
+                 **hardware: Any) -> None:
+        super().__init__(model)
+        if model.name not in _ROBOTS:
+            raise C3BFInputError(f"mujoco plant: expected a model with a MuJoCo scene {sorted(_ROBOTS)}, "
+                                 f"got {model.name!r}")
+        default = SUPPORTED_MODELS[model.name]
+        if timestep is not None:
+            self.timestep = positive(timestep, "mujoco plant timestep", unit="s")
+        elif dt is not None:
+            self.timestep = min(positive(dt, "mujoco plant dt", unit="s"), default)
+        else:
+            self.timestep = default
+        try:
+            self.robot = _ROBOTS[model.name](model, hardware)
+        except TypeError as exc:
+            raise C3BFInputError(f"mujoco plant: unknown hardware option ({exc})") from None
+        self.mj_model: Any = None
+        self.mj_data: Any = None
+        self._scene_key: Any = None
+        self._contacts: list[Contact] = []
+        self.physics_steps = 0
+
+    # ------------------------------------------------------------------ scene
+    def mjcf(self, obstacles: Sequence[Obstacle] = ()) -> str:
+        """The scene's MJCF text for these obstacles (what :meth:`reset` compiles)."""
+        return self.robot.mjcf(list(obstacles), self.timestep)
+
+    def reset(self, x0: Any, obstacles: Sequence[Obstacle] = (), u0: Any = None) -> None:
+        """Build (or reuse) the scene, put the robot at ``x0``; ``u0`` presets the actuator state (quadrotor)."""
+        obs = self._check_obstacles(obstacles)
+        x = np.array(self.model.check_state(x0, "plant initial state x0"), dtype=float)
+        u0a = None if u0 is None else self.model.check_input(u0, "plant initial input u0")
+        key = tuple(repr(ob) for ob in obs)
+        if self.mj_model is None or key != self._scene_key:
+            self.mj_model = mujoco.MjModel.from_xml_string(self.mjcf(obs))
+            self.mj_data = mujoco.MjData(self.mj_model)
+            self.robot.bind(self.mj_model)
+            m = self.mj_model
+            self._shell = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, SHELL_GEOM)
+            self._obstacle_geom = {
+                mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"obstacle{k}"): k for k in range(len(obs))
+            }
+            self._scene_key = key
+        m, d = self.mj_model, self.mj_data
+        mujoco.mj_resetData(m, d)
+        self.obstacles = obs
+        self._c0 = np.array([ob.center for ob in obs], dtype=float).reshape(len(obs), self.model.dim)
+        self._cv = np.array([ob.velocity for ob in obs], dtype=float).reshape(len(obs), self.model.dim)
+        self.robot.set_state(m, d, x, u0a)
+        self.time = 0.0
+        self._place_obstacles(0.0)
+        mujoco.mj_forward(m, d)
+        self._contacts = []
+        self.physics_steps = 0
+
+    def _place_obstacles(self, t: float) -> None:
+        if not self.obstacles:
+            return
+        c = self._c0 + self._cv * t
+        d = self.mj_data
+        if self.model.dim == 2:
+            d.mocap_pos[:, 0:2] = c
+        else:
+            d.mocap_pos[:, :] = c
+
+    # ------------------------------------------------------------------- step
+    def step(self, u: Any, period: float) -> None:
+        if self.mj_data is None:
+            raise C3BFInputError("mujoco plant: call reset(x0, obstacles) before step")
+        ua = self.model.check_input(u, "plant input u")
+        T = positive(period, "mujoco plant period", unit="s")
+        n = max(1, int(math.ceil(T / self.timestep - 1e-9)))
+        m, d = self.mj_model, self.mj_data
+        m.opt.timestep = T / n
+        self.robot.command(d, ua, T)
+        self._contacts = []
+        t0 = self.time
+        for k in range(n):
+            t = t0 + k * (T / n)
+            self._place_obstacles(t)
+            self.robot.before_substep(m, d)
+            mujoco.mj_step(m, d)
+            if d.ncon:
+                self._scan_contacts(t)
+        self.physics_steps += n
+        self.time = t0 + T
+        self._place_obstacles(self.time)
+
+    def _scan_contacts(self, t: float) -> None:
+        d = self.mj_data
+        seen: set[int] = set()
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if self._shell not in (g1, g2):
+                continue
+            k = self._obstacle_geom.get(g2 if g1 == self._shell else g1)
+            if k is None or k in seen:
+                continue
+            seen.add(k)
+            name = self.obstacles[k].name or f"obstacle{k}"
+            self._contacts.append(Contact(time=t, obstacle=k, name=name, depth=-float(c.dist)))
+
+    def state(self) -> np.ndarray:
+        if self.mj_data is None:
+            raise C3BFInputError("mujoco plant: call reset(x0, obstacles) before state")
+        return self.robot.measure(self.mj_model, self.mj_data)
+
+    def contacts(self) -> list[Contact]:
+        return list(self._contacts)

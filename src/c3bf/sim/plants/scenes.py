@@ -1,0 +1,227 @@
+"""MJCF scenes written by the project: the robots and the scripted obstacles (no asset downloads).
+
+Every scene has the same collision layers:
+
+* bit 1: the floor and the parts that touch it (wheels, caster);
+* bit 2: the robot's *footprint shell* and the obstacles.  The shell is the
+  disc/sphere the filter protects (radius ``w/2`` about the reference point
+  ``p_v``, massless), so an engine contact between the shell and an obstacle
+  means exactly that the protected disc entered the true obstacle shape, and
+  the contacts can be cross-checked with :meth:`c3bf.Obstacle.clearance`.
+
+Obstacles are mocap bodies (moved by the plant along ``c(t) = c_0 + c_dot t``),
+one geom each: a circle is a vertical cylinder of the circle's radius, an
+ellipse a tall ellipsoid (vertical semi-axis 1 m, centred at the shell's
+height, so its cross-section there is the ellipse to 0.3 %), spheres,
+ellipsoids and cylinders are themselves (an unbounded cylinder is 200 m long).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from c3bf.geometry import Obstacle
+
+__all__ = ["TurtleBot3Burger", "Crazyflie2", "obstacle_bodies", "ROBOT_BODY", "SHELL_GEOM"]
+
+ROBOT_BODY = "robot"
+SHELL_GEOM = "footprint_shell"
+#: height of the centre of a planar robot's shell above the floor, m
+PLANAR_SHELL_Z = 0.10
+_SHELL_HALF_HEIGHT = 0.08
+
+
+def _f(v: float) -> str:
+    return repr(float(v))
+
+
+def _vec(v) -> str:
+    return " ".join(_f(a) for a in v)
+
+
+def _quat_z_to(axis: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z) rotating +z onto the unit vector ``axis``."""
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(z @ axis)
+    if c < -1.0 + 1e-12:
+        return (0.0, 1.0, 0.0, 0.0)
+    cr = np.cross(z, axis)
+    w = 1.0 + c
+    q = np.array([w, cr[0], cr[1], cr[2]])
+    q /= np.linalg.norm(q)
+    return tuple(float(a) for a in q)
+
+
+def obstacle_bodies(obstacles: list[Obstacle]) -> str:
+    """``<body mocap="true">`` elements of the scripted obstacles at ``t = 0`` (names ``obstacle{k}``)."""
+    out = []
+    for k, ob in enumerate(obstacles):
+        c = ob.center
+        quat = "1 0 0 0"
+        if ob.dim == 2:
+            if ob.kind == "circle":
+                geom = f'type="cylinder" size="{_f(ob.radius)} 0.5"'
+                pos = (c[0], c[1], 0.5)
+            else:
+                geom = f'type="ellipsoid" size="{_f(ob.axes[0])} {_f(ob.axes[1])} 1.0"'
+                pos = (c[0], c[1], PLANAR_SHELL_Z)
+        else:
+            pos = tuple(c)
+            if ob.kind == "sphere":
+                geom = f'type="sphere" size="{_f(ob.radius)}"'
+            elif ob.kind == "ellipsoid":
+                geom = f'type="ellipsoid" size="{_vec(ob.axes)}"'
+            else:
+                half = 0.5 * ob.height if math.isfinite(ob.height) else 100.0
+                geom = f'type="cylinder" size="{_f(ob.radius)} {_f(half)}"'
+                quat = _vec(_quat_z_to(ob.axis))
+        out.append(
+            f'<body name="obstacle{k}" mocap="true" pos="{_vec(pos)}" quat="{quat}">'
+            f'<geom name="obstacle{k}" {geom} contype="2" conaffinity="2" rgba="0.85 0.3 0.2 0.6"/></body>'
+        )
+    return "\n    ".join(out)
+
+
+@dataclass(frozen=True)
+class TurtleBot3Burger:
+    """A TurtleBot3 Burger-like differential drive (numbers and sources below).
+
+    Geometry and mass, from ROBOTIS's ``turtlebot3_description`` (URDF
+    ``turtlebot3_burger``) and the Burger specification sheet:
+
+    * wheel radius 0.033 m, width 0.018 m, track 0.160 m (wheels at ``y = +-0.08``);
+    * chassis (``base_link``) 0.82573504 kg, principal moments
+      ``(2.2124416e-3, 2.1193702e-3, 2.0064271e-3)`` kg m^2, centre of mass taken
+      at the chassis box centre, 0.032 m behind the axle and 0.070 m above the floor;
+    * each wheel 2.8498940e-2 kg, moments ``(1.1175580e-5, 2.0712558e-5,
+      1.1192413e-5)`` kg m^2 (spin axis second); total 0.883 kg (the spec sheet's
+      1 kg includes what the URDF leaves out);
+    * a ball caster 0.081 m behind the axle (frictionless point contact);
+    * drive: two Dynamixel XL430-W250 servos, stall torque 1.4 N m at 11.1 V
+      (ROBOTIS e-manual), so the wheel torque is limited to +-1.4 N m;
+    * ``cmd_vel`` limits of the Burger's firmware: 0.22 m/s, 2.84 rad/s (the
+      unicycle model's ``v_max``, ``omega_max``).
+
+    Assumed (not published): the servo's velocity loop is a velocity actuator
+    ``tau = k_v (w_cmd - w)`` with ``k_v = 0.05`` N m s/rad (about a 10 ms time
+    constant on this robot), tyre friction 1.0.
+
+    The chassis frame is the axle midpoint at wheel height, so the model's
+    ``(x, y)`` is the frame's position.  The footprint shell (see the module
+    docstring) is a cylinder of the robot radius centred ``l`` ahead of the
+    axle, on the filter's reference point; the real Burger's body centre is
+    behind its axle, the shell follows the filter's disc instead.
+    """
+
+    wheel_radius: float = 0.033
+    wheel_width: float = 0.018
+    track: float = 0.160
+    chassis_mass: float = 0.82573504
+    chassis_inertia: tuple[float, float, float] = (2.2124416e-3, 2.1193702e-3, 2.0064271e-3)
+    chassis_com: tuple[float, float, float] = (-0.032, 0.0, 0.070 - 0.033)
+    wheel_mass: float = 2.8498940e-2
+    wheel_inertia: tuple[float, float, float] = (1.1175580e-5, 2.0712558e-5, 1.1192413e-5)
+    caster_x: float = -0.081
+    caster_radius: float = 0.005
+    torque_limit: float = 1.4
+    kv: float = 0.05
+    friction: float = 1.0
+
+    def mjcf(self, l: float, radius: float, obstacles: list[Obstacle], timestep: float) -> str:
+        """The MJCF of the robot on a floor with the obstacles; ``l`` and ``radius`` place the shell."""
+        r = self.wheel_radius
+        half_track = 0.5 * self.track
+        shell_r = max(radius, 1e-4)
+        wheels = []
+        for side, y in (("left", half_track), ("right", -half_track)):
+            wheels.append(
+                f'<body name="wheel_{side}" pos="0 {_f(y)} 0">'
+                f'<joint name="wheel_{side}" type="hinge" axis="0 1 0"/>'
+                f'<inertial pos="0 0 0" mass="{_f(self.wheel_mass)}" diaginertia="{_vec(self.wheel_inertia)}"/>'
+                f'<geom type="cylinder" size="{_f(r)} {_f(0.5 * self.wheel_width)}" euler="90 0 0" '
+                f'contype="1" conaffinity="1" friction="{_f(self.friction)} 0.005 0.0001" rgba="0.2 0.2 0.2 1"/>'
+                "</body>"
+            )
+        acts = "".join(
+            f'<velocity name="wheel_{side}" joint="wheel_{side}" kv="{_f(self.kv)}" forcelimited="true" '
+            f'forcerange="{_f(-self.torque_limit)} {_f(self.torque_limit)}"/>'
+            for side in ("left", "right")
+        )
+        return f"""<mujoco model="c3bf_turtlebot3_burger">
+  <option timestep="{_f(timestep)}" integrator="implicitfast" gravity="0 0 -9.81"/>
+  <worldbody>
+    <geom name="floor" type="plane" size="0 0 0.05" contype="1" conaffinity="1" rgba="0.8 0.8 0.8 1"/>
+    <body name="{ROBOT_BODY}" pos="0 0 {_f(r)}">
+      <freejoint name="base"/>
+      <inertial pos="{_vec(self.chassis_com)}" mass="{_f(self.chassis_mass)}" diaginertia="{_vec(self.chassis_inertia)}"/>
+      <geom name="caster" type="sphere" size="{_f(self.caster_radius)}" pos="{_f(self.caster_x)} 0 {_f(self.caster_radius - r)}" contype="1" conaffinity="1" condim="1" priority="1" mass="0"/>
+      <geom name="{SHELL_GEOM}" type="cylinder" size="{_f(shell_r)} {_f(_SHELL_HALF_HEIGHT)}" pos="{_f(l)} 0 {_f(PLANAR_SHELL_Z - r)}" contype="2" conaffinity="2" mass="0" rgba="0.2 0.4 0.9 0.4"/>
+      {"".join(wheels)}
+    </body>
+    {obstacle_bodies(obstacles)}
+  </worldbody>
+  <actuator>{acts}</actuator>
+</mujoco>
+"""
+
+
+@dataclass(frozen=True)
+class Crazyflie2:
+    """A Crazyflie 2.x: rigid body, four rotors, first-order motors, rotor drag.
+
+    From the quadrotor model's parameters (Crazyflie 2.1, the cf2x description
+    of gym-pybullet-drones, notes section 7): mass 0.027 kg, arm 0.0397 m,
+    ``(Ixx, Iyy, Izz) = (1.4e-5, 1.4e-5, 2.17e-5)`` kg m^2, ``k_f = 3.16e-10`` N/RPM^2,
+    ``k_m = 7.94e-12`` N m/RPM^2, so the yaw torque per newton of thrust
+    ``c_tau = k_m / k_f``; rotor places and spin directions follow the model's
+    mixer (``x`` layout by default).  Rotor ``i`` is a site actuator pushing
+    ``f_i`` along the body z axis and twisting ``M[2, i] f_i`` about it.
+
+    Motor: ``f_dot = (f_cmd - f) / tau_m`` (MuJoCo ``filterexact`` dynamics);
+    ``tau_m = 0.01`` s is an assumption (the notes give no motor figure; the
+    filter's reference controller loses the long quadrotor scenario from about
+    0.03 s, see docs/physics.md).  Drag (the cf2x description's rotor-drag model): ``F_body = -diag(k_xy, k_xy, k_z)
+    (sum_i Omega_i) v_body`` with ``Omega_i = (2 pi / 60) sqrt(f_i / k_f)`` rad/s,
+    ``k_xy = 9.1785e-7``, ``k_z = 10.311e-7`` N s/m per rad/s.
+
+    The footprint shell is a sphere of the robot radius at ``l`` along the
+    body z axis (the filter's reference point ``p_v = p + l R e_3``).
+    """
+
+    kf: float = 3.16e-10
+    motor_tau: float = 0.01
+    drag_xy: float = 9.1785e-7
+    drag_z: float = 10.311e-7
+
+    def mjcf(self, mass: float, inertia, mixer: np.ndarray, fmax: float, g: float,
+             l: float, radius: float, obstacles: list[Obstacle], timestep: float) -> str:
+        """The MJCF of the quadrotor with the obstacles (no floor contacts: the floor is drawn only)."""
+        sites, acts = [], []
+        for i in range(4):
+            x_i, y_i = -float(mixer[1, i]), float(mixer[0, i])  # tau_x = y f, tau_y = -x f
+            sites.append(f'<site name="rotor{i + 1}" pos="{_f(x_i)} {_f(y_i)} 0" size="0.01"/>')
+            acts.append(
+                f'<general name="rotor{i + 1}" site="rotor{i + 1}" dyntype="filterexact" '
+                f'dynprm="{_f(self.motor_tau)}" gaintype="fixed" gainprm="1" biastype="none" '
+                f'ctrllimited="true" ctrlrange="0 {_f(fmax)}" actlimited="false" '
+                f'gear="0 0 1 0 0 {_f(mixer[2, i])}"/>'
+            )
+        return f"""<mujoco model="c3bf_crazyflie2">
+  <option timestep="{_f(timestep)}" integrator="implicitfast" gravity="0 0 {_f(-g)}"/>
+  <worldbody>
+    <geom name="floor" type="plane" size="0 0 0.05" contype="0" conaffinity="0" rgba="0.8 0.8 0.8 1"/>
+    <body name="{ROBOT_BODY}" pos="0 0 1">
+      <freejoint name="base"/>
+      <inertial pos="0 0 0" mass="{_f(mass)}" diaginertia="{_vec(inertia)}"/>
+      <geom name="frame" type="box" size="0.03 0.03 0.005" contype="0" conaffinity="0" mass="0" rgba="0.1 0.1 0.1 1"/>
+      <geom name="{SHELL_GEOM}" type="sphere" size="{_f(max(radius, 1e-4))}" pos="0 0 {_f(l)}" contype="2" conaffinity="2" mass="0" rgba="0.2 0.4 0.9 0.3"/>
+      {"".join(sites)}
+    </body>
+    {obstacle_bodies(obstacles)}
+  </worldbody>
+  <actuator>{"".join(acts)}</actuator>
+</mujoco>
+"""
