@@ -151,6 +151,8 @@ class Scenario:
     expect: dict = field(default_factory=dict)
     tags: tuple[str, ...] = ()
     source: str = ""
+    #: the ``[plant]`` table: ``engine`` (plant name) and the plant's options (empty: the ideal plant)
+    plant: dict = field(default_factory=dict)
 
     @property
     def model(self) -> str:
@@ -247,6 +249,7 @@ _TOP = {
     "obstacles": False,
     "agents": False,
     "expect": False,
+    "plant": False,
 }
 _ROBOT = {"model": True, "params": False, "state": True, "radius": False, "name": False}
 _AGENT = {"name": False, "model": False, "params": False, "state": True, "radius": False,
@@ -388,6 +391,25 @@ def _obstacle(ctx: _Ctx, v: Any, path: str, dim: int) -> Obstacle:
         raise ScenarioError(f"{ctx.source}: {path}: {exc}") from None
 
 
+_PLANT = {"engine": False, "timestep": False, "options": False}
+
+
+def _plant(ctx: _Ctx, v: Any, path: str) -> dict:
+    """The ``[plant]`` table: ``engine`` (``"ideal"``, ``"mujoco"``), ``timestep`` (s), ``options`` (numbers)."""
+    from c3bf.sim.plants import available_plants
+
+    t = _table(ctx, v, path, _PLANT)
+    out: dict = {"engine": _string(ctx, t.get("engine", "ideal"), _join(path, "engine"), tuple(available_plants()))}
+    if "timestep" in t:
+        out["timestep"] = _number(ctx, t["timestep"], _join(path, "timestep"), positive=True)
+    options = t.get("options", {})
+    if not isinstance(options, dict):
+        raise ctx.fail(_join(path, "options"), "a table of plant hardware options", options)
+    for k, o in options.items():
+        out[k] = _number(ctx, o, _join(_join(path, "options"), k))
+    return out
+
+
 def parse_scenario(data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
     """Validate a scenario table (as read from TOML) and build a :class:`Scenario`.
 
@@ -474,6 +496,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
         expect=dict(expect),
         tags=tags,
         source=source,
+        plant=_plant(ctx, top["plant"], "plant") if "plant" in top else {},
     )
 
 

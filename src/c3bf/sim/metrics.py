@@ -193,6 +193,9 @@ def compute_metrics(result: SimResult) -> dict:
     top["barrier"] = result.meta.get("barrier", result.agents[0].barrier if result.agents else None)
     top["n_agents"] = len(per)
     top["aborted"] = result.aborted
+    top["plant"] = result.meta.get("plant", "ideal")
+    if result.meta.get("contacts") is not None:  # a physics plant: engine contacts vs clearance, per robot
+        top["contacts"] = result.meta["contacts"]
     top["agents"] = per
     return top
 
