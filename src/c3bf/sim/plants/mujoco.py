@@ -283,6 +283,7 @@ class MujocoPlant(Plant):
         self.obstacles = obs
         self._c0 = np.array([ob.center for ob in obs], dtype=float).reshape(len(obs), self.model.dim)
         self._cv = np.array([ob.velocity for ob in obs], dtype=float).reshape(len(obs), self.model.dim)
+        self._moving = bool(np.any(self._cv))
         self.robot.set_state(m, d, x, u0a)
         self.time = 0.0
         self._place_obstacles(0.0)
@@ -312,25 +313,45 @@ class MujocoPlant(Plant):
         self.robot.command(d, ua, T)
         self._contacts = []
         t0 = self.time
+        near = self._near_obstacles(T)
+        moving = self._moving
         for k in range(n):
             t = t0 + k * (T / n)
-            self._place_obstacles(t)
+            if moving:
+                self._place_obstacles(t)
             self.robot.before_substep(m, d)
             mujoco.mj_step(m, d)
-            if d.ncon:
+            if near and d.ncon:
                 self._scan_contacts(t)
         self.physics_steps += n
         self.time = t0 + T
         self._place_obstacles(self.time)
 
+    def _near_obstacles(self, period: float) -> bool:
+        """Whether the shell can touch an obstacle during the coming period (else the contact scan is skipped).
+
+        True when some obstacle's true clearance to the shell is below
+        ``2 (|v_v| + |c_dot|) T_c + 5 cm`` at the start of the period.
+        """
+        if not self.obstacles:
+            return False
+        x = self.robot.measure(self.mj_model, self.mj_data)
+        pk = self.model.point(x)
+        speed = float(np.linalg.norm(pk.velocity))
+        for ob in self.obstacles:
+            reach = 2.0 * (speed + float(np.linalg.norm(ob.velocity))) * period + 0.05
+            if ob.at(self.time).clearance(pk.position, self.model.default_radius) < reach:
+                return True
+        return False
+
     def _scan_contacts(self, t: float) -> None:
         d = self.mj_data
+        g1s, g2s = d.contact.geom1, d.contact.geom2
+        hits = np.flatnonzero((g1s == self._shell) | (g2s == self._shell))  # wheel-floor contacts are the rest
         seen: set[int] = set()
-        for i in range(d.ncon):
-            c = d.contact[i]
+        for i in hits:
+            c = d.contact[int(i)]
             g1, g2 = int(c.geom1), int(c.geom2)
-            if self._shell not in (g1, g2):
-                continue
             k = self._obstacle_geom.get(g2 if g1 == self._shell else g1)
             if k is None or k in seen:
                 continue
