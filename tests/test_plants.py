@@ -90,17 +90,22 @@ def _all_shapes(dim):
     ]
 
 
+_START = {"unicycle": [0.0, 0.0, 0.0, 0.1, 0.0], "bicycle": [0.0, 0.0, 0.0, 1.0],
+          "quadrotor": [0.0, 0.0, 1.0] + [0.0] * 9}
+_HOLD = {"unicycle": [0.0, 0.0], "bicycle": [0.0, 0.0], "quadrotor": None}
+
+
 @needs_mujoco
-@pytest.mark.parametrize("model_name", ["unicycle", "quadrotor"])
+@pytest.mark.parametrize("model_name", ["unicycle", "bicycle", "quadrotor"])
 def test_mjcf_compiles_with_every_obstacle_shape(model_name):
     model = c3bf.make_model(model_name)
     p = make_plant("mujoco", model)
     obs = _all_shapes(model.dim)
     xml = p.mjcf(obs)
     m = mujoco.MjModel.from_xml_string(xml)
-    assert m.nmocap == len(obs) and m.nu == model.m
-    p.reset(np.r_[np.zeros(2), 0.0, 0.1, 0.0] if model_name == "unicycle" else np.r_[0, 0, 1.0, np.zeros(9)], obs)
-    p.step(np.zeros(model.m) if model_name == "unicycle" else np.full(4, model.hover_thrust), 0.05)
+    assert m.nmocap == len(obs) and m.nu == {"unicycle": 2, "bicycle": 4, "quadrotor": 4}[model_name]
+    p.reset(_START[model_name], obs)
+    p.step(_HOLD[model_name] or np.full(4, model.hover_thrust), 0.05)
     # the obstacles moved along their scripted paths
     for k, ob in enumerate(obs):
         np.testing.assert_allclose(p.mj_data.mocap_pos[k, : model.dim], ob.at(p.time).center, atol=1e-12)
@@ -110,12 +115,14 @@ def test_mjcf_compiles_with_every_obstacle_shape(model_name):
 def test_mujoco_rejects_models_without_a_scene_and_unknown_options():
     with pytest.raises(C3BFInputError, match="MuJoCo scene"):
         make_plant("mujoco", c3bf.make_model("point2d"))
+    with pytest.raises(C3BFInputError, match="MuJoCo scene"):
+        make_plant("mujoco", c3bf.make_model("point3d"))
     with pytest.raises(C3BFInputError, match="hardware option"):
         make_plant("mujoco", c3bf.make_model("unicycle"), wheel_count=3)
 
 
 @needs_mujoco
-@pytest.mark.parametrize("model_name", ["unicycle", "quadrotor"])
+@pytest.mark.parametrize("model_name", ["unicycle", "bicycle", "quadrotor"])
 def test_measured_state_round_trips_through_qpos_qvel(model_name, tools):
     """reset(x) then state() gives x back: the qpos/qvel <-> model-state map is consistent."""
     model = c3bf.make_model(model_name)
@@ -127,7 +134,7 @@ def test_measured_state_round_trips_through_qpos_qvel(model_name, tools):
             x[3] = abs(x[3]) * 0.3
         p.reset(x, [])
         got = p.state()
-        if model_name == "unicycle":
+        if model_name != "quadrotor":
             np.testing.assert_allclose(got, x, atol=1e-9)
         else:
             np.testing.assert_allclose(got[[0, 1, 2, 3, 4, 5, 6, 7, 9, 10, 11]], x[[0, 1, 2, 3, 4, 5, 6, 7, 9, 10, 11]],
@@ -179,6 +186,35 @@ def test_crazyflie_hovers_at_hover_thrust_for_one_second():
     for _ in range(50):
         p.step(np.full(4, 1.1 * model.hover_thrust), 0.01)
     assert p.state()[2] > x0[2] + 0.05
+
+
+@needs_mujoco
+def test_car_drives_straight_turns_with_the_expected_sign_and_rate_limits_its_steering():
+    model = c3bf.make_model("bicycle")
+    p = make_plant("mujoco", model)
+    p.reset([0.0, 0.0, 0.0, 2.0], [])
+    for _ in range(50):
+        p.step([0.0, 0.0], 0.02)
+    x = p.state()
+    assert x[0] == pytest.approx(2.0, abs=0.02) and abs(x[1]) < 1e-4 and x[3] == pytest.approx(2.0, abs=0.02)
+    rate = p.robot.hw.steer_rate
+    for sign in (1.0, -1.0):
+        p.reset([0.0, 0.0, 0.0, 2.0], [])
+        p.step([0.0, sign * 0.1], 0.02)
+        # the servo moves at most steer_rate * T_c towards the commanded steering angle
+        assert sign * p.robot.delta == pytest.approx(min(rate * 0.02, model.slip_to_steering(0.1)), abs=1e-9)
+        for _ in range(49):
+            p.step([0.0, sign * 0.1], 0.02)
+        x = p.state()
+        # beta > 0 turns left; the kinematic yaw rate is v sin(beta) / l_r = 1 rad/s
+        assert sign * x[2] == pytest.approx(1.0, abs=0.15) and sign * x[1] > 0.5
+
+
+@needs_mujoco
+def test_bicycle_turning_on_mujoco_does_not_collide():
+    res = simulate("bicycle_turning", plant="mujoco")
+    m = compute_metrics(res)
+    assert not m["collided"] and m["contacts"]["robot"]["count"] == 0 and m["reached_goal"]
 
 
 @needs_mujoco
@@ -237,7 +273,7 @@ def test_mismatch_is_small_for_a_slow_straight_drive():
 
 
 @needs_mujoco
-@pytest.mark.parametrize("model_name", ["unicycle", "quadrotor"])
+@pytest.mark.parametrize("model_name", ["unicycle", "bicycle", "quadrotor"])
 def test_mismatch_report_runs_on_random_samples(model_name, capsys):
     rep = mismatch(model_name, "mujoco", samples=20, seed=1)
     out = capsys.readouterr().out

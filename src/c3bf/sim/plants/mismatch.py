@@ -17,7 +17,7 @@ from c3bf.sim.plants.base import make_plant
 __all__ = ["mismatch", "MismatchReport", "DEFAULT_PERIOD"]
 
 #: control period of the built-in scenarios per model, s (the default of :func:`mismatch`)
-DEFAULT_PERIOD = {"quadrotor": 0.01}
+DEFAULT_PERIOD = {"quadrotor": 0.01, "bicycle": 0.02}
 _NOMINAL_STEP = 1e-3  # RK4 step of the nominal prediction, s (its own error is far below the mismatch)
 
 
@@ -75,6 +75,12 @@ def _sample(model: Model, rng: np.random.Generator, samples: int) -> tuple[np.nd
             rng.uniform(0.0, p.v_max, samples), rng.uniform(-1.0, 1.0, samples),
         ])
         U = rng.uniform(lo, hi, (samples, model.m))
+    elif model.name == "bicycle":
+        X = np.column_stack([
+            rng.uniform(-1, 1, samples), rng.uniform(-1, 1, samples), rng.uniform(-np.pi, np.pi, samples),
+            rng.uniform(0.5, model.params.v_max, samples),
+        ])
+        U = rng.uniform(lo, hi, (samples, model.m))
     elif model.name == "quadrotor":
         X = np.zeros((samples, 12))
         X[:, 0:3] = rng.uniform(-1, 1, (samples, 3)) + (0.0, 0.0, 1.0)
@@ -113,7 +119,7 @@ def mismatch(model_name: str, plant: str = "mujoco", samples: int = 200, seed: i
     seed : int
         Seed of ``numpy.random.default_rng``.
     period : float, optional
-        ``T_c``, s (default 0.05, 0.01 for the quadrotor, as in the built-in scenarios).
+        ``T_c``, s (default 0.05; 0.02 for the bicycle, 0.01 for the quadrotor, as in the built-in scenarios).
     states, inputs : array_like, optional
         Explicit states (S, n) and inputs (S, m) instead of random ones.
     print_table : bool

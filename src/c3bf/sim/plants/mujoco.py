@@ -56,12 +56,12 @@ from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.models.quadrotor import rotation_zyx
 from c3bf.sim.plants.base import Contact, Plant, register_plant
-from c3bf.sim.plants.scenes import ROBOT_BODY, SHELL_GEOM, Crazyflie2, TurtleBot3Burger
+from c3bf.sim.plants.scenes import ROBOT_BODY, SHELL_GEOM, Car1_10, Crazyflie2, TurtleBot3Burger
 
 __all__ = ["MujocoPlant", "SUPPORTED_MODELS"]
 
 #: models with a MuJoCo scene, and the default physics step of each, s
-SUPPORTED_MODELS = {"unicycle": 0.002, "quadrotor": 0.001}
+SUPPORTED_MODELS = {"unicycle": 0.002, "quadrotor": 0.001, "bicycle": 0.002}
 
 
 def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -207,7 +207,73 @@ class _Crazyflie(_Robot):
         return x
 
 
-_ROBOTS = {"unicycle": _TurtleBot, "quadrotor": _Crazyflie}
+class _Car(_Robot):
+    def __init__(self, model: Model, options: dict) -> None:
+        super().__init__(model, options)
+        self.hw = Car1_10(**options)
+        p = model.params
+        self.l_f, self.l_r, self.delta_max = float(p.l_f), float(p.l_r), float(p.delta_max)
+        self.v_cmd = 0.0
+        self.delta = self.delta_target = 0.0
+        self._yaw = 0.0
+
+    def mjcf(self, obstacles, timestep):
+        return self.hw.mjcf(self.l_f, self.l_r, self.delta_max, self.model.default_radius, obstacles, timestep)
+
+    def bind(self, m):
+        jid = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)  # noqa: E731
+        self.dof = {n: int(m.jnt_dofadr[jid(n)]) for n in
+                    ("rear_left", "rear_right", "front_left", "front_right", "steer_left", "steer_right")}
+        self.qadr = {n: int(m.jnt_qposadr[jid(n)]) for n in ("steer_left", "steer_right")}
+        aid = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name)  # noqa: E731
+        self.act = {n: aid(n) for n in ("steer_left", "steer_right", "drive_left", "drive_right")}
+
+    def _ackermann(self, delta: float) -> tuple[float, float]:
+        L, hb = self.l_f + self.l_r, 0.5 * self.hw.track
+        t = math.tan(delta)
+        return math.atan2(L * t, L - hb * t), math.atan2(L * t, L + hb * t)
+
+    def set_state(self, m, d, x, u0):
+        x0, y0, th, v = (float(a) for a in x)
+        r = self.hw.wheel_radius
+        d.qpos[0:3] = (x0, y0, r)
+        d.qpos[3:7] = (math.cos(0.5 * th), 0.0, 0.0, math.sin(0.5 * th))
+        d.qvel[0:6] = (v * math.cos(th), v * math.sin(th), 0.0, 0.0, 0.0, 0.0)
+        for n in ("rear_left", "rear_right", "front_left", "front_right"):
+            d.qvel[self.dof[n]] = v / r
+        self.v_cmd, self.delta, self.delta_target = v, 0.0, 0.0
+        self._yaw = th
+        d.ctrl[self.act["steer_left"]] = d.ctrl[self.act["steer_right"]] = 0.0
+
+    def command(self, d, u, period):
+        a, beta = float(u[0]), float(u[1])
+        lim = self.hw.v_limit
+        self.v_cmd = min(max(self.v_cmd + a * period, -lim), lim)
+        delta = float(self.model.slip_to_steering(beta))
+        self.delta_target = min(max(delta, -self.delta_max), self.delta_max)
+
+    def before_substep(self, m, d):
+        h = m.opt.timestep
+        step = self.hw.steer_rate * h
+        self.delta += min(max(self.delta_target - self.delta, -step), step)
+        dl, dr = self._ackermann(self.delta)
+        d.ctrl[self.act["steer_left"]], d.ctrl[self.act["steer_right"]] = dl, dr
+        w = 0.5 * (float(d.qvel[self.dof["rear_left"]]) + float(d.qvel[self.dof["rear_right"]]))
+        tau = self.hw.k_drive * (self.v_cmd - self.hw.wheel_radius * w)
+        tau = min(max(tau, -self.hw.tau_max), self.hw.tau_max)
+        d.ctrl[self.act["drive_left"]] = d.ctrl[self.act["drive_right"]] = tau
+
+    def measure(self, m, d):
+        R = _quat_to_matrix(d.qpos[3:7])
+        yaw = math.atan2(R[1, 0], R[0, 0])
+        self._yaw = self._yaw + float(wrap_angle(yaw - self._yaw))
+        vx, vy = float(d.qvel[0]), float(d.qvel[1])
+        speed = math.hypot(vx, vy)
+        forward = vx * math.cos(self._yaw) + vy * math.sin(self._yaw)
+        return np.array([float(d.qpos[0]), float(d.qpos[1]), self._yaw, speed if forward >= 0 else -speed])
+
+
+_ROBOTS = {"unicycle": _TurtleBot, "quadrotor": _Crazyflie, "bicycle": _Car}
 
 
 @register_plant("mujoco")

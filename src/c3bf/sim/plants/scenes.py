@@ -25,7 +25,7 @@ import numpy as np
 
 from c3bf.geometry import Obstacle
 
-__all__ = ["TurtleBot3Burger", "Crazyflie2", "obstacle_bodies", "ROBOT_BODY", "SHELL_GEOM"]
+__all__ = ["TurtleBot3Burger", "Crazyflie2", "Car1_10", "obstacle_bodies", "ROBOT_BODY", "SHELL_GEOM"]
 
 ROBOT_BODY = "robot"
 SHELL_GEOM = "footprint_shell"
@@ -223,5 +223,91 @@ class Crazyflie2:
     {obstacle_bodies(obstacles)}
   </worldbody>
   <actuator>{"".join(acts)}</actuator>
+</mujoco>
+"""
+
+
+@dataclass(frozen=True)
+class Car1_10:
+    """A 1/10-scale car (the paper's Stoch-Jeep analogue): Ackermann steering, rear drive, tyres.
+
+    Geometry from the bicycle model (``l_f``, ``l_r``: the axles are ``l_f``
+    ahead of and ``l_r`` behind the centre of mass; ``delta_max``).  Assumed
+    1/10-scale figures (an F1TENTH-class car, not a published data sheet):
+    chassis 3.0 kg as a 0.45 x 0.19 x 0.08 m box, four 0.1 kg wheels of radius
+    0.05 m and width 0.04 m, track 0.20 m, tyre friction 1.0.
+
+    * Steering: the bicycle's front angle ``delta`` is split into the
+      Ackermann angles ``tan(delta_{L,R}) = L tan(delta) / (L -+ (b/2) tan(delta))``
+      (wheelbase ``L = l_f + l_r``, track ``b``), held by two position servos
+      (``kp = 20`` N m/rad); the commanded ``delta`` follows its target at most
+      ``steer_rate = 6`` rad/s (a hobby servo's 0.17 s per 60 degrees).
+    * Drive: the rear wheels are driven with equal torques (an open
+      differential) ``tau = clip(k_drive (v_c - r_w w_rear), +-tau_max)`` with
+      ``k_drive = 2`` N m s/m and ``tau_max = 0.6`` N m (enough for 5 m/s^2).
+    """
+
+    chassis_mass: float = 3.0
+    chassis_size: tuple[float, float, float] = (0.45, 0.19, 0.08)
+    wheel_mass: float = 0.1
+    wheel_radius: float = 0.05
+    wheel_width: float = 0.04
+    track: float = 0.20
+    friction: float = 1.0
+    steer_kp: float = 20.0
+    steer_rate: float = 6.0
+    k_drive: float = 2.0
+    tau_max: float = 0.6
+    v_limit: float = 3.0
+
+    def mjcf(self, l_f: float, l_r: float, delta_max: float, radius: float, obstacles: list[Obstacle],
+             timestep: float) -> str:
+        """The MJCF of the car on a floor with the obstacles."""
+        r, hw = self.wheel_radius, 0.5 * self.wheel_width
+        sx, sy, sz = self.chassis_size
+        m = self.chassis_mass
+        inertia = (m / 12 * (sy * sy + sz * sz), m / 12 * (sx * sx + sz * sz), m / 12 * (sx * sx + sy * sy))
+        mw = self.wheel_mass
+        wi = (mw * (3 * r * r + self.wheel_width ** 2) / 12, mw * r * r / 2, mw * (3 * r * r + self.wheel_width ** 2) / 12)
+
+        def wheel(name: str) -> str:
+            return (f'<joint name="{name}" type="hinge" axis="0 1 0"/>'
+                    f'<inertial pos="0 0 0" mass="{_f(mw)}" diaginertia="{_vec(wi)}"/>'
+                    f'<geom type="cylinder" size="{_f(r)} {_f(hw)}" euler="90 0 0" contype="1" conaffinity="1" '
+                    f'friction="{_f(self.friction)} 0.005 0.0001" rgba="0.15 0.15 0.15 1"/>')
+
+        hb = 0.5 * self.track
+        lim = _f(math.degrees(1.5 * delta_max))
+        parts = []
+        for side, y in (("left", hb), ("right", -hb)):
+            parts.append(f'<body name="rear_{side}" pos="{_f(-l_r)} {_f(y)} 0">{wheel("rear_" + side)}</body>')
+            parts.append(
+                f'<body name="knuckle_{side}" pos="{_f(l_f)} {_f(y)} 0">'
+                f'<joint name="steer_{side}" type="hinge" axis="0 0 1" range="-{lim} {lim}" limited="true" '
+                f'damping="0.2" armature="0.001"/>'
+                f'<inertial pos="0 0 0" mass="0.02" diaginertia="1e-5 1e-5 1e-5"/>'
+                f'<body name="front_{side}">{wheel("front_" + side)}</body></body>'
+            )
+        acts = "".join(
+            f'<position name="steer_{side}" joint="steer_{side}" kp="{_f(self.steer_kp)}"/>' for side in ("left", "right")
+        ) + "".join(
+            f'<motor name="drive_{side}" joint="rear_{side}" ctrllimited="true" '
+            f'ctrlrange="{_f(-self.tau_max)} {_f(self.tau_max)}"/>' for side in ("left", "right")
+        )
+        return f"""<mujoco model="c3bf_car_1_10">
+  <compiler angle="degree"/>
+  <option timestep="{_f(timestep)}" integrator="implicitfast" gravity="0 0 -9.81"/>
+  <worldbody>
+    <geom name="floor" type="plane" size="0 0 0.05" contype="1" conaffinity="1" rgba="0.8 0.8 0.8 1"/>
+    <body name="{ROBOT_BODY}" pos="0 0 {_f(r)}">
+      <freejoint name="base"/>
+      <inertial pos="0 0 0.02" mass="{_f(m)}" diaginertia="{_vec(inertia)}"/>
+      <geom name="chassis" type="box" size="{_f(sx / 2)} {_f(sy / 2)} {_f(sz / 2)}" pos="0 0 0.03" contype="0" conaffinity="0" mass="0" rgba="0.7 0.1 0.1 1"/>
+      <geom name="{SHELL_GEOM}" type="cylinder" size="{_f(max(radius, 1e-4))} {_f(_SHELL_HALF_HEIGHT)}" pos="0 0 {_f(PLANAR_SHELL_Z - r)}" contype="2" conaffinity="2" mass="0" rgba="0.2 0.4 0.9 0.3"/>
+      {"".join(parts)}
+    </body>
+    {obstacle_bodies(obstacles)}
+  </worldbody>
+  <actuator>{acts}</actuator>
 </mujoco>
 """
