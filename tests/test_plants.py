@@ -81,7 +81,8 @@ def test_plant_registry_and_bad_input():
 # ---------------------------------------------------------------- mujoco plants
 def _all_shapes(dim):
     if dim == 2:
-        return [Obstacle(center=[1.0, 0.0], radius=0.2), Obstacle(center=[0.0, 2.0], axes=[0.3, 0.1], velocity=[0.1, 0])]
+        return [Obstacle(center=[1.0, 0.0], radius=0.2),
+                Obstacle(center=[0.0, 2.0], axes=[0.3, 0.1], velocity=[0.1, 0.0])]
     return [
         Obstacle(center=[1.0, 0.0, 1.0], radius=0.2),
         Obstacle(center=[0.0, 2.0, 1.0], axes=[0.3, 0.1, 0.2]),

@@ -159,7 +159,6 @@ class _Crazyflie(_Robot):
     def __init__(self, model: Model, options: dict) -> None:
         super().__init__(model, options)
         self.hw = Crazyflie2(**options)
-        p = model.params
         self.fmax = float(model.u_max[0])
         self.hover = float(model.hover_thrust)
         self._yaw = 0.0

@@ -156,9 +156,13 @@ class TurtleBot3Burger:
     <geom name="floor" type="plane" size="0 0 0.05" contype="1" conaffinity="1" rgba="0.8 0.8 0.8 1"/>
     <body name="{ROBOT_BODY}" pos="0 0 {_f(r)}">
       <freejoint name="base"/>
-      <inertial pos="{_vec(self.chassis_com)}" mass="{_f(self.chassis_mass)}" diaginertia="{_vec(self.chassis_inertia)}"/>
-      <geom name="caster" type="sphere" size="{_f(self.caster_radius)}" pos="{_f(self.caster_x)} 0 {_f(self.caster_radius - r)}" contype="1" conaffinity="1" condim="1" priority="1" mass="0"/>
-      <geom name="{SHELL_GEOM}" type="cylinder" size="{_f(shell_r)} {_f(_SHELL_HALF_HEIGHT)}" pos="{_f(l)} 0 {_f(PLANAR_SHELL_Z - r)}" contype="2" conaffinity="2" mass="0" rgba="0.2 0.4 0.9 0.4"/>
+      <inertial pos="{_vec(self.chassis_com)}" mass="{_f(self.chassis_mass)}"
+                diaginertia="{_vec(self.chassis_inertia)}"/>
+      <geom name="caster" type="sphere" size="{_f(self.caster_radius)}"
+            pos="{_f(self.caster_x)} 0 {_f(self.caster_radius - r)}"
+            contype="1" conaffinity="1" condim="1" priority="1" mass="0"/>
+      <geom name="{SHELL_GEOM}" type="cylinder" size="{_f(shell_r)} {_f(_SHELL_HALF_HEIGHT)}"
+            pos="{_f(l)} 0 {_f(PLANAR_SHELL_Z - r)}" contype="2" conaffinity="2" mass="0" rgba="0.2 0.4 0.9 0.4"/>
       {"".join(wheels)}
     </body>
     {obstacle_bodies(obstacles)}
@@ -217,7 +221,8 @@ class Crazyflie2:
       <freejoint name="base"/>
       <inertial pos="0 0 0" mass="{_f(mass)}" diaginertia="{_vec(inertia)}"/>
       <geom name="frame" type="box" size="0.03 0.03 0.005" contype="0" conaffinity="0" mass="0" rgba="0.1 0.1 0.1 1"/>
-      <geom name="{SHELL_GEOM}" type="sphere" size="{_f(max(radius, 1e-4))}" pos="0 0 {_f(l)}" contype="2" conaffinity="2" mass="0" rgba="0.2 0.4 0.9 0.3"/>
+      <geom name="{SHELL_GEOM}" type="sphere" size="{_f(max(radius, 1e-4))}" pos="0 0 {_f(l)}"
+            contype="2" conaffinity="2" mass="0" rgba="0.2 0.4 0.9 0.3"/>
       {"".join(sites)}
     </body>
     {obstacle_bodies(obstacles)}
@@ -268,7 +273,8 @@ class Car1_10:
         m = self.chassis_mass
         inertia = (m / 12 * (sy * sy + sz * sz), m / 12 * (sx * sx + sz * sz), m / 12 * (sx * sx + sy * sy))
         mw = self.wheel_mass
-        wi = (mw * (3 * r * r + self.wheel_width ** 2) / 12, mw * r * r / 2, mw * (3 * r * r + self.wheel_width ** 2) / 12)
+        i_across = mw * (3 * r * r + self.wheel_width ** 2) / 12  # solid cylinder, about a diameter
+        wi = (i_across, mw * r * r / 2, i_across)
 
         def wheel(name: str) -> str:
             return (f'<joint name="{name}" type="hinge" axis="0 1 0"/>'
@@ -289,7 +295,8 @@ class Car1_10:
                 f'<body name="front_{side}">{wheel("front_" + side)}</body></body>'
             )
         acts = "".join(
-            f'<position name="steer_{side}" joint="steer_{side}" kp="{_f(self.steer_kp)}"/>' for side in ("left", "right")
+            f'<position name="steer_{side}" joint="steer_{side}" kp="{_f(self.steer_kp)}"/>'
+            for side in ("left", "right")
         ) + "".join(
             f'<motor name="drive_{side}" joint="rear_{side}" ctrllimited="true" '
             f'ctrlrange="{_f(-self.tau_max)} {_f(self.tau_max)}"/>' for side in ("left", "right")
@@ -302,8 +309,10 @@ class Car1_10:
     <body name="{ROBOT_BODY}" pos="0 0 {_f(r)}">
       <freejoint name="base"/>
       <inertial pos="0 0 0.02" mass="{_f(m)}" diaginertia="{_vec(inertia)}"/>
-      <geom name="chassis" type="box" size="{_f(sx / 2)} {_f(sy / 2)} {_f(sz / 2)}" pos="0 0 0.03" contype="0" conaffinity="0" mass="0" rgba="0.7 0.1 0.1 1"/>
-      <geom name="{SHELL_GEOM}" type="cylinder" size="{_f(max(radius, 1e-4))} {_f(_SHELL_HALF_HEIGHT)}" pos="0 0 {_f(PLANAR_SHELL_Z - r)}" contype="2" conaffinity="2" mass="0" rgba="0.2 0.4 0.9 0.3"/>
+      <geom name="chassis" type="box" size="{_f(sx / 2)} {_f(sy / 2)} {_f(sz / 2)}" pos="0 0 0.03"
+            contype="0" conaffinity="0" mass="0" rgba="0.7 0.1 0.1 1"/>
+      <geom name="{SHELL_GEOM}" type="cylinder" size="{_f(max(radius, 1e-4))} {_f(_SHELL_HALF_HEIGHT)}"
+            pos="0 0 {_f(PLANAR_SHELL_Z - r)}" contype="2" conaffinity="2" mass="0" rgba="0.2 0.4 0.9 0.3"/>
       {"".join(parts)}
     </body>
     {obstacle_bodies(obstacles)}
