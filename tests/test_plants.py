@@ -113,6 +113,26 @@ def test_mjcf_compiles_with_every_obstacle_shape(model_name):
 
 
 @needs_mujoco
+def test_one_call_periods_far_from_obstacles_change_nothing():
+    """Far from every obstacle a TurtleBot period is a single mj_step(nstep=N): same states, same contacts."""
+    model = c3bf.make_model("unicycle")
+    obs = [Obstacle(center=[3.0, 0.0], radius=0.25, velocity=[-0.1, 0.0], name="oncoming")]
+    runs = []
+    for one_call in (False, True):
+        p = make_plant("mujoco", model)
+        p.robot.per_substep = not one_call  # per_substep forces the step-by-step loop
+        p.reset([0.0, 0.0, 0.0, 0.2, 0.0], obs)
+        xs, hits = [], 0
+        for k in range(200):
+            p.step([0.05, 0.3 * np.sin(k / 10)], 0.05)
+            xs.append(p.state())
+            hits += len(p.contacts())
+        np.testing.assert_allclose(p.mj_data.mocap_pos[0, :2], obs[0].at(p.time).center, atol=1e-12)
+        runs.append((np.array(xs), hits))
+    assert np.array_equal(runs[0][0], runs[1][0]) and runs[0][1] == runs[1][1]
+
+
+@needs_mujoco
 def test_mujoco_rejects_models_without_a_scene_and_unknown_options():
     with pytest.raises(C3BFInputError, match="MuJoCo scene"):
         make_plant("mujoco", c3bf.make_model("point2d"))

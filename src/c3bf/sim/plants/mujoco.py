@@ -83,6 +83,9 @@ def _matrix_to_quat(R: np.ndarray) -> np.ndarray:
 class _Robot:
     """Robot-specific part of a MuJoCo plant: scene, state in/out, command mapping."""
 
+    #: whether :meth:`before_substep` does anything (else a period far from obstacles is one mj_step call)
+    per_substep = False
+
     def __init__(self, model: Model, options: dict) -> None:
         self.model = model
 
@@ -156,6 +159,7 @@ class _TurtleBot(_Robot):
 
 
 class _Crazyflie(_Robot):
+    per_substep = True
     def __init__(self, model: Model, options: dict) -> None:
         super().__init__(model, options)
         self.hw = Crazyflie2(**options)
@@ -207,6 +211,7 @@ class _Crazyflie(_Robot):
 
 
 class _Car(_Robot):
+    per_substep = True
     def __init__(self, model: Model, options: dict) -> None:
         super().__init__(model, options)
         self.hw = Car1_10(**options)
@@ -380,6 +385,10 @@ class MujocoPlant(Plant):
         t0 = self.time
         near = self._near_obstacles(T)
         moving = self._moving
+        if not near and not self.robot.per_substep:
+            # no contact is possible this period, so the obstacles' places do not matter until its end
+            mujoco.mj_step(m, d, nstep=n)
+            n = 0
         for k in range(n):
             t = t0 + k * (T / n)
             if moving:
@@ -388,7 +397,7 @@ class MujocoPlant(Plant):
             mujoco.mj_step(m, d)
             if near and d.ncon:
                 self._scan_contacts(t)
-        self.physics_steps += n
+        self.physics_steps += int(round(T / m.opt.timestep))
         self.time = t0 + T
         self._place_obstacles(self.time)
 
