@@ -133,6 +133,20 @@ def test_one_call_periods_far_from_obstacles_change_nothing():
 
 
 @needs_mujoco
+def test_a_diverged_simulation_reports_nan_not_a_teleport():
+    """MuJoCo resets a diverged simulation to the initial pose; the plant must say so (NaN), not go on."""
+    p = make_plant("mujoco", c3bf.make_model("unicycle"))
+    p.reset([1.0, 2.0, 0.0, 0.2, 0.0], [])
+    p.step([0.0, 0.0], 0.05)
+    assert np.all(np.isfinite(p.state())) and p.diverged is None
+    p.mj_data.qvel[0] = np.nan
+    p.step([0.0, 0.0], 0.05)
+    assert np.all(np.isnan(p.state())) and "diverged" in p.diverged
+    p.reset([1.0, 2.0, 0.0, 0.2, 0.0], [])  # a reset starts afresh
+    assert p.diverged is None and p.state()[0] == pytest.approx(1.0)
+
+
+@needs_mujoco
 def test_mujoco_rejects_models_without_a_scene_and_unknown_options():
     with pytest.raises(C3BFInputError, match="MuJoCo scene"):
         make_plant("mujoco", c3bf.make_model("point2d"))

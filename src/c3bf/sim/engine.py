@@ -220,7 +220,8 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
             x = ag.plant.state()
             ag.contacts.extend(ag.plant.contacts())
             if not np.all(np.isfinite(x)):
-                aborted = f"non-finite state of agent {ag.name!r} after t = {t:.4f} s"
+                why = getattr(ag.plant, "diverged", None)
+                aborted = f"non-finite state of agent {ag.name!r} after t = {t:.4f} s" + (f" ({why})" if why else "")
                 break
             ag.x = x
         if aborted is not None:

@@ -62,6 +62,8 @@ __all__ = ["MujocoPlant", "SUPPORTED_MODELS"]
 
 #: models with a MuJoCo scene, and the default physics step of each, s
 SUPPORTED_MODELS = {"unicycle": 0.002, "quadrotor": 0.001, "bicycle": 0.002}
+#: MuJoCo's warnings of a diverged simulation (it then resets the state to the model's initial pose)
+_DIVERGED = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
 
 
 def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -326,6 +328,8 @@ class MujocoPlant(Plant):
         self._scene_key: Any = None
         self._contacts: list[Contact] = []
         self.physics_steps = 0
+        #: why the simulation stopped being trustworthy (MuJoCo diverged), ``None`` while it is
+        self.diverged: str | None = None
 
     # ------------------------------------------------------------------ scene
     def mjcf(self, obstacles: Sequence[Obstacle] = ()) -> str:
@@ -360,6 +364,10 @@ class MujocoPlant(Plant):
         mujoco.mj_forward(m, d)
         self._contacts = []
         self.physics_steps = 0
+        self.diverged = None
+
+    def _warnings(self) -> int:
+        return sum(int(self.mj_data.warning[int(getattr(mujoco.mjtWarning, w))].number) for w in _DIVERGED)
 
     def _place_obstacles(self, t: float) -> None:
         if not self.obstacles:
@@ -383,6 +391,7 @@ class MujocoPlant(Plant):
         self.robot.command(d, ua, T)
         self._contacts = []
         t0 = self.time
+        warned = self._warnings()
         near = self._near_obstacles(T)
         moving = self._moving
         if not near and not self.robot.per_substep:
@@ -398,6 +407,8 @@ class MujocoPlant(Plant):
             if near and d.ncon:
                 self._scan_contacts(t)
         self.physics_steps += int(round(T / m.opt.timestep))
+        if self.diverged is None and self._warnings() > warned:
+            self.diverged = f"MuJoCo diverged (bad qpos/qvel/qacc) during the period starting at t = {t0:.4f} s"
         self.time = t0 + T
         self._place_obstacles(self.time)
 
@@ -434,8 +445,17 @@ class MujocoPlant(Plant):
             self._contacts.append(Contact(time=t, obstacle=k, name=name, depth=-float(c.dist)))
 
     def state(self) -> np.ndarray:
+        """The measured state; all NaN once the simulation has diverged (see :attr:`diverged`).
+
+        MuJoCo resets a diverged simulation to the model's initial pose and goes
+        on; a state from after that would be a silent teleport, so the plant
+        reports NaN instead and :func:`c3bf.sim.simulate` stops the run with
+        its non-finite-state message.
+        """
         if self.mj_data is None:
             raise C3BFInputError("mujoco plant: call reset(x0, obstacles) before state")
+        if self.diverged is not None:
+            return np.full(self.model.n, np.nan)
         return self.robot.measure(self.mj_model, self.mj_data)
 
     def contacts(self) -> list[Contact]:
