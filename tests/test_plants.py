@@ -147,6 +147,15 @@ def test_a_diverged_simulation_reports_nan_not_a_teleport():
 
 
 @needs_mujoco
+def test_physics_steps_per_second_runs():
+    from c3bf.sim.plants.mujoco import physics_steps_per_second
+
+    assert physics_steps_per_second("unicycle", periods=2) > 0
+    with pytest.raises(C3BFInputError, match="MuJoCo scene"):
+        physics_steps_per_second("point2d", periods=2)
+
+
+@needs_mujoco
 def test_mujoco_rejects_models_without_a_scene_and_unknown_options():
     with pytest.raises(C3BFInputError, match="MuJoCo scene"):
         make_plant("mujoco", c3bf.make_model("point2d"))

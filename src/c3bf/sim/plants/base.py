@@ -85,8 +85,12 @@ class Plant:
         self.time = 0.0
         self.obstacles: list[Obstacle] = []
 
-    def reset(self, x0: Any, obstacles: Sequence[Obstacle] = ()) -> None:
-        """Put the robot at state ``x0`` and the obstacles at their ``t = 0`` places; ``time = 0``."""
+    def reset(self, x0: Any, obstacles: Sequence[Obstacle] = (), u0: Any = None) -> None:
+        """Put the robot at state ``x0`` and the obstacles at their ``t = 0`` places; ``time = 0``.
+
+        ``u0`` (m,), optional: the input the actuators have settled at (a plant
+        without actuator state ignores it).
+        """
         raise NotImplementedError
 
     def step(self, u: Any, period: float) -> None:
@@ -150,7 +154,8 @@ class IdealPlant(Plant):
         self._dynamics: Callable = model.plant().dynamics
         self._x = np.zeros(model.n)
 
-    def reset(self, x0: Any, obstacles: Sequence[Obstacle] = ()) -> None:
+    def reset(self, x0: Any, obstacles: Sequence[Obstacle] = (), u0: Any = None) -> None:
+        # u0 is ignored: the RK4 plant has no actuator state
         self.obstacles = self._check_obstacles(obstacles)
         self._x = np.array(self.model.check_state(x0, "plant initial state x0"), dtype=float)
         self.time = 0.0

@@ -58,7 +58,7 @@ from c3bf.models.quadrotor import rotation_zyx
 from c3bf.sim.plants.base import Contact, Plant, register_plant
 from c3bf.sim.plants.scenes import ROBOT_BODY, SHELL_GEOM, Car1_10, Crazyflie2, TurtleBot3Burger
 
-__all__ = ["MujocoPlant", "SUPPORTED_MODELS"]
+__all__ = ["MujocoPlant", "SUPPORTED_MODELS", "physics_steps_per_second"]
 
 #: models with a MuJoCo scene, and the default physics step of each, s
 SUPPORTED_MODELS = {"unicycle": 0.002, "quadrotor": 0.001, "bicycle": 0.002}
@@ -460,3 +460,42 @@ class MujocoPlant(Plant):
 
     def contacts(self) -> list[Contact]:
         return list(self._contacts)
+
+
+def physics_steps_per_second(model_name: str, periods: int = 200) -> float:
+    """Physics steps per wall-clock second of the MuJoCo plant of a model (for ``c3bf bench``).
+
+    The robot holds its start input (standing still, hovering) for ``periods``
+    control periods of the built-in scenarios' length, without obstacles or a filter.
+
+    Parameters
+    ----------
+    model_name : {"unicycle", "bicycle", "quadrotor"}
+    periods : int
+        Number of control periods to time.
+
+    Returns
+    -------
+    float
+        ``physics_steps / wall time``.
+    """
+    import time
+
+    from c3bf._checks import integer_at_least
+    from c3bf.models import make_model
+    from c3bf.sim.plants.mismatch import DEFAULT_PERIOD
+
+    periods = integer_at_least(periods, 1, "physics_steps_per_second periods")
+    model = make_model(model_name)
+    plant = MujocoPlant(model)
+    x0 = np.zeros(model.n)
+    u = np.zeros(model.m)
+    if model_name == "quadrotor":
+        x0[2] = 1.0
+        u[:] = model.hover_thrust
+    plant.reset(x0, [])
+    T = DEFAULT_PERIOD.get(model_name, 0.05)
+    start = time.perf_counter()
+    for _ in range(periods):
+        plant.step(u, T)
+    return plant.physics_steps / (time.perf_counter() - start)
