@@ -268,6 +268,25 @@ _SHAPES = {
 }
 
 
+_PLANT = {"engine": False, "timestep": False, "options": False}
+
+
+def _plant(ctx: _Ctx, v: Any, path: str) -> dict:
+    """The ``[plant]`` table: ``engine`` (``"ideal"``, ``"mujoco"``), ``timestep`` (s), ``options`` (numbers)."""
+    from c3bf.sim.plants import available_plants
+
+    t = _table(ctx, v, path, _PLANT)
+    out: dict = {"engine": _string(ctx, t.get("engine", "ideal"), _join(path, "engine"), tuple(available_plants()))}
+    if "timestep" in t:
+        out["timestep"] = _number(ctx, t["timestep"], _join(path, "timestep"), positive=True)
+    options = t.get("options", {})
+    if not isinstance(options, dict):
+        raise ctx.fail(_join(path, "options"), "a table of plant hardware options", options)
+    for k, o in options.items():
+        out[k] = _number(ctx, o, _join(_join(path, "options"), k))
+    return out
+
+
 def _reference(ctx: _Ctx, v: Any, path: str, dim: int) -> ReferenceSpec:
     t = _table(ctx, v, path, _REFERENCE)
     kind = _string(ctx, t["type"], _join(path, "type"), ("goal", "velocity"))
@@ -389,25 +408,6 @@ def _obstacle(ctx: _Ctx, v: Any, path: str, dim: int) -> Obstacle:
         return Obstacle(**kw)
     except C3BFInputError as exc:
         raise ScenarioError(f"{ctx.source}: {path}: {exc}") from None
-
-
-_PLANT = {"engine": False, "timestep": False, "options": False}
-
-
-def _plant(ctx: _Ctx, v: Any, path: str) -> dict:
-    """The ``[plant]`` table: ``engine`` (``"ideal"``, ``"mujoco"``), ``timestep`` (s), ``options`` (numbers)."""
-    from c3bf.sim.plants import available_plants
-
-    t = _table(ctx, v, path, _PLANT)
-    out: dict = {"engine": _string(ctx, t.get("engine", "ideal"), _join(path, "engine"), tuple(available_plants()))}
-    if "timestep" in t:
-        out["timestep"] = _number(ctx, t["timestep"], _join(path, "timestep"), positive=True)
-    options = t.get("options", {})
-    if not isinstance(options, dict):
-        raise ctx.fail(_join(path, "options"), "a table of plant hardware options", options)
-    for k, o in options.items():
-        out[k] = _number(ctx, o, _join(_join(path, "options"), k))
-    return out
 
 
 def parse_scenario(data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
