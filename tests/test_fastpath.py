@@ -1,23 +1,23 @@
 """The fast single-call path of SafetyFilter gives the reference (vectorised NumPy) answers.
 
-``SafetyFilter.__call__`` runs on Python floats (model ``_point_lists``,
-barrier ``scalar_value_and_grad``, float closed form, DAQP on preallocated
-buffers, lazily built FilterInfo arrays); ``SafetyFilter.call_reference`` is
-the original vectorised implementation.  Here both are run on random
-problems for every model and barrier and must agree to 1e-12 (relative and
-absolute) in h, Lf_h, Lg_h, u and everything else FilterInfo carries.
+The fast path (``SafetyFilter._fast``: model ``_point_lists``, barrier
+``scalar_value_and_grad``, projection of cylinders in floats) and
+``SafetyFilter.call_reference`` (``Barrier.lie_batch``) build the same
+constraints; both then go through the same QP stage.  Here both are run on
+random problems for every model and barrier (projected cylinders included)
+and must agree to 1e-12 (relative and absolute) in h, Lf_h, Lg_h, u and
+everything else FilterInfo carries.
 
 One documented exception: on *infeasible* steps the least-violation fallback
-solves a slack QP whose penalty (~1e8 relative) amplifies the 1e-16
-differences of the inputs, so there ``u`` agrees to 1e-7 only (h, Lf_h,
-Lg_h still to 1e-12).
-"""
+can have non-unique minimisers, so there the violation reached is compared
+(1e-6 relative), not ``u``."""
 
 from __future__ import annotations
 
 import copy
 import dataclasses
 import pickle
+import time
 import warnings
 
 import zlib
@@ -30,8 +30,6 @@ from c3bf import Obstacle, SafetyFilter
 from c3bf.barriers import CollisionConeCBF
 from c3bf.errors import C3BFInputError
 from c3bf.models import Unicycle
-from c3bf.qp.floats import closed_form_2, closed_form_floats
-from c3bf.qp import solve_closed_form
 
 MODELS = ("unicycle", "bicycle", "quadrotor", "point2d", "point3d")
 BARRIERS = ("c3bf", "c3bf-projection", "hocbf", "ho-sqrt", "ellipse")
@@ -72,7 +70,10 @@ def _close(a, b, tol=1e-12, what=""):
 
 
 def _compare(f, x, u_ref, obs):
-    u1, i1 = f(x, u_ref, obs)
+    # the fast path itself (not SafetyFilter.__call__, which would hand a problem it declines to the reference)
+    out = f._fast(x, u_ref, obs, time.perf_counter())
+    assert out is not None, "the fast path declined a problem it must handle"
+    u1, i1 = out
     u2, i2 = f.call_reference(x, u_ref, obs)
     assert i1.status == i2.status
     assert i1.solver == i2.solver
@@ -93,7 +94,7 @@ def _compare(f, x, u_ref, obs):
         np.testing.assert_allclose(i1.residual, i2.residual, rtol=0, atol=tol * terms)
         np.testing.assert_allclose(i1.slack, i2.slack, rtol=0, atol=tol * terms)
         # ``modified`` is an exact comparison with u_ref: DAQP may return u_ref up to rounding
-        if i2.solver != "daqp" or np.max(np.abs(u2 - np.asarray(u_ref, dtype=float))) > 1e-9:
+        if i2.solver not in ("daqp", "active_set") or np.max(np.abs(u2 - np.asarray(u_ref, dtype=float))) > 1e-9:
             assert i1.modified == i2.modified
         assert np.array_equal(i1.active, i2.active)
     else:
@@ -135,7 +136,7 @@ def test_fast_equals_reference_random(model_name, barrier):
         info = _compare(f, x, u_ref, obs)
         statuses.add(info.status)
         solvers.add(info.solver)
-    assert {"closed_form", "daqp"} <= solvers or model_name == "quadrotor"
+    assert ("closed_form" in solvers and solvers & {"daqp", "active_set"}) or model_name == "quadrotor"
     assert "optimal" in statuses
 
 
@@ -275,30 +276,6 @@ def test_model_point_lists_match_point():
                 np.testing.assert_allclose(np.array(bp).T, pk.vel_input, **TOL)
 
 
-def test_float_closed_forms_match_numpy_closed_form():
-    rng = np.random.default_rng(5)
-    for _ in range(400):
-        m = int(rng.integers(1, 5))
-        w = rng.uniform(0.2, 3.0, m)
-        u_ref = rng.normal(size=m) * 2
-        a = rng.normal(size=m)
-        a[rng.random(m) < 0.2] = 0.0
-        b = float(rng.normal() * 2)
-        box = rng.random() < 0.8
-        lo = -rng.uniform(0.1, 2, m) if box else None
-        hi = rng.uniform(0.1, 2, m) if box else None
-        ref = solve_closed_form(w, u_ref, a, b, lo, hi)
-        u, st = closed_form_floats(w.tolist(), u_ref.tolist(), a.tolist(), b,
-                                   None if lo is None else lo.tolist(), None if hi is None else hi.tolist())
-        assert st == ref.status
-        np.testing.assert_allclose(u, ref.u, **TOL)
-        if m == 2:
-            u2, st2 = closed_form_2(w.tolist(), u_ref.tolist(), tuple(a.tolist()), b,
-                                    None if lo is None else lo.tolist(), None if hi is None else hi.tolist())
-            assert st2 == ref.status
-            np.testing.assert_allclose(u2, ref.u, **TOL)
-
-
 def test_lazy_info_behaves_like_a_dataclass():
     model = c3bf.make_model("unicycle")
     f = SafetyFilter(model, "c3bf")
@@ -311,7 +288,8 @@ def test_lazy_info_behaves_like_a_dataclass():
     np.testing.assert_allclose(clone.Lg_h, ref.Lg_h, **TOL)
     d = dataclasses.asdict(copy.copy(info))
     assert set(d) == {fld.name for fld in dataclasses.fields(c3bf.FilterInfo)}
-    np.testing.assert_allclose(d["h"], ref.h, **TOL)
+    np.testing.assert_allclose([t.h for t in d["terms"]], ref.h, **TOL)
+    assert info.h is info.h and info.lie is info.lie  # computed once, then cached
     assert info.lie.h is info.h  # same sharing as the reference record
     rep = dataclasses.replace(info, status="relaxed")
     assert rep.status == "relaxed" and np.array_equal(rep.h, info.h)
@@ -361,3 +339,88 @@ def test_bench_table_and_plot(tmp_path):
     assert table.count("\n") == len(recs) + 1 and "cvxpy not installed" in table and "| - |" in table
     out = plot_growth(recs, str(tmp_path / "g.png"))
     assert (tmp_path / "g.png").stat().st_size > 1000 and out.endswith("g.png")
+
+
+@pytest.mark.parametrize("model_name", ("quadrotor", "point3d"))
+@pytest.mark.parametrize("barrier", ("c3bf-projection", "hocbf", "ho-sqrt"))
+def test_projected_long_cylinders_on_the_fast_path(model_name, barrier):
+    """Unbounded cylinders along random axes (projection P = I - n n^T) among spheres: fast == reference."""
+    rng = np.random.default_rng(zlib.crc32(f"cyl/{model_name}/{barrier}".encode()))
+    model = c3bf.make_model(model_name)
+    f = SafetyFilter(model, barrier)
+    statuses = set()
+    for _ in range(25):
+        x = _random_state(rng, model)
+        pos = model.position(x)
+        obs = [Obstacle(pos + rng.normal(size=3) * 1.5, velocity=rng.normal(size=3) * 0.4, radius=rng.uniform(0.05, 0.4),
+                        axis=rng.normal(size=3), height=np.inf) for _ in range(10)]
+        obs.append(Obstacle(pos + rng.normal(size=3), velocity=rng.normal(size=3) * 0.3, radius=0.2))
+        u_ref = rng.uniform(model.u_min, model.u_max)
+        info = _compare(f, x, u_ref, obs)
+        statuses.add(info.status)
+        assert info.lie.r[:10] == pytest.approx([ob.radius + f.robot_radius for ob in obs[:10]], rel=1e-15)
+    assert "optimal" in statuses
+
+
+def test_obstacle_iterators_are_read_once_by_both_paths():
+    """A generator of obstacles: a problem the fast path declines must reach the reference path intact."""
+    model = c3bf.make_model("point3d")
+    f = SafetyFilter(model, "c3bf")
+    x = np.array([0.0, 0.0, 0.0, 0.5, 0.0, 0.0])
+    ok = [Obstacle([1.0, 0.05, 0.0], velocity=[-0.5, 0.0, 0.0], radius=0.3)]
+    u_list, _ = f(x, [0.0, 0.0, 0.0], ok)
+    u_gen, info = f(x, [0.0, 0.0, 0.0], (ob for ob in ok))
+    np.testing.assert_array_equal(u_gen, u_list)
+    assert info.h.shape == (1,)
+    unbounded = Obstacle([1.0, 0.0, 0.0], radius=0.2, axis=[0.0, 0.0, 1.0], height=np.inf)
+    with pytest.raises(c3bf.UnsupportedObstacleError):
+        f(x, [0.0, 0.0, 0.0], (ob for ob in ok + [unbounded]))
+    with pytest.raises(C3BFInputError, match="obstacle 1"):
+        f(x, [0.0, 0.0, 0.0], iter(ok + ["rock"]))
+
+
+@pytest.mark.parametrize("model_name", ("unicycle", "quadrotor"))
+def test_compiled_qp_and_daqp_give_the_same_step(model_name, monkeypatch):
+    """Several obstacles: the compiled active-set QP (numba installed) and DAQP (without) agree."""
+    pytest.importorskip("numba")
+    from c3bf.qp import least_violation as lv
+
+    rng = np.random.default_rng(zlib.crc32(f"qp/{model_name}".encode()))
+    model = c3bf.make_model(model_name)
+    compiled = SafetyFilter(model, "c3bf", weights=rng.uniform(0.5, 2.0, model.m))
+    cases = []
+    for _ in range(60):
+        x = _random_state(rng, model) * 0.5
+        obs = _random_obstacles(rng, model.dim, int(rng.integers(2, 9)), model.position(x))
+        cases.append((x, rng.uniform(model.u_min, model.u_max), obs))
+    first = [compiled(x, u_ref, obs) for x, u_ref, obs in cases]
+    monkeypatch.setattr(lv, "_compiled", False)  # as without numba
+    plain = SafetyFilter(model, "c3bf", weights=compiled.config.w_diag)
+    solvers = set()
+    for (x, u_ref, obs), (u1, i1) in zip(cases, first):
+        u2, i2 = plain(x, u_ref, obs)
+        solvers.add((i1.solver, i2.solver))
+        assert i1.status == i2.status
+        if i2.status == "optimal":
+            scale = 1.0 + float(np.max(np.abs(u2)))
+            np.testing.assert_allclose(u1, u2, rtol=0, atol=1e-8 * scale)
+    assert ("active_set", "daqp") in solvers
+
+
+def test_degenerate_feasible_point_is_not_called_infeasible():
+    """Robot at rest among static obstacles on all sides: b = 0 and the only feasible input is u = 0.
+
+    The compiled active-set kernel can call this degenerate problem infeasible; the filter must still find
+    u = 0 ("optimal"), as DAQP and the batched enumeration do.
+    """
+    model = c3bf.make_model("unicycle")
+    f = SafetyFilter(model, "c3bf")
+    x = np.array([0.0, 0.0, 0.4, 0.0, 0.0])
+    pos = model.position(x)
+    angles = np.linspace(0.0, 2 * np.pi, 12, endpoint=False) + 0.1
+    obs = [Obstacle(pos + 1.2 * np.array([np.cos(a), np.sin(a)]), radius=0.2) for a in angles]
+    u, info = f(x, [-0.75, 6.2], obs)
+    assert np.allclose(info.b, 0.0) and info.status == "optimal"
+    np.testing.assert_allclose(u, [0.0, 0.0], rtol=0, atol=1e-9)
+    _, ref = f.call_reference(x, [-0.75, 6.2], obs)
+    assert ref.status == "optimal"
