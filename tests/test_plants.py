@@ -262,6 +262,14 @@ def test_bicycle_turning_on_mujoco_does_not_collide():
 
 
 @needs_mujoco
+def test_quadrotor_sphere_on_mujoco_does_not_collide_and_arrives():
+    res = simulate("quadrotor_sphere", plant="mujoco")
+    m = compute_metrics(res)
+    assert res.aborted is None and not m["collided"] and m["contacts"]["robot"]["count"] == 0
+    assert m["reached_goal"] and m["min_clearance_m"] > 0.0
+
+
+@needs_mujoco
 def test_unicycle_overtaking_on_mujoco_does_not_collide():
     res = simulate("unicycle_overtaking", plant="mujoco")
     m = compute_metrics(res)
