@@ -133,8 +133,9 @@ def test_one_call_periods_far_from_obstacles_change_nothing():
 
 
 @needs_mujoco
-def test_a_diverged_simulation_reports_nan_not_a_teleport():
+def test_a_diverged_simulation_reports_nan_not_a_teleport(tmp_path, monkeypatch):
     """MuJoCo resets a diverged simulation to the initial pose; the plant must say so (NaN), not go on."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to MUJOCO_LOG.TXT in the working directory
     p = make_plant("mujoco", c3bf.make_model("unicycle"))
     p.reset([1.0, 2.0, 0.0, 0.2, 0.0], [])
     p.step([0.0, 0.0], 0.05)
