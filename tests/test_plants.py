@@ -71,6 +71,16 @@ def test_plant_registry_and_bad_input():
         simulate("unicycle_overtaking", plant="rk4")
     with pytest.raises(C3BFInputError, match="dict of plant options"):
         simulate("unicycle_overtaking", plant="ideal", plant_options=[1])
+    with pytest.raises(C3BFInputError, match="expected options of IdealPlant"):
+        make_plant("ideal", model, timestep=0.001)
+    sc = parse_scenario({
+        "name": "t", "description": "d", "duration": 1.0, "dt": 0.01, "control_rate": 20.0,
+        "robot": {"model": "unicycle", "state": [0.0, 0.0, 0.0, 0.2, 0.0]},
+        "reference": {"type": "velocity", "velocity": [0.2, 0.0]},
+        "plant": {"engine": "ideal", "timestep": 0.001},
+    }, "t.toml")
+    with pytest.raises(C3BFInputError, match="expected options of IdealPlant"):
+        simulate(sc)
     p = make_plant("ideal", model)
     with pytest.raises(C3BFInputError, match="2D obstacle"):
         p.reset(np.zeros(5), [Obstacle(center=[1.0, 2.0, 3.0], radius=0.1)])

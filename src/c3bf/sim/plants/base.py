@@ -196,4 +196,9 @@ def make_plant(name: str | Plant, model: Model, **options: Any) -> Plant:
         import importlib  # importing c3bf must not import an optional engine
 
         importlib.import_module(_LAZY[name])
-    return _PLANTS.get(name)(model, **options)
+    cls = _PLANTS.get(name)
+    try:
+        return cls(model, **options)
+    except TypeError as exc:  # an option the plant does not take
+        raise C3BFInputError(f"make_plant {name!r}: expected options of {cls.__name__}, got {sorted(options)} "
+                             f"({exc})") from None
