@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from c3bf import _checks as checks
 from c3bf.barriers import make_barrier
 from c3bf.control import make_reference
 from c3bf.errors import C3BFInputError
@@ -110,16 +111,33 @@ class _Agent:
         return Obstacle(center=pk.position, velocity=pk.velocity, radius=max(self.radius, 1e-9), name=self.name)
 
 
-def _as_scenario(scenario: Scenario | str) -> Scenario:
+def _as_scenario(scenario: Scenario | str, allow_long: bool = False) -> Scenario:
     if isinstance(scenario, Scenario):
         return scenario
     if isinstance(scenario, str):
-        return load_scenario(scenario)
+        return load_scenario(scenario, allow_long=allow_long)
     raise C3BFInputError(f"simulate: expected a Scenario or a scenario name/path, got {type(scenario).__name__}")
 
 
+#: RK4 steps from which :func:`simulate` shows a progress bar by default (on a terminal)
+PROGRESS_STEPS = 100_000
+
+
+def _progress(steps: range, enabled: bool | None, rk4_steps: int, name: str):
+    """``steps`` wrapped in a tqdm bar on stderr; ``enabled=None``: on a terminal for long runs only."""
+    if enabled is None and rk4_steps < PROGRESS_STEPS:
+        return steps
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(steps, desc=f"simulate {name}", unit="step", file=sys.stderr,
+                disable=None if enabled is None else not enabled)
+
+
 def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: float | None = None,
-             dt: float | None = None, plant: str | None = None, plant_options: dict | None = None) -> SimResult:
+             dt: float | None = None, allow_long: bool = False, progress: bool | None = None,
+             plant: str | None = None, plant_options: dict | None = None) -> SimResult:
     """Run a scenario: the plant, and the reference + filter at ``control_rate`` (ZOH).
 
     Parameters
@@ -134,6 +152,12 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
     duration, dt : float, optional
         Override the scenario's duration and integration step (``dt`` must
         still divide the control period).
+    allow_long : bool
+        Run more than :data:`c3bf._checks.MAX_STEPS` integration steps
+        ``duration / dt`` (refused otherwise, before any work).
+    progress : bool, optional
+        Show a progress bar of the control steps on stderr; ``None``: only on
+        a terminal and from :data:`PROGRESS_STEPS` RK4 steps on.
     plant : {"ideal", "mujoco"}, optional
         What the commands act on (:func:`c3bf.sim.plants.make_plant`, one
         plant per robot, reset to its initial state with the scripted
@@ -150,13 +174,16 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
         the ideal plant) holds, per robot, the engine's contacts with the
         scripted obstacles cross-checked with the sampled clearance.
     """
-    sc = _as_scenario(scenario)
+    sc = _as_scenario(scenario, checks.boolean(allow_long, "simulate allow_long"))
     if barrier is not None and not isinstance(barrier, str):
         raise C3BFInputError(f"simulate barrier: expected a barrier name, 'none' or None, got {barrier!r}")
     T = sc.duration if duration is None else float(duration)
     step = sc.dt if dt is None else float(dt)
     if not (math.isfinite(T) and T > 0 and math.isfinite(step) and step > 0):
         raise C3BFInputError(f"simulate: expected duration > 0 and dt > 0, got {T}, {step}")
+    checks.step_count(T, step, "simulate", allow_long=allow_long)
+    checks.count_at_most(len(sc.obstacles), checks.MAX_OBSTACLES, "simulate obstacles",
+                         hint="c3bf._checks.MAX_OBSTACLES")
     Tc = 1.0 / sc.control_rate
     nsub = int(round(Tc / step))
     if nsub < 1 or abs(nsub * step - Tc) > 1e-9 * Tc:
@@ -171,7 +198,7 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
     centers: list[np.ndarray] = []
     aborted: str | None = None
 
-    for k in range(nctrl + 1):
+    for k in _progress(range(nctrl + 1), progress, nctrl * nsub, sc.name):
         t = k * Tc
         now = [ob.at(t) for ob in scripted]
         discs = [a.disc() for a in agents] if len(agents) > 1 else []
