@@ -266,6 +266,31 @@ def test_car_drives_straight_turns_with_the_expected_sign_and_rate_limits_its_st
 
 
 @needs_mujoco
+def test_steered_car_measures_its_steering_angle_and_follows_the_commanded_rate():
+    model = c3bf.make_model("bicycle-steer")
+    p = make_plant("mujoco", model)
+    for x0 in ([0.0, 0.0, 0.3, 1.0, 0.2], [1.0, -1.0, -2.0, 1.5, -0.35]):
+        p.reset(x0, [])
+        np.testing.assert_allclose(p.state(), x0, atol=1e-9)  # qpos/qvel <-> [x, y, theta, v, delta]
+        # the state's own motion: along theta + beta(delta), yawing at v sin(beta) / l_r
+        np.testing.assert_allclose(model.point_velocity(p.state()), model.f(np.array(x0))[0:2], atol=1e-9)
+    p.reset([0.0, 0.0, 0.0, 2.0, 0.0], [])
+    for _ in range(2):
+        p.step([0.0, 1.0], 0.05)  # 1 rad/s for 0.1 s
+    assert p.robot.delta == pytest.approx(0.1, abs=1e-9)  # the servo set-point moved at the commanded rate
+    assert p.state()[4] == pytest.approx(0.1, abs=0.02)  # the wheels follow it with the servo's lag
+    for _ in range(10):
+        p.step([0.0, 1.0], 0.05)  # the set-point stops at delta_max = 0.4 rad
+    assert p.state()[4] == pytest.approx(model.params.delta_max, abs=0.01) and p.state()[2] > 0.3
+
+
+@needs_mujoco
+def test_bicycle_steer_overtake_on_mujoco_does_not_collide():
+    m = compute_metrics(simulate("bicycle_steer_overtake", plant="mujoco"))
+    assert not m["collided"] and m["min_clearance_m"] > 0.0 and m["contacts"]["robot"]["count"] == 0
+
+
+@needs_mujoco
 def test_bicycle_turning_on_mujoco_does_not_collide():
     res = simulate("bicycle_turning", plant="mujoco")
     m = compute_metrics(res)

@@ -17,7 +17,7 @@ from c3bf.sim.plants.base import make_plant
 __all__ = ["mismatch", "MismatchReport", "DEFAULT_PERIOD"]
 
 #: control period of the built-in scenarios per model, s (the default of :func:`mismatch`)
-DEFAULT_PERIOD = {"quadrotor": 0.01, "bicycle": 0.02}
+DEFAULT_PERIOD = {"quadrotor": 0.01, "bicycle": 0.02, "bicycle-steer": 0.05}
 _NOMINAL_STEP = 1e-3  # RK4 step of the nominal prediction, s (its own error is far below the mismatch)
 
 
@@ -75,11 +75,14 @@ def _sample(model: Model, rng: np.random.Generator, samples: int) -> tuple[np.nd
             rng.uniform(0.0, p.v_max, samples), rng.uniform(-1.0, 1.0, samples),
         ])
         U = rng.uniform(lo, hi, (samples, model.m))
-    elif model.name == "bicycle":
-        X = np.column_stack([
+    elif model.name in ("bicycle", "bicycle-steer"):
+        cols = [
             rng.uniform(-1, 1, samples), rng.uniform(-1, 1, samples), rng.uniform(-np.pi, np.pi, samples),
             rng.uniform(0.5, model.params.v_max, samples),
-        ])
+        ]
+        if model.name == "bicycle-steer":
+            cols.append(rng.uniform(-model.params.delta_max, model.params.delta_max, samples))
+        X = np.column_stack(cols)
         U = rng.uniform(lo, hi, (samples, model.m))
     elif model.name == "quadrotor":
         X = np.zeros((samples, 12))

@@ -61,7 +61,7 @@ from c3bf.sim.plants.scenes import ROBOT_BODY, SHELL_GEOM, Car1_10, Crazyflie2, 
 __all__ = ["MujocoPlant", "SUPPORTED_MODELS", "physics_steps_per_second"]
 
 #: models with a MuJoCo scene, and the default physics step of each, s
-SUPPORTED_MODELS = {"unicycle": 0.002, "quadrotor": 0.001, "bicycle": 0.002}
+SUPPORTED_MODELS = {"unicycle": 0.002, "quadrotor": 0.001, "bicycle": 0.002, "bicycle-steer": 0.002}
 #: MuJoCo's warnings of a diverged simulation (it then resets the state to the model's initial pose)
 _DIVERGED = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
 
@@ -279,7 +279,55 @@ class _Car(_Robot):
         return np.array([float(d.qpos[0]), float(d.qpos[1]), self._yaw, speed if forward >= 0 else -speed])
 
 
-_ROBOTS = {"unicycle": _TurtleBot, "quadrotor": _Crazyflie, "bicycle": _Car}
+class _CarSteer(_Car):
+    """The same car for the ``bicycle-steer`` model: the steering angle is a state, its rate the input.
+
+    The servo set-point moves at the commanded rate ``omega_delta`` (clipped to
+    the servo's ``steer_rate``) and stays within ``+-delta_max``; the measured
+    ``delta`` is the bicycle angle of the two front wheels' actual steering
+    angles (the inverse of the Ackermann split, averaged).
+    """
+
+    def __init__(self, model: Model, options: dict) -> None:
+        super().__init__(model, options)
+        self.rate = 0.0
+
+    def _joint_angles(self, delta: float, m, d) -> None:
+        dl, dr = self._ackermann(delta)
+        d.qpos[self.qadr["steer_left"]], d.qpos[self.qadr["steer_right"]] = dl, dr
+        d.ctrl[self.act["steer_left"]], d.ctrl[self.act["steer_right"]] = dl, dr
+
+    def set_state(self, m, d, x, u0):
+        super().set_state(m, d, x[:4], u0)
+        self.delta = self.delta_target = float(x[4])
+        self.rate = 0.0
+        self._joint_angles(self.delta, m, d)
+        # the CoM moves along psi = theta + beta(delta) and the car yaws at v sin(beta) / l_r (the model's f)
+        th, v = float(x[2]), float(x[3])
+        beta = math.atan2(self.l_r * math.sin(self.delta), (self.l_f + self.l_r) * math.cos(self.delta))
+        d.qvel[0:2] = (v * math.cos(th + beta), v * math.sin(th + beta))
+        d.qvel[5] = v * math.sin(beta) / self.l_r
+
+    def command(self, d, u, period):
+        a, rate = float(u[0]), float(u[1])
+        lim = self.hw.v_limit
+        self.v_cmd = min(max(self.v_cmd + a * period, -lim), lim)
+        self.rate = min(max(rate, -self.hw.steer_rate), self.hw.steer_rate)
+
+    def before_substep(self, m, d):
+        self.delta = min(max(self.delta + self.rate * m.opt.timestep, -self.delta_max), self.delta_max)
+        self.delta_target = self.delta  # the set-point itself moves at the rate: no further servo limit
+        super().before_substep(m, d)
+
+    def measure(self, m, d):
+        x = super().measure(m, d)
+        L, hb = self.l_f + self.l_r, 0.5 * self.hw.track
+        tl, tr = math.tan(float(d.qpos[self.qadr["steer_left"]])), math.tan(float(d.qpos[self.qadr["steer_right"]]))
+        delta = 0.5 * (math.atan2(L * tl, L + hb * tl) + math.atan2(L * tr, L - hb * tr))
+        return np.append(x, delta)
+
+
+_ROBOTS = {"unicycle": _TurtleBot, "quadrotor": _Crazyflie, "bicycle": _Car, "bicycle-steer": _CarSteer}
 
 
 @register_plant("mujoco")
