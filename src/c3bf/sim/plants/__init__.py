@@ -5,8 +5,8 @@
 * :class:`IdealPlant` (``"ideal"``): the model's own plant dynamics with RK4
   under a zero-order hold, as :func:`c3bf.sim.simulate` always did;
 * ``"mujoco"`` (:class:`c3bf.sim.plants.mujoco.MujocoPlant`, optional extra
-  ``physics``): a TurtleBot3 Burger for the unicycle, a Crazyflie 2.x for the
-  quadrotor, imported only when asked for;
+  ``physics``): a TurtleBot3 Burger for the unicycle, a 1/10 car for the
+  bicycle models, a Crazyflie 2.x for the quadrotor, imported only when asked for;
 * :func:`make_plant`, :func:`available_plants`; :func:`mismatch`, the model
   mismatch report.
 """

@@ -1,4 +1,4 @@
-"""MuJoCo plants: the filter's commands on a simulated TurtleBot3 Burger and Crazyflie 2.x.
+"""MuJoCo plants: the filter's commands on a simulated TurtleBot3 Burger, 1/10 car and Crazyflie 2.x.
 
 Needs the optional extra ``physics`` (``pip install c3bf[physics]``, the
 ``mujoco`` wheel).  The scenes are MJCF written by the project
@@ -19,6 +19,11 @@ Command mapping
   ``w_{L,R} = (v_c \\mp \\omega_c b / 2) / r_w`` (track ``b``, wheel radius ``r_w``)
   of the two velocity-controlled, torque-limited wheels.  ``reset`` sets
   ``(v_c, omega_c)`` to the initial state's ``(v, omega)``.
+* **bicycle** (1/10 car): ``beta`` becomes the front steering angle
+  ``delta = atan((l_f + l_r) tan(beta) / l_r)``, followed by a rate-limited
+  servo and split into Ackermann angles; ``a`` is integrated into a speed
+  command tracked by the rear wheels (see :class:`~c3bf.sim.plants.scenes.Car1_10`).
+  **bicycle-steer**: the servo set-point moves at the commanded steering rate.
 * **quadrotor** (Crazyflie 2.x): the four thrusts are the motor commands
   (first-order motor lag, clipped to ``[0, f_max]``).  ``reset`` starts the
   motors at hover thrust.
@@ -28,6 +33,8 @@ Measured state (MuJoCo's ``qpos``/``qvel`` in the model's layout)
 * unicycle ``[x, y, theta, v, omega]``: the chassis frame (axle midpoint) position,
   its yaw (unwrapped, continuous with the previous measurement), the forward
   speed ``<v_frame, (cos th, sin th)>`` and the world yaw rate;
+* bicycle ``[x, y, theta, v]``: CoM position, yaw (unwrapped), signed CoM speed;
+  bicycle-steer adds ``delta`` from the front wheels' steering angles;
 * quadrotor ``[p, p_dot, phi, theta, psi, omega]``: centre of mass, its world
   velocity, the ZYX Euler angles of ``R = Rz(psi) Ry(theta) Rx(phi)`` (yaw
   unwrapped) and the body rates (MuJoCo's free-joint angular velocity is in the
@@ -337,8 +344,9 @@ class MujocoPlant(Plant):
     Parameters
     ----------
     model : Model
-        The filter's model; ``"unicycle"`` (TurtleBot3 Burger) or
-        ``"quadrotor"`` (Crazyflie 2.x).  Its parameters (offset ``l``, radius,
+        The filter's model; ``"unicycle"`` (TurtleBot3 Burger), ``"bicycle"``
+        or ``"bicycle-steer"`` (1/10 car) or ``"quadrotor"`` (Crazyflie 2.x).
+        Its parameters (offset ``l``, radius, axle distances, steering bound,
         mass, inertia, mixer, speed limits) set the robot's.
     dt : float, optional
         The scenario's integration step: the physics step is
@@ -349,7 +357,8 @@ class MujocoPlant(Plant):
         ``N = ceil(T_c / timestep)`` steps of ``T_c / N``.
     **hardware
         Overrides of the robot's hardware dataclass
-        (:class:`~c3bf.sim.plants.scenes.TurtleBot3Burger` or
+        (:class:`~c3bf.sim.plants.scenes.TurtleBot3Burger`,
+        :class:`~c3bf.sim.plants.scenes.Car1_10` or
         :class:`~c3bf.sim.plants.scenes.Crazyflie2` fields, e.g. ``kv=0.1``,
         ``motor_tau=0.02``).
     """
