@@ -382,3 +382,16 @@ def test_unknown_filter_option_is_refused_also_with_barrier_none(tmp_path, capsy
     f.write_text(BUILTIN + "\n[filter.options]\nfoo = 1.0\n")
     assert main(["run", str(f), "--barrier", "none", "--out", str(tmp_path / "o")]) == 2
     _one_line_error(capsys, "filter.options.foo: expected an option of barrier")
+
+
+def test_run_plant_option_reaches_the_engine(tmp_path):
+    """`c3bf run --plant mujoco` runs the scenario on the MuJoCo plant and metrics.json says so."""
+    pytest.importorskip("mujoco", reason="the MuJoCo plant needs the extra c3bf[physics]")
+    out = tmp_path / "run"
+    rc = main(["run", "unicycle_overtaking", "--plant", "mujoco", "--out", str(out), "--no-plots", "--json"])
+    assert rc == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["plant"] == "mujoco"
+    rc = main(["run", "unicycle_overtaking", "--plant", "ideal", "--out", str(tmp_path / "ideal"), "--no-plots"])
+    assert rc == 0
+    assert json.loads((tmp_path / "ideal" / "metrics.json").read_text())["plant"] == "ideal"

@@ -3,7 +3,7 @@
 Sub-commands::
 
     c3bf list [--json]
-    c3bf run SCENARIO|FILE.toml [--barrier B] [--out DIR] [--animate] [--json] [--allow-long]
+    c3bf run SCENARIO|FILE.toml [--barrier B] [--plant ideal|mujoco] [--out DIR] [--animate] [--json] [--allow-long]
     c3bf paper [--out DIR] [--jobs J] [--no-animate] [--quick] [--progress|--no-progress]
     c3bf validity [--samples N] [--seed S]
     c3bf compare [--model M] [--barriers ...] [--samples N] [--seed S] [--jobs J] [--executor local|ray] ...
@@ -118,7 +118,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             # progress None: the engine shows a bar for long runs on a terminal
-            result = simulate(scenario, barrier=args.barrier, allow_long=args.allow_long, progress=args.progress)
+            result = simulate(scenario, barrier=args.barrier, allow_long=args.allow_long, progress=args.progress,
+                              plant=args.plant)
         metrics = compute_metrics(result)
         metrics["warnings"] = sorted({str(w.message) for w in caught})
         run.write_json("metrics.json", metrics)
@@ -307,6 +308,7 @@ def _add_progress(s: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """The ``c3bf`` argument parser; barrier, model and scenario choices come from the registries."""
     from c3bf.scenarios.loader import scenario_names
+    from c3bf.sim.plants import available_plants
 
     barriers = barrier_choices()
     models = study_models()
@@ -332,6 +334,13 @@ def build_parser() -> argparse.ArgumentParser:
         choices=barriers,
         default=None,
         help=f"override the scenario's barrier; '{UNFILTERED}' runs the reference controller unfiltered",
+    )
+    s.add_argument(
+        "--plant",
+        choices=available_plants(),
+        default=None,
+        help="what the robot is simulated on: 'ideal' (the model's own dynamics, RK4) or a physics engine "
+        "(e.g. 'mujoco', extra c3bf[physics]); default: the scenario's [plant] table, else ideal",
     )
     s.add_argument("--out", default=None, help="output directory (default: out/SCENARIO)")
     s.add_argument("--animate", action="store_true", help="also write an animation (GIF; MP4 if ffmpeg is available)")
