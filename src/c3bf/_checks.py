@@ -5,7 +5,8 @@ enters the library:
 
 * :func:`number` (finite real), :func:`positive` (> 0), :func:`non_negative` (>= 0),
   :func:`integer_at_least` (an integer >= k), :func:`finite_vector` (a flat array of
-  ``n`` finite numbers), :func:`boolean`;
+  ``n`` finite numbers), :func:`real_array` (an array of real numbers of any shape),
+  :func:`boolean`;
 * ``bool`` and strings are **not** numbers (``True`` is not 1, ``"2.5"`` is not 2.5);
   Python and NumPy reals (and 0-d real arrays) are;
 * every failure raises :class:`~c3bf.errors.C3BFInputError` (a ``ValueError``) whose
@@ -45,7 +46,9 @@ __all__ = [
     "non_negative_length",
     "integer_at_least",
     "finite_vector",
+    "real_array",
     "boolean",
+    "obstacle_tuple",
     "fail",
     "MAX_SCENARIO_BYTES",
     "MAX_STEPS",
@@ -193,11 +196,73 @@ def finite_vector(
     return arr
 
 
+def _first_non_real(value: Any, index: tuple[int, ...] = ()) -> tuple[tuple[int, ...], Any] | None:
+    """``(index, element)`` of the first element of nested lists/tuples that is not a real number, or None."""
+    for i, e in enumerate(value):
+        if isinstance(e, (list, tuple)):
+            bad = _first_non_real(e, index + (i,))
+            if bad is not None:
+                return bad
+        elif isinstance(e, np.ndarray):
+            if e.size and e.dtype.kind not in "iuf":
+                return index + (i,), e
+        elif _real(e) is None:
+            return index + (i,), e
+    return None
+
+
+def real_array(value: Any, what: str, *, path: str | None = None, expected: str = "an array of real numbers") -> np.ndarray:
+    """``value`` as a float array of any shape if every entry is a real number.
+
+    NumPy arrays must have an integer or floating dtype; nested lists and
+    tuples are checked element by element: bools, strings, complex numbers
+    and ``None`` are refused, not coerced (``True`` is not 1, ``"0.3"`` is
+    not 0.3, ``1+0j`` is not 1).  Finiteness is left to the caller (NaN and
+    inf pass).
+
+    Raises
+    ------
+    C3BFInputError
+        ``"{what}: expected {expected}, got ..."`` naming the first bad entry.
+    """
+    if isinstance(value, (bool, np.bool_, str, bytes)) or value is None:
+        raise fail(what, expected, value, path)
+    if isinstance(value, (list, tuple)):
+        bad = _first_non_real(value)
+        if bad is not None:
+            idx, e = bad
+            where = "".join(f"[{i}]" for i in idx)
+            raise fail(what, f"{expected} (entry {where} is not a real number)", e, path)
+    elif not isinstance(value, np.ndarray) and _real(value) is None:
+        raise fail(what, expected, value, path)
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):  # ragged nesting
+        raise fail(what, expected + " (a regular array, not ragged lists)", value, path) from None
+    if arr.dtype.kind not in "iuf" and not (arr.size == 0 and arr.dtype.kind in "iufbO"):
+        raise fail(what, f"{expected}, got dtype {arr.dtype}", value, path, show=False)
+    return arr.astype(float, copy=False)
+
+
 def boolean(value: Any, what: str, *, path: str | None = None) -> bool:
     """``value`` if it is ``True`` or ``False`` (a Python or NumPy bool; not 0/1, not a string)."""
     if isinstance(value, (bool, np.bool_)):
         return bool(value)
     raise fail(what, "true or false", value, path)
+
+
+def obstacle_tuple(obstacles: Any, what: str) -> tuple:
+    """``tuple(obstacles)`` for a list, tuple or other iterable (e.g. a generator) of obstacles.
+
+    ``None``, a number or a string is refused with one line (the elements
+    themselves are checked where they are used).
+    """
+    if obstacles is None or isinstance(obstacles, (str, bytes)):
+        raise fail(what, "a sequence of c3bf.Obstacle (use [] for none)", obstacles)
+    try:
+        return tuple(obstacles)
+    except TypeError:
+        raise fail(what, "a sequence of c3bf.Obstacle (use [] for none)", obstacles) from None
 
 
 #: largest scenario file that is read, bytes (1 MiB; the built-in ones are < 2 KiB)

@@ -68,6 +68,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from c3bf._checks import integer_at_least
 from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, flag_names, make_barrier
 from c3bf.errors import C3BFInputError
 from c3bf.filter import FEAS_TOL, FilterConfig, SafetyFilter, Status
@@ -341,7 +342,7 @@ class BatchSafetyFilter:
         self.u_min, self.u_max = config.u_min, config.u_max
         self.robot_radius, self.margin = config.robot_radius, config.margin
         self.slack_penalty, self.fallback = config.slack_penalty, config.fallback
-        self.max_obstacles = int(max_obstacles)
+        self.max_obstacles = integer_at_least(max_obstacles, 1, "BatchSafetyFilter max_obstacles")
         self.relative_degree = config.relative_degree
         #: planar two-input models: the exact enumeration (:func:`solve_two_input`); others: a dense QP per row
         self.planar2 = self.m == 2 and self.d == 2

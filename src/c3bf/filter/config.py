@@ -18,14 +18,13 @@ options.
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
-from c3bf._checks import non_negative_length
+from c3bf._checks import fail, non_negative_length, number, positive, real_array
 from c3bf.barriers.base import Barrier, make_barrier
 from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model
@@ -168,12 +167,7 @@ class FilterConfig:
         bar = make_barrier(barrier) if isinstance(barrier, str) else barrier
         if not isinstance(bar, Barrier):
             raise C3BFInputError(f"{owner}: expected a Barrier or a barrier name, got {barrier!r}")
-        try:
-            g = float(gamma)
-        except (TypeError, ValueError):
-            raise C3BFInputError(f"{owner} gamma: expected a number > 0, got {gamma!r}") from None
-        if not (math.isfinite(g) and g > 0):
-            raise C3BFInputError(f"{owner} gamma: expected a finite number > 0, got {gamma!r}")
+        g = positive(gamma, f"{owner} gamma", unit="1/s")
         m = model.m
         W, w_diag = _weights(weights, m, owner)
         lo = np.array(model.u_min, dtype=float) if u_min is None else _bound(u_min, m, "u_min", owner)
@@ -184,18 +178,13 @@ class FilterConfig:
         rr = model.default_radius if robot_radius is None else non_negative_length(robot_radius, f"{owner} robot_radius")
         mg = non_negative_length(margin, f"{owner} margin")
         if slack_penalty is not None:
-            try:
-                rho = float(slack_penalty)
-            except (TypeError, ValueError):
-                raise C3BFInputError(
-                    f"{owner} slack_penalty: expected a number > 0 or None, got {slack_penalty!r}"
-                ) from None
-            if not (math.isfinite(rho) and rho > 0):
-                raise C3BFInputError(f"{owner} slack_penalty: expected a number > 0 or None, got {slack_penalty}")
+            rho = number(slack_penalty, f"{owner} slack_penalty", expected="a number > 0 or None")
+            if rho <= 0:
+                raise fail(f"{owner} slack_penalty", "a number > 0 or None", slack_penalty)
             slack_penalty = rho
         fallback = DEFAULT_FALLBACK if fallback is None else fallback
         if not isinstance(fallback, str) or fallback not in FALLBACKS:
-            raise C3BFInputError(f"{owner} fallback: expected one of {sorted(FALLBACKS)}, got {fallback!r}")
+            raise fail(f"{owner} fallback", f"one of {sorted(FALLBACKS)}", fallback)
         degree = bar.relative_degree(model)
         if warn and degree > 1:
             warnings.warn(
@@ -226,10 +215,7 @@ def _weights(weights: Any, m: int, owner: str) -> tuple[np.ndarray, np.ndarray |
     """``W`` and its diagonal (None unless ``W`` is diagonal) from (m,) or (m, m) weights."""
     if weights is None:
         return np.eye(m), np.ones(m)
-    try:
-        W = np.asarray(weights, dtype=float)
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"{owner} weights: expected {m} numbers or an ({m}, {m}) matrix, got {weights!r}") from None
+    W = real_array(weights, f"{owner} weights", expected=f"{m} numbers or an ({m}, {m}) matrix")
     if W.shape == (m,):
         if not np.all(np.isfinite(W)) or np.any(W <= 0):
             raise C3BFInputError(f"{owner} weights: expected {m} finite values > 0, got {W.tolist()}")
@@ -247,10 +233,7 @@ def _weights(weights: Any, m: int, owner: str) -> tuple[np.ndarray, np.ndarray |
 
 def _bound(value: Any, m: int, what: str, owner: str) -> np.ndarray:
     """An input bound: ``m`` numbers (a scalar broadcasts), ``+-inf`` allowed, no NaN."""
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"{owner} {what}: expected {m} numbers, got {value!r}") from None
+    arr = np.array(real_array(value, f"{owner} {what}", expected=f"{m} numbers (inf allowed)"))
     if arr.shape == ():
         arr = np.full(m, float(arr))
     if arr.shape != (m,):

@@ -37,7 +37,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from c3bf._checks import MAX_OBSTACLES, count_at_most
+from c3bf._checks import MAX_OBSTACLES, count_at_most, obstacle_tuple
 from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, LieBatch, paired, stack_obstacles
 from c3bf.filter.config import FilterConfig
 from c3bf.filter.info import FEAS_TOL, FilterInfo, ObstacleTerms, new_info
@@ -200,7 +200,8 @@ class SafetyFilter:
         """
         t0 = time.perf_counter()
         if type(obstacles) is not tuple and type(obstacles) is not list and not isinstance(obstacles, Obstacle):
-            obstacles = tuple(obstacles)  # an iterator: the reference path must see the same obstacles
+            # an iterator: the reference path must see the same obstacles (None or a number: an error)
+            obstacles = obstacle_tuple(obstacles, "SafetyFilter obstacles")
         if type(obstacles) is not Obstacle and len(obstacles) > MAX_OBSTACLES:
             count_at_most(len(obstacles), MAX_OBSTACLES, "SafetyFilter obstacles per call",
                           hint="split the scene or keep the nearest ones")
@@ -217,6 +218,8 @@ class SafetyFilter:
         """:meth:`__call__` with the constraints from the vectorised NumPy barrier code
         (:meth:`~c3bf.barriers.base.Barrier.lie_batch`); the reference the fast path is tested against."""
         t0 = time.perf_counter()
+        if type(obstacles) is not tuple and type(obstacles) is not list and not isinstance(obstacles, Obstacle):
+            obstacles = obstacle_tuple(obstacles, "SafetyFilter obstacles")
         if not isinstance(obstacles, Obstacle) and len(obstacles) > MAX_OBSTACLES:
             count_at_most(len(obstacles), MAX_OBSTACLES, "SafetyFilter obstacles per call",
                           hint="split the scene or keep the nearest ones")
@@ -516,6 +519,9 @@ def _floats(value: Any, size: int) -> list | None:
     elif type(value) is list or type(value) is tuple:
         if len(value) != size:
             return None
+        for e in value:  # bools and strings are not numbers: the strict checker refuses them
+            if type(e) is bool or type(e) is str:
+                return None
         try:
             out = [float(e) for e in value]
         except (TypeError, ValueError):

@@ -36,7 +36,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from c3bf._checks import Registry
+from c3bf._checks import Registry, finite_vector, number, real_array
 from c3bf._math import columns, matvec
 from c3bf.errors import C3BFInputError
 
@@ -98,12 +98,7 @@ def unpack_state(x: Any, size: int, what: str) -> tuple[np.ndarray, tuple[int, .
     C3BFInputError
         If the last axis is not ``size`` long (``what`` names the argument).
     """
-    try:
-        arr = np.asarray(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise C3BFInputError(
-            f"{what}: expected a numeric array of shape ({size},) or (..., {size}), got {type(x).__name__} ({exc})"
-        ) from None
+    arr = real_array(x, what, expected=f"a numeric array of shape ({size},) or (..., {size})")
     if arr.ndim == 0 or arr.shape[-1] != size:
         raise C3BFInputError(f"{what}: expected shape ({size},) or (..., {size}), got shape {arr.shape}")
     return arr, arr.shape[:-1], columns(arr)
@@ -112,17 +107,15 @@ def unpack_state(x: Any, size: int, what: str) -> tuple[np.ndarray, tuple[int, .
 def as_vector(value: Any, size: int, what: str) -> np.ndarray:
     """Convert ``value`` to a finite float vector of length ``size`` or raise.
 
+    Bools, strings and complex numbers are refused, not coerced
+    (:func:`c3bf._checks.real_array`).
+
     Raises
     ------
     C3BFInputError
         (a ``ValueError``) naming ``what``, the expected shape and what arrived.
     """
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise C3BFInputError(
-            f"{what}: expected a numeric array of shape ({size},), got {type(value).__name__} ({exc})"
-        ) from None
+    arr = real_array(value, what, expected=f"a numeric array of shape ({size},)")
     if arr.shape != (size,):
         raise C3BFInputError(f"{what}: expected shape ({size},), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -185,11 +178,18 @@ class Model:
 
     # -- to implement -----------------------------------------------------
     def _validate_params(self) -> None:
+        """Every parameter whose default is a number must be a finite real number (not a bool or a
+        string); one whose default is a tuple of numbers, as many finite numbers.  Subclasses add
+        their ranges."""
         for fld in fields(self.params):
             val = getattr(self.params, fld.name)
-            if isinstance(val, (int, float)) and not isinstance(val, bool):
-                if not np.isfinite(val):
-                    raise C3BFInputError(f"{self.name}: parameter {fld.name} must be finite, got {val}")
+            default = fld.default
+            if isinstance(default, (int, float)) and not isinstance(default, bool):
+                number(val, f"{self.name} parameter {fld.name}")
+            elif isinstance(default, tuple) and default and all(
+                isinstance(e, (int, float)) and not isinstance(e, bool) for e in default
+            ):
+                finite_vector(val, f"{self.name} parameter {fld.name}", len(default))
 
     def _default_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError

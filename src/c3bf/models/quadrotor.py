@@ -145,10 +145,10 @@ class Quadrotor(Model):
     Params = QuadrotorParams
 
     def _validate_params(self) -> None:
+        super()._validate_params()
         p = self.params
         if len(p.inertia) != 3 or min(p.inertia) <= 0:
             raise C3BFInputError(f"quadrotor: inertia must be 3 positive moments, got {p.inertia}")
-        super()._validate_params()
         if p.mass <= 0 or p.arm <= 0 or p.thrust_to_weight <= 1 or p.l < 0 or p.radius < 0:
             raise C3BFInputError(
                 f"quadrotor: expected mass > 0, arm > 0, thrust_to_weight > 1, l >= 0, radius >= 0; got {p}"
