@@ -136,7 +136,7 @@ def test_2d_obstacles_to_3d_model(barrier):
         assert "sphere, ellipsoid or cylinder" in str(err.value) and ob.kind in str(err.value)
 
 
-@pytest.mark.parametrize("barrier", ["c3bf", "hocbf", "ho-sqrt", "ellipse", "c3bf-projection"])
+@pytest.mark.parametrize("barrier", ["c3bf", "hocbf", "ho-sqrt", "ellipse"])
 def test_cylinder_to_2d_model(barrier):
     model = c3bf.make_model("unicycle")
     cyl = Obstacle([1, 0, 0], radius=0.2, axis=[0, 0, 1], height=1.0)

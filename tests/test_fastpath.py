@@ -116,6 +116,8 @@ def _compare(f, x, u_ref, obs):
 @pytest.mark.parametrize("model_name", MODELS)
 @pytest.mark.parametrize("barrier", BARRIERS)
 def test_fast_equals_reference_random(model_name, barrier):
+    if barrier == "c3bf-projection" and c3bf.make_model(model_name).dim == 2:
+        pytest.skip("c3bf-projection is refused on planar models (test_unrepresentable.py)")
     rng = np.random.default_rng(zlib.crc32(f"{model_name}/{barrier}".encode()))
     model = c3bf.make_model(model_name)
     statuses, solvers = set(), set()

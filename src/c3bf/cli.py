@@ -135,7 +135,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
     else:
         _print_metrics(scenario.name, args.barrier or "(scenario's)", metrics)
         print(f"wrote {out / 'metrics.json'}" + (f" and {len(images)} picture(s)" if images else ""))
+    _print_situation_warnings(metrics)
     return 0
+
+
+def _print_situation_warnings(metrics: dict) -> None:
+    """One stderr line per situation the barrier does not cover (issue 9 item 6) and per filter warning."""
+    if metrics.get("started_inside"):
+        print(f"c3bf: warning: the robot overlaps {', '.join(metrics['started_inside'])} at t = 0: no barrier "
+              "guarantee holds from the start (metrics.json: started_inside)", file=sys.stderr)
+    for message in metrics.get("warnings", ()):
+        print(f"c3bf: warning: {message}", file=sys.stderr)
 
 
 def _print_metrics(name: str, barrier: str, metrics: dict) -> None:

@@ -5,6 +5,7 @@ from c3bf.barriers.base import (
     FLAG_INSIDE,
     FLAG_LOW_SPEED,
     FLAG_NO_INPUT,
+    FLAG_ENCLOSED,
     Barrier,
     LieBatch,
     LieDerivative,
@@ -40,4 +41,5 @@ __all__ = [
     "FLAG_INSIDE",
     "FLAG_BOUNDARY_BAND",
     "FLAG_NO_INPUT",
+    "FLAG_ENCLOSED",
 ]

@@ -48,6 +48,7 @@ __all__ = [
     "FLAG_INSIDE",
     "FLAG_BOUNDARY_BAND",
     "FLAG_NO_INPUT",
+    "FLAG_ENCLOSED",
     "flag_names",
     "register_barrier",
     "make_barrier",
@@ -64,12 +65,16 @@ FLAG_INSIDE = 2
 FLAG_BOUNDARY_BAND = 4
 #: ``L_g h = 0`` : the input does not enter (relative degree > 1).
 FLAG_NO_INPUT = 8
+#: the barrier sees the obstacle through an enclosing sphere much larger than its cross-section
+#: (a finite cylinder under a barrier that does not project it: :meth:`Barrier.encloses`)
+FLAG_ENCLOSED = 16
 
 _FLAG_NAMES = {
     FLAG_LOW_SPEED: "low_speed",
     FLAG_INSIDE: "inside",
     FLAG_BOUNDARY_BAND: "boundary_band",
     FLAG_NO_INPUT: "no_input",
+    FLAG_ENCLOSED: "enclosed",
 }
 
 #: speed below which ``FLAG_LOW_SPEED`` is raised, m/s
@@ -167,6 +172,7 @@ class ObstacleArrays:
     axes: np.ndarray  # (N, d) inflated semi-axes (ellipse barrier)
     projector: np.ndarray | None  # (N, d, d) or None when no obstacle is projected
     obstacles: tuple[Obstacle, ...] = field(default=())
+    enclosed: np.ndarray | None = None  # (N,) bool: Barrier.encloses(obstacle); None when none is
 
     @property
     def count(self) -> int:
@@ -189,6 +195,7 @@ def stack_obstacles(
     R = np.empty(n)
     A = np.empty((n, dim))
     proj = None
+    enclosed = None
     for i, ob in enumerate(obstacles):
         if not isinstance(ob, Obstacle):
             raise C3BFInputError(f"obstacle {i}: expected a c3bf.Obstacle, got {type(ob).__name__}")
@@ -212,11 +219,15 @@ def stack_obstacles(
                 "encloses; expected a finite height, or use barrier 'c3bf-projection'"
             )
         A[i] = ob.axes + robot_radius + margin
+        if barrier.encloses(ob):
+            if enclosed is None:
+                enclosed = np.zeros(n, dtype=bool)
+            enclosed[i] = True
         if projected:
             if proj is None:
                 proj = np.broadcast_to(np.eye(dim), (n, dim, dim)).copy()
             proj[i] = np.eye(dim) - np.outer(ob.axis, ob.axis)
-    return ObstacleArrays(C, V, R, A, proj, tuple(obstacles))
+    return ObstacleArrays(C, V, R, A, proj, tuple(obstacles), enclosed)
 
 
 @dataclass(frozen=True)
@@ -275,12 +286,25 @@ class Barrier:
     name: ClassVar[str] = ""
     #: obstacles of these kinds are projected along their axis
     project_kinds: ClassVar[tuple[str, ...]] = ("cylinder",)
+    #: workspace dimensions of the models the barrier is meant for (a filter refuses the others)
+    workspace_dims: ClassVar[tuple[int, ...]] = (2, 3)
     #: uses the velocity (first-order cone barriers); False for the ellipse CBF
     uses_velocity: ClassVar[bool] = True
 
     def projects(self, obstacle: Obstacle) -> bool:
         """Whether ``obstacle`` is handled in the plane normal to its axis."""
         return obstacle.kind in self.project_kinds
+
+    def encloses(self, obstacle: Obstacle) -> bool:
+        """Whether the barrier sees ``obstacle`` only through a sphere enclosing a different shape.
+
+        True for a cylinder the barrier does not project: it keeps the robot out of the sphere
+        of radius ``sqrt(R^2 + (H/2)^2)`` (:meth:`~c3bf.geometry.Obstacle.enclosing_radius`),
+        which for a long pole is far wider than the pole (issue 9 item 6).  Reported as the
+        per-obstacle flag ``"enclosed"`` (:data:`FLAG_ENCLOSED`); ``c3bf-projection`` handles
+        such obstacles exactly.
+        """
+        return obstacle.kind == "cylinder" and not self.projects(obstacle)
 
     def relative_degree(self, model: Model) -> int:
         """1 when the input enters ``dh/dt``; 2 for position-only barriers on acceleration models."""
@@ -349,6 +373,8 @@ class Barrier:
         scale = np.abs(hp).sum(axis=1) + np.abs(hv).sum(axis=1) + 1e-300
         no_input = np.abs(Lg).max(axis=1) <= NO_INPUT_TOL * scale
         flags = flags | np.where(no_input, FLAG_NO_INPUT, 0)
+        if obstacles.enclosed is not None:
+            flags = flags | np.where(obstacles.enclosed, FLAG_ENCLOSED, 0)
         return LieBatch(h, Lf, Lg, flags, hp, hv, p, v, obstacles.radius)
 
     def lie(

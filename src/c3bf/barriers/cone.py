@@ -155,7 +155,11 @@ class ProjectionC3BF(CollisionConeCBF):
     For a cylinder with unit axis ``n``, ``P = I - n n^T`` and
     ``h = h_c3bf(P p, P v)`` with ``r`` = cylinder radius + ``w/2`` + margin
     (its height is ignored: the cylinder is treated as unbounded). Other 3D
-    obstacles in the same list get the ordinary 3D cone.
+    obstacles in the same list get the ordinary 3D cone.  A filter on a 2D
+    model refuses this barrier at construction (use ``c3bf``).
     """
 
     project_kinds = ("cylinder",)
+    #: only cylinders are projected, and they exist in 3D only: on a planar robot the barrier would be
+    #: plain ``c3bf`` under another name, so a filter refuses it (issue 9 item 6)
+    workspace_dims = (3,)

@@ -167,6 +167,13 @@ class FilterConfig:
         bar = make_barrier(barrier) if isinstance(barrier, str) else barrier
         if not isinstance(bar, Barrier):
             raise C3BFInputError(f"{owner}: expected a Barrier or a barrier name, got {barrier!r}")
+        if model.dim not in bar.workspace_dims:
+            raise C3BFInputError(
+                f"{owner}: barrier {bar.name!r} expected a model with a "
+                f"{' or '.join(f'{d}D' for d in bar.workspace_dims)} workspace, got {model.name!r} ({model.dim}D)"
+                + ("; it projects cylinders along their axis, which planar scenes do not have: use 'c3bf'"
+                   if "cylinder" in bar.project_kinds else "")
+            )
         g = positive(gamma, f"{owner} gamma", unit="1/s")
         m = model.m
         W, w_diag = _weights(weights, m, owner)

@@ -112,7 +112,8 @@ class FilterInfo:
     slack : ndarray, shape (N,)
         ``max(0, -residual)``: violation left (slack used, or the fallback's violation).
     flags : tuple of tuple of str
-        Per-obstacle flag names: ``low_speed``, ``inside``, ``boundary_band``, ``no_input``.
+        Per-obstacle flag names: ``low_speed``, ``inside``, ``boundary_band``, ``no_input``,
+        ``enclosed`` (:meth:`~c3bf.barriers.base.Barrier.encloses`).
     lie : LieBatch
         The raw barrier data (relative position/velocity, radii, gradients).
     """

@@ -32,13 +32,14 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from functools import partial
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from c3bf._checks import MAX_OBSTACLES, count_at_most, obstacle_tuple
-from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, LieBatch, paired, stack_obstacles
+from c3bf.barriers.base import FLAG_ENCLOSED, FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, LieBatch, paired, stack_obstacles
 from c3bf.filter.config import FilterConfig
 from c3bf.filter.info import FEAS_TOL, FilterInfo, ObstacleTerms, new_info
 from c3bf.geometry import Obstacle
@@ -123,7 +124,9 @@ class SafetyFilter:
     def _set_config(self, config: FilterConfig) -> None:
         self._config = config
         self._solver = _StepSolver(config)
+        self._warn_enclosed = _EnclosedWarning(config)
         self._fast = _FastPath(config, self._solver)
+        self._fast.warn_enclosed = self._warn_enclosed
         if self._fast.value_and_grad is None:
             self._fast = None
 
@@ -227,6 +230,8 @@ class SafetyFilter:
         x = model.check_state(x)
         u_ref = model.check_input(u_ref, "reference input u_ref")
         A, b, lie = self.constraints(x, obstacles)
+        if not self._warn_enclosed.done and np.any(lie.flags & FLAG_ENCLOSED):
+            self._warn_enclosed(next(ob for ob in obstacles if self._config.barrier.encloses(ob)), stacklevel=3)
         terms = tuple(
             _new_terms(ObstacleTerms, row)
             for row in zip(
@@ -331,6 +336,34 @@ class _StepSolver:
                 return relaxed.u.tolist(), relaxed.status, solver
         least = self.least_violation(c.W, np.array(ur), A, b, c.lo, c.hi)
         return least.u.tolist(), least.status, solver
+
+
+class _EnclosedWarning:
+    """Warns once per filter that the barrier sees a cylinder only through its enclosing sphere.
+
+    The per-obstacle flag ``"enclosed"`` (:data:`~c3bf.barriers.base.FLAG_ENCLOSED`) is set on
+    every call; this warning (:func:`warnings.warn`, a ``UserWarning``) is given on the first.
+    """
+
+    __slots__ = ("config", "done")
+
+    def __init__(self, config: FilterConfig) -> None:
+        self.config, self.done = config, False
+
+    def __call__(self, ob: Obstacle, stacklevel: int = 5) -> None:
+        if self.done:
+            return
+        self.done = True
+        c = self.config
+        r = ob.enclosing_radius(c.robot_radius, c.margin)
+        warnings.warn(
+            f"barrier {c.barrier.name!r} sees the cylinder {ob.name + ' ' if ob.name else ''}(radius {ob.radius:g} m, height "
+            f"{ob.height:g} m) as the sphere enclosing it (radius {r:g} m with the robot radius and margin): "
+            "the robot keeps clear of that sphere, far wider than the cylinder; use barrier 'c3bf-projection' "
+            "for long obstacles (info.flags marks such obstacles 'enclosed')",
+            UserWarning,
+            stacklevel=stacklevel,
+        )
 
 
 class _FastPath:
@@ -458,6 +491,8 @@ class _FastPath:
                     r = ob.enclosing_radius(rr, mg, projected=False)
                     if not math.isfinite(r):
                         return None
+                    if not self.warn_enclosed.done:
+                        self.warn_enclosed(ob)
             elif kind == "sphere" or kind == "ellipsoid":
                 r = ob.radius + rr + mg
             else:
@@ -484,6 +519,8 @@ class _FastPath:
                 hp0, hp1, hp2 = q0 - s * n0, q1 - s * n1, q2 - s * n2
                 s = n0 * t0 + n1 * t1 + n2 * t2
                 hv0, hv1, hv2 = t0 - s * n0, t1 - s * n1, t2 - s * n2
+            if kind == "cylinder" and axis is None:
+                fl |= FLAG_ENCLOSED
             lf = (hp0 * v[0] + hp1 * v[1] + hp2 * v[2]) - (hv0 * ax + hv1 * ay + hv2 * az)
             if unroll:
                 g0 = -(hv0 * e00 + hv1 * e01 + hv2 * e02)

@@ -27,6 +27,17 @@ from the start to the goal, or of the target velocity) and the start ``p_0``:
   its goal, behind every obstacle it started behind, and never passed one;
 * ``final_speed_mps``, ``final_goal_distance_m``.
 
+Situations the barrier's guarantee does not cover (issue 9 item 6), as lists of
+obstacle names (empty when there are none):
+
+* ``started_inside``: obstacles (scripted ones and the other robots) whose true
+  shape overlaps the robot at ``t = 0`` (``clearance < 0`` at the first sample;
+  no barrier can then keep ``h >= 0`` from the start);
+* ``enclosed_obstacles``: scripted obstacles the filter's barrier sees only
+  through a much larger enclosing sphere (a cylinder under a barrier that does
+  not project it, :meth:`c3bf.barriers.Barrier.encloses`; per step the filter
+  flags them ``"enclosed"`` in ``info.flags``).
+
 For several agents the top level holds worst-case aggregates (any collision,
 smallest clearance and ``h``, all goals reached, sums of infeasible steps, ...)
 and ``agents`` the per-agent dictionaries; with one agent the top level equals
@@ -143,7 +154,23 @@ def agent_metrics(tr: AgentTrace, obstacle_centers: np.ndarray, obstacles: list,
         if clear.size and tr.obstacle_names
         else None
     )
+    out["started_inside"] = (
+        [tr.obstacle_names[k] if k < len(tr.obstacle_names) else f"obstacle{k}" for k in np.flatnonzero(clear[0] < 0.0)]
+        if clear.size else []
+    )
+    out["enclosed_obstacles"] = _enclosed(tr, obstacles)
     return out
+
+
+def _enclosed(tr: AgentTrace, obstacles: list) -> list[str]:
+    """Names of the scripted obstacles the agent's filter barrier encloses (none without a filter)."""
+    if tr.barrier == "none":
+        return []
+    from c3bf.barriers import make_barrier
+
+    barrier = make_barrier(tr.barrier)
+    return [tr.obstacle_names[k] if k < len(tr.obstacle_names) else f"obstacle{k}"
+            for k, ob in enumerate(obstacles) if barrier.encloses(ob)]
 
 
 def compute_metrics(result: SimResult) -> dict:
@@ -188,6 +215,8 @@ def compute_metrics(result: SimResult) -> dict:
             "min_forward_speed_mps": min(m["min_forward_speed_mps"] for m in per),
             "max_lateral_deviation_m": max(m["max_lateral_deviation_m"] for m in per),
             "stopped_short": any(m["stopped_short"] for m in per),
+            "started_inside": [f"{m['name']}: {o}" for m in per for o in m["started_inside"]],
+            "enclosed_obstacles": sorted({o for m in per for o in m["enclosed_obstacles"]}),
         }
     top["scenario"] = result.scenario
     top["barrier"] = result.meta.get("barrier", result.agents[0].barrier if result.agents else None)
