@@ -164,3 +164,75 @@ def test_real_numbers_of_every_kind_still_pass(uni, obstacle):
     u, info = filt([np.float64(0.0), 0, np.int32(0), 1.0, 0.0], [0, np.float64(0.1)], [obstacle])
     assert u.shape == (2,) and np.all(np.isfinite(u))
     c3bf.make_model("unicycle", l=np.float64(0.1), radius=0)
+
+
+# ------------------------------------------------------------ one validator set (brief item 2)
+BAD_NUMBERS = [True, "0.5", 1j, float("nan")]
+
+
+@pytest.mark.parametrize("bad", BAD_NUMBERS)
+def test_reference_gains_and_speed(uni, bad):
+    from c3bf.control import make_reference
+
+    with pytest.raises(C3BFInputError, match="reference speed: expected a finite number > 0"):
+        make_reference(uni, X_UNI, {"type": "goal", "goal": [3.0, 0.0], "speed": bad})
+    with pytest.raises(C3BFInputError, match="gain k_v: expected a finite number > 0"):
+        make_reference(uni, X_UNI, {"type": "goal", "goal": [3.0, 0.0], "gains": {"k_v": bad}})
+
+
+@pytest.mark.parametrize("goal", [[True, 0.0], ["3", 0.0], [3 + 1j, 0.0], [float("nan"), 0.0]])
+def test_reference_goal(uni, goal):
+    from c3bf.control import make_reference
+
+    with pytest.raises(C3BFInputError, match="reference goal: expected 2"):
+        make_reference(uni, X_UNI, {"type": "goal", "goal": goal})
+
+
+@pytest.mark.parametrize("bad", BAD_NUMBERS + [-1.0, 0.0])
+@pytest.mark.parametrize("key", ["duration", "dt"])
+def test_simulate_duration_and_dt(bad, key):
+    from c3bf.sim import simulate
+
+    with pytest.raises(C3BFInputError, match=f"simulate {key}: expected a finite number > 0"):
+        simulate("unicycle_braking", **{key: bad})
+
+
+@pytest.mark.parametrize("bad", [[True], ["0.5"], [1j], [float("nan")], "0.5", 0.5, []])
+def test_sweep_lists(tmp_path, bad):
+    from c3bf.study.sweep import sweep
+
+    with pytest.raises(C3BFInputError, match="sweep gammas"):
+        sweep(gammas=bad, samples=1, out_dir=tmp_path)
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(control_dt=True), "control_dt: expected a finite number > 0"),
+        (dict(control_dt="0.05"), "control_dt: expected a finite number > 0"),
+        (dict(duration=1j), "duration: expected a finite number > 0"),
+        (dict(substeps=True), "substeps: expected an integer >= 1"),
+        (dict(substeps="2"), "substeps: expected an integer >= 1"),
+        (dict(stop_clearance="0"), r"stop_clearance: expected a number <= 0 \(m\)"),
+        (dict(stop_clearance=True), r"stop_clearance: expected a number <= 0 \(m\)"),
+        (dict(stop_clearance=float("nan")), r"stop_clearance: expected a number <= 0 \(m\)"),
+        (dict(barrier=None, gamma="1"), "BatchSimulator gamma: expected a finite number > 0"),
+        (dict(barrier=None, margin=True), "BatchSimulator margin: expected a finite number >= 0"),
+        (dict(barrier=None, u_max=["1", 1]), "BatchSimulator u_max: expected"),
+    ],
+)
+def test_batch_simulator_options(kw, match):
+    from c3bf.sim.batch import BatchSimulator
+
+    kw.setdefault("barrier", "c3bf")
+    with pytest.raises(C3BFInputError, match=f"BatchSimulator {match}" if not match.startswith("Batch") else match):
+        BatchSimulator("unicycle", **kw)
+
+
+@pytest.mark.parametrize("x0", [[[True, 0, 0, 0, 0]], [["0", 0, 0, 0, 0]], np.zeros((1, 5)) + 1j])
+def test_batch_simulator_arrays(x0):
+    from c3bf.sim.batch import BatchSimulator
+
+    sim = BatchSimulator("unicycle", "c3bf", duration=0.1, backend="numpy")
+    with pytest.raises(C3BFInputError, match="BatchSimulator x0: expected an array of real numbers"):
+        sim.run(x0, [3.0, 0.0], np.zeros((0, 2)))

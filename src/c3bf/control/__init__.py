@@ -83,6 +83,7 @@ from c3bf._math import (
     stack_vector,
     wrap_angle,
 )
+from c3bf._checks import non_negative, positive, real_array
 from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model, unpack_state
 
@@ -99,21 +100,13 @@ __all__ = [
 
 
 def _gain(value: Any, what: str, allow_zero: bool = False) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"{what}: expected a number, got {value!r}") from None
-    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
-        raise C3BFInputError(f"{what}: expected a finite number {'>=' if allow_zero else '>'} 0, got {value!r}")
-    return v
+    """A gain or speed: a finite real number > 0 (>= 0 with ``allow_zero``); bools and strings are refused."""
+    return non_negative(value, what) if allow_zero else positive(value, what)
 
 
 def _task_vector(value: Any, size: int, what: str) -> np.ndarray:
     """A goal / target velocity: shape (size,) or (..., size), finite."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"{what}: expected {size} numbers (or an array (..., {size})), got {value!r}") from None
+    arr = real_array(value, what, expected=f"{size} numbers (or an array (..., {size}))")
     if arr.ndim == 0 or arr.shape[-1] != size or not np.all(np.isfinite(arr)):
         raise C3BFInputError(f"{what}: expected {size} finite numbers (or an array (..., {size})), got {value!r}")
     return arr

@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from c3bf import _checks as checks
 from c3bf.batch.filter import BatchSafetyFilter, numba_available
 from c3bf.control import ReferenceController, make_reference
 from c3bf.errors import C3BFInputError
@@ -148,15 +149,23 @@ class BatchResult:
 
 # --------------------------------------------------------------------- simulator
 def _number(value: Any, what: str, low: float, strict: bool) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        v = math.nan
-    ok = math.isfinite(v) and (v > low if strict else v >= low)
-    if isinstance(value, bool) or not ok:
-        raise C3BFInputError(f"BatchSimulator {what}: expected a finite number {'>' if strict else '>='} {low:g}, "
-                             f"got {value!r}")
+    """A finite real number ``> low`` (``strict``) or ``>= low`` (:func:`c3bf._checks.number`: no bools, no strings)."""
+    expected = f"a finite number {'>' if strict else '>='} {low:g}"
+    v = checks.number(value, f"BatchSimulator {what}", expected=expected)
+    if not (v > low if strict else v >= low):
+        raise checks.fail(f"BatchSimulator {what}", expected, value)
     return v
+
+
+def _real_or_nan(value: Any) -> float:
+    """``float(value)`` for a real number that is not a bool, else NaN."""
+    return float(value) if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_)) else math.nan
+
+
+def _array(value: Any, what: str) -> np.ndarray:
+    """``value`` as a float array (a copy) of real numbers (:func:`c3bf._checks.real_array`)."""
+    return np.array(checks.real_array(value, f"BatchSimulator {what}"))
 
 
 class BatchSimulator:
@@ -224,24 +233,24 @@ class BatchSimulator:
         if backend not in BACKENDS:
             raise C3BFInputError(f"BatchSimulator backend: expected one of {BACKENDS}, got {backend!r}")
         self.control_dt = _number(control_dt, "control_dt", 0.0, True)
-        if isinstance(substeps, bool) or int(substeps) != substeps or substeps < 1:
-            raise C3BFInputError(f"BatchSimulator substeps: expected an integer >= 1, got {substeps!r}")
-        self.substeps = int(substeps)
-        try:
-            self.stop_clearance = float(stop_clearance)
-        except (TypeError, ValueError):
-            self.stop_clearance = math.nan
-        if not self.stop_clearance <= 0.0:
-            raise C3BFInputError(f"BatchSimulator stop_clearance: expected a number <= 0 (m), got {stop_clearance!r}")
+        self.substeps = checks.integer_at_least(substeps, 1, "BatchSimulator substeps")
+        if _real_or_nan(stop_clearance) == -math.inf:
+            self.stop_clearance = -math.inf  # never stop on clearance
+        else:
+            self.stop_clearance = checks.number(stop_clearance, "BatchSimulator stop_clearance",
+                                                expected="a number <= 0 (m)")
+            if not self.stop_clearance <= 0.0:
+                raise checks.fail("BatchSimulator stop_clearance", "a number <= 0 (m)", stop_clearance)
         self.goal_tol = _number(goal_tol, "goal_tol", 0.0, True)
         self.duration = _number(duration, "duration", 0.0, True)
         if barrier is None or (isinstance(barrier, str) and barrier == "none"):
             self.filter: BatchSafetyFilter | None = None
-            self.u_min = self.model.u_min if u_min is None else np.broadcast_to(np.asarray(u_min, float), (self.model.m,))
-            self.u_max = self.model.u_max if u_max is None else np.broadcast_to(np.asarray(u_max, float), (self.model.m,))
+            self.u_min = self.model.u_min if u_min is None else np.broadcast_to(_array(u_min, "u_min"), (self.model.m,))
+            self.u_max = self.model.u_max if u_max is None else np.broadcast_to(_array(u_max, "u_max"), (self.model.m,))
             self.robot_radius = (self.model.default_radius if robot_radius is None
                                  else _number(robot_radius, "robot_radius", 0.0, False))
-            self.gamma, self.margin = float(gamma), float(margin)
+            self.gamma = checks.positive(gamma, "BatchSimulator gamma", unit="1/s")
+            self.margin = checks.non_negative(margin, "BatchSimulator margin", unit="m")
         else:
             fb = "numba" if backend == "numba" else ("numpy" if backend == "numpy" else "auto")
             self.filter = BatchSafetyFilter(self.model, barrier, gamma, weights=weights, u_min=u_min, u_max=u_max,
@@ -276,16 +285,16 @@ class BatchSimulator:
     def _arrays(self, x0, goals, centers, velocities, radii, mask, horizon):
         model = self.model
         n, d = model.n, model.dim
-        X = np.array(x0, dtype=float)
+        X = _array(x0, "x0")
         if X.ndim != 2 or X.shape[1] != n or not np.all(np.isfinite(X)):
             raise C3BFInputError(f"BatchSimulator x0: expected finite values of shape (B, {n}), got shape {X.shape}")
         B = X.shape[0]
-        G = np.asarray(goals, dtype=float)
+        G = _array(goals, "goals")
         if G.shape not in ((d,), (B, d)) or not np.all(np.isfinite(G)):
             raise C3BFInputError(f"BatchSimulator goals: expected finite values of shape ({d},) or ({B}, {d}), "
                                  f"got shape {G.shape}")
         G = np.broadcast_to(G, (B, d)).copy()
-        C0 = np.asarray(centers, dtype=float)
+        C0 = _array(centers, "centers")
         if C0.ndim == 2:
             C0 = np.broadcast_to(C0, (B,) + C0.shape)
         if C0.ndim != 3 or C0.shape[0] != B or C0.shape[2] != d:
@@ -295,7 +304,7 @@ class BatchSimulator:
         if velocities is None:
             V = np.zeros((B, N, d))
         else:
-            V = np.asarray(velocities, dtype=float)
+            V = _array(velocities, "velocities")
             if V.shape not in ((N, d), (B, N, d)):
                 raise C3BFInputError(f"BatchSimulator velocities: expected shape ({N}, {d}) or ({B}, {N}, {d}), "
                                      f"got shape {V.shape}")
@@ -305,7 +314,7 @@ class BatchSimulator:
                 raise C3BFInputError(f"BatchSimulator radii: expected shape ({N},) or ({B}, {N}), got None")
             R = np.zeros((B, 0))
         else:
-            R = np.asarray(radii, dtype=float)
+            R = _array(radii, "radii")
             if R.shape not in ((N,), (B, N)):
                 raise C3BFInputError(f"BatchSimulator radii: expected shape ({N},) or ({B}, {N}), got shape {R.shape}")
             R = np.broadcast_to(R, (B, N))
@@ -325,7 +334,7 @@ class BatchSimulator:
         if horizon is None:
             T = np.full(B, self.duration)
         else:
-            T = np.asarray(horizon, dtype=float)
+            T = _array(horizon, "horizon")
             if T.shape not in ((), (B,)) or not np.all(np.isfinite(T)) or np.any(T <= 0):
                 raise C3BFInputError(f"BatchSimulator horizon: expected finite values > 0 (s) of shape () or ({B},), "
                                      f"got {np.asarray(horizon).tolist()!r}")

@@ -42,7 +42,6 @@ finite state and :attr:`SimResult.aborted` says why.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -158,10 +157,8 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
     sc = _as_scenario(scenario, checks.boolean(allow_long, "simulate allow_long"))
     if barrier is not None and not isinstance(barrier, str):
         raise C3BFInputError(f"simulate barrier: expected a barrier name, 'none' or None, got {barrier!r}")
-    T = sc.duration if duration is None else float(duration)
-    step = sc.dt if dt is None else float(dt)
-    if not (math.isfinite(T) and T > 0 and math.isfinite(step) and step > 0):
-        raise C3BFInputError(f"simulate: expected duration > 0 and dt > 0, got {T}, {step}")
+    T = sc.duration if duration is None else checks.positive(duration, "simulate duration", unit="s")
+    step = sc.dt if dt is None else checks.positive(dt, "simulate dt", unit="s")
     checks.step_count(T, step, "simulate", allow_long=allow_long)
     checks.count_at_most(len(sc.obstacles), checks.MAX_OBSTACLES, "simulate obstacles",
                          hint="c3bf._checks.MAX_OBSTACLES")

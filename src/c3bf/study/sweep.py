@@ -24,6 +24,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from c3bf import _checks as checks
 from c3bf import _io
 from c3bf.errors import C3BFInputError
 from c3bf.study.compare import run_rows
@@ -62,15 +63,13 @@ SWEEP_COLUMNS = (
 
 
 def _check_list(values: Sequence[float], what: str, positive: bool) -> list[float]:
-    try:
-        out = [float(v) for v in values]
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"sweep {what}: expected a list of numbers, got {values!r}") from None
+    """A non-empty list of finite numbers > 0 (``positive``) or >= 0; bools and strings are refused."""
+    if isinstance(values, (str, bytes)) or not hasattr(values, "__iter__"):
+        raise checks.fail(f"sweep {what}", "a list of numbers", values)
+    check = checks.positive if positive else checks.non_negative
+    out = [check(v, f"sweep {what}[{i}]") for i, v in enumerate(values)]
     if not out:
         raise C3BFInputError(f"sweep {what}: expected at least one value, got none")
-    for v in out:
-        if not math.isfinite(v) or (v <= 0 if positive else v < 0):
-            raise C3BFInputError(f"sweep {what}: expected finite values {'> 0' if positive else '>= 0'}, got {out}")
     return out
 
 
