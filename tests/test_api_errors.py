@@ -236,3 +236,26 @@ def test_batch_simulator_arrays(x0):
     sim = BatchSimulator("unicycle", "c3bf", duration=0.1, backend="numpy")
     with pytest.raises(C3BFInputError, match="BatchSimulator x0: expected an array of real numbers"):
         sim.run(x0, [3.0, 0.0], np.zeros((0, 2)))
+
+
+@pytest.mark.parametrize(
+    "arg, value",
+    [
+        ("x", [[True, 0, 0, 1, 0]]),
+        ("x", np.zeros((1, 5)) + 1j),
+        ("u_ref", [["0.1", 0.0]]),
+        ("centers", [[True, 0.0]]),
+        ("centers", np.array([[3.0 + 1j, 0.0]])),
+        ("radii", ["0.5"]),
+        ("radii", [True]),
+        ("velocities", [[1j, 0.0]]),
+    ],
+)
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_batch_filter_arrays(uni, arg, value, backend):
+    if backend == "numba":
+        pytest.importorskip("numba")
+    kw = dict(x=np.array([X_UNI]), u_ref=np.zeros((1, 2)), centers=np.array([[3.0, 0.0]]), radii=np.array([0.5]))
+    kw[arg] = value
+    with pytest.raises(C3BFInputError, match=f"BatchSafetyFilter {arg}: expected an array of real numbers"):
+        BatchSafetyFilter(uni, backend=backend)(**kw)

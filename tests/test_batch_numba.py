@@ -117,7 +117,7 @@ def test_numba_options_and_ellipses():
 def test_backend_selection_and_errors():
     model = c3bf.make_model("unicycle")
     assert BatchSafetyFilter(model).backend == "numba"  # auto, numba importable
-    assert BatchSafetyFilter(model, "c3bf-projection").backend == "numba"
+    assert BatchSafetyFilter(c3bf.make_model("point3d"), "c3bf-projection").backend == "numba"  # 3D only
 
     class Shifted(type(model)):  # a subclass may change the kinematics: the general kernel, fed by its point()
         pass

@@ -68,7 +68,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from c3bf._checks import integer_at_least
+from c3bf._checks import integer_at_least, real_array
 from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, flag_names, make_barrier
 from c3bf.errors import C3BFInputError
 from c3bf.filter import FEAS_TOL, FilterConfig, SafetyFilter, Status
@@ -383,7 +383,7 @@ class BatchSafetyFilter:
                    mask: Any = None):
         """Obstacle arrays broadcast to (B, N, ...) and the mask (B, N) or None; values checked if ``check``."""
         d = self.d
-        C = np.asarray(centers, dtype=float)
+        C = real_array(centers, "BatchSafetyFilter centers")
         if C.ndim == 2:
             C = np.broadcast_to(C, (B,) + C.shape)
         if C.ndim != 3 or C.shape[0] != B or C.shape[2] != d:
@@ -394,11 +394,12 @@ class BatchSafetyFilter:
         V = np.zeros((B, N, d)) if velocities is None else self._per_obstacle(velocities, B, N, "velocities")
         if axes is not None:
             Ax = self._per_obstacle(axes, B, N, "axes")
-            R = Ax.max(axis=2) if radii is None else np.broadcast_to(np.asarray(radii, dtype=float), (B, N))
+            R = (Ax.max(axis=2) if radii is None
+                 else np.broadcast_to(real_array(radii, "BatchSafetyFilter radii"), (B, N)))
         else:
             if radii is None:
                 raise C3BFInputError("BatchSafetyFilter: expected radii (N,) or (B, N) (or axes)")
-            R = np.asarray(radii, dtype=float)
+            R = real_array(radii, "BatchSafetyFilter radii")
             if R.ndim == 1:
                 R = np.broadcast_to(R, (B, N)) if R.shape == (N,) else R
             if R.shape != (B, N):
@@ -412,7 +413,7 @@ class BatchSafetyFilter:
     def _per_obstacle(self, value: Any, B: int, N: int, name: str) -> np.ndarray:
         """An (N, d) or (B, N, d) per-obstacle vector array, broadcast to (B, N, d)."""
         d = self.d
-        arr = np.asarray(value, dtype=float)
+        arr = real_array(value, f"BatchSafetyFilter {name}")
         if arr.ndim == 2:
             arr = np.broadcast_to(arr, (B,) + arr.shape)
         if arr.shape != (B, N, d):
@@ -478,7 +479,7 @@ class BatchSafetyFilter:
         return self._lie(X, C, V, R, Ax, M, self._projection_axes(B, C.shape[1], projection_axes, M))
 
     def _states(self, x: Any) -> np.ndarray:
-        X = np.asarray(x, dtype=float)
+        X = real_array(x, "BatchSafetyFilter x")
         n = self.model.n
         if X.ndim != 2 or X.shape[1] != n:
             raise C3BFInputError(f"BatchSafetyFilter x: expected shape (B, {n}), got {X.shape}")
@@ -640,7 +641,7 @@ class BatchSafetyFilter:
         X = self._states(x)
         B = X.shape[0]
         m = self.m
-        U = np.asarray(u_ref, dtype=float)
+        U = real_array(u_ref, "BatchSafetyFilter u_ref")
         if U.shape != (B, m):
             raise C3BFInputError(f"BatchSafetyFilter u_ref: expected shape ({B}, {m}), got {U.shape}")
         if not np.all(np.isfinite(U)):
