@@ -12,10 +12,24 @@ import numpy as np
 
 from c3bf.barriers.base import LieBatch, flag_names
 
-__all__ = ["FilterInfo", "ObstacleTerms", "Status", "FEAS_TOL", "ACTIVE_TOL"]
+__all__ = [
+    "FilterInfo", "ObstacleTerms", "Status", "FEAS_TOL", "ACTIVE_TOL", "LG_NOISE_REL", "MODIFIED_TOL",
+    "MAGNITUDE_MAX", "feasibility_tolerance", "prepare_terms", "finish_step", "denoise_rows", "verify_rows",
+    "modified_rows",
+]
 
-#: constraint residual tolerance for "satisfied": ``residual_j >= -FEAS_TOL (1 + |b_j|)``
+#: constraint residual tolerance for "satisfied", relative to the row's scale:
+#: ``residual_j >= -FEAS_TOL (1 + |b_j| + sum_i |L_g h_ji u_i|)`` (:func:`feasibility_tolerance`)
 FEAS_TOL = 1e-7
+#: an entry of ``L_g h_j`` with ``|L_g h_ji| <= LG_NOISE_REL max_k |L_g h_jk|`` is rounding noise: that input
+#: direction is treated as absent (the entry is set to 0 before the QP, so no solver can lean on it)
+LG_NOISE_REL = 1e-12
+#: ``u`` is "modified" when some ``|u_i - u_ref_i| > MODIFIED_TOL (1 + |u_ref_i|)``; within it the filter
+#: returns ``clip(u_ref)`` itself (a one-ulp move of the solver is no intervention)
+MODIFIED_TOL = 1e-9
+#: relative position, velocity or radius beyond this magnitude (m, m/s) overflows the barrier's squares:
+#: the step is refused with status ``"error"`` (``clip(u_ref)``, never ``"optimal"``)
+MAGNITUDE_MAX = 1e150
 #: a constraint is active when ``|residual_j| <= ACTIVE_TOL (1 + |b_j|)``
 ACTIVE_TOL = 1e-6
 
@@ -194,6 +208,93 @@ class FilterInfo:
             vectors([t.v for t in terms]),
             np.array([t.r for t in terms], dtype=float).reshape(k),
         )
+
+
+def feasibility_tolerance(lg: Sequence[float], b: float, u: Sequence[float]) -> float:
+    """``FEAS_TOL (1 + |b_j| + sum_i |L_g h_ji u_i|)``: the residual a satisfied row may show (rounding)."""
+    return FEAS_TOL * (1.0 + abs(b) + sum([abs(a * e) for a, e in zip(lg, u)]))
+
+
+def prepare_terms(terms: tuple) -> tuple[tuple, bool]:
+    """The terms the QP sees, and whether they are usable: ``(terms', ok)``.
+
+    Per obstacle: an entry of ``L_g h_j`` below ``LG_NOISE_REL max_k |L_g h_jk|`` is set to 0 (rounding
+    noise carries no constraint); ``ok`` is False when some ``h_j``, ``L_f h_j``, ``L_g h_j`` or ``b_j`` is
+    not finite or some ``|p_j|``, ``|v_j|``, ``r_j`` exceeds :data:`MAGNITUDE_MAX` (overflowing squares:
+    the step is refused).  Returns ``terms`` itself when nothing changes.
+    """
+    out = None
+    ok = True
+    for j, t in enumerate(terms):
+        lg = t.Lg_h
+        g = max(map(abs, lg)) if lg else 0.0
+        if not (t.h + t.Lf_h + t.b + g) * 0.0 == 0.0 or not sum(lg) * 0.0 == 0.0:
+            ok = False
+        elif abs(t.r) > MAGNITUDE_MAX or max(map(abs, t.p)) > MAGNITUDE_MAX or max(map(abs, t.v)) > MAGNITUDE_MAX:
+            ok = False
+        thr = LG_NOISE_REL * g
+        if any([0.0 < abs(a) <= thr for a in lg]):
+            if out is None:
+                out = list(terms)
+            out[j] = t._replace(Lg_h=tuple([a if abs(a) > thr else 0.0 for a in lg]))
+    return (terms if out is None else tuple(out)), ok
+
+
+def finish_step(
+    ur: list, u: list, status: str, terms: tuple, umin: list, umax: list, relaxed: bool
+) -> tuple[list, str, tuple, bool]:
+    """The final-status step of every filter path: ``(u, status, residuals, modified)``.
+
+    * a non-finite ``u`` becomes ``clip(u_ref)``, status ``"error"``;
+    * ``u`` within ``MODIFIED_TOL`` of ``clip(u_ref)`` (and ``clip(u_ref)`` meets the constraints when
+      ``u`` did) is replaced by ``clip(u_ref)``: ``modified`` is False exactly when ``u == u_ref``;
+    * residuals ``r_j = L_g h_j u - b_j``; an ``"optimal"`` answer is kept only if every
+      ``r_j >= -tol_j`` (:func:`feasibility_tolerance`; a NaN residual fails) and ``u`` is inside the box,
+      else it becomes ``"relaxed"`` (``relaxed``: the slack QP was used) or ``"infeasible"``.
+    """
+    if not sum(u) * 0.0 == 0.0:  # never hand NaN to an actuator
+        u = [min(max(a, lo), hi) for a, lo, hi in zip(ur, umin, umax)]
+        status = "error"
+    uc = [min(max(a, lo), hi) for a, lo, hi in zip(ur, umin, umax)]
+    near = u != uc and all([abs(a - e) <= MODIFIED_TOL * (1.0 + abs(e)) for a, e in zip(u, uc)])
+    if near and all([sum([a * e for a, e in zip(t.Lg_h, uc)]) - t.b >= -feasibility_tolerance(t.Lg_h, t.b, uc)
+                     for t in terms]):
+        u = uc
+    residuals = tuple([sum([a * e for a, e in zip(t.Lg_h, u)]) - t.b for t in terms])
+    if status == "optimal":
+        inside = all([lo <= a <= hi for a, lo, hi in zip(u, umin, umax)])
+        for rj, t in zip(residuals, terms):
+            if not (inside and rj >= -feasibility_tolerance(t.Lg_h, t.b, u)):
+                status = "relaxed" if relaxed else "infeasible"
+                break
+    return u, status, residuals, u != ur
+
+
+def denoise_rows(Lg: np.ndarray) -> np.ndarray:
+    """:func:`prepare_terms`' noise rule over batch axes: ``Lg`` (..., N, m) with noise entries set to 0."""
+    g = np.max(np.abs(Lg), axis=-1, keepdims=True) if Lg.shape[-1] else np.zeros(Lg.shape[:-1] + (1,))
+    with np.errstate(invalid="ignore"):
+        return np.where(np.abs(Lg) <= LG_NOISE_REL * g, 0.0, Lg)
+
+
+def verify_rows(Lg: np.ndarray, b: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`finish_step`'s check over batch axes: ``(residual (..., N), holds (..., N))``.
+
+    ``Lg`` (..., N, m), ``b`` (..., N) (``-inf`` marks an absent row: residual 0, holds), ``u`` (..., m).
+    """
+    with np.errstate(invalid="ignore", over="ignore"):
+        prod = Lg * u[..., None, :]
+        residual = prod.sum(axis=-1) - b
+        tol = FEAS_TOL * (1.0 + np.abs(b) + np.abs(prod).sum(axis=-1))
+        absent = np.isneginf(b)
+        residual = np.where(absent, 0.0, residual)
+        holds = absent | (residual >= -tol)
+    return residual, holds
+
+
+def modified_rows(u: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+    """``|u - u_ref| > MODIFIED_TOL (1 + |u_ref|)`` in some entry, over batch axes (..., m) -> (...)."""
+    return np.any(np.abs(u - u_ref) > MODIFIED_TOL * (1.0 + np.abs(u_ref)), axis=-1)
 
 
 def new_info(

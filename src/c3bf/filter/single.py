@@ -40,10 +40,11 @@ import numpy as np
 from c3bf._checks import MAX_OBSTACLES, count_at_most
 from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, LieBatch, paired, stack_obstacles
 from c3bf.filter.config import FilterConfig
-from c3bf.filter.info import FEAS_TOL, FilterInfo, ObstacleTerms, new_info
+from c3bf.filter.info import FilterInfo, ObstacleTerms, finish_step, new_info, prepare_terms
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.qp import ActiveSetDriver, DaqpDriver, closed_form, solve_daqp
+from c3bf.qp.scaling import rescale_rows
 
 __all__ = ["SafetyFilter"]
 
@@ -251,10 +252,12 @@ class _StepSolver:
     (:func:`c3bf.qp.closed_form`); otherwise the compiled dual active-set
     solver (:class:`c3bf.qp.ActiveSetDriver`, numba installed) or DAQP
     (:class:`c3bf.qp.DaqpDriver`; also the slack QP); an infeasible answer ->
-    the configured least-violation fallback.  Then the final check: a non-finite ``u`` is
-    replaced by ``clip(u_ref)`` (status ``"error"``); an ``"optimal"`` answer
-    violating a constraint by more than ``FEAS_TOL (1 + |b_j|)`` is reported
-    ``"relaxed"`` (slack QP) or ``"infeasible"``.
+    the configured least-violation fallback.  Before the QP,
+    :func:`c3bf.filter.info.prepare_terms` drops rounding-noise entries of
+    ``L_g h`` and refuses non-finite or overflowing terms (status ``"error"``,
+    ``clip(u_ref)``); after it, :func:`c3bf.filter.info.finish_step` verifies
+    the answer (scaled, NaN-aware residual check; ``modified`` by
+    ``MODIFIED_TOL``).
     """
 
     def __init__(self, config: FilterConfig) -> None:
@@ -273,30 +276,27 @@ class _StepSolver:
     def solve(self, ur: list, terms: tuple, t0: float) -> tuple[np.ndarray, FilterInfo]:
         """``(u, info)`` for reference input ``ur`` (m floats) and ``terms`` (ObstacleTerms per obstacle)."""
         k = len(terms)
-        if k == 0:
+        qp_terms, usable = prepare_terms(terms) if k else (terms, True)
+        if not usable:  # overflowing magnitudes or non-finite terms: refused, never "optimal"
+            solver = "none"
+            u = [min(max(a, lo), hi) for a, lo, hi in zip(ur, self.umin, self.umax)]
+            status = "error"
+        elif k == 0:
             solver = "none"
             u = [min(max(a, lo), hi) for a, lo, hi in zip(ur, self.umin, self.umax)]
             status = "optimal"
         elif k == 1 and self.closed_form_ok:
             solver = "closed_form"
-            t = terms[0]
+            t = qp_terms[0]
             u, status = closed_form(self.w, ur, t.Lg_h, t.b, self.lo, self.hi)
         else:
-            u, status, solver = self._solve_general(ur, terms)
-        if not sum(u) * 0.0 == 0.0 and not all(map(math.isfinite, u)):  # never hand NaN to an actuator
-            u = [min(max(a, lo), hi) for a, lo, hi in zip(ur, self.umin, self.umax)]
+            u, status, solver = self._solve_general(ur, qp_terms)
+        u, status, residuals, modified = finish_step(
+            ur, u, status, qp_terms if usable else terms, self.umin, self.umax, self.slack_penalty is not None
+        )
+        if not usable:
             status = "error"
-        if self.m == 2:
-            u0, u1 = u
-            residuals = tuple([(t.Lg_h[0] * u0 + t.Lg_h[1] * u1) - t.b for t in terms])
-        else:
-            residuals = tuple([sum([a * e for a, e in zip(t.Lg_h, u)]) - t.b for t in terms])
-        if status == "optimal":
-            for rj, t in zip(residuals, terms):
-                if -rj > FEAS_TOL * (1.0 + abs(t.b)):
-                    status = "relaxed" if self.slack_penalty is not None else "infeasible"
-                    break
-        info = new_info(status, u != ur, solver, time.perf_counter() - t0, terms, residuals, self.m, self.d)
+        info = new_info(status, modified, solver, time.perf_counter() - t0, qp_terms, residuals, self.m, self.d)
         return np.array(u), info
 
     def _solve_general(self, ur: list, terms: tuple) -> tuple[list, str, str]:
@@ -304,9 +304,8 @@ class _StepSolver:
         finds the problem infeasible, DAQP), or the slack QP through DAQP; then the least-violation fallback
         if infeasible."""
         c = self.config
+        A, b = rescale_rows([t.Lg_h for t in terms], [t.b for t in terms])
         if c.slack_penalty is None:
-            A = [t.Lg_h for t in terms]
-            b = [t.b for t in terms]
             out = self.active_set.solve(ur, A, b)
             if out is not None and out[1] == "optimal":
                 solver = "active_set"
@@ -320,11 +319,11 @@ class _StepSolver:
                 return u, status, solver
         else:
             solver = "daqp"
-        A = np.array([t.Lg_h for t in terms], dtype=float).reshape(len(terms), self.m)
-        b = np.array([t.b for t in terms], dtype=float)
+        A = np.array(A, dtype=float).reshape(len(terms), self.m)
+        b = np.array(b, dtype=float)
         if c.slack_penalty is not None:
             relaxed = solve_daqp(c.W, np.array(ur), A, b, c.lo, c.hi, c.slack_penalty)
-            if relaxed.status != "infeasible":
+            if relaxed.status == "optimal":  # a DAQP failure goes to the fallback, never clip(u_ref) unfiltered
                 return relaxed.u.tolist(), relaxed.status, solver
         least = self.least_violation(c.W, np.array(ur), A, b, c.lo, c.hi)
         return least.u.tolist(), least.status, solver
