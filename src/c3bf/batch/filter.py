@@ -71,10 +71,12 @@ import numpy as np
 from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, flag_names, make_barrier
 from c3bf.errors import C3BFInputError
 from c3bf.filter import FEAS_TOL, FilterConfig, SafetyFilter, Status
+from c3bf.filter.info import MAGNITUDE_MAX, denoise_rows, modified_rows, verify_rows
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.qp import enumeration, solve_daqp
 from c3bf.qp.enumeration import solve_two_input
+from c3bf.qp.scaling import rescale_row_arrays
 
 __all__ = ["BatchSafetyFilter", "BatchInfo", "obstacle_arrays"]
 
@@ -485,7 +487,7 @@ class BatchSafetyFilter:
             raise C3BFInputError("BatchSafetyFilter x: expected finite values")
         return X
 
-    def _lie(self, X, C, V, R, Ax, M=None, Pn=None):
+    def _lie(self, X, C, V, R, Ax, M=None, Pn=None, huge_out=None):
         """Lie derivatives of every present (row, obstacle) pair; masked pairs get the neutral values.
 
         With the model's point kinematics ``p_v, v_v, a_0, B_v, B_p`` over the batch and, per pair,
@@ -526,6 +528,9 @@ class BatchSafetyFilter:
         flags = np.zeros((B, N), dtype=np.int64)
         rad = np.zeros((B, N))
         h[bi, oj], Lf[bi, oj], Lg[bi, oj], flags[bi, oj], rad[bi, oj] = hh, lf, lg, fl, r
+        if huge_out is not None:  # pairs whose |p|, |v| or r overflow the barrier's squares (filter.info)
+            huge_out[bi, oj] = ((np.abs(P).max(axis=1) > MAGNITUDE_MAX) | (np.abs(Vr).max(axis=1) > MAGNITUDE_MAX)
+                                | (np.abs(r) > MAGNITUDE_MAX))
         return h, Lf, Lg, flags, rad
 
     def _row_constraints(self, i: int, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
@@ -565,7 +570,7 @@ class BatchSafetyFilter:
             A, bb = self._row_constraints(i, Lg, b, M)
             res = solve_daqp(c.W, U[i], A, bb, c.lo, c.hi, self.slack_penalty)
             u[k], status[k] = res.u, res.status
-            if res.status == "infeasible":
+            if res.status != "optimal":  # a DAQP failure goes to the fallback, never clip(u_ref) unfiltered
                 u[k], status[k] = self._least_violation_row(i, U, A, bb)
         return u, status
 
@@ -650,13 +655,21 @@ class BatchSafetyFilter:
             return self._call_numba_general(X, U, centers, velocities, radii, axes, mask, projection_axes)
         C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, mask=mask)
         N = C.shape[1]
-        h, Lf, Lg, flags, r = self._lie(X, C, V, R, Ax, M, self._projection_axes(B, N, projection_axes, M))
+        huge = np.zeros((B, N), dtype=bool)
+        h, Lf, Lg, flags, r = self._lie(X, C, V, R, Ax, M, self._projection_axes(B, N, projection_axes, M), huge)
+        Lg = denoise_rows(Lg)  # rounding-noise input directions carry no constraint (as the single filter)
         b = -(Lf + self.gamma * h)  # -inf on masked entries: a row no input can violate
+        # overflowing or non-finite terms: the step is refused (status "error", clip(u_ref)), as the single filter
+        present = np.ones(b.shape, dtype=bool) if M is None else M
+        unusable = np.any(present & (huge | ~(np.isfinite(b) & np.isfinite(h) & np.isfinite(Lf)
+                                              & np.all(np.isfinite(Lg), axis=-1))), axis=1)
         lo, hi = self.u_min, self.u_max
         status = np.full(B, "optimal", dtype=object)
         n_present = np.full(B, N) if M is None else M.sum(axis=1)
         u = np.clip(U, lo, hi)  # rows without a present obstacle: as the single filter without obstacles
-        qp_rows = np.flatnonzero(n_present > 0)
+        qp_rows = np.flatnonzero((n_present > 0) & ~unusable)
+        Lg_v, b_v = Lg, b  # the rows the answer is verified against
+        Lg, b = rescale_row_arrays(Lg, b)  # rows beyond ROW_SCALE_MAX scaled to size ~1 for the solvers
         if qp_rows.size and self.slack_penalty is not None:
             u[qp_rows], status[qp_rows] = self._relaxed(qp_rows, U, Lg, b, M)
         elif qp_rows.size:
@@ -684,17 +697,27 @@ class BatchSafetyFilter:
                 lv = bad[~closed]
                 if lv.size:
                     u[lv], status[lv] = self._least_violation(lv, U, Lg, b, M)
+        Lg, b = Lg_v, b_v
+        # the final-status step, the rule of c3bf.filter.info.finish_step over the batch
         bad_u = ~np.all(np.isfinite(u), axis=1)
         if np.any(bad_u):  # never hand NaN to an actuator
             u[bad_u] = np.clip(U[bad_u], lo, hi)
             status[bad_u] = "error"
-        with np.errstate(invalid="ignore"):
-            residual = np.einsum("bnd,bd->bn", Lg, u) - b
+        uc = np.clip(U, lo, hi)
+        near = np.any(u != uc, axis=1) & ~modified_rows(u, uc)
+        if np.any(near):  # a move within MODIFIED_TOL is no intervention: clip(u_ref) if it verifies
+            near &= np.all(verify_rows(Lg, b, uc)[1], axis=1)
+            u[near] = uc[near]
+        residual, holds = verify_rows(Lg, b, u)
         absent = np.isneginf(b)  # the masked entries (a present entry has a finite b)
-        residual[absent] = 0.0
         slack = np.maximum(-residual, 0.0)
-        viol = np.any(slack > FEAS_TOL * (1.0 + np.abs(b)), axis=1)
+        viol = ~np.all(holds, axis=1) | ~np.all((u >= lo) & (u <= hi), axis=1)
         status[(status == "optimal") & viol] = "infeasible" if self.slack_penalty is None else "relaxed"
+        if np.any(unusable):  # refused steps (overflowing magnitudes, non-finite terms)
+            u[unusable] = uc[unusable]
+            status[unusable] = "error"
+            with np.errstate(invalid="ignore", over="ignore"):
+                residual[unusable] = np.einsum("bnd,bd->bn", Lg[unusable], u[unusable]) - b[unusable]
         active = (np.abs(residual) <= 1e-6 * (1.0 + np.abs(b))) & ~absent
         info = BatchInfo(
             status=status.astype(str),

@@ -13,7 +13,9 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-__all__ = ["ROW_SCALE_MAX", "rescale_rows"]
+import numpy as np
+
+__all__ = ["ROW_SCALE_MAX", "rescale_rows", "rescale_row_arrays"]
 
 #: rows larger than this (in ``|b_j|`` or an entry of ``A_j``) are scaled to size ~1 before a solve
 ROW_SCALE_MAX = 1e20
@@ -32,3 +34,14 @@ def rescale_rows(A: Sequence[Sequence[float]], b: Sequence[float]) -> tuple[list
             A2[j] = tuple([a * f for a in row])
             b2[j] = bj * f
     return A2, b2
+
+
+def rescale_row_arrays(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`rescale_rows` over batch axes: ``A`` (..., k, m), ``b`` (..., k) (``-inf`` rows kept)."""
+    with np.errstate(invalid="ignore"):
+        s = np.maximum(np.where(np.isfinite(b), np.abs(b), 0.0), np.max(np.abs(A), axis=-1, initial=0.0))
+    big = (s > ROW_SCALE_MAX) & np.isfinite(s)
+    if not np.any(big):
+        return A, b
+    f = np.where(big, np.ldexp(1.0, -np.frexp(np.where(big, s, 1.0))[1]), 1.0)
+    return A * f[..., None], b * f

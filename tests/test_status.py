@@ -1,0 +1,110 @@
+"""Issue 10, "Status must be verified": the reproducers, each a few lines (they failed on main at 43c602d)."""
+
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+import c3bf
+from c3bf.batch import BatchSafetyFilter
+from c3bf.filter.info import MODIFIED_TOL, ObstacleTerms, finish_step, prepare_terms
+from c3bf.geometry import Obstacle
+from c3bf.qp import QPResult
+
+UNI_X = np.array([0.0, 0.0, 0.0, 1.0, 0.0])
+UNI_UREF = np.array([-0.375, 3.0])
+
+
+def _batch(model, x, ur, obs, **kw):
+    fb = BatchSafetyFilter(model, backend="numpy", **kw)
+    C = np.array([[o.center for o in obs]])
+    V = np.array([[o.velocity for o in obs]])
+    R = np.array([[o.radius for o in obs]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return fb(x[None], ur[None], centers=C, velocities=V, radii=R)
+
+
+@pytest.mark.parametrize("obs", [
+    [Obstacle(center=[1e160, 0.0], radius=0.5, velocity=[-1e160, 0.0])],  # squares overflow: h = inf / NaN
+    [Obstacle(center=[3.0, 0.0], radius=1e200)],  # an obstacle radius of 1e200
+])
+def test_overflowing_magnitudes_are_refused_not_optimal(obs):
+    model = c3bf.make_model("unicycle")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        u, info = c3bf.SafetyFilter(model)(UNI_X, UNI_UREF, obs)
+    assert info.status == "error"
+    assert np.all(np.isfinite(u)) and np.all(u >= model.u_min) and np.all(u <= model.u_max)
+    ub, ib = _batch(model, UNI_X, UNI_UREF, obs)
+    assert ib.status[0] == "error"  # main: "optimal", u_ref unchanged
+    np.testing.assert_array_equal(ub[0], u)
+
+
+def test_noise_level_input_direction_is_not_used():
+    # the car at a speed of 1e-14 m/s: the steering entry of L_g h is 1.5e-15 of the row
+    model = c3bf.make_model("bicycle")
+    kw = dict(u_min=[-5.0, -np.inf], u_max=[5.0, np.inf])
+    x = np.array([0.0, 0.0, 0.0, 1e-14])
+    obs = [Obstacle(center=[2.0, 0.1], radius=0.5, velocity=[-3.0, 0.0])]
+    ur = np.array([0.5, 0.0])
+    u, info = c3bf.SafetyFilter(model, **kw)(x, ur, obs)
+    assert abs(u[1]) < 1e3  # main: u = [-5, -1.8e14], "optimal"
+    assert info.status == "infeasible"
+    ub, ib = _batch(model, x, ur, obs, **kw)
+    assert ib.status[0] == info.status
+    np.testing.assert_allclose(ub[0], u, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_rows_beyond_1e30_are_rescaled_before_the_qp(compiled, monkeypatch):
+    # k = 2 rows of size 1e31 (beyond DAQP's infinite-bound 1e30): u_0 >= 0.5 and u_1 <= 2 in disguise
+    filt = c3bf.SafetyFilter(c3bf.make_model("unicycle"))
+    if not compiled:  # DAQP decides (no numba, or the kernel declined)
+        monkeypatch.setattr(filt._solver.active_set, "solve", lambda ur, A, b: None)
+
+    def term(lg, b):
+        return ObstacleTerms(1.0, -b, lg, b, 0, (0.0, 0.0), (0.0, 0.0), (1.0, 0.0), (0.0, 0.0), 0.5)
+
+    terms = (term((1e31, 0.0), 0.5e31), term((0.0, -1e31), -2e31))
+    u, info = filt._solver.solve(UNI_UREF.tolist(), terms, time.perf_counter())
+    assert info.status == "optimal"
+    np.testing.assert_allclose(u, [0.5, 2.0], rtol=1e-9)
+
+
+def test_a_one_ulp_move_is_not_an_intervention():
+    ur = [0.3, -1.2]
+    moved = [np.nextafter(0.3, 1.0), np.nextafter(-1.2, 0.0)]
+    terms = (ObstacleTerms(1.0, 0.0, (1.0, 1.0), -5.0, 0, (0.0, 0.0), (0.0, 0.0), (1.0, 0.0), (0.0, 0.0), 0.5),)
+    u, status, _res, modified = finish_step(ur, moved, "optimal", terms, [-1.0, -6.0], [1.0, 6.0], False)
+    assert u == ur and status == "optimal" and not modified  # main: modified = u != u_ref, True
+    far = [0.3 + 10 * MODIFIED_TOL, -1.2]
+    assert finish_step(ur, far, "optimal", terms, [-1.0, -6.0], [1.0, 6.0], False)[3]
+
+
+def test_prepare_terms_zeroes_noise_entries_and_refuses_non_finite():
+    t = ObstacleTerms(1.0, 0.0, (1.0, 1e-17), -1.0, 0, (0.0, 0.0), (0.0, 0.0), (1.0, 0.0), (0.0, 0.0), 0.5)
+    (t2,), ok = prepare_terms((t,))
+    assert ok and t2.Lg_h == (1.0, 0.0)
+    bad = t._replace(h=float("inf"))
+    assert not prepare_terms((bad,))[1]
+
+
+def test_slack_qp_failure_takes_the_fallback_not_clip_u_ref(monkeypatch):
+    import c3bf.filter.single as single
+
+    model = c3bf.make_model("unicycle")
+    filt = c3bf.SafetyFilter(model, slack_penalty=1e3)
+    obs = [Obstacle(center=[1.5, 0.0], radius=0.5, velocity=[-1.0, 0.0]), Obstacle(center=[1.5, 1.0], radius=0.3)]
+    ur = np.array([1.0, 0.0])
+    u_ok, info_ok = filt(UNI_X, ur, obs)
+    assert info_ok.modified  # the slack QP filters this reference
+
+    def failing(W, u_ref, A, b, lo, hi, slack_penalty=None):
+        return QPResult(np.clip(u_ref, lo, hi), "error")
+
+    monkeypatch.setattr(single, "solve_daqp", failing)
+    u, info = filt(UNI_X, ur, obs)
+    assert info.modified and not np.array_equal(u, np.clip(ur, model.u_min, model.u_max))
+    assert info.status != "optimal"
