@@ -8,6 +8,7 @@ import pytest
 
 import c3bf
 from c3bf.batch import BatchSafetyFilter
+from c3bf.batch.filter import numba_available
 from c3bf.filter.info import MODIFIED_TOL, ObstacleTerms, finish_step, prepare_terms
 from c3bf.geometry import Obstacle
 from c3bf.qp import QPResult
@@ -16,8 +17,11 @@ UNI_X = np.array([0.0, 0.0, 0.0, 1.0, 0.0])
 UNI_UREF = np.array([-0.375, 3.0])
 
 
-def _batch(model, x, ur, obs, **kw):
-    fb = BatchSafetyFilter(model, backend="numpy", **kw)
+BACKENDS = ["numpy"] + (["numba"] if numba_available() else [])
+
+
+def _batch(model, x, ur, obs, backend="numpy", **kw):
+    fb = BatchSafetyFilter(model, backend=backend, **kw)
     C = np.array([[o.center for o in obs]])
     V = np.array([[o.velocity for o in obs]])
     R = np.array([[o.radius for o in obs]])
@@ -30,19 +34,21 @@ def _batch(model, x, ur, obs, **kw):
     [Obstacle(center=[1e160, 0.0], radius=0.5, velocity=[-1e160, 0.0])],  # squares overflow: h = inf / NaN
     [Obstacle(center=[3.0, 0.0], radius=1e200)],  # an obstacle radius of 1e200
 ])
-def test_overflowing_magnitudes_are_refused_not_optimal(obs):
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_overflowing_magnitudes_are_refused_not_optimal(obs, backend):
     model = c3bf.make_model("unicycle")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         u, info = c3bf.SafetyFilter(model)(UNI_X, UNI_UREF, obs)
     assert info.status == "error"
     assert np.all(np.isfinite(u)) and np.all(u >= model.u_min) and np.all(u <= model.u_max)
-    ub, ib = _batch(model, UNI_X, UNI_UREF, obs)
+    ub, ib = _batch(model, UNI_X, UNI_UREF, obs, backend)
     assert ib.status[0] == "error"  # main: "optimal", u_ref unchanged
     np.testing.assert_array_equal(ub[0], u)
 
 
-def test_noise_level_input_direction_is_not_used():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_noise_level_input_direction_is_not_used(backend):
     # the car at a speed of 1e-14 m/s: the steering entry of L_g h is 1.5e-15 of the row
     model = c3bf.make_model("bicycle")
     kw = dict(u_min=[-5.0, -np.inf], u_max=[5.0, np.inf])
@@ -52,7 +58,7 @@ def test_noise_level_input_direction_is_not_used():
     u, info = c3bf.SafetyFilter(model, **kw)(x, ur, obs)
     assert abs(u[1]) < 1e3  # main: u = [-5, -1.8e14], "optimal"
     assert info.status == "infeasible"
-    ub, ib = _batch(model, x, ur, obs, **kw)
+    ub, ib = _batch(model, x, ur, obs, backend, **kw)
     assert ib.status[0] == info.status
     np.testing.assert_allclose(ub[0], u, rtol=1e-9, atol=1e-9)
 

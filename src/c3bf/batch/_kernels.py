@@ -35,6 +35,7 @@ from numba import njit, prange
 from c3bf._numba import qp as compiled_qp
 from c3bf.batch.filter import BarrierKind, ModelKind
 from c3bf.filter import Status
+from c3bf.filter.info import LG_NOISE_REL, MAGNITUDE_MAX, MODIFIED_TOL
 
 # kinematics and barrier codes (values of c3bf.batch.filter.ModelKind / BarrierKind)
 UNICYCLE = int(ModelKind.UNICYCLE)
@@ -308,6 +309,7 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
         gam = gamma
         noin = consts[_NOIN]
         k = 0  # present pairs so far (rows of the QP)
+        unusable = False
         for j in range(N):
             if has_mask and not M[im, j]:
                 h[i, j] = np.inf
@@ -337,9 +339,17 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
                 g0 = g0 - (hp0 * c00 + hp1 * c10)
                 g1 = g1 - (hp0 * c01 + hp1 * c11)
             scale = (abs(hp0) + abs(hp1)) + (abs(hv0) + abs(hv1)) + 1e-300
-            if max(abs(g0), abs(g1)) <= noin * scale:
+            gm = max(abs(g0), abs(g1))
+            if gm <= noin * scale:
                 fl |= 8
+            if abs(g0) <= LG_NOISE_REL * gm:  # rounding noise carries no constraint (filter.info.prepare_terms)
+                g0 = 0.0
+            if abs(g1) <= LG_NOISE_REL * gm:
+                g1 = 0.0
             bj = -(lf + gam * hh)
+            if not (math.isfinite(hh) and math.isfinite(lf) and math.isfinite(g0) and math.isfinite(g1)
+                    and math.isfinite(bj)) or max(abs(p0), abs(p1), abs(v0), abs(v1), abs(r)) > MAGNITUDE_MAX:
+                unusable = True
             h[i, j] = hh
             Lf[i, j] = lf
             Lg[i, j, 0] = g0
@@ -360,6 +370,13 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
             gg[n_present + q] = boxg[q]
             fixc[n_present + q] = box_fixed_coord[q]
             fixv[n_present + q] = box_fixed_value[q]
+        if unusable:  # overflowing or non-finite terms: refused (status ERROR, clip(u_ref)), as the single filter
+            u[i, 0] = min(max(ur0, lo[0]), hi[0])
+            u[i, 1] = min(max(ur1, lo[1]), hi[1])
+            code[i] = ERROR
+            finish_row(i, ur0, ur1, Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack,
+                       modified)
+            continue
         if n_present == 0:
             u0, u1, ok = ur0, ur1, True
         elif relaxed:  # the slack QP, compiled; the caller's DAQP only if it fails
@@ -433,9 +450,12 @@ def filter_batch_parallel(model_kind, model_param, barrier_kind, barrier_param, 
 
 @njit(**_INL)
 def finish_row(i, ur0, ur1, Lg, b, lo, hi, relaxed, ftol, u, code, residual, active, slack, modified):
-    """Never-NaN guard (status ERROR), residuals, slack, active set, status on violation, modified.
+    """The rule of :func:`c3bf.filter.info.finish_step` for one two-input row.
 
-    An OPTIMAL row that violates a constraint becomes RELAXED with ``relaxed`` (slack QP), else INFEASIBLE.
+    Never-NaN guard (status ERROR); ``u`` within ``MODIFIED_TOL`` of ``clip(u_ref)`` becomes
+    ``clip(u_ref)`` when that meets the constraints; residuals, slack, active set; an OPTIMAL row
+    with a residual below ``-ftol (1 + |b_j| + sum_k |L_g h_jk u_k|)`` (or NaN) or outside the box
+    becomes RELAXED with ``relaxed`` (slack QP), else INFEASIBLE; ``modified`` is ``u != u_ref``.
 
     A masked pair (``b = -inf``) reports residual 0, slack 0, not active.
     """
@@ -443,20 +463,35 @@ def finish_row(i, ur0, ur1, Lg, b, lo, hi, relaxed, ftol, u, code, residual, act
         u[i, 0] = min(max(ur0, lo[0]), hi[0])
         u[i, 1] = min(max(ur1, lo[1]), hi[1])
         code[i] = ERROR
-    viol = False
+    uc0 = min(max(ur0, lo[0]), hi[0])
+    uc1 = min(max(ur1, lo[1]), hi[1])
+    if ((u[i, 0] != uc0 or u[i, 1] != uc1) and abs(u[i, 0] - uc0) <= MODIFIED_TOL * (1.0 + abs(uc0))
+            and abs(u[i, 1] - uc1) <= MODIFIED_TOL * (1.0 + abs(uc1))):
+        near_ok = True
+        for j in range(b.shape[1]):
+            if b[i, j] == -np.inf:
+                continue
+            q0 = Lg[i, j, 0] * uc0
+            q1 = Lg[i, j, 1] * uc1
+            if not ((q0 + q1) - b[i, j] >= -ftol * (1.0 + abs(b[i, j]) + abs(q0) + abs(q1))):
+                near_ok = False
+        if near_ok:
+            u[i, 0] = uc0
+            u[i, 1] = uc1
+    viol = not (lo[0] <= u[i, 0] <= hi[0] and lo[1] <= u[i, 1] <= hi[1])
     for j in range(b.shape[1]):
         if b[i, j] == -np.inf:
             residual[i, j] = 0.0
             slack[i, j] = 0.0
             active[i, j] = False
             continue
-        res = (Lg[i, j, 0] * u[i, 0] + Lg[i, j, 1] * u[i, 1]) - b[i, j]
+        q0 = Lg[i, j, 0] * u[i, 0]
+        q1 = Lg[i, j, 1] * u[i, 1]
+        res = (q0 + q1) - b[i, j]
         residual[i, j] = res
-        sl = max(-res, 0.0)
-        slack[i, j] = sl
-        tol = 1.0 + abs(b[i, j])
-        active[i, j] = abs(res) <= 1e-6 * tol
-        if sl > ftol * tol:
+        slack[i, j] = max(-res, 0.0)
+        active[i, j] = abs(res) <= 1e-6 * (1.0 + abs(b[i, j]))
+        if not (res >= -ftol * (1.0 + abs(b[i, j]) + abs(q0) + abs(q1))):
             viol = True
     if viol and code[i] == OPTIMAL:
         code[i] = RELAXED if relaxed else INFEASIBLE
@@ -619,6 +654,7 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
         for k in range(m):
             urv[k] = U[i, k]
         k_present = 0
+        unusable = False
         for j in range(N):
             if has_mask and not M[im, j]:
                 h[i, j] = np.inf
@@ -671,7 +707,19 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
                     gmax = abs(g)
             if gmax <= noin * (sc_p + sc_v + 1e-300):
                 fl |= 8
+            big = abs(r) > MAGNITUDE_MAX
+            for q in range(m):
+                if abs(G[k_present, q]) <= LG_NOISE_REL * gmax:  # rounding noise (filter.info.prepare_terms)
+                    G[k_present, q] = 0.0
+                    Lg[i, j, q] = 0.0
+                if not math.isfinite(G[k_present, q]):
+                    big = True
+            for k in range(d):
+                if abs(pvec[k]) > MAGNITUDE_MAX or abs(vvec[k]) > MAGNITUDE_MAX:
+                    big = True
             bj = -(lf + gamma * hh)
+            if big or not (math.isfinite(hh) and math.isfinite(lf) and math.isfinite(bj)):
+                unusable = True
             h[i, j] = hh
             Lf[i, j] = lf
             b[i, j] = bj
@@ -680,7 +728,11 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
             gg[k_present] = bj
             k_present += 1
         code[i] = OPTIMAL
-        if k_present == 0:
+        if unusable:  # overflowing or non-finite terms: refused (status ERROR, clip(u_ref)), as the single filter
+            for k in range(m):
+                u[i, k] = min(max(urv[k], lo[k]), hi[k])
+            code[i] = ERROR
+        elif k_present == 0:
             for k in range(m):
                 u[i, k] = min(max(urv[k], lo[k]), hi[k])
         elif relaxed:  # the slack QP, compiled; the caller's DAQP only if it fails
@@ -736,7 +788,7 @@ def filter_rows_general_parallel(barrier_kind, barrier_param, gamma, POS, VEL, A
 
 @njit(**_INL)
 def finish_row_general(i, U, Lg, b, lo, hi, relaxed, ftol, u, code, residual, active, slack, modified):
-    """:func:`finish_row` for ``m`` inputs."""
+    """:func:`finish_row` for ``m`` inputs (the rule of :func:`c3bf.filter.info.finish_step`)."""
     m = U.shape[1]
     finite = True
     for k in range(m):
@@ -746,7 +798,34 @@ def finish_row_general(i, U, Lg, b, lo, hi, relaxed, ftol, u, code, residual, ac
         for k in range(m):
             u[i, k] = min(max(U[i, k], lo[k]), hi[k])
         code[i] = ERROR
+    differs = False
+    near = True
+    for k in range(m):
+        uc = min(max(U[i, k], lo[k]), hi[k])
+        if u[i, k] != uc:
+            differs = True
+        if not abs(u[i, k] - uc) <= MODIFIED_TOL * (1.0 + abs(uc)):
+            near = False
+    if differs and near:
+        near_ok = True
+        for j in range(b.shape[1]):
+            if b[i, j] == -np.inf:
+                continue
+            res = 0.0
+            mag = 0.0
+            for k in range(m):
+                q = Lg[i, j, k] * min(max(U[i, k], lo[k]), hi[k])
+                res += q
+                mag += abs(q)
+            if not (res - b[i, j] >= -ftol * (1.0 + abs(b[i, j]) + mag)):
+                near_ok = False
+        if near_ok:
+            for k in range(m):
+                u[i, k] = min(max(U[i, k], lo[k]), hi[k])
     viol = False
+    for k in range(m):
+        if not (lo[k] <= u[i, k] <= hi[k]):
+            viol = True
     for j in range(b.shape[1]):
         if b[i, j] == -np.inf:
             residual[i, j] = 0.0
@@ -754,15 +833,16 @@ def finish_row_general(i, U, Lg, b, lo, hi, relaxed, ftol, u, code, residual, ac
             active[i, j] = False
             continue
         res = 0.0
+        mag = 0.0
         for k in range(m):
-            res += Lg[i, j, k] * u[i, k]
+            q = Lg[i, j, k] * u[i, k]
+            res += q
+            mag += abs(q)
         res = res - b[i, j]
         residual[i, j] = res
-        sl = max(-res, 0.0)
-        slack[i, j] = sl
-        tol = 1.0 + abs(b[i, j])
-        active[i, j] = abs(res) <= 1e-6 * tol
-        if sl > ftol * tol:
+        slack[i, j] = max(-res, 0.0)
+        active[i, j] = abs(res) <= 1e-6 * (1.0 + abs(b[i, j]))
+        if not (res >= -ftol * (1.0 + abs(b[i, j]) + mag)):
             viol = True
     if viol and code[i] == OPTIMAL:
         code[i] = RELAXED if relaxed else INFEASIBLE
