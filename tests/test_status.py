@@ -9,7 +9,7 @@ import pytest
 import c3bf
 from c3bf.batch import BatchSafetyFilter
 from c3bf.batch.filter import numba_available
-from c3bf.filter.info import MODIFIED_TOL, ObstacleTerms, finish_step, prepare_terms
+from c3bf.filter.info import MODIFIED_TOL, ObstacleTerms, finish_step, prepare_terms, verify_rows
 from c3bf.geometry import Obstacle
 from c3bf.qp import QPResult
 
@@ -114,3 +114,32 @@ def test_slack_qp_failure_takes_the_fallback_not_clip_u_ref(monkeypatch):
     u, info = filt(UNI_X, ur, obs)
     assert info.modified and not np.array_equal(u, np.clip(ur, model.u_min, model.u_max))
     assert info.status != "optimal"
+
+
+def _term(lg, b):
+    return ObstacleTerms(1.0, -b, lg, b, 0, (0.0, 0.0), (0.0, 0.0), (1.0, 0.0), (0.0, 0.0), 0.5)
+
+
+def test_a_wrong_optimal_answer_is_not_reported_optimal():
+    box = ([-1.0, -6.0], [1.0, 6.0])
+    need = (_term((1.0, 0.0), 0.5),)  # u_0 >= 0.5
+    assert finish_step([0.0, 0.0], [0.1, 0.0], "optimal", need, *box, False)[1] == "infeasible"
+    assert finish_step([0.0, 0.0], [0.1, 0.0], "optimal", need, *box, True)[1] == "relaxed"
+    nan = (_term((1.0, 0.0), float("nan")),)  # a NaN residual never passes
+    assert finish_step([0.0, 0.0], [0.6, 0.0], "optimal", nan, *box, False)[1] != "optimal"
+    outside = finish_step([0.0, 0.0], [1.5, 0.0], "optimal", need, *box, False)  # outside the box
+    assert outside[1] != "optimal"
+    # the array form used by the batched filter follows the same rule
+    Lg = np.array([[[1.0, 0.0]], [[1.0, 0.0]]])
+    b = np.array([[0.5], [np.nan]])
+    _res, holds = verify_rows(Lg, b, np.array([[0.1, 0.0], [0.6, 0.0]]))
+    assert not holds.any()
+
+
+def test_the_filter_verifies_its_solver(monkeypatch):
+    filt = c3bf.SafetyFilter(c3bf.make_model("unicycle"))
+    obs = [Obstacle(center=[1.5, 0.0], radius=0.5, velocity=[-1.0, 0.0]), Obstacle(center=[1.5, 1.0], radius=0.3)]
+    ur = np.array([1.0, 0.0])
+    monkeypatch.setattr(filt._solver.active_set, "solve", lambda u_ref, A, b: (list(u_ref), "optimal"))
+    u, info = filt(UNI_X, ur, obs)
+    assert info.status == "infeasible" and np.array_equal(u, ur)  # the kernel's claim did not hold
