@@ -10,7 +10,7 @@ and some huge magnitudes.  For every case:
 * a ``u_ref`` inside the bounds that meets every constraint with room comes back unchanged
   (``u == u_ref``, ``modified`` False);
 * a case with an overflowing magnitude is never ``"optimal"``;
-* the batched filter (numpy backend) returns the same status and the same ``u`` (to 1e-6 (1 + |u|)).
+* the batched filter (numpy backend, and numba when installed) returns the same status and the same ``u`` (to 1e-6 (1 + |u|)).
 
 The default tier runs a fixed seed (fast); ``-m slow`` runs a larger sample.
 """
@@ -23,12 +23,14 @@ import pytest
 
 import c3bf
 from c3bf.batch import BatchSafetyFilter
+from c3bf.batch.filter import numba_available
 from c3bf.filter.info import FEAS_TOL
 from c3bf.geometry import Obstacle
 
 MODELS = ["unicycle", "bicycle", "bicycle-steer", "quadrotor", "point2d", "point3d"]
 #: single vs batch agreement on u
 U_TOL = 1e-6
+BACKENDS = ["numpy"] + (["numba"] if numba_available() else [])
 
 
 def _case(rng: np.random.Generator):
@@ -98,6 +100,7 @@ def _check(seed: int) -> str:
     assert np.all(u >= lo) and np.all(u <= hi), where
     if huge:
         assert info.status != "optimal", where
+        _check_batch(model, kw, x, ur, obstacles, u, info, where)
         return info.status
     bar = filt.barrier
     lies = [bar.lie(model, x, ob, filt.robot_radius, filt.margin) for ob in obstacles]
@@ -109,17 +112,22 @@ def _check(seed: int) -> str:
         room = [(_exact_residual(lie, ur, filt.gamma)) for lie in lies]
         if all(r > 1e-6 * s for r, s in room):
             assert info.status == "optimal" and np.array_equal(u, ur) and not info.modified, where
-    # the batched filter (numpy backend) on the same problem
-    fb = BatchSafetyFilter(model, backend="numpy", **kw)
+    _check_batch(model, kw, x, ur, obstacles, u, info, where)
+    return info.status
+
+
+def _check_batch(model, kw, x, ur, obstacles, u, info, where) -> None:
+    """The batched filter (numpy backend, and the compiled one when numba is installed) on the same problem."""
     C = np.array([[ob.center for ob in obstacles]])
     V = np.array([[ob.velocity for ob in obstacles]])
     R = np.array([[ob.radius for ob in obstacles]])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        ub, ib = fb(x[None], ur[None], centers=C, velocities=V, radii=R)
-    assert ib.status[0] == info.status, f"{where}; batch {ib.status[0]} {ub[0]}"
-    assert np.all(np.abs(ub[0] - u) <= U_TOL * (1.0 + np.abs(u))), f"{where}; batch u {ub[0]}"
-    return info.status
+    for backend in BACKENDS:
+        fb = BatchSafetyFilter(model, backend=backend, **kw)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ub, ib = fb(x[None], ur[None], centers=C, velocities=V, radii=R)
+        assert ib.status[0] == info.status, f"{where}; batch {backend} {ib.status[0]} {ub[0]}"
+        assert np.all(np.abs(ub[0] - u) <= U_TOL * (1.0 + np.abs(u))), f"{where}; batch {backend} u {ub[0]}"
 
 
 def test_status_property_fixed_seed():
