@@ -101,11 +101,14 @@ class FilterInfo:
     Attributes
     ----------
     status : str
-        ``"optimal"`` (every constraint and bound holds), ``"relaxed"`` (slack
-        was needed), ``"infeasible"`` (fallback used) or ``"error"``
-        (the labels of :class:`Status`).
+        ``"optimal"`` (every constraint and bound holds, verified after the
+        solve by :func:`finish_step`), ``"relaxed"`` (slack was needed),
+        ``"infeasible"`` (fallback used) or ``"error"`` (refused: non-finite
+        or overflowing terms; or a solver failure) (the labels of :class:`Status`;
+        docs/reliability.md, "What a status promises").
     modified : bool
-        ``u`` differs from ``u_ref``.
+        ``u`` differs from ``u_ref`` (a move within :data:`MODIFIED_TOL` of
+        ``clip(u_ref)`` is undone first, so this marks real interventions).
     solver : str
         ``"none"`` (no obstacle), ``"closed_form"``, ``"active_set"`` (the compiled
         QP, numba installed) or ``"daqp"``.
