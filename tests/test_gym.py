@@ -98,3 +98,31 @@ def test_vector_wrapper(batched):
 def test_wrapper_rejects_non_filter():
     with pytest.raises(c3bf.C3BFInputError):
         SafetyFilterWrapper(C3BFNavEnv(), object(), nav_state, nav_obstacles)
+
+
+def test_one_ulp_solver_moves_are_not_counted_as_interventions(monkeypatch):
+    def run(nudge: bool) -> tuple[int, int]:
+        env = _wrapped(n_obstacles=2, obstacle_speed=0.05)  # two obstacles: the QP solver, not the closed form
+        solver = env.filter._solver
+        real = solver.active_set.solve
+
+        def nudged(u_ref, A, b):  # the solver's answer moved by one ulp when it keeps u_ref (issue 10)
+            out = real(u_ref, A, b)
+            if out is not None and out[0] == list(u_ref):
+                return [float(np.nextafter(a, np.inf)) for a in u_ref], out[1]
+            return out
+
+        if nudge:
+            monkeypatch.setattr(solver.active_set, "solve", nudged)
+        env.reset(seed=1)
+        steps = 0
+        for _ in range(80):
+            _obs, _r, term, trunc, _info = env.step(np.array([0.3, 0.0], dtype=np.float32))
+            steps += 1
+            if term or trunc:
+                break
+        return env.interventions, steps
+
+    clean, steps = run(False)
+    assert 0 < clean < steps  # the filter does act on some steps, not all
+    assert run(True) == (clean, steps)  # main: every nudged step counted as an intervention
