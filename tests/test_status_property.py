@@ -10,7 +10,8 @@ and some huge magnitudes.  For every case:
 * a ``u_ref`` inside the bounds that meets every constraint with room comes back unchanged
   (``u == u_ref``, ``modified`` False);
 * a case with an overflowing magnitude is never ``"optimal"``;
-* the batched filter (numpy backend, and numba when installed) returns the same status and the same ``u`` (to 1e-6 (1 + |u|)).
+* the reference path (:meth:`SafetyFilter.call_reference`) and the batched filter (numpy backend, and
+  numba when installed) return the same status and the same ``u`` (to 1e-6 (1 + |u|)).
 
 The default tier runs a fixed seed (fast); ``-m slow`` runs a larger sample.
 """
@@ -94,9 +95,14 @@ def _check(seed: int) -> str:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         u, info = filt(x, ur, obstacles)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        u_ref_path, info_ref_path = filt.call_reference(x, ur, obstacles)
     lo, hi = filt.u_min, filt.u_max
     where = f"seed {seed}: {model.name}, {len(obstacles)} obstacles, status {info.status}, u {u}"
     assert np.all(np.isfinite(u)), where
+    assert info_ref_path.status == info.status, f"{where}; reference path {info_ref_path.status}"
+    assert np.all(np.abs(u_ref_path - u) <= U_TOL * (1.0 + np.abs(u))), f"{where}; reference path u {u_ref_path}"
     assert np.all(u >= lo) and np.all(u <= hi), where
     if huge:
         assert info.status != "optimal", where
