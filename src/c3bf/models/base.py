@@ -31,13 +31,14 @@ of row ``i`` (to the last bit where :mod:`math` and numpy agree).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
 import numpy as np
 
 from c3bf._checks import Registry
-from c3bf._math import columns, matvec
+from c3bf._math import FloatOrArray, columns, matvec, norm_last
 from c3bf.errors import C3BFInputError
 
 __all__ = [
@@ -47,7 +48,13 @@ __all__ = [
     "make_model",
     "available_models",
     "as_vector",
+    "LIMIT_GAIN",
+    "LimitRows",
 ]
+
+#: default gain ``k`` of the limit barriers ``h_dot + k h >= 0`` (1/s); with a zero-order hold of period
+#: ``dt`` a limit on an integrator state holds exactly at the samples when ``k dt <= 1`` (docs/validity.md)
+LIMIT_GAIN = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,6 +135,30 @@ def as_vector(value: Any, size: int, what: str) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         raise C3BFInputError(f"{what}: expected finite values, got {arr.tolist()}")
     return arr
+
+
+@dataclass(frozen=True, slots=True)
+class LimitRows:
+    """State-limit CBF rows ``A u >= b`` of a model at one state or a batch of states.
+
+    Each row is ``L_g h_l u >= -(L_f h_l + k h_l)`` for a limit barrier ``h_l``
+    (``h_l >= 0`` inside the limit).  Unpacking gives ``A, b, names``.
+
+    Attributes
+    ----------
+    A : ndarray, shape (..., L, m)
+    b : ndarray, shape (..., L)
+    names : tuple of str
+        One name per row (``"v_max"``, ``"v_rev"``, ...), the same for every batch row.
+    """
+
+    A: np.ndarray
+    b: np.ndarray
+    names: tuple[str, ...]
+
+    def __iter__(self):
+        """``(A, b, names)``, for unpacking."""
+        return iter((self.A, self.b, self.names))
 
 
 class Model:
@@ -221,6 +252,67 @@ class Model:
         bp = None if pk.vel_input is None else pk.vel_input.T.tolist()
         return pk.position.tolist(), pk.velocity.tolist(), pk.accel_drift.tolist(), pk.accel_input.T.tolist(), bp
 
+    # -- speed and state limits (issue 9 item 1) ----------------------------
+    def limit_defaults(self) -> dict[str, float]:
+        """The limit values of this model (from its parameters) and the limit gain ``"gain"`` (1/s).
+
+        The base model has no limits (empty dict); a subclass lists its limits
+        here and builds their rows in :meth:`limit_rows`.
+        """
+        return {}
+
+    def limit_values(self, overrides: Any = None) -> dict[str, float]:
+        """:meth:`limit_defaults` with ``overrides`` (a dict of name -> value > 0) applied.
+
+        Raises
+        ------
+        C3BFInputError
+            An unknown limit name or a value that is not a finite number (``v_min`` may be any finite
+            number below ``v_max``; the others must be > 0).
+        """
+        values = self.limit_defaults()
+        if overrides is None:
+            return values
+        if not isinstance(overrides, dict):
+            raise C3BFInputError(f"{self.name} limits: expected a dict of limit values, got {type(overrides).__name__}")
+        unknown = sorted(set(overrides) - set(values))
+        if unknown:
+            raise C3BFInputError(f"{self.name} limits: unknown limit(s) {unknown}; expected some of {sorted(values)}")
+        for key, val in overrides.items():
+            try:
+                num = float(val)
+            except (TypeError, ValueError):
+                raise C3BFInputError(f"{self.name} limits {key}: expected a number, got {val!r}") from None
+            if not math.isfinite(num) or (key != "v_min" and num <= 0):
+                raise C3BFInputError(f"{self.name} limits {key}: expected a finite number > 0, got {val!r}")
+            values[key] = num
+        if "v_min" in values and values["v_min"] >= values["v_max"]:
+            raise C3BFInputError(
+                f"{self.name} limits: expected v_min < v_max, got v_min={values['v_min']} v_max={values['v_max']}"
+            )
+        return values
+
+    def limit_rows(self, x: np.ndarray, values: dict[str, float] | None = None) -> LimitRows:
+        """The limit-CBF rows ``A u >= b`` at ``x`` (..., n) for the limit ``values``.
+
+        ``values`` is a dict from :meth:`limit_values` (None: the defaults).
+        The base model has no limits: ``A`` (..., 0, m), ``b`` (..., 0).
+        """
+        _, shape, _ = unpack_state(x, self.n, f"{self.name} state x")
+        return LimitRows(np.zeros(shape + (0, self.m)), np.zeros(shape + (0,)), ())
+
+    def speed(self, x: np.ndarray) -> FloatOrArray:
+        """The speed the speed limit bounds, m/s, for ``x`` (..., n): ``|v_v|`` by default."""
+        v = self.point(x).velocity
+        return norm_last(v)
+
+    def speed_limit(self, values: dict[str, float] | None = None) -> float:
+        """The largest speed the limits allow (``max(v_max, v_rev, -v_min)``), m/s; ``inf`` without limits."""
+        values = self.limit_defaults() if values is None else values
+        if "v_max" not in values:
+            return math.inf
+        return max(values["v_max"], values.get("v_rev", 0.0), -values.get("v_min", 0.0))
+
     # -- shared -------------------------------------------------------------
     @property
     def default_radius(self) -> float:
@@ -263,6 +355,30 @@ class Model:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.params!r})"
+
+
+def interval_rows(
+    items: list, m: int, shape: tuple[int, ...], gain: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Limit rows for states that integrate one input each, ``s_dot = u_i``, kept in ``[lo, hi]``.
+
+    ``items`` lists ``(s, i, lo, hi)``; each gives the two barriers
+    ``h = hi - s`` and ``h = s - lo`` (relative degree one), whose CBF
+    conditions ``h_dot + k h >= 0`` are the rows
+
+    .. math:: -u_i \\ge -k (hi - s), \\qquad u_i \\ge -k (s - lo).
+
+    Returns ``A`` (..., 2 len(items), m) and ``b`` (..., 2 len(items)).
+    """
+    L = 2 * len(items)
+    A = np.zeros(shape + (L, m))
+    b = np.empty(shape + (L,))
+    for j, (s, i, lo, hi) in enumerate(items):
+        A[..., 2 * j, i] = -1.0
+        A[..., 2 * j + 1, i] = 1.0
+        b[..., 2 * j] = -gain * (hi - s)
+        b[..., 2 * j + 1] = -gain * (s - lo)
+    return A, b
 
 
 _MODELS: Registry = Registry("model")

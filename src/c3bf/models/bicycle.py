@@ -40,7 +40,7 @@ import numpy as np
 
 from c3bf._math import broadcast_shape, cos, sin, stack_matrix, stack_vector
 from c3bf.errors import C3BFInputError
-from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
+from c3bf.models.base import LIMIT_GAIN, LimitRows, Model, PointKinematics, interval_rows, register_model, unpack_state
 
 
 @dataclass(frozen=True)
@@ -62,7 +62,9 @@ class BicycleParams:
     delta_max : float
         Steering-angle bound, rad; the slip-angle bound follows from eq. (3).
     v_max : float
-        Speed used by reference controllers, m/s.
+        Speed used by reference controllers and the forward-speed limit of
+        the safety filter (:meth:`~c3bf.models.base.Model.limit_rows`; the
+        reverse limit ``v_min`` defaults to ``-v_max``), m/s.
     """
 
     l_f: float = 0.2
@@ -103,6 +105,27 @@ class _BicycleBase(Model):
         p = self.params
         b = float(steering_to_slip(p.delta_max, p.l_f, p.l_r))
         return np.array([-p.a_max, -b]), np.array([p.a_max, b])
+
+    def limit_defaults(self) -> dict[str, float]:
+        """``v_max``, ``v_min`` (= ``-v_max``) from the parameters, and ``gain`` (1/s)."""
+        p = self.params
+        return {"v_max": p.v_max, "v_min": -p.v_max, "gain": LIMIT_GAIN}
+
+    def limit_rows(self, x: np.ndarray, values: dict[str, float] | None = None) -> LimitRows:
+        """Speed limits ``v_min <= v <= v_max``: ``v_dot = a``, so ``a <= k (v_max - v)``, ``a >= -k (v - v_min)``.
+
+        (Relative degree one; :func:`~c3bf.models.base.interval_rows`.)  The
+        slip angle is an input here, so its bound is the input box.
+        """
+        q = self.limit_defaults() if values is None else values
+        _, shape, (_, _, _, v) = unpack_state(x, 4, f"{self.name} state x")
+        A, b = interval_rows([(v, 0, q["v_min"], q["v_max"])], 2, shape, q["gain"])
+        return LimitRows(A, b, ("v_max", "v_min"))
+
+    def speed(self, x: np.ndarray):
+        """``|v|``, the speed the speed limits bound, m/s."""
+        _, _, (_, _, _, v) = unpack_state(x, 4, f"{self.name} state x")
+        return abs(v)
 
     def steering_to_slip(self, delta):
         """Steering angle ``delta`` -> slip angle ``beta`` for this car (rad)."""

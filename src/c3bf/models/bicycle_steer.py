@@ -35,8 +35,8 @@ gives, exactly,
 ``beta`` is computed as ``atan2(l_r sin delta, (l_f + l_r) cos delta)``, equal
 to eq. (3) for ``|delta| < pi/2`` and smooth (never NaN) for every ``delta``.
 The model does not clip ``delta``: ``delta_max`` is the hardware's steering
-bound, which the reference controller respects; keeping the *filtered*
-steering inside it needs a state constraint in the QP (issue 9, item 1).
+bound, which the reference controller respects and which the safety filter
+keeps as a limit barrier (:meth:`BicycleSteer.limit_rows`).
 
 Compare :class:`c3bf.models.bicycle.Bicycle` (registered ``bicycle``, the
 paper's small-slip model with the slip angle as input): there the cone is
@@ -53,7 +53,7 @@ import numpy as np
 
 from c3bf._math import FloatOrArray, atan2, cos, sin, stack_matrix, stack_vector
 from c3bf.errors import C3BFInputError
-from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
+from c3bf.models.base import LIMIT_GAIN, LimitRows, Model, PointKinematics, interval_rows, register_model, unpack_state
 from c3bf.models.bicycle import BicycleParams
 
 __all__ = ["BicycleSteer", "BicycleSteerParams"]
@@ -105,6 +105,30 @@ class BicycleSteer(Model):
     def _default_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         p = self.params
         return np.array([-p.a_max, -p.delta_rate_max]), np.array([p.a_max, p.delta_rate_max])
+
+    def limit_defaults(self) -> dict[str, float]:
+        """``v_max``, ``v_min`` (= ``-v_max``), ``delta_max`` from the parameters, and ``gain`` (1/s)."""
+        p = self.params
+        return {"v_max": p.v_max, "v_min": -p.v_max, "delta_max": p.delta_max, "gain": LIMIT_GAIN}
+
+    def limit_rows(self, x: np.ndarray, values: dict[str, float] | None = None) -> LimitRows:
+        """Speed ``v_min <= v <= v_max`` and steering ``|delta| <= delta_max`` as CBF rows.
+
+        ``v_dot = a``, ``delta_dot = omega_delta`` (relative degree one):
+        ``a <= k (v_max - v)``, ``a >= -k (v - v_min)``,
+        ``|omega_delta + k delta| <= k delta_max``
+        (:func:`~c3bf.models.base.interval_rows`), over batch axes (..., 5).
+        """
+        q = self.limit_defaults() if values is None else values
+        _, shape, (_, _, _, v, delta) = unpack_state(x, 5, f"{self.name} state x")
+        A, b = interval_rows([(v, 0, q["v_min"], q["v_max"]), (delta, 1, -q["delta_max"], q["delta_max"])],
+                             2, shape, q["gain"])
+        return LimitRows(A, b, ("v_max", "v_min", "delta_max", "delta_min"))
+
+    def speed(self, x: np.ndarray):
+        """``|v|``, the speed the speed limits bound, m/s."""
+        _, _, (_, _, _, v, _) = unpack_state(x, 5, f"{self.name} state x")
+        return abs(v)
 
     def slip(self, delta: FloatOrArray) -> tuple[FloatOrArray, FloatOrArray]:
         """Slip angle ``beta(delta)`` (eq. 3, via atan2) and its derivative ``beta'(delta)``; rad, 1.

@@ -12,7 +12,7 @@ import numpy as np
 
 from c3bf._math import broadcast_shape
 from c3bf.errors import C3BFInputError
-from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
+from c3bf.models.base import LIMIT_GAIN, LimitRows, Model, PointKinematics, register_model, unpack_state
 
 
 @dataclass(frozen=True)
@@ -26,7 +26,8 @@ class PointMassParams:
     a_max : float
         Symmetric per-axis acceleration bound, m/s^2.
     v_max : float
-        Speed used by reference controllers, m/s.
+        Speed used by reference controllers and the speed limit of the safety
+        filter (:meth:`_PointMass.limit_rows`), m/s.
     """
 
     radius: float = 0.1
@@ -45,6 +46,30 @@ class _PointMass(Model):
     def _default_bounds(self):
         a = self.params.a_max
         return -a * np.ones(self.dim), a * np.ones(self.dim)
+
+    def limit_defaults(self) -> dict[str, float]:
+        """``v_max`` from the parameters and ``gain`` (1/s)."""
+        return {"v_max": self.params.v_max, "gain": LIMIT_GAIN}
+
+    def limit_rows(self, x: np.ndarray, values: dict[str, float] | None = None) -> LimitRows:
+        """Speed limit ``|v| <= v_max`` as one CBF row, over batch axes (..., 2d).
+
+        .. math:: h = \\frac{v_{max}^2 - |v|^2}{2 v_{max}}, \\qquad
+                  \\dot h = -\\frac{v^T u}{v_{max}}, \\qquad
+                  -\\frac{v^T}{v_{max}} u \\ge -k h .
+
+        Relative degree one wherever ``v != 0`` (at ``v = 0``, ``h = v_max / 2 > 0``).
+        Under a zero-order hold of period ``dt`` the speed at the samples stays
+        below ``sqrt(v_max^2 + dt |u|^2 / k)`` (docs/validity.md).
+        """
+        q = self.limit_defaults() if values is None else values
+        d, vmax = self.dim, q["v_max"]
+        X, shape, _ = unpack_state(x, 2 * d, f"{self.name} state x")
+        v = X[..., d:]
+        h = (vmax * vmax - np.sum(v * v, axis=-1)) / (2.0 * vmax)
+        A = (-v / vmax)[..., None, :]
+        b = (-q["gain"] * h)[..., None]
+        return LimitRows(A, b, ("v_max",))
 
     def f(self, x: np.ndarray) -> np.ndarray:
         """``f(x) = [v, 0]`` for ``x`` (..., 2d); shape (..., 2d)."""

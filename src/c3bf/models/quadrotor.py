@@ -38,9 +38,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from c3bf._math import FloatOrArray, broadcast_shape, cos, cross, matvec, sin, stack_matrix, stack_vector, tan
+from c3bf._math import FloatOrArray, broadcast_shape, cos, cross, matvec, norm_last, sin, stack_matrix, stack_vector, tan
 from c3bf.errors import C3BFInputError
-from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
+from c3bf.models.base import LIMIT_GAIN, LimitRows, Model, PointKinematics, register_model, unpack_state
+
+#: smoothing of the norms in the speed-limit barrier, ``|z|_eps = sqrt(|z|^2 + eps^2) >= |z|``: of the
+#: reference-point velocity (m/s) and of the body rates (rad/s; large, so that the barrier's curvature
+#: ``l / eps`` stays small under a zero-order hold, at a cost of at most ``l eps`` = 5 cm/s of speed)
+LIMIT_EPS_V = 1e-2
+LIMIT_EPS_W = 1.0
 
 GRAVITY = 9.81
 #: ``S @ w == cross(w, e3)``
@@ -76,7 +82,8 @@ class QuadrotorParams:
     g : float
         Gravity, m/s^2.
     v_max : float
-        Speed used by reference controllers, m/s.
+        Speed used by reference controllers and the speed limit ``|p_dot| <= v_max``
+        of the safety filter (:meth:`Quadrotor.limit_rows`), m/s.
     """
 
     mass: float = 0.027
@@ -170,6 +177,52 @@ class Quadrotor(Model):
     def hover_thrust(self) -> float:
         """Per-rotor thrust that balances gravity, N."""
         return self.params.mass * self.params.g / 4.0
+
+    def limit_defaults(self) -> dict[str, float]:
+        """``v_max`` from the parameters and ``gain`` (1/s)."""
+        return {"v_max": self.params.v_max, "gain": LIMIT_GAIN}
+
+    def limit_rows(self, x: np.ndarray, values: dict[str, float] | None = None) -> LimitRows:
+        """Speed limit ``|p_dot| <= v_max`` as one CBF row of relative degree one in the thrusts.
+
+        ``p_dot`` itself has relative degree one only along the thrust axis
+        ``R e3``; the reference point's velocity ``v_v = p_dot + l R (omega x e3)``
+        has relative degree one in all four thrusts (module docstring), and
+        ``|p_dot| <= |v_v| + l |(omega_x, omega_y)|`` (``R`` is a rotation).  So the barrier
+
+        .. math:: h = v_{max} - |v_v|_{\\epsilon_v} - l\\,|(\\omega_x, \\omega_y)|_{\\epsilon_\\omega},
+                  \\qquad |z|_\\epsilon = \\sqrt{|z|^2 + \\epsilon^2}
+
+        (``LIMIT_EPS_V``, ``LIMIT_EPS_W``),
+
+        implies ``|p_dot| <= v_max`` where ``h >= 0``; with ``n_v = v_v / |v_v|_eps``,
+        ``n_w = (omega_x, omega_y) / |.|_eps`` and ``omega_dot = d_0 + I^-1 M u``,
+
+        .. math:: \\dot h = -n_v^T (a_0 + B_v u) - l\\, n_w^T (d_{0,xy} + (I^{-1}M)_{xy} u),
+
+        and the row ``h_dot + k h >= 0`` is ``A u >= b`` with
+        ``A = -n_v^T B_v - l n_w^T (I^-1 M)_xy``, ``b = n_v^T a_0 + l n_w^T d_0,xy - k h``.
+        """
+        q = self.limit_defaults() if values is None else values
+        X, shape, _ = unpack_state(x, 12, "quadrotor state x")
+        pk = self.point(X)
+        l = self.params.l
+        vv = pk.velocity
+        nv_norm = np.sqrt(np.sum(vv * vv, axis=-1) + LIMIT_EPS_V * LIMIT_EPS_V)
+        wxy = X[..., 9:11]
+        nw_norm = np.sqrt(np.sum(wxy * wxy, axis=-1) + LIMIT_EPS_W * LIMIT_EPS_W)
+        nv = vv / nv_norm[..., None]
+        nw = wxy / nw_norm[..., None]
+        h = q["v_max"] - nv_norm - l * nw_norm
+        d0 = self._omega_dot_drift(X[..., 9:12])[..., :2]
+        A = -np.einsum("...i,...ij->...j", nv, pk.accel_input) - l * (nw @ self._Iinv_M[:2])
+        b = np.sum(nv * pk.accel_drift, axis=-1) + l * np.sum(nw * d0, axis=-1) - q["gain"] * h
+        return LimitRows(A[..., None, :], b[..., None], ("v_max",))
+
+    def speed(self, x: np.ndarray):
+        """``|p_dot|``, the speed of the centre of mass, m/s."""
+        X, _, _ = unpack_state(x, 12, "quadrotor state x")
+        return norm_last(X[..., 3:6])
 
     def rotation(self, x: np.ndarray) -> np.ndarray:
         """Body-to-world rotation at state ``x`` (..., 12); shape (..., 3, 3)."""

@@ -29,7 +29,7 @@ import numpy as np
 
 from c3bf._math import broadcast_shape, cos, sin, stack_matrix, stack_vector
 from c3bf.errors import C3BFInputError
-from c3bf.models.base import Model, PointKinematics, register_model, unpack_state
+from c3bf.models.base import LIMIT_GAIN, LimitRows, Model, PointKinematics, interval_rows, register_model, unpack_state
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,10 @@ class UnicycleParams:
     a_max, alpha_max : float
         Symmetric input bounds, m/s^2 and rad/s^2.
     v_max, omega_max : float
-        Speed limits used by reference controllers (not enforced by the model), m/s, rad/s.
+        Forward speed and turn-rate limits, m/s, rad/s: used by the reference
+        controllers and, as limit barriers, by the safety filter
+        (:meth:`Unicycle.limit_rows`); the reverse-speed limit ``v_rev``
+        defaults to ``v_max``.
     """
 
     l: float = 0.05
@@ -83,6 +86,34 @@ class Unicycle(Model):
     def _default_bounds(self):
         p = self.params
         return np.array([-p.a_max, -p.alpha_max]), np.array([p.a_max, p.alpha_max])
+
+    def limit_defaults(self) -> dict[str, float]:
+        """``v_max``, ``v_rev`` (= ``v_max``), ``omega_max`` from the parameters, and ``gain`` (1/s)."""
+        p = self.params
+        return {"v_max": p.v_max, "v_rev": p.v_max, "omega_max": p.omega_max, "gain": LIMIT_GAIN}
+
+    def limit_rows(self, x: np.ndarray, values: dict[str, float] | None = None) -> LimitRows:
+        """Speed and turn-rate limits ``-v_rev <= v <= v_max``, ``|omega| <= omega_max`` as CBF rows.
+
+        ``v_dot = a`` and ``omega_dot = alpha``, so the barriers ``v_max - v``,
+        ``v + v_rev``, ``omega_max - omega``, ``omega_max + omega`` have relative
+        degree one and ``h_dot + k h >= 0`` reads
+
+        .. math:: a \\le k (v_{max} - v),\\quad a \\ge -k (v + v_{rev}),\\quad
+                  |\\alpha + k\\omega| \\le k\\,\\omega_{max}
+
+        (:func:`~c3bf.models.base.interval_rows`), over batch axes (..., 5).
+        """
+        q = self.limit_defaults() if values is None else values
+        _, shape, (_, _, _, v, w) = unpack_state(x, 5, "unicycle state x")
+        A, b = interval_rows([(v, 0, -q["v_rev"], q["v_max"]), (w, 1, -q["omega_max"], q["omega_max"])],
+                             2, shape, q["gain"])
+        return LimitRows(A, b, ("v_max", "v_rev", "omega_max", "omega_min"))
+
+    def speed(self, x: np.ndarray):
+        """``|v|``, the wheel-axle speed the speed limits bound, m/s."""
+        _, _, (_, _, _, v, _) = unpack_state(x, 5, "unicycle state x")
+        return abs(v)
 
     def f(self, x: np.ndarray) -> np.ndarray:
         """``f(x) = [v cos th, v sin th, omega, 0, 0]`` for ``x`` (..., 5); shape (..., 5)."""
