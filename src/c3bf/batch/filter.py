@@ -71,6 +71,7 @@ import numpy as np
 from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, flag_names, make_barrier
 from c3bf.errors import C3BFInputError
 from c3bf.filter import FEAS_TOL, FilterConfig, SafetyFilter, Status
+from c3bf.filter.info import ObstacleTerms
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.qp import enumeration, solve_daqp
@@ -100,6 +101,7 @@ class BarrierKind(IntEnum):
 _LABELS = np.array([s.label for s in sorted(Status)])
 _CODE_OF = {s.label: int(s) for s in Status}
 BACKENDS = ("auto", "numba", "numpy")
+_new_terms = tuple.__new__  # ObstacleTerms from a plain tuple
 
 
 def _single_filter(config: FilterConfig) -> SafetyFilter:
@@ -311,6 +313,11 @@ class BatchSafetyFilter:
         threading layer).  Off by default: the serial kernel is safe to call
         from threads and from forked worker processes (numba's GNU OpenMP layer
         is not fork-safe once used); same results either way.
+    limits : bool or dict, default False
+        The model's speed and state limits as hard rows (as :class:`c3bf.SafetyFilter`'s ``limits``,
+        whose default is True).  Off by default here for now: with limits on, every row goes through
+        the single filter's QP stage in Python (numpy backend; the compiled kernels have no limit
+        rows yet), row ``i`` equal to the single filter's answer.
     """
 
     def __init__(
@@ -328,9 +335,10 @@ class BatchSafetyFilter:
         max_obstacles: int = 20,
         backend: str = "auto",
         parallel: bool = False,
+        limits: bool | dict[str, float] = False,
     ) -> None:
         config = FilterConfig.from_args(model, barrier, gamma, weights, u_min, u_max, robot_radius, margin,
-                                        slack_penalty, fallback, owner="BatchSafetyFilter")
+                                        slack_penalty, fallback, limits, owner="BatchSafetyFilter")
         self.config = config
         # the single-state filter on the same options: the reference the batch equals row by row
         self.single = _single_filter(config)
@@ -362,7 +370,12 @@ class BatchSafetyFilter:
         self._box_fixed = fixed
         self._box_fixed_coord = np.array([c for c, _v in fixed], dtype=np.int64)
         self._box_fixed_value = np.array([v for _c, v in fixed], dtype=float)
-        self.backend = _resolve_backend(backend, model, config.barrier)
+        self.limits = config.limits
+        if self.limits is not None and backend == "numba":
+            raise C3BFInputError("BatchSafetyFilter backend='numba': the compiled kernels have no limit rows yet; "
+                                 "use limits=False or backend='numpy'/'auto'")
+        # rows with limits take the numpy path, each row through the single filter's QP stage
+        self.backend = "numpy" if self.limits is not None else _resolve_backend(backend, model, config.barrier)
         if self.backend == "numba":
             from c3bf.batch import _kernels
 
@@ -569,6 +582,25 @@ class BatchSafetyFilter:
                 u[k], status[k] = self._least_violation_row(i, U, A, bb)
         return u, status
 
+    def _limited(self, X, U, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
+        """Every row through the single filter's QP stage with the model's limit rows (``limits`` on).
+
+        Row ``i`` gets exactly the single filter's answer for the same constraints (one row at a time).
+        """
+        solver = self.single._solver
+        B = X.shape[0]
+        u = np.empty((B, self.m))
+        status = np.empty(B, dtype=object)
+        nan3 = (math.nan,) * self.d
+        for i in range(B):
+            A, bb = self._row_constraints(i, Lg, b, M)
+            terms = tuple(_new_terms(ObstacleTerms, (math.nan, math.nan, tuple(a), float(bj), 0, nan3, nan3, nan3,
+                                                     nan3, math.nan))
+                          for a, bj in zip(A.tolist(), bb.tolist()))
+            ui, info = solver.solve(U[i].tolist(), terms, 0.0, solver.limit_data(X[i]))
+            u[i], status[i] = ui, info.status
+        return u, status
+
     def _dense_qp(self, rows: np.ndarray, U, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
         """The hard-constraint QP of ``rows`` for any ``m``: ``u`` and a status code per row.
 
@@ -657,7 +689,9 @@ class BatchSafetyFilter:
         n_present = np.full(B, N) if M is None else M.sum(axis=1)
         u = np.clip(U, lo, hi)  # rows without a present obstacle: as the single filter without obstacles
         qp_rows = np.flatnonzero(n_present > 0)
-        if qp_rows.size and self.slack_penalty is not None:
+        if self.limits is not None:
+            u, status = self._limited(X, U, Lg, b, M)
+        elif qp_rows.size and self.slack_penalty is not None:
             u[qp_rows], status[qp_rows] = self._relaxed(qp_rows, U, Lg, b, M)
         elif qp_rows.size:
             if self.planar2:

@@ -72,6 +72,9 @@ class FilterConfig:
         Name of the least-violation fallback (a key of :data:`FALLBACKS`).
     relative_degree : int
         Relative degree of the barrier for the model (1 or 2).
+    limits : dict of str to float, or None
+        The model's speed/state limit values (:meth:`~c3bf.models.base.Model.limit_values`)
+        whose CBF rows the filter adds to the QP as hard constraints; None: no limits.
     """
 
     model: Model
@@ -88,6 +91,7 @@ class FilterConfig:
     slack_penalty: float | None
     fallback: str
     relative_degree: int
+    limits: dict[str, float] | None = None
 
     @property
     def m(self) -> int:
@@ -105,7 +109,7 @@ class FilterConfig:
             model=self.model, barrier=self.barrier, gamma=self.gamma,
             weights=self.W if self.w_diag is None else self.w_diag, u_min=self.u_min, u_max=self.u_max,
             robot_radius=self.robot_radius, margin=self.margin, slack_penalty=self.slack_penalty,
-            fallback=self.fallback,
+            fallback=self.fallback, limits=False if self.limits is None else dict(self.limits),
         )
 
     def replace(self, owner: str = "SafetyFilter", **changes: Any) -> "FilterConfig":
@@ -128,6 +132,7 @@ class FilterConfig:
         margin: float = 0.0,
         slack_penalty: float | None = None,
         fallback: str | None = None,
+        limits: bool | dict[str, float] = True,
         *,
         owner: str = "SafetyFilter",
         warn: bool = True,
@@ -153,6 +158,10 @@ class FilterConfig:
             ``rho > 0`` of the relaxed QP; None means hard constraints.
         fallback : {"penalty", "exact"}, optional
             The least-violation fallback of infeasible steps (default :data:`DEFAULT_FALLBACK`).
+        limits : bool or dict, default True
+            Add the model's speed and state limits (:meth:`~c3bf.models.base.Model.limit_rows`) to the
+            QP as hard constraints: True (the model's values), False (none), or a dict overriding some
+            values (e.g. ``{"v_max": 0.3, "gain": 5.0}``).
         owner : str
             Name used in error messages (the class being built).
         warn : bool
@@ -196,6 +205,14 @@ class FilterConfig:
         fallback = DEFAULT_FALLBACK if fallback is None else fallback
         if not isinstance(fallback, str) or fallback not in FALLBACKS:
             raise C3BFInputError(f"{owner} fallback: expected one of {sorted(FALLBACKS)}, got {fallback!r}")
+        if limits is True or limits is None:
+            limit_values = model.limit_values() or None
+        elif limits is False:
+            limit_values = None
+        elif isinstance(limits, dict):
+            limit_values = model.limit_values(limits) or None
+        else:
+            raise C3BFInputError(f"{owner} limits: expected True, False or a dict of limit values, got {limits!r}")
         degree = bar.relative_degree(model)
         if warn and degree > 1:
             warnings.warn(
@@ -219,6 +236,7 @@ class FilterConfig:
             slack_penalty=slack_penalty,
             fallback=fallback,
             relative_degree=degree,
+            limits=limit_values,
         )
 
 

@@ -103,6 +103,9 @@ class FilterInfo:
         ``L_g h_j u - b_j`` at the returned ``u``, per obstacle.
     m, d : int
         Input and workspace dimension (shapes of the empty arrays).
+    limits_active : tuple of str
+        Names of the model's limit rows (:meth:`~c3bf.models.base.Model.limit_rows`) holding with
+        equality or violated at ``u`` (empty when the filter has no limits or none binds).
     h, Lf_h : ndarray, shape (N,)
     Lg_h : ndarray, shape (N, m)
     residual : ndarray, shape (N,)
@@ -125,6 +128,7 @@ class FilterInfo:
     constraint_residuals: tuple[float, ...] = ()
     m: int = 0
     d: int = 0
+    limits_active: tuple[str, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -197,7 +201,8 @@ class FilterInfo:
 
 
 def new_info(
-    status: str, modified: bool, solver: str, solve_time_s: float, terms: tuple, residuals: tuple, m: int, d: int
+    status: str, modified: bool, solver: str, solve_time_s: float, terms: tuple, residuals: tuple, m: int, d: int,
+    limits_active: tuple = (),
 ) -> FilterInfo:
     """``FilterInfo(status, modified, solver, solve_time_s, terms, residuals, m, d)`` without the
     per-field cost of a frozen dataclass's ``__init__`` (the filter builds one per call)."""
@@ -211,5 +216,6 @@ def new_info(
         "constraint_residuals": residuals,
         "m": m,
         "d": d,
+        "limits_active": limits_active,
     })
     return info

@@ -33,17 +33,17 @@ from __future__ import annotations
 import math
 import time
 from functools import partial
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
 import numpy as np
 
 from c3bf._checks import MAX_OBSTACLES, count_at_most
 from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, LieBatch, paired, stack_obstacles
 from c3bf.filter.config import FilterConfig
-from c3bf.filter.info import FEAS_TOL, FilterInfo, ObstacleTerms, new_info
+from c3bf.filter.info import ACTIVE_TOL, FEAS_TOL, FilterInfo, ObstacleTerms, new_info
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
-from c3bf.qp import ActiveSetDriver, DaqpDriver, closed_form, solve_daqp
+from c3bf.qp import INF, ActiveSetDriver, DaqpDriver, closed_form, solve_daqp
 
 __all__ = ["SafetyFilter"]
 
@@ -109,9 +109,10 @@ class SafetyFilter:
         margin: float = 0.0,
         slack_penalty: float | None = None,
         fallback: str | None = None,
+        limits: bool | dict[str, float] = True,
     ) -> None:
         self._set_config(FilterConfig.from_args(
-            model, barrier, gamma, weights, u_min, u_max, robot_radius, margin, slack_penalty, fallback
+            model, barrier, gamma, weights, u_min, u_max, robot_radius, margin, slack_penalty, fallback, limits
         ))
 
     # -- options -------------------------------------------------------
@@ -146,6 +147,7 @@ class SafetyFilter:
     margin = _option("margin", doc="Safety margin, m.")
     slack_penalty = _option("slack_penalty", doc="``rho`` of the relaxed QP, or None.")
     fallback = _option("fallback", doc="Name of the least-violation fallback.")
+    limits = _option("limits", doc="The model's limit values the filter enforces, or None.")
 
     @property
     def m(self) -> int:
@@ -232,7 +234,7 @@ class SafetyFilter:
                 map(tuple, lie.v.tolist()), lie.r.tolist(),
             )
         )
-        return self._solver.solve(u_ref.tolist(), terms, t0)
+        return self._solver.solve(u_ref.tolist(), terms, t0, self._solver.limit_data(x))
 
     def __repr__(self) -> str:
         c = self._config
@@ -240,6 +242,20 @@ class SafetyFilter:
             f"SafetyFilter(model={c.model.name!r}, barrier={c.barrier!r}, gamma={c.gamma}, "
             f"robot_radius={c.robot_radius}, margin={c.margin})"
         )
+
+
+class _Limits(NamedTuple):
+    """The limit rows of one state split for the QP stage (:meth:`_StepSolver.limit_data`)."""
+
+    lo: list  #: input box tightened by the single-input limit rows (``+-INF`` for none)
+    hi: list
+    rows_A: list  #: every limit row for the QP (single-input rows with their clipped bounds)
+    rows_b: list
+    gen_A: list  #: the rows with more than one input (kept as rows in every solve)
+    gen_b: list
+    A: list  #: the model's rows as given, for the residuals
+    b: list
+    names: tuple
 
 
 class _StepSolver:
@@ -269,20 +285,80 @@ class _StepSolver:
         self.daqp = DaqpDriver(config.W, config.w_diag, config.lo, config.hi)
         self.active_set = ActiveSetDriver(config.W, config.lo, config.hi)
         self.least_violation = config.least_violation
+        self.limits = config.limits
+        self.model = config.model
 
-    def solve(self, ur: list, terms: tuple, t0: float) -> tuple[np.ndarray, FilterInfo]:
-        """``(u, info)`` for reference input ``ur`` (m floats) and ``terms`` (ObstacleTerms per obstacle)."""
+    def limit_data(self, x: Any) -> _Limits | None:
+        """The model's limit rows at state ``x`` split for the QP stage, or None without limits.
+
+        A row with a single coefficient ``+-1`` (``u_i >= c`` or ``u_i <= c``: the limits of states that
+        integrate one input) tightens the box; it is clipped to the input bounds first, so that the
+        limits never make the box empty (the input bounds are the actuator's, the limit then gives:
+        the input saturates toward the limit).  Other rows ("general") stay rows.
+        """
+        if self.limits is None:
+            return None
+        A, b, names = self.model.limit_rows(np.asarray(x, dtype=float), self.limits)
+        A, b = A.tolist(), b.tolist()
+        lo = list(self.umin)
+        hi = list(self.umax)
+        rows_A, rows_b, gen_A, gen_b = [], [], [], []
+        for row, bj in zip(A, b):
+            nz = [i for i, a in enumerate(row) if a != 0.0]
+            if len(nz) == 1 and abs(row[nz[0]]) == 1.0:
+                i = nz[0]
+                if row[i] > 0.0:  # u_i >= bj
+                    val = min(bj, self.umax[i])
+                    lo[i] = max(lo[i], val)
+                    rows_b.append(val)
+                else:  # -u_i >= bj, i.e. u_i <= -bj
+                    val = max(-bj, self.umin[i])
+                    hi[i] = min(hi[i], val)
+                    rows_b.append(-val)
+                rows_A.append(tuple(row))
+            else:
+                gen_A.append(tuple(row))
+                gen_b.append(bj)
+        rows_A += gen_A
+        rows_b += gen_b
+        lo = [v if math.isfinite(v) else -INF for v in lo]
+        hi = [v if math.isfinite(v) else INF for v in hi]
+        return _Limits(lo, hi, rows_A, rows_b, gen_A, gen_b, A, b, names)
+
+    def _project_limits(self, u: list, lim: _Limits) -> list:
+        """``u`` moved (in the ``W`` metric) onto the general limit rows within the tightened box.
+
+        Keeps the limits hard after a least-violation or slack solve of the obstacle rows.
+        """
+        if not lim.gen_A or all(sum(a * e for a, e in zip(row, u)) >= bj for row, bj in zip(lim.gen_A, lim.gen_b)):
+            return u
+        if len(lim.gen_A) == 1 and self.w is not None:
+            return closed_form(self.w, u, lim.gen_A[0], lim.gen_b[0], lim.lo, lim.hi)[0]
+        c = self.config
+        res = solve_daqp(c.W, np.array(u), np.array(lim.gen_A, dtype=float), np.array(lim.gen_b, dtype=float),
+                         np.array(lim.lo), np.array(lim.hi))
+        return res.u.tolist() if res.status != "error" else u
+
+    def solve(self, ur: list, terms: tuple, t0: float, lim: _Limits | None = None) -> tuple[np.ndarray, FilterInfo]:
+        """``(u, info)`` for reference input ``ur`` (m floats), ``terms`` (ObstacleTerms per obstacle) and
+        the limit rows ``lim`` (:meth:`limit_data`; None: no limits)."""
         k = len(terms)
-        if k == 0:
+        if k == 0 and (lim is None or not lim.gen_A):
             solver = "none"
-            u = [min(max(a, lo), hi) for a, lo, hi in zip(ur, self.umin, self.umax)]
+            lo, hi = (self.umin, self.umax) if lim is None else (lim.lo, lim.hi)
+            u = [min(max(a, lo), hi) for a, lo, hi in zip(ur, lo, hi)]
             status = "optimal"
-        elif k == 1 and self.closed_form_ok:
+        elif k == 1 and self.closed_form_ok and (lim is None or not lim.gen_A):
             solver = "closed_form"
             t = terms[0]
-            u, status = closed_form(self.w, ur, t.Lg_h, t.b, self.lo, self.hi)
+            if lim is None:
+                u, status = closed_form(self.w, ur, t.Lg_h, t.b, self.lo, self.hi)
+            else:
+                u, status = closed_form(self.w, ur, t.Lg_h, t.b, lim.lo, lim.hi)
+                if status == "infeasible":  # the box point maximising L_g h u: the limits stay hard
+                    u = self._project_limits(u, lim)
         else:
-            u, status, solver = self._solve_general(ur, terms)
+            u, status, solver = self._solve_general(ur, terms, lim)
         if not sum(u) * 0.0 == 0.0 and not all(map(math.isfinite, u)):  # never hand NaN to an actuator
             u = [min(max(a, lo), hi) for a, lo, hi in zip(ur, self.umin, self.umax)]
             status = "error"
@@ -296,10 +372,20 @@ class _StepSolver:
                 if -rj > FEAS_TOL * (1.0 + abs(t.b)):
                     status = "relaxed" if self.slack_penalty is not None else "infeasible"
                     break
-        info = new_info(status, u != ur, solver, time.perf_counter() - t0, terms, residuals, self.m, self.d)
+        active = ()
+        if lim is not None:
+            names = []
+            for row, bj, name in zip(lim.A, lim.b, lim.names):
+                rl = sum([a * e for a, e in zip(row, u)]) - bj
+                if rl <= ACTIVE_TOL * (1.0 + abs(bj)):
+                    names.append(name)
+                    if status == "optimal" and -rl > FEAS_TOL * (1.0 + abs(bj)):
+                        status = "infeasible"  # a limit the input bounds cannot meet (state beyond it)
+            active = tuple(names)
+        info = new_info(status, u != ur, solver, time.perf_counter() - t0, terms, residuals, self.m, self.d, active)
         return np.array(u), info
 
-    def _solve_general(self, ur: list, terms: tuple) -> tuple[list, str, str]:
+    def _solve_general(self, ur: list, terms: tuple, lim: _Limits | None = None) -> tuple[list, str, str]:
         """``(u, status, solver)``: the compiled active-set QP (numba installed; else, or if it fails or
         finds the problem infeasible, DAQP), or the slack QP through DAQP; then the least-violation fallback
         if infeasible."""
@@ -307,6 +393,9 @@ class _StepSolver:
         if c.slack_penalty is None:
             A = [t.Lg_h for t in terms]
             b = [t.b for t in terms]
+            if lim is not None:
+                A = A + lim.rows_A
+                b = b + lim.rows_b
             out = self.active_set.solve(ur, A, b)
             if out is not None and out[1] == "optimal":
                 solver = "active_set"
@@ -320,14 +409,22 @@ class _StepSolver:
                 return u, status, solver
         else:
             solver = "daqp"
+        if not terms:  # limit rows alone and infeasible (a state beyond a limit): nearest point to them
+            return self._project_limits([min(max(e, l), h) for e, l, h in zip(ur, lim.lo, lim.hi)], lim), \
+                "infeasible", solver
         A = np.array([t.Lg_h for t in terms], dtype=float).reshape(len(terms), self.m)
         b = np.array([t.b for t in terms], dtype=float)
+        # limits are hard: the obstacle rows relax inside the box the limits tighten, then the general limit
+        # rows are restored by a projection (docs/validity.md, "Speed and state limits")
+        lo, hi = (c.lo, c.hi) if lim is None else (np.array(lim.lo), np.array(lim.hi))
         if c.slack_penalty is not None:
-            relaxed = solve_daqp(c.W, np.array(ur), A, b, c.lo, c.hi, c.slack_penalty)
+            relaxed = solve_daqp(c.W, np.array(ur), A, b, lo, hi, c.slack_penalty)
             if relaxed.status != "infeasible":
-                return relaxed.u.tolist(), relaxed.status, solver
-        least = self.least_violation(c.W, np.array(ur), A, b, c.lo, c.hi)
-        return least.u.tolist(), least.status, solver
+                u = relaxed.u.tolist()
+                return (u if lim is None else self._project_limits(u, lim)), relaxed.status, solver
+        least = self.least_violation(c.W, np.array(ur), A, b, lo, hi)
+        u = least.u.tolist()
+        return (u if lim is None else self._project_limits(u, lim)), least.status, solver
 
 
 class _FastPath:
@@ -381,7 +478,7 @@ class _FastPath:
         terms = self.evaluate_planar(xl, obstacles) if self.d == 2 else self.evaluate_spatial(xl, obstacles)
         if terms is None:
             return None
-        return self.solver.solve(ur, terms, t0)
+        return self.solver.solve(ur, terms, t0, None if self.solver.limits is None else self.solver.limit_data(xl))
 
     def evaluate_planar(self, xl: list, obstacles: Sequence[Obstacle]) -> tuple | None:
         """Per-obstacle :class:`ObstacleTerms` for a 2D workspace (circles, ellipses), or None."""
