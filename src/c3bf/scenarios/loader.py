@@ -105,6 +105,8 @@ class FilterSpec:
     margin: float = 0.0
     slack_penalty: float | None = None
     options: dict = field(default_factory=dict)
+    #: the model's speed/state limits: True (on, the model's values), False, or a dict of overrides
+    limits: bool | dict = True
 
 
 @dataclass(frozen=True)
@@ -256,7 +258,7 @@ _AGENT = {"name": False, "model": False, "params": False, "state": True, "radius
           "reference": True, "filter": False}
 _REFERENCE = {"type": True, "goal": False, "velocity": False, "speed": False, "tolerance": False, "gains": False}
 _FILTER = {"barrier": False, "gamma": False, "u_min": False, "u_max": False, "weights": False,
-           "margin": False, "slack_penalty": False, "options": False}
+           "margin": False, "slack_penalty": False, "options": False, "limits": False}
 _OBSTACLE = {"name": False, "shape": True, "center": True, "velocity": False, "radius": False,
              "axes": False, "axis": False, "height": False}
 _SHAPES = {
@@ -349,7 +351,17 @@ def _filter(ctx: _Ctx, v: Any, path: str, m: int, base: FilterSpec | None = None
             else b.slack_penalty
         ),
         options={k: float(o) for k, o in options.items()},
+        limits=_limits(ctx, t.get("limits", b.limits), _join(path, "limits")),
     )
+
+
+def _limits(ctx: _Ctx, value: Any, path: str) -> bool | dict:
+    """``[filter] limits``: true, false or a table of limit values (numbers; the filter checks the names)."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, dict):
+        return {str(k): _number(ctx, v, _join(path, str(k))) for k, v in value.items()}
+    raise ctx.fail(path, "true, false or a table of limit values (e.g. {v_max = 0.3})", value)
 
 
 def _check_bounds(ctx: _Ctx, path: str, u_min, u_max, min_given: bool, max_given: bool,

@@ -82,6 +82,7 @@ class _Agent:
             u_max=None if fs.u_max is None else np.array(fs.u_max),
             robot_radius=self.radius,
             margin=fs.margin,
+            limits=fs.limits,
         )
         probe_name = fs.barrier if name == "none" else name
         opts = fs.options if probe_name == fs.barrier else {}
@@ -264,6 +265,10 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
                 cruise_speed=float(ag.ref.speed),
                 goal_tolerance=float(ag.spec.reference.tolerance),
                 h_barrier=ag.h_barrier,
+                speed=np.asarray(ag.model.speed(np.array(r["x"]).reshape(nT, ag.model.n)), dtype=float),
+                speed_limit=float(ag.model.speed_limit(ag.filter.limits if ag.filter is not None
+                                                      and ag.filter.limits is not None else None)),
+                limits=bool(ag.filter is not None and ag.filter.limits is not None),
             )
         )
     nrow = traces[0].t.shape[0]

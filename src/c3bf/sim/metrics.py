@@ -26,6 +26,12 @@ from the start to the goal, or of the target velocity) and the start ``p_0``:
 * ``stopped_short``: the robot ends slower than 10 % of its cruise speed, away from
   its goal, behind every obstacle it started behind, and never passed one;
 * ``final_speed_mps``, ``final_goal_distance_m``.
+* ``peak_speed``: the largest speed the model's speed limit bounds
+  (:meth:`~c3bf.models.base.Model.speed`: ``|v|`` of the unicycle and the cars,
+  ``|v|`` of the point masses, ``|p_dot|`` of the quadrotor) over the control
+  instants, m/s, against ``speed_limit`` (the limit the filter enforced, or the
+  model's when ``limits`` is false); the top level of a multi-agent run shows
+  the largest peak and the smallest limit.
 
 For several agents the top level holds worst-case aggregates (any collision,
 smallest clearance and ``h``, all goals reached, sums of infeasible steps, ...)
@@ -111,6 +117,9 @@ def agent_metrics(tr: AgentTrace, obstacle_centers: np.ndarray, obstacles: list,
         "max_lateral_deviation_m": float(lateral.max()),
         "final_along_track_m": float(along[-1]),
         "cruise_speed_mps": _f(tr.cruise_speed),
+        "peak_speed": _f(float(np.max(tr.speed))) if tr.speed is not None and tr.speed.size else None,
+        "speed_limit": _f(tr.speed_limit),
+        "limits": tr.limits,
     }
     if tr.goal is not None:
         gd = np.linalg.norm(pos - tr.goal[None, :], axis=1)
@@ -188,6 +197,8 @@ def compute_metrics(result: SimResult) -> dict:
             "min_forward_speed_mps": min(m["min_forward_speed_mps"] for m in per),
             "max_lateral_deviation_m": max(m["max_lateral_deviation_m"] for m in per),
             "stopped_short": any(m["stopped_short"] for m in per),
+            "peak_speed": max((m["peak_speed"] for m in per if m["peak_speed"] is not None), default=None),
+            "speed_limit": min((m["speed_limit"] for m in per if m["speed_limit"] is not None), default=None),
         }
     top["scenario"] = result.scenario
     top["barrier"] = result.meta.get("barrier", result.agents[0].barrier if result.agents else None)

@@ -65,6 +65,12 @@ class AgentTrace:
         Distance at which the goal counts as reached, m.
     h_barrier : str
         Barrier whose values fill ``h`` (the scenario's barrier for unfiltered runs).
+    speed : ndarray, shape (T,) or None
+        The speed the model's speed limit bounds (:meth:`~c3bf.models.base.Model.speed`), m/s.
+    speed_limit : float
+        The speed limit in force (the model's default when the filter has no limits), m/s.
+    limits : bool
+        Whether the filter enforced the model's limits.
     """
 
     name: str
@@ -90,6 +96,9 @@ class AgentTrace:
     cruise_speed: float = float("nan")
     goal_tolerance: float = 0.1
     h_barrier: str = ""
+    speed: np.ndarray | None = None
+    speed_limit: float = float("inf")
+    limits: bool = False
 
 
 @dataclass
