@@ -35,7 +35,7 @@ def _viol(A, b, u):
 def _filter_problems(model_name: str, count: int, seed: int) -> list:
     """Infeasible CBF-QPs of real filter calls: random states, 5-50 obstacles 0.5-3 m around."""
     model = c3bf.make_model(model_name)
-    filt = SafetyFilter(model, "c3bf")
+    filt = SafetyFilter(model, "c3bf", limits=False)
     rng = np.random.default_rng(seed)
     d = model.dim
     out = []
@@ -140,8 +140,8 @@ def test_filter_exact_fallback_never_worse_than_penalty(model_name):
     """SafetyFilter(fallback="exact"), fast path and reference path, on infeasible filter calls."""
     rng = np.random.default_rng(5)
     model = c3bf.make_model(model_name)
-    exact = SafetyFilter(model, "c3bf", fallback="exact")
-    penalty = SafetyFilter(model, "c3bf", fallback="penalty")
+    exact = SafetyFilter(model, "c3bf", fallback="exact", limits=False)
+    penalty = SafetyFilter(model, "c3bf", fallback="penalty", limits=False)
     seen = 0
     for _ in range(200):
         if seen >= 8:

@@ -122,10 +122,10 @@ def test_fast_equals_reference_random(model_name, barrier):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # ellipse: relative degree 2 warning
         filters = [
-            SafetyFilter(model, barrier),
-            SafetyFilter(model, barrier, gamma=2.5, margin=0.05, robot_radius=0.2),
-            SafetyFilter(model, barrier, weights=rng.uniform(0.3, 3.0, model.m)),
-            SafetyFilter(model, barrier, u_min=-np.inf, u_max=np.inf),
+            SafetyFilter(model, barrier, limits=False),
+            SafetyFilter(model, barrier, gamma=2.5, margin=0.05, robot_radius=0.2, limits=False),
+            SafetyFilter(model, barrier, weights=rng.uniform(0.3, 3.0, model.m), limits=False),
+            SafetyFilter(model, barrier, u_min=-np.inf, u_max=np.inf, limits=False),
         ]
     for trial in range(60):
         f = filters[trial % len(filters)]
@@ -347,7 +347,7 @@ def test_projected_long_cylinders_on_the_fast_path(model_name, barrier):
     """Unbounded cylinders along random axes (projection P = I - n n^T) among spheres: fast == reference."""
     rng = np.random.default_rng(zlib.crc32(f"cyl/{model_name}/{barrier}".encode()))
     model = c3bf.make_model(model_name)
-    f = SafetyFilter(model, barrier)
+    f = SafetyFilter(model, barrier, limits=False)
     statuses = set()
     for _ in range(25):
         x = _random_state(rng, model)

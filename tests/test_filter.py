@@ -168,7 +168,7 @@ def test_filter_output_feasible_and_optimal(n_obs, weights):
         elif weights == "full":
             Q = rng.normal(size=(model.m, model.m))
             W = Q @ Q.T + np.eye(model.m)
-        filt = SafetyFilter(model, "c3bf", weights=W)
+        filt = SafetyFilter(model, "c3bf", weights=W, limits=False)
         u_ref = np.array([1.5, 0.0])
         u, info = filt(x, u_ref, obstacles)
         assert np.all(u >= model.u_min) and np.all(u <= model.u_max)
@@ -207,12 +207,12 @@ def test_safe_reference_comes_back_unchanged():
     model = c3bf.make_model("point2d")
     x = np.array([0.0, 0.0, -0.5, 0.0])  # moving away from the obstacle
     obs = Obstacle([2.0, 0.0], radius=0.3)
-    filt = SafetyFilter(model, "c3bf")
+    filt = SafetyFilter(model, "c3bf", limits=False)
     u_ref = np.array([-0.3, 0.2])
     u, info = filt(x, u_ref, [obs])
     assert info.status == "optimal" and not info.modified
     np.testing.assert_array_equal(u, u_ref)
-    u, info = SafetyFilter(model, "c3bf", weights=np.array([[2.0, 0.5], [0.5, 1.0]]))(x, u_ref, [obs, obs.at(1.0)])
+    u, info = SafetyFilter(model, "c3bf", weights=np.array([[2.0, 0.5], [0.5, 1.0]]), limits=False)(x, u_ref, [obs, obs.at(1.0)])
     np.testing.assert_array_equal(u, u_ref)
     u, info = filt(x, u_ref, [])
     assert info.solver == "none" and np.array_equal(u, u_ref)
@@ -272,12 +272,12 @@ def test_bounds_inside_qp_not_clipped_afterwards():
     model = c3bf.make_model("point2d", a_max=1.0)
     x = np.array([0.0, 0.0, 1.0, 0.0])
     obs = Obstacle([1.5, 0.1], radius=0.3)
-    filt = SafetyFilter(model, "c3bf")
+    filt = SafetyFilter(model, "c3bf", limits=False)
     u, info = filt(x, np.array([1.0, 0.0]), [obs])
     assert info.status == "optimal"
     assert np.all(np.abs(u) <= 1.0) and info.residual[0] >= -1e-9
     # the unbounded minimiser leaves the box: bounds were active inside the QP
-    free, _ = SafetyFilter(model, "c3bf", u_min=-np.inf, u_max=np.inf)(x, np.array([1.0, 0.0]), [obs])
+    free, _ = SafetyFilter(model, "c3bf", u_min=-np.inf, u_max=np.inf, limits=False)(x, np.array([1.0, 0.0]), [obs])
     assert np.abs(free).max() > 1.0
 
 

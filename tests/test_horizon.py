@@ -263,6 +263,6 @@ def test_batch_filter_rows_equal_single_filter():
     V = np.array([o.velocity for o in obs])
     R = np.array([o.radius for o in obs])
     U = BatchSafetyFilter(model, barrier, margin=0.02)(X, U_ref, C, V, R)[0]
-    single = c3bf.SafetyFilter(model, barrier, margin=0.02)
+    single = c3bf.SafetyFilter(model, barrier, margin=0.02, limits=False)
     for i in range(6):
         np.testing.assert_allclose(U[i], single(X[i], U_ref[i], obs)[0], rtol=0, atol=1e-9)
