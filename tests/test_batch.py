@@ -115,7 +115,7 @@ def _scalar_run(model_name, barrier, sc, duration, control_dt=0.05, substeps=5):
     """The same closed loop, one scenario at a time: SafetyFilter, c3bf.control's law, the model's own plant."""
     model = c3bf.make_model(model_name)
     plant = model.plant()
-    filt = None if barrier is None else SafetyFilter(model, barrier)
+    filt = None if barrier is None else SafetyFilter(model, barrier, limits=False)
     dt = control_dt / substeps
     out = []
     for b in range(sc["x0"].shape[0]):

@@ -53,7 +53,7 @@ def test_every_model_matches_single_filter(model_name, barrier, qp, monkeypatch)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         bf = BatchSafetyFilter(model, barrier, gamma=1.1, backend=backend)
-        single = c3bf.SafetyFilter(model, barrier, gamma=1.1)
+        single = c3bf.SafetyFilter(model, barrier, gamma=1.1, limits=False)
     assert bf.backend == backend
     seen, modified = set(), 0
     for N, cyl in ((1, False), (4, True), (6, False)):

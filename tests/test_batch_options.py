@@ -72,7 +72,7 @@ def test_every_option_combination_matches_single_filter(backend, model_name):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             bf = BatchSafetyFilter(model, "c3bf", backend=backend, **_kwargs(opt, model.m))
-        single = c3bf.SafetyFilter(model, "c3bf", **_kwargs(opt, model.m))
+        single = c3bf.SafetyFilter(model, "c3bf", **_kwargs(opt, model.m), limits=False)
         assert (bf.slack_penalty, bf.fallback) == (opt["slack_penalty"], opt["fallback"])
         if backend == "numba":  # the compiled backend solves the slack QP itself
 

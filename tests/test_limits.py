@@ -75,10 +75,12 @@ def test_limit_rows_are_the_cbf_conditions_of_the_limit_barriers(name):
         np.testing.assert_allclose(bb[0], b, rtol=1e-13, atol=1e-15)
 
 
-def _head_on_turtlebot(limits):
-    """A TurtleBot3 at 0.22 m/s, an obstacle head-on at 3x its speed (issue 9): min and max of v, statuses."""
+def _head_on_turtlebot(limits, pair=False):
+    """A TurtleBot3 at 0.22 m/s, an obstacle head-on at 3x its speed (issue 9): min and max of v, infos.
+
+    ``pair``: a full weight ``W`` (the general QP instead of the closed form)."""
     model = c3bf.make_model("unicycle")
-    f = SafetyFilter(model, "c3bf", limits=limits)
+    f = SafetyFilter(model, "c3bf", limits=limits, weights=[[1.0, 0.1], [0.1, 1.0]] if pair else None)
     x = np.array([0.0, 0.0, 0.0, 0.22, 0.0])
     c, cv, dt = np.array([3.0, 0.0]), np.array([-0.66, 0.0]), 0.05
     vs, infos = [], []
@@ -98,6 +100,25 @@ def test_head_on_turtlebot_keeps_its_speed_limits():
     assert vmax <= 0.22 + 1e-9 and vmin >= -0.22 - 1e-9
     free_min, _, _ = _head_on_turtlebot(False)
     assert free_min < -0.5  # the escape the limits forbid
+
+
+@pytest.mark.parametrize("weights", [None, [[1.0, 0.1], [0.1, 1.0]], "two obstacles"])
+def test_limits_stay_hard_in_a_conflict(weights):
+    """At the reverse limit with an obstacle closing fast head-on, every path (closed form, general QP
+    with a full W, two obstacles) keeps ``a >= 0``, reports 'infeasible' and names ``v_rev``."""
+    model = c3bf.make_model("unicycle")
+    W = None if weights == "two obstacles" else weights
+    f = SafetyFilter(model, "c3bf", weights=W)
+    x = np.array([0.0, 0.0, 0.0, -0.22, 0.0])
+    obs = [Obstacle(center=[0.8, 0.0], velocity=[-0.66, 0.0], radius=0.2)]
+    if weights == "two obstacles":
+        obs.append(Obstacle(center=[0.8, 0.05], velocity=[-0.66, 0.0], radius=0.2))
+    for call in (f, f.call_reference):
+        u, info = call(x, np.zeros(2), obs)
+        assert info.status == "infeasible" and "v_rev" in info.limits_active
+        assert u[0] >= -1e-9  # a >= -k (v + v_rev) = 0: no more reverse acceleration
+        assert info.slack.max() > 0  # the safety row gave
+        assert (info.solver == "closed_form") == (weights is None)
 
 
 def test_safety_gives_way_to_the_limits_and_says_so():
