@@ -221,6 +221,9 @@ def test_scenario_limits_key():
     d = dict(base, filter=dict(base.get("filter", {}), limits="on"))
     with pytest.raises(ScenarioError, match="limits"):
         parse_scenario(d)
+    d = dict(base, filter=dict(base.get("filter", {}), limits={"delta_max": 0.3}))  # a car's limit
+    with pytest.raises(ScenarioError, match="filter.limits.*unknown limit"):
+        parse_scenario(d)
 
 
 @pytest.mark.slow

@@ -364,6 +364,15 @@ def _limits(ctx: _Ctx, value: Any, path: str) -> bool | dict:
     raise ctx.fail(path, "true, false or a table of limit values (e.g. {v_max = 0.3})", value)
 
 
+def _check_limits(ctx: _Ctx, path: str, model: Any, spec: FilterSpec) -> None:
+    """A ``limits`` table names limits of the model, with valid values (:meth:`Model.limit_values`)."""
+    if isinstance(spec.limits, dict):
+        try:
+            model.limit_values(spec.limits)
+        except C3BFInputError as exc:
+            raise ctx.fail(path, f"limits of the {model.name} model ({exc})", spec.limits) from None
+
+
 def _check_bounds(ctx: _Ctx, path: str, u_min, u_max, min_given: bool, max_given: bool,
                   bounds: tuple[Any, Any] | None) -> None:
     """``u_min < +inf``, ``u_max > -inf`` and ``u_min <= u_max`` per entry (the model's bounds where not given)."""
@@ -534,6 +543,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", *, allow_lon
     ref = _reference(ctx, top["reference"], "reference", model.dim)
     _check_reference(ctx, "reference", "robot.params", model, params, state, ref)
     filt = _filter(ctx, top.get("filter", {}), "filter", model.m, bounds=(model.u_min, model.u_max))
+    _check_limits(ctx, "filter.limits", model, filt)
     rname = _string(ctx, robot["name"], "robot.name") if "name" in robot else "robot"
     agents = [AgentSpec(rname, mname, params, state, radius, ref, filt)]
 
@@ -559,6 +569,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", *, allow_lon
         if "filter" in t:
             afilt = _filter(ctx, t["filter"], _join(path, "filter"), amodel.m,
                             base=filt if amodel.m == model.m else None, bounds=(amodel.u_min, amodel.u_max))
+            _check_limits(ctx, _join(path, "filter.limits"), amodel, afilt)
         else:
             if amodel.m != model.m:
                 raise ctx.fail(_join(path, "filter"), "a [filter] table (its model differs from the robot's)",
