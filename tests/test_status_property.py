@@ -49,6 +49,7 @@ def _case(rng: np.random.Generator):
         margin=float(rng.choice([0.0, 0.1])),
         u_min=lo, u_max=hi,
         weights=None if rng.random() < 0.4 else rng.uniform(0.2, 5.0, model.m),
+        limits=False,  # the obstacle QP's promises; the state-limit rows have their own tests (test_limits.py)
     )
     x = rng.normal(size=model.n)
     if name == "quadrotor":

@@ -71,6 +71,9 @@ class FilterConfig:
         Name of the least-violation fallback (a key of :data:`FALLBACKS`).
     relative_degree : int
         Relative degree of the barrier for the model (1 or 2).
+    limits : dict of str to float, or None
+        The model's speed/state limit values (:meth:`~c3bf.models.base.Model.limit_values`)
+        whose CBF rows the filter adds to the QP as hard constraints; None: no limits.
     """
 
     model: Model
@@ -87,6 +90,7 @@ class FilterConfig:
     slack_penalty: float | None
     fallback: str
     relative_degree: int
+    limits: dict[str, float] | None = None
 
     @property
     def m(self) -> int:
@@ -104,7 +108,7 @@ class FilterConfig:
             model=self.model, barrier=self.barrier, gamma=self.gamma,
             weights=self.W if self.w_diag is None else self.w_diag, u_min=self.u_min, u_max=self.u_max,
             robot_radius=self.robot_radius, margin=self.margin, slack_penalty=self.slack_penalty,
-            fallback=self.fallback,
+            fallback=self.fallback, limits=False if self.limits is None else dict(self.limits),
         )
 
     def replace(self, owner: str = "SafetyFilter", **changes: Any) -> "FilterConfig":
@@ -127,6 +131,7 @@ class FilterConfig:
         margin: float = 0.0,
         slack_penalty: float | None = None,
         fallback: str | None = None,
+        limits: bool | dict[str, float] = True,
         *,
         owner: str = "SafetyFilter",
         warn: bool = True,
@@ -152,6 +157,10 @@ class FilterConfig:
             ``rho > 0`` of the relaxed QP; None means hard constraints.
         fallback : {"penalty", "exact"}, optional
             The least-violation fallback of infeasible steps (default :data:`DEFAULT_FALLBACK`).
+        limits : bool or dict, default True
+            Add the model's speed and state limits (:meth:`~c3bf.models.base.Model.limit_rows`) to the
+            QP as hard constraints: True (the model's values), False (none), or a dict overriding some
+            values (e.g. ``{"v_max": 0.3, "gain": 5.0}``).
         owner : str
             Name used in error messages (the class being built).
         warn : bool
@@ -192,6 +201,14 @@ class FilterConfig:
         fallback = DEFAULT_FALLBACK if fallback is None else fallback
         if not isinstance(fallback, str) or fallback not in FALLBACKS:
             raise fail(f"{owner} fallback", f"one of {sorted(FALLBACKS)}", fallback)
+        if limits is True or limits is None:
+            limit_values = model.limit_values() or None
+        elif limits is False:
+            limit_values = None
+        elif isinstance(limits, dict):
+            limit_values = model.limit_values(limits) or None
+        else:
+            raise fail(f"{owner} limits", "True, False or a dict of limit values", limits)
         degree = bar.relative_degree(model)
         if warn and degree > 1:
             warnings.warn(
@@ -215,6 +232,7 @@ class FilterConfig:
             slack_penalty=slack_penalty,
             fallback=fallback,
             relative_degree=degree,
+            limits=limit_values,
         )
 
 

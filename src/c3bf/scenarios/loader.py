@@ -105,6 +105,8 @@ class FilterSpec:
     margin: float = 0.0
     slack_penalty: float | None = None
     options: dict = field(default_factory=dict)
+    #: the model's speed/state limits: True (on, the model's values), False, or a dict of overrides
+    limits: bool | dict = True
 
 
 @dataclass(frozen=True)
@@ -259,7 +261,7 @@ _AGENT = {"name": False, "model": False, "params": False, "state": True, "radius
           "reference": True, "filter": False}
 _REFERENCE = {"type": True, "goal": False, "velocity": False, "speed": False, "tolerance": False, "gains": False}
 _FILTER = {"barrier": False, "gamma": False, "u_min": False, "u_max": False, "weights": False,
-           "margin": False, "slack_penalty": False, "options": False}
+           "margin": False, "slack_penalty": False, "options": False, "limits": False}
 _OBSTACLE = {"name": False, "shape": True, "center": True, "velocity": False, "radius": False,
              "axes": False, "axis": False, "height": False}
 _SHAPES = {
@@ -371,7 +373,26 @@ def _filter(ctx: _Ctx, v: Any, path: str, m: int, base: FilterSpec | None = None
             else b.slack_penalty
         ),
         options={k: float(o) for k, o in options.items()},
+        limits=_limits(ctx, t.get("limits", b.limits), _join(path, "limits")),
     )
+
+
+def _limits(ctx: _Ctx, value: Any, path: str) -> bool | dict:
+    """``[filter] limits``: true, false or a table of limit values (numbers; the filter checks the names)."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, dict):
+        return {str(k): _number(ctx, v, _join(path, str(k))) for k, v in value.items()}
+    raise ctx.fail(path, "true, false or a table of limit values (e.g. {v_max = 0.3})", value)
+
+
+def _check_limits(ctx: _Ctx, path: str, model: Any, spec: FilterSpec) -> None:
+    """A ``limits`` table names limits of the model, with valid values (:meth:`Model.limit_values`)."""
+    if isinstance(spec.limits, dict):
+        try:
+            model.limit_values(spec.limits)
+        except C3BFInputError as exc:
+            raise ctx.fail(path, f"limits of the {model.name} model ({exc})", spec.limits) from None
 
 
 def _check_bounds(ctx: _Ctx, path: str, u_min, u_max, min_given: bool, max_given: bool,
@@ -544,6 +565,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", *, allow_lon
     ref = _reference(ctx, top["reference"], "reference", model.dim)
     _check_reference(ctx, "reference", "robot.params", model, params, state, ref)
     filt = _filter(ctx, top.get("filter", {}), "filter", model.m, bounds=(model.u_min, model.u_max))
+    _check_limits(ctx, "filter.limits", model, filt)
     rname = _string(ctx, robot["name"], "robot.name") if "name" in robot else "robot"
     agents = [AgentSpec(rname, mname, params, state, radius, ref, filt)]
 
@@ -569,6 +591,7 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", *, allow_lon
         if "filter" in t:
             afilt = _filter(ctx, t["filter"], _join(path, "filter"), amodel.m,
                             base=filt if amodel.m == model.m else None, bounds=(amodel.u_min, amodel.u_max))
+            _check_limits(ctx, _join(path, "filter.limits"), amodel, afilt)
         else:
             if amodel.m != model.m:
                 raise ctx.fail(_join(path, "filter"), "a [filter] table (its model differs from the robot's)",
