@@ -294,8 +294,8 @@ class BicycleStanley(ReferenceController):
     models = ("bicycle", "bicycle-exact")
     defaults = {"k_v": 1.5, "k_stanley": 0.2, "softening": 0.5, "delta_max": 0.4, "k_goal": 0.35}
 
-    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
-        X, shape, c = self._state(x)
+    def steering_reference(self, c: list) -> float | np.ndarray:
+        """Stanley steering angle ``delta_ref`` (rad) from the state columns ``c`` (float or (...,))."""
         th, v = c[2], c[3]
         l_f = self.model.params.l_f
         d0, d1 = columns(self.direction)
@@ -305,14 +305,19 @@ class BicycleStanley(ReferenceController):
         r0, r1 = (c[0] + l_f * cos(th)) - s0, (c[1] + l_f * sin(th)) - s1
         e = d1 * r0 - d0 * r1
         delta = wrap_angle(th_d - th) + atan2(self.k_stanley * e, self.softening + abs(v))
-        delta = minimum(maximum(delta, -self.delta_max), self.delta_max)
+        return minimum(maximum(delta, -self.delta_max), self.delta_max)
+
+    def speed_reference(self, X: np.ndarray) -> float | np.ndarray:
+        """Desired speed ``v_d`` (m/s): the cruise speed, slowing to the goal along the task line."""
         if self.goal is None:
-            v_d = self.speed
-        else:
-            along = dot_last(self.goal - X[..., :2], self.direction)
-            v_d = minimum(self.speed, self.k_goal * maximum(along, 0.0))
-        beta = self.model.steering_to_slip(delta)
-        u = stack_vector([self.k_v * (v_d - v), beta], shape)
+            return self.speed
+        along = dot_last(self.goal - X[..., :2], self.direction)
+        return minimum(self.speed, self.k_goal * maximum(along, 0.0))
+
+    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        X, shape, c = self._state(x)
+        beta = self.model.steering_to_slip(self.steering_reference(c))
+        u = stack_vector([self.k_v * (self.speed_reference(X) - c[3]), beta], shape)
         return np.clip(u, self.model.u_min, self.model.u_max)
 
 
@@ -453,26 +458,6 @@ class BicycleSteerStanley(BicycleStanley):
 
     models = ("bicycle-steer",)
     defaults = {**BicycleStanley.defaults, "k_delta": 10.0}
-
-    def steering_reference(self, c: list) -> float | np.ndarray:
-        """Stanley steering angle ``delta_ref`` (rad) from the state columns ``c`` (float or (...,))."""
-        th, v = c[2], c[3]
-        l_f = self.model.params.l_f
-        d0, d1 = columns(self.direction)
-        s0, s1 = columns(self.start)
-        th_d = atan2(d1, d0)
-        # front axle relative to the start, and its cross-track error (> 0 when right of the line)
-        r0, r1 = (c[0] + l_f * cos(th)) - s0, (c[1] + l_f * sin(th)) - s1
-        e = d1 * r0 - d0 * r1
-        delta = wrap_angle(th_d - th) + atan2(self.k_stanley * e, self.softening + abs(v))
-        return minimum(maximum(delta, -self.delta_max), self.delta_max)
-
-    def speed_reference(self, X: np.ndarray) -> float | np.ndarray:
-        """Desired speed ``v_d`` (m/s): the cruise speed, slowing to the goal along the task line."""
-        if self.goal is None:
-            return self.speed
-        along = dot_last(self.goal - X[..., :2], self.direction)
-        return minimum(self.speed, self.k_goal * maximum(along, 0.0))
 
     def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
         X, shape, c = self._state(x)
