@@ -4,8 +4,8 @@ Imported only when numba is importable.  Row by row, in the same floating
 point operations as the NumPy backend:
 
 * :func:`reference_rows`: the goal laws of :mod:`c3bf.control` with their
-  gains (``kind`` 0 :class:`~c3bf.control.UnicyclePD`, 1
-  :class:`~c3bf.control.BicycleStanley`, 2 :class:`~c3bf.control.PointMassPD`),
+  gains (``kind``, a :class:`~c3bf.batch.filter.ModelKind` value: UNICYCLE
+  :class:`~c3bf.control.UnicyclePD`, BICYCLE :class:`~c3bf.control.BicycleStanley`, POINT2D :class:`~c3bf.control.PointMassPD`),
   clipped to the model's bounds;
 * :func:`hold_rows`: zero-order hold of ``u`` over one control period,
   ``substeps`` classical RK4 steps of the plant (unicycle, *exact* kinematic
@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
+from c3bf.batch._kernels import BICYCLE, POINT2D, UNICYCLE, point
 from c3bf.control import BicycleStanley, PointMassPD, UnicyclePD, make_reference
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -34,8 +35,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
-#: kernel kind of each reference-law class (the plant and reference point follow the model)
-_LAWS = {UnicyclePD: 0, BicycleStanley: 1, PointMassPD: 2}
+#: kernel kind (a ModelKind value) of each reference-law class (the plant and reference point follow the model)
+_LAWS = {UnicyclePD: UNICYCLE, BicycleStanley: BICYCLE, PointMassPD: POINT2D}
 
 
 @njit(**_JIT)
@@ -44,27 +45,19 @@ def _wrap(a):
 
 
 @njit(**_JIT)
-def _position(kind, mpar, x):
-    """Reference point ``p_v``: unicycle offset ``l`` ahead of the axle, else ``(x, y)``."""
-    if kind == 0:
-        l = mpar[0]
-        th = x[2]
-        return x[0] + l * math.cos(th), x[1] + l * math.sin(th)
-    return x[0], x[1]
+def _point_state(kind, mpar, x):
+    """``p_v`` and ``v_v`` of the reference point by :func:`c3bf.batch._kernels.point`, the one compiled kinematics.
 
-
-@njit(**_JIT)
-def _speed(kind, mpar, x):
-    """``|v_v|``, speed of the reference point (unicycle ``v_v = v e_th + l w e_th^perp``)."""
-    if kind == 0:
-        l = mpar[0]
-        th, v, w = x[2], x[3], x[4]
-        c, s = math.cos(th), math.sin(th)
-        return math.hypot(v * c - l * w * s, v * s + l * w * c)
-    if kind == 1:
-        th, v = x[2], x[3]
-        return math.hypot(v * math.cos(th), v * math.sin(th))
-    return math.hypot(x[2], x[3])
+    ``kind`` is a :class:`~c3bf.batch.filter.ModelKind` value; its model parameter is the
+    unicycle's offset ``l`` (``mpar[0]``) or the bicycle's ``l_r`` (``mpar[1]``).
+    """
+    if kind == UNICYCLE:
+        k = point(UNICYCLE, mpar[0], x)
+    elif kind == BICYCLE:
+        k = point(BICYCLE, mpar[1], x)
+    else:
+        k = point(POINT2D, 1.0, x)
+    return k[0], k[1], k[2], k[3]
 
 
 @njit(**_JIT)
@@ -78,10 +71,10 @@ def reference_rows(kind, mpar, gains, rows, X, goal, start, direction, speed, lo
     for q in range(rows.size):
         i = rows[q]
         x = X[q]
-        if kind == 0:  # UnicyclePD: k_v, k_theta, k_omega, k_goal, stop_radius, fold_radius
+        if kind == UNICYCLE:  # UnicyclePD: k_v, k_theta, k_omega, k_goal, stop_radius, fold_radius
             k_v, k_th, k_w, k_g, stop_r, fold_r = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5]
             th, v, w = x[2], x[3], x[4]
-            px, py = _position(kind, mpar, x)
+            px, py, _, _ = _point_state(kind, mpar, x)
             dx = goal[i, 0] - px
             dy = goal[i, 1] - py
             dist = math.hypot(dx, dy)
@@ -94,7 +87,7 @@ def reference_rows(kind, mpar, gains, rows, X, goal, start, direction, speed, lo
                 v_d = min(speed, k_g * dist) * max(c, 0.0)
             u0 = k_v * (v_d - v)
             u1 = k_th * _wrap(th_d - th) - k_w * w
-        elif kind == 1:  # BicycleStanley: k_v, k_stanley, softening, delta_max, k_goal
+        elif kind == BICYCLE:  # BicycleStanley: k_v, k_stanley, softening, delta_max, k_goal
             k_v, k_s, soft, d_max, k_g = gains[0], gains[1], gains[2], gains[3], gains[4]
             l_f, l_r = mpar[0], mpar[1]
             th, v = x[2], x[3]
@@ -126,14 +119,14 @@ def reference_rows(kind, mpar, gains, rows, X, goal, start, direction, speed, lo
 @njit(**_JIT)
 def _plant(kind, mpar, x, u0, u1, out):
     """``x_dot`` of the plant: unicycle, exact kinematic bicycle (``mpar[1] = l_r``), double integrator."""
-    if kind == 0:
+    if kind == UNICYCLE:
         th, v = x[2], x[3]
         out[0] = v * math.cos(th)
         out[1] = v * math.sin(th)
         out[2] = x[4]
         out[3] = u0
         out[4] = u1
-    elif kind == 1:
+    elif kind == BICYCLE:
         th, v = x[2], x[3]
         out[0] = v * math.cos(th + u1)
         out[1] = v * math.sin(th + u1)
@@ -182,7 +175,7 @@ def hold_rows(kind, mpar, rows, X, U, t0, period, substeps, pos, path, C0, V, cl
             _plant(kind, mpar, y, u0, u1, k4)
             for s in range(n):
                 x[s] = x[s] + h6 * (((k1[s] + 2.0 * k2[s]) + 2.0 * k3[s]) + k4[s])
-            px, py = _position(kind, mpar, x)
+            px, py, _, _ = _point_state(kind, mpar, x)
             path[i] += math.hypot(px - pos[i, 0], py - pos[i, 1])
             pos[i, 0] = px
             pos[i, 1] = py
@@ -195,7 +188,8 @@ def hold_rows(kind, mpar, rows, X, U, t0, period, substeps, pos, path, C0, V, cl
                     if cl < best:
                         best = cl
         cl_min[q] = best
-        speed[q] = _speed(kind, mpar, x)
+        _, _, wx, wy = _point_state(kind, mpar, x)
+        speed[q] = math.hypot(wx, wy)
 
 
 def covers(model) -> bool:
@@ -210,11 +204,11 @@ def _model_kind(model):
 
     t = type(model)  # exact classes only: a subclass may change its plant or kinematics
     if t is Unicycle:
-        return 0, np.array([float(model.params.l)])
+        return UNICYCLE, np.array([float(model.params.l)])
     if t is Bicycle or t is BicycleExact:
-        return 1, np.array([float(model.params.l_f), float(model.params.l_r)])
+        return BICYCLE, np.array([float(model.params.l_f), float(model.params.l_r)])
     if t is PointMass2D:
-        return 2, np.zeros(0)
+        return POINT2D, np.zeros(0)
     return None
 
 
