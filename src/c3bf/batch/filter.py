@@ -809,18 +809,5 @@ class BatchSafetyFilter:
                          slack=slack, flags=flags, modified=modified, r=r)
         return u, info
 
-    # c3bf.batch.sim (replaced by sim-batch's c3bf.sim.batch) still reads the old private names
-    @property
-    def _kern(self):
-        return self._kernels
-
-    @property
-    def _kind(self) -> int:
-        return self._model_kind
-
-    @property
-    def _mpar(self) -> float:
-        return self._model_param
-
     def __repr__(self) -> str:
         return f"BatchSafetyFilter(model={self.model.name!r}, barrier={self.barrier!r}, gamma={self.gamma})"
