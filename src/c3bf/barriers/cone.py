@@ -103,43 +103,17 @@ class CollisionConeCBF(Barrier):
         return h, hp, hv, flags
 
     def scalar_value_and_grad(self, p, v, r, axes):
-        if len(p) == 2:  # planar case written out (cone_terms_scalar + tangent_length_scalar inlined)
-            p0, p1 = p
-            v0, v1 = v
-            vv = v0 * v0 + v1 * v1
-            pv = p0 * v0 + p1 * v1
-            q = (p0 * p0 + p1 * p1) - r * r
-            delta = BAND * r
-            fdelta = delta if delta >= 1e-9 else 1e-9
-            d2 = fdelta * fdelta
-            if q >= d2:
-                s = math.sqrt(q)
-                ds = 0.5 / s
-                flags = FLAG_BOUNDARY_BAND if q < delta * delta else 0
-            elif q >= 0.0:
-                t = (q - d2) / d2
-                s = fdelta * (1.0 + 0.5 * t - 0.5 * t * t)
-                ds = (0.5 - t) / fdelta
-                flags = FLAG_INSIDE if q <= 0.0 else (FLAG_BOUNDARY_BAND if q < delta * delta else 0)
-            else:
-                s = 1.5 * q / fdelta
-                ds = 1.5 / fdelta
-                flags = FLAG_INSIDE
-            if vv < LOW_SPEED * LOW_SPEED:
-                flags |= FLAG_LOW_SPEED
-            root = math.sqrt(vv + SPEED_EPS * SPEED_EPS)
-            speed = root - SPEED_EPS
-            kp = 2.0 * speed * ds
-            kv = s / root
-            return pv + speed * s, (v0 + kp * p0, v1 + kp * p1), (p0 + kv * v0, p1 + kv * v1), flags
-        # spatial case: the shared scalar pieces (the planar case above is inlined: it is the hot path)
         pv, s, ds, vv, _pp, flags = cone_terms_scalar(p, v, r)
-        p0, p1, p2 = p
-        v0, v1, v2 = v
         root = math.sqrt(vv + SPEED_EPS * SPEED_EPS)
         speed = root - SPEED_EPS
         kp = 2.0 * speed * ds
         kv = s / root
+        if len(p) == 2:
+            p0, p1 = p
+            v0, v1 = v
+            return pv + speed * s, (v0 + kp * p0, v1 + kp * p1), (p0 + kv * v0, p1 + kv * v1), flags
+        p0, p1, p2 = p
+        v0, v1, v2 = v
         return (
             pv + speed * s,
             (v0 + kp * p0, v1 + kp * p1, v2 + kp * p2),
