@@ -99,7 +99,10 @@ FIELDS = ("h", "Lf_h", "Lg_h", "residual", "slack", "r")
 
 
 @pytest.mark.skipif(not NUMBA, reason="numba not installed")
-@pytest.mark.parametrize("model_name, barrier", CASES + [("unicycle", "c3bf"), ("bicycle", "ho-sqrt")])
+@pytest.mark.parametrize("model_name, barrier", CASES + [
+    ("unicycle", "c3bf"), ("bicycle", "ho-sqrt"), ("bicycle-steer", "c3bf"), ("bicycle-steer", "c3bf-horizon"),
+    ("quadrotor", "c3bf-horizon"), ("point3d", "c3bf-horizon"),
+])
 def test_general_numba_kernel_equals_numpy(model_name, barrier):
     """The compiled kernel for any model (kinematics from model.point) == the numpy backend, row by row."""
     rng = np.random.default_rng(7 + len(model_name + barrier))
@@ -122,7 +125,7 @@ def test_general_numba_kernel_equals_numpy(model_name, barrier):
         R = rng.uniform(0.1, 0.3, size=(B, N))
         M = rng.random((B, N)) < 0.8
         kw = {}
-        if d == 3 and barrier != "c3bf":
+        if d == 3 and barrier not in ("c3bf", "c3bf-horizon"):  # the cone barriers that do not project
             n = rng.normal(size=(B, N, 3))
             n[:, ::2] = 0.0  # every other obstacle not projected
             kw["projection_axes"] = n

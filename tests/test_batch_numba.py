@@ -17,7 +17,7 @@ from c3bf.sim.batch import BatchSimulator, random_scenarios  # noqa: E402
 from c3bf.errors import C3BFInputError  # noqa: E402
 
 PLANAR = ("unicycle", "bicycle", "point2d")
-BARRIERS = ("c3bf", "hocbf", "ho-sqrt", "ellipse")
+BARRIERS = ("c3bf", "hocbf", "ho-sqrt", "ellipse", "c3bf-horizon")
 FIELDS = ("h", "Lf_h", "Lg_h", "residual", "active", "slack", "flags", "modified", "r", "status")
 
 
@@ -238,3 +238,42 @@ def test_planar_kinematics_kernel_equals_model_point(model_name):
         Bp = np.zeros((2, 2)) if pk.vel_input is None else pk.vel_input[i]
         assert out[14] == (pk.vel_input is not None)
         np.testing.assert_allclose(np.reshape(out[10:14], (2, 2)), Bp, rtol=1e-14, atol=1e-14)
+
+
+@pytest.mark.parametrize("tau", (None, 0.8))
+def test_horizon_barrier_kernels_equal_value_and_grad(tau):
+    """The compiled c3bf-horizon (planar barrier() and any-d barrier_nd()) == HorizonC3BF.value_and_grad, row by row.
+
+    Rows cover the closest approach beyond the horizon (w > 0, outside and inside the
+    obstacle), within it, moving apart, at rest, and per-obstacle default horizons.
+    """
+    from c3bf.batch import _kernels
+    from c3bf.batch.filter import BarrierKind, _numba_barrier, _numba_consts
+
+    hz = c3bf.make_barrier("c3bf-horizon", tau=tau, v_max=0.7)
+    kind, param = _numba_barrier(hz)
+    assert kind == BarrierKind.HORIZON
+    consts = _numba_consts(None)
+    rng = np.random.default_rng(11)
+    beyond = 0
+    for d in (2, 3):
+        M = 400
+        r = rng.uniform(0.05, 1.5, M)
+        p = rng.normal(size=(M, d)) * 3.0
+        v = rng.normal(size=(M, d)) * rng.choice([1e-4, 0.05, 0.5, 2.0], size=(M, 1))
+        p[:40] *= (0.5 * r[:40] / np.linalg.norm(p[:40], axis=1))[:, None]  # inside
+        v[40:80] = -p[40:80] * 0.05  # heading straight in, slowly: closest approach late
+        v[80:100] = 0.0
+        h, hp, hv, flags = hz.value_and_grad(p, v, r, None)
+        w = -np.einsum("ij,ij->i", p, v) - hz.horizon(r) * np.einsum("ij,ij->i", v, v)
+        beyond += int((w > 0).sum())
+        gp, gv = np.empty(d), np.empty(d)
+        for i in range(M):
+            hn, fn = _kernels.barrier_nd(int(kind), param, p[i], v[i], r[i], np.zeros(d), consts, gp, gv)
+            np.testing.assert_allclose([hn, *gp, *gv], [h[i], *hp[i], *hv[i]], rtol=1e-13, atol=1e-13)
+            assert fn == flags[i]
+            if d == 2:
+                out = _kernels.barrier(int(kind), param, p[i, 0], p[i, 1], v[i, 0], v[i, 1], r[i], 0.0, 0.0, consts)
+                np.testing.assert_allclose(out[:5], [h[i], *hp[i], *hv[i]], rtol=1e-13, atol=1e-13)
+                assert out[5] == flags[i]
+    assert beyond >= 100  # the horizon term is exercised, not only the plain C3BF part

@@ -8,7 +8,8 @@ point operations, exactly what the NumPy backend computes:
   offset ``l``, BICYCLE small-slip with ``l_r`` including the ``B_p`` beta
   term, POINT2D), as the models' ``point``;
 * ``h``, ``dh/dp``, ``dh/dv`` and flags of the barrier (``barrier_kind``:
-  C3BF, HOCBF (``k1``), HO_SQRT (``k``), ELLIPSE), as the barriers'
+  C3BF, HOCBF (``k1``), HO_SQRT (``k``), ELLIPSE, HORIZON (``tau``, or
+  ``-v_max`` for the per-obstacle default horizon)), as the barriers'
   ``value_and_grad`` (same tangent-length band / inside extension, same
   ``SPEED_EPS`` regularisation, same flags);
 * ``L_f h = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h = -dh/dp^T B_p - dh/dv^T B_v``
@@ -44,6 +45,7 @@ C3BF = int(BarrierKind.C3BF)
 HOCBF = int(BarrierKind.HOCBF)
 HO_SQRT = int(BarrierKind.HO_SQRT)
 ELLIPSE = int(BarrierKind.ELLIPSE)
+HORIZON = int(BarrierKind.HORIZON)
 
 # status codes written to ``code`` (values of :class:`c3bf.filter.Status`)
 OPTIMAL = int(Status.OPTIMAL)
@@ -54,7 +56,7 @@ RELAXED = int(Status.RELAXED)
 NEEDS_CALLER_QP = 4
 
 # indices into ``consts``
-_BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL, _LV_FREL, _LV_DEP, _RHO = range(11)
+_BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL, _LV_FREL, _LV_DEP, _RHO, _TAU_MIN, _TAU_FACTOR = range(13)
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 #: row helpers are inlined into the batch loops (no per-call reference counting of ~30 array arguments)
@@ -84,6 +86,15 @@ def point(model_kind, model_param, x):
         k = v * v / model_param
         return (x[0], x[1], v * c, v * s, 0.0, 0.0, c, -k * s, s, k * c, 0.0, -v * s, 0.0, v * c, True)
     return (x[0], x[1], x[2], x[3], 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, False)
+
+
+@njit(**_INL)
+def horizon(barrier_param, r, consts):
+    """``tau`` (s) of :meth:`c3bf.barriers.horizon.HorizonC3BF.horizon`: ``barrier_param`` if > 0, else
+    ``max(TAU_MIN, TAU_FACTOR r / v_max)`` with ``v_max = -barrier_param``."""
+    if barrier_param > 0.0:
+        return barrier_param
+    return max(consts[_TAU_MIN], consts[_TAU_FACTOR] * r / -barrier_param)
 
 
 @njit(**_INL)
@@ -119,13 +130,29 @@ def barrier(barrier_kind, barrier_param, p0, p1, v0, v1, r, ax0, ax1, consts):
     flags = 1 if vv < consts[_LOW2] else 0
     if q < delta * delta:
         flags |= 2 if q <= 0.0 else 4
-    if barrier_kind == C3BF:
+    if barrier_kind == C3BF or barrier_kind == HORIZON:
         eps = consts[_SEPS]
         root = math.sqrt(vv + eps * eps)
         speed = root - eps
         kp = 2.0 * speed * ds
         kv = s / root
-        return pv + speed * s, v0 + kp * p0, v1 + kp * p1, p0 + kv * v0, p1 + kv * v1, flags
+        h, hp0, hp1, hv0, hv1 = pv + speed * s, v0 + kp * p0, v1 + kp * p1, p0 + kv * v0, p1 + kv * v1
+        if barrier_kind == HORIZON:  # closest approach beyond the horizon: + w^2 / D (barriers/horizon.py)
+            tau = horizon(barrier_param, r, consts)
+            w = -pv - tau * vv
+            if w > 0.0:
+                y = speed * s
+                if y > 0.0:
+                    yp, yv = kp, kv
+                else:
+                    y, yp, yv = 0.0, 0.0, 0.0
+                k = w / (y - pv + eps * r)
+                h += w * k
+                hp0 += k * (-2.0 * v0 - k * (yp * p0 - v0))
+                hp1 += k * (-2.0 * v1 - k * (yp * p1 - v1))
+                hv0 += k * (-2.0 * p0 - (4.0 * tau) * v0 - k * (yv * v0 - p0))
+                hv1 += k * (-2.0 * p1 - (4.0 * tau) * v1 - k * (yv * v1 - p1))
+        return h, hp0, hp1, hv0, hv1, flags
     if barrier_kind == HOCBF:  # h = psi_1
         k2 = 2.0 * barrier_param
         return (2.0 * pv + barrier_param * (pp - r * r), 2.0 * v0 + k2 * p0, 2.0 * v1 + k2 * p1, 2.0 * p0, 2.0 * p1,
@@ -546,7 +573,7 @@ def barrier_nd(barrier_kind, barrier_param, p, v, r, ax, consts, hp, hv):
     flags = 1 if vv < consts[_LOW2] else 0
     if q < delta * delta:
         flags |= 2 if q <= 0.0 else 4
-    if barrier_kind == C3BF:
+    if barrier_kind == C3BF or barrier_kind == HORIZON:
         eps = consts[_SEPS]
         root = math.sqrt(vv + eps * eps)
         speed = root - eps
@@ -555,7 +582,22 @@ def barrier_nd(barrier_kind, barrier_param, p, v, r, ax, consts, hp, hv):
         for k in range(d):
             hp[k] = v[k] + kp * p[k]
             hv[k] = p[k] + kv * v[k]
-        return pv + speed * s, flags
+        h = pv + speed * s
+        if barrier_kind == HORIZON:  # closest approach beyond the horizon: + w^2 / D (barriers/horizon.py)
+            tau = horizon(barrier_param, r, consts)
+            w = -pv - tau * vv
+            if w > 0.0:
+                y = speed * s
+                if y > 0.0:
+                    yp, yv = kp, kv
+                else:
+                    y, yp, yv = 0.0, 0.0, 0.0
+                c = w / (y - pv + eps * r)
+                h += w * c
+                for k in range(d):
+                    hp[k] += c * (-2.0 * v[k] - c * (yp * p[k] - v[k]))
+                    hv[k] += c * (-2.0 * p[k] - (4.0 * tau) * v[k] - c * (yv * v[k] - p[k]))
+        return h, flags
     if barrier_kind == HOCBF:  # h = psi_1
         k2 = 2.0 * barrier_param
         for k in range(d):

@@ -94,6 +94,7 @@ class BarrierKind(IntEnum):
     HOCBF = 1
     HO_SQRT = 2
     ELLIPSE = 3
+    HORIZON = 4
 
 
 #: status strings indexed by code
@@ -148,6 +149,7 @@ def _numba_barrier(barrier: Barrier) -> tuple[BarrierKind, float] | None:
     from c3bf.barriers.cone import CollisionConeCBF, ProjectionC3BF
     from c3bf.barriers.ellipse import EllipseCBF
     from c3bf.barriers.hocbf import HOCBF, HOSqrtCBF
+    from c3bf.barriers.horizon import DEFAULT_V_MAX, HorizonC3BF
 
     t = type(barrier)  # ProjectionC3BF equals c3bf on planar obstacles (it projects cylinders only)
     if t is CollisionConeCBF or t is ProjectionC3BF:
@@ -158,19 +160,28 @@ def _numba_barrier(barrier: Barrier) -> tuple[BarrierKind, float] | None:
         return BarrierKind.HO_SQRT, float(barrier.k)
     if t is EllipseCBF:
         return BarrierKind.ELLIPSE, 0.0
+    if t is HorizonC3BF:  # the fixed tau (> 0), or -v_max for the per-obstacle default horizon
+        if barrier.tau is not None:
+            return BarrierKind.HORIZON, float(barrier.tau)
+        return BarrierKind.HORIZON, -float(DEFAULT_V_MAX if barrier.v_max is None else barrier.v_max)
     return None
 
 
 def _numba_consts(slack_penalty: float | None) -> np.ndarray:
-    """Tolerances and constants the kernels read (indices in :mod:`c3bf.batch._kernels`); last: ``rho`` or 0."""
+    """Tolerances and constants the kernels read (indices in :mod:`c3bf.batch._kernels`).
+
+    ``rho`` (or 0) at index ``_RHO``, then the default-horizon constants of ``c3bf-horizon``.
+    """
     from c3bf.barriers import base
+    from c3bf.barriers import horizon as horizon_barrier
 
     from c3bf._numba import qp as compiled_qp
 
     return np.array([base.BAND, base.LOW_SPEED * base.LOW_SPEED, base.SPEED_EPS, NO_INPUT_TOL,
                      enumeration.FEAS_REL, enumeration.MULT_TOL, enumeration.DET_TOL, FEAS_TOL,
                      compiled_qp.FEAS_REL, compiled_qp.DEP_TOL,
-                     0.0 if slack_penalty is None else float(slack_penalty)])
+                     0.0 if slack_penalty is None else float(slack_penalty),
+                     horizon_barrier.TAU_MIN, horizon_barrier.TAU_FACTOR])
 
 
 def _resolve_backend(backend: str, model: Model, barrier: Barrier) -> str:
