@@ -89,6 +89,29 @@ def point(model_kind, model_param, x):
 
 
 @njit(**_INL)
+def cone_terms(q, vv, r, consts):
+    """``(s, ds/dq, flags)`` from ``q = |p|^2 - r^2`` and ``|v|^2``: the tangent length of
+    :func:`c3bf.barriers.base.tangent_length` and the flags of :func:`c3bf.barriers.cone.cone_terms`."""
+    delta = consts[_BAND] * r
+    fdelta = delta if delta >= 1e-9 else 1e-9
+    d2 = fdelta * fdelta
+    if q >= d2:
+        s = math.sqrt(q)
+        ds = 0.5 / s
+    elif q >= 0.0:
+        t = (q - d2) / d2
+        s = fdelta * (1.0 + 0.5 * t - 0.5 * t * t)
+        ds = (0.5 - t) / fdelta
+    else:
+        s = 1.5 * q / fdelta
+        ds = 1.5 / fdelta
+    flags = 1 if vv < consts[_LOW2] else 0  # FLAG_LOW_SPEED
+    if q < delta * delta:
+        flags |= 2 if q <= 0.0 else 4  # FLAG_INSIDE, FLAG_BOUNDARY_BAND
+    return s, ds, flags
+
+
+@njit(**_INL)
 def horizon(barrier_param, r, consts):
     """``tau`` (s) of :meth:`c3bf.barriers.horizon.HorizonC3BF.horizon`: ``barrier_param`` if > 0, else
     ``max(TAU_MIN, TAU_FACTOR r / v_max)`` with ``v_max = -barrier_param``."""
@@ -113,23 +136,7 @@ def barrier(barrier_kind, barrier_param, p0, p1, v0, v1, r, ax0, ax1, consts):
     vv = v0 * v0 + v1 * v1
     pv = p0 * v0 + p1 * v1
     q = pp - r * r
-    # tangent length (barriers.base.tangent_length)
-    delta = consts[_BAND] * r
-    fdelta = delta if delta >= 1e-9 else 1e-9
-    d2 = fdelta * fdelta
-    if q >= d2:
-        s = math.sqrt(q)
-        ds = 0.5 / s
-    elif q >= 0.0:
-        t = (q - d2) / d2
-        s = fdelta * (1.0 + 0.5 * t - 0.5 * t * t)
-        ds = (0.5 - t) / fdelta
-    else:
-        s = 1.5 * q / fdelta
-        ds = 1.5 / fdelta
-    flags = 1 if vv < consts[_LOW2] else 0
-    if q < delta * delta:
-        flags |= 2 if q <= 0.0 else 4
+    s, ds, flags = cone_terms(q, vv, r, consts)
     if barrier_kind == C3BF or barrier_kind == HORIZON:
         eps = consts[_SEPS]
         root = math.sqrt(vv + eps * eps)
@@ -557,22 +564,7 @@ def barrier_nd(barrier_kind, barrier_param, p, v, r, ax, consts, hp, hv):
         vv += v[k] * v[k]
         pv += p[k] * v[k]
     q = pp - r * r
-    delta = consts[_BAND] * r
-    fdelta = delta if delta >= 1e-9 else 1e-9
-    d2 = fdelta * fdelta
-    if q >= d2:
-        s = math.sqrt(q)
-        ds = 0.5 / s
-    elif q >= 0.0:
-        t = (q - d2) / d2
-        s = fdelta * (1.0 + 0.5 * t - 0.5 * t * t)
-        ds = (0.5 - t) / fdelta
-    else:
-        s = 1.5 * q / fdelta
-        ds = 1.5 / fdelta
-    flags = 1 if vv < consts[_LOW2] else 0
-    if q < delta * delta:
-        flags |= 2 if q <= 0.0 else 4
+    s, ds, flags = cone_terms(q, vv, r, consts)
     if barrier_kind == C3BF or barrier_kind == HORIZON:
         eps = consts[_SEPS]
         root = math.sqrt(vv + eps * eps)
