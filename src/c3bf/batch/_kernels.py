@@ -1,7 +1,7 @@
-"""Compiled (numba) kernels of the batched filter and the lockstep simulator; optional (extra ``fast``).
+"""Compiled (numba) kernels of the batched filter; optional (extra ``fast``).
 
-Imported only by :mod:`c3bf.batch.filter` / :mod:`c3bf.batch.sim` when numba
-is importable.  Each kernel computes, row by row and in the same floating
+Imported only by :mod:`c3bf.batch.filter` (and, for the reference-point
+kinematics, :mod:`c3bf._numba.sim`) when numba is importable.  Each kernel computes, row by row and in the same floating
 point operations, exactly what the NumPy backend computes:
 
 * reference-point kinematics of the model (``model_kind``: UNICYCLE with

@@ -55,7 +55,7 @@ in Python, row by row.  With ``slack_penalty`` the slack QP of each row is
 solved in the compiled loop too (:func:`c3bf.batch._kernels.solve_relaxed_into`,
 the dense QP on ``(u, s)``), DAQP only where that fails.  ``"auto"``
 (default) takes numba when it is importable and the barrier is a built-in one
-(c3bf, c3bf-projection, hocbf, ho-sqrt, ellipse), numpy otherwise.  The first
+(c3bf, c3bf-projection, c3bf-horizon, hocbf, ho-sqrt, ellipse), numpy otherwise.  The first
 numba call compiles the kernels (a few seconds, cached on disk afterwards).
 """
 
