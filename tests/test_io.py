@@ -305,3 +305,23 @@ def test_filter_refuses_more_than_max_obstacles_per_call_at_once():
         assert time.monotonic() - t0 < 1.0  # refused before any barrier evaluation
     u_safe, info = f(x, u, many[:MAX_OBSTACLES])  # the limit itself is accepted
     assert np.all(np.isfinite(u_safe)) and len(info.h) == MAX_OBSTACLES
+
+
+# ------------------------------------------------------------------ figures
+def test_write_figure_saves_whole_png_and_closes_the_figure(tmp_path):
+    pytest.importorskip("matplotlib")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(2, 2), dpi=50)
+    ax.plot([0, 1], [0, 1])
+    dest = _io.write_figure(tmp_path / "sub" / "f.png", fig, dpi=40)
+    assert dest == tmp_path / "sub" / "f.png"
+    assert dest.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in dest.parent.iterdir()) == ["f.png"]  # no temporary left beside it
+    assert not plt.fignum_exists(fig.number)
+    from PIL import Image
+
+    assert Image.open(dest).size == (80, 80)  # 2 in x 40 dpi: the dpi given wins over the figure's

@@ -63,6 +63,7 @@ __all__ = [
     "write_bytes",
     "write_json",
     "write_csv",
+    "write_figure",
     "strict_json",
     "dumps_strict",
     "safe_name",
@@ -171,6 +172,25 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically; return ``Path(path)``."""
     with atomic_open(path, "w") as fh:
         fh.write(text)
+    return Path(path)
+
+
+def write_figure(path: str | os.PathLike, fig: Any, *, dpi: float | None = None) -> Path:
+    """Lay out the matplotlib figure ``fig`` (``tight_layout``), save it to ``path`` atomically, close it.
+
+    ``dpi`` (dots per inch) defaults to matplotlib's ``savefig.dpi``; returns ``Path(path)``.
+    """
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    try:
+        with atomic_path(path) as tmp:  # the picture appears whole or not at all
+            if dpi is None:
+                fig.savefig(tmp)
+            else:
+                fig.savefig(tmp, dpi=dpi)
+    finally:
+        plt.close(fig)
     return Path(path)
 
 

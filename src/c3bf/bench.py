@@ -58,7 +58,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from c3bf._io import atomic_path
+from c3bf._io import write_figure
 from c3bf.errors import C3BFInputError
 from c3bf.filter import SafetyFilter
 from c3bf.geometry import Obstacle
@@ -773,10 +773,7 @@ def plot_growth(records: list[dict[str, Any]], path: str) -> str:
     a2.set_ylabel("time per state (us)")
     a2.set_title("unicycle, 10 obstacles")
     a2.legend()
-    fig.tight_layout()
-    with atomic_path(path) as tmp:  # the picture appears whole or not at all
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
+    write_figure(path, fig, dpi=120)
     return path
 
 

@@ -388,12 +388,7 @@ def plot_compare(rows: Sequence[dict[str, Any]], barriers: Sequence[str], out_di
         axs[0].legend(fontsize=8)
         if title:
             fig.suptitle(title, fontsize=9)
-        fig.tight_layout()
-        p = out / f"rates_vs_{feat}.png"
-        with _io.atomic_path(p) as tmp:
-            fig.savefig(tmp, dpi=110)
-        plt.close(fig)
-        paths.append(str(p))
+        paths.append(str(_io.write_figure(out / f"rates_vs_{feat}.png", fig, dpi=110)))
     fig, axs = plt.subplots(1, 2, figsize=(12, 4))
     zoom = np.linspace(-0.01, 0.01, 41)
     for b in barriers:
@@ -413,12 +408,7 @@ def plot_compare(rows: Sequence[dict[str, Any]], barriers: Sequence[str], out_di
     axs[0].legend(fontsize=8)
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    p = out / "clearance_hist.png"
-    with _io.atomic_path(p) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    paths.append(str(p))
+    paths.append(str(_io.write_figure(out / "clearance_hist.png", fig, dpi=110)))
     return paths
 
 

@@ -240,8 +240,5 @@ def plot_sweep(records: Sequence[dict[str, Any]], path: Path | str, title: str =
     axs[0].legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    with _io.atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    _io.write_figure(path, fig, dpi=110)
     return str(path)

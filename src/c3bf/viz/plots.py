@@ -18,7 +18,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from c3bf._io import atomic_path
+from c3bf._io import write_figure
 from c3bf.errors import C3BFInputError
 from c3bf.viz import _common as C
 from c3bf.viz.cone import cone_tangent_points, in_cone
@@ -198,10 +198,7 @@ def plot_trajectory(result: Any, path: str | Path, cone_times: Sequence[float] |
     ax.set_ylabel("y [m]")
     view = " (top view)" if C.dim_of(result) == 3 else ""
     ax.set_title(C.title_of(result, "trajectory" + view), fontsize=10)
-    fig.tight_layout()
-    with atomic_path(out) as tmp:  # a picture appears whole or not at all
-        fig.savefig(tmp)
-    plt.close(fig)
+    write_figure(out, fig)
     return out
 
 
@@ -326,10 +323,7 @@ def plot_timeseries(result: Any, path: str | Path) -> Path:
             col_axes[-1].set_xlabel("t [s]")
             col_axes[-1].xaxis.set_tick_params(labelbottom=True)
     fig.suptitle(C.title_of(result, "time series"), fontsize=10)
-    fig.tight_layout()
-    with atomic_path(out) as tmp:  # a picture appears whole or not at all
-        fig.savefig(tmp)
-    plt.close(fig)
+    write_figure(out, fig)
     return out
 
 
@@ -421,10 +415,7 @@ def plot_3d(result: Any, path: str | Path) -> Path:
     ]
     ax.legend(handles=handles, fontsize=7, loc="upper left")
     ax.set_title(C.title_of(result, "3D view"), fontsize=10)
-    fig.tight_layout()
-    with atomic_path(out) as tmp:  # a picture appears whole or not at all
-        fig.savefig(tmp)
-    plt.close(fig)
+    write_figure(out, fig)
     return out
 
 
