@@ -304,6 +304,17 @@ def _add_progress(s: argparse.ArgumentParser) -> None:
     g.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
 
 
+def _add_study_args(s: argparse.ArgumentParser, models: Sequence[str], barriers: Sequence[str], *, default_barriers: str,
+                    samples_help: str | None, jobs_help: str | None) -> None:
+    """The options ``compare`` and ``sweep`` share: model, barriers, samples, seed, jobs."""
+    s.add_argument("--model", choices=models, default="unicycle", help="default unicycle")
+    s.add_argument("--barriers", default=default_barriers,
+                   help=f"comma-separated barrier names among {', '.join(barriers)}")
+    s.add_argument("--samples", type=_int_at_least(1), default=200, help=samples_help)
+    s.add_argument("--seed", type=_int_at_least(0), default=0)
+    s.add_argument("--jobs", type=_int_at_least(1), default=None, help=jobs_help)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``c3bf`` argument parser; barrier, model and scenario choices come from the registries."""
     from c3bf.scenarios.loader import scenario_names
@@ -358,12 +369,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_validity)
 
     s = sub.add_parser("compare", help="Monte-Carlo comparison of barriers on randomised scenarios")
-    s.add_argument("--model", choices=models, default="unicycle", help="default unicycle")
-    s.add_argument("--barriers", default="c3bf,hocbf,ho-sqrt,ellipse",
-                   help=f"comma-separated barrier names among {', '.join(barriers)}")
-    s.add_argument("--samples", type=count, default=200)
-    s.add_argument("--seed", type=seed, default=0)
-    s.add_argument("--jobs", type=count, default=None, help="worker processes (default: all cores)")
+    _add_study_args(s, models, barriers, default_barriers="c3bf,hocbf,ho-sqrt,ellipse", samples_help=None,
+                    jobs_help="worker processes (default: all cores)")
     s.add_argument("--executor", choices=("local", "ray"), default="local")
     s.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     s.add_argument("--out", default="out/compare")
@@ -371,14 +378,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_compare)
 
     s = sub.add_parser("sweep", help="safety vs conservativeness over a grid of gamma and margin")
-    s.add_argument("--model", choices=models, default="unicycle", help="default unicycle")
+    _add_study_args(s, models, barriers, default_barriers="c3bf,hocbf", samples_help="encounters per grid point",
+                    jobs_help=None)
     s.add_argument("--gammas", default="0.25,0.5,1,2,4", help="comma-separated class-K gains, 1/s")
     s.add_argument("--margins", default="0,0.05,0.1", help="comma-separated safety margins, m")
-    s.add_argument("--barriers", default="c3bf,hocbf",
-                   help=f"comma-separated barrier names among {', '.join(barriers)}")
-    s.add_argument("--samples", type=count, default=200, help="encounters per grid point")
-    s.add_argument("--seed", type=seed, default=0)
-    s.add_argument("--jobs", type=count, default=None)
     s.add_argument("--out", default="out/sweep")
     _add_progress(s)
     s.set_defaults(func=_cmd_sweep)
