@@ -121,6 +121,25 @@ def horizon(barrier_param, r, consts):
 
 
 @njit(**_INL)
+def horizon_terms(barrier_param, r, consts, pv, vv, speed, s, kp, kv):
+    """Beyond-horizon term of ``c3bf-horizon``: ``(active, k, yp, yv, tau)`` (``yp, yv``: ``y+``'s gradient factors).
+
+    ``w = -<p, v> - tau |v|^2``; where ``w > 0`` the barrier adds ``w k`` with ``k = w / D``,
+    ``D = y+ - <p, v> + eps r`` (:mod:`c3bf.barriers.horizon`).
+    """
+    tau = horizon(barrier_param, r, consts)
+    w = -pv - tau * vv
+    if not w > 0.0:
+        return False, 0.0, 0.0, 0.0, tau
+    y = speed * s
+    if y > 0.0:
+        yp, yv = kp, kv
+    else:
+        y, yp, yv = 0.0, 0.0, 0.0
+    return True, w / (y - pv + consts[_SEPS] * r), yp, yv, tau
+
+
+@njit(**_INL)
 def barrier(barrier_kind, barrier_param, p0, p1, v0, v1, r, ax0, ax1, consts):
     """``(h, hp0, hp1, hv0, hv1, flags)`` of one (robot, obstacle) pair, as the barrier's ``value_and_grad``.
 
@@ -145,16 +164,9 @@ def barrier(barrier_kind, barrier_param, p0, p1, v0, v1, r, ax0, ax1, consts):
         kv = s / root
         h, hp0, hp1, hv0, hv1 = pv + speed * s, v0 + kp * p0, v1 + kp * p1, p0 + kv * v0, p1 + kv * v1
         if barrier_kind == HORIZON:  # closest approach beyond the horizon: + w^2 / D (barriers/horizon.py)
-            tau = horizon(barrier_param, r, consts)
-            w = -pv - tau * vv
-            if w > 0.0:
-                y = speed * s
-                if y > 0.0:
-                    yp, yv = kp, kv
-                else:
-                    y, yp, yv = 0.0, 0.0, 0.0
-                k = w / (y - pv + eps * r)
-                h += w * k
+            act, k, yp, yv, tau = horizon_terms(barrier_param, r, consts, pv, vv, speed, s, kp, kv)
+            if act:
+                h += (-pv - tau * vv) * k
                 hp0 += k * (-2.0 * v0 - k * (yp * p0 - v0))
                 hp1 += k * (-2.0 * v1 - k * (yp * p1 - v1))
                 hv0 += k * (-2.0 * p0 - (4.0 * tau) * v0 - k * (yv * v0 - p0))
@@ -576,16 +588,9 @@ def barrier_nd(barrier_kind, barrier_param, p, v, r, ax, consts, hp, hv):
             hv[k] = p[k] + kv * v[k]
         h = pv + speed * s
         if barrier_kind == HORIZON:  # closest approach beyond the horizon: + w^2 / D (barriers/horizon.py)
-            tau = horizon(barrier_param, r, consts)
-            w = -pv - tau * vv
-            if w > 0.0:
-                y = speed * s
-                if y > 0.0:
-                    yp, yv = kp, kv
-                else:
-                    y, yp, yv = 0.0, 0.0, 0.0
-                c = w / (y - pv + eps * r)
-                h += w * c
+            act, c, yp, yv, tau = horizon_terms(barrier_param, r, consts, pv, vv, speed, s, kp, kv)
+            if act:
+                h += (-pv - tau * vv) * c
                 for k in range(d):
                     hp[k] += c * (-2.0 * v[k] - c * (yp * p[k] - v[k]))
                     hv[k] += c * (-2.0 * p[k] - (4.0 * tau) * v[k] - c * (yv * v[k] - p[k]))
