@@ -68,6 +68,17 @@ def check_result(result: Any, what: str) -> None:
             )
 
 
+def endpoint_handles() -> list:
+    """Legend handles of the start (o), end (s) and goal (*) markers the trajectory plots draw."""
+    from matplotlib.lines import Line2D
+
+    return [
+        Line2D([], [], ls="", marker="o", color="0.6", mec="k", label="start"),
+        Line2D([], [], ls="", marker="s", color="0.6", mec="k", label="end"),
+        Line2D([], [], ls="", marker="*", color="0.6", mec="k", ms=12, label="goal"),
+    ]
+
+
 def out_path(path: Any, what: str, suffixes: Sequence[str]) -> Path:
     """Validate the output file name and create its directory."""
     p = Path(path)
