@@ -18,7 +18,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from c3bf._io import atomic_path
+from c3bf._io import write_figure
 from c3bf.errors import C3BFInputError
 from c3bf.viz import _common as C
 from c3bf.viz.cone import cone_tangent_points, in_cone
@@ -179,11 +179,7 @@ def plot_trajectory(result: Any, path: str | Path, cone_times: Sequence[float] |
             _draw_cone(ax, pieces, ccol, lab, t_i)
             cone_drawn = True
     handles, labels = ax.get_legend_handles_labels()
-    handles += [
-        Line2D([], [], ls="", marker="o", color="0.6", mec="k", label="start"),
-        Line2D([], [], ls="", marker="s", color="0.6", mec="k", label="end"),
-        Line2D([], [], ls="", marker="*", color="0.6", mec="k", ms=12, label="goal"),
-    ]
+    handles += C.endpoint_handles()
     if cone_drawn:
         handles += [
             Line2D([], [], color="0.3", ls="--", label="inflated circle (enforced r), dashed"),
@@ -198,10 +194,7 @@ def plot_trajectory(result: Any, path: str | Path, cone_times: Sequence[float] |
     ax.set_ylabel("y [m]")
     view = " (top view)" if C.dim_of(result) == 3 else ""
     ax.set_title(C.title_of(result, "trajectory" + view), fontsize=10)
-    fig.tight_layout()
-    with atomic_path(out) as tmp:  # a picture appears whole or not at all
-        fig.savefig(tmp)
-    plt.close(fig)
+    write_figure(out, fig)
     return out
 
 
@@ -326,10 +319,7 @@ def plot_timeseries(result: Any, path: str | Path) -> Path:
             col_axes[-1].set_xlabel("t [s]")
             col_axes[-1].xaxis.set_tick_params(labelbottom=True)
     fig.suptitle(C.title_of(result, "time series"), fontsize=10)
-    fig.tight_layout()
-    with atomic_path(out) as tmp:  # a picture appears whole or not at all
-        fig.savefig(tmp)
-    plt.close(fig)
+    write_figure(out, fig)
     return out
 
 
@@ -413,18 +403,13 @@ def plot_3d(result: Any, path: str | Path) -> Path:
     ax.set_zlabel("z [m]")
     handles, _ = ax.get_legend_handles_labels()
     handles += [
-        Line2D([], [], ls="", marker="o", color="0.6", mec="k", label="start"),
-        Line2D([], [], ls="", marker="s", color="0.6", mec="k", label="end"),
-        Line2D([], [], ls="", marker="*", color="0.6", mec="k", ms=12, label="goal"),
+        *C.endpoint_handles(),
         Line2D([], [], color="0.55", lw=6, alpha=0.5, label="obstacle (true shape)"),
         Line2D([], [], color="0.3", lw=0.6, label="inflated sphere/cylinder r at min h (enforced), ◆ robot there"),
     ]
     ax.legend(handles=handles, fontsize=7, loc="upper left")
     ax.set_title(C.title_of(result, "3D view"), fontsize=10)
-    fig.tight_layout()
-    with atomic_path(out) as tmp:  # a picture appears whole or not at all
-        fig.savefig(tmp)
-    plt.close(fig)
+    write_figure(out, fig)
     return out
 
 
