@@ -383,6 +383,7 @@ def test_obstacle_iterators_are_read_once_by_both_paths():
 def test_compiled_qp_and_daqp_give_the_same_step(model_name, monkeypatch):
     """Several obstacles: the compiled active-set QP (numba installed) and DAQP (without) agree."""
     pytest.importorskip("numba")
+    from c3bf.filter import single
     from c3bf.qp import least_violation as lv
 
     rng = np.random.default_rng(zlib.crc32(f"qp/{model_name}".encode()))
@@ -395,6 +396,7 @@ def test_compiled_qp_and_daqp_give_the_same_step(model_name, monkeypatch):
         cases.append((x, rng.uniform(model.u_min, model.u_max), obs))
     first = [compiled(x, u_ref, obs) for x, u_ref, obs in cases]
     monkeypatch.setattr(lv, "_compiled", False)  # as without numba
+    monkeypatch.setattr(single, "USE_COMPILED", False)  # and without the compiled single call
     plain = SafetyFilter(model, "c3bf", weights=compiled.config.w_diag)
     solvers = set()
     for (x, u_ref, obs), (u1, i1) in zip(cases, first):

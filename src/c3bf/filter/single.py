@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 import time
-from functools import partial
+from functools import cached_property, partial
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -126,6 +126,7 @@ class SafetyFilter:
         self._fast = _FastPath(config, self._solver)
         if self._fast.value_and_grad is None:
             self._fast = None
+        self._compiled = _CompiledPath.build(config, self._solver)
 
     def __getstate__(self) -> dict:
         return {"config": self._config}  # the solver stages are rebuilt from it
@@ -181,11 +182,14 @@ class SafetyFilter:
     def __call__(self, x: Any, u_ref: Any, obstacles: Sequence[Obstacle] = ()) -> tuple[np.ndarray, FilterInfo]:
         """Filter ``u_ref`` at state ``x`` against ``obstacles``.
 
-        Evaluated by the fast path (:class:`_FastPath`: Python floats, no
-        per-call array allocation but the returned ``u``) whenever the model
-        and barrier provide float twins; otherwise by the vectorised reference
-        path :meth:`call_reference`.  Both compute the same maths and share
-        the QP stage (:class:`_StepSolver`).
+        Evaluated by the compiled single call (:class:`_CompiledPath`,
+        :mod:`c3bf._numba.single`) when numba is installed and the kernels
+        cover the model and barrier; else by the fast path (:class:`_FastPath`:
+        Python floats, no per-call array allocation but the returned ``u``)
+        whenever the model and barrier provide float twins; otherwise by the
+        vectorised reference path :meth:`call_reference`.  All compute the same
+        maths; a step the compiled QP does not finish (infeasible, slack QP)
+        goes to the shared QP stage (:class:`_StepSolver`).
 
         Returns
         -------
@@ -204,6 +208,11 @@ class SafetyFilter:
         if type(obstacles) is not Obstacle and len(obstacles) > MAX_OBSTACLES:
             count_at_most(len(obstacles), MAX_OBSTACLES, "SafetyFilter obstacles per call",
                           hint="split the scene or keep the nearest ones")
+        compiled = self._compiled
+        if compiled is not None:  # first choice: the compiled single call (numba installed, kernels cover the pair)
+            out = compiled(x, u_ref, obstacles, t0)
+            if out is not None:
+                return out
         fast = self._fast
         if fast is not None:
             out = fast(x, u_ref, obstacles, t0)
@@ -524,3 +533,166 @@ def _floats(value: Any, size: int) -> list | None:
         return None
     # finite iff 0 * sum == 0 (a NaN/inf or an overflowing sum fails; the strict check then decides)
     return out if sum(out) * 0.0 == 0.0 else None
+
+
+#: whether :class:`SafetyFilter` may use the compiled single call (numba importable); tests set it False
+USE_COMPILED = True
+
+
+class _CompiledInfo(FilterInfo):
+    """:class:`FilterInfo` whose per-obstacle fields are read from a copy of the compiled call's buffer
+    (``_T``, columns as :func:`c3bf._numba.single.filter_one`), built only when first read."""
+
+    @cached_property
+    def terms(self) -> tuple:  # type: ignore[override]
+        return _terms_of(self._T, self.m, self.d)
+
+    @cached_property
+    def constraint_residuals(self) -> tuple:  # type: ignore[override]
+        return tuple(self._T[:, 5].tolist())
+
+
+def _terms_of(T: np.ndarray, m: int, d: int) -> tuple:
+    """ObstacleTerms per row of a compiled terms buffer ``T`` (N, 6 + m + 4 d)."""
+    o = 6 + m
+    return tuple(
+        _new_terms(ObstacleTerms, (row[0], row[1], tuple(row[6:o]), row[2], int(row[3]), tuple(row[o:o + d]),
+                                   tuple(row[o + d:o + 2 * d]), tuple(row[o + 2 * d:o + 3 * d]),
+                                   tuple(row[o + 3 * d:o + 4 * d]), row[4]))
+        for row in T.tolist()
+    )
+
+
+class _CompiledPath:
+    """The compiled single call (:func:`c3bf._numba.single.filter_one`) behind :meth:`SafetyFilter.__call__`.
+
+    The filter's constants are packed once (:func:`c3bf._numba.single.pack_constants`); per call the
+    obstacles are packed into one ``(N, k)`` array by one list comprehension, the kernel writes ``u``
+    and the per-obstacle terms, and :class:`FilterInfo` reads them lazily (:class:`_CompiledInfo`).
+    A step the kernel hands back goes to the shared QP stage (:class:`_StepSolver`) with the terms
+    it computed; input it cannot take (not float64 arrays or float sequences of the right length,
+    non-finite values, non-Obstacle items, a wrong dimension) returns None and the next path decides.
+    """
+
+    @classmethod
+    def build(cls, config: FilterConfig, solver: _StepSolver) -> "_CompiledPath | None":
+        """The compiled path of ``config``, or None (no numba, or a model/barrier the kernels do not cover)."""
+        if not USE_COMPILED:
+            return None
+        try:
+            import numba  # noqa: F401
+        except ImportError:
+            return None
+        from c3bf.batch.filter import _numba_barrier, _numba_consts
+        from c3bf.models.bicycle import Bicycle, BicycleExact
+        from c3bf.models.point_mass import PointMass2D, PointMass3D
+        from c3bf.models.quadrotor import Quadrotor
+        from c3bf.models.unicycle import Unicycle
+
+        bar = _numba_barrier(config.barrier)
+        if bar is None:
+            return None
+        from c3bf._numba import single as kernel
+
+        model, t = config.model, type(config.model)  # exact classes: a subclass may change point()
+        extras = np.zeros(0)
+        if t is Unicycle:
+            kind, param = kernel.UNICYCLE, float(model.params.l)
+        elif t is Bicycle or t is BicycleExact:
+            kind, param = kernel.BICYCLE, float(model.params.l_r)
+        elif t is PointMass2D:
+            kind, param = kernel.POINT2D, 0.0
+        elif t is PointMass3D:
+            kind, param = kernel.POINT3D, 0.0
+        elif t is Quadrotor:
+            kind, param, extras = kernel.QUADROTOR, 0.0, kernel.quadrotor_extras(model)
+        else:
+            return None
+        return cls(config, solver, kernel, kind, param, int(bar[0]), float(bar[1]), extras, _numba_consts(None))
+
+    def __init__(self, config: FilterConfig, solver: _StepSolver, kernel: Any, kind: int, param: float,
+                 barrier_kind: int, barrier_param: float, extras: np.ndarray, consts: np.ndarray) -> None:
+        model, barrier = config.model, config.barrier
+        m, d = model.m, model.dim
+        self.solver, self.kernel, self.run = solver, kernel, kernel.filter_one
+        self.n, self.m, self.d = model.n, m, d
+        self.needs_axes = bool(getattr(barrier, "scalar_needs_axes", False))
+        self.projects = d == 3 and "cylinder" in barrier.project_kinds
+        self.simple = not self.needs_axes and d == 2  # rows: centre, velocity, radius
+        self.cols = 2 * d + 1 + (d if self.needs_axes else 0) + (d if self.projects else 0)
+        self.no_axis = [0.0] * d
+        lo = np.full(m, -np.inf) if config.lo is None else config.lo
+        hi = np.full(m, np.inf) if config.hi is None else config.hi
+        self.umin, self.umax = lo.tolist(), hi.tolist()
+        self.P = kernel.pack_constants(kind, param, barrier_kind, barrier_param, config.gamma, config.robot_radius,
+                                       config.margin, self.needs_axes, self.projects, config.slack_penalty is not None,
+                                       config.w_diag is not None, m, d, consts, lo, hi,
+                                       np.asarray(config.W, dtype=float), extras)
+        self.T = np.empty((MAX_OBSTACLES, 6 + m + 4 * d))
+        self.empty = np.empty((0, self.cols))
+
+    def _row(self, ob: Obstacle) -> list:
+        row = ob.center.tolist() + ob.velocity.tolist()
+        if ob.kind == "cylinder" and not self.projects:
+            row.append(math.hypot(ob.radius, 0.5 * ob.height) if math.isfinite(ob.height) else math.inf)
+        else:
+            row.append(ob.radius)
+        if self.needs_axes:
+            row += ob.axes.tolist()
+        if self.projects:
+            row += ob.axis.tolist() if ob.kind == "cylinder" else self.no_axis
+        return row
+
+    def __call__(self, x: Any, u_ref: Any, obstacles: Any, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
+        xa = _float_array(x, self.n)
+        ua = _float_array(u_ref, self.m)
+        if xa is None or ua is None:
+            return None
+        if isinstance(obstacles, Obstacle):
+            obstacles = (obstacles,)
+        try:
+            if not obstacles:
+                arr = self.empty
+            elif self.simple:
+                arr = np.array([ob.center.tolist() + ob.velocity.tolist() + [ob.radius] for ob in obstacles])
+            else:
+                arr = np.array([self._row(ob) for ob in obstacles])
+        except (AttributeError, TypeError, ValueError):  # not Obstacles, or rows of mixed dimension
+            return None
+        if arr.ndim != 2 or arr.shape[1] != self.cols or arr.dtype is not _F64:
+            return None
+        N = arr.shape[0]
+        u = np.empty(self.m)
+        T = self.T
+        code = self.run(self.P, xa, ua, arr, u, T)
+        kernel = self.kernel
+        if code == kernel.DEFER:
+            return None
+        if code == kernel.NEEDS_CALLER:
+            return self.solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0)
+        ur = ua.tolist()
+        info = object.__new__(_CompiledInfo)
+        object.__setattr__(info, "__dict__", {
+            "status": _LABELS[code & 7], "modified": u.tolist() != ur, "solver": _SOLVERS[code >> 3],
+            "solve_time_s": time.perf_counter() - t0, "m": self.m, "d": self.d, "_T": T[:N].copy(),
+        })
+        return u, info
+
+
+_LABELS = ("optimal", "infeasible", "error", "relaxed")  # Status codes
+_SOLVERS = ("none", "active_set", "closed_form")  # code >> 3 of c3bf._numba.single.filter_one
+
+
+def _float_array(value: Any, size: int) -> np.ndarray | None:
+    """``value`` as a contiguous float64 array of shape (size,), or None to defer to the next path."""
+    if type(value) is np.ndarray:
+        if value.dtype is _F64 and value.shape == (size,):
+            return value if value.flags.c_contiguous else np.ascontiguousarray(value)
+        return None
+    if (type(value) is list or type(value) is tuple) and len(value) == size:
+        try:
+            arr = np.array(value, dtype=float)
+        except (TypeError, ValueError):
+            return None
+        return arr if arr.shape == (size,) else None
+    return None
