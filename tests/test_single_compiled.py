@@ -119,7 +119,7 @@ def test_infeasible_and_projected_cylinders_equal_reference(model_name):
         solvers.add((i1.status, i1.solver))
     if model_name == "unicycle":  # one cylinder rarely makes the quadrotor's box infeasible
         assert ("infeasible", "closed_form") in solvers
-    assert any(s == "infeasible" and v != "closed_form" for s, v in solvers)
+    assert ("infeasible", "active_set") in solvers  # the compiled exact least violation
     assert ("optimal", "closed_form") in solvers
 
 

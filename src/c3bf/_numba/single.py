@@ -23,7 +23,8 @@ barrier projects), the barrier's ``h, dh/dp, dh/dv`` and flags,
 
 and the QP by the compiled dual active-set solver
 (:func:`c3bf._numba.qp.solve_qp_into`).  A step the kernel does not finish
-(an infeasible or failed QP, the slack QP, non-finite obstacle data) is
+(a failed QP, an infeasible one that the compiled exact least violation of
+``fallback="exact"`` does not settle, the slack QP, non-finite data) is
 handed back (``NEEDS_CALLER``, or ``DEFER`` for the data) with the
 per-obstacle terms written, and the caller's Python QP stage decides, as for
 the reference path.  Tested against :meth:`c3bf.SafetyFilter.call_reference`
@@ -46,11 +47,14 @@ UNICYCLE, BICYCLE, POINT2D, POINT3D, QUADROTOR = rows.UNICYCLE, rows.BICYCLE, ro
 OPTIMAL, INFEASIBLE, ERROR = rows.OPTIMAL, rows.INFEASIBLE, rows.ERROR
 NEEDS_CALLER = 4  #: terms written, the caller's QP stage solves the step
 DEFER = 5  #: state, reference or obstacle data not finite: the caller's reference path decides (it raises)
+#: an infeasible verdict of the active-set QP is kept (with the compiled least-violating input) only if that
+#: input violates some constraint by more than this (relative to 1 + |b_j|); else the caller's DAQP decides
+LV_HANDBACK_TOL = 1e-5
 #: added to a finished step's status code: which solver answered
 ACTIVE_SET, CLOSED_FORM = 8, 16
 
 # layout of the constants vector
-_MK, _MP, _BK, _BP, _GAM, _RR, _MG, _AXES, _PROJ, _RELAXED, _WDIAG, _M, _D, _CONSTS = range(14)
+_MK, _MP, _BK, _BP, _GAM, _RR, _MG, _AXES, _PROJ, _RELAXED, _WDIAG, _LVC, _M, _D, _CONSTS = range(15)
 _NCONSTS = 11
 _BASE = _CONSTS + _NCONSTS  # then lo (m), hi (m), W (m*m), model extras
 
@@ -63,14 +67,14 @@ _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
 def pack_constants(model_kind: int, model_param: float, barrier_kind: int, barrier_param: float, gamma: float,
                    robot_radius: float, margin: float, needs_axes: bool, projects: bool, relaxed: bool,
-                   w_diag: bool, m: int, d: int,
+                   w_diag: bool, compiled_fallback: bool, m: int, d: int,
                    consts: np.ndarray, lo: np.ndarray, hi: np.ndarray, W: np.ndarray,
                    extras: np.ndarray) -> np.ndarray:
     """The per-filter constants of :func:`filter_one` in one float vector (layout in the module source)."""
-    head = [model_kind, model_param, barrier_kind, barrier_param, gamma, robot_radius, margin, float(needs_axes), float(projects),
-            float(relaxed), float(w_diag), m, d]
-    return np.ascontiguousarray(np.concatenate([np.array(head, dtype=float), consts, lo, hi, W.reshape(-1),
-                                                extras]), dtype=float)
+    head = [model_kind, model_param, barrier_kind, barrier_param, gamma, robot_radius, margin, float(needs_axes),
+            float(projects), float(relaxed), float(w_diag), float(compiled_fallback), m, d]
+    parts = [np.array(head, dtype=float), consts, lo, hi, W.reshape(-1), extras]
+    return np.ascontiguousarray(np.concatenate(parts), dtype=float)
 
 
 def quadrotor_extras(model) -> np.ndarray:
@@ -340,8 +344,24 @@ def filter_one(P, x, u_ref, obs, u, T):
         mult = np.empty(N)
         st = compiled_qp.solve_qp_into(W, u_ref, G[:N], g[:N], lo, hi, consts[rows._LV_FREL],
                                        consts[rows._LV_DEP], rows._lv_max_iter(N, m), u, mult)
-        if st != OPTIMAL:
+        if st == INFEASIBLE and P[_LVC] != 0.0:  # fallback="exact": the compiled least-violating input
+            st = compiled_qp.least_violation_into(W, u_ref, G[:N], g[:N], lo, hi, consts[rows._LV_FREL],
+                                                  consts[rows._LV_DEP], rows._lv_max_iter(N, m), u)
+            if st != INFEASIBLE:
+                return NEEDS_CALLER
+            clearly_infeasible = False
+            for j in range(N):
+                res = -g[j]
+                for q in range(m):
+                    res += G[j, q] * u[q]
+                if -res > LV_HANDBACK_TOL * (1.0 + abs(g[j])):
+                    clearly_infeasible = True
+            if not clearly_infeasible:  # (nearly) feasible after all: DAQP decides, as in the QP stage
+                return NEEDS_CALLER
+            code = INFEASIBLE
+        elif st != OPTIMAL:
             return NEEDS_CALLER
+        else:
             code = OPTIMAL
     solver = CLOSED_FORM if N == 1 and P[_WDIAG] != 0.0 else ACTIVE_SET
     for q in range(m):

@@ -43,7 +43,7 @@ from c3bf.filter.config import FilterConfig
 from c3bf.filter.info import FEAS_TOL, FilterInfo, ObstacleTerms, new_info
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
-from c3bf.qp import ActiveSetDriver, DaqpDriver, closed_form, solve_daqp
+from c3bf.qp import ActiveSetDriver, DaqpDriver, closed_form, solve_daqp, solve_least_violation_auto
 
 __all__ = ["SafetyFilter"]
 
@@ -619,6 +619,7 @@ class _CompiledPath:
         self.needs_axes = bool(getattr(barrier, "scalar_needs_axes", False))
         self.projects = d == 3 and "cylinder" in barrier.project_kinds
         self.simple = not self.needs_axes and d == 2  # rows: centre, velocity, radius
+        self.projects_only = self.projects and not self.needs_axes  # rows: centre, velocity, radius, axis
         self.cols = 2 * d + 1 + (d if self.needs_axes else 0) + (d if self.projects else 0)
         self.no_axis = [0.0] * d
         lo = np.full(m, -np.inf) if config.lo is None else config.lo
@@ -626,7 +627,8 @@ class _CompiledPath:
         self.umin, self.umax = lo.tolist(), hi.tolist()
         self.P = kernel.pack_constants(kind, param, barrier_kind, barrier_param, config.gamma, config.robot_radius,
                                        config.margin, self.needs_axes, self.projects, config.slack_penalty is not None,
-                                       config.w_diag is not None, m, d, consts, lo, hi,
+                                       config.w_diag is not None, config.least_violation is solve_least_violation_auto,
+                                       m, d, consts, lo, hi,
                                        np.asarray(config.W, dtype=float), extras)
         self.T = np.empty((MAX_OBSTACLES, 6 + m + 4 * d))
         self.empty = np.empty((0, self.cols))
@@ -654,7 +656,11 @@ class _CompiledPath:
             if not obstacles:
                 arr = self.empty
             elif self.simple:
-                arr = np.array([ob.center.tolist() + ob.velocity.tolist() + [ob.radius] for ob in obstacles])
+                arr = np.array([[*ob.center.tolist(), *ob.velocity.tolist(), ob.radius] for ob in obstacles])
+            elif self.projects_only:  # a cylinder's axis, zeros (no projection) for the other shapes
+                no_axis = self.no_axis
+                arr = np.array([[*ob.center.tolist(), *ob.velocity.tolist(), ob.radius,
+                                 *(no_axis if ob.axis is None else ob.axis.tolist())] for ob in obstacles])
             else:
                 arr = np.array([self._row(ob) for ob in obstacles])
         except (AttributeError, TypeError, ValueError):  # not Obstacles, or rows of mixed dimension
