@@ -52,6 +52,8 @@ DEFER = 5  #: state, reference or obstacle data not finite: the caller's referen
 LV_HANDBACK_TOL = 1e-5
 #: added to a finished step's status code: which solver answered
 ACTIVE_SET, CLOSED_FORM = 8, 16
+#: added to a finished step's code when ``u != u_ref``
+MODIFIED = 32
 
 # layout of the constants vector
 _MK, _MP, _BK, _BP, _GAM, _RR, _MG, _AXES, _PROJ, _RELAXED, _WDIAG, _LVC, _M, _D, _CONSTS = range(15)
@@ -226,7 +228,7 @@ def filter_one(P, x, u_ref, obs, u, T):
     INFEASIBLE (the closed form's infeasible answer, or an ``optimal`` answer violating a constraint by
     more than ``FEAS_TOL (1 + |b_j|)``), ERROR (non-finite ``u``; replaced by ``clip(u_ref)``), each
     plus ACTIVE_SET or CLOSED_FORM when a QP was solved (one obstacle and diagonal ``W``: the closed
-    form); or NEEDS_CALLER, DEFER (module docstring).
+    form), plus MODIFIED when ``u != u_ref``; or NEEDS_CALLER, DEFER (module docstring).
     """
     m = int(P[_M])
     d = int(P[_D])
@@ -330,9 +332,12 @@ def filter_one(P, x, u_ref, obs, u, T):
     if not finite:
         return DEFER
     if N == 0:
+        code = OPTIMAL
         for q in range(m):
             u[q] = min(max(u_ref[q], lo[q]), hi[q])
-        return OPTIMAL
+            if u[q] != u_ref[q]:
+                code = OPTIMAL + MODIFIED
+        return code
     if P[_RELAXED] != 0.0:
         return NEEDS_CALLER
     if N == 1 and P[_WDIAG] != 0.0:  # the closed form, as the QP stage (its infeasible answer included)
@@ -379,4 +384,7 @@ def filter_one(P, x, u_ref, obs, u, T):
         T[j, T_RES] = res
         if code == OPTIMAL and -res > ftol * (1.0 + abs(g[j])):
             code = INFEASIBLE
+    for q in range(m):
+        if u[q] != u_ref[q]:
+            return code + solver + MODIFIED
     return code + solver

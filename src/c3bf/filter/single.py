@@ -618,6 +618,7 @@ class _CompiledPath:
         self.n, self.m, self.d = model.n, m, d
         self.needs_axes = bool(getattr(barrier, "scalar_needs_axes", False))
         self.projects = d == 3 and "cylinder" in barrier.project_kinds
+        self.xshape, self.ushape = (model.n,), (m,)
         self.simple = not self.needs_axes and d == 2  # rows: centre, velocity, radius
         self.projects_only = self.projects and not self.needs_axes  # rows: centre, velocity, radius, axis
         self.cols = 2 * d + 1 + (d if self.needs_axes else 0) + (d if self.projects else 0)
@@ -646,10 +647,17 @@ class _CompiledPath:
         return row
 
     def __call__(self, x: Any, u_ref: Any, obstacles: Any, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
-        xa = _float_array(x, self.n)
-        ua = _float_array(u_ref, self.m)
-        if xa is None or ua is None:
-            return None
+        if type(x) is np.ndarray and x.dtype is _F64 and x.shape == self.xshape and x.flags.c_contiguous:
+            xa = x
+        else:
+            xa = _float_array(x, self.n)
+            if xa is None:
+                return None
+        ua = u_ref
+        if not (type(ua) is np.ndarray and ua.dtype is _F64 and ua.shape == self.ushape and ua.flags.c_contiguous):
+            ua = _float_array(u_ref, self.m)
+            if ua is None:
+                return None
         if isinstance(obstacles, Obstacle):
             obstacles = (obstacles,)
         try:
@@ -671,15 +679,13 @@ class _CompiledPath:
         u = np.empty(self.m)
         T = self.T
         code = self.run(self.P, xa, ua, arr, u, T)
-        kernel = self.kernel
-        if code == kernel.DEFER:
+        if code == 5:  # DEFER
             return None
-        if code == kernel.NEEDS_CALLER:
+        if code == 4:  # NEEDS_CALLER
             return self.solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0)
-        ur = ua.tolist()
         info = object.__new__(_CompiledInfo)
         object.__setattr__(info, "__dict__", {
-            "status": _LABELS[code & 7], "modified": u.tolist() != ur, "solver": _SOLVERS[code >> 3],
+            "status": _LABELS[code & 7], "modified": code >= 32, "solver": _SOLVERS[(code >> 3) & 3],
             "solve_time_s": time.perf_counter() - t0, "m": self.m, "d": self.d, "_T": T[:N].copy(),
         })
         return u, info
