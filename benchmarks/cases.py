@@ -95,7 +95,10 @@ def _time_single(model_name: str, barrier: str, n_obs: int, cylinders: bool, qui
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        filt = SafetyFilter(make_model(model_name), barrier)
+        try:  # the paper's QP at every commit: state limits (on by default since they exist) off
+            filt = SafetyFilter(make_model(model_name), barrier, limits=False)
+        except TypeError:  # a commit before the limits option
+            filt = SafetyFilter(make_model(model_name), barrier)
     probs = _problems(model_name, n_obs, 64, seed=n_obs, cylinders=cylinders)
     for p in probs[:8]:
         filt(*p)

@@ -277,7 +277,7 @@ def _single_case(records: list, case: str, model_name: str, barrier: str, probs:
     model = make_model(model_name)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # relative-degree warnings are not what is measured here
-        filt = SafetyFilter(model, barrier)
+        filt = SafetyFilter(model, barrier, limits=False)  # the paper QP, as the peers solve it
     n_obs = len(probs[0][2])
     statuses: list[str] = []
     times = _time_calls(lambda p: filt(*p)[1].status, probs, 512 if quick else 4096, observe=statuses.append)
@@ -459,7 +459,7 @@ def _closed_loop_rows(quick: bool, records: list) -> None:
 
     model = make_model("unicycle")
     plant = model.plant()
-    filt = SafetyFilter(model, "c3bf")
+    filt = SafetyFilter(model, "c3bf", limits=False)
     sc = random_scenarios(model, 4, 10, seed=2, **SPARSE)
     refs = [goal_reference(model, x, g) for x, g in zip(sc["x0"], sc["goals"])]
     steps_done = 0
@@ -513,7 +513,7 @@ def _growth_rows(quick: bool, records: list) -> None:
     from c3bf.batch import BatchSafetyFilter
 
     model = make_model("unicycle")
-    filt = SafetyFilter(model, "c3bf")
+    filt = SafetyFilter(model, "c3bf", limits=False)
     for n_obs in (1, 2, 5, 10, 20, 50):
         probs = _problems("unicycle", n_obs, 32, seed=100 + n_obs)
         t = _time_calls(lambda p: filt(*p), probs, 300 if quick else 2000)
