@@ -769,7 +769,7 @@ class _CompiledPath:
         lo = np.full(m, -np.inf) if config.lo is None else config.lo
         hi = np.full(m, np.inf) if config.hi is None else config.hi
         self.umin, self.umax = lo.tolist(), hi.tolist()
-        self.lo_arr, self.hi_arr = np.array(config.u_min, dtype=float), np.array(config.u_max, dtype=float)
+        self.act_lo, self.act_hi = list(map(float, config.u_min)), list(map(float, config.u_max))
         self.P = kernel.pack_constants(kind, param, barrier_kind, barrier_param, config.gamma, config.robot_radius,
                                        config.margin, self.needs_axes, self.projects, config.slack_penalty is not None,
                                        config.w_diag is not None, config.least_violation is solve_least_violation_auto,
@@ -781,15 +781,21 @@ class _CompiledPath:
     def _needs_stage(self, T: np.ndarray) -> bool:
         """Whether the kernel's step must go through the shared QP stage's rules (:func:`prepare_terms`):
         an ``L_g h`` entry of rounding-noise size (``0 < |a| <= LG_NOISE_REL max |L_g h_j|``), or a
-        non-finite or overflowing term (``|p|, |v|, r > MAGNITUDE_MAX``)."""
+        non-finite or overflowing term (``|p|, |v|, r > MAGNITUDE_MAX``).  Python floats: a handful of
+        obstacles costs less than the NumPy calls would."""
         m, d = self.m, self.d
         o = 6 + m
-        lg = np.abs(T[:, 6:o])
-        if np.any((lg > 0.0) & (lg <= LG_NOISE_REL * lg.max(axis=1)[:, None])):
-            return True
-        if not np.isfinite(T[:, :o]).all():
-            return True
-        return bool(np.abs(T[:, o + 2 * d:o + 4 * d]).max() > MAGNITUDE_MAX or np.abs(T[:, 4]).max() > MAGNITUDE_MAX)
+        for row in T.tolist():
+            lg = [abs(a) for a in row[6:o]]
+            thr = LG_NOISE_REL * max(lg)
+            for a in lg:
+                if 0.0 < a <= thr:
+                    return True
+            if not sum(row[:o]) * 0.0 == 0.0:  # a non-finite term (or a sum that overflows: also refused)
+                return True
+            if abs(row[4]) > MAGNITUDE_MAX or max(map(abs, row[o + 2 * d:o + 4 * d])) > MAGNITUDE_MAX:
+                return True
+        return False
 
     def _row(self, ob: Obstacle) -> list:
         row = ob.center.tolist() + ob.velocity.tolist()
@@ -844,8 +850,13 @@ class _CompiledPath:
         if N and self._needs_stage(T[:N]):  # noise rows, overflowing or non-finite terms: the shared rules
             return self.solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0)
         if code >= 32:  # modified: a move within MODIFIED_TOL of clip(u_ref) is decided by finish_step's rule
-            uc = np.minimum(np.maximum(ua, self.lo_arr), self.hi_arr)
-            if np.all(np.abs(u - uc) <= MODIFIED_TOL * (1.0 + np.abs(uc))):
+            near = True
+            for a, e, lo, hi in zip(u.tolist(), ua.tolist(), self.act_lo, self.act_hi):
+                c = min(max(e, lo), hi)
+                if abs(a - c) > MODIFIED_TOL * (1.0 + abs(c)):
+                    near = False
+                    break
+            if near:
                 return self.solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0)
         info = object.__new__(_CompiledInfo)
         object.__setattr__(info, "__dict__", {
