@@ -248,6 +248,12 @@ def prepare_terms(terms: tuple) -> tuple[tuple, bool]:
     return (terms if out is None else tuple(out)), ok
 
 
+def within_modified_tol(u: Sequence[float], uc: Sequence[float]) -> bool:
+    """Whether ``u`` is within ``MODIFIED_TOL`` of ``uc = clip(u_ref)``, entry by entry,
+    ``|u_i - uc_i| <= MODIFIED_TOL (1 + |uc_i|)``: such a move is no intervention (:func:`finish_step`)."""
+    return all([abs(a - e) <= MODIFIED_TOL * (1.0 + abs(e)) for a, e in zip(u, uc)])
+
+
 def finish_step(
     ur: list, u: list, status: str, terms: tuple, umin: list, umax: list, relaxed: bool
 ) -> tuple[list, str, tuple, bool]:
@@ -264,7 +270,7 @@ def finish_step(
         u = [min(max(a, lo), hi) for a, lo, hi in zip(ur, umin, umax)]
         status = "error"
     uc = [min(max(a, lo), hi) for a, lo, hi in zip(ur, umin, umax)]
-    near = u != uc and all([abs(a - e) <= MODIFIED_TOL * (1.0 + abs(e)) for a, e in zip(u, uc)])
+    near = u != uc and within_modified_tol(u, uc)
     if near and all([sum([a * e for a, e in zip(t.Lg_h, uc)]) - t.b >= -feasibility_tolerance(t.Lg_h, t.b, uc)
                      for t in terms]):
         u = uc

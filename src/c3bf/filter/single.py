@@ -42,8 +42,8 @@ from c3bf._checks import MAX_OBSTACLES, count_at_most, obstacle_tuple
 from c3bf.barriers.base import FLAG_ENCLOSED, FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, LieBatch, paired, stack_obstacles
 from c3bf.filter.config import FilterConfig
 from c3bf.filter.info import (
-    ACTIVE_TOL, FEAS_TOL, LG_NOISE_REL, MAGNITUDE_MAX, MODIFIED_TOL, FilterInfo, ObstacleTerms, finish_step, new_info,
-    prepare_terms,
+    ACTIVE_TOL, FEAS_TOL, LG_NOISE_REL, MAGNITUDE_MAX, FilterInfo, ObstacleTerms, finish_step, new_info,
+    prepare_terms, within_modified_tol,
 )
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
@@ -768,8 +768,6 @@ class _CompiledPath:
         self.no_axis = [0.0] * d
         lo = np.full(m, -np.inf) if config.lo is None else config.lo
         hi = np.full(m, np.inf) if config.hi is None else config.hi
-        self.umin, self.umax = lo.tolist(), hi.tolist()
-        self.act_lo, self.act_hi = list(map(float, config.u_min)), list(map(float, config.u_max))
         self.P = kernel.pack_constants(kind, param, barrier_kind, barrier_param, config.gamma, config.robot_radius,
                                        config.margin, self.needs_axes, self.projects, config.slack_penalty is not None,
                                        config.w_diag is not None, config.least_violation is solve_least_violation_auto,
@@ -802,8 +800,7 @@ class _CompiledPath:
         if ob.kind == "cylinder" and not self.projects:
             # enclosed in a sphere: the float path sets the 'enclosed' flag and warns (issue 9 item 6)
             raise TypeError("enclosed cylinder")
-        else:
-            row.append(ob.radius)
+        row.append(ob.radius)
         if self.needs_axes:
             row += ob.axes.tolist()
         if self.projects:
@@ -850,14 +847,10 @@ class _CompiledPath:
         if N and self._needs_stage(T[:N]):  # noise rows, overflowing or non-finite terms: the shared rules
             return self.solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0)
         if code >= 32:  # modified: a move within MODIFIED_TOL of clip(u_ref) is decided by finish_step's rule
-            near = True
-            for a, e, lo, hi in zip(u.tolist(), ua.tolist(), self.act_lo, self.act_hi):
-                c = min(max(e, lo), hi)
-                if abs(a - c) > MODIFIED_TOL * (1.0 + abs(c)):
-                    near = False
-                    break
-            if near:
-                return self.solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0)
+            solver = self.solver
+            uc = [min(max(e, lo), hi) for e, lo, hi in zip(ua.tolist(), solver.umin, solver.umax)]
+            if within_modified_tol(u.tolist(), uc):
+                return solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0)
         info = object.__new__(_CompiledInfo)
         object.__setattr__(info, "__dict__", {
             "status": _LABELS[code & 7], "modified": code >= 32, "solver": _SOLVERS[(code >> 3) & 3],
