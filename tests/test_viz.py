@@ -424,3 +424,19 @@ def test_two_agents_and_unfiltered_nan_traces(tmp_path):
     for p in plot_run(res, tmp_path, animate=False):
         assert_valid_image(p, PNG_MAGIC, 20)
     assert_valid_image(animate(res, tmp_path / "a.gif", max_frames=12), b"GIF89a", 10)
+
+
+@pytest.mark.parametrize("goal", [True, False])
+def test_trajectory_legend_lists_goal_only_when_a_goal_is_drawn(tmp_path, monkeypatch, goal):
+    """A cruise without a goal (the overtaking scenarios) draws no star, so the legend has no 'goal' entry."""
+    import dataclasses
+
+    res = unicycle_result()
+    if not goal:
+        res = dataclasses.replace(res, agents=[dataclasses.replace(a, goal=None) for a in res.agents])
+    figs = _captured_figures(monkeypatch)
+    plot_trajectory(res, tmp_path / "traj.png")
+    ax = figs[-1].axes[0]
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    stars = [ln for ln in ax.get_lines() if ln.get_marker() == "*"]
+    assert ("goal" in labels) == goal == bool(stars)

@@ -68,15 +68,21 @@ def check_result(result: Any, what: str) -> None:
             )
 
 
-def endpoint_handles() -> list:
-    """Legend handles of the start (o), end (s) and goal (*) markers the trajectory plots draw."""
+def endpoint_handles(goal: bool = True) -> list:
+    """Legend handles of the start (o), end (s) and, when ``goal``, goal (*) markers the trajectory plots draw.
+
+    A run whose reference has no goal (a cruise, as in the overtaking scenarios) draws no star, so its
+    legend must not list one.
+    """
     from matplotlib.lines import Line2D
 
-    return [
+    handles = [
         Line2D([], [], ls="", marker="o", color="0.6", mec="k", label="start"),
         Line2D([], [], ls="", marker="s", color="0.6", mec="k", label="end"),
-        Line2D([], [], ls="", marker="*", color="0.6", mec="k", ms=12, label="goal"),
     ]
+    if goal:
+        handles.append(Line2D([], [], ls="", marker="*", color="0.6", mec="k", ms=12, label="goal"))
+    return handles
 
 
 def out_path(path: Any, what: str, suffixes: Sequence[str]) -> Path:

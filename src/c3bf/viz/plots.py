@@ -179,7 +179,7 @@ def plot_trajectory(result: Any, path: str | Path, cone_times: Sequence[float] |
             _draw_cone(ax, pieces, ccol, lab, t_i)
             cone_drawn = True
     handles, labels = ax.get_legend_handles_labels()
-    handles += C.endpoint_handles()
+    handles += C.endpoint_handles(goal=any(tr.goal is not None for tr in result.agents))
     if cone_drawn:
         handles += [
             Line2D([], [], color="0.3", ls="--", label="inflated circle (enforced r), dashed"),
@@ -403,7 +403,7 @@ def plot_3d(result: Any, path: str | Path) -> Path:
     ax.set_zlabel("z [m]")
     handles, _ = ax.get_legend_handles_labels()
     handles += [
-        *C.endpoint_handles(),
+        *C.endpoint_handles(goal=any(tr.goal is not None for tr in result.agents)),
         Line2D([], [], color="0.55", lw=6, alpha=0.5, label="obstacle (true shape)"),
         Line2D([], [], color="0.3", lw=0.6, label="inflated sphere/cylinder r at min h (enforced), ◆ robot there"),
     ]
