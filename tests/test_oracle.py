@@ -1,0 +1,141 @@
+"""The avoidability oracle (c3bf.study.oracle): known answers, sound witnesses and bounds, determinism, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from c3bf.errors import C3BFInputError
+from c3bf.models.base import make_model
+from c3bf.sim.integrate import hold
+from c3bf.study.generators import generate_samples
+from c3bf.study.oracle import (
+    SUPPORTED_MODELS,
+    Encounter,
+    avoidable,
+    known_answer_encounters,
+    oracle_error_rate,
+    reachable_sets,
+)
+
+
+def test_known_answers_are_all_decided_and_right():
+    res = oracle_error_rate()
+    assert res["n"] == len(known_answer_encounters()) >= 30
+    wrong = [c for c in res["cases"] if c["verdict"] != c["truth"]]
+    assert res["errors"] == 0 and res["error_rate"] == 0.0, wrong
+    assert res["unknown"] == 0, wrong
+    # both answers are represented, on every model
+    for m in SUPPORTED_MODELS:
+        truths = {c["truth"] for c in res["cases"] if c["model"] == m}
+        assert truths == {"avoidable", "unavoidable"}
+
+
+def test_limits_decide_the_chasing_wall():
+    cases = [c for c in known_answer_encounters(("point2d",)) if c.name.startswith("chasing wall")]
+    assert len(cases) == 2
+    enc = cases[0].encounter
+    assert avoidable("point2d", [enc], limits=True)[0].verdict == "unavoidable"
+    assert avoidable("point2d", [enc], limits=False)[0].verdict == "avoidable"
+
+
+@pytest.mark.parametrize("model", ["point2d", "unicycle", "bicycle"])
+def test_witnesses_replay_clear_and_within_limits(model):
+    """A witness re-simulated four times finer (plain zero-order hold, no governor) stays clear and within limits."""
+    mdl = make_model(model)
+    samples = generate_samples(model, 3, 6)
+    res = avoidable(model, samples)
+    checked = 0
+    for s, v in zip(samples, res.verdicts):
+        if v.verdict != "avoidable":
+            continue
+        assert v.witness is not None and v.witness.shape[1] == mdl.m
+        assert np.all(v.witness >= mdl.u_min - 1e-12) and np.all(v.witness <= mdl.u_max + 1e-12)
+        x = s.x0.astype(float)
+        dt = 0.05
+        worst = np.inf
+        states = []
+        for k, u in enumerate(v.witness):
+            for j in range(8):
+                x = hold(mdl.plant().dynamics, x, u, dt / 8, 1)
+                t = k * dt + (j + 1) * dt / 8
+                p = mdl.position(x)
+                c = s.centers + t * s.velocities
+                worst = min(worst, float((np.linalg.norm(p - c, axis=1) - s.radii - mdl.default_radius).min()))
+                states.append(x)
+        assert worst > 0.0, (s.index, worst)
+        # the certified clearance is a lower bound of the clearance between samples too
+        assert v.clearance <= worst, (s.index, v.clearance, worst)
+        X = np.array(states)
+        if model == "unicycle":
+            q = mdl.limit_values()
+            assert X[:, 3].max() <= q["v_max"] + 1e-9 and X[:, 3].min() >= -q["v_rev"] - 1e-9
+            assert np.abs(X[:, 4]).max() <= q["omega_max"] + 1e-9
+        elif model == "bicycle":
+            q = mdl.limit_values()
+            assert q["v_min"] - 1e-9 <= X[:, 3].min() and X[:, 3].max() <= q["v_max"] + 1e-9
+        else:
+            assert np.linalg.norm(X[:, 2:], axis=1).max() <= mdl.limit_values()["v_max"] + 1e-9
+        checked += 1
+    assert checked >= 4
+
+
+@pytest.mark.parametrize("model", SUPPORTED_MODELS)
+@pytest.mark.parametrize("limits", [True, False])
+def test_reachable_sets_contain_random_trajectories(model, limits):
+    """The certificate's reachable sets hold every simulated admissible trajectory (the bound is sound)."""
+    from c3bf.study.oracle import _govern
+
+    mdl = make_model(model)
+    rng = np.random.default_rng(7)
+    B, N, dt, sub = 64, 40, 0.05, 4
+    x0 = np.zeros(mdl.n)
+    if model in ("point2d", "point3d"):
+        x0[mdl.dim] = 0.6
+    else:
+        x0[3] = 0.5 * (mdl.limit_values()["v_max"])
+    t = np.arange(N * sub + 1) * dt / sub
+    rho, mid, half = reachable_sets(mdl, x0, t, limits=limits)
+    x = np.repeat(x0[None], B, axis=0)
+    p0 = mdl.position(x0)
+    k = 0
+    # extreme and random inputs; the governor keeps the limits as the oracle's admissible set requires
+    ext = np.where(rng.random((B, N, mdl.m)) < 0.5, mdl.u_min, mdl.u_max)
+    for i in range(N):
+        u = _govern(mdl, x, ext[:, i], dt, limits)
+        for _ in range(sub):
+            x = hold(mdl.plant().dynamics, x, u, dt / sub, 1)
+            k += 1
+            p = mdl.position(x)
+            assert np.all(np.linalg.norm(p - p0, axis=1) <= rho[k] + 1e-9)
+            if mid is not None:
+                assert np.all(np.abs(p - mid[k]) <= half[k] + 1e-9)
+
+
+def test_deterministic_and_independent_of_workers():
+    samples = generate_samples("point2d", 5, 4)
+    a = avoidable("point2d", samples, seed=11)
+    b = avoidable("point2d", samples, seed=11, n_jobs=2)
+    assert [v.verdict for v in a.verdicts] == [v.verdict for v in b.verdicts]
+    for va, vb in zip(a.verdicts, b.verdicts):
+        assert va.clearance == vb.clearance
+        if va.witness is not None:
+            np.testing.assert_array_equal(va.witness, vb.witness)
+    assert sum(a.counts().values()) == 4 and a.avoidable.shape == (4,)
+
+
+def test_bad_input_is_one_clear_error():
+    with pytest.raises(C3BFInputError, match="expected a model among"):
+        avoidable("quadrotor", [])
+    with pytest.raises(C3BFInputError, match="x0, centers"):
+        avoidable("point2d", [object()])
+    bad = Encounter(np.zeros(4), np.zeros((2, 2)), np.zeros((1, 2)), np.ones(2), 5.0)
+    with pytest.raises(C3BFInputError, match="centers and velocities"):
+        avoidable("point2d", [bad])
+    neg = Encounter(np.zeros(4), np.ones((1, 2)), np.zeros((1, 2)), -np.ones(1), 5.0)
+    with pytest.raises(C3BFInputError, match="radii"):
+        avoidable("point2d", [neg])
+    with pytest.raises(C3BFInputError):
+        avoidable("point2d", [], n_jobs=0)
+    with pytest.raises(C3BFInputError):
+        avoidable("point2d", [], limits="yes")
