@@ -339,17 +339,31 @@ class QuadrotorPD(ReferenceController):
         self._I = np.asarray(model.params.inertia, dtype=float)
         self._fmin, self._fmax = model.u_min, model.u_max
 
-    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
-        prm = self.model.params
+    # The cascade in three stages, so that a deployment (c3bf.deploy.crazyflie) can filter the acceleration
+    # between the first and the second and let the robot's own attitude loop play the third.
+    def acceleration_command(self, x: Any) -> np.ndarray:
+        """Outer loop: ``a_d = k_v (v_c - v)`` with its horizontal part saturated at ``a_max``, m/s^2.
+
+        ``v_c = sat_V(k_p (p_g - p_v))`` (or ``v_t``) from the reference point ``p_v``;
+        shape (..., 3) for states ``x`` (..., 12).
+        """
         X, shape, c = self._state(x)
-        phi, th, psi = c[6], c[7], c[8]
-        w = X[..., 9:12]
         vc = self.velocity_command(self.model.position(X))  # the goal refers to the reference point
         a_d = self.k_vel * (vc - X[..., 3:6])
         ah = np.hypot(a_d[..., 0], a_d[..., 1])
         big = ah > self.a_max
         a_d[..., 0:2] *= np.asarray(select(big, self.a_max / select(big, ah, 1.0), 1.0))[..., None]
-        F = prm.mass * (a_d + np.array([0.0, 0.0, prm.g]))
+        return a_d
+
+    def attitude_command(self, a: np.ndarray, psi: Any) -> tuple[np.ndarray, Any, Any]:
+        """Desired force and attitude for an acceleration ``a`` (..., 3) at yaw ``psi`` (rad).
+
+        ``F = m (a + g e_3)`` (N), ``phi_d = asin((F_x sin psi - F_y cos psi)/|F|)``,
+        ``theta_d = atan2(F_x cos psi + F_y sin psi, F_z)`` (rad; level for ``F = 0``).
+        Returns ``(F, phi_d, theta_d)``.
+        """
+        prm = self.model.params
+        F = prm.mass * (a + np.array([0.0, 0.0, prm.g]))
         Fn = norm_last(F)
         F0, F1, F2 = columns(F)
         sp, cp = sin(psi), cos(psi)
@@ -357,13 +371,22 @@ class QuadrotorPD(ReferenceController):
         ratio = (F0 * sp - F1 * cp) / select(Fn > 0.0, Fn, 1.0)
         phi_d = asin(maximum(-1.0, minimum(1.0, ratio)))
         th_d = atan2(F0 * cp + F1 * sp, F2)
-        R = self.model.rotation(X)
-        T = maximum(dot_last(F, R[..., :, 2]), 0.0)
+        return F, phi_d, th_d
+
+    def attitude_thrusts(self, x: Any, T: Any, phi_d: Any, theta_d: Any, yaw_accel: Any) -> np.ndarray:
+        """Inner loop: rotor thrusts (..., 4), N, for collective thrust ``T`` and attitude set points.
+
+        ``tau = I (k_a (eta_d - eta) - k_r omega) + omega x I omega`` on roll and pitch, with
+        the yaw row's angular acceleration ``yaw_accel`` (rad/s^2) given; then the inverse of
+        ``[T; tau] = [1^T; M] f``, clipped to the rotor bounds.
+        """
+        X, shape, c = self._state(x)
+        w = X[..., 9:12]
         acc = stack_vector(
             [
-                self.k_att * (phi_d - phi) - self.k_rate * c[9],
-                self.k_att * (th_d - th) - self.k_rate * c[10],
-                self.k_yaw * wrap_angle(0.0 - psi) - self.k_yaw_rate * c[11],
+                self.k_att * (phi_d - c[6]) - self.k_rate * c[9],
+                self.k_att * (theta_d - c[7]) - self.k_rate * c[10],
+                yaw_accel,
             ],
             shape,
         )
@@ -372,6 +395,15 @@ class QuadrotorPD(ReferenceController):
         wrench[..., 0] = T
         wrench[..., 1:] = tau
         return np.clip(matvec(self._alloc_inv, wrench), self._fmin, self._fmax)
+
+    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        X, shape, c = self._state(x)
+        psi = c[8]
+        F, phi_d, th_d = self.attitude_command(self.acceleration_command(X), psi)
+        R = self.model.rotation(X)
+        T = maximum(dot_last(F, R[..., :, 2]), 0.0)
+        yaw_accel = self.k_yaw * wrap_angle(0.0 - psi) - self.k_yaw_rate * c[11]
+        return self.attitude_thrusts(X, T, phi_d, th_d, yaw_accel)
 
 
 class PointMassPD(ReferenceController):
