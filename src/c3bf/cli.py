@@ -409,6 +409,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print a JSON list of records")
     s.add_argument("--quick", action="store_true", help="fewer repetitions")
     s.set_defaults(func=_cmd_bench)
+
+    # -- crazyflie-demo: parser and dispatch live in c3bf.deploy.crazyflie_demo (imports no cflib) --
+    from c3bf.deploy.crazyflie_demo import add_cli_parser as _add_crazyflie_demo
+
+    _add_crazyflie_demo(sub)
     return p
 
 
