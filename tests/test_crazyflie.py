@@ -142,6 +142,7 @@ def test_setpoint_packet_goes_through_cflib_with_its_sign_conventions(fake):
         phi, theta, rate, T = 0.1, -0.2, 0.3, 0.3
         ad._cf.commander.send_setpoint(*to_setpoint(phi, theta, rate, T, fake.thrust_map))
         sp = fake.last_setpoint
+        assert ad._cf.param.get_value("stabilizer.estimator", timeout=10) == "2"  # cflib's parameter download
     roll_w, pitch_w, yaw_w, thrust_w = struct.unpack("<fffH", wire[0][:14])
     assert pitch_w == pytest.approx(-math.degrees(theta), rel=1e-6)  # cflib puts -pitch on the wire
     assert (sp["roll_rad"], sp["pitch_rad"], sp["yaw_rate_rad_s"]) == pytest.approx((phi, theta, rate), rel=1e-6)

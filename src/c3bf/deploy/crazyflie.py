@@ -438,7 +438,8 @@ class CrazyflieAdapter:
         self.filter = SafetyFilter(self._point_model, "c3bf", gamma=gamma, u_min=lo, u_max=hi, margin=margin) \
             if use_filter else None
         self.set_obstacles(obstacles)
-        self._clock = clock
+        # the fake's lockstep clock is found at connect(); a real link runs on the wall clock from now on
+        self._clock = WallClock() if clock is None and not self.uri.startswith("fake://") else clock
         self._cf: Any = None
         self._confs: list = []
         self._lock = threading.Lock()
@@ -593,8 +594,11 @@ class CrazyflieAdapter:
         z = np.asarray(position, dtype=float)
         if z.shape != (3,) or not np.all(np.isfinite(z)):
             raise C3BFInputError(f"crazyflie feed_pose: expected 3 finite numbers (m), got {position!r}")
-        clock = self._clock if self._clock is not None else None
-        t = (clock.now() if clock is not None else 0.0) if t is None else float(t)
+        if t is None:
+            if self._clock is None:
+                raise C3BFError(f"crazyflie {self.uri}: feed_pose without a time needs the clock: connect first")
+            t = self._clock.now()
+        t = float(t)
         with self._lock:
             x, v = self.velocity_filter.update(t, z)
             self._pos = (t, x, v)
