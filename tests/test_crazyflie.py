@@ -270,3 +270,15 @@ def test_cli_crazyflie_demo_needs_the_fake_link(capsys):
 
     assert main(["crazyflie-demo"]) == 2
     assert "--fake-link" in capsys.readouterr().err
+
+
+def test_importing_the_adapter_and_the_cli_does_not_import_cflib():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, c3bf.deploy, c3bf.deploy.crazyflie, c3bf.deploy.crazyflie_demo;"
+        "from c3bf.cli import build_parser; build_parser();"
+        "assert not [m for m in sys.modules if m == 'cflib' or m.startswith('cflib.')], 'cflib imported'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
