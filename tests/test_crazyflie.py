@@ -184,6 +184,7 @@ def test_end_to_end_over_the_fake_link_lands_without_collision():
     assert m["filter_modified_steps"] > 0  # the sphere was in the way
     assert m["setpoints_sent"] >= 0.95 * 50.0 * (m["flight_time_s"] - 0.2)  # 50 Hz over the whole flight
     assert m["link_packets"] > m["setpoints_sent"]  # log data came back
+    assert m["link_quality"] == 100.0  # the driver's link statistics reached cflib's link_quality_updated
     assert m["touchdown_speed"] < 0.2
     # the same mission unfiltered hits the sphere: the scenario is a real threat
     bare = run_fake_demo(use_filter=False)
@@ -282,3 +283,17 @@ def test_importing_the_adapter_and_the_cli_does_not_import_cflib():
         "assert not [m for m in sys.modules if m == 'cflib' or m.startswith('cflib.')], 'cflib imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@needs_cflib
+def test_wall_clock_flight_with_the_fake_in_real_time(fake):
+    from c3bf.deploy.crazyflie import WallClock
+
+    fake.start_realtime()
+    with CrazyflieAdapter(fake.uri, clock=WallClock(), max_age=0.5) as ad:  # lenient: the test machine is shared
+        assert ad.take_off(0.3, speed=0.5, tolerance=0.08)
+        assert fake.state()[2] > 0.2
+        assert ad.land()
+    fake.stop_realtime()
+    fake.advance_to(fake.time + 0.3)
+    assert fake.landed() and fake.counts["setpoints"] >= ad.setpoints_sent > 0

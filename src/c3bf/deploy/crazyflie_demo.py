@@ -104,6 +104,7 @@ def run_fake_demo(
         "setpoints_sent": m["setpoints_sent"],
         "link_packets": m["link_packets"],
         "stop_setpoints_sent": m["stop_setpoints_sent"],
+        "link_quality": m["link_quality"],
         "filter": use_filter,
         "filter_modified_steps": m["filter_modified_steps"],
         "infeasible_steps": m["infeasible_steps"],

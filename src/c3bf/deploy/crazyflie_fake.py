@@ -57,7 +57,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from c3bf._checks import positive
-from c3bf.deploy.crazyflie import PWM_MAX, ThrustMap
+from c3bf.deploy.crazyflie import ThrustMap
 from c3bf.errors import C3BFInputError
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model, make_model
@@ -318,6 +318,8 @@ class FakeCrazyflie:
         self._blocks: dict[int, _LogBlock] = {}
         self._params = {i: v for i, (_, _, _, v) in enumerate(PARAM_TOC)}
         self._hooks: list[list] = []  # [callback, period, next_t]
+        self._rt_thread: threading.Thread | None = None
+        self._rt_stop = threading.Event()
         # counters and metrics
         self.counts: dict[str, int] = {
             "packets_in": 0, "packets_out": 0, "packets_lost": 0, "setpoints": 0, "setpoints_ignored": 0,
@@ -391,6 +393,35 @@ class FakeCrazyflie:
 
         return remove
 
+    def start_realtime(self, speed: float = 1.0) -> None:
+        """Run the firmware on a background thread, ``speed`` fake seconds per wall second.
+
+        Then fly the adapter on :class:`~c3bf.deploy.crazyflie.WallClock` (``clock=WallClock()``), as
+        over a radio: log data arrive on cflib's thread while the loop sleeps.  :meth:`stop_realtime`
+        (or :meth:`close`) stops the thread.
+        """
+        speed = positive(speed, "FakeCrazyflie.start_realtime speed")
+        if self._rt_thread is not None:
+            raise C3BFInputError(f"{self.uri}: start_realtime called twice")
+        stop = threading.Event()
+        t_wall0, t_sim0 = time.monotonic(), self.time
+
+        def run() -> None:
+            while not stop.is_set():
+                self.advance_to(t_sim0 + speed * (time.monotonic() - t_wall0))
+                stop.wait(self.dt)
+
+        self._rt_stop = stop
+        self._rt_thread = threading.Thread(target=run, name=f"fake-crazyflie-{self.name}", daemon=True)
+        self._rt_thread.start()
+
+    def stop_realtime(self) -> None:
+        """Stop the thread of :meth:`start_realtime` (no-op when not running)."""
+        thread, self._rt_thread = self._rt_thread, None
+        if thread is not None:
+            self._rt_stop.set()
+            thread.join(timeout=5.0)
+
     def obstacles_at(self, t: float) -> list[Obstacle]:
         """The true obstacles at fake time ``t``."""
         return [ob.at(t) for ob in self.obstacles]
@@ -401,7 +432,8 @@ class FakeCrazyflie:
         return self.min_clearance < 0.0
 
     def close(self) -> None:
-        """Unregister the URI (a connected cflib link sees a link error)."""
+        """Stop the real-time thread and unregister the URI."""
+        self.stop_realtime()
         with _FAKES_LOCK:
             if _FAKES.get(self.name) is self:
                 del _FAKES[self.name]
@@ -418,6 +450,8 @@ class FakeCrazyflie:
         t = float(t)
         while self.time + 0.5 * self.dt <= t:
             with self._lock:
+                if self.time + 0.5 * self.dt > t:  # another thread got there first
+                    break
                 calls = self._firmware_step()
             for fn, args in calls:  # cflib callbacks and hooks outside the lock
                 fn(*args)
