@@ -106,6 +106,12 @@ def test_adapter_options_are_validated():
         CrazyflieAdapter("fake://x", state_source="gps")
     with pytest.raises(C3BFInputError, match="accel_bounds"):
         CrazyflieAdapter("fake://x", accel_bounds=((1, -1, -1), (1, 1, 1)))
+    with pytest.raises(C3BFInputError, match="accel_bounds"):
+        CrazyflieAdapter("fake://x", accel_bounds=(1, 2, 3))
+    with pytest.raises(C3BFInputError, match="gain"):
+        CrazyflieAdapter("fake://x", gains={"k_nope": 1.0})
+    with pytest.raises(C3BFInputError, match="clock"):
+        CrazyflieAdapter("fake://x", clock=object())
     with pytest.raises(C3BFInputError, match="log_period_ms"):
         CrazyflieAdapter("fake://x", log_period_ms=15)
     with pytest.raises(C3BFInputError, match="obstacles"):

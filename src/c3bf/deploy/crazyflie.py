@@ -416,7 +416,10 @@ class CrazyflieAdapter:
         if not isinstance(log_period_ms, int) or log_period_ms < 10 or log_period_ms % 10 or log_period_ms > 2540:
             raise C3BFInputError(f"crazyflie log_period_ms: expected a multiple of 10 in [10, 2540], got {log_period_ms!r}")
         self.log_period_ms = log_period_ms
-        lo, hi = (np.asarray(b, dtype=float) for b in accel_bounds)
+        try:
+            lo, hi = (np.asarray(b, dtype=float) for b in accel_bounds)
+        except (TypeError, ValueError):
+            lo = hi = np.zeros(0)
         if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) \
                 or np.any(lo >= 0.0) or np.any(hi <= 0.0):
             raise C3BFInputError("crazyflie accel_bounds: expected (lower (3,), upper (3,)), finite, lower < 0 < upper; "
@@ -433,11 +436,16 @@ class CrazyflieAdapter:
         # the cascade of the package for the centre of mass (reference point offset l = 0)
         self._ctrl_model = make_model("quadrotor", **{**{f.name: getattr(p, f.name) for f in fields(p)}, "l": 0.0})
         self._gains = dict(gains or {})
+        from c3bf.control import QuadrotorPD
+
+        QuadrotorPD(self._ctrl_model, np.zeros(12), kind="velocity", velocity=[0.0, 0.0, 0.0], **self._gains)  # checks
         self._point_model = make_model("point3d", radius=p.radius, a_max=float(max(np.max(hi), -np.min(lo))),
                                        v_max=p.v_max)
         self.filter = SafetyFilter(self._point_model, "c3bf", gamma=gamma, u_min=lo, u_max=hi, margin=margin) \
             if use_filter else None
         self.set_obstacles(obstacles)
+        if clock is not None and not (callable(getattr(clock, "now", None)) and callable(getattr(clock, "sleep_until", None))):
+            raise C3BFInputError(f"crazyflie clock: expected an object with now() and sleep_until(t), got {clock!r}")
         # the fake's lockstep clock is found at connect(); a real link runs on the wall clock from now on
         self._clock = WallClock() if clock is None and not self.uri.startswith("fake://") else clock
         self._cf: Any = None
