@@ -131,8 +131,8 @@ def run_ros_demo(
         ``goal_reached``, ``collided``, ``min_clearance_m``, ``time_to_goal_s``, ``latency_p50_ms``,
         ``latency_p99_ms``, ``commands_published``, ``stops`` (stop events), ``stop_reasons``,
         ``statuses``, ``modified_steps``, and with ``kill_odometry_at``: ``odometry_killed_at_s``,
-        ``stopped_after_kill_s`` (sim time from the kill until the robot stood still, None if it did
-        not), ``final_speed``.
+        ``speed_at_kill``, ``stopped_after_kill_s`` (sim time from the kill until the robot stood still
+        with zero commands, None if it did not); ``final_speed``.
     """
     from c3bf import _checks as checks
     from c3bf.deploy.ros import require_rclpy
@@ -268,6 +268,6 @@ def run_ros_demo(
             if all(abs(q[2]) < 1e-3 and q[3] == 0.0 and q[4] == 0.0 for q in after[i:]):
                 stopped_at = s[1]
                 break
-        out.update(odometry_killed_at_s=t_kill,
+        out.update(odometry_killed_at_s=t_kill, speed_at_kill=abs(after[0][2]) if after else None,
                    stopped_after_kill_s=None if stopped_at is None else stopped_at - t_kill)
     return out
