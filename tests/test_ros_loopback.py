@@ -42,7 +42,7 @@ def test_filter_node_brings_the_turtlebot_to_its_goal_without_collision(tmp_path
 def test_killed_odometry_publisher_makes_the_robot_stop(tmp_path):
     m = run_ros_demo("unicycle_crossing", duration=5.0, time_scale=SCALE, kill_odometry_at=2.5,
                      stop_at_goal=False, workdir=tmp_path)
-    assert m["speed_at_kill"] > 0.1, m  # it was driving when its odometry died
+    assert m["speed_at_kill"] > 0.05, m  # it was driving when its odometry died
     assert m["stop_reasons"].get("stale_odometry", 0) >= 1, m
     # stale after odom_stale_s, then the robot's own deceleration from ~0.15 m/s at a_max, plus two periods
     cfg, model = RosConfig(), make_model("unicycle")

@@ -180,12 +180,12 @@ def run_ros_demo(
     try:
         start("filter", [sys.executable, "-m", "c3bf.deploy.ros", "--config", str(cfg_path), "--stats",
                          str(filter_json), "--ros-args", "-p", "use_sim_time:=true"])
-        start("relay", [*sim, "relay", *common])
-        start("obstacles", [*sim, "obstacles", *common])
-        start("reference", [*sim, "reference", *common])
+        ready = {name: work / f"ready-{name}.json" for name in ("relay", "obstacles", "reference")}
+        for name, path in ready.items():
+            start(name, [*sim, name, *common, "--ready", str(path)])
         plant_cmd = [*sim, "plant", *common, "--plant", plant, "--duration", repr(t_run), "--time-scale",
                      repr(time_scale), "--out", str(plant_json), "--started", str(started),
-                     "--startup-timeout", repr(startup_timeout)]
+                     "--startup-timeout", repr(startup_timeout), "--wait-for", *map(str, ready.values())]
         if stop_at_goal:
             plant_cmd.append("--stop-at-goal")
         start("plant", plant_cmd)

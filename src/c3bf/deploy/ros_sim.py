@@ -45,6 +45,7 @@ from c3bf.deploy.ros_core import MARKER_CYLINDER, quaternion_from_yaw
 try:
     import rclpy
     from geometry_msgs.msg import Twist
+    from rclpy.clock import Clock as SteadyClock, ClockType
     from nav_msgs.msg import Odometry
     from rclpy.node import Node
     from rosgraph_msgs.msg import Clock
@@ -108,6 +109,26 @@ def _now(node: Any) -> float:
     return node.get_clock().now().nanoseconds * 1e-9
 
 
+def _serve(node: Any, args: argparse.Namespace, matched: list[tuple[Any, int]]) -> None:
+    """Spin until SIGTERM/SIGINT; write ``args.ready`` once every ``(endpoint, n)`` has ``n`` matched peers.
+
+    An endpoint is a publisher (its matched subscriptions count) or a subscription (its matched
+    publishers): DDS matching, not the graph cache, so a message sent then is delivered.
+    """
+    state = {"ready": not args.ready}
+
+    def count(e: Any) -> int:
+        return e.get_subscription_count() if hasattr(e, "get_subscription_count") else e.get_publisher_count()
+
+    def check() -> None:
+        if not state["ready"] and all(count(e) >= n for e, n in matched):
+            _io.write_json(Path(args.ready), {"node": node.get_name()})
+            state["ready"] = True
+
+    node.create_timer(0.05, check, clock=SteadyClock(clock_type=ClockType.STEADY_TIME))
+    spin_until_shutdown(node)
+
+
 # ------------------------------------------------------------------ plant
 def run_plant(args: argparse.Namespace) -> int:
     from c3bf.models import make_model
@@ -132,24 +153,25 @@ def run_plant(args: argparse.Namespace) -> int:
     def on_cmd(msg: Any) -> None:
         cmd["v"], cmd["w"], cmd["n"] = float(msg.linear.x), float(msg.angular.z), cmd["n"] + 1
 
-    node.create_subscription(Twist, "cmd_vel", on_cmd, 10)
+    sub_cmd = node.create_subscription(Twist, "cmd_vel", on_cmd, 10)
 
-    # wait until the graph is connected (discovery), bounded in time
-    need = {"odom_pub": ("pub", "odom", 1), "odom_sub": ("sub", "odom", 2), "cmd": ("pub", "cmd_vel", 1),
-            "ref": ("pub", "cmd_vel_ref", 1), "obs": ("pub", "obstacles", 1), "gt": ("sub", GROUND_TRUTH, 1),
-            "clock": ("sub", "/clock", 3)}
+    # wait until the graph is connected, bounded in time: the plant's own endpoints matched (the clock
+    # to the filter, the obstacle replay and the planner; the true state to the relay; cmd_vel to the
+    # filter) and the other simulated nodes ready (their publishers matched: the relay's odom to the
+    # filter and the planner, the obstacles and the reference to the filter)
+    need = {"clock": (pub_clock.get_subscription_count, 3), "ground truth": (pub_gt.get_subscription_count, 1),
+            "cmd_vel": (sub_cmd.get_publisher_count, 1)}
     deadline = time.monotonic() + args.startup_timeout
     while True:
-        missing = [k for k, (kind, topic, n) in need.items()
-                   if (node.count_publishers(topic) if kind == "pub" else node.count_subscribers(topic)) < n]
+        missing = [k for k, (count, n) in need.items() if count() < n]
+        missing += [f"ready file {f}" for f in args.wait_for if not Path(f).exists()]
         if not missing:
             break
         if time.monotonic() > deadline:
             print(f"plant: graph not connected after {args.startup_timeout} s: missing {missing}", file=sys.stderr)
+            node.destroy_node()
+            rclpy.shutdown()
             return 3
-        rclpy.spin_once(node, timeout_sec=0.05)
-    end = time.monotonic() + 0.5  # let the other nodes discover each other too
-    while time.monotonic() < end:
         rclpy.spin_once(node, timeout_sec=0.05)
 
     rec: dict[str, Any] = {"min_clearance_m": math.inf, "collided": False, "goal_reached": False,
@@ -165,26 +187,9 @@ def run_plant(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, lambda *a: stopping.__setitem__("flag", True))
     try:
+        beta = 0.0
         while t < duration - 1e-9 and not stopping["flag"]:
-            # the robot's velocity controller, then one plant step
-            v, w = float(x[3]), float(x[4]) if model.name == "unicycle" else 0.0
-            p = model.params
-            a = min(p.a_max, max(-p.a_max, (cmd["v"] - v) / dt))
-            if model.name == "unicycle":
-                u2 = min(p.alpha_max, max(-p.alpha_max, (cmd["w"] - w) / dt))
-            else:
-                ratio = cmd["w"] * p.l_r / cmd["v"] if abs(cmd["v"]) > 1e-6 else 0.0
-                u2 = float(np.clip(math.asin(min(1.0, max(-1.0, ratio))), model.u_min[1], model.u_max[1]))
-            plant.step([a, u2], dt)
-            x = plant.state()
-            t, k = (k + 1) * dt, k + 1
-            pos = model.position(x)
-            for ob in sc.obstacles:
-                clr = ob.at(t).clearance(pos, radius)
-                rec["min_clearance_m"] = min(rec["min_clearance_m"], clr)
-            rec["collided"] = rec["collided"] or rec["min_clearance_m"] < 0
-            if goal is not None and not rec["goal_reached"] and math.dist(pos, goal) <= tol:
-                rec["goal_reached"], rec["time_to_goal_s"], goal_time = True, t, t
+            # publish the clock and (at ODOM_RATE) the true state at time t, from t = 0 on
             clock = Clock()
             clock.clock = _time_msg(t)
             pub_clock.publish(clock)
@@ -198,9 +203,28 @@ def run_plant(args: argparse.Namespace) -> int:
                 o.x, o.y, o.z, o.w = qx, qy, qz, qw
                 od.twist.twist.linear.x = float(x[3])
                 od.twist.twist.angular.z = float(x[4]) if model.name == "unicycle" else float(
-                    x[3] * math.sin(u2) / p.l_r)
+                    x[3] * math.sin(beta) / model.params.l_r)
                 pub_gt.publish(od)
                 rec["samples"].append([time.time(), t, float(x[3]), cmd["v"], cmd["w"]])
+            # the robot's velocity controller, then one plant step
+            v, w = float(x[3]), float(x[4]) if model.name == "unicycle" else 0.0
+            p = model.params
+            a = min(p.a_max, max(-p.a_max, (cmd["v"] - v) / dt))
+            if model.name == "unicycle":
+                u2 = min(p.alpha_max, max(-p.alpha_max, (cmd["w"] - w) / dt))
+            else:
+                ratio = cmd["w"] * p.l_r / cmd["v"] if abs(cmd["v"]) > 1e-6 else 0.0
+                u2 = beta = float(np.clip(math.asin(min(1.0, max(-1.0, ratio))), model.u_min[1], model.u_max[1]))
+            plant.step([a, u2], dt)
+            x = plant.state()
+            t, k = (k + 1) * dt, k + 1
+            pos = model.position(x)
+            for ob in sc.obstacles:
+                clr = ob.at(t).clearance(pos, radius)
+                rec["min_clearance_m"] = min(rec["min_clearance_m"], clr)
+            rec["collided"] = rec["collided"] or rec["min_clearance_m"] < 0
+            if goal is not None and not rec["goal_reached"] and math.dist(pos, goal) <= tol:
+                rec["goal_reached"], rec["time_to_goal_s"], goal_time = True, t, t
             if goal_time is not None and args.stop_at_goal and t >= goal_time + 1.0:
                 break
             # pace to time_scale x real time, serving callbacks meanwhile
@@ -224,8 +248,8 @@ def run_plant(args: argparse.Namespace) -> int:
 def run_relay(args: argparse.Namespace) -> int:
     node = Node("c3bf_sim_odometry")
     pub = node.create_publisher(Odometry, "odom", 10)
-    node.create_subscription(Odometry, GROUND_TRUTH, pub.publish, 10)
-    spin_until_shutdown(node)
+    sub = node.create_subscription(Odometry, GROUND_TRUTH, pub.publish, 10)
+    _serve(node, args, [(pub, 2), (sub, 1)])  # odom to the filter and the planner
     return 0
 
 
@@ -253,7 +277,7 @@ def run_obstacles(args: argparse.Namespace) -> int:
         pub.publish(arr)
 
     node.create_timer(1.0 / sc.control_rate, tick)
-    spin_until_shutdown(node)
+    _serve(node, args, [(pub, 1)])
     return 0
 
 
@@ -283,9 +307,9 @@ def run_reference(args: argparse.Namespace) -> int:
         msg.linear.x, msg.angular.z = v, w
         pub.publish(msg)
 
-    node.create_subscription(Odometry, "odom", on_odom, 10)
+    sub = node.create_subscription(Odometry, "odom", on_odom, 10)
     node.create_timer(1.0 / sc.control_rate, tick)
-    spin_until_shutdown(node)
+    _serve(node, args, [(pub, 1), (sub, 1)])
     return 0
 
 
@@ -306,6 +330,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--startup-timeout", type=float, default=30.0)
     ap.add_argument("--out", default="plant.json")
     ap.add_argument("--started", default="started.json")
+    ap.add_argument("--ready", default=None, help="write this file once the node's endpoints are matched")
+    ap.add_argument("--wait-for", nargs="*", default=[], help="plant: ready files to wait for before the clock")
     args = ap.parse_args(argv)
     require_rclpy()
     rclpy.init(args=["c3bf_sim", *ros_args])
