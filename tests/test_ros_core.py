@@ -302,3 +302,54 @@ def test_importing_c3bf_deploy_imports_no_middleware():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+# ------------------------------------------------------------------ the node's loop without ROS
+def closed_loop(name, *, unfiltered=False):
+    """FilterCore at the control rate on the ideal plant, a velocity-tracking robot and the demo planner.
+
+    The same loop as the ROS graph (c3bf.deploy.ros_sim) without the middleware: messages at the control
+    instants, the robot reaching each commanded velocity as fast as its acceleration bounds allow.
+    """
+    from c3bf.deploy.ros_sim import planner_reference
+    from c3bf.scenarios import load_scenario
+    from c3bf.sim.plants import make_plant
+
+    sc = load_scenario(name)
+    agent = sc.agents[0]
+    cfg = demo_config(sc)
+    real = cfg.build_filter()
+    fn = (lambda x, u, o: (np.array(u), real(x, u, o)[1])) if unfiltered else None
+    core = FilterCore(cfg, filter_fn=fn)
+    model = core.model
+    plant = make_plant("ideal", model, dt=sc.dt)
+    plant.reset(np.array(agent.state), sc.obstacles)
+    x, p, n = plant.state(), model.params, int(round(cfg.period / sc.dt))
+    clearance, goal_time = math.inf, None
+    for j in range(int(round(sc.duration * cfg.rate))):
+        t = j * cfg.period
+        core.on_odometry(t, x[0], x[1], x[2], x[3], x[4])
+        core.on_obstacles(t, [marker(*ob.at(t).center, mid=k, stamp=t, d=2 * ob.radius)
+                              for k, ob in enumerate(sc.obstacles)])
+        core.on_reference(t, *planner_reference(model.position(x), x[2], agent.reference.goal, agent.reference.speed,
+                                                p.omega_max))
+        cmd = core.step(t)
+        assert not cmd.stopped, cmd.reason
+        for i in range(n):
+            u = [np.clip((cmd.linear_x - x[3]) / sc.dt, -p.a_max, p.a_max),
+                 np.clip((cmd.angular_z - x[4]) / sc.dt, -p.alpha_max, p.alpha_max)]
+            plant.step(u, sc.dt)
+            x = plant.state()
+            tt = t + (i + 1) * sc.dt
+            clearance = min(clearance, *(ob.at(tt).clearance(model.position(x), model.params.radius)
+                                         for ob in sc.obstacles))
+            if goal_time is None and math.dist(model.position(x), agent.reference.goal) <= agent.reference.tolerance:
+                goal_time = tt
+    return clearance, goal_time
+
+
+def test_node_loop_without_ros_reaches_the_goal_and_unfiltered_collides():
+    clearance, goal_time = closed_loop("unicycle_crossing")
+    assert clearance > 0 and goal_time is not None
+    clearance, _ = closed_loop("unicycle_crossing", unfiltered=True)
+    assert clearance < 0  # the crosser is timed to hit: the filter is what avoids it

@@ -409,6 +409,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print a JSON list of records")
     s.add_argument("--quick", action="store_true", help="fewer repetitions")
     s.set_defaults(func=_cmd_bench)
+
+    # -- deployment on a robot: ROS 2 (c3bf ros, c3bf ros-demo; c3bf.deploy.ros_cli, extra "ros") --
+    from c3bf.deploy.ros_cli import add_ros_parsers
+
+    add_ros_parsers(sub)
     return p
 
 

@@ -136,6 +136,7 @@ def run_ros_demo(
     """
     from c3bf import _checks as checks
     from c3bf.deploy.ros import require_rclpy
+    from c3bf.deploy.ros_sim import check_demo_scenario
     from c3bf.scenarios import load_scenario
 
     require_rclpy()
@@ -145,6 +146,7 @@ def run_ros_demo(
         duration = checks.positive(duration, "ros-demo --duration", unit="s")
     if kill_odometry_at is not None:
         kill_odometry_at = checks.non_negative(kill_odometry_at, "ros-demo kill_odometry_at", unit="s")
+    check_demo_scenario(sc)
     config = demo_config(sc)
     if workdir is None:
         with tempfile.TemporaryDirectory(prefix="c3bf-ros-") as tmp:

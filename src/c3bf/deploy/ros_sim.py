@@ -24,7 +24,8 @@ around the filter node (:mod:`c3bf.deploy.ros`):
     The planner: a velocity reference toward the scenario's goal on ``cmd_vel_ref``,
     ``v_ref = min(V, k_g d) max(cos e, 0)``, ``omega_ref = clip(k_e e, +-omega_max)`` with ``d`` the
     distance of the reference point to the goal, ``e = wrap(atan2(goal - p) - theta)``,
-    ``k_g = 0.25`` 1/s, ``k_e = 2`` 1/s; zero within 5 cm of the goal. It knows nothing of obstacles.
+    ``k_g = max(0.25, V / 2)`` 1/s, ``k_e = 2`` 1/s; zero within 5 cm of the goal (a velocity task: the target
+    speed, ``e`` the heading error to its direction). It knows nothing of obstacles.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ try:
 except ImportError:  # pragma: no cover - require_rclpy() says what is missing
     Node = object  # type: ignore[misc,assignment]
 
-__all__ = ["ROLES", "main", "planner_reference", "GROUND_TRUTH"]
+__all__ = ["ROLES", "main", "planner_reference", "check_demo_scenario", "GROUND_TRUTH"]
 
 ROLES = ("plant", "relay", "obstacles", "reference")
 #: the plant's true-state topic (the relay republishes it on ``odom``)
@@ -73,10 +74,20 @@ def _wrap(a: float) -> float:
     return math.atan2(math.sin(a), math.cos(a))
 
 
-def planner_reference(position: Sequence[float], theta: float, goal: Sequence[float], speed: float,
-                      omega_max: float, k_goal: float = 0.25, k_heading: float = 2.0,
-                      stop_radius: float = 0.05) -> tuple[float, float]:
-    """The demo planner's ``(v_ref, omega_ref)`` (module docstring), m/s and rad/s."""
+def planner_reference(position: Sequence[float], theta: float, goal: Sequence[float] | None, speed: float,
+                      omega_max: float, velocity: Sequence[float] | None = None, k_goal: float | None = None,
+                      k_heading: float = 2.0, stop_radius: float = 0.05) -> tuple[float, float]:
+    """The demo planner's ``(v_ref, omega_ref)`` (module docstring), m/s and rad/s.
+
+    With no ``goal``, the target ``velocity`` (m/s) is held: ``e`` is the heading error to its
+    direction and ``v_ref = |velocity| max(cos e, 0)``.
+    """
+    if goal is None:
+        vx, vy = velocity if velocity is not None else (0.0, 0.0)
+        e = _wrap(math.atan2(vy, vx) - theta)
+        return math.hypot(vx, vy) * max(math.cos(e), 0.0), min(omega_max, max(-omega_max, k_heading * e))
+    if k_goal is None:
+        k_goal = max(0.25, 0.5 * speed)
     dx, dy = goal[0] - position[0], goal[1] - position[1]
     d = math.hypot(dx, dy)
     if d <= stop_radius:
@@ -86,17 +97,21 @@ def planner_reference(position: Sequence[float], theta: float, goal: Sequence[fl
     return v, min(omega_max, max(-omega_max, k_heading * e))
 
 
+def check_demo_scenario(sc: Any) -> None:
+    """Refuse a scenario the graph cannot replay: one robot, unicycle or bicycle (C3BFInputError)."""
+    from c3bf.errors import C3BFInputError
+
+    if len(sc.agents) != 1 or sc.agents[0].model not in ("unicycle", "bicycle"):
+        raise C3BFInputError(f"ros-demo: expected a scenario with one unicycle or bicycle robot, got {sc.name} "
+                             f"({len(sc.agents)} robot(s), model {sc.agents[0].model})")
+
+
 def _scenario(name: str):
     from c3bf.scenarios import load_scenario
 
     sc = load_scenario(name)
-    agent = sc.agents[0]
-    if agent.model not in ("unicycle", "bicycle") or sc.obstacles and any(o.dim != 2 for o in sc.obstacles):
-        from c3bf.errors import C3BFInputError
-
-        raise C3BFInputError(f"ros-demo: expected a planar unicycle or bicycle scenario, got {sc.name} "
-                             f"({agent.model})")
-    return sc, agent
+    check_demo_scenario(sc)
+    return sc, sc.agents[0]
 
 
 def _sim_time_node(name: str) -> Any:
@@ -287,7 +302,7 @@ def run_reference(args: argparse.Namespace) -> int:
 
     sc, agent = _scenario(args.scenario)
     model = make_model(agent.model, **agent.params)
-    goal = agent.reference.goal
+    goal, velocity = agent.reference.goal, agent.reference.velocity
     speed = agent.reference.speed or model.params.v_max
     omega_max = model.limit_values().get("omega_max", 1.0)
     node = _sim_time_node("c3bf_sim_planner")
@@ -298,11 +313,11 @@ def run_reference(args: argparse.Namespace) -> int:
         state["odom"] = odometry_numbers(msg)
 
     def tick() -> None:
-        if "odom" not in state or goal is None:
+        if "odom" not in state:
             return
         x, y, yaw, vx, _vy, wz = state["odom"]
         xs = [x, y, yaw, vx, wz] if model.name == "unicycle" else [x, y, yaw, vx]
-        v, w = planner_reference(model.position(np.array(xs)), yaw, goal, speed, omega_max)
+        v, w = planner_reference(model.position(np.array(xs)), yaw, goal, speed, omega_max, velocity)
         msg = Twist()
         msg.linear.x, msg.angular.z = v, w
         pub.publish(msg)
