@@ -353,3 +353,16 @@ def test_node_loop_without_ros_reaches_the_goal_and_unfiltered_collides():
     assert clearance > 0 and goal_time is not None
     clearance, _ = closed_loop("unicycle_crossing", unfiltered=True)
     assert clearance < 0  # the crosser is timed to hit: the filter is what avoids it
+
+
+def test_readme_node_config_loads(tmp_path):
+    from pathlib import Path
+    import re
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = readme.split("## Deploying on a robot", 1)[1]
+    toml = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
+    path = tmp_path / "turtlebot3.toml"
+    path.write_text(toml)
+    cfg = load_config(path)
+    assert cfg.model == "unicycle" and cfg.margin == 0.05 and cfg.params["l"] == 0.05

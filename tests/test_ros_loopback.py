@@ -8,6 +8,7 @@ time; every wait is bounded (c3bf.deploy.ros_demo).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -49,3 +50,58 @@ def test_killed_odometry_publisher_makes_the_robot_stop(tmp_path):
     bound = cfg.odom_stale_s + m["speed_at_kill"] / model.params.a_max + 2 * cfg.period + 0.2
     assert m["stopped_after_kill_s"] is not None and m["stopped_after_kill_s"] <= bound, m
     assert m["final_speed"] < 1e-3, m
+
+
+def _node_env(tmp_path):
+    import os
+    import random
+
+    env = dict(os.environ, ROS_DOMAIN_ID=str(random.SystemRandom().randint(1, 100)),
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_LOG_DIR=str(tmp_path / "log"))
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    env["PYTHONPATH"] = os.pathsep.join([src, *filter(None, [env.get("PYTHONPATH")])])
+    return env
+
+
+def test_c3bf_ros_cli_starts_the_node_with_parameter_overrides_and_stops_on_sigterm(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cfg = tmp_path / "node.toml"
+    cfg.write_text('[filter]\nmargin = 0.02\n[control]\nrate = 10.0\n')
+    stats = tmp_path / "stats.json"
+    log = tmp_path / "node.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen([sys.executable, "-m", "c3bf", "ros", "--config", str(cfg), "--stats", str(stats),
+                                 "--ros-args", "-p", "filter.gamma:=2.0"], env=_node_env(tmp_path), stdout=out,
+                                stderr=subprocess.STDOUT)
+        try:
+            deadline = time.monotonic() + 60
+            while b"c3bf filter:" not in log.read_bytes() and time.monotonic() < deadline and proc.poll() is None:
+                time.sleep(0.1)
+            time.sleep(1.0)  # a few 10 Hz steps without any input: stops
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(timeout=30) == 0, log.read_text()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    text = log.read_text()
+    assert "gamma 2, margin 0.02 m, 10 Hz" in text, text  # the ROS parameter overrode the file
+    assert "stop: no odometry received yet" in text, text
+    import json
+
+    s = json.loads(stats.read_text())
+    assert s["commands_published"] >= 3 and s["stop_reasons"] == {"stale_odometry": 1}, s
+
+
+def test_c3bf_ros_cli_refuses_a_bad_override(tmp_path):
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "node.toml"
+    cfg.write_text("[filter]\ngamma = 1.0\n")
+    out = subprocess.run([sys.executable, "-m", "c3bf", "ros", "--config", str(cfg), "--ros-args", "-p",
+                          "filter.gamma:=-1.0"], env=_node_env(tmp_path), capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "filter.gamma" in out.stderr, out.stderr
