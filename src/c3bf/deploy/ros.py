@@ -315,7 +315,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     rclpy.init(args=["c3bf_ros", *ros_args])
     try:
         node = C3BFNode(config)
-    except C3BFInputError as exc:  # a bad ROS parameter override
+    except Exception as exc:  # a bad ROS parameter override (ours: C3BFInputError; rclpy's: a type mismatch)
         print(f"c3bf: error: {exc}", file=sys.stderr)
         rclpy.shutdown()
         return 2
