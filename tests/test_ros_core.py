@@ -61,6 +61,8 @@ def test_config_defaults_and_round_trip(tmp_path):
     ({"agents": {"topics": ["ok", 3]}}, "agents.topics"),
     ({"robot": {"params": {"v_maxx": 1.0}}}, "robot.params"),
     ({"filter": {"barrier": "nope"}}, "filter"),
+    ({"filter": {"weights": [1.0, -1.0]}}, "filter"),
+    ({"filter": {"weights": [1.0, "a"]}}, "filter.weights"),
 ])
 def test_config_refuses_bad_values_naming_the_key(data, needle):
     with pytest.raises(C3BFInputError, match=needle.replace(".", r"\.")):
@@ -366,3 +368,14 @@ def test_readme_node_config_loads(tmp_path):
     path.write_text(toml)
     cfg = load_config(path)
     assert cfg.model == "unicycle" and cfg.margin == 0.05 and cfg.params["l"] == 0.05
+
+
+def test_filter_weights_reach_the_qp():
+    """W = diag(10, 0.1) makes braking dear: in front of an obstacle the robot steers instead of braking."""
+    obstacle = [marker(1.0, 0.08)]
+    brake = ready_core(RosConfig(), v=0.2, ref=(0.2, 0.0), obstacles=obstacle).step(0.05)
+    cfg = RosConfig.from_mapping({"filter": {"weights": [10.0, 0.1]}})
+    assert cfg.weights == (10.0, 0.1) and RosConfig.from_mapping(cfg.to_mapping()) == cfg
+    steer = ready_core(cfg, v=0.2, ref=(0.2, 0.0), obstacles=obstacle).step(0.05)
+    assert brake.modified and steer.modified
+    assert abs(steer.u[0]) < abs(brake.u[0]) and abs(steer.u[1]) > abs(brake.u[1])

@@ -103,7 +103,7 @@ _V_EPS = 1e-6
 _SCHEMA: dict[str, dict[str, Any]] = {
     # section -> key -> default (None: required or "derived")
     "robot": {"model": "unicycle", "params": {}},
-    "filter": {"barrier": "c3bf", "gamma": 1.0, "margin": 0.0},
+    "filter": {"barrier": "c3bf", "gamma": 1.0, "margin": 0.0, "weights": None},
     "control": {"rate": 20.0, "reference_gain": None},
     "topics": {"odom": "odom", "cmd_vel_ref": "cmd_vel_ref", "cmd_vel": "cmd_vel", "obstacles": "obstacles",
                "diagnostics": "c3bf/diagnostics", "cones": "c3bf/cones"},
@@ -123,8 +123,10 @@ class RosConfig:
         The robot model (``robot.model``); ``params`` its parameters and limits
         (``robot.params``: ``l``, ``radius``, ``a_max``, ``v_max`` ... of
         :mod:`c3bf.models`).
-    barrier, gamma, margin
-        Filter options (``filter``): barrier name, ``gamma`` of ``kappa(h) = gamma h`` (1/s), margin (m).
+    barrier, gamma, margin, weights
+        Filter options (``filter``): barrier name, ``gamma`` of ``kappa(h) = gamma h`` (1/s), margin (m),
+        the diagonal of the QP's tracking weight ``W`` (None: identity; ``[10, 0.1]`` makes braking
+        dearer than steering).
     rate : float
         Control rate, Hz (``control.rate``); the control period is ``T = 1 / rate``.
     reference_gain : tuple of float or None
@@ -148,6 +150,7 @@ class RosConfig:
     barrier: str = "c3bf"
     gamma: float = 1.0
     margin: float = 0.0
+    weights: tuple[float, ...] | None = None
     rate: float = 20.0
     reference_gain: tuple[float, float] | None = None
     topics: Mapping[str, str] = field(default_factory=lambda: dict(_SCHEMA["topics"]))
@@ -227,6 +230,8 @@ class RosConfig:
             barrier=f["barrier"],
             gamma=checks.positive(f["gamma"], source, path="filter.gamma", unit="1/s"),
             margin=checks.non_negative(f["margin"], source, path="filter.margin", unit="m"),
+            weights=None if f["weights"] is None else tuple(
+                checks.finite_vector(f["weights"], source, path="filter.weights").tolist()),
             rate=rate,
             reference_gain=gain,
             topics=topics,
@@ -247,7 +252,8 @@ class RosConfig:
         """The TOML-shaped mapping :meth:`from_mapping` reads back to the same configuration."""
         return {
             "robot": {"model": self.model, "params": dict(self.params)},
-            "filter": {"barrier": self.barrier, "gamma": self.gamma, "margin": self.margin},
+            "filter": {"barrier": self.barrier, "gamma": self.gamma, "margin": self.margin,
+                       **({} if self.weights is None else {"weights": list(self.weights)})},
             "control": {"rate": self.rate, **({} if self.reference_gain is None else
                                               {"reference_gain": list(self.reference_gain)})},
             "topics": dict(self.topics),
@@ -299,7 +305,8 @@ class RosConfig:
 
         model = self.build_model(source)
         try:
-            return SafetyFilter(model, self.barrier, gamma=self.gamma, margin=self.margin)
+            return SafetyFilter(model, self.barrier, gamma=self.gamma, margin=self.margin,
+                                weights=None if self.weights is None else list(self.weights))
         except C3BFInputError as exc:
             raise C3BFInputError(f"{source}: filter: {exc}") from None
 

@@ -72,7 +72,8 @@ def demo_config(scenario: Any):
         params["radius"] = agent.radius
     return RosConfig.from_mapping({
         "robot": {"model": agent.model, "params": params},
-        "filter": {"barrier": agent.filter.barrier, "gamma": agent.filter.gamma, "margin": agent.filter.margin},
+        "filter": {"barrier": agent.filter.barrier, "gamma": agent.filter.gamma, "margin": agent.filter.margin,
+                   **({} if agent.filter.weights is None else {"weights": list(agent.filter.weights)})},
         "control": {"rate": scenario.control_rate},
     }, f"scenario {scenario.name}")
 
