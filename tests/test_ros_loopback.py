@@ -110,3 +110,56 @@ def test_c3bf_ros_cli_refuses_a_bad_override(tmp_path):
     out = subprocess.run([sys.executable, "-m", "c3bf", "ros", "--config", str(cfg), "--ros-args", "-p",
                           "filter.gamma:=-1.0"], env=_node_env(tmp_path), capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "filter.gamma" in out.stderr, out.stderr
+
+
+def test_node_tick_publishes_the_filtered_command_diagnostics_and_cones(monkeypatch):
+    """The rclpy shell in-process: messages in through the callbacks, one timer step, the three messages out."""
+    import random
+
+    import rclpy
+    from geometry_msgs.msg import Twist
+    from nav_msgs.msg import Odometry
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from c3bf.deploy.ros import C3BFNode
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 100)))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = C3BFNode(RosConfig(margin=0.02), context=ctx)
+        sent = {"cmd": [], "diag": [], "cones": []}
+        node.pub_cmd.publish = sent["cmd"].append
+        node.pub_diag.publish = sent["diag"].append
+        node.pub_cones.publish = sent["cones"].append
+        od = Odometry()
+        od.pose.pose.orientation.w = 1.0
+        od.twist.twist.linear.x = 0.2
+        node._on_odom(od)
+        ref = Twist()
+        ref.linear.x = 0.2
+        node._on_reference(ref)
+        arr = MarkerArray()
+        mk = Marker()
+        mk.header.frame_id, mk.ns, mk.id, mk.type = "odom", "obs", 3, Marker.CYLINDER
+        mk.pose.position.x, mk.scale.x, mk.scale.y = 0.8, 0.5, 0.5
+        arr.markers.append(mk)
+        node._on_obstacles(arr)
+        node._tick()
+        (cmd,), (diag,), (cones,) = sent["cmd"], sent["diag"], sent["cones"]
+        assert 0 <= cmd.linear.x < 0.2  # the filter brakes in front of the obstacle
+        values = {kv.key: kv.value for kv in diag.status[0].values}
+        assert values["status"] == "optimal" and values["stopped"] == "false" and values["active"] == "obs/3"
+        assert float(values["h/obs/3"]) < 1.0 and float(values["solve_time_us"]) > 0
+        kinds = [(m.ns, m.type, m.action) for m in cones.markers]
+        assert kinds == [("", 0, Marker.DELETEALL), ("c3bf/cone", Marker.LINE_LIST, Marker.ADD),
+                         ("c3bf/radius", Marker.CYLINDER, Marker.ADD)]
+        disc = cones.markers[2]
+        r = 0.25 + node.core.model.params.radius + 0.02  # the radius the constraint enforces
+        assert disc.scale.x == pytest.approx(2 * r) and disc.pose.position.x == pytest.approx(0.8)
+        assert len(cones.markers[1].points) == 4
+        assert node.stats()["commands_published"] == 1 and node.stats()["modified_steps"] == 1
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)

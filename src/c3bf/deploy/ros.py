@@ -106,11 +106,13 @@ class C3BFNode(Node):  # type: ignore[misc]
         Defaults of the ROS parameters; the parameters' values build the node's configuration.
     name : str
         Node name (default ``c3bf_filter``).
+    context : rclpy.Context, optional
+        The rclpy context (default: the global one).
     """
 
-    def __init__(self, config: RosConfig, name: str = "c3bf_filter") -> None:
+    def __init__(self, config: RosConfig, name: str = "c3bf_filter", context: Any = None) -> None:
         require_rclpy()
-        super().__init__(name)
+        super().__init__(name, context=context)
         values = {}
         for key, default in config.flat().items():
             param = self.declare_parameter(key, default, _param_descriptor(default))

@@ -19,7 +19,7 @@ around the filter node (:mod:`c3bf.deploy.ros`):
     ``sim/ground_truth`` on ``odom``. Killing it is the "odometry publisher died" case.
 ``obstacles``
     Replays the scenario's scripted obstacles, ``c(t) = c_0 + c_dot t`` in sim time, as a
-    ``MarkerArray`` of ``CYLINDER`` markers (diameter ``2 max(radius, axes)``) at the control rate.
+    ``MarkerArray`` of ``CYLINDER`` markers (diameter ``2 max(radius, axes)``) at twice the control rate.
 ``reference``
     The planner: a velocity reference toward the scenario's goal on ``cmd_vel_ref``,
     ``v_ref = min(V, k_g d) max(cos e, 0)``, ``omega_ref = clip(k_e e, +-omega_max)`` with ``d`` the
@@ -291,7 +291,7 @@ def run_obstacles(args: argparse.Namespace) -> int:
             arr.markers.append(m)
         pub.publish(arr)
 
-    node.create_timer(1.0 / sc.control_rate, tick)
+    node.create_timer(0.5 / sc.control_rate, tick)  # twice the control rate: fresh at the filter's first step
     _serve(node, args, [(pub, 1)])
     return 0
 
