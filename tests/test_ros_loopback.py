@@ -112,7 +112,7 @@ def test_c3bf_ros_cli_refuses_a_bad_override(tmp_path):
     assert out.returncode == 2 and "filter.gamma" in out.stderr, out.stderr
 
 
-def test_node_tick_publishes_the_filtered_command_diagnostics_and_cones(monkeypatch):
+def test_node_tick_publishes_the_filtered_command_diagnostics_and_cones(monkeypatch, tmp_path):
     """The rclpy shell in-process: messages in through the callbacks, one timer step, the three messages out."""
     import random
 
@@ -125,6 +125,7 @@ def test_node_tick_publishes_the_filtered_command_diagnostics_and_cones(monkeypa
 
     monkeypatch.setenv("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 100)))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "log"))
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     try:
