@@ -414,6 +414,10 @@ def build_parser() -> argparse.ArgumentParser:
     from c3bf.deploy.crazyflie_demo import add_cli_parser as _add_crazyflie_demo
 
     _add_crazyflie_demo(sub)
+    # -- deployment on a robot: ROS 2 (c3bf ros, c3bf ros-demo; c3bf.deploy.ros_cli, extra "ros") --
+    from c3bf.deploy.ros_cli import add_ros_parsers
+
+    add_ros_parsers(sub)
     return p
 
 
