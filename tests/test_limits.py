@@ -49,7 +49,12 @@ def _limit_barriers(model, x, q):
     from c3bf.models.quadrotor import LIMIT_EPS_V, LIMIT_EPS_W
     vv = model.point(x).velocity
     return np.array([q["v_max"] - np.sqrt(vv @ vv + LIMIT_EPS_V ** 2)
-                     - model.params.l * np.sqrt(x[9:11] @ x[9:11] + LIMIT_EPS_W ** 2)])
+                     - model.params.l * np.sqrt(x[9:11] @ x[9:11] + LIMIT_EPS_W ** 2),
+                     q["yaw_rate_max"] - x[11], q["yaw_rate_max"] + x[11]])
+
+
+#: limit rows of relative degree two (HOCBF rows, checked in tests/test_sampled.py)
+_DEGREE_TWO = ("roll_max", "roll_min", "pitch_max", "pitch_min")
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -66,8 +71,10 @@ def test_limit_rows_are_the_cbf_conditions_of_the_limit_barriers(name):
         eps = 1e-6
         xd = model.dynamics(x, u)
         hdot = (_limit_barriers(model, x + eps * xd, q) - _limit_barriers(model, x - eps * xd, q)) / (2 * eps)
-        # A u - b = h_dot + k h
-        np.testing.assert_allclose(A @ u - b, hdot + q["gain"] * _limit_barriers(model, x, q), rtol=1e-5, atol=1e-6)
+        # A u - b = h_dot + k h (the relative-degree-one rows)
+        one = [i for i, nm in enumerate(names) if nm not in _DEGREE_TWO]
+        np.testing.assert_allclose((A @ u - b)[one], hdot + q["gain"] * _limit_barriers(model, x, q),
+                                   rtol=1e-5, atol=1e-6)
         # over batch axes: row i equals the single state
         X = np.stack([x, 2 * x])
         Ab, bb, _ = model.limit_rows(X)

@@ -106,8 +106,10 @@ def test_multi_agent_sees_others_with_their_own_radius_once():
     res = simulate(sc, duration=1.0)
     a, b = res.agents
     margin = sc.agents[0].filter.margin
-    # enclosing radius of the other agent = own radius + other's radius + margin (each counted once)
-    assert np.allclose(a.r[:, 0], a.robot_radius + b.robot_radius + margin)
+    # enclosing radius of the other agent = own radius + other's radius + margin (each counted once),
+    # plus this agent's sampled-data margin (on by default in scenarios)
+    assert a.sampled_margin > 0
+    assert np.allclose(a.r[:, 0], a.robot_radius + b.robot_radius + margin + a.sampled_margin)
     d = np.linalg.norm(a.position - b.position, axis=1)
     np.testing.assert_allclose(a.clearance[:, 0], d - a.robot_radius - b.robot_radius, atol=1e-12)
     np.testing.assert_allclose(a.clearance[:, 0], b.clearance[:, 0], atol=1e-12)
@@ -161,7 +163,10 @@ def test_metrics_are_json_and_consistent():
     json.dumps(m)
     tr = res.agents[0]
     assert m["steps"] == len(tr.t) - 1
-    assert m["min_clearance_m"] == pytest.approx(float(tr.clearance.min()))
+    # the smallest clearance over the instants and along the holds (every RK4 step and between them)
+    assert m["min_clearance_at_instants_m"] == pytest.approx(float(tr.clearance.min()))
+    assert m["min_clearance_m"] == pytest.approx(min(float(tr.clearance.min()), float(np.nanmin(tr.hold_clearance))))
+    assert m["min_clearance_m"] <= m["min_clearance_at_instants_m"]
     du = tr.u[:-1] - tr.u_ref[:-1]
     assert m["control_deviation"] == pytest.approx(float(np.sum(du**2)) * res.control_dt)
     assert m["path_length_m"] == pytest.approx(float(np.sum(np.linalg.norm(np.diff(tr.position, axis=0), axis=1))))

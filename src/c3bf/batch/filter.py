@@ -331,6 +331,9 @@ class BatchSafetyFilter:
         whose default is True).  Off by default here for now: with limits on, every row goes through
         the single filter's QP stage in Python (numpy backend; the compiled kernels have no limit
         rows yet), row ``i`` equal to the single filter's answer.
+    sample_period : float, optional
+        Control period (s) of the sampled-data margin (as :class:`c3bf.SafetyFilter`); it enters as an
+        inflated radius, which every backend understands.  None (default): none.
     """
 
     def __init__(
@@ -349,9 +352,10 @@ class BatchSafetyFilter:
         backend: str = "auto",
         parallel: bool = False,
         limits: bool | dict[str, float] = False,
+        sample_period: float | None = None,
     ) -> None:
         config = FilterConfig.from_args(model, barrier, gamma, weights, u_min, u_max, robot_radius, margin,
-                                        slack_penalty, fallback, limits, owner="BatchSafetyFilter")
+                                        slack_penalty, fallback, limits, sample_period, owner="BatchSafetyFilter")
         self.config = config
         # the single-state filter on the same options: the reference the batch equals row by row
         self.single = _single_filter(config)

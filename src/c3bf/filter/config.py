@@ -18,6 +18,7 @@ options.
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -30,7 +31,49 @@ from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model
 from c3bf.qp import INF, solve_least_violation, solve_least_violation_auto
 
-__all__ = ["FilterConfig", "FALLBACKS", "DEFAULT_FALLBACK"]
+__all__ = ["FilterConfig", "FALLBACKS", "DEFAULT_FALLBACK", "sampled_margin", "SAMPLED_MARGIN_FACTOR"]
+
+#: ``kappa`` of :func:`sampled_margin`: the margin is ``kappa`` times the one-hold deviation bound
+SAMPLED_MARGIN_FACTOR = 2.0
+
+
+def sampled_margin(model: Model, period: float, u_min: Any = None, u_max: Any = None,
+                   limits: dict[str, float] | None = None) -> float:
+    """The sampled-data margin ``delta = kappa (w T + a T^2 / 2)`` for a zero-order hold of period ``T``.
+
+    A cone barrier with ``h >= 0`` at a control instant ``t_k`` says that the straight relative motion
+    ``p_k + v_k s`` (``s >= 0``) never enters the inflated circle of radius ``r'``.  Over the hold the
+    true relative position (obstacles at constant velocity) is
+    ``p(t_k + s) = p_k + v_k s - int_0^s (dp_v/dt - v_v) - int_0^s int_0^sigma dv_v/dt``, so with the
+    model's bounds ``w >= |dp_v/dt - v_v|``, ``a >= |dv_v/dt|`` (:meth:`~c3bf.models.base.Model.hold_bounds`,
+    from the input box and the speeds the limits allow)
+
+    .. math:: |p(t_k + s)| \\ge r' - (w s + a s^2 / 2) \\ge r' - (w T + a T^2 / 2), \\quad 0 \\le s \\le T.
+
+    Inflating every radius by ``delta >= w T + a T^2 / 2`` therefore keeps the true shapes apart over
+    every hold that starts with ``h >= 0``; the factor ``kappa`` = :data:`SAMPLED_MARGIN_FACTOR` leaves
+    the same amount again for the part the continuous-time argument does not cover: ``h`` itself can
+    dip (micrometres) below zero between two instants, and another robot seen as an obstacle
+    accelerates too (docs/validity.md, "Sampled-data safety").
+
+    Parameters
+    ----------
+    model : Model
+    period : float
+        Control period ``T`` of the zero-order hold, s (> 0).
+    u_min, u_max : array_like, optional
+        The input box (default: the model's).
+    limits : dict, optional
+        The limit values bounding the speeds (default: the model's :meth:`limit_defaults`).
+
+    Returns
+    -------
+    float
+        ``delta`` in m (``inf`` when the model cannot bound its motion, e.g. an unbounded input).
+    """
+    T = positive(period, "sampled_margin period", unit="s")
+    w, a = model.hold_bounds(u_min, u_max, limits if limits else None)
+    return float(SAMPLED_MARGIN_FACTOR * (w * T + 0.5 * a * T * T))
 
 #: the least-violation fallbacks selectable with ``fallback=...``: name -> solver
 #: (``"exact"``: compiled when numba is installed, else the numpy two-stage method)
@@ -64,7 +107,8 @@ class FilterConfig:
     robot_radius : float
         Vehicle enclosing radius ``w/2``, m.
     margin : float
-        Extra safety margin added to every enclosing radius, m.
+        Margin added to every enclosing radius, m: the ``margin`` option plus the
+        sampled-data margin (:attr:`sampled_margin`).
     slack_penalty : float or None
         ``rho`` of the relaxed QP; None: hard constraints.
     fallback : str
@@ -74,6 +118,14 @@ class FilterConfig:
     limits : dict of str to float, or None
         The model's speed/state limit values (:meth:`~c3bf.models.base.Model.limit_values`)
         whose CBF rows the filter adds to the QP as hard constraints; None: no limits.
+    sample_period : float or None
+        Control period ``T`` of the zero-order hold the sampled-data margin is derived for, s;
+        None: no sampled-data margin (the paper's continuous-time setting).
+    sampled_margin : float
+        The sampled-data margin :func:`sampled_margin` for ``sample_period``, m (0 without one);
+        :attr:`margin` includes it.
+    user_margin : float
+        The ``margin`` option as given, m (:attr:`margin` minus the sampled-data margin).
     """
 
     model: Model
@@ -91,6 +143,9 @@ class FilterConfig:
     fallback: str
     relative_degree: int
     limits: dict[str, float] | None = None
+    sample_period: float | None = None
+    sampled_margin: float = 0.0
+    user_margin: float | None = None
 
     @property
     def m(self) -> int:
@@ -107,8 +162,9 @@ class FilterConfig:
         return dict(
             model=self.model, barrier=self.barrier, gamma=self.gamma,
             weights=self.W if self.w_diag is None else self.w_diag, u_min=self.u_min, u_max=self.u_max,
-            robot_radius=self.robot_radius, margin=self.margin, slack_penalty=self.slack_penalty,
-            fallback=self.fallback, limits=False if self.limits is None else dict(self.limits),
+            robot_radius=self.robot_radius, margin=self.margin if self.user_margin is None else self.user_margin,
+            slack_penalty=self.slack_penalty, fallback=self.fallback,
+            limits=False if self.limits is None else dict(self.limits), sample_period=self.sample_period,
         )
 
     def replace(self, owner: str = "SafetyFilter", **changes: Any) -> "FilterConfig":
@@ -132,6 +188,7 @@ class FilterConfig:
         slack_penalty: float | None = None,
         fallback: str | None = None,
         limits: bool | dict[str, float] = True,
+        sample_period: float | None = None,
         *,
         owner: str = "SafetyFilter",
         warn: bool = True,
@@ -161,6 +218,11 @@ class FilterConfig:
             Add the model's speed and state limits (:meth:`~c3bf.models.base.Model.limit_rows`) to the
             QP as hard constraints: True (the model's values), False (none), or a dict overriding some
             values (e.g. ``{"v_max": 0.3, "gain": 5.0}``).
+        sample_period : float, optional
+            Control period ``T`` (s) of the zero-order hold the filter runs under: adds the sampled-data
+            margin :func:`sampled_margin` (from ``T``, the input box and the speeds the limits allow; the
+            model's default limits when ``limits`` is False) to every enclosing radius.  None (default):
+            no sampled-data margin, the paper's continuous-time setting.
         owner : str
             Name used in error messages (the class being built).
         warn : bool
@@ -209,6 +271,17 @@ class FilterConfig:
             limit_values = model.limit_values(limits) or None
         else:
             raise fail(f"{owner} limits", "True, False or a dict of limit values", limits)
+        if sample_period is None:
+            period, delta = None, 0.0
+        else:
+            period = positive(sample_period, f"{owner} sample_period", unit="s")
+            delta = sampled_margin(model, period, lo, hi, limit_values)
+            if not math.isfinite(delta):
+                raise C3BFInputError(
+                    f"{owner} sample_period: the {model.name} model cannot bound its motion over a hold with "
+                    f"these input bounds (u_min={lo.tolist()}, u_max={hi.tolist()}): expected finite input "
+                    "bounds, or sample_period=None"
+                )
         degree = bar.relative_degree(model)
         if warn and degree > 1:
             warnings.warn(
@@ -228,11 +301,14 @@ class FilterConfig:
             lo=np.where(np.isfinite(lo), lo, -INF) if has_box else None,
             hi=np.where(np.isfinite(hi), hi, INF) if has_box else None,
             robot_radius=float(rr),
-            margin=mg,
+            margin=mg + delta,
             slack_penalty=slack_penalty,
             fallback=fallback,
             relative_degree=degree,
             limits=limit_values,
+            sample_period=period,
+            sampled_margin=delta,
+            user_margin=mg,
         )
 
 

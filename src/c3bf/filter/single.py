@@ -96,6 +96,12 @@ class SafetyFilter:
         large-penalty slack QP through DAQP with a retry ladder
         (:func:`c3bf.qp.solve_least_violation`; badly conditioned for large
         ``|L_g h|``, e.g. the quadrotor with many obstacles).
+    limits : bool or dict, default True
+        The model's speed and state limits as hard CBF rows
+        (:meth:`c3bf.filter.config.FilterConfig.from_args`).
+    sample_period : float, optional
+        Control period (s) of the zero-order hold the filter runs under: every enclosing radius grows
+        by the sampled-data margin :func:`c3bf.filter.config.sampled_margin`; None (default): none.
 
     The options are validated once into :attr:`config`
     (:class:`~c3bf.filter.config.FilterConfig`); assigning an option attribute
@@ -115,9 +121,11 @@ class SafetyFilter:
         slack_penalty: float | None = None,
         fallback: str | None = None,
         limits: bool | dict[str, float] = True,
+        sample_period: float | None = None,
     ) -> None:
         self._set_config(FilterConfig.from_args(
-            model, barrier, gamma, weights, u_min, u_max, robot_radius, margin, slack_penalty, fallback, limits
+            model, barrier, gamma, weights, u_min, u_max, robot_radius, margin, slack_penalty, fallback, limits,
+            sample_period,
         ))
 
     # -- options -------------------------------------------------------
@@ -156,6 +164,7 @@ class SafetyFilter:
     slack_penalty = _option("slack_penalty", doc="``rho`` of the relaxed QP, or None.")
     fallback = _option("fallback", doc="Name of the least-violation fallback.")
     limits = _option("limits", doc="The model's limit values the filter enforces, or None.")
+    sample_period = _option("sample_period", doc="Control period of the sampled-data margin, s, or None.")
 
     @property
     def m(self) -> int:
@@ -358,9 +367,22 @@ class _StepSolver:
         if len(lim.gen_A) == 1 and self.w is not None:
             return closed_form(self.w, u, lim.gen_A[0], lim.gen_b[0], lim.lo, lim.hi)[0]
         c = self.config
-        res = solve_daqp(c.W, np.array(u), np.array(lim.gen_A, dtype=float), np.array(lim.gen_b, dtype=float),
-                         np.array(lim.lo), np.array(lim.hi))
-        return res.u.tolist() if res.status != "error" else u
+        GA, Gb = np.array(lim.gen_A, dtype=float), np.array(lim.gen_b, dtype=float)
+        res = solve_daqp(c.W, np.array(u), GA, Gb, np.array(lim.lo), np.array(lim.hi))
+        if res.status == "optimal":
+            return res.u.tolist()
+        # the limit rows conflict among themselves in the box (a state the box cannot keep within every
+        # limit, e.g. the quadrotor's speed and tilt rows at once): they are kept in the model's order of
+        # priority (its limit_rows order; the quadrotor's speed row first), a row joining only if the
+        # rows kept so far and it remain feasible
+        keep: list[int] = []
+        best = None
+        for j in range(len(lim.gen_A)):
+            trial = keep + [j]
+            r = solve_daqp(c.W, np.array(u), GA[trial], Gb[trial], np.array(lim.lo), np.array(lim.hi))
+            if r.status == "optimal":
+                keep, best = trial, r
+        return best.u.tolist() if best is not None else u
 
     def solve(self, ur: list, terms: tuple, t0: float, lim: _Limits | None = None) -> tuple[np.ndarray, FilterInfo]:
         """``(u, info)`` for reference input ``ur`` (m floats), ``terms`` (ObstacleTerms per obstacle) and

@@ -313,6 +313,34 @@ class Model:
             return math.inf
         return max(values["v_max"], values.get("v_rev", 0.0), -values.get("v_min", 0.0))
 
+    # -- sampled-data margin (issue 9 item 4) -------------------------------
+    def hold_bounds(self, u_min: Any = None, u_max: Any = None,
+                    values: dict[str, float] | None = None) -> tuple[float, float]:
+        """Bounds ``(w, a)`` on the reference point's motion away from a straight line over a hold.
+
+        ``w >= |dp_v/dt - v_v|`` (the input part ``B_p u`` of the point's true velocity; zero unless
+        the barrier velocity is not the point's velocity, as for the paper's bicycle) and
+        ``a >= |dv_v/dt| = |a_0(x) + B_v(x) u|``, for every input in the box ``[u_min, u_max]``
+        (default: the model's) and every state the limit ``values`` (default: the model's
+        :meth:`limit_defaults`) allow.  Then over a zero-order hold of length ``T`` the point's
+        displacement differs from ``v_v(t_k) t`` by at most ``w t + a t^2 / 2``
+        (:func:`c3bf.filter.config.sampled_margin`).
+
+        The base model knows no bound: ``(inf, inf)``.
+
+        Returns
+        -------
+        (float, float)
+            ``w`` in m/s and ``a`` in m/s^2 (``inf`` when unbounded, e.g. an infinite input bound).
+        """
+        return math.inf, math.inf
+
+    def _box_abs(self, u_min: Any, u_max: Any) -> np.ndarray:
+        """``max(|u_min_i|, |u_max_i|)`` per input (the model's bounds by default; ``inf`` allowed)."""
+        lo = self.u_min if u_min is None else np.broadcast_to(np.asarray(u_min, dtype=float), (self.m,))
+        hi = self.u_max if u_max is None else np.broadcast_to(np.asarray(u_max, dtype=float), (self.m,))
+        return np.maximum(np.abs(lo), np.abs(hi))
+
     # -- shared -------------------------------------------------------------
     @property
     def default_radius(self) -> float:

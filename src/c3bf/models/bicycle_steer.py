@@ -125,6 +125,20 @@ class BicycleSteer(Model):
                              2, shape, q["gain"])
         return LimitRows(A, b, ("v_max", "v_min", "delta_max", "delta_min"))
 
+    def hold_bounds(self, u_min=None, u_max=None, values=None) -> tuple[float, float]:
+        """``(0, sqrt(a_max^2 + (v_m (v_m sin(beta_m) / l_r + beta'_m omega_m))^2))``.
+
+        ``v_v`` is the true CoM velocity (``B_p = 0``) and ``dv_v/dt = a e_psi + v psi_dot e_psi^perp`` with
+        ``psi_dot = v sin(beta) / l_r + beta'(delta) omega_delta``; ``v_m = max(v_max, -v_min)`` and
+        ``|delta| <= delta_max`` from the limit ``values``, ``beta_m = beta(delta_max)``,
+        ``beta'_m = beta'(delta_max)`` (``beta'`` grows with ``|delta|``), ``a_max``, ``omega_m`` from the box.
+        """
+        q = self.limit_defaults() if values is None else values
+        a_m, w_m = self._box_abs(u_min, u_max)
+        v = max(q["v_max"], -q.get("v_min", -q["v_max"]))
+        beta_m, dbeta_m = self.slip(float(min(q.get("delta_max", self.params.delta_max), math.pi / 2 - 1e-9)))
+        return 0.0, math.hypot(a_m, v * (v * math.sin(beta_m) / self.params.l_r + dbeta_m * w_m))
+
     def speed(self, x: np.ndarray):
         """``|v|``, the speed the speed limits bound, m/s."""
         _, _, (_, _, _, v, _) = unpack_state(x, 5, f"{self.name} state x")

@@ -51,6 +51,10 @@ class _PointMass(Model):
         """``v_max`` from the parameters and ``gain`` (1/s)."""
         return {"v_max": self.params.v_max, "gain": LIMIT_GAIN}
 
+    def hold_bounds(self, u_min=None, u_max=None, values=None) -> tuple[float, float]:
+        """``(0, |(max(|u_min_i|, |u_max_i|))_i|)``: ``dv/dt = u``, whatever the speed."""
+        return 0.0, float(np.linalg.norm(self._box_abs(u_min, u_max)))
+
     def limit_rows(self, x: np.ndarray, values: dict[str, float] | None = None) -> LimitRows:
         """Speed limit ``|v| <= v_max`` as one CBF row, over batch axes (..., 2d).
 

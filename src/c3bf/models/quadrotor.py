@@ -48,6 +48,12 @@ from c3bf.models.base import LIMIT_GAIN, LimitRows, Model, PointKinematics, regi
 LIMIT_EPS_V = 1e-2
 LIMIT_EPS_W = 1.0
 
+#: gain ``k_t`` of the tilt HOCBF ``h_ddot + 2 k_t h_dot + k_t^2 h >= 0`` (1/s), twice
+#: :data:`~c3bf.models.base.LIMIT_GAIN`: a tilt barrier slower than the attitude loop of the reference fights
+#: it (quadrotor_oncoming at 2.1x the speed limit: 246 infeasible steps and a tumble at k_t = 2, 6 at 10,
+#: none at 20); ``2 k_t T <= 1`` for the 100 Hz loops of the quadrotor scenarios is kept under a zero-order hold
+TILT_GAIN = 2.0 * LIMIT_GAIN
+
 GRAVITY = 9.81
 #: ``S @ w == cross(w, e3)``
 _CROSS_E3 = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
@@ -84,6 +90,11 @@ class QuadrotorParams:
     v_max : float
         Speed used by reference controllers and the speed limit ``|p_dot| <= v_max``
         of the safety filter (:meth:`Quadrotor.limit_rows`), m/s.
+    tilt_max : float
+        Roll and pitch limit ``|phi|, |theta| <= tilt_max`` of the safety filter, rad
+        (0.6 rad, about 34 deg: a permissive attitude envelope for a Crazyflie-class drone).
+    yaw_rate_max : float
+        Yaw-rate limit ``|omega_z| <= yaw_rate_max`` of the safety filter, rad/s (2 pi).
     """
 
     mass: float = 0.027
@@ -96,6 +107,8 @@ class QuadrotorParams:
     radius: float = 0.07
     g: float = GRAVITY
     v_max: float = 1.0
+    tilt_max: float = 0.6
+    yaw_rate_max: float = 2.0 * math.pi
 
 
 def rotation_zyx(phi: FloatOrArray, theta: FloatOrArray, psi: FloatOrArray) -> np.ndarray:
@@ -156,9 +169,11 @@ class Quadrotor(Model):
         p = self.params
         if len(p.inertia) != 3 or min(p.inertia) <= 0:
             raise C3BFInputError(f"quadrotor: inertia must be 3 positive moments, got {p.inertia}")
-        if p.mass <= 0 or p.arm <= 0 or p.thrust_to_weight <= 1 or p.l < 0 or p.radius < 0:
+        if (p.mass <= 0 or p.arm <= 0 or p.thrust_to_weight <= 1 or p.l < 0 or p.radius < 0
+                or not 0 < p.tilt_max < math.pi / 2 or p.yaw_rate_max <= 0):
             raise C3BFInputError(
-                f"quadrotor: expected mass > 0, arm > 0, thrust_to_weight > 1, l >= 0, radius >= 0; got {p}"
+                f"quadrotor: expected mass > 0, arm > 0, thrust_to_weight > 1, l >= 0, radius >= 0, "
+                f"0 < tilt_max < pi/2, yaw_rate_max > 0; got {p}"
             )
         self.mixer = mixer_matrix(p.layout, p.arm, p.c_tau)
         self.I = np.asarray(p.inertia, dtype=float)
@@ -179,14 +194,16 @@ class Quadrotor(Model):
         return self.params.mass * self.params.g / 4.0
 
     def limit_defaults(self) -> dict[str, float]:
-        """``v_max`` from the parameters and ``gain`` (1/s)."""
-        return {"v_max": self.params.v_max, "gain": LIMIT_GAIN}
+        """``v_max``, ``tilt_max``, ``yaw_rate_max`` from the parameters, ``gain`` and ``tilt_gain`` (1/s)."""
+        p = self.params
+        return {"v_max": p.v_max, "tilt_max": p.tilt_max, "yaw_rate_max": p.yaw_rate_max,
+                "gain": LIMIT_GAIN, "tilt_gain": TILT_GAIN}
 
     def limit_rows(self, x: np.ndarray, values: dict[str, float] | None = None) -> LimitRows:
-        """Speed limit ``|p_dot| <= v_max`` as one CBF row of relative degree one in the thrusts.
+        """Speed, tilt and yaw-rate limits as CBF rows ``A u >= b`` (7 rows), over batch axes (..., 12).
 
-        ``p_dot`` itself has relative degree one only along the thrust axis
-        ``R e3``; the reference point's velocity ``v_v = p_dot + l R (omega x e3)``
+        **Speed** (row ``"v_max"``, relative degree one). ``p_dot`` itself has relative degree one only
+        along the thrust axis ``R e3``; the reference point's velocity ``v_v = p_dot + l R (omega x e3)``
         has relative degree one in all four thrusts (module docstring), and
         ``|p_dot| <= |v_v| + l |(omega_x, omega_y)|`` (``R`` is a rotation).  So the barrier
 
@@ -196,15 +213,39 @@ class Quadrotor(Model):
         (``LIMIT_EPS_V``, ``LIMIT_EPS_W``),
 
         implies ``|p_dot| <= v_max`` where ``h >= 0``; with ``n_v = v_v / |v_v|_eps``,
-        ``n_w = (omega_x, omega_y) / |.|_eps`` and ``omega_dot = d_0 + I^-1 M u``,
+        ``n_w = (omega_x, omega_y) / |.|_eps`` and ``omega_dot = d_0 + J u`` (``J = I^-1 M``),
 
-        .. math:: \\dot h = -n_v^T (a_0 + B_v u) - l\\, n_w^T (d_{0,xy} + (I^{-1}M)_{xy} u),
+        .. math:: \\dot h = -n_v^T (a_0 + B_v u) - l\\, n_w^T (d_{0,xy} + J_{xy} u),
 
         and the row ``h_dot + k h >= 0`` is ``A u >= b`` with
-        ``A = -n_v^T B_v - l n_w^T (I^-1 M)_xy``, ``b = n_v^T a_0 + l n_w^T d_0,xy - k h``.
+        ``A = -n_v^T B_v - l n_w^T J_xy``, ``b = n_v^T a_0 + l n_w^T d_0,xy - k h``.
+
+        **Tilt** (rows ``"roll_max"``, ``"roll_min"``, ``"pitch_max"``, ``"pitch_min"``, relative degree
+        two). For an Euler angle ``s`` (roll ``phi`` or pitch ``theta``) the angle rate is
+        ``s_dot = e_s(phi, theta) . omega`` with ``e_phi = (1, s_phi t_theta, c_phi t_theta)``,
+        ``e_theta = (0, c_phi, -s_phi)``, so
+
+        .. math:: \\ddot s = c_s + e_s^T J u, \\qquad
+                  c_s = e_s^T d_0 + \\omega^T (\\partial_\\phi e_s\\, \\dot\\phi + \\partial_\\theta e_s\\, \\dot\\theta),
+
+        with ``d_phi e_phi = (0, c_phi t_theta, -s_phi t_theta)``,
+        ``d_theta e_phi = (0, s_phi, c_phi) / c_theta^2``, ``d_phi e_theta = (0, -s_phi, -c_phi)``,
+        ``d_theta e_theta = 0``.  For ``h = s_max -+ s`` the HOCBF (Xiao & Belta)
+        ``psi_1 = h_dot + k_t h``, ``psi_1_dot + k_t psi_1 >= 0``, i.e.
+        ``h_ddot + 2 k_t h_dot + k_t^2 h >= 0`` (``k_t`` = ``tilt_gain``), is the row
+
+        .. math:: \\mp e_s^T J\\, u \\ \\ge\\ \\pm (c_s + 2 k_t \\dot s) - k_t^2 (s_{max} \\mp s).
+
+        Its safe set ``{h >= 0, psi_1 >= 0}`` is forward invariant where the rows hold, and implies
+        ``|phi|, |theta| <= tilt_max`` (hover, ``omega = 0``, starts inside it).
+
+        **Yaw rate** (rows ``"yaw_rate_max"``, ``"yaw_rate_min"``, relative degree one):
+        ``h = w_z,max -+ omega_z``, ``omega_z_dot = d_0,z + J_z u``, rows
+        ``-+ J_z u >= +- d_0,z - k (w_z,max -+ omega_z)``.  It bounds the body rates the sampled-data
+        margin assumes (:meth:`hold_bounds`).
         """
         q = self.limit_defaults() if values is None else values
-        X, shape, _ = unpack_state(x, 12, "quadrotor state x")
+        X, shape, c = unpack_state(x, 12, "quadrotor state x")
         pk = self.point(X)
         l = self.params.l
         vv = pk.velocity
@@ -214,10 +255,62 @@ class Quadrotor(Model):
         nv = vv / nv_norm[..., None]
         nw = wxy / nw_norm[..., None]
         h = q["v_max"] - nv_norm - l * nw_norm
-        d0 = self._omega_dot_drift(X[..., 9:12])[..., :2]
-        A = -np.einsum("...i,...ij->...j", nv, pk.accel_input) - l * (nw @ self._Iinv_M[:2])
-        b = np.sum(nv * pk.accel_drift, axis=-1) + l * np.sum(nw * d0, axis=-1) - q["gain"] * h
-        return LimitRows(A[..., None, :], b[..., None], ("v_max",))
+        d0 = self._omega_dot_drift(X[..., 9:12])
+        J = self._Iinv_M
+        A = np.empty(shape + (7, 4))
+        b = np.empty(shape + (7,))
+        A[..., 0, :] = -np.einsum("...i,...ij->...j", nv, pk.accel_input) - l * (nw @ J[:2])
+        b[..., 0] = np.sum(nv * pk.accel_drift, axis=-1) + l * np.sum(nw * d0[..., :2], axis=-1) - q["gain"] * h
+        # tilt: Euler-angle rates and their second derivatives
+        phi, th = np.asarray(c[6], dtype=float), np.asarray(c[7], dtype=float)
+        w = X[..., 9:12]
+        sf, cf, tt, ct = np.sin(phi), np.cos(phi), np.tan(th), np.cos(th)
+        zero, one = np.zeros(shape), np.ones(shape)
+        e_phi = np.stack([one, sf * tt, cf * tt], axis=-1)
+        e_th = np.stack([zero, cf, -sf], axis=-1)
+        phi_dot = np.sum(e_phi * w, axis=-1)
+        th_dot = np.sum(e_th * w, axis=-1)
+        de_phi = (np.stack([zero, cf * tt, -sf * tt], axis=-1) * phi_dot[..., None]
+                  + np.stack([zero, sf, cf], axis=-1) * (th_dot / (ct * ct))[..., None])
+        de_th = np.stack([zero, -sf, -cf], axis=-1) * phi_dot[..., None]
+        kt, smax = q["tilt_gain"], q["tilt_max"]
+        for j, (s_, e, de, s_dot) in enumerate(((phi, e_phi, de_phi, phi_dot), (th, e_th, de_th, th_dot))):
+            cs = np.sum(e * d0, axis=-1) + np.sum(w * de, axis=-1)
+            eJ = e @ J
+            A[..., 1 + 2 * j, :] = -eJ
+            b[..., 1 + 2 * j] = cs + 2.0 * kt * s_dot - kt * kt * (smax - s_)
+            A[..., 2 + 2 * j, :] = eJ
+            b[..., 2 + 2 * j] = -cs - 2.0 * kt * s_dot - kt * kt * (smax + s_)
+        wz = X[..., 11]
+        A[..., 5, :] = -J[2]
+        b[..., 5] = d0[..., 2] - q["gain"] * (q["yaw_rate_max"] - wz)
+        A[..., 6, :] = J[2]
+        b[..., 6] = -d0[..., 2] - q["gain"] * (q["yaw_rate_max"] + wz)
+        return LimitRows(A, b, ("v_max", "roll_max", "roll_min", "pitch_max", "pitch_min",
+                                "yaw_rate_max", "yaw_rate_min"))
+
+    def hold_bounds(self, u_min=None, u_max=None, values=None) -> tuple[float, float]:
+        """``(0, a)``, ``a = g + max_box |K u| + l (w_xy (w_xy^2 + w_z^2)^(1/2) + c_I w_xy w_z)``.
+
+        ``dv_v/dt = -g e3 + R K u + l R (omega x (omega x e3) + d_0 x e3)`` (module docstring,
+        ``K = e3 1^T / m + l d(omega_dot x e3)/du``, constant): ``|omega x (omega x e3)| = |omega_xy| |omega|``
+        and ``|d_0,xy| <= c_I |omega_xy| |omega_z|`` with ``c_I = max(|I_z - I_y| / I_x, |I_x - I_z| / I_y)``.
+        The speed-limit barrier keeps ``l |omega_xy| <= v_max`` (``w_xy = v_max / l``) and the
+        yaw-rate rows ``|omega_z| <= yaw_rate_max`` (``w_z``); ``max_box |K u|`` is taken over the 16
+        corners of the thrust box (a convex function's maximum over a box).
+        """
+        q = self.limit_defaults() if values is None else values
+        p = self.params
+        lo = self.u_min if u_min is None else np.broadcast_to(np.asarray(u_min, dtype=float), (4,))
+        hi = self.u_max if u_max is None else np.broadcast_to(np.asarray(u_max, dtype=float), (4,))
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or p.l == 0.0:
+            return 0.0, math.inf
+        corners = np.array(np.meshgrid(*[(a, b) for a, b in zip(lo, hi)], indexing="ij")).reshape(4, -1).T
+        k_max = float(np.max(np.linalg.norm(corners @ self._accel_input_body.T, axis=1)))
+        I = self.I
+        c_i = max(abs(I[2] - I[1]) / I[0], abs(I[0] - I[2]) / I[1])
+        w_xy, w_z = q["v_max"] / p.l, q["yaw_rate_max"]
+        return 0.0, p.g + k_max + p.l * (w_xy * math.hypot(w_xy, w_z) + c_i * w_xy * w_z)
 
     def speed(self, x: np.ndarray):
         """``|p_dot|``, the speed of the centre of mass, m/s."""

@@ -110,6 +110,18 @@ class Unicycle(Model):
                              2, shape, q["gain"])
         return LimitRows(A, b, ("v_max", "v_rev", "omega_max", "omega_min"))
 
+    def hold_bounds(self, u_min=None, u_max=None, values=None) -> tuple[float, float]:
+        """``(0, a)`` with ``a = sqrt((a_max + l w_max^2)^2 + (v_max w_max + l alpha_max)^2)``.
+
+        In the body frame ``dv_v/dt = (a - l omega^2, v omega + l alpha)`` (module docstring), whose
+        norm is largest at ``|a| = a_max``, ``|alpha| = alpha_max`` (the box), ``|v| = max(v_max, v_rev)``,
+        ``|omega| = omega_max`` (the limit ``values``); ``B_p = 0``.
+        """
+        q = self.limit_defaults() if values is None else values
+        a_m, al_m = self._box_abs(u_min, u_max)
+        l, v, w = self.params.l, max(q["v_max"], q.get("v_rev", q["v_max"])), q["omega_max"]
+        return 0.0, math.hypot(a_m + l * w * w, v * w + l * al_m)
+
     def speed(self, x: np.ndarray):
         """``|v|``, the wheel-axle speed the speed limits bound, m/s."""
         _, _, (_, _, _, v, _) = unpack_state(x, 5, "unicycle state x")

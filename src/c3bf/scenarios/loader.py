@@ -107,6 +107,8 @@ class FilterSpec:
     options: dict = field(default_factory=dict)
     #: the model's speed/state limits: True (on, the model's values), False, or a dict of overrides
     limits: bool | dict = True
+    #: the sampled-data margin for the scenario's control period (issue 9 item 4): True (on) or False
+    sampled_margin: bool = True
 
 
 @dataclass(frozen=True)
@@ -261,7 +263,7 @@ _AGENT = {"name": False, "model": False, "params": False, "state": True, "radius
           "reference": True, "filter": False}
 _REFERENCE = {"type": True, "goal": False, "velocity": False, "speed": False, "tolerance": False, "gains": False}
 _FILTER = {"barrier": False, "gamma": False, "u_min": False, "u_max": False, "weights": False,
-           "margin": False, "slack_penalty": False, "options": False, "limits": False}
+           "margin": False, "slack_penalty": False, "options": False, "limits": False, "sampled_margin": False}
 _OBSTACLE = {"name": False, "shape": True, "center": True, "velocity": False, "radius": False,
              "axes": False, "axis": False, "height": False}
 _SHAPES = {
@@ -374,6 +376,8 @@ def _filter(ctx: _Ctx, v: Any, path: str, m: int, base: FilterSpec | None = None
         ),
         options={k: float(o) for k, o in options.items()},
         limits=_limits(ctx, t.get("limits", b.limits), _join(path, "limits")),
+        sampled_margin=(ctx.check(checks.boolean, t["sampled_margin"], _join(path, "sampled_margin"))
+                        if "sampled_margin" in t else b.sampled_margin),
     )
 
 

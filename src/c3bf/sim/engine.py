@@ -31,6 +31,26 @@ reference point ``p_{v,j}`` and moving with ``v_{v,j}``.  The filter adds its
 own radius, so the enclosing radius of that obstacle is ``w_i/2 + w_j/2 +
 margin`` — each radius counted once.
 
+Sampled-data margin
+-------------------
+By default (``[filter] sampled_margin = true``) each robot's filter is built with
+``sample_period = T_c``: every enclosing radius grows by the margin of
+:func:`c3bf.filter.config.sampled_margin`, which covers the motion over one hold
+(issue 9 item 4); ``sampled_margin = false`` gives the paper's continuous-time filter.
+
+Clearance along the integration
+-------------------------------
+Besides the control instants, the true clearance is checked along each hold
+(``AgentTrace.hold_clearance``): after every RK4 step of the ideal plant and, for
+circles, spheres and the other robots (whose clearance is a distance between
+centres), at the minimum of the distance between two RK4 steps, where the
+relative motion is known from the states and velocities at both ends: the cubic
+Hermite interpolant of the relative position (exact for the point masses, whose
+relative motion over a hold is quadratic) is evaluated at
+:data:`BETWEEN_SAMPLES` points per RK4 step.  Physics plants report no
+intermediate states: their holds are checked at the instants only (and by the
+engine's contacts).
+
 Recording
 ---------
 One row per control instant plus the final state (see
@@ -63,15 +83,23 @@ from c3bf.sim.result import AgentTrace, SimResult
 
 __all__ = ["simulate"]
 
+#: points per RK4 step at which the interpolated relative motion is checked (ends included)
+BETWEEN_SAMPLES = 9
+_TAU = np.linspace(0.0, 1.0, BETWEEN_SAMPLES)
+# cubic Hermite basis at _TAU: q(tau) = H00 q0 + H10 h q0' + H01 q1 + H11 h q1'
+_H = np.stack([2 * _TAU**3 - 3 * _TAU**2 + 1, _TAU**3 - 2 * _TAU**2 + _TAU,
+               -2 * _TAU**3 + 3 * _TAU**2, _TAU**3 - _TAU**2])
+
 
 class _Agent:
     """Run-time state of one robot."""
 
     def __init__(self, spec: AgentSpec, barrier: str | None, plant: str, plant_options: dict, dt: float,
-                 obstacles: list[Obstacle]) -> None:
+                 obstacles: list[Obstacle], control_period: float | None = None) -> None:
         self.spec = spec
         self.name = spec.name
         self.model = make_model(spec.model, **spec.params)
+        self.plant_model = self.model.plant()
         self.plant = make_plant(plant, self.model, dt=dt, **plant_options)
         self.plant.reset(np.array(spec.state, dtype=float), obstacles)
         self.x = self.plant.state()
@@ -89,6 +117,7 @@ class _Agent:
             robot_radius=self.radius,
             margin=fs.margin,
             limits=fs.limits,
+            sample_period=control_period if getattr(fs, "sampled_margin", False) else None,
         )
         probe_name = fs.barrier if name == "none" else name
         opts = fs.options if probe_name == fs.barrier else {}
@@ -103,7 +132,7 @@ class _Agent:
         self.u = np.zeros(self.model.m)
         self.rows: dict[str, list] = {k: [] for k in (
             "t", "x", "u", "u_ref", "position", "h", "r", "rel_p", "rel_v", "clearance", "status",
-            "filter_time_s", "slack")}
+            "filter_time_s", "slack", "hold_clearance")}
 
     def disc(self) -> Obstacle:
         """This robot as an obstacle for the others (radius = own robot radius)."""
@@ -190,7 +219,7 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
     plant_name, popts = _plant_choice(sc, plant, plant_options)
 
     scripted = list(sc.obstacles)
-    agents = [_Agent(a, barrier, plant_name, popts, step, scripted) for a in sc.agents]
+    agents = [_Agent(a, barrier, plant_name, popts, step, scripted, Tc) for a in sc.agents]
     M = len(scripted)
     d = agents[0].model.dim
     centers: list[np.ndarray] = []
@@ -251,6 +280,8 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
             ag.x = x
         if aborted is not None:
             break
+        for ag, cl in zip(agents, _hold_clearance(agents, scripted, t, Tc)):
+            ag.rows["hold_clearance"].append(cl)
 
     traces = []
     for i, ag in enumerate(agents):
@@ -260,6 +291,10 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
         names = [ob.name or f"obstacle{j}" for j, ob in enumerate(scripted)] + [
             a.name for j, a in enumerate(agents) if j != i
         ]
+        hc = np.full((nT, K), np.nan)
+        if r["hold_clearance"]:
+            n_h = min(len(r["hold_clearance"]), nT)
+            hc[:n_h] = np.array(r["hold_clearance"][:n_h]).reshape(n_h, K)
         traces.append(
             AgentTrace(
                 name=ag.name,
@@ -289,6 +324,8 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
                 speed_limit=float(ag.model.speed_limit(ag.filter.limits if ag.filter is not None
                                                       and ag.filter.limits is not None else None)),
                 limits=bool(ag.filter is not None and ag.filter.limits is not None),
+                hold_clearance=hc,
+                sampled_margin=float(ag.probe.config.sampled_margin),
             )
         )
     nrow = traces[0].t.shape[0]
@@ -315,6 +352,75 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
         },
         aborted=aborted,
     )
+
+
+def _motion(ag: _Agent, u: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Reference-point positions and true velocities ``dp_v/dt`` (N + 1, d) along the last hold, or None.
+
+    None when the plant reports no intermediate states (physics plants).  The velocity is the true one,
+    ``v_v + B_p u`` of the plant model (the paper's bicycle: the heading velocity plus the slip term).
+    """
+    traj = getattr(ag.plant, "trajectory", None)
+    if traj is None:
+        return None
+    pk = ag.plant_model.point(np.asarray(traj, dtype=float))
+    vel = pk.velocity
+    if pk.vel_input is not None:
+        vel = vel + pk.vel_input @ np.asarray(u, dtype=float)
+    return np.asarray(pk.position, dtype=float), np.asarray(vel, dtype=float)
+
+
+def _segment_min(q: np.ndarray, dq: np.ndarray, h: float) -> np.ndarray:
+    """Smallest ``|q(t)|`` over each RK4 step from the cubic Hermite interpolant of the relative motion.
+
+    ``q``, ``dq``: relative positions and velocities (N + 1, K, d) at the ends of the ``N`` steps of
+    length ``h``; returns (K,), the minimum over every step of ``|H00 q_j + H10 h q_j' + H01 q_{j+1} +
+    H11 h q_{j+1}'|`` at :data:`BETWEEN_SAMPLES` points.
+    """
+    q0, q1, m0, m1 = q[:-1], q[1:], h * dq[:-1], h * dq[1:]
+    pts = (_H[0][:, None, None, None] * q0 + _H[1][:, None, None, None] * m0
+           + _H[2][:, None, None, None] * q1 + _H[3][:, None, None, None] * m1)  # (S, N, K, d)
+    return np.sqrt(np.sum(pts * pts, axis=-1)).min(axis=(0, 1))
+
+
+def _hold_clearance(agents: list[_Agent], scripted: list[Obstacle], t: float, Tc: float) -> list[np.ndarray]:
+    """Per agent, the smallest true clearance over the hold ``(t, t + T_c]`` to each obstacle it sees (K,).
+
+    After every RK4 step and, for circles, spheres and the other robots, between the steps
+    (module docstring); NaN for a hold whose plant reports no intermediate states.
+    """
+    motions = [_motion(ag, ag.u) for ag in agents]
+    out = []
+    for i, ag in enumerate(agents):
+        mo = motions[i]
+        others = [j for j in range(len(agents)) if j != i]
+        K = len(scripted) + len(others)
+        if mo is None:
+            out.append(np.full(K, np.nan))
+            continue
+        P, Vp = mo
+        N1 = P.shape[0]
+        h = Tc / (N1 - 1) if N1 > 1 else Tc
+        times = t + h * np.arange(N1)
+        cl = np.empty(K)
+        for k, ob in enumerate(scripted):
+            if ob.kind in ("circle", "sphere"):
+                C = ob.center[None, :] + ob.velocity[None, :] * times[:, None]
+                q = (C - P)[:, None, :]
+                dq = (ob.velocity[None, :] - Vp)[:, None, :]
+                cl[k] = float(_segment_min(q, dq, h)[0]) - ob.radius - ag.radius
+            else:  # the shape's own clearance after every RK4 step
+                cl[k] = min(ob.at(float(tj)).clearance(P[j], ag.radius) for j, tj in enumerate(times) if j > 0)
+        for kk, j in enumerate(others):
+            mj = motions[j]
+            if mj is None:
+                cl[len(scripted) + kk] = np.nan
+                continue
+            q = (mj[0] - P)[:, None, :]
+            dq = (mj[1] - Vp)[:, None, :]
+            cl[len(scripted) + kk] = float(_segment_min(q, dq, h)[0]) - max(agents[j].radius, 1e-9) - ag.radius
+        out.append(cl)
+    return out
 
 
 def _plant_choice(sc: Scenario, plant: Any, options: Any) -> tuple[str, dict]:

@@ -3,8 +3,11 @@
 Per agent, with samples ``t_j`` at the control rate (``T_c`` apart) and the
 held input ``u_j`` on ``[t_j, t_{j+1})``:
 
-* ``collided``: ``min_j min_k clearance_jk < 0`` (true shapes, not the inflated circle);
-* ``min_clearance_m``, ``min_h``;
+* ``collided``: the smallest true clearance (true shapes, not the inflated circle) is below
+  zero, checked at the control instants *and along every hold* (after each RK4 step and between
+  them, ``AgentTrace.hold_clearance``, :mod:`c3bf.sim.engine`);
+* ``min_clearance_m`` (over the instants and the holds), ``min_clearance_at_instants_m``, ``min_h``;
+* ``sampled_margin_m``: the sampled-data margin the filter added to every radius (0: none);
 * ``control_deviation = sum_j |u_j - u_ref,j|^2 T_c`` (the exact integral of the held signals);
 * ``path_length_m = sum_j |p_{j+1} - p_j|``;
 * ``reached_goal`` / ``time_to_goal_s``: first ``t_j`` with ``|p_j - p_g| <= tol``;
@@ -80,6 +83,10 @@ def agent_metrics(tr: AgentTrace, obstacle_centers: np.ndarray, obstacles: list,
     pos = tr.position
     M = obstacle_centers.shape[1]
     clear = tr.clearance
+    min_inst = float(clear.min()) if clear.size else math.inf
+    hold = tr.hold_clearance
+    if hold is not None and hold.shape == clear.shape and np.any(np.isfinite(hold)):
+        clear = np.fmin(clear, hold)  # per instant and obstacle: the instant or the hold after it
     min_clear = float(clear.min()) if clear.size else math.inf
     min_h = float(np.nanmin(tr.h)) if tr.h.size else math.inf
     du = tr.u[:-1] - tr.u_ref[:-1]
@@ -111,6 +118,8 @@ def agent_metrics(tr: AgentTrace, obstacle_centers: np.ndarray, obstacles: list,
         "barrier": tr.barrier,
         "collided": bool(min_clear < 0.0),
         "min_clearance_m": _f(min_clear),
+        "min_clearance_at_instants_m": _f(min_inst),
+        "sampled_margin_m": float(tr.sampled_margin),
         "min_h": _f(min_h),
         "control_deviation": dev,
         "path_length_m": path,
@@ -164,7 +173,7 @@ def agent_metrics(tr: AgentTrace, obstacle_centers: np.ndarray, obstacles: list,
         else None
     )
     out["started_inside"] = (
-        [tr.obstacle_names[k] if k < len(tr.obstacle_names) else f"obstacle{k}" for k in np.flatnonzero(clear[0] < 0.0)]
+        [tr.obstacle_names[k] if k < len(tr.obstacle_names) else f"obstacle{k}" for k in np.flatnonzero(tr.clearance[0] < 0.0)]
         if clear.size else []
     )
     out["enclosed_obstacles"] = _enclosed(tr, obstacles)

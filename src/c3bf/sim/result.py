@@ -71,6 +71,12 @@ class AgentTrace:
         The speed limit in force (the model's default when the filter has no limits), m/s.
     limits : bool
         Whether the filter enforced the model's limits.
+    hold_clearance : ndarray, shape (T, K) or None
+        Smallest true clearance to each obstacle over the hold that starts at each instant (after every
+        RK4 step and between them, :mod:`c3bf.sim.engine`), m; NaN where not checked (the last row, a
+        physics plant).
+    sampled_margin : float
+        The sampled-data margin the filter added to every radius, m (0: none).
     """
 
     name: str
@@ -99,6 +105,8 @@ class AgentTrace:
     speed: np.ndarray | None = None
     speed_limit: float = float("inf")
     limits: bool = False
+    hold_clearance: np.ndarray | None = None
+    sampled_margin: float = 0.0
 
 
 @dataclass

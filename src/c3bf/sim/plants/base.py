@@ -162,7 +162,12 @@ class IdealPlant(Plant):
 
     def step(self, u: Any, period: float) -> None:
         n = substeps_of(period, self.dt, "ideal plant")
-        self._x = hold(self._dynamics, self._x, np.asarray(u, dtype=float), period, n)
+        states = [self._x]
+        self._x = hold(self._dynamics, self._x, np.asarray(u, dtype=float), period, n,
+                       lambda x, k: states.append(x))
+        #: the states at the start of the last step and after each of its RK4 steps, shape (N + 1, n)
+        #: (the simulation loop checks the clearance along them, not only at the control instants)
+        self.trajectory = np.array(states)
         self.time += period
 
     def state(self) -> np.ndarray:
