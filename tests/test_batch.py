@@ -111,8 +111,19 @@ def test_batch_bad_input():
         bf(X, U, np.ones((21, 2)), radii=np.full(21, 0.1))
 
 
-def _scalar_run(model_name, barrier, sc, duration, control_dt=0.05, substeps=5):
-    """The same closed loop, one scenario at a time: SafetyFilter, c3bf.control's law, the model's own plant."""
+def _rk4(plant, x, u, dt):
+    k1 = plant.dynamics(x, u)
+    k2 = plant.dynamics(x + 0.5 * dt * k1, u)
+    k3 = plant.dynamics(x + 0.5 * dt * k2, u)
+    k4 = plant.dynamics(x + dt * k3, u)
+    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _scalar_run(model_name, barrier, sc, duration, control_dt=0.05, substeps=5, between=False):
+    """The same closed loop, one scenario at a time: SafetyFilter, c3bf.control's law, the model's own plant.
+
+    ``between``: also check the clearance between the RK4 steps (as the numpy batch simulator does), on a
+    finer RK4 trajectory."""
     model = c3bf.make_model(model_name)
     plant = model.plant()
     filt = None if barrier is None else SafetyFilter(model, barrier, limits=False)
@@ -135,11 +146,14 @@ def _scalar_run(model_name, barrier, sc, duration, control_dt=0.05, substeps=5):
                 u, info = filt(x, u_ref, obs)
                 inf_steps += info.status != "optimal"
             for s in range(substeps):
-                k1 = plant.dynamics(x, u)
-                k2 = plant.dynamics(x + 0.5 * dt * k1, u)
-                k3 = plant.dynamics(x + 0.5 * dt * k2, u)
-                k4 = plant.dynamics(x + dt * k3, u)
-                x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                if between:  # the clearance between two RK4 steps, from 8 finer RK4 steps of dt / 8
+                    xf, df = x.copy(), dt / 8
+                    for f in range(1, 8):
+                        xf = _rk4(plant, xf, u, df)
+                        Cf = sc["centers"][b] + sc["velocities"][b] * (t + s * dt + f * df)
+                        min_clear = min(min_clear, (np.linalg.norm(model.position(xf) - Cf, axis=1)
+                                                    - sc["radii"][b] - model.default_radius).min())
+                x = _rk4(plant, x, u, dt)
                 ts = t + (s + 1) * dt
                 p = model.position(x)
                 Cs = sc["centers"][b] + sc["velocities"][b] * ts
@@ -154,11 +168,12 @@ def test_simulator_matches_scalar_loop(model_name):
     sc = random_scenarios(model_name, 6, 4, seed=3)
     for barrier in ("c3bf", None):
         res = BatchSimulator(model_name, barrier, duration=3.0, backend="numpy").run(**sc)
-        ref = _scalar_run(model_name, barrier, sc, 3.0)
+        ref = _scalar_run(model_name, barrier, sc, 3.0, between=True)
         assert np.all(res.steps == 60) and not res.reached_goal.any()  # no row stopped early
         for b, (x, mc, inf_steps) in enumerate(ref):
             np.testing.assert_allclose(res.final_state[b], x, rtol=1e-7, atol=1e-8)
-            assert res.min_clearance[b] == pytest.approx(mc, abs=1e-8)
+            # the numpy backend's minimum includes the interpolated motion between the RK4 steps
+            assert res.min_clearance[b] == pytest.approx(mc, abs=1e-7)
             assert res.infeasible_steps[b] == inf_steps
 
 

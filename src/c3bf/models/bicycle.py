@@ -123,17 +123,18 @@ class _BicycleBase(Model):
         return LimitRows(A, b, ("v_max", "v_min"))
 
     def hold_bounds(self, u_min=None, u_max=None, values=None) -> tuple[float, float]:
-        """``(v_m beta_m, sqrt(a_max^2 + (v_m^2 sin(beta_m) / l_r)^2))`` for the car's true motion.
+        """``(v_m beta_m, sqrt(a_max^2 + (v_m^2 beta_m / l_r)^2))`` for the car's true motion.
 
         The plant is the exact bicycle: ``dp/dt = v (cos(th + beta), sin(th + beta))`` differs from the
         heading velocity ``v_v = v (cos th, sin th)`` the barrier uses by ``2 |v| sin(|beta|/2) <= v_m beta_m``,
-        and ``dv_v/dt = a (cos th, sin th) + v th_dot (-sin th, cos th)`` with ``th_dot = v sin(beta) / l_r``;
+        and ``dv_v/dt = a (cos th, sin th) + v th_dot (-sin th, cos th)`` with ``th_dot = v sin(beta) / l_r``
+        (``v beta / l_r`` in the small-slip model, the larger of the two);
         ``v_m = max(v_max, -v_min)`` (the limit ``values``), ``beta_m``, ``a_max`` from the input box.
         """
         q = self.limit_defaults() if values is None else values
         a_m, b_m = self._box_abs(u_min, u_max)
         v = max(q["v_max"], -q.get("v_min", -q["v_max"]))
-        return v * b_m, math.hypot(a_m, v * v * math.sin(min(b_m, math.pi / 2)) / self.params.l_r)
+        return v * b_m, math.hypot(a_m, v * v * b_m / self.params.l_r)
 
     def speed(self, x: np.ndarray):
         """``|v|``, the speed the speed limits bound, m/s."""

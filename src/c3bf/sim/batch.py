@@ -20,7 +20,10 @@ share one batch).  All rows advance together, one control period
 4. after every RK4 step the *true* clearance
    ``min_j |p_v - c_j(t)| - r_j - w/2`` over the present obstacles (robot disc
    of radius ``w/2`` around the reference point ``p_v``, true obstacle radius
-   ``r_j``) and the path length of ``p_v`` are updated.
+   ``r_j``) and the path length of ``p_v`` are updated; the numpy backend also
+   checks the clearance *between* two RK4 steps, at the minimum of the cubic
+   Hermite interpolant of the relative motion (:mod:`c3bf.sim.clearance`; the
+   compiled loop of the numba backend checks after every RK4 step only).
 
 A row stops (its state and metrics freeze) at the end of the control period in
 which its clearance fell below ``stop_clearance`` (a *crash*; any clearance
@@ -49,6 +52,7 @@ from c3bf.batch.filter import BatchSafetyFilter, numba_available
 from c3bf.control import ReferenceController, make_reference
 from c3bf.errors import C3BFInputError
 from c3bf.models.base import Model, make_model
+from c3bf.sim.clearance import point_rate, segment_min_distance
 from c3bf.sim.integrate import hold
 
 __all__ = ["BatchSimulator", "BatchResult", "random_scenarios", "goal_reference"]
@@ -422,7 +426,8 @@ class BatchSimulator:
             loop = NumbaLoop(self, X, G)
         elif B:
             ref = goal_reference(model, X, G)
-            dyn = model.plant().dynamics
+            pmodel = model.plant()
+            dyn = pmodel.dynamics
 
         for k in range(n_steps):
             t = k * cdt
@@ -444,11 +449,21 @@ class BatchSimulator:
                 pos[act] = pa
             else:
                 cl_min = np.full(act.size, np.inf)
-                state = {"p": pos[act]}
+                state = {"p": pos[act], "v": point_rate(pmodel, dyn, Xa, U)[1] if N else None}
 
                 def on_substep(x: np.ndarray, j: int) -> None:
                     p_new = _point(model, x)[0]
                     path[act] += np.hypot.reduce(p_new - state["p"], axis=1)
+                    if N:  # between the two RK4 steps: the interpolated relative motion (c3bf.sim.clearance)
+                        v_new = point_rate(pmodel, dyn, x, U)[1]
+                        t0, t1 = t + j * h, t + (j + 1) * h
+                        q0 = C0[act] + V[act] * t0 - state["p"][:, None, :]
+                        q1 = C0[act] + V[act] * t1 - p_new[:, None, :]
+                        dist = segment_min_distance(q0, V[act] - state["v"][:, None, :], q1,
+                                                    V[act] - v_new[:, None, :], h)
+                        between = np.where(M[act], dist - clear_r[act], np.inf).min(axis=1)
+                        np.minimum(cl_min, between, out=cl_min)
+                        state["v"] = v_new
                     state["p"] = p_new
                     np.minimum(cl_min, clearance(p_new, act, t + (j + 1) * h), out=cl_min)
 

@@ -47,7 +47,7 @@ centres), at the minimum of the distance between two RK4 steps, where the
 relative motion is known from the states and velocities at both ends: the cubic
 Hermite interpolant of the relative position (exact for the point masses, whose
 relative motion over a hold is quadratic) is evaluated at
-:data:`BETWEEN_SAMPLES` points per RK4 step.  Physics plants report no
+:data:`c3bf.sim.clearance.BETWEEN_SAMPLES` points per RK4 step.  Physics plants report no
 intermediate states: their holds are checked at the instants only (and by the
 engine's contacts).
 
@@ -78,17 +78,12 @@ from c3bf.filter import SafetyFilter
 from c3bf.geometry import Obstacle
 from c3bf.models import make_model
 from c3bf.scenarios.loader import AgentSpec, Scenario, load_scenario
+from c3bf.sim.clearance import point_rate, segment_min_distance
 from c3bf.sim.plants import available_plants, make_plant
 from c3bf.sim.result import AgentTrace, SimResult
 
 __all__ = ["simulate"]
 
-#: points per RK4 step at which the interpolated relative motion is checked (ends included)
-BETWEEN_SAMPLES = 9
-_TAU = np.linspace(0.0, 1.0, BETWEEN_SAMPLES)
-# cubic Hermite basis at _TAU: q(tau) = H00 q0 + H10 h q0' + H01 q1 + H11 h q1'
-_H = np.stack([2 * _TAU**3 - 3 * _TAU**2 + 1, _TAU**3 - 2 * _TAU**2 + _TAU,
-               -2 * _TAU**3 + 3 * _TAU**2, _TAU**3 - _TAU**2])
 
 
 class _Agent:
@@ -357,30 +352,19 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
 def _motion(ag: _Agent, u: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """Reference-point positions and true velocities ``dp_v/dt`` (N + 1, d) along the last hold, or None.
 
-    None when the plant reports no intermediate states (physics plants).  The velocity is the true one,
-    ``v_v + B_p u`` of the plant model (the paper's bicycle: the heading velocity plus the slip term).
+    None when the plant reports no intermediate states (physics plants).  The velocity is the true one
+    along the plant's flow (:func:`c3bf.sim.clearance.point_rate`; for the paper's bicycle it is not the
+    heading velocity the barrier uses).
     """
     traj = getattr(ag.plant, "trajectory", None)
     if traj is None:
         return None
-    pk = ag.plant_model.point(np.asarray(traj, dtype=float))
-    vel = pk.velocity
-    if pk.vel_input is not None:
-        vel = vel + pk.vel_input @ np.asarray(u, dtype=float)
-    return np.asarray(pk.position, dtype=float), np.asarray(vel, dtype=float)
+    return point_rate(ag.plant_model, ag.plant_model.dynamics, np.asarray(traj, dtype=float), u, per_row=True)
 
 
 def _segment_min(q: np.ndarray, dq: np.ndarray, h: float) -> np.ndarray:
-    """Smallest ``|q(t)|`` over each RK4 step from the cubic Hermite interpolant of the relative motion.
-
-    ``q``, ``dq``: relative positions and velocities (N + 1, K, d) at the ends of the ``N`` steps of
-    length ``h``; returns (K,), the minimum over every step of ``|H00 q_j + H10 h q_j' + H01 q_{j+1} +
-    H11 h q_{j+1}'|`` at :data:`BETWEEN_SAMPLES` points.
-    """
-    q0, q1, m0, m1 = q[:-1], q[1:], h * dq[:-1], h * dq[1:]
-    pts = (_H[0][:, None, None, None] * q0 + _H[1][:, None, None, None] * m0
-           + _H[2][:, None, None, None] * q1 + _H[3][:, None, None, None] * m1)  # (S, N, K, d)
-    return np.sqrt(np.sum(pts * pts, axis=-1)).min(axis=(0, 1))
+    """Smallest ``|q|`` (K,) over every RK4 step from relative positions/rates ``q``, ``dq`` (N + 1, K, d)."""
+    return segment_min_distance(q[:-1], dq[:-1], q[1:], dq[1:], h).min(axis=0)
 
 
 def _hold_clearance(agents: list[_Agent], scripted: list[Obstacle], t: float, Tc: float) -> list[np.ndarray]:

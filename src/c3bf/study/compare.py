@@ -56,7 +56,8 @@ from c3bf.sim.batch import BatchResult, BatchSimulator
 from c3bf.study.generators import MODEL_SPECS, Sample, generate_sample
 from c3bf.study.stats import RATE_METRICS, format_summary, summarize, wilson_interval
 
-__all__ = ["run_compare", "run_chunk", "simulate_samples", "run_rows", "write_rows", "read_rows", "RUN_COLUMNS", "plot_compare"]
+__all__ = ["run_compare", "run_chunk", "simulate_samples", "run_rows", "write_rows", "read_rows", "RUN_COLUMNS",
+           "plot_compare", "filter_options", "effective_margin"]
 
 #: outcome columns of runs.csv (the sample's features follow)
 RUN_COLUMNS = (
@@ -85,9 +86,27 @@ CONTROL_DT = 0.05
 SUBSTEPS = 2
 
 
+def filter_options(bare: bool = False) -> dict[str, Any]:
+    """The study's filter options: the model's limits and the sampled-data margin for :data:`CONTROL_DT`.
+
+    ``bare=True``: neither (the paper's setting: no limit rows, no sampled-data margin).
+    """
+    return {"limits": False, "sample_period": None} if bare else {"limits": True, "sample_period": CONTROL_DT}
+
+
+def effective_margin(model: str, margin: float = 0.0, bare: bool = False) -> float:
+    """``margin`` plus the sampled-data margin the study's filters add (none when ``bare``), m."""
+    if bare:
+        return float(margin)
+    from c3bf.filter.config import sampled_margin
+    from c3bf.models.base import make_model
+
+    return float(margin) + sampled_margin(make_model(model), CONTROL_DT)
+
+
 def simulate_samples(
     model: str, barrier: str | None, samples: Sequence[Sample], gamma: float = 1.0, margin: float = 0.0,
-    with_obstacles: bool = True, backend: str = "auto",
+    with_obstacles: bool = True, backend: str = "auto", bare: bool = False,
 ) -> BatchResult:
     """Simulate ``samples`` with one barrier (``None``/``"none"``: unfiltered) in one lockstep batch.
 
@@ -95,7 +114,9 @@ def simulate_samples(
     (absent: they neither constrain nor collide); each sample runs for its own
     ``horizon_s`` and stops at a crash (clearance < :data:`CRASH_CLEARANCE`) or
     at its goal (``MODEL_SPECS[model].goal_tol``).  ``with_obstacles=False``
-    gives the obstacle-free reference runs.
+    gives the obstacle-free reference runs.  The filter enforces the model's
+    limits and adds the sampled-data margin for :data:`CONTROL_DT`
+    (:func:`filter_options`) unless ``bare``.
     """
     B = len(samples)
     d = 2
@@ -110,6 +131,7 @@ def simulate_samples(
     sim = BatchSimulator(
         model, None if barrier in (None, "none") else barrier, gamma, margin, control_dt=CONTROL_DT,
         substeps=SUBSTEPS, stop_clearance=CRASH_CLEARANCE, goal_tol=MODEL_SPECS[model].goal_tol, backend=backend,
+        filter_options=filter_options(bare),
     )
     return sim.run(
         np.stack([s.x0 for s in samples]).astype(float), np.stack([s.goal for s in samples]).astype(float), C, V, R,
@@ -133,14 +155,20 @@ def run_chunk(
     gamma: float = 1.0,
     margin: float = 0.0,
     sample_options: dict | None = None,
+    bare: bool = False,
 ) -> list[dict[str, Any]]:
-    """Rows of ``runs.csv`` for samples ``indices`` and every barrier (one worker's task)."""
+    """Rows of ``runs.csv`` for samples ``indices`` and every barrier (one worker's task).
+
+    Start safety is judged with the radius the filter enforces (``margin`` plus the sampled-data
+    margin unless ``bare``, :func:`effective_margin`).
+    """
     warnings.simplefilter("ignore")  # relative-degree warnings of the ellipse barrier: reported in the docs
     opts = dict(sample_options or {})
-    samples = [generate_sample(model, seed, int(i), margin=margin, **opts) for i in indices]
-    ref = simulate_samples(model, None, samples, gamma, margin, with_obstacles=False)
+    samples = [generate_sample(model, seed, int(i), margin=effective_margin(model, margin, bare), **opts)
+               for i in indices]
+    ref = simulate_samples(model, None, samples, gamma, margin, with_obstacles=False, bare=bare)
     rows: list[dict[str, Any]] = []
-    per_barrier = {b: simulate_samples(model, b, samples, gamma, margin) for b in barriers}
+    per_barrier = {b: simulate_samples(model, b, samples, gamma, margin, bare=bare) for b in barriers}
     for i, s in enumerate(samples):
         feats = s.features()
         for b in barriers:
@@ -289,13 +317,17 @@ def run_rows(
     margin: float = 0.0,
     chunk_size: int = DEFAULT_CHUNK,
     sample_options: dict | None = None,
+    bare: bool = False,
 ) -> list[dict[str, Any]]:
-    """Simulate and return the rows of ``runs.csv`` (sorted by sample, then barrier order)."""
+    """Simulate and return the rows of ``runs.csv`` (sorted by sample, then barrier order).
+
+    ``bare``: the paper's filter (no limit rows, no sampled-data margin); default: both on.
+    """
     jobs, bars = _check_common(model, samples, jobs, executor, barriers)
     if int(chunk_size) < 1:
         raise C3BFInputError(f"chunk_size: expected an integer >= 1, got {chunk_size!r}")
     tasks = [
-        (model, bars, int(seed), idx, float(gamma), float(margin), sample_options)
+        (model, bars, int(seed), idx, float(gamma), float(margin), sample_options, bool(bare))
         for idx in _chunks(int(samples), int(chunk_size))
     ]
     upd = _progress(int(samples), progress, f"compare {model}")
@@ -427,6 +459,7 @@ def run_compare(
     chunk_size: int = DEFAULT_CHUNK,
     plots: bool = True,
     sample_options: dict | None = None,
+    bare: bool = False,
 ) -> str:
     """Compare barriers on the same seeded random encounters; write CSV, summary and plots.
 
@@ -454,6 +487,9 @@ def run_compare(
     plots : bool
     sample_options : dict, optional
         Keyword options of :func:`~c3bf.study.generators.generate_sample`.
+    bare : bool
+        The paper's filter: no speed/state limit rows and no sampled-data margin.  Default (False):
+        the model's limits and the sampled-data margin for the control period (:func:`filter_options`).
 
     Returns
     -------
@@ -462,7 +498,8 @@ def run_compare(
     """
     t0 = time.perf_counter()
     rows = run_rows(
-        model, barriers, samples, seed, jobs, executor, address, progress, gamma, margin, chunk_size, sample_options
+        model, barriers, samples, seed, jobs, executor, address, progress, gamma, margin, chunk_size, sample_options,
+        bare,
     )
     wall = time.perf_counter() - t0
     bars = tuple(barriers)
@@ -477,6 +514,9 @@ def run_compare(
         "seed": int(seed),
         "gamma": float(gamma),
         "margin_m": float(margin),
+        "bare": bool(bare),
+        "limits": not bare,
+        "sampled_margin_m": effective_margin(model, 0.0, bare),
         "executor": executor,
         "jobs": int(jobs) if jobs else (os.cpu_count() or 1),
         "wall_time_s": round(wall, 2),
@@ -484,7 +524,9 @@ def run_compare(
     }
     title = (
         f"c3bf compare: model={model}, {samples} samples x {len(bars)} barriers, seed={seed}, "
-        f"gamma={gamma}, margin={margin} m"
+        f"gamma={gamma}, margin={margin} m, "
+        + ("bare (no limits, no sampled-data margin)" if bare
+           else f"limits on, sampled-data margin {effective_margin(model, 0.0, bare) * 1e3:.2f} mm")
     )
     # strict JSON: undefined statistics (empty splits) become null, named in the object's "nulls"
     _io.write_json(out / "summary.json", {"meta": meta, "summary": summary})
