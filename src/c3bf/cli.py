@@ -251,6 +251,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                 address=args.address,
                 out_dir=Path(args.out),
                 progress=_progress(args),
+                bare=args.bare,
             )
         except ConnectionError as exc:  # ray.init(address="auto") without a cluster
             raise C3BFInputError(f"--executor ray: cannot connect to a Ray cluster ({exc})") from None
@@ -286,6 +287,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             jobs=args.jobs,
             out_dir=Path(args.out),
             progress=_progress(args),
+            bare=args.bare,
         )
     print(f"wrote {Path(args.out) / 'sweep.csv'} ({len(records)} grid points) and sweep.png")
     for r in records:
@@ -393,6 +395,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--executor", choices=("local", "ray"), default="local")
     s.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     s.add_argument("--out", default="out/compare")
+    s.add_argument("--bare", action="store_true",
+                   help="the paper's filter: no speed/state limits, no sampled-data margin (default: both on)")
     _add_progress(s)
     s.set_defaults(func=_cmd_compare)
 
@@ -402,6 +406,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--gammas", default="0.25,0.5,1,2,4", help="comma-separated class-K gains, 1/s")
     s.add_argument("--margins", default="0,0.05,0.1", help="comma-separated safety margins, m")
     s.add_argument("--out", default="out/sweep")
+    s.add_argument("--bare", action="store_true",
+                   help="the paper's filter: no speed/state limits, no sampled-data margin (default: both on)")
     _add_progress(s)
     s.set_defaults(func=_cmd_sweep)
 

@@ -27,7 +27,7 @@ import numpy as np
 from c3bf import _checks as checks
 from c3bf import _io
 from c3bf.errors import C3BFInputError
-from c3bf.study.compare import run_rows
+from c3bf.study.compare import effective_margin, run_rows
 from c3bf.study.stats import bootstrap_interval, wilson_interval
 
 __all__ = ["sweep", "SWEEP_COLUMNS", "plot_sweep"]
@@ -87,6 +87,7 @@ def sweep(
     progress: bool = False,
     sample_options: dict | None = None,
     plot: bool = True,
+    bare: bool = False,
 ) -> list[dict[str, Any]]:
     """Run the grid ``gammas x margins``; write ``sweep.csv`` (and ``sweep.png``); return the records.
 
@@ -105,6 +106,9 @@ def sweep(
     out_dir : path
     plot : bool
         Draw ``sweep.png`` (skipped with a note in the return value's records if matplotlib is missing).
+    bare : bool
+        The paper's filter (no limit rows, no sampled-data margin); default: both on, as in
+        :func:`c3bf.study.compare.run_compare`.  The grid's margins add to the sampled-data margin.
 
     Returns
     -------
@@ -120,7 +124,8 @@ def sweep(
     for g in gs:
         for m in ms:
             rows = run_rows(
-                model, barriers, samples, seed, jobs, executor, address, progress, g, m, sample_options=sample_options
+                model, barriers, samples, seed, jobs, executor, address, progress, g, m, sample_options=sample_options,
+                bare=bare,
             )
             for b in barriers:
                 sel = [r for r in rows if r["barrier"] == b]
@@ -174,7 +179,9 @@ def sweep(
     wall = time.perf_counter() - t0
     meta = (
         f"model={model} samples={samples} seed={seed} barriers={','.join(barriers)} "
-        f"gammas={gs} margins={ms} wall_time_s={wall:.1f}\n"
+        f"gammas={gs} margins={ms} wall_time_s={wall:.1f} "
+        + ("bare (no limits, no sampled-data margin)\n" if bare
+           else f"limits on, sampled-data margin {effective_margin(model) * 1e3:.3f} mm added to each margin\n")
     )
     if plot:
         try:
