@@ -79,6 +79,22 @@ Horizon
 its speed limit ``v_max`` (option ``v_max``; :meth:`HorizonC3BF.for_model`
 takes it from the model; :data:`DEFAULT_V_MAX` otherwise) to cover
 ``TAU_FACTOR = 4`` enclosing radii of that obstacle.
+
+For a known scene :meth:`HorizonC3BF.for_scene` fixes one horizon from the input
+bound and the obstacle speeds as well (issue 9):
+
+.. math:: \\tau = \\max\\Big(\\tau_{min},\\ \\frac{v_{max} + v_{obs}}{a_{max}}
+          + \\frac{\\mathrm{TAU\\_FACTOR}\\ r_{max}}{v_{max}}\\Big).
+
+A predicted collision first constrains the filter when it is ``tau`` ahead.  To
+avoid it with ``|a| <= a_max`` and ``|v| <= v_max`` the vehicle may have to cancel the
+largest closing speed ``v_max + v_obs`` (``v_obs`` the fastest obstacle), which takes
+``(v_max + v_obs) / a_max``, and then get out of the obstacle's way, at most
+``TAU_FACTOR`` enclosing radii at its speed limit: the horizon covers both in
+sequence.  Cone barriers that see a threat later than this can be left with no
+input that avoids it (measured: a 1.4 s horizon collided in 48 of 200 random
+TurtleBot encounters against 28 for the untruncated C3BF).  A fixed ``tau`` is also
+what the compiled kernels take.
 """
 
 from __future__ import annotations
@@ -133,6 +149,36 @@ class HorizonC3BF(Barrier):
     def for_model(cls, model: Model, tau: float | None = None) -> "HorizonC3BF":
         """The barrier with the default horizon taken from ``model.params.v_max`` (m/s)."""
         return cls(tau=tau, v_max=float(model.params.v_max))
+
+    @classmethod
+    def for_scene(cls, model: Model, obstacle_speed: float, radius: float,
+                  v_max: float | None = None, a_max: float | None = None) -> "HorizonC3BF":
+        """The barrier with the scene's horizon (module docstring, "Horizon"), fixed.
+
+        Parameters
+        ----------
+        model : Model
+            Gives ``v_max`` (``model.speed_limit()``, else ``params.v_max``) and ``a_max``
+            (``params.a_max``) unless given.
+        obstacle_speed : float
+            ``v_obs``, the largest obstacle speed of the scene, m/s (>= 0).
+        radius : float
+            ``r_max``, the largest enclosing radius (obstacle + robot radius + margins), m (> 0).
+        v_max, a_max : float, optional
+            Override the model's speed limit (m/s) and braking deceleration (m/s^2); without an
+            ``a_max`` (no such parameter) the braking term is left out.
+        """
+        from c3bf._checks import non_negative
+
+        vm = v_max if v_max is not None else model.speed_limit()
+        if not math.isfinite(vm):
+            vm = float(model.params.v_max)
+        vm = positive(vm, "c3bf-horizon v_max", unit="m/s")
+        am = a_max if a_max is not None else getattr(model.params, "a_max", None)
+        vo = non_negative(obstacle_speed, "c3bf-horizon obstacle_speed", unit="m/s")
+        r = positive(radius, "c3bf-horizon radius", unit="m")
+        stop = 0.0 if am is None else (vm + vo) / positive(am, "c3bf-horizon a_max", unit="m/s^2")
+        return cls(tau=max(TAU_MIN, stop + TAU_FACTOR * r / vm), v_max=vm)
 
     def horizon(self, r: Any) -> Any:
         """The horizon ``tau`` (s) used for enclosing radius ``r`` (float or ndarray, m)."""

@@ -117,6 +117,8 @@ class _Agent:
         probe_name = fs.barrier if name == "none" else name
         opts = fs.options if probe_name == fs.barrier else {}
         bar = make_barrier(probe_name, **opts)
+        if probe_name == "c3bf-horizon" and not {"tau", "v_max"} & set(opts):
+            bar = _scene_horizon(self.model, obstacles, self.radius, kw)
         self.h_barrier = probe_name
         if name == "none":
             self.filter = None
@@ -133,6 +135,25 @@ class _Agent:
         """This robot as an obstacle for the others (radius = own robot radius)."""
         pk = self.model.point(self.x)
         return Obstacle(center=pk.position, velocity=pk.velocity, radius=max(self.radius, 1e-9), name=self.name)
+
+
+def _scene_horizon(model: Any, obstacles: list[Obstacle], radius: float, kw: dict) -> Any:
+    """``c3bf-horizon`` with the scene's fixed horizon (:meth:`c3bf.barriers.horizon.HorizonC3BF.for_scene`).
+
+    ``v_obs``: the fastest scripted obstacle, or the robot's own speed limit if faster (the other
+    robots); ``r_max``: the largest enclosing radius of a scripted obstacle or of a robot like this
+    one, with the margin and the sampled-data margin.
+    """
+    from c3bf.barriers.horizon import HorizonC3BF
+    from c3bf.filter.config import FilterConfig
+
+    cfg = FilterConfig.from_args(model, "c3bf", **{k: v for k, v in kw.items() if k != "robot_radius"},
+                                 robot_radius=radius, warn=False)
+    vm = model.speed_limit(cfg.limits)
+    vm = float(model.params.v_max) if not np.isfinite(vm) else vm
+    v_obs = max([float(np.linalg.norm(ob.velocity)) for ob in obstacles] + [vm])
+    r_max = max([ob.enclosing_radius(radius, cfg.margin) for ob in obstacles] + [2 * radius + cfg.margin])
+    return HorizonC3BF.for_scene(model, v_obs, r_max, v_max=vm)
 
 
 def _as_scenario(scenario: Scenario | str, allow_long: bool = False) -> Scenario:

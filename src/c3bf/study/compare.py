@@ -104,6 +104,22 @@ def effective_margin(model: str, margin: float = 0.0, bare: bool = False) -> flo
     return float(margin) + sampled_margin(make_model(model), CONTROL_DT)
 
 
+def study_barrier(model: str, barrier: str, margin: float = 0.0, bare: bool = False) -> Any:
+    """The barrier the study runs for ``barrier``: the name, except ``c3bf-horizon``, whose horizon is
+    the scene's (:meth:`~c3bf.barriers.horizon.HorizonC3BF.for_scene`: the model's speed limit and
+    ``a_max``, the generator's fastest obstacle ``SPEED_RATIO_MAX v_r`` and its largest enclosing radius, the same
+    for every chunk)."""
+    if barrier != "c3bf-horizon":
+        return barrier
+    from c3bf.barriers.horizon import HorizonC3BF
+    from c3bf.models.base import make_model
+    from c3bf.study.generators import SPEED_RATIO_MAX
+
+    mdl = make_model(model)
+    r_max = MODEL_SPECS[model].obstacle_radius[1] + mdl.default_radius + effective_margin(model, margin, bare)
+    return HorizonC3BF.for_scene(mdl, SPEED_RATIO_MAX * float(mdl.params.v_max), r_max)
+
+
 def simulate_samples(
     model: str, barrier: str | None, samples: Sequence[Sample], gamma: float = 1.0, margin: float = 0.0,
     with_obstacles: bool = True, backend: str = "auto", bare: bool = False,
@@ -129,7 +145,8 @@ def simulate_samples(
         k = s.n_obstacles
         C[i, :k], V[i, :k], R[i, :k], M[i, :k] = s.centers, s.velocities, s.radii, True
     sim = BatchSimulator(
-        model, None if barrier in (None, "none") else barrier, gamma, margin, control_dt=CONTROL_DT,
+        model, None if barrier in (None, "none") else study_barrier(model, barrier, margin, bare), gamma, margin,
+        control_dt=CONTROL_DT,
         substeps=SUBSTEPS, stop_clearance=CRASH_CLEARANCE, goal_tol=MODEL_SPECS[model].goal_tol, backend=backend,
         filter_options=filter_options(bare),
     )
