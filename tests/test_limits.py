@@ -13,7 +13,6 @@ from c3bf import SafetyFilter
 from c3bf.batch import BatchSafetyFilter
 from c3bf.errors import C3BFInputError
 from c3bf.geometry import Obstacle
-from c3bf.scenarios import list_scenarios, load_scenario
 from c3bf.scenarios.loader import ScenarioError, builtin_dir, parse_scenario
 from c3bf.sim import simulate
 from c3bf.sim.integrate import rk4_step
@@ -233,12 +232,4 @@ def test_scenario_limits_key():
         parse_scenario(d)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", [s.name for s in list_scenarios()])
-def test_every_builtin_scenario_keeps_its_speed_limit(name):
-    """With the default limits every built-in scenario's peak speed is within the limit (+ the ZOH tolerance)."""
-    warnings.simplefilter("ignore")
-    m = compute_metrics(simulate(load_scenario(name)))
-    for a in m["agents"]:
-        assert a["limits"] is True
-        assert a["peak_speed"] <= a["speed_limit"] * (1 + ZOH_TOL), (a["name"], a["peak_speed"], a["speed_limit"])
+# every built-in scenario's speed limit: tests/test_sampled.py::test_done_when_every_builtin_scenario (issue 9)

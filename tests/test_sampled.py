@@ -14,6 +14,7 @@ from c3bf import SafetyFilter
 from c3bf.errors import C3BFInputError
 from c3bf.filter.config import SAMPLED_MARGIN_FACTOR, FilterConfig, sampled_margin
 from c3bf.models.quadrotor import QuadrotorParams
+from c3bf.scenarios import list_scenarios
 from c3bf.scenarios.loader import builtin_dir, parse_scenario
 from c3bf.sim import simulate
 from c3bf.sim.batch import BatchSimulator
@@ -253,3 +254,25 @@ def test_quadrotor_limit_defaults_include_tilt_and_yaw_rate():
     for bad in ({"tilt_max": 0.0}, {"tilt_max": 2.0}, {"yaw_rate_max": -1.0}):
         with pytest.raises(C3BFInputError):
             c3bf.make_model("quadrotor", **bad)
+
+
+# --------------------------------------------------------------- issue 9, "done when"
+#: the zero-order hold lets a limit be passed by a little between the rows' samples (docs/validity.md)
+ZOH_TOL = 0.02
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [s.name for s in list_scenarios()])
+def test_done_when_every_builtin_scenario(name):
+    """Issue 9 "done when", per built-in scenario with the defaults (limits and sampled-data margin on):
+    no robot beyond its speed limit (+ the ZOH tolerance), and no overlap at any depth along the holds
+    when every QP was feasible.  (A frozen robot on a free line: checked by the rest-start work.)"""
+    warnings.simplefilter("ignore")
+    res = simulate(name)
+    m = compute_metrics(res)
+    for a, tr in zip(m["agents"], res.agents):
+        assert a["limits"] is True and a["sampled_margin_m"] > 0.0
+        assert a["peak_speed"] <= a["speed_limit"] * (1 + ZOH_TOL), (a["name"], a["peak_speed"], a["speed_limit"])
+        assert tr.hold_clearance is not None and np.isfinite(tr.hold_clearance[:-1]).all()  # the holds were checked
+        if a["infeasible_steps"] == 0:
+            assert not a["collided"] and a["min_clearance_m"] >= 0.0, (a["name"], a["min_clearance_m"])

@@ -216,6 +216,9 @@ def compute_metrics(result: SimResult) -> dict:
         top = {
             "collided": any(m["collided"] for m in per),
             "min_clearance_m": min(clears) if clears else None,
+            "min_clearance_at_instants_m": min((m["min_clearance_at_instants_m"] for m in per
+                                                if m["min_clearance_at_instants_m"] is not None), default=None),
+            "sampled_margin_m": min(m["sampled_margin_m"] for m in per),
             "min_h": min(hs) if hs else None,
             "reached_goal": all(goals) if goals else None,
             "time_to_goal_s": (
