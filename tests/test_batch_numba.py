@@ -183,8 +183,12 @@ def test_closed_loop_identical_between_backends(model_name):
         ra = BatchSimulator(model_name, barrier, backend="numpy", **kw).run(**sc, mask=mask, horizon=horizon, record=True)
         rb = BatchSimulator(model_name, barrier, backend="numba", **kw).run(**sc, mask=mask, horizon=horizon, record=True)
         assert (ra.meta["backend"], rb.meta["backend"]) == ("numpy", "numba")
-        for f in ("final_state", "min_clearance", "path_length", "peak_speed", "positions"):
+        for f in ("final_state", "path_length", "peak_speed", "positions"):
             np.testing.assert_allclose(getattr(rb, f), getattr(ra, f), rtol=1e-9, atol=1e-9, err_msg=f)
+        # the numpy loop also checks the clearance between the RK4 steps (c3bf.sim.clearance), the
+        # compiled loop after each RK4 step only: the numpy minimum is never larger, and close
+        assert np.all(ra.min_clearance <= rb.min_clearance + 1e-9)
+        np.testing.assert_allclose(ra.min_clearance, rb.min_clearance, rtol=0, atol=1e-4)
         for f in ("collided", "crashed", "reached_goal", "infeasible_steps", "modified_steps", "steps"):
             assert np.array_equal(getattr(rb, f), getattr(ra, f)), f
         np.testing.assert_array_equal(rb.time_to_goal, ra.time_to_goal)

@@ -196,7 +196,8 @@ def test_same_seed_same_rows_for_any_jobs_and_chunks():
 
 @pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is an optional extra")
 def test_ray_executor_gives_the_same_rows():
-    kw = dict(model="point2d", barriers=("c3bf",), samples=4, seed=4, chunk_size=2)
+    # the paper's filter (bare: the compiled path); the executor is what is tested here
+    kw = dict(model="point2d", barriers=("c3bf",), samples=4, seed=4, chunk_size=2, bare=True)
     assert _norm(run_rows(**kw, jobs=2, executor="ray")) == _norm(run_rows(**kw, jobs=1))
 
 
@@ -245,8 +246,9 @@ def test_c3bf_no_collision_when_start_safe_and_feasible(model):
 
 
 def test_c3bf_without_margin_only_grazes_by_sampling():
-    """C3BF, no margin: on certified samples the overlap never exceeds the sampled-data slack."""
-    rows = run_rows("unicycle", ("c3bf",), samples=40, seed=10, jobs=2, chunk_size=20)
+    """C3BF, no margin (the paper's bare filter): on certified samples the overlap never exceeds the
+    sampled-data slack (tests/test_sampled.py: the default sampled-data margin removes it)."""
+    rows = run_rows("unicycle", ("c3bf",), samples=40, seed=10, jobs=2, chunk_size=20, bare=True)
     cert = [r for r in rows if r["start_safe_all"] and r["infeasible_steps"] == 0]
     assert len(cert) >= 8
     assert min(r["min_clearance_m"] for r in cert) >= -SAMPLED_DATA_SLACK_M
@@ -261,7 +263,7 @@ def test_baselines_against_fast_head_on_obstacles():
       reaches the goal far less often (it retreats in front of the obstacle).
     """
     rows = run_rows("unicycle", ("c3bf", "hocbf", "ho-sqrt"), samples=40, seed=1, jobs=2, chunk_size=20,
-                    sample_options=FAST_TOWARD)
+                    sample_options=FAST_TOWARD, bare=True)
 
     def count(b: str, key: str) -> int:
         return sum(bool(r[key]) for r in rows if r["barrier"] == b)

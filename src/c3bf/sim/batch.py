@@ -490,6 +490,7 @@ class BatchSimulator:
             positions=np.stack(positions) if record else None,
             meta={"model": model.name, "barrier": None if self.filter is None else self.filter.barrier.name,
                   "gamma": self.gamma, "margin": self.margin, "control_dt": cdt, "substeps": nsub,
+                  "sampled_margin": 0.0 if self.filter is None else self.filter.config.sampled_margin,
                   "stop_clearance": self.stop_clearance, "goal_tol": self.goal_tol, "backend": self.backend},
         )
 
