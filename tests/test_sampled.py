@@ -276,3 +276,47 @@ def test_done_when_every_builtin_scenario(name):
         assert tr.hold_clearance is not None and np.isfinite(tr.hold_clearance[:-1]).all()  # the holds were checked
         if a["infeasible_steps"] == 0:
             assert not a["collided"] and a["min_clearance_m"] >= 0.0, (a["name"], a["min_clearance_m"])
+
+
+# ------------------------------------------------------------- c3bf-horizon tau
+def test_horizon_for_scene_covers_braking_and_getting_out_of_the_way():
+    """``tau = max(1 s, (v_max + v_obs) / a_max + 4 r_max / v_max)``, fixed (what the kernels take)."""
+    from c3bf.barriers.horizon import TAU_FACTOR, TAU_MIN, HorizonC3BF
+
+    uni = c3bf.make_model("unicycle")
+    bar = HorizonC3BF.for_scene(uni, obstacle_speed=0.44, radius=0.46)
+    assert bar.tau == pytest.approx((0.22 + 0.44) / 1.0 + TAU_FACTOR * 0.46 / 0.22, rel=1e-15)
+    assert bar.horizon(0.1) == bar.tau  # one horizon for every obstacle
+    fast = HorizonC3BF.for_scene(c3bf.make_model("point2d"), obstacle_speed=4.0, radius=0.5)
+    assert fast.tau == pytest.approx((1.0 + 4.0) / 2.0 + TAU_FACTOR * 0.5 / 1.0)
+    assert HorizonC3BF.for_scene(c3bf.make_model("point2d", v_max=100.0, a_max=1e6), 0.0, 0.01).tau == TAU_MIN
+    with pytest.raises(C3BFInputError):
+        HorizonC3BF.for_scene(uni, obstacle_speed=-1.0, radius=0.4)
+    # the study's horizon: the generator's fastest obstacle (2 v_r) and largest enclosing radius
+    from c3bf.study.compare import study_barrier
+
+    sb = study_barrier("unicycle", "c3bf-horizon")
+    r_max = 0.35 + uni.default_radius + sampled_margin(uni, 0.05)
+    assert sb.tau == pytest.approx((0.22 + 0.44) / 1.0 + TAU_FACTOR * r_max / 0.22, rel=1e-12)
+    assert study_barrier("unicycle", "c3bf") == "c3bf"
+
+
+def test_scenarios_give_c3bf_horizon_the_scene_horizon():
+    base = tomllib.loads((builtin_dir() / "unicycle_drifting_field.toml").read_text())
+    base.pop("expect", None)
+    filt = dict(base["filter"])
+    filt.pop("options")  # no tau, no v_max: the scene's horizon
+    res = simulate(parse_scenario(dict(base, duration=0.2, filter=filt)))
+    tr = res.agents[0]
+    from c3bf.barriers.horizon import TAU_FACTOR
+
+    q = c3bf.make_model("unicycle").limit_values()
+    v_obs = max(float(np.linalg.norm(ob.velocity)) for ob in res.obstacles)
+    tau = max(1.0, (q["v_max"] + max(v_obs, q["v_max"])) / 1.0 + TAU_FACTOR * float(tr.r.max()) / q["v_max"])
+    # h at t = 0 for the widest obstacle, recomputed with that fixed horizon
+    from c3bf.barriers.horizon import HorizonC3BF
+
+    j = int(np.argmax(tr.r[0]))
+    h, *_ = HorizonC3BF(tau=tau).value_and_grad(tr.rel_p[0, j][None], tr.rel_v[0, j][None],
+                                                np.array([tr.r[0, j]]), None)
+    assert float(tr.h[0, j]) == pytest.approx(float(np.asarray(h).ravel()[0]), rel=1e-9, abs=1e-12)
