@@ -13,7 +13,6 @@ from c3bf import SafetyFilter
 from c3bf.batch import BatchSafetyFilter
 from c3bf.errors import C3BFInputError
 from c3bf.geometry import Obstacle
-from c3bf.scenarios import list_scenarios, load_scenario
 from c3bf.scenarios.loader import ScenarioError, builtin_dir, parse_scenario
 from c3bf.sim import simulate
 from c3bf.sim.integrate import rk4_step
@@ -49,7 +48,12 @@ def _limit_barriers(model, x, q):
     from c3bf.models.quadrotor import LIMIT_EPS_V, LIMIT_EPS_W
     vv = model.point(x).velocity
     return np.array([q["v_max"] - np.sqrt(vv @ vv + LIMIT_EPS_V ** 2)
-                     - model.params.l * np.sqrt(x[9:11] @ x[9:11] + LIMIT_EPS_W ** 2)])
+                     - model.params.l * np.sqrt(x[9:11] @ x[9:11] + LIMIT_EPS_W ** 2),
+                     q["yaw_rate_max"] - x[11], q["yaw_rate_max"] + x[11]])
+
+
+#: limit rows of relative degree two (HOCBF rows, checked in tests/test_sampled.py)
+_DEGREE_TWO = ("roll_max", "roll_min", "pitch_max", "pitch_min")
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -66,8 +70,10 @@ def test_limit_rows_are_the_cbf_conditions_of_the_limit_barriers(name):
         eps = 1e-6
         xd = model.dynamics(x, u)
         hdot = (_limit_barriers(model, x + eps * xd, q) - _limit_barriers(model, x - eps * xd, q)) / (2 * eps)
-        # A u - b = h_dot + k h
-        np.testing.assert_allclose(A @ u - b, hdot + q["gain"] * _limit_barriers(model, x, q), rtol=1e-5, atol=1e-6)
+        # A u - b = h_dot + k h (the relative-degree-one rows)
+        one = [i for i, nm in enumerate(names) if nm not in _DEGREE_TWO]
+        np.testing.assert_allclose((A @ u - b)[one], hdot + q["gain"] * _limit_barriers(model, x, q),
+                                   rtol=1e-5, atol=1e-6)
         # over batch axes: row i equals the single state
         X = np.stack([x, 2 * x])
         Ab, bb, _ = model.limit_rows(X)
@@ -226,12 +232,4 @@ def test_scenario_limits_key():
         parse_scenario(d)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", [s.name for s in list_scenarios()])
-def test_every_builtin_scenario_keeps_its_speed_limit(name):
-    """With the default limits every built-in scenario's peak speed is within the limit (+ the ZOH tolerance)."""
-    warnings.simplefilter("ignore")
-    m = compute_metrics(simulate(load_scenario(name)))
-    for a in m["agents"]:
-        assert a["limits"] is True
-        assert a["peak_speed"] <= a["speed_limit"] * (1 + ZOH_TOL), (a["name"], a["peak_speed"], a["speed_limit"])
+# every built-in scenario's speed limit: tests/test_sampled.py::test_done_when_every_builtin_scenario (issue 9)
