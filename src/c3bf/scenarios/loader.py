@@ -158,6 +158,8 @@ class Scenario:
     source: str = ""
     #: the ``[plant]`` table: ``engine`` (plant name) and the plant's options (empty: the ideal plant)
     plant: dict = field(default_factory=dict)
+    #: the ``[realism]`` table (c3bf.sim.realism knobs; empty: an ideal run)
+    realism: dict = field(default_factory=dict)
 
     @property
     def model(self) -> str:
@@ -255,6 +257,7 @@ _TOP = {
     "agents": False,
     "expect": False,
     "plant": False,
+    "realism": False,
 }
 _ROBOT = {"model": True, "params": False, "state": True, "radius": False, "name": False}
 _AGENT = {"name": False, "model": False, "params": False, "state": True, "radius": False,
@@ -289,6 +292,35 @@ def _plant(ctx: _Ctx, v: Any, path: str) -> dict:
         raise ctx.fail(_join(path, "options"), "a table of plant hardware options", options)
     for k, o in options.items():
         out[k] = _number(ctx, o, _join(_join(path, "options"), k))
+    return out
+
+
+def _realism(ctx: _Ctx, v: Any, path: str, models: list[Any]) -> dict:
+    """The ``[realism]`` table: the knobs of :data:`c3bf.sim.realism.REALISM_KEYS` (checked for every robot's model)."""
+    from c3bf.sim.realism import REALISM_KEYS, Realism
+
+    t = _table(ctx, v, path, {k: False for k in REALISM_KEYS})
+    out: dict = {}
+    for k, val in t.items():
+        key = _join(path, k)
+        if k == "obstacle_velocity":
+            out[k] = _string(ctx, val, key, ("true", "difference"))
+        elif k in ("latency", "seed"):
+            out[k] = ctx.check(checks.integer_at_least, val, key, 0)
+        elif k.endswith("_ratio"):
+            out[k] = _number(ctx, val, key, positive=True)
+        else:
+            out[k] = _number(ctx, val, key, nonneg=True)
+    Realism(**out)
+    for k in ("l_ratio", "wheelbase_ratio", "mass_ratio"):
+        if k not in out:
+            continue
+        for model in models:
+            try:
+                Realism(**{k: out[k]}).plant_model(model)
+                Realism(**{k: out[k]}).plant_options(model, "ideal", {})
+            except C3BFInputError as exc:
+                raise ScenarioError(f"{ctx.source}: {_join(path, k)}: {str(exc).split(': ', 1)[-1]}") from None
     return out
 
 
@@ -627,6 +659,8 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", *, allow_lon
         tags=tags,
         source=source,
         plant=_plant(ctx, top["plant"], "plant") if "plant" in top else {},
+        realism=_realism(ctx, top["realism"], "realism", [make_model(a.model, **a.params) for a in agents])
+        if "realism" in top else {},
     )
 
 

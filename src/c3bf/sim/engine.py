@@ -46,6 +46,7 @@ finite state and :attr:`SimResult.aborted` says why.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -59,6 +60,7 @@ from c3bf.geometry import Obstacle
 from c3bf.models import make_model
 from c3bf.scenarios.loader import AgentSpec, Scenario, load_scenario
 from c3bf.sim.plants import available_plants, make_plant
+from c3bf.sim.realism import Realism, RealismRun, make_realism
 from c3bf.sim.result import AgentTrace, SimResult
 
 __all__ = ["simulate"]
@@ -68,11 +70,15 @@ class _Agent:
     """Run-time state of one robot."""
 
     def __init__(self, spec: AgentSpec, barrier: str | None, plant: str, plant_options: dict, dt: float,
-                 obstacles: list[Obstacle]) -> None:
+                 obstacles: list[Obstacle], realism: Realism | None = None, index: int = 0) -> None:
         self.spec = spec
         self.name = spec.name
         self.model = make_model(spec.model, **spec.params)
-        self.plant = make_plant(plant, self.model, dt=dt, **plant_options)
+        rl = Realism() if realism is None else realism
+        # the plant's model: the filter's, or one with mismatched parameters (c3bf.sim.realism)
+        self.true_model = rl.plant_model(self.model, spec.params)
+        self.sensor = RealismRun(rl, self.model, plant, index)
+        self.plant = make_plant(plant, self.true_model, dt=dt, **rl.plant_options(self.model, plant, plant_options))
         self.plant.reset(np.array(spec.state, dtype=float), obstacles)
         self.x = self.plant.state()
         self.contacts: list = []
@@ -107,7 +113,7 @@ class _Agent:
 
     def disc(self) -> Obstacle:
         """This robot as an obstacle for the others (radius = own robot radius)."""
-        pk = self.model.point(self.x)
+        pk = self.true_model.point(self.x)
         return Obstacle(center=pk.position, velocity=pk.velocity, radius=max(self.radius, 1e-9), name=self.name)
 
 
@@ -137,7 +143,8 @@ def _progress(steps: range, enabled: bool | None, rk4_steps: int, name: str):
 
 def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: float | None = None,
              dt: float | None = None, allow_long: bool = False, progress: bool | None = None,
-             plant: str | None = None, plant_options: dict | None = None) -> SimResult:
+             plant: str | None = None, plant_options: dict | None = None,
+             realism: Realism | dict | None = None) -> SimResult:
     """Run a scenario: the plant, and the reference + filter at ``control_rate`` (ZOH).
 
     Parameters
@@ -166,13 +173,20 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
     plant_options : dict, optional
         Keyword options of the plant (e.g. ``{"timestep": 0.001}``); ``None``:
         the scenario's ``[plant]`` options when ``plant`` is ``None``, else none.
+    realism : Realism or dict, optional
+        Sensor noise, obstacle estimation, latency, control rate, actuator lag
+        and parameter mismatch (:mod:`c3bf.sim.realism`); ``None``: the
+        scenario's ``[realism]`` table, else none (an ideal run).  The filter
+        and the reference see the measurement; the recorded state, position
+        and clearance are the plant's true ones.
 
     Returns
     -------
     SimResult
         ``meta["plant"]`` names the plant; ``meta["contacts"]`` (``None`` for
         the ideal plant) holds, per robot, the engine's contacts with the
-        scripted obstacles cross-checked with the sampled clearance.
+        scripted obstacles cross-checked with the sampled clearance;
+        ``meta["realism"]`` the knob settings.
     """
     sc = _as_scenario(scenario, checks.boolean(allow_long, "simulate allow_long"))
     if barrier is not None and not isinstance(barrier, str):
@@ -182,15 +196,19 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
     checks.step_count(T, step, "simulate", allow_long=allow_long)
     checks.count_at_most(len(sc.obstacles), checks.MAX_OBSTACLES, "simulate obstacles",
                          hint="c3bf._checks.MAX_OBSTACLES")
-    Tc = 1.0 / sc.control_rate
+    rl = make_realism(getattr(sc, "realism", None) if realism is None else realism)
+    rate = rl.control_rate or sc.control_rate
+    Tc = 1.0 / rate
+    if rl.control_rate:  # a new rate: shorten the RK4 step to divide its period
+        step = Tc / max(1, math.ceil(Tc / step - 1e-9))
     nsub = int(round(Tc / step))
     if nsub < 1 or abs(nsub * step - Tc) > 1e-9 * Tc:
         raise C3BFInputError(f"simulate: dt = {step} s must divide the control period {Tc} s")
-    nctrl = int(round(T * sc.control_rate))
+    nctrl = int(round(T * rate))
     plant_name, popts = _plant_choice(sc, plant, plant_options)
 
     scripted = list(sc.obstacles)
-    agents = [_Agent(a, barrier, plant_name, popts, step, scripted) for a in sc.agents]
+    agents = [_Agent(a, barrier, plant_name, popts, step, scripted, rl, i) for i, a in enumerate(sc.agents)]
     M = len(scripted)
     d = agents[0].model.dim
     centers: list[np.ndarray] = []
@@ -203,22 +221,23 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
         centers.append(np.array([ob.center for ob in now]).reshape(M, d))
         for i, ag in enumerate(agents):
             obs = now + [discs[j] for j in range(len(agents)) if j != i]
-            u_ref = np.asarray(ag.ref(t, ag.x), dtype=float)
+            xm, seen = ag.sensor.measure(ag.x, obs, Tc)  # (ag.x, obs) themselves in an ideal run
+            u_ref = np.asarray(ag.ref(t, xm), dtype=float)
             if not np.all(np.isfinite(u_ref)):
                 aborted = f"non-finite reference input of agent {ag.name!r} at t = {t:.4f} s"
                 break
             if ag.filter is not None:
-                u, info = ag.filter(ag.x, u_ref, obs)
+                u, info = ag.filter(xm, u_ref, seen)
                 status, ftime = info.status, info.solve_time_s
                 slack = float(info.slack.max()) if info.slack.size else 0.0
                 lie = info.lie
                 if lie is None:  # a filter fast path may skip the raw barrier data
-                    _, _, lie = ag.probe.constraints(ag.x, obs)
+                    _, _, lie = ag.probe.constraints(xm, seen)
             else:
                 u = u_ref
-                _, _, lie = ag.probe.constraints(ag.x, obs)
+                _, _, lie = ag.probe.constraints(xm, seen)
                 status, ftime, slack = "none", 0.0, 0.0
-            pos = ag.model.position(ag.x)
+            pos = ag.true_model.position(ag.x)
             rows = ag.rows
             rows["t"].append(t)
             rows["x"].append(ag.x.copy())
@@ -241,7 +260,7 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
                 _trim(agents, centers)
             break
         for ag in agents:
-            ag.plant.step(ag.u, Tc)
+            ag.plant.step(ag.sensor.actuate(ag.u, Tc), Tc)
             x = ag.plant.state()
             ag.contacts.extend(ag.plant.contacts())
             if not np.all(np.isfinite(x)):
@@ -307,7 +326,8 @@ def simulate(scenario: Scenario | str, barrier: str | None = None, *, duration: 
             "source": sc.source,
             "barrier": barrier if barrier is not None else sc.barrier,
             "duration": T,
-            "control_rate": sc.control_rate,
+            "control_rate": rate,
+            "realism": rl.to_dict(),
             "plant": plant_name,
             "contacts": None if plant_name == "ideal" else {
                 ag.name: _contact_check(ag.contacts, tr.clearance[:, :M]) for ag, tr in zip(agents, traces)

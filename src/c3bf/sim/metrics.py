@@ -234,6 +234,8 @@ def compute_metrics(result: SimResult) -> dict:
     top["n_agents"] = len(per)
     top["aborted"] = result.aborted
     top["plant"] = result.meta.get("plant", "ideal")
+    # the realism knobs of the run (c3bf.sim.realism; all defaults: an ideal run)
+    top["realism"] = result.meta.get("realism")
     if result.meta.get("contacts") is not None:  # a physics plant: engine contacts vs clearance, per robot
         top["contacts"] = result.meta["contacts"]
     top["agents"] = per
