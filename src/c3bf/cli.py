@@ -8,6 +8,7 @@ Sub-commands::
     c3bf validity [--samples N] [--seed S]
     c3bf compare [--model M] [--barriers ...] [--samples N] [--seed S] [--jobs J] [--executor local|ray] ...
     c3bf sweep [--model M] [--gammas 0.5,1,2] [--margins 0,0.05] [--samples N] ...
+    c3bf robustness [--model M] [--plant P] [--samples N] [--seed S] [--knobs ...] [--quick] [--restore] ...
     c3bf bench [--json] [--quick]
 
 Errors in user input (scenario files, names, options, output folders) print
@@ -404,6 +405,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="out/sweep")
     _add_progress(s)
     s.set_defaults(func=_cmd_sweep)
+
+    # -- c3bf robustness (issue 11): the parser and the command live in c3bf.cli_robustness
+    from c3bf.cli_robustness import add_parser as add_robustness
+
+    add_robustness(sub, models=models, barriers=barriers, command=_command)
 
     s = sub.add_parser("bench", help="benchmark the filter against cvxpy / OSQP, single and batched")
     s.add_argument("--json", action="store_true", help="print a JSON list of records")
