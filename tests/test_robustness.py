@@ -85,6 +85,13 @@ def test_summary_counts_discordant_pairs():
     (t,) = s["mcnemar"]
     assert (t["only_reference_crashed"], t["only_baseline_crashed"], t["pairs"]) == (1, 2, 5)
     assert t["p_value"] == pytest.approx(mcnemar_exact(1, 2))
+    assert "new_crashes" not in rate["c3bf"]  # no ideal setting to compare with
+    # with an ideal setting: new crashes count only the samples that were safe there
+    ideal = [dict(r, knob="none", value=0.0, collided=(r["sample"] == 2), reached_goal=True) for r in rows]
+    s = summarize_robustness(ideal + rows, ("c3bf", "hocbf"))
+    late = {r["barrier"]: r for r in s["rates"] if r["knob"] == "latency"}
+    assert (late["c3bf"]["new_crashes"]["k"], late["c3bf"]["new_crashes"]["n"]) == (1, 4)  # sample 4 is new
+    assert (late["hocbf"]["new_crashes"]["k"], late["hocbf"]["new_crashes"]["n"]) == (2, 4)  # samples 0 and 1
 
 
 def _tiny(**kw):

@@ -129,6 +129,7 @@ def run_paper(
         raise C3BFInputError("run_paper scenarios: expected at least one scenario name, got none")
     out = Path(out_dir)
     tasks = _tasks(out, animate, scenarios)  # unknown names are refused before the folder is touched
+    _physics_render_env()
     with _io.RunOutput(out, command, ("report.md", "report.html", "runs.json"), scan=True):
         return _run(out, tasks, jobs, quick, progress)
 
@@ -153,6 +154,9 @@ def _run(out: Path, tasks: list[tuple[str, str, str, bool]], jobs: int, quick: b
     compare_md = _compare_section(out, quick, jobs, progress)
     if compare_md:
         sections.append(("Monte-Carlo comparison (quick)", compare_md))
+    physics_md = _physics_section(out, quick, [t[0] for t in tasks])
+    if physics_md:
+        sections.append(("Physics plant (MuJoCo)", physics_md))
     sections.append(("Run time", f"Whole run: {time.perf_counter() - t0:.1f} s on {jobs} worker(s)."))
     _io.write_json(out / "runs.json", entries)
     from c3bf.viz.report import write_report
@@ -219,3 +223,74 @@ def _compare_section(out: Path, quick: bool, jobs: int, progress: bool | None) -
     )
     md = out / "compare" / "summary.md"
     return md.read_text() if md.exists() else str(summary)
+
+
+#: scenarios of the physics section (those among the selected ones), one per MuJoCo robot
+PHYSICS_SCENARIOS = ("unicycle_crossing", "bicycle_crossing", "quadrotor_pole")
+#: simulated time of a physics run with --quick, s
+PHYSICS_QUICK_DURATION = 10.0
+
+
+def _physics_render_env() -> None:
+    """Pick the offscreen OpenGL backend before anything imports mujoco (``MUJOCO_GL=egl`` unless set)."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def _physics_section(out: Path, quick: bool, names: Sequence[str]) -> str | None:
+    """The scenario's own barrier on the MuJoCo plant: metrics, trajectory plot and (with offscreen GL) an MP4.
+
+    ``None`` when none of :data:`PHYSICS_SCENARIOS` is selected; a one-line
+    note when MuJoCo is not installed.
+    """
+    chosen = [n for n in PHYSICS_SCENARIOS if n in set(names)]
+    if not chosen:
+        return None
+    import importlib.util
+
+    if importlib.util.find_spec("mujoco") is None:
+        return "(skipped: MuJoCo is not installed; pip install 'c3bf[physics]')"
+    from c3bf.scenarios import load_scenario
+    from c3bf.sim import simulate
+    from c3bf.sim.metrics import compute_metrics
+
+    try:
+        from c3bf.viz.physics_video import record_mp4
+        from c3bf.viz.plots import plot_trajectory
+    except ImportError:  # no matplotlib / imageio: metrics only
+        record_mp4 = plot_trajectory = None  # type: ignore[assignment]
+    rows = ["| scenario | barrier | collided | min clearance m | reached goal | engine contacts | contacts agree "
+            "with clearance |", "|---|---|---|---|---|---|---|"]
+    media: list[str] = []
+    notes: set[str] = set()
+    for name in chosen:
+        sc = load_scenario(name)
+        T = min(sc.duration, PHYSICS_QUICK_DURATION) if quick else sc.duration
+        folder = _io.inside(out / "physics", name)
+        folder.mkdir(parents=True, exist_ok=True)
+        video = None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if record_mp4 is not None:
+                res, video, msg = record_mp4(sc, folder / "mujoco.mp4", duration=T, max_frames=120 if quick else 300)
+                if video is None:
+                    notes.add(msg)
+            else:
+                res = simulate(sc, duration=T, plant="mujoco")
+        m = compute_metrics(res)
+        _io.write_json(folder / "physics_metrics.json", m)
+        c = (m.get("contacts") or {}).get(res.agents[0].name, {})
+        goal = m.get("reached_goal")
+        rows.append(f"| {name} | {m['barrier']} | {'yes' if m['collided'] else 'no'} | {m['min_clearance_m']:.4f} | "
+                    f"{'-' if goal is None else ('yes' if goal else 'no')} | {c.get('count', 0)} | "
+                    f"{'yes' if c.get('agree', True) else 'no'} |")
+        if plot_trajectory is not None:
+            plot_trajectory(res, folder / "trajectory.png")
+            media.append(f"![{name} on MuJoCo](physics/{name}/trajectory.png)")
+        if video is not None:
+            media.append(f"![{name} on MuJoCo, video](physics/{name}/mujoco.mp4)")
+    text = ("Each scenario's own barrier with the robot simulated in MuJoCo (`simulate(name, plant=\"mujoco\")`, "
+            "docs/physics.md)" + (f", first {PHYSICS_QUICK_DURATION:g} s (--quick)" if quick else "") + ".\n\n")
+    text += "\n".join(rows) + "\n\n" + "\n\n".join(media)
+    if notes:
+        text += "\n\nNo video: " + "; ".join(sorted(notes)) + " (the trajectory plots above instead)."
+    return text

@@ -337,9 +337,17 @@ def _settings_of(rows: Sequence[dict]) -> list[tuple]:
 
 def summarize_robustness(rows: Sequence[dict[str, Any]], barriers: Sequence[str],
                          reference: str = "c3bf") -> dict[str, Any]:
-    """Per setting and barrier: crash and goal rates (Wilson 95 %), median min clearance; McNemar vs ``reference``."""
+    """Per setting and barrier: crash and goal rates (Wilson 95 %), median min clearance; McNemar vs ``reference``.
+
+    ``new_crashes``: among the samples a barrier does not crash in the ideal
+    setting (knob ``"none"``), those it crashes in this one: what the knob
+    itself costs, apart from the encounters that are lost anyway.
+    """
     rates: list[dict] = []
     tests: list[dict] = []
+    ideal_ok = {b: {r["sample"] for r in rows if r["knob"] == "none" and r["barrier"] == b and not r["collided"]}
+                for b in barriers}
+    has_ideal = any(r["knob"] == "none" for r in rows)
     for knob, value, gamma, margin in _settings_of(rows):
         sel = [r for r in rows if (r["knob"], r["value"], r["gamma"], r["margin_m"]) == (knob, value, gamma, margin)]
         by_b = {b: {r["sample"]: r for r in sel if r["barrier"] == b} for b in barriers}
@@ -351,6 +359,11 @@ def summarize_robustness(rows: Sequence[dict[str, Any]], barriers: Sequence[str]
                 k = sum(bool(r[key]) for r in rs)
                 p, lo, hi = wilson_interval(k, n)
                 rec[key] = {"k": k, "n": n, "est": p, "lo": lo, "hi": hi}
+            if has_ideal:
+                base = [r for r in rs if r["sample"] in ideal_ok[b]]
+                k = sum(bool(r["collided"]) for r in base)
+                p, lo, hi = wilson_interval(k, len(base))
+                rec["new_crashes"] = {"k": k, "n": len(base), "est": p, "lo": lo, "hi": hi}
             cl = np.array([float(r["min_clearance_m"]) for r in rs], dtype=float)
             rec["min_clearance_median_m"] = float(np.median(cl)) if cl.size else math.nan
             rec["aborted"] = sum(bool(r["aborted"]) for r in rs)
@@ -381,7 +394,9 @@ def format_robustness(summary: dict[str, Any], title: str = "") -> str:
         if r["barrier"] not in bars:
             bars.append(r["barrier"])
     tests = {(t["knob"], t["value"], t["gamma"], t["margin_m"], t["baseline"]): t for t in summary["mcnemar"]}
+    new = all("new_crashes" in r for r in rates)
     head = ["knob", "value", "gamma", "margin m", "n"] + [f"{b} crash %" for b in bars] + [f"{b} goal %" for b in bars]
+    head += [f"{b} new crashes" for b in bars] if new else []
     head += [f"McNemar p c3bf vs {b}" for b in bars if b != "c3bf"]
     lines = ([title, ""] if title else []) + ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for knob, value, gamma, margin in _settings_of(rates):
@@ -389,6 +404,8 @@ def format_robustness(summary: dict[str, Any], title: str = "") -> str:
                 == (knob, value, gamma, margin)}
         cells = [knob, f"{value:g}", f"{gamma:g}", f"{margin:g}", str(recs[bars[0]]["n"])]
         cells += [_pct(recs[b]["collided"]) for b in bars] + [_pct(recs[b]["reached_goal"]) for b in bars]
+        if new:
+            cells += [f"{recs[b]['new_crashes']['k']}/{recs[b]['new_crashes']['n']}" for b in bars]
         for b in bars:
             if b != "c3bf":
                 t = tests.get((knob, value, gamma, margin, b))
@@ -396,6 +413,7 @@ def format_robustness(summary: dict[str, Any], title: str = "") -> str:
                              f"{t['only_baseline_crashed']})")
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "crash = true clearance < 0 before reaching the goal; rates in % with Wilson 95 % intervals; "
+              "new crashes = crashes among the samples the barrier does not crash in the ideal setting; "
               "McNemar: exact two-sided p (pairs where only c3bf / only the baseline crashed)."]
     return "\n".join(lines) + "\n"
 

@@ -206,8 +206,18 @@ def check_expectation(
 
 
 # ----------------------------------------------------------- markdown->html
+def _media(m: re.Match) -> str:
+    """``![alt](src)``: an image, or a video player for an ``.mp4``; ``[text](href)``: a link (already escaped)."""
+    bang, label, src = m.group(1), m.group(2), m.group(3)
+    if not bang:
+        return f'<a href="{src}">{label}</a>'
+    if src.lower().endswith(".mp4"):
+        return f'<video controls muted src="{src}" title="{label}" style="max-width:100%"></video>'
+    return f'<img alt="{label}" src="{src}" style="max-width:100%">'
+
+
 def _inline(text: str) -> str:
-    """Escape, then render `code` and **bold**."""
+    """Escape, then render `code`, **bold**, images ``![alt](src)`` (MP4: a video) and links ``[text](href)``."""
     parts = re.split(r"(`[^`]*`)", text)
     out = []
     for part in parts:
@@ -215,6 +225,7 @@ def _inline(text: str) -> str:
             out.append(f"<code>{html.escape(part[1:-1])}</code>")
         else:
             esc = html.escape(part)
+            esc = re.sub(r"(!?)\[([^\]]*)\]\(([^()\s\"]+)\)", _media, esc)
             out.append(re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", esc))
     return "".join(out)
 

@@ -65,7 +65,11 @@ from c3bf.models.quadrotor import rotation_zyx
 from c3bf.sim.plants.base import Contact, Plant, register_plant
 from c3bf.sim.plants.scenes import ROBOT_BODY, SHELL_GEOM, Car1_10, Crazyflie2, TurtleBot3Burger
 
-__all__ = ["MujocoPlant", "SUPPORTED_MODELS", "physics_steps_per_second"]
+__all__ = ["MujocoPlant", "SUPPORTED_MODELS", "physics_steps_per_second", "STEP_HOOKS"]
+
+#: callables ``hook(plant)`` run after every reset and every step of every MuJoCo plant
+#: (the render hook: :mod:`c3bf.viz.physics_video` appends a frame recorder for one run)
+STEP_HOOKS: list = []
 
 #: models with a MuJoCo scene, and the default physics step of each, s
 SUPPORTED_MODELS = {"unicycle": 0.002, "quadrotor": 0.001, "bicycle": 0.002, "bicycle-steer": 0.002}
@@ -422,6 +426,8 @@ class MujocoPlant(Plant):
         self._contacts = []
         self.physics_steps = 0
         self.diverged = None
+        for hook in STEP_HOOKS:
+            hook(self)
 
     def _warnings(self) -> int:
         return sum(int(self.mj_data.warning[int(getattr(mujoco.mjtWarning, w))].number) for w in _DIVERGED)
@@ -468,6 +474,8 @@ class MujocoPlant(Plant):
             self.diverged = f"MuJoCo diverged (bad qpos/qvel/qacc) during the period starting at t = {t0:.4f} s"
         self.time = t0 + T
         self._place_obstacles(self.time)
+        for hook in STEP_HOOKS:
+            hook(self)
 
     def _near_obstacles(self, period: float) -> bool:
         """Whether the shell can touch an obstacle during the coming period (else the contact scan is skipped).
