@@ -178,3 +178,13 @@ def test_cli_argparse_errors(capsys):
     with pytest.raises(SystemExit):
         main(["robustness", "--plant", "gazebo"])
     assert "invalid choice: 'gazebo'" in capsys.readouterr().err
+
+
+def test_physics_runs_record_the_engine_contacts():
+    pytest.importorskip("mujoco", reason="mujoco is not installed (extra 'physics')")
+    s = generate_sample("unicycle", 0, 2)  # an obstacle twice as fast as the robot catches it from behind
+    out = run_sample(s, "c3bf", "mujoco", {}, max_duration=2.0)
+    assert out["collided"] and not out["reached_goal"] and out["contacts"] > 0
+    assert 0.0 <= out["first_contact_s"] <= 2.0
+    ideal = run_sample(s, "c3bf", "ideal", {}, max_duration=2.0)
+    assert ideal["contacts"] == 0 and math.isnan(ideal["first_contact_s"])

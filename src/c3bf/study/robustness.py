@@ -13,7 +13,9 @@ Outcomes of a run (``runs.csv``), judged up to the first arrival at the goal
 ``collided`` (true clearance < 0 at a control instant: a crash),
 ``reached_goal`` (arrived without a crash before), ``time_to_goal_s``,
 ``min_clearance_m``, ``aborted`` (a non-finite state, e.g. a diverged engine)
-and, on a physics plant, ``contacts`` (engine contact count over the run).
+and, on a physics plant, ``contacts`` (engine contact count over the whole
+run) and ``first_contact_s`` (a contact without a sampled overlap is a graze
+shorter than a control period, or one after the goal).
 
 The noise of a run is seeded by ``(seed, sample)`` only: every barrier and
 every value of a knob meets the same random draws, so the outcomes of C3BF
@@ -121,7 +123,7 @@ KNOBS: dict[str, Knob] = {k.name: k for k in (
 #: outcome columns of runs.csv (the sample's features follow)
 ROBUST_COLUMNS = (
     "sample", "knob", "value", "barrier", "gamma", "margin_m", "collided", "reached_goal", "time_to_goal_s",
-    "min_clearance_m", "aborted", "contacts",
+    "min_clearance_m", "aborted", "contacts", "first_contact_s",
 )
 
 
@@ -198,6 +200,8 @@ def run_sample(sample: Sample, barrier: str, plant: str, realism: dict, gamma: f
         "min_clearance_m": _r(cmin),
         "aborted": res.aborted is not None,
         "contacts": int(contacts["robot"]["count"]) if contacts else 0,
+        "first_contact_s": _r(contacts["robot"]["first_contact_s"]) if contacts and contacts["robot"]["count"]
+        else math.nan,
     }
 
 
