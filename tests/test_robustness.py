@@ -188,3 +188,13 @@ def test_physics_runs_record_the_engine_contacts():
     assert 0.0 <= out["first_contact_s"] <= 2.0
     ideal = run_sample(s, "c3bf", "ideal", {}, max_duration=2.0)
     assert ideal["contacts"] == 0 and math.isnan(ideal["first_contact_s"])
+
+
+def test_jobs_are_taken_as_given():
+    from c3bf.study.robustness import _check
+
+    assert _check("unicycle", "ideal", 3, 1, "local", ("c3bf",))[0] == 1
+    assert _check("unicycle", "ideal", 3, 3, "local", ("c3bf",))[0] == 3
+    assert _check("unicycle", "ideal", 3, None, "local", ("c3bf",))[0] >= 1
+    with pytest.raises(C3BFInputError, match="--jobs"):
+        _check("unicycle", "ideal", 3, 0, "local", ("c3bf",))

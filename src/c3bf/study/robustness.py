@@ -278,7 +278,7 @@ def _check(model: str, plant: str, samples: int, jobs: int | None, executor: str
                                  f"{sorted(set(SUPPORTED_MODELS) & set(MODEL_SPECS))}, got {model!r}")
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
         raise C3BFInputError(f"robustness --samples: expected an integer >= 1, got {samples!r}")
-    jobs = os.cpu_count() or 1 if jobs is None else jobs
+    jobs = (os.cpu_count() or 1) if jobs is None else jobs
     if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
         raise C3BFInputError(f"robustness --jobs: expected an integer >= 1, got {jobs!r}")
     if executor not in ("local", "ray"):
