@@ -411,6 +411,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_progress(s)
     s.set_defaults(func=_cmd_sweep)
 
+    # -- c3bf robustness (issue 11): the parser and the command live in c3bf.cli_robustness
+    from c3bf.cli_robustness import add_parser as add_robustness
+
+    add_robustness(sub, models=models, barriers=barriers, command=_command)
+
     s = sub.add_parser("bench", help="benchmark the filter against cvxpy / OSQP, single and batched")
     s.add_argument("--json", action="store_true", help="print a JSON list of records")
     s.add_argument("--quick", action="store_true", help="fewer repetitions")
