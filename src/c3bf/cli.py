@@ -409,6 +409,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print a JSON list of records")
     s.add_argument("--quick", action="store_true", help="fewer repetitions")
     s.set_defaults(func=_cmd_bench)
+
+    # --- c3bf claims (issue 12): parser and command live in c3bf.study.claims_cli ---
+    from c3bf.study.claims_cli import add_parser as _add_claims_parser
+
+    _add_claims_parser(sub)
     return p
 
 
