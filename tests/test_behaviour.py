@@ -90,11 +90,20 @@ def test_unfiltered_collides(run, name):
 
 @pytest.mark.slow  # the whole scenario library
 @pytest.mark.parametrize("name", FAST)
-def test_fast_hocbf_fails_c3bf_does_not(run, name):
-    """HOCBF collides or goes infeasible; C3BF neither collides nor goes infeasible."""
+def test_fast_hocbf_goes_infeasible_c3bf_does_not(run, name):
+    """HOCBF goes infeasible; it collides only with steering-favouring QP weights; C3BF neither collides nor goes
+    infeasible.
+
+    What the claims study shows (issue 12, docs/claims.md): ``unicycle_fast_oncoming``'s weights
+    ``[10, 0.1]`` make the HOCBF collide; with ``W = I`` (``point2d_fast_oncoming``, the paper's QP) it goes
+    infeasible but stays clear, so "HOCBF fails" there means infeasible, not unsafe.
+    """
     h = run(name, "hocbf")
-    assert h["collided"] or h["infeasible_steps"] > 0
     sc = load_scenario(name)
+    assert h["infeasible_steps"] > 0
+    w = sc.agents[0].filter.weights
+    identity = w is None or all(v == 1.0 for v in w)
+    assert h["collided"] == (not identity)
     c = run(name, "c3bf")
     assert not c["collided"]
     assert c["infeasible_steps"] == 0

@@ -254,11 +254,15 @@ def test_c3bf_without_margin_only_grazes_by_sampling():
 
 
 def test_baselines_against_fast_head_on_obstacles():
-    """Head-on obstacles at 1.5-2x the robot's speed (unicycle, paper settings gamma = 1, no margin).
+    """Head-on obstacles at 1.5-2x the robot's speed (unicycle, gamma = 1, no margin, no limits).
 
-    * ho-sqrt (the paper's HO-CBF) collides and goes infeasible more often than C3BF;
-    * HOCBF overlaps more often than C3BF (by micrometres: it rides b = 0 under sampling) and
-      reaches the goal far less often (it retreats in front of the obstacle).
+    Only what the claims study shows (``c3bf claims``, docs/claims.md), with overlaps split by depth:
+
+    * ho-sqrt (the paper's HO-CBF) overlaps by more than 1 um, and goes infeasible, more often than C3BF;
+    * the HOCBF's "collisions" are floating-point grazes: it rides ``psi_1 = 0`` under the hold and
+      overlaps by less than 1 um; deeper than that it overlaps and crashes no more often than C3BF
+      (issue 12: counting grazes as collisions made it look less safe);
+    * the HOCBF reaches the goal far less often (it retreats in front of the obstacle).
     """
     rows = run_rows("unicycle", ("c3bf", "hocbf", "ho-sqrt"), samples=40, seed=1, jobs=2, chunk_size=20,
                     sample_options=FAST_TOWARD)
@@ -266,7 +270,14 @@ def test_baselines_against_fast_head_on_obstacles():
     def count(b: str, key: str) -> int:
         return sum(bool(r[key]) for r in rows if r["barrier"] == b)
 
-    assert count("ho-sqrt", "collided") > count("c3bf", "collided")
+    def deeper(b: str, depth: float) -> int:
+        return sum(r["min_clearance_m"] < -depth for r in rows if r["barrier"] == b)
+
+    um = 1e-6
+    assert deeper("ho-sqrt", um) > deeper("c3bf", um)
     assert count("ho-sqrt", "any_infeasible") > count("c3bf", "any_infeasible")
-    assert count("hocbf", "collided") > count("c3bf", "collided")
+    grazes = count("hocbf", "collided") - deeper("hocbf", um)
+    assert grazes > deeper("hocbf", um)  # most of its overlaps are sub-micrometre
+    assert deeper("hocbf", um) <= deeper("c3bf", um)
+    assert count("hocbf", "crashed") <= count("c3bf", "crashed")
     assert count("hocbf", "reached_goal") < count("c3bf", "reached_goal")
