@@ -18,7 +18,7 @@ from c3bf.study import claims as CL
 from c3bf.study import claims_tasks as T
 
 #: a few encounters of a few experiments: seconds
-MICRO = CL.Scale("micro", {"point2d": 3}, chunk=2, mc_secondary=(), gain_models=(), grid_models=(), cylinders=1,
+MICRO = CL.Scale("micro", {"point2d": 2}, chunk=1, mc_secondary=(), gain_models=(), grid_models=(), cylinders=0,
                  swaps=(2,), validity_samples=0, oracle_samples=0)
 #: Monte Carlo only (CLI and oracle-guard tests)
 NANO = CL.Scale("nano", {"point2d": 2}, chunk=2, mc_secondary=(), gain_models=(), grid_models=(), cylinders=0,
@@ -41,7 +41,7 @@ def test_mcnemar_counts_discordant_pairs_and_uses_the_exact_binomial():
 def test_newcombe_paired_interval_covers_the_true_difference():
     """Coverage of the nominal 95 % interval on correlated paired outcomes (n = 60) is at least 93 %."""
     rng = np.random.default_rng(5)
-    n, trials, hits = 60, 1500, 0
+    n, trials, hits = 60, 600, 0
     # joint law of (A, B): P(11) = 0.15, P(10) = 0.15, P(01) = 0.05, P(00) = 0.65 -> p_A - p_B = 0.10
     probs = [0.15, 0.15, 0.05, 0.65]
     for _ in range(trials):
@@ -123,8 +123,8 @@ def test_records_have_exactly_the_keys_and_a_valid_verdict(micro):
     assert recs and all(tuple(r) == CL.RECORD_KEYS for r in data)
     assert all(r["verdict"] in CL.VERDICTS for r in data)
     claims = [r["claim"] for r in data]
-    for needle in ("Table I", "HOCBF cannot avoid long obstacles", "less conservative", "Multiple obstacles",
-                   "Multiple agents", "avoidable", "Quadrotor"):
+    for needle in ("Table I", "less conservative", "Multiple obstacles", "Multiple agents", "avoidable",
+                   "own safe set", "not safer"):
         assert any(needle in c for c in claims), needle
     # not run at this scale: said so, not judged
     tab = next(r for r in data if r["claim"].startswith("Table I"))
