@@ -94,9 +94,10 @@ def test_fast_hocbf_goes_infeasible_c3bf_does_not(run, name):
     """HOCBF goes infeasible; it collides only with steering-favouring QP weights; C3BF neither collides nor goes
     infeasible.
 
-    What the claims study shows (issue 12, docs/claims.md): ``unicycle_fast_oncoming``'s weights
-    ``[10, 0.1]`` make the HOCBF collide; with ``W = I`` (``point2d_fast_oncoming``, the paper's QP) it goes
-    infeasible but stays clear, so "HOCBF fails" there means infeasible, not unsafe.
+    What these two scenarios show (issue 12): in ``unicycle_fast_oncoming`` (weights ``[10, 0.1]``) the HOCBF
+    collides; in ``point2d_fast_oncoming`` (``W = I``) it goes infeasible but stays clear, so "HOCBF fails"
+    there means infeasible, not unsafe.  Over a grid of offsets and speeds the answer depends on the
+    setting (weights, gamma, limits): see the fast-oncoming records of ``c3bf claims`` (docs/claims.md).
     """
     h = run(name, "hocbf")
     sc = load_scenario(name)

@@ -122,7 +122,8 @@ class Scale:
     oracle_samples: int = 40
 
 
-QUICK = Scale("quick", {"unicycle": 60, "bicycle": 60, "point2d": 80, "quadrotor": 24})
+QUICK = Scale("quick", {"unicycle": 40, "bicycle": 40, "point2d": 60, "quadrotor": 16}, hocbf_gamma=(1.0,),
+              hosqrt_k=(0.25, 1.0), gain_samples=30, grid_offsets=5, cylinders=8)
 FULL = Scale(
     "full", {m: 10_000 for m in MC_MODELS}, chunk=100, mc_secondary=(BARE, Setting(gamma=2.0)),
     gain_models=PLANAR, gain_samples=1000, hocbf_k1=(0.25, 0.5, 1.0, 2.0, 4.0), hocbf_gamma=(0.5, 1.0, 2.0),
@@ -254,6 +255,14 @@ def _pct(x: float) -> str:
 
 
 # ----------------------------------------------------------------------------- tasks
+def _grid_settings(model: str) -> list[Setting]:
+    """Primary first, then the secondary settings of the fast-oncoming grid (limits off, gamma 2, weights)."""
+    out = [PRIMARY, BARE, Setting(gamma=2.0)]
+    if model != "quadrotor":  # four rotor thrusts: no steering-favouring weights to speak of
+        out += [Setting(weights=SCENARIO_WEIGHTS), Setting(2.0, SCENARIO_WEIGHTS)]
+    return out
+
+
 def _tasks(scale: Scale, seed: int) -> list[tuple[str, str, tuple]]:
     """``(key, function name, args)`` of every simulation task, in a fixed order."""
     out: list[tuple[str, str, tuple]] = []
@@ -279,12 +288,9 @@ def _tasks(scale: Scale, seed: int) -> list[tuple[str, str, tuple]]:
                 out.append((f"gain|{m}|ho-sqrt|{st.key}", "mc_task", (m, "ho-sqrt", st, seed, c)))
     offsets = tuple(float(v) for v in np.round(np.linspace(-0.45, 0.45, scale.grid_offsets), 6))
     for m in scale.grid_models:
-        weights = (None,) if m == "quadrotor" else (None, SCENARIO_WEIGHTS)
-        for w in weights:
-            for g in (1.0, 2.0):
-                st = Setting(gamma=g, weights=w)
-                for b in GRID_BARRIERS:
-                    out.append((f"grid|{m}|{b}|{st.key}", "grid_task", (m, b, st, offsets, GRID_SPEEDS[m])))
+        for st in _grid_settings(m):
+            for b in GRID_BARRIERS:
+                out.append((f"grid|{m}|{b}|{st.key}", "grid_task", (m, b, st, offsets, GRID_SPEEDS[m])))
     for b in CYL_BARRIERS:
         for c in chunks(scale.cylinders):
             out.append((f"cyl|{b}|{PRIMARY.key}", "cylinder_task", (b, PRIMARY, seed, c)))
@@ -299,13 +305,13 @@ def _tasks(scale: Scale, seed: int) -> list[tuple[str, str, tuple]]:
 
 def _call(fn: str, args: tuple) -> dict[str, Any]:
     """Run one task; an ImportError (a missing optional part) is returned, not raised."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         rows = getattr(T, fn)(*args)
         err = None
     except ImportError as exc:
         rows, err = [], f"{type(exc).__name__}: {exc}"
-    return {"rows": rows, "error": err, "wall_s": time.perf_counter() - t0}
+    return {"rows": rows, "error": err, "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
 
 
 def _execute(tasks: list[tuple[str, str, tuple]], executor: str, jobs: int, address: str | None,
@@ -354,14 +360,14 @@ def _execute(tasks: list[tuple[str, str, tuple]], executor: str, jobs: int, addr
 def _gather(tasks, results) -> tuple[dict[str, list[dict]], dict[str, str], dict[str, float]]:
     rows: dict[str, list[dict]] = {}
     errors: dict[str, str] = {}
-    wall: dict[str, float] = {}
+    cpu: dict[str, float] = {}
     for (key, _fn, _a), res in zip(tasks, results):
         rows.setdefault(key, []).extend(res["rows"])
         if res["error"]:
             errors[key] = res["error"]
         exp = key.split("|")[0]
-        wall[exp] = wall.get(exp, 0.0) + res["wall_s"]
-    return rows, errors, wall
+        cpu[exp] = cpu.get(exp, 0.0) + res["cpu_s"]
+    return rows, errors, cpu
 
 
 def _col(rows: list[dict], key: str) -> list[bool]:
@@ -423,8 +429,7 @@ def build_records(rows: dict[str, list[dict]], errors: dict[str, str], scale: Sc
         def grid(b: str, st: Setting) -> list[dict]:
             return rows.get(f"grid|{m}|{b}|{st.key}", [])
 
-        sec_settings = [Setting(gamma=2.0)] + ([] if m == "quadrotor" else
-                                               [Setting(weights=SCENARIO_WEIGHTS), Setting(2.0, SCENARIO_WEIGHTS)])
+        sec_settings = _grid_settings(m)[1:]
         secondary, parts = [], []
         for st in sec_settings:
             s = paired(_col(grid("hocbf", st), "crash"), _col(grid("c3bf", st), "crash"), seed)
@@ -709,11 +714,13 @@ def run_claims(
     write_json("results.json", {"scale": sc.name, "seed": seed, "rows": rows, "errors": errors})
     timing = {"scale": sc.name, "executor": executor, "jobs": jobs, "tasks": len(tasks),
               "wall_s": round(total, 1), "simulation_wall_s": round(t_sim, 1),
-              "task_cpu_s_by_experiment": {k: round(v, 1) for k, v in wall.items()}}
+              "task_cpu_s_by_experiment": {k: round(v, 1) for k, v in wall.items()},
+              "load_average_1min": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None}
     write_json("timing.json", timing)
     md = format_claims(records, f"## c3bf claims ({sc.name}, seed {seed})")
     md += (f"\nCommand: `{command}`; executor {executor}, {jobs} jobs; wall {total:.0f} s "
-           f"(task CPU by experiment: " + ", ".join(f"{k} {v:.0f} s" for k, v in wall.items()) + ").\n")
+           f"(task CPU by experiment: " + ", ".join(f"{k} {v:.0f} s" for k, v in wall.items()) + "; load average "
+           f"{timing['load_average_1min']} at the end).\n")
     if errors:
         md += "\nParts not run: " + "; ".join(f"{k}: {v}" for k, v in sorted(errors.items())) + "\n"
     write_text("claims.md", md)
