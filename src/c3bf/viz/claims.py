@@ -53,23 +53,24 @@ def _grid(rows: dict[str, list[dict]], model: str, key: str, path: Path) -> Path
     sel = {k.split("|")[2]: v for k, v in rows.items() if k.startswith(f"grid|{model}|") and k.endswith(key) and v}
     if not sel:
         return None
-    fig, axs = plt.subplots(1, len(sel), figsize=(3.6 * len(sel), 3.2), squeeze=False)
+    fig, axs = plt.subplots(1, len(sel), figsize=(3.6 * len(sel) + 1.0, 3.4), squeeze=False)
     for ax, (b, rr) in zip(axs[0], sorted(sel.items())):
         offs = sorted({r["offset_m"] for r in rr})
         spds = sorted({r["speed_mps"] for r in rr})
         Z = np.full((len(spds), len(offs)), np.nan)
         for r in rr:
             Z[spds.index(r["speed_mps"]), offs.index(r["offset_m"])] = r["min_clearance_m"]
-        im = ax.imshow(np.clip(Z, -0.05, 0.3), origin="lower", aspect="auto", cmap="RdYlGn", vmin=-0.05, vmax=0.3,
-                       extent=(offs[0], offs[-1], spds[0], spds[-1]) if len(offs) > 1 and len(spds) > 1 else None)
+        ax.imshow(np.clip(Z, -0.05, 0.3), origin="lower", aspect="auto", cmap="RdYlGn", vmin=-0.05, vmax=0.3)
         for r in rr:
             if r["crash"]:
-                ax.plot(r["offset_m"], r["speed_mps"], "kx", ms=5)
+                ax.plot(offs.index(r["offset_m"]), spds.index(r["speed_mps"]), "kx", ms=6)
+        ax.set_xticks(range(len(offs)), [f"{o + 0.0:g}" for o in offs], fontsize=7)
+        ax.set_yticks(range(len(spds)), [f"{v:g}" for v in spds], fontsize=7)
         ax.set_title(b, fontsize=9)
         ax.set_xlabel("lateral offset [m]")
     axs[0][0].set_ylabel("obstacle speed [m/s]")
-    fig.colorbar(im, ax=axs[0].tolist(), label="min true clearance [m] (x: crash > 1 mm)")
-    fig.suptitle(f"fast oncoming obstacle, {model}, {key}", fontsize=9)
+    fig.suptitle(f"fast oncoming obstacle, {model}, {key}: colour = min true clearance, red <= 0 m, green >= 0.3 m "
+                 "(RdYlGn on [-0.05, 0.3] m); x = crash (> 1 mm)", fontsize=9)
     return write_figure(path, fig, dpi=110)
 
 
