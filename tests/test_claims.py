@@ -116,6 +116,14 @@ def micro(tmp_path_factory):
     return out, recs
 
 
+def test_scaled_sets_the_monte_carlo_size():
+    sc = CL.scaled(CL.QUICK, 8)
+    assert sc.mc_samples == {"unicycle": 8, "bicycle": 8, "point2d": 8, "quadrotor": 2}
+    assert (sc.gain_samples, sc.cylinders) == (4, 4) and sc.grid_offsets == CL.QUICK.grid_offsets
+    with pytest.raises(C3BFInputError, match="samples"):
+        CL.scaled(CL.QUICK, 0)
+
+
 def test_records_have_exactly_the_keys_and_a_valid_verdict(micro):
     out, recs = micro
     data = json.loads((out / "claims.json").read_text())
@@ -176,5 +184,6 @@ def test_cli_claims_rejects_bad_arguments(capsys):
     with pytest.raises(SystemExit):
         main(["claims", "--seed", "-1"])
     assert main(["claims", "--jobs", "0", "--out", "/tmp/c3bf-claims-never"]) == 2
+    assert main(["claims", "--samples", "0", "--out", "/tmp/c3bf-claims-never"]) == 2
     with pytest.raises(C3BFInputError, match="executor"):
         CL.run_claims(executor="dask")

@@ -71,6 +71,7 @@ __all__ = [
     "QUICK",
     "FULL",
     "TINY",
+    "scaled",
     "mcnemar",
     "newcombe_paired",
     "paired",
@@ -133,6 +134,16 @@ FULL = Scale(
 TINY = Scale("tiny", {"unicycle": 4, "bicycle": 2, "point2d": 4, "quadrotor": 2}, chunk=2, gain_samples=2,
              hocbf_k1=(1.0, 4.0), hocbf_gamma=(1.0,), hosqrt_k=(0.5, 1.0), grid_offsets=2,
              grid_models=("point2d",), cylinders=2, swaps=(2,), validity_samples=20, oracle_samples=0)
+
+
+def scaled(base: Scale, samples: int) -> Scale:
+    """``base`` with ``samples`` Monte-Carlo encounters per planar model and barrier (quadrotor a quarter),
+    half as many per gain setting, a fifth as many cylinders (at least 4), the oracle on up to ``samples``."""
+    samples = integer_at_least(samples, 1, "claims --samples")
+    mc = {m: samples for m in PLANAR}
+    mc["quadrotor"] = max(samples // 4, 1)
+    return replace(base, name=f"{base.name}, {samples} samples", mc_samples=mc, gain_samples=max(samples // 2, 1),
+                   cylinders=max(samples // 5, 4), oracle_samples=min(samples, max(base.oracle_samples, samples)))
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -658,6 +669,7 @@ def run_claims(
     scale: Scale | None = None,
     command: str | None = None,
     run: Any = None,
+    samples: int | None = None,
 ) -> list[dict[str, Any]]:
     """Run the claims study; write ``claims.json``, ``claims.md``, ``results.json`` and ``timing.json``.
 
@@ -681,6 +693,8 @@ def run_claims(
         The command recorded in every record (default the equivalent ``c3bf claims`` line).
     run : c3bf._io.RunOutput, optional
         The locked output folder of the CLI (files are recorded in its manifest).
+    samples : int, optional
+        Monte-Carlo encounters per model and barrier instead of the scale's (:func:`scaled`).
 
     Returns
     -------
@@ -692,8 +706,11 @@ def run_claims(
     seed = integer_at_least(seed, 0, "claims --seed")
     jobs = integer_at_least(os.cpu_count() or 1 if jobs is None else jobs, 1, "claims --jobs")
     sc = scale or (QUICK if quick else FULL)
+    if samples is not None:
+        sc = scaled(sc, samples)
     if command is None:
-        command = "c3bf claims" + (" --quick" if sc is QUICK else "") + f" --seed {seed}"
+        command = "c3bf claims" + (" --quick" if quick else "") + (f" --samples {samples}" if samples else "") + \
+            f" --seed {seed}"
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -32,6 +32,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     s.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     s.add_argument("--jobs", type=_count, default=None, help="workers (default: all cores)")
     s.add_argument("--seed", type=_count, default=0)
+    s.add_argument("--samples", type=_count, default=None,
+                   help="Monte-Carlo encounters per model and barrier (quadrotor a quarter; gain grid half; "
+                   "cylinders a fifth) instead of the scale's")
     s.add_argument("--no-plots", action="store_true", help="skip the pictures")
     g = s.add_mutually_exclusive_group()
     g.add_argument("--progress", dest="progress", action="store_true", default=None)
@@ -48,6 +51,8 @@ def cmd_claims(args: argparse.Namespace) -> int:
 
     if args.jobs == 0:
         raise C3BFInputError("claims --jobs: expected an integer >= 1, got 0")
+    if args.samples == 0:
+        raise C3BFInputError("claims --samples: expected an integer >= 1, got 0")
     command = ["c3bf", *getattr(args, "argv", [])]
     progress = sys.stderr.isatty() if args.progress is None else bool(args.progress)
     out = Path(args.out)
@@ -55,7 +60,7 @@ def cmd_claims(args: argparse.Namespace) -> int:
         try:
             records = run_claims(quick=args.quick, out_dir=out, executor=args.executor, seed=args.seed,
                                  jobs=args.jobs, address=args.address, progress=progress,
-                                 command=" ".join(command), run=run)
+                                 command=" ".join(command), run=run, samples=args.samples)
         except ConnectionError as exc:
             raise C3BFInputError(f"--executor ray: cannot connect to a Ray cluster ({exc})") from None
         if not args.no_plots:
