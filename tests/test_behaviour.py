@@ -90,11 +90,21 @@ def test_unfiltered_collides(run, name):
 
 @pytest.mark.slow  # the whole scenario library
 @pytest.mark.parametrize("name", FAST)
-def test_fast_hocbf_fails_c3bf_does_not(run, name):
-    """HOCBF collides or goes infeasible; C3BF neither collides nor goes infeasible."""
+def test_fast_hocbf_goes_infeasible_c3bf_does_not(run, name):
+    """HOCBF goes infeasible; it collides only with steering-favouring QP weights; C3BF neither collides nor goes
+    infeasible.
+
+    What these two scenarios show (issue 12): in ``unicycle_fast_oncoming`` (weights ``[10, 0.1]``) the HOCBF
+    collides; in ``point2d_fast_oncoming`` (``W = I``) it goes infeasible but stays clear, so "HOCBF fails"
+    there means infeasible, not unsafe.  Over a grid of offsets and speeds the answer depends on the
+    setting (weights, gamma, limits): see the fast-oncoming records of ``c3bf claims`` (docs/claims.md).
+    """
     h = run(name, "hocbf")
-    assert h["collided"] or h["infeasible_steps"] > 0
     sc = load_scenario(name)
+    assert h["infeasible_steps"] > 0
+    w = sc.agents[0].filter.weights
+    identity = w is None or all(v == 1.0 for v in w)
+    assert h["collided"] == (not identity)
     c = run(name, "c3bf")
     assert not c["collided"]
     assert c["infeasible_steps"] == 0

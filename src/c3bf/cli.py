@@ -429,6 +429,10 @@ def build_parser() -> argparse.ArgumentParser:
     from c3bf.deploy.ros_cli import add_ros_parsers
 
     add_ros_parsers(sub)
+    # --- c3bf claims (issue 12): parser and command live in c3bf.study.claims_cli ---
+    from c3bf.study.claims_cli import add_parser as _add_claims_parser
+
+    _add_claims_parser(sub)
     return p
 
 
