@@ -15,7 +15,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(VENV)/.stamp-all: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e ".[viz,baselines,physics]"
+	$(BIN)/python -m pip install --quiet -e ".[viz,baselines,physics,pybullet]"
 	touch $@
 
 $(VENV)/.stamp-dev: pyproject.toml | $(BIN)/python

@@ -124,7 +124,7 @@ _PLANTS: Registry = Registry("plant")
 #: class decorator adding a plant to the registry used by :func:`make_plant`
 register_plant = _PLANTS.register
 #: plants whose module is imported only when asked for (their engine is an optional extra)
-_LAZY = {"mujoco": "c3bf.sim.plants.mujoco"}
+_LAZY = {"mujoco": "c3bf.sim.plants.mujoco", "pybullet": "c3bf.sim.plants.pybullet"}
 
 
 def available_plants() -> list[str]:
@@ -174,7 +174,7 @@ def make_plant(name: str | Plant, model: Model, **options: Any) -> Plant:
 
     Parameters
     ----------
-    name : {"ideal", "mujoco"} or Plant
+    name : {"ideal", "mujoco", "pybullet"} or Plant
         Registry name (:func:`available_plants`); a :class:`Plant` instance is
         returned unchanged (its model must be ``model``'s kind).
     model : Model

@@ -63,12 +63,12 @@ from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.models.quadrotor import rotation_zyx
 from c3bf.sim.plants.base import Contact, Plant, register_plant
-from c3bf.sim.plants.scenes import ROBOT_BODY, SHELL_GEOM, Car1_10, Crazyflie2, TurtleBot3Burger
+from c3bf.sim.plants.scenes import DEFAULT_TIMESTEP, ROBOT_BODY, SHELL_GEOM, Car1_10, Crazyflie2, TurtleBot3Burger
 
 __all__ = ["MujocoPlant", "SUPPORTED_MODELS", "physics_steps_per_second"]
 
-#: models with a MuJoCo scene, and the default physics step of each, s
-SUPPORTED_MODELS = {"unicycle": 0.002, "quadrotor": 0.001, "bicycle": 0.002, "bicycle-steer": 0.002}
+#: models with a MuJoCo scene, and the default physics step of each, s (shared with the PyBullet plants)
+SUPPORTED_MODELS = DEFAULT_TIMESTEP
 #: MuJoCo's warnings of a diverged simulation (it then resets the state to the model's initial pose)
 _DIVERGED = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
 
@@ -137,8 +137,7 @@ class _TurtleBot(_Robot):
         self.vadr_right = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "wheel_right")]
 
     def _wheels(self, v: float, w: float) -> tuple[float, float]:
-        hb = 0.5 * self.hw.track
-        return (v - w * hb) / self.hw.wheel_radius, (v + w * hb) / self.hw.wheel_radius
+        return self.hw.wheel_speeds(v, w)
 
     def set_state(self, m, d, x, u0):
         x0, y0, th, v, w = (float(a) for a in x)
@@ -242,9 +241,7 @@ class _Car(_Robot):
         self.act = {n: aid(n) for n in ("steer_left", "steer_right", "drive_left", "drive_right")}
 
     def _ackermann(self, delta: float) -> tuple[float, float]:
-        L, hb = self.l_f + self.l_r, 0.5 * self.hw.track
-        t = math.tan(delta)
-        return math.atan2(L * t, L - hb * t), math.atan2(L * t, L + hb * t)
+        return self.hw.ackermann(delta, self.l_f + self.l_r)
 
     def set_state(self, m, d, x, u0):
         x0, y0, th, v = (float(a) for a in x)
@@ -328,9 +325,8 @@ class _CarSteer(_Car):
 
     def measure(self, m, d):
         x = super().measure(m, d)
-        L, hb = self.l_f + self.l_r, 0.5 * self.hw.track
-        tl, tr = math.tan(float(d.qpos[self.qadr["steer_left"]])), math.tan(float(d.qpos[self.qadr["steer_right"]]))
-        delta = 0.5 * (math.atan2(L * tl, L + hb * tl) + math.atan2(L * tr, L - hb * tr))
+        delta = self.hw.bicycle_angle(float(d.qpos[self.qadr["steer_left"]]), float(d.qpos[self.qadr["steer_right"]]),
+                                      self.l_f + self.l_r)
         return np.append(x, delta)
 
 

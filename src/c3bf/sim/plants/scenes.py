@@ -25,13 +25,16 @@ import numpy as np
 
 from c3bf.geometry import Obstacle
 
-__all__ = ["TurtleBot3Burger", "Crazyflie2", "Car1_10", "obstacle_bodies", "ROBOT_BODY", "SHELL_GEOM"]
+__all__ = ["TurtleBot3Burger", "Crazyflie2", "Car1_10", "obstacle_bodies", "ROBOT_BODY", "SHELL_GEOM",
+           "DEFAULT_TIMESTEP"]
 
 ROBOT_BODY = "robot"
 SHELL_GEOM = "footprint_shell"
 #: height of the centre of a planar robot's shell above the floor, m
 PLANAR_SHELL_Z = 0.10
 _SHELL_HALF_HEIGHT = 0.08
+#: models with a physics scene (MuJoCo and PyBullet), and the default physics step of each, s
+DEFAULT_TIMESTEP = {"unicycle": 0.002, "quadrotor": 0.001, "bicycle": 0.002, "bicycle-steer": 0.002}
 
 
 def _f(v: float) -> str:
@@ -129,6 +132,11 @@ class TurtleBot3Burger:
     torque_limit: float = 1.4
     kv: float = 0.05
     friction: float = 1.0
+
+    def wheel_speeds(self, v: float, omega: float) -> tuple[float, float]:
+        """Wheel-speed commands ``w_{L,R} = (v -+ omega b / 2) / r_w`` (rad/s) of a ``cmd_vel`` ``(v, omega)``."""
+        hb = 0.5 * self.track
+        return (v - omega * hb) / self.wheel_radius, (v + omega * hb) / self.wheel_radius
 
     def mjcf(self, l: float, radius: float, obstacles: list[Obstacle], timestep: float) -> str:
         """The MJCF of the robot on a floor with the obstacles; ``l`` and ``radius`` place the shell."""
@@ -265,16 +273,39 @@ class Car1_10:
     tau_max: float = 0.6
     v_limit: float = 3.0
 
+    def ackermann(self, delta: float, wheelbase: float) -> tuple[float, float]:
+        """Left and right wheel angles ``tan(delta_{L,R}) = L tan(delta) / (L -+ (b/2) tan(delta))``, rad."""
+        hb = 0.5 * self.track
+        t = math.tan(delta)
+        return math.atan2(wheelbase * t, wheelbase - hb * t), math.atan2(wheelbase * t, wheelbase + hb * t)
+
+    def bicycle_angle(self, delta_left: float, delta_right: float, wheelbase: float) -> float:
+        """The bicycle angle of two front-wheel angles: the Ackermann split inverted and averaged, rad."""
+        hb = 0.5 * self.track
+        tl, tr = math.tan(delta_left), math.tan(delta_right)
+        return 0.5 * (math.atan2(wheelbase * tl, wheelbase + hb * tl) + math.atan2(wheelbase * tr, wheelbase - hb * tr))
+
+    def chassis_inertia(self) -> tuple[float, float, float]:
+        """Principal moments of the chassis box, kg m^2."""
+        sx, sy, sz = self.chassis_size
+        m = self.chassis_mass
+        return (m / 12 * (sy * sy + sz * sz), m / 12 * (sx * sx + sz * sz), m / 12 * (sx * sx + sy * sy))
+
+    def wheel_inertia(self) -> tuple[float, float, float]:
+        """Principal moments of a wheel (solid cylinder, spin axis second), kg m^2."""
+        r, mw = self.wheel_radius, self.wheel_mass
+        i_across = mw * (3 * r * r + self.wheel_width ** 2) / 12  # about a diameter
+        return (i_across, mw * r * r / 2, i_across)
+
     def mjcf(self, l_f: float, l_r: float, delta_max: float, radius: float, obstacles: list[Obstacle],
              timestep: float) -> str:
         """The MJCF of the car on a floor with the obstacles."""
         r, hw = self.wheel_radius, 0.5 * self.wheel_width
         sx, sy, sz = self.chassis_size
         m = self.chassis_mass
-        inertia = (m / 12 * (sy * sy + sz * sz), m / 12 * (sx * sx + sz * sz), m / 12 * (sx * sx + sy * sy))
+        inertia = self.chassis_inertia()
         mw = self.wheel_mass
-        i_across = mw * (3 * r * r + self.wheel_width ** 2) / 12  # solid cylinder, about a diameter
-        wi = (i_across, mw * r * r / 2, i_across)
+        wi = self.wheel_inertia()
 
         def wheel(name: str) -> str:
             return (f'<joint name="{name}" type="hinge" axis="0 1 0"/>'
