@@ -63,10 +63,10 @@ def test_ideal_plant_interface():
 
 
 def test_plant_registry_and_bad_input():
-    assert available_plants() == ["ideal", "mujoco"]
+    assert available_plants() == ["ideal", "mujoco", "pybullet"]
     model = c3bf.make_model("unicycle")
-    with pytest.raises(C3BFInputError, match="unknown plant 'pybullet'"):
-        make_plant("pybullet", model)
+    with pytest.raises(C3BFInputError, match="unknown plant 'gazebo'"):
+        make_plant("gazebo", model)
     with pytest.raises(C3BFInputError, match="expected one of"):
         simulate("unicycle_overtaking", plant="rk4")
     with pytest.raises(C3BFInputError, match="dict of plant options"):
