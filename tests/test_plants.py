@@ -114,7 +114,7 @@ def test_mjcf_compiles_with_every_obstacle_shape(model_name):
     obs = _all_shapes(model.dim)
     xml = p.mjcf(obs)
     m = mujoco.MjModel.from_xml_string(xml)
-    assert m.nmocap == len(obs) and m.nu == {"unicycle": 2, "bicycle": 4, "quadrotor": 4}[model_name]
+    assert m.nmocap == len(obs) and m.nu == {"unicycle": 2, "bicycle": 3, "quadrotor": 4}[model_name]
     p.reset(_START[model_name], obs)
     p.step(_HOLD[model_name] or np.full(4, model.hover_thrust), 0.05)
     # the obstacles moved along their scripted paths

@@ -71,6 +71,7 @@ __all__ = ["MujocoPlant", "SUPPORTED_MODELS", "physics_steps_per_second"]
 SUPPORTED_MODELS = DEFAULT_TIMESTEP
 #: MuJoCo's warnings of a diverged simulation (it then resets the state to the model's initial pose)
 _DIVERGED = ("mjWARN_BADQPOS", "mjWARN_BADQVEL", "mjWARN_BADQACC")
+_DIVERGED_IDS = tuple(int(getattr(mujoco.mjtWarning, w)) for w in _DIVERGED)
 
 
 def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -107,7 +108,13 @@ class _Robot:
     def set_state(self, m: Any, d: Any, x: np.ndarray, u0: np.ndarray | None) -> None:
         raise NotImplementedError
 
-    def command(self, d: Any, u: np.ndarray, period: float) -> None:
+    def command(self, d: Any, u: np.ndarray, period: float, n: int) -> list[tuple[int, Any]]:
+        """Set the actuators for a period of ``n`` physics steps.
+
+        Returns the period's segments ``[(steps, apply), ...]`` (steps summing
+        to ``n``): ``apply(d)``, when not ``None``, changes the controls before
+        its segment's steps.
+        """
         raise NotImplementedError
 
     def before_substep(self, m: Any, d: Any) -> None:
@@ -150,11 +157,12 @@ class _TurtleBot(_Robot):
         self.v_cmd, self.w_cmd = v, w
         self._yaw = th
 
-    def command(self, d, u, period):
+    def command(self, d, u, period, n):
         a, alpha = float(u[0]), float(u[1])
         self.v_cmd = min(max(self.v_cmd + a * period, -self.v_max), self.v_max)
         self.w_cmd = min(max(self.w_cmd + alpha * period, -self.omega_max), self.omega_max)
         d.ctrl[0:2] = self._wheels(self.v_cmd, self.w_cmd)
+        return [(n, None)]
 
     def measure(self, m, d):
         R = _quat_to_matrix(d.qpos[3:7])
@@ -193,8 +201,9 @@ class _Crazyflie(_Robot):
         d.ctrl[0:4] = f0
         self._yaw = float(x[8])
 
-    def command(self, d, u, period):
+    def command(self, d, u, period, n):
         d.ctrl[0:4] = np.clip(u, 0.0, self.fmax)
+        return [(n, None)]
 
     def before_substep(self, m, d):
         R = _quat_to_matrix(d.qpos[3:7])
@@ -219,7 +228,18 @@ class _Crazyflie(_Robot):
 
 
 class _Car(_Robot):
-    per_substep = True
+    """The 1/10 car: the servo set-points are actuator activations, the drive a tendon velocity actuator.
+
+    Over a period of ``n`` steps of ``h`` the steering angle ``delta`` moves
+    from its value to the period's end value ``delta_1`` at most
+    ``steer_rate`` (the servo), which takes ``k = ceil(|delta_1 - delta| /
+    (steer_rate h))`` steps; each wheel's set-point (the Ackermann split) then
+    moves at the constant rate that reaches its end value in ``k`` steps
+    (integrator dynamics, ``ctrl`` = rate) and holds for the remaining
+    ``n - k``.  The drive's ``ctrl`` is ``v_c / r_w``.  So a period far from
+    obstacles is at most two ``mj_step(nstep=...)`` calls.
+    """
+
     def __init__(self, model: Model, options: dict) -> None:
         super().__init__(model, options)
         self.hw = Car1_10(**options)
@@ -238,7 +258,9 @@ class _Car(_Robot):
                     ("rear_left", "rear_right", "front_left", "front_right", "steer_left", "steer_right")}
         self.qadr = {n: int(m.jnt_qposadr[jid(n)]) for n in ("steer_left", "steer_right")}
         aid = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name)  # noqa: E731
-        self.act = {n: aid(n) for n in ("steer_left", "steer_right", "drive_left", "drive_right")}
+        self.act = {n: aid(n) for n in ("steer_left", "steer_right", "drive")}
+        self.steer_ctrl = [self.act["steer_left"], self.act["steer_right"]]
+        self.steer_act = [int(m.actuator_actadr[self.act["steer_left"]]), int(m.actuator_actadr[self.act["steer_right"]])]
 
     def _ackermann(self, delta: float) -> tuple[float, float]:
         return self.hw.ackermann(delta, self.l_f + self.l_r)
@@ -253,25 +275,45 @@ class _Car(_Robot):
             d.qvel[self.dof[n]] = v / r
         self.v_cmd, self.delta, self.delta_target = v, 0.0, 0.0
         self._yaw = th
-        d.ctrl[self.act["steer_left"]] = d.ctrl[self.act["steer_right"]] = 0.0
+        d.act[self.steer_act] = 0.0
+        d.ctrl[self.steer_ctrl] = 0.0
+        d.ctrl[self.act["drive"]] = v / r
 
-    def command(self, d, u, period):
+    def _end_of_period(self, period: float, n: int) -> tuple[float, int]:
+        """The steering angle at the end of the period and the number of steps it takes to get there."""
+        h = period / n
+        step = self.hw.steer_rate * h
+        change = self.delta_target - self.delta
+        k = min(n, int(math.ceil(abs(change) / step - 1e-9))) if step > 0 else 0
+        return (self.delta_target if k < n or abs(change) <= n * step else self.delta + math.copysign(n * step, change)), k
+
+    def _segments(self, d, period: float, n: int, delta_end: float, k: int) -> list[tuple[int, Any]]:
+        d.ctrl[self.act["drive"]] = self.v_cmd / self.hw.wheel_radius
+        if k <= 0:
+            d.ctrl[self.steer_ctrl] = 0.0
+            self.delta = delta_end
+            return [(n, None)]
+        h = period / n
+        end = np.array(self._ackermann(delta_end))
+        d.ctrl[self.steer_ctrl] = (end - d.act[self.steer_act]) / (k * h)
+        self.delta = delta_end
+        if k == n:
+            return [(n, None)]
+
+        def hold(d):
+            d.ctrl[self.steer_ctrl] = 0.0
+            d.act[self.steer_act] = end  # exactly the end set-point (the integration's last bit of rounding)
+
+        return [(k, None), (n - k, hold)]
+
+    def command(self, d, u, period, n):
         a, beta = float(u[0]), float(u[1])
         lim = self.hw.v_limit
         self.v_cmd = min(max(self.v_cmd + a * period, -lim), lim)
         delta = float(self.model.slip_to_steering(beta))
         self.delta_target = min(max(delta, -self.delta_max), self.delta_max)
-
-    def before_substep(self, m, d):
-        h = m.opt.timestep
-        step = self.hw.steer_rate * h
-        self.delta += min(max(self.delta_target - self.delta, -step), step)
-        dl, dr = self._ackermann(self.delta)
-        d.ctrl[self.act["steer_left"]], d.ctrl[self.act["steer_right"]] = dl, dr
-        w = 0.5 * (float(d.qvel[self.dof["rear_left"]]) + float(d.qvel[self.dof["rear_right"]]))
-        tau = self.hw.k_drive * (self.v_cmd - self.hw.wheel_radius * w)
-        tau = min(max(tau, -self.hw.tau_max), self.hw.tau_max)
-        d.ctrl[self.act["drive_left"]] = d.ctrl[self.act["drive_right"]] = tau
+        delta_end, k = self._end_of_period(period, n)
+        return self._segments(d, period, n, delta_end, k)
 
     def measure(self, m, d):
         R = _quat_to_matrix(d.qpos[3:7])
@@ -299,7 +341,7 @@ class _CarSteer(_Car):
     def _joint_angles(self, delta: float, m, d) -> None:
         dl, dr = self._ackermann(delta)
         d.qpos[self.qadr["steer_left"]], d.qpos[self.qadr["steer_right"]] = dl, dr
-        d.ctrl[self.act["steer_left"]], d.ctrl[self.act["steer_right"]] = dl, dr
+        d.act[self.steer_act] = (dl, dr)
 
     def set_state(self, m, d, x, u0):
         super().set_state(m, d, x[:4], u0)
@@ -312,16 +354,23 @@ class _CarSteer(_Car):
         d.qvel[0:2] = (v * math.cos(th + beta), v * math.sin(th + beta))
         d.qvel[5] = v * math.sin(beta) / self.l_r
 
-    def command(self, d, u, period):
+    def command(self, d, u, period, n):
         a, rate = float(u[0]), float(u[1])
         lim = self.hw.v_limit
         self.v_cmd = min(max(self.v_cmd + a * period, -lim), lim)
         self.rate = min(max(rate, -self.hw.steer_rate), self.hw.steer_rate)
-
-    def before_substep(self, m, d):
-        self.delta = min(max(self.delta + self.rate * m.opt.timestep, -self.delta_max), self.delta_max)
-        self.delta_target = self.delta  # the set-point itself moves at the rate: no further servo limit
-        super().before_substep(m, d)
+        # the set-point moves at the rate until it reaches +-delta_max
+        free = self.delta + self.rate * period
+        delta_end = min(max(free, -self.delta_max), self.delta_max)
+        h = period / n
+        if self.rate == 0.0 or delta_end == self.delta:
+            k = 0
+        elif delta_end == free:
+            k = n
+        else:
+            k = min(n, int(math.ceil(abs(delta_end - self.delta) / (abs(self.rate) * h) - 1e-9)))
+        self.delta_target = delta_end
+        return self._segments(d, period, n, delta_end, k)
 
     def measure(self, m, d):
         x = super().measure(m, d)
@@ -400,10 +449,7 @@ class MujocoPlant(Plant):
             self.mj_data = mujoco.MjData(self.mj_model)
             self.robot.bind(self.mj_model)
             m = self.mj_model
-            self._shell = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, SHELL_GEOM)
-            self._obstacle_geom = {
-                mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"obstacle{k}"): k for k in range(len(obs))
-            }
+            self._touch = self.mj_data.sensordata[: 2 * len(obs)]  # (found, dist) per obstacle, a live view
             self._scene_key = key
         m, d = self.mj_model, self.mj_data
         mujoco.mj_resetData(m, d)
@@ -415,12 +461,14 @@ class MujocoPlant(Plant):
         self.time = 0.0
         self._place_obstacles(0.0)
         mujoco.mj_forward(m, d)
+        self._x = self.robot.measure(m, d)
         self._contacts = []
         self.physics_steps = 0
         self.diverged = None
 
     def _warnings(self) -> int:
-        return sum(int(self.mj_data.warning[int(getattr(mujoco.mjtWarning, w))].number) for w in _DIVERGED)
+        w = self.mj_data.warning
+        return sum(int(w[i].number) for i in _DIVERGED_IDS)
 
     def _place_obstacles(self, t: float) -> None:
         if not self.obstacles:
@@ -436,34 +484,49 @@ class MujocoPlant(Plant):
     def step(self, u: Any, period: float) -> None:
         if self.mj_data is None:
             raise C3BFInputError("mujoco plant: call reset(x0, obstacles) before step")
-        ua = self.model.check_input(u, "plant input u")
+        ua = np.asarray(u, dtype=float) if isinstance(u, np.ndarray) else None
+        if ua is None or ua.shape != (self.model.m,) or not np.isfinite(ua).all():  # else the fast path
+            ua = self.model.check_input(u, "plant input u")
         T = positive(period, "mujoco plant period", unit="s")
         n = max(1, int(math.ceil(T / self.timestep - 1e-9)))
         m, d = self.mj_model, self.mj_data
         m.opt.timestep = T / n
-        self.robot.command(d, ua, T)
+        segments = self.robot.command(d, ua, T, n)
         self._contacts = []
         t0 = self.time
         warned = self._warnings()
         near = self._near_obstacles(T)
         moving = self._moving
-        if not near and not self.robot.per_substep:
-            # no contact is possible this period, so the obstacles' places do not matter until its end
-            mujoco.mj_step(m, d, nstep=n)
-            n = 0
-        for k in range(n):
-            t = t0 + k * (T / n)
-            if moving:
-                self._place_obstacles(t)
-            self.robot.before_substep(m, d)
-            mujoco.mj_step(m, d)
-            if near and d.ncon:
-                self._scan_contacts(t)
+        per_substep = self.robot.per_substep
+        touch = self._touch
+        h = T / n
+        k = 0
+        for count, apply in segments:
+            if apply is not None:
+                apply(d)
+            if count <= 0:
+                continue
+            if not near and not per_substep:
+                # no contact is possible this period, so the obstacles' places do not matter until its end
+                mujoco.mj_step(m, d, nstep=count)
+                k += count
+                continue
+            for _ in range(count):
+                t = t0 + k * h
+                if moving:
+                    self._place_obstacles(t)
+                if per_substep:
+                    self.robot.before_substep(m, d)
+                mujoco.mj_step(m, d)
+                if near and touch.any():
+                    self._read_touch(t)
+                k += 1
         self.physics_steps += int(round(T / m.opt.timestep))
         if self.diverged is None and self._warnings() > warned:
             self.diverged = f"MuJoCo diverged (bad qpos/qvel/qacc) during the period starting at t = {t0:.4f} s"
         self.time = t0 + T
         self._place_obstacles(self.time)
+        self._x = self.robot.measure(m, d)
 
     def _near_obstacles(self, period: float) -> bool:
         """Whether the shell can touch an obstacle during the coming period (else the contact scan is skipped).
@@ -473,8 +536,7 @@ class MujocoPlant(Plant):
         """
         if not self.obstacles:
             return False
-        x = self.robot.measure(self.mj_model, self.mj_data)
-        pk = self.model.point(x)
+        pk = self.model.point(self._x)
         speed = float(np.linalg.norm(pk.velocity))
         for ob in self.obstacles:
             reach = 2.0 * (speed + float(np.linalg.norm(ob.velocity))) * period + 0.05
@@ -482,20 +544,13 @@ class MujocoPlant(Plant):
                 return True
         return False
 
-    def _scan_contacts(self, t: float) -> None:
-        d = self.mj_data
-        g1s, g2s = d.contact.geom1, d.contact.geom2
-        hits = np.flatnonzero((g1s == self._shell) | (g2s == self._shell))  # wheel-floor contacts are the rest
-        seen: set[int] = set()
-        for i in hits:
-            c = d.contact[int(i)]
-            g1, g2 = int(c.geom1), int(c.geom2)
-            k = self._obstacle_geom.get(g2 if g1 == self._shell else g1)
-            if k is None or k in seen:
-                continue
-            seen.add(k)
-            name = self.obstacles[k].name or f"obstacle{k}"
-            self._contacts.append(Contact(time=t, obstacle=k, name=name, depth=-float(c.dist)))
+    def _read_touch(self, t: float) -> None:
+        """Record the shell-obstacle contacts of the last physics step (from the contact sensors)."""
+        touch = self._touch
+        for k in range(len(self.obstacles)):
+            if touch[2 * k] > 0.0:
+                name = self.obstacles[k].name or f"obstacle{k}"
+                self._contacts.append(Contact(time=t, obstacle=k, name=name, depth=-float(touch[2 * k + 1])))
 
     def state(self) -> np.ndarray:
         """The measured state; all NaN once the simulation has diverged (see :attr:`diverged`).
@@ -509,7 +564,7 @@ class MujocoPlant(Plant):
             raise C3BFInputError("mujoco plant: call reset(x0, obstacles) before state")
         if self.diverged is not None:
             return np.full(self.model.n, np.nan)
-        return self.robot.measure(self.mj_model, self.mj_data)
+        return self._x.copy()
 
     def contacts(self) -> list[Contact]:
         return list(self._contacts)

@@ -25,8 +25,8 @@ import numpy as np
 
 from c3bf.geometry import Obstacle
 
-__all__ = ["TurtleBot3Burger", "Crazyflie2", "Car1_10", "obstacle_bodies", "ROBOT_BODY", "SHELL_GEOM",
-           "DEFAULT_TIMESTEP"]
+__all__ = ["TurtleBot3Burger", "Crazyflie2", "Car1_10", "obstacle_bodies", "contact_sensors", "ROBOT_BODY",
+           "SHELL_GEOM", "DEFAULT_TIMESTEP"]
 
 ROBOT_BODY = "robot"
 SHELL_GEOM = "footprint_shell"
@@ -86,6 +86,20 @@ def obstacle_bodies(obstacles: list[Obstacle]) -> str:
             f'<geom name="obstacle{k}" {geom} contype="2" conaffinity="2" rgba="0.85 0.3 0.2 0.6"/></body>'
         )
     return "\n    ".join(out)
+
+
+def contact_sensors(count: int) -> str:
+    """``<sensor>`` with one contact sensor per obstacle: ``found`` and the least ``dist`` of shell-obstacle contacts.
+
+    Obstacle ``k`` owns ``sensordata[2k : 2k + 2]``; all of it is zero while no
+    obstacle touches the shell, so the plant checks a whole physics step with one
+    ``sensordata.any()`` instead of scanning the contact list in Python.
+    """
+    if count == 0:
+        return ""
+    rows = "".join(f'<contact name="touch{k}" geom1="{SHELL_GEOM}" geom2="obstacle{k}" data="found dist" '
+                   f'reduce="mindist" num="1"/>' for k in range(count))
+    return f"<sensor>{rows}</sensor>"
 
 
 @dataclass(frozen=True)
@@ -176,6 +190,7 @@ class TurtleBot3Burger:
     {obstacle_bodies(obstacles)}
   </worldbody>
   <actuator>{acts}</actuator>
+  {contact_sensors(len(obstacles))}
 </mujoco>
 """
 
@@ -236,6 +251,7 @@ class Crazyflie2:
     {obstacle_bodies(obstacles)}
   </worldbody>
   <actuator>{"".join(acts)}</actuator>
+  {contact_sensors(len(obstacles))}
 </mujoco>
 """
 
@@ -257,7 +273,11 @@ class Car1_10:
       ``steer_rate = 6`` rad/s (a hobby servo's 0.17 s per 60 degrees).
     * Drive: the rear wheels are driven with equal torques (an open
       differential) ``tau = clip(k_drive (v_c - r_w w_rear), +-tau_max)`` with
-      ``k_drive = 2`` N m s/m and ``tau_max = 0.6`` N m (enough for 5 m/s^2).
+      ``k_drive = 2`` N m s/m and ``tau_max = 0.6`` N m (enough for 5 m/s^2),
+      ``w_rear`` the mean rear-wheel speed.  In MJCF: a velocity actuator on a
+      fixed tendon ``(q_L + q_R) / 2``; the servos are integrator-dynamics
+      actuators whose activation is the set-point (MuJoCo integrates both with
+      the rest of the step, no Python in the physics loop).
     """
 
     chassis_mass: float = 3.0
@@ -325,13 +345,20 @@ class Car1_10:
                 f'<inertial pos="0 0 0" mass="0.02" diaginertia="1e-5 1e-5 1e-5"/>'
                 f'<body name="front_{side}">{wheel("front_" + side)}</body></body>'
             )
+        # steering servos: the set-point is the actuator's activation, moved by the plant at <= steer_rate
+        # (ctrl = its rate, integrator dynamics), the torque kp (set-point - angle) (biasprm)
         acts = "".join(
-            f'<position name="steer_{side}" joint="steer_{side}" kp="{_f(self.steer_kp)}"/>'
+            f'<general name="steer_{side}" joint="steer_{side}" dyntype="integrator" actearly="true" '
+            f'actlimited="true" actrange="{_f(-1.5 * delta_max)} {_f(1.5 * delta_max)}" gaintype="fixed" gainprm="{_f(self.steer_kp)}" '
+            f'biastype="affine" biasprm="0 {_f(-self.steer_kp)} 0"/>'
             for side in ("left", "right")
-        ) + "".join(
-            f'<motor name="drive_{side}" joint="rear_{side}" ctrllimited="true" '
-            f'ctrlrange="{_f(-self.tau_max)} {_f(self.tau_max)}"/>' for side in ("left", "right")
         )
+        # rear drive: one velocity actuator on the mean rear-wheel speed (a fixed tendon of coefficients 1/2),
+        # so both wheels get the same torque tau = F / 2 = k_drive r_w (v_c / r_w - w_rear) (an open differential)
+        acts += (f'<velocity name="drive" tendon="rear_drive" kv="{_f(2.0 * self.k_drive * r)}" forcelimited="true" '
+                 f'forcerange="{_f(-2.0 * self.tau_max)} {_f(2.0 * self.tau_max)}"/>')
+        tendon = ('<tendon><fixed name="rear_drive"><joint joint="rear_left" coef="0.5"/>'
+                  '<joint joint="rear_right" coef="0.5"/></fixed></tendon>')
         return f"""<mujoco model="c3bf_car_1_10">
   <compiler angle="degree"/>
   <option timestep="{_f(timestep)}" integrator="implicitfast" gravity="0 0 -9.81"/>
@@ -348,6 +375,8 @@ class Car1_10:
     </body>
     {obstacle_bodies(obstacles)}
   </worldbody>
+  {tendon}
   <actuator>{acts}</actuator>
+  {contact_sensors(len(obstacles))}
 </mujoco>
 """
