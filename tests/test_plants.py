@@ -162,16 +162,12 @@ def test_physics_steps_per_second_runs():
     from c3bf.sim.plants.mujoco import physics_steps_per_second
 
     assert physics_steps_per_second("unicycle", periods=2) > 0
-    with pytest.raises(C3BFInputError, match="MuJoCo scene"):
-        physics_steps_per_second("point2d", periods=2)
+    with pytest.raises(C3BFInputError, match="periods"):
+        physics_steps_per_second("unicycle", periods=0)
 
 
 @needs_mujoco
-def test_mujoco_rejects_models_without_a_scene_and_unknown_options():
-    with pytest.raises(C3BFInputError, match="MuJoCo scene"):
-        make_plant("mujoco", c3bf.make_model("point2d"))
-    with pytest.raises(C3BFInputError, match="MuJoCo scene"):
-        make_plant("mujoco", c3bf.make_model("point3d"))
+def test_mujoco_rejects_unknown_hardware_options():
     with pytest.raises(C3BFInputError, match="hardware option"):
         make_plant("mujoco", c3bf.make_model("unicycle"), wheel_count=3)
 

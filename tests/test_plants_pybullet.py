@@ -269,3 +269,5 @@ def test_physics_steps_per_second_runs():
     assert physics_steps_per_second("bicycle", periods=2) > 0
     with pytest.raises(C3BFInputError, match="PyBullet robot"):
         physics_steps_per_second("point3d", periods=2)
+    with pytest.raises(C3BFInputError, match="periods"):
+        physics_steps_per_second("bicycle", periods=0)

@@ -31,7 +31,9 @@ record is a dict with at least ``case``, ``impl``, ``median_us``, ``p95_us``, ``
   ``c3bf compare`` (:func:`c3bf.study.compare.run_rows` on that simulator, in
   the same run, ``ratio`` = simulator over compare), ``per_second`` in
   scenario-steps per second;
-* growth with the number of obstacles (single) and of agents (batched).
+* growth with the number of obstacles (single) and of agents (batched);
+* ``group = "physics"``: physics steps per second per model and plant (ideal
+  RK4, MuJoCo, PyBullet), ``realtime_factor`` = simulated over wall seconds.
 
 Also ``group = "batched-per-model"``: the batched filter on every model's
 single-call problems (10 obstacles), per backend; a model the batched filter
@@ -541,6 +543,42 @@ def _peers() -> tuple[dict[str, bool], list[dict[str, Any]]]:
     return found, notes
 
 
+# ----------------------------------------------------------------------------------------------- physics
+#: (model, plants) of the physics rows: every plant that has a robot for the model
+PHYSICS_ROWS = (("unicycle", ("ideal", "mujoco", "pybullet")), ("bicycle", ("ideal", "mujoco", "pybullet")),
+                ("bicycle-steer", ("ideal", "mujoco", "pybullet")), ("quadrotor", ("ideal", "mujoco", "pybullet")),
+                ("point2d", ("ideal", "mujoco")), ("point3d", ("ideal", "mujoco")))
+
+
+def _physics_rows(quick: bool, records: list) -> None:
+    """Physics steps per second per model and plant (:func:`c3bf.sim.plants.speed.physics_rate`).
+
+    ``median_us`` is the wall time per physics step, ``per_second`` the physics
+    steps per second, ``realtime_factor`` the simulated seconds per wall second
+    (comparable across plants whose steps differ).  A plant whose engine is not
+    installed is a ``skipped`` record with the reason.
+    """
+    from c3bf.sim.plants.speed import physics_rate
+
+    periods = 20 if quick else 200
+    for model_name, plants in PHYSICS_ROWS:
+        for plant in plants:
+            case = f"physics {model_name} [{plant}]"
+            try:
+                r = physics_rate(plant, model_name, periods)
+            except ImportError as exc:
+                records.append({"case": case, "impl": "skipped", "median_us": None, "p95_us": None,
+                                "per_second": None, "reason": f"{plant} not installed ({exc})", "group": "physics"})
+                continue
+            us = 1e6 / r["steps_per_second"]
+            records.append({"case": case, "impl": plant, "median_us": us, "p95_us": us,
+                            "per_second": r["steps_per_second"], "realtime_factor": r["realtime_factor"],
+                            "group": "physics",
+                            "note": f"{int(r['steps'])} steps of {r['step_s'] * 1e3:.3g} ms ({periods} held periods "
+                                    f"of {r['period_s'] * 1e3:.3g} ms, no obstacles, no filter); "
+                                    f"{r['realtime_factor']:.0f}x real time"})
+
+
 # ----------------------------------------------------------------------------------------------- targets
 #: (case, minimum speed-up of the single call over cvxpy's solve) of the issue's speed targets
 CVXPY_TARGETS = (("unicycle/1obs", 300.0), ("unicycle/10obs", 200.0), (PROJECTION_CASE, 200.0))
@@ -709,6 +747,7 @@ def run_benchmarks(quick: bool = False) -> list[dict[str, Any]]:
     _batched_rows(quick, records)
     _closed_loop_rows(quick, records)
     _growth_rows(quick, records)
+    _physics_rows(quick, records)
     return finish_records(records)
 
 

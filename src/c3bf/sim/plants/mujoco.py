@@ -63,7 +63,14 @@ from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.models.quadrotor import rotation_zyx
 from c3bf.sim.plants.base import Contact, Plant, register_plant
-from c3bf.sim.plants.scenes import DEFAULT_TIMESTEP, ROBOT_BODY, SHELL_GEOM, Car1_10, Crazyflie2, TurtleBot3Burger
+from c3bf.sim.plants.scenes import (
+    DEFAULT_TIMESTEP,
+    ROBOT_BODY,
+    Car1_10,
+    Crazyflie2,
+    PointMassPuck,
+    TurtleBot3Burger,
+)
 
 __all__ = ["MujocoPlant", "SUPPORTED_MODELS", "physics_steps_per_second"]
 
@@ -379,7 +386,32 @@ class _CarSteer(_Car):
         return np.append(x, delta)
 
 
-_ROBOTS = {"unicycle": _TurtleBot, "quadrotor": _Crazyflie, "bicycle": _Car, "bicycle-steer": _CarSteer}
+class _Puck(_Robot):
+    """The point masses: a puck/ball on one slide joint per axis, a force ``mass * u_i`` along each."""
+
+    def __init__(self, model: Model, options: dict) -> None:
+        super().__init__(model, options)
+        self.hw = PointMassPuck(**options)
+        self.d = int(model.dim)
+
+    def mjcf(self, obstacles, timestep):
+        return self.hw.mjcf(self.d, float(self.model.default_radius), float(self.model.params.a_max), obstacles,
+                            timestep)
+
+    def set_state(self, m, d, x, u0):
+        d.qpos[0:self.d] = x[0:self.d]
+        d.qvel[0:self.d] = x[self.d:]
+
+    def command(self, d, u, period, n):
+        d.ctrl[0:self.d] = u
+        return [(n, None)]
+
+    def measure(self, m, d):
+        return np.concatenate([d.qpos[0:self.d], d.qvel[0:self.d]])
+
+
+_ROBOTS = {"unicycle": _TurtleBot, "quadrotor": _Crazyflie, "bicycle": _Car, "bicycle-steer": _CarSteer,
+           "point2d": _Puck, "point3d": _Puck}
 
 
 @register_plant("mujoco")
@@ -571,39 +603,12 @@ class MujocoPlant(Plant):
 
 
 def physics_steps_per_second(model_name: str, periods: int = 200) -> float:
-    """Physics steps per wall-clock second of the MuJoCo plant of a model (for ``c3bf bench``).
+    """Physics steps per wall-clock second of the MuJoCo plant of a model (``c3bf bench``).
 
-    The robot holds its start input (standing still, hovering) for ``periods``
-    control periods of the built-in scenarios' length, without obstacles or a filter.
-
-    Parameters
-    ----------
-    model_name : {"unicycle", "bicycle", "quadrotor"}
-    periods : int
-        Number of control periods to time.
-
-    Returns
-    -------
-    float
-        ``physics_steps / wall time``.
+    See :func:`c3bf.sim.plants.speed.physics_rate` (the robot holds its start
+    input for ``periods`` control periods of its first built-in scenario, no
+    obstacles, no filter).
     """
-    import time
+    from c3bf.sim.plants.speed import physics_rate
 
-    from c3bf._checks import integer_at_least
-    from c3bf.models import make_model
-    from c3bf.sim.plants.mismatch import DEFAULT_PERIOD
-
-    periods = integer_at_least(periods, 1, "physics_steps_per_second periods")
-    model = make_model(model_name)
-    plant = MujocoPlant(model)
-    x0 = np.zeros(model.n)
-    u = np.zeros(model.m)
-    if model_name == "quadrotor":
-        x0[2] = 1.0
-        u[:] = model.hover_thrust
-    plant.reset(x0, [])
-    T = DEFAULT_PERIOD.get(model_name, 0.05)
-    start = time.perf_counter()
-    for _ in range(periods):
-        plant.step(u, T)
-    return plant.physics_steps / (time.perf_counter() - start)
+    return physics_rate("mujoco", model_name, periods)["steps_per_second"]

@@ -755,39 +755,12 @@ class PybulletPlant(Plant):
 
 
 def physics_steps_per_second(model_name: str, periods: int = 200) -> float:
-    """Physics steps per wall-clock second of the PyBullet plant of a model (as the MuJoCo plant's twin).
+    """Physics steps per wall-clock second of the PyBullet plant of a model (``c3bf bench``).
 
-    Parameters
-    ----------
-    model_name : {"unicycle", "bicycle", "bicycle-steer", "quadrotor"}
-    periods : int
-        Number of control periods (of the built-in scenarios' length) to time,
-        holding the start input (standing still, hovering), no obstacles, no filter.
-
-    Returns
-    -------
-    float
-        ``physics_steps / wall time``.
+    See :func:`c3bf.sim.plants.speed.physics_rate` (the robot holds its start
+    input for ``periods`` control periods of its first built-in scenario, no
+    obstacles, no filter).
     """
-    import time
+    from c3bf.sim.plants.speed import physics_rate
 
-    from c3bf._checks import integer_at_least
-    from c3bf.models import make_model
-    from c3bf.sim.plants.mismatch import DEFAULT_PERIOD
-
-    periods = integer_at_least(periods, 1, "physics_steps_per_second periods")
-    model = make_model(model_name)
-    plant = PybulletPlant(model)
-    x0 = np.zeros(model.n)
-    u = np.zeros(model.m)
-    if model_name == "quadrotor":
-        x0[2] = 1.0
-        u[:] = model.hover_thrust
-    plant.reset(x0, [])
-    T = DEFAULT_PERIOD.get(model_name, 0.05)
-    start = time.perf_counter()
-    for _ in range(periods):
-        plant.step(u, T)
-    rate = plant.physics_steps / (time.perf_counter() - start)
-    plant.close()
-    return rate
+    return physics_rate("pybullet", model_name, periods)["steps_per_second"]

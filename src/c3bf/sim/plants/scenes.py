@@ -25,7 +25,7 @@ import numpy as np
 
 from c3bf.geometry import Obstacle
 
-__all__ = ["TurtleBot3Burger", "Crazyflie2", "Car1_10", "obstacle_bodies", "contact_sensors", "ROBOT_BODY",
+__all__ = ["TurtleBot3Burger", "Crazyflie2", "Car1_10", "PointMassPuck", "obstacle_bodies", "contact_sensors", "ROBOT_BODY",
            "SHELL_GEOM", "DEFAULT_TIMESTEP"]
 
 ROBOT_BODY = "robot"
@@ -34,7 +34,8 @@ SHELL_GEOM = "footprint_shell"
 PLANAR_SHELL_Z = 0.10
 _SHELL_HALF_HEIGHT = 0.08
 #: models with a physics scene (MuJoCo and PyBullet), and the default physics step of each, s
-DEFAULT_TIMESTEP = {"unicycle": 0.002, "quadrotor": 0.001, "bicycle": 0.002, "bicycle-steer": 0.002}
+DEFAULT_TIMESTEP = {"unicycle": 0.002, "quadrotor": 0.001, "bicycle": 0.002, "bicycle-steer": 0.002,
+                    "point2d": 0.002, "point3d": 0.002}
 
 
 def _f(v: float) -> str:
@@ -376,6 +377,49 @@ class Car1_10:
     {obstacle_bodies(obstacles)}
   </worldbody>
   {tendon}
+  <actuator>{acts}</actuator>
+  {contact_sensors(len(obstacles))}
+</mujoco>
+"""
+
+
+@dataclass(frozen=True)
+class PointMassPuck:
+    """The point-mass models' robot: a rigid puck (2D) or ball (3D) pushed by a force along each axis.
+
+    The double integrator has no hardware; this is the nearest rigid body: a
+    body of ``mass`` (1 kg, assumed: only the response to a contact depends on
+    it) on one slide joint per axis, no gravity, no floor, one motor per axis
+    whose force is ``mass * u_i`` (``u`` clipped to the model's ``+-a_max``).
+    Its shape is the footprint shell itself (a cylinder of the model's radius in
+    2D, a sphere in 3D), so the obstacles push it on contact.
+    """
+
+    mass: float = 1.0
+
+    def mjcf(self, dim: int, radius: float, a_max: float, obstacles: list[Obstacle], timestep: float) -> str:
+        """The MJCF of the puck with the obstacles."""
+        axes = ("x", "y", "z")[:dim]
+        joints = "".join(
+            f'<joint name="{a}" type="slide" axis="{_vec(np.eye(3)[i])}"/>' for i, a in enumerate(axes)
+        )
+        shell = (f'type="cylinder" size="{_f(max(radius, 1e-4))} {_f(_SHELL_HALF_HEIGHT)}"' if dim == 2 else
+                 f'type="sphere" size="{_f(max(radius, 1e-4))}"')
+        z = PLANAR_SHELL_Z if dim == 2 else 0.0
+        acts = "".join(
+            f'<motor name="{a}" joint="{a}" gear="{_f(self.mass)}" ctrllimited="true" '
+            f'ctrlrange="{_f(-a_max)} {_f(a_max)}"/>' for a in axes
+        )
+        return f"""<mujoco model="c3bf_point_mass_{dim}d">
+  <option timestep="{_f(timestep)}" integrator="implicitfast" gravity="0 0 0"/>
+  <worldbody>
+    <body name="{ROBOT_BODY}" pos="0 0 {_f(z)}">
+      {joints}
+      <inertial pos="0 0 0" mass="{_f(self.mass)}" diaginertia="1e-3 1e-3 1e-3"/>
+      <geom name="{SHELL_GEOM}" {shell} contype="2" conaffinity="2" rgba="0.2 0.4 0.9 0.5"/>
+    </body>
+    {obstacle_bodies(obstacles)}
+  </worldbody>
   <actuator>{acts}</actuator>
   {contact_sensors(len(obstacles))}
 </mujoco>
