@@ -1,4 +1,4 @@
-"""Plants: what the filter's commands act on (the ideal RK4 plant, MuJoCo robots).
+"""Plants: what the filter's commands act on (the ideal RK4 plant, MuJoCo and PyBullet robots).
 
 * :class:`Plant`: ``reset(x0, obstacles)``, ``step(u, period)``, ``state()``,
   ``contacts()``, ``time`` (see :mod:`c3bf.sim.plants.base`);
@@ -6,9 +6,13 @@
   under a zero-order hold, as :func:`c3bf.sim.simulate` always did;
 * ``"mujoco"`` (:class:`c3bf.sim.plants.mujoco.MujocoPlant`, optional extra
   ``physics``): a TurtleBot3 Burger for the unicycle, a 1/10 car for the
-  bicycle models, a Crazyflie 2.x for the quadrotor, imported only when asked for;
+  bicycle models, a Crazyflie 2.x for the quadrotor, a puck for the point
+  masses, imported only when asked for;
+* ``"pybullet"`` (:class:`c3bf.sim.plants.pybullet.PybulletPlant`, optional
+  extra ``pybullet``): the same TurtleBot3, car and Crazyflie in Bullet;
 * :func:`make_plant`, :func:`available_plants`; :func:`mismatch`, the model
-  mismatch report.
+  mismatch report; :func:`c3bf.sim.plants.speed.physics_rate`, physics steps
+  per second (``c3bf bench``).
 """
 
 from c3bf.sim.plants.base import (

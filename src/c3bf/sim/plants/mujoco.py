@@ -1,4 +1,4 @@
-"""MuJoCo plants: the filter's commands on a simulated TurtleBot3 Burger, 1/10 car and Crazyflie 2.x.
+"""MuJoCo plants: the filter's commands on a simulated TurtleBot3 Burger, 1/10 car, Crazyflie 2.x and point mass.
 
 Needs the optional extra ``physics`` (``pip install c3bf[physics]``, the
 ``mujoco`` wheel).  The scenes are MJCF written by the project
@@ -27,6 +27,8 @@ Command mapping
 * **quadrotor** (Crazyflie 2.x): the four thrusts are the motor commands
   (first-order motor lag, clipped to ``[0, f_max]``).  ``reset`` starts the
   motors at hover thrust.
+* **point2d** / **point3d** (:class:`~c3bf.sim.plants.scenes.PointMassPuck`):
+  a 1 kg puck or ball on one slide joint per axis, pushed by ``mass * u_i``.
 
 Measured state (MuJoCo's ``qpos``/``qvel`` in the model's layout)
 ------------------------------------------------------------------
@@ -38,7 +40,13 @@ Measured state (MuJoCo's ``qpos``/``qvel`` in the model's layout)
 * quadrotor ``[p, p_dot, phi, theta, psi, omega]``: centre of mass, its world
   velocity, the ZYX Euler angles of ``R = Rz(psi) Ry(theta) Rx(phi)`` (yaw
   unwrapped) and the body rates (MuJoCo's free-joint angular velocity is in the
-  body frame already).
+  body frame already);
+* point masses ``[p, v]``: the slide joints' positions and velocities.
+
+The state is measured once at the end of each period (and at ``reset``).
+Contacts: one MuJoCo contact sensor per obstacle (shell vs obstacle, ``found``
+and the least ``dist``), read after every physics step of a period that can
+have one (:meth:`MujocoPlant._near_obstacles`).
 
 Other robots of a multi-agent scenario are not in a robot's scene (each robot
 has its own plant); their discs are still obstacles for its filter.
@@ -422,7 +430,8 @@ class MujocoPlant(Plant):
     ----------
     model : Model
         The filter's model; ``"unicycle"`` (TurtleBot3 Burger), ``"bicycle"``
-        or ``"bicycle-steer"`` (1/10 car) or ``"quadrotor"`` (Crazyflie 2.x).
+        or ``"bicycle-steer"`` (1/10 car), ``"quadrotor"`` (Crazyflie 2.x),
+        ``"point2d"`` or ``"point3d"`` (a puck or ball).
         Its parameters (offset ``l``, radius, axle distances, steering bound,
         mass, inertia, mixer, speed limits) set the robot's.
     dt : float, optional

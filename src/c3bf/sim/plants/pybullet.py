@@ -429,6 +429,7 @@ class _Car(_Robot):
         self.delta = self.delta_target = 0.0
         self._yaw = 0.0
         self.frame = _Frame((0.0, 0.0, 0.02))  # the MuJoCo car's inertial offset
+        self._sent: float | None = None  # the steering angle last sent to the position motors
 
     def build(self, cid):
         hw, r = self.hw, self.hw.wheel_radius
@@ -465,6 +466,9 @@ class _Car(_Robot):
         return b
 
     def _steer(self, delta: float) -> None:
+        if delta == self._sent:
+            return  # the position motors hold their last target
+        self._sent = delta
         dl, dr = self.hw.ackermann(delta, self.l_f + self.l_r)
         # Bullet's position motor (a stiff constraint with a torque bound) stands in for the servo's kp loop
         pb.setJointMotorControlArray(self.body, list(self.KNUCKLE), pb.POSITION_CONTROL, targetPositions=[dl, dr],
@@ -481,6 +485,7 @@ class _Car(_Robot):
             pb.resetJointState(self.body, k, 0.0, 0.0, physicsClientId=self.cid)
         self.v_cmd, self.delta, self.delta_target = v, 0.0, 0.0
         self._yaw = th
+        self._sent = None
         self._steer(0.0)
 
     def command(self, u, period):
@@ -524,6 +529,7 @@ class _CarSteer(_Car):
         dl, dr = self.hw.ackermann(self.delta, self.l_f + self.l_r)
         pb.resetJointState(self.body, self.KNUCKLE[0], dl, 0.0, physicsClientId=self.cid)
         pb.resetJointState(self.body, self.KNUCKLE[1], dr, 0.0, physicsClientId=self.cid)
+        self._sent = None
         self._steer(self.delta)
         # the CoM moves along psi = theta + beta(delta) and the car yaws at v sin(beta) / l_r (the model's f)
         th, v = float(x[2]), float(x[3])
@@ -588,13 +594,15 @@ class PybulletPlant(Plant):
         Physics step, s; each control period ``T_c`` takes ``N = ceil(T_c / timestep)``
         steps of ``T_c / N``.
     solver_iterations : int
-        Bullet's constraint-solver iterations per step (default 50, Bullet's own).
+        Bullet's constraint-solver iterations per step.  Default 20 (Bullet's
+        own is 50): the iterations are most of a step's cost, and 10, 20 and 50
+        give the same mismatch report to 0.1 mm and 1 mm/s (docs/physics.md).
     **hardware
         Overrides of the hardware dataclass fields, as for the MuJoCo plant.
     """
 
     def __init__(self, model: Model, dt: float | None = None, *, timestep: float | None = None,
-                 solver_iterations: int = 50, **hardware: Any) -> None:
+                 solver_iterations: int = 20, **hardware: Any) -> None:
         super().__init__(model)
         if model.name not in _ROBOTS:
             raise C3BFInputError(f"pybullet plant: expected a model with a PyBullet robot {sorted(_ROBOTS)}, "
@@ -673,6 +681,7 @@ class PybulletPlant(Plant):
         self.robot.set_state(x, u0a)
         self.time = 0.0
         self._place_obstacles(0.0)
+        self._x = self.robot.measure()
         self._contacts = []
         self.physics_steps = 0
         self.diverged = None
@@ -689,7 +698,9 @@ class PybulletPlant(Plant):
     def step(self, u: Any, period: float) -> None:
         if self.cid is None:
             raise C3BFInputError("pybullet plant: call reset(x0, obstacles) before step")
-        ua = self.model.check_input(u, "plant input u")
+        ua = np.asarray(u, dtype=float) if isinstance(u, np.ndarray) else None
+        if ua is None or ua.shape != (self.model.m,) or not np.isfinite(ua).all():  # else the fast path
+            ua = self.model.check_input(u, "plant input u")
         T = positive(period, "pybullet plant period", unit="s")
         n = max(1, int(math.ceil(T / self.timestep - 1e-9)))
         h = T / n
@@ -714,14 +725,15 @@ class PybulletPlant(Plant):
         self.physics_steps += n
         self.time = t0 + T
         self._place_obstacles(self.time)
-        if self.diverged is None and not np.all(np.isfinite(self.robot.measure())):
+        self._x = self.robot.measure()
+        if self.diverged is None and not np.all(np.isfinite(self._x)):
             self.diverged = f"PyBullet diverged (non-finite state) during the period starting at t = {t0:.4f} s"
 
     def _near_obstacles(self, period: float) -> bool:
         """Whether the shell can touch an obstacle this period: some clearance < ``2 (|v_v| + |c_dot|) T_c + 5 cm``."""
         if not self.obstacles:
             return False
-        x = self.robot.measure()
+        x = self._x
         if not np.all(np.isfinite(x)):
             return False
         pk = self.model.point(x)
@@ -748,7 +760,7 @@ class PybulletPlant(Plant):
             raise C3BFInputError("pybullet plant: call reset(x0, obstacles) before state")
         if self.diverged is not None:
             return np.full(self.model.n, np.nan)
-        return self.robot.measure()
+        return self._x.copy()
 
     def contacts(self) -> list[Contact]:
         return list(self._contacts)
