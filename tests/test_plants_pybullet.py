@@ -271,3 +271,43 @@ def test_physics_steps_per_second_runs():
         physics_steps_per_second("point3d", periods=2)
     with pytest.raises(C3BFInputError, match="periods"):
         physics_steps_per_second("bicycle", periods=0)
+
+
+def test_a_robot_pushing_on_an_obstacle_enters_it_and_the_contacts_say_how_deep():
+    """The shell's contact is soft (as MuJoCo's): a slow push shows in the clearance, not only in the engine.
+
+    A rigid Bullet contact would stop the disc a fraction of a millimetre
+    outside (a speculative contact), and neither the contacts nor the clearance
+    would report the push.
+    """
+    model = c3bf.make_model("unicycle")
+    r = model.default_radius
+    ob = Obstacle(center=[1.0, 0.0], radius=0.2)
+    p = make_plant("pybullet", model)
+    x0 = 1.0 - 0.2 - r - model.params.l - 0.01  # the disc 1 cm short of the obstacle
+    p.reset([x0, 0.0, 0.0, 0.1, 0.0], [ob])
+    for _ in range(40):  # 2 s pushing with the held 0.1 m/s cmd_vel
+        p.step(np.array([0.0, 0.0]), 0.05)
+    clear = ob.clearance(model.point(p.state()).position, r)
+    # the wheels' traction (friction 1 on the 2 N they carry while the push loads the caster) over the
+    # contact springs (k = m / t_c^2 per contact point, three points): a fraction of a millimetre, where a
+    # rigid contact stays outside (clearance > 0)
+    assert clear < -1e-4
+    hits = p.contacts()
+    assert hits and all(c.obstacle == 0 for c in hits)
+    assert hits[-1].depth == pytest.approx(-clear, abs=1e-4)
+
+
+def test_crazyflie_coasting_loses_speed_to_the_rotor_drag_only():
+    """At hover thrust a sideways speed decays as exp(-k_xy sum(Omega_i) t / m): no Bullet damping on top."""
+    model = c3bf.make_model("quadrotor")
+    p = make_plant("pybullet", model)
+    v0 = 0.5
+    p.reset(np.r_[0.0, 0.0, 1.0, v0, 0.0, 0.0, np.zeros(6)], [])
+    for _ in range(100):
+        p.step(np.full(4, model.hover_thrust), 0.01)
+    hw = p.robot.hw
+    omega_sum = 4 * (2 * np.pi / 60) * np.sqrt(model.hover_thrust / hw.kf)
+    rate = hw.drag_xy * omega_sum / model.params.mass
+    assert p.state()[3] == pytest.approx(v0 * np.exp(-rate * 1.0), rel=2e-3)
+    assert abs(p.state()[5]) < 1e-3 and abs(p.state()[2] - 1.0) < 1e-3

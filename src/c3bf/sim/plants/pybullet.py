@@ -189,7 +189,9 @@ def _finish(cid: int, body: int, links: Sequence[int]) -> None:
     negative and could not confirm a collision: the shell's contact is a
     critically damped spring-damper instead, ``k = m / t_c^2``,
     ``d = 2 m / t_c`` with the robot's mass ``m`` and ``t_c = 0.02`` s, the
-    softness of MuJoCo's default contact.
+    softness of MuJoCo's default contact (applied per contact point, as in
+    MuJoCo).  The shell's friction is 1 (with the obstacles' 1, Bullet's
+    product rule gives MuJoCo's default 1).
     """
     mass = 0.0
     for k in links:
@@ -197,7 +199,7 @@ def _finish(cid: int, body: int, links: Sequence[int]) -> None:
         mass += float(pb.getDynamicsInfo(body, k, physicsClientId=cid)[0])
     pb.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING,
                       contactStiffness=mass / _CONTACT_TC ** 2, contactDamping=2.0 * mass / _CONTACT_TC,
-                      physicsClientId=cid)
+                      lateralFriction=1.0, physicsClientId=cid)
 
 
 class _Frame:
@@ -269,8 +271,10 @@ def _shell_cylinder(cid: int, radius: float, pos: Sequence[float]) -> int:
 
 
 def _floor(cid: int) -> int:
+    """The floor: friction 1, so that Bullet's product rule gives each wheel its own tyre friction."""
     plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=cid)
     body = pb.createMultiBody(0.0, plane, physicsClientId=cid)
+    pb.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=cid)  # Bullet's default is 0.5
     pb.setCollisionFilterGroupMask(body, -1, _FLOOR, _FLOOR, physicsClientId=cid)
     return body
 
@@ -659,6 +663,7 @@ class PybulletPlant(Plant):
         for k, ob in enumerate(obs):
             shape, off, quat = _obstacle_shape(cid, ob)
             body = pb.createMultiBody(0.0, shape, physicsClientId=cid)
+            pb.changeDynamics(body, -1, lateralFriction=1.0, physicsClientId=cid)  # MuJoCo's default friction
             pb.setCollisionFilterGroupMask(body, -1, _SHELL, _SHELL, physicsClientId=cid)
             self._obstacle_ids.append(body)
             self._obstacle_of[body] = k
