@@ -311,3 +311,23 @@ def test_crazyflie_coasting_loses_speed_to_the_rotor_drag_only():
     rate = hw.drag_xy * omega_sum / model.params.mass
     assert p.state()[3] == pytest.approx(v0 * np.exp(-rate * 1.0), rel=2e-3)
     assert abs(p.state()[5]) < 1e-3 and abs(p.state()[2] - 1.0) < 1e-3
+
+
+@pytest.mark.parametrize("axes", [(1.0, 1.0, 1.0), (0.3, 0.2, 0.1), (0.2, 0.5, 1.0)])
+def test_the_hulls_standing_in_for_ellipses_and_ellipsoids_contain_them(axes):
+    """Every face plane n.x = d of the hull has d >= the ellipsoid's support sqrt(sum a_i^2 n_i^2)."""
+    from scipy.spatial import ConvexHull
+
+    from c3bf.sim.plants.pybullet import _elliptic_prism, _ellipsoid_hull
+
+    a = np.array(axes)
+    for pts, semi, dims, grow in ((_ellipsoid_hull(*axes), a, 3, 1.018), (_elliptic_prism(a[0], a[1], 0.5), a[:2], 2,
+                                                                          1.0022)):
+        pts = np.array(pts)
+        eq = ConvexHull(pts).equations
+        n, d = eq[:, :3], -eq[:, 3]
+        side = np.abs(n[:, dims:]).sum(axis=1) < 1e-9  # the prism's end caps are no part of the ellipse
+        support = np.sqrt(((n[side, :dims] * semi) ** 2).sum(axis=1))
+        assert side.any() and np.all(d[side] >= support * (1 - 1e-12))
+        # and not much larger: the vertices sit at most 1.8 % (ellipsoid) / 0.2 % (ellipse) outside the surface
+        assert np.max(np.sqrt(((pts[:, :dims] / semi) ** 2).sum(axis=1))) < grow

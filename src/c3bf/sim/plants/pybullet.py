@@ -145,7 +145,7 @@ def _quat_z_to(axis: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def _ellipsoid_hull(a: float, b: float, c: float) -> list[list[float]]:
-    """Points whose convex hull contains the ellipsoid with semi-axes ``(a, b, c)`` (and is within 2 % of it).
+    """Points whose convex hull contains the ellipsoid with semi-axes ``(a, b, c)`` (at most 1.8 % larger).
 
     A polytope inscribed in the sphere with ``n`` meridians and ``n / 2``
     parallels contains the sphere of radius ``cos(pi / n) cos(pi / n)``;
@@ -164,7 +164,7 @@ def _ellipsoid_hull(a: float, b: float, c: float) -> list[list[float]]:
 
 
 def _elliptic_prism(a: float, b: float, half: float) -> list[list[float]]:
-    """Points whose convex hull is a vertical prism containing the ellipse ``(a, b)`` (within 0.9 %)."""
+    """Points whose convex hull is a vertical prism containing the ellipse ``(a, b)`` (at most 0.2 % larger)."""
     n = 2 * _HULL_N
     grow = 1.0 / math.cos(math.pi / n)
     pts = []
