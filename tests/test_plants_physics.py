@@ -107,3 +107,33 @@ def test_bench_has_one_physics_row_per_model_and_plant(monkeypatch):
     skipped = rows["physics quadrotor [pybullet]"]
     assert skipped["impl"] == "skipped" and "no pybullet" in skipped["reason"]
     assert ("mujoco", "point3d") in want and ("pybullet", "point3d") not in want
+
+
+@pytest.mark.parametrize("model_name", ["point2d", "point3d", "unicycle"])
+def test_may_touch_is_the_exact_reach_test_with_the_bounding_sphere_shortcut(model_name):
+    """The shortcut for ellipses/ellipsoids never changes the answer of the exact clearance-vs-reach test."""
+    from c3bf.sim.plants.base import may_touch
+
+    model = c3bf.make_model(model_name)
+    d = model.dim
+    rng = np.random.default_rng(5)
+    r = model.default_radius
+    T = 0.05
+    answers = []
+    for _ in range(300):
+        c = rng.uniform(-1, 1, d)
+        ob = Obstacle(center=c, axes=rng.uniform(0.05, 0.6, d), velocity=rng.uniform(-0.3, 0.3, d))
+        x = np.zeros(model.n)
+        x[:d] = c + rng.uniform(-0.9, 0.9, d)
+        if model_name == "unicycle":
+            x[2], x[3] = rng.uniform(-3, 3), rng.uniform(0, 0.2)
+        else:
+            x[d:] = rng.uniform(-0.5, 0.5, d)
+        t = float(rng.uniform(0, 2))
+        pk = model.point(x)
+        reach = 2 * (np.linalg.norm(pk.velocity) + np.linalg.norm(ob.velocity)) * T + 0.05
+        exact = ob.at(t).clearance(pk.position, r) < reach
+        assert may_touch(model, x, [ob], t, T) == exact
+        answers.append(exact)
+    assert 0.1 < np.mean(answers) < 0.9  # both answers were exercised
+    assert not may_touch(model, np.full(model.n, np.nan), [ob], 0.0, T)

@@ -33,7 +33,8 @@ from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.sim.integrate import hold
 
-__all__ = ["Plant", "IdealPlant", "Contact", "make_plant", "available_plants", "register_plant", "substeps_of"]
+__all__ = ["Plant", "IdealPlant", "Contact", "make_plant", "available_plants", "register_plant", "substeps_of",
+           "may_touch"]
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,37 @@ def substeps_of(period: float, dt: float, what: str = "plant") -> int:
     if n < 1 or abs(n * dt - period) > 1e-9 * period:
         raise C3BFInputError(f"{what}: expected a step dt = {dt} s that divides the control period {period} s")
     return n
+
+
+def may_touch(model: Model, x: np.ndarray, obstacles: Sequence[Obstacle], t: float, period: float) -> bool:
+    """Whether the robot's disc can touch an obstacle within the coming control period.
+
+    True when some obstacle's true clearance to the disc at ``p_v(x)`` (radius
+    ``model.default_radius``, the obstacle at time ``t``) is below the reach
+
+    .. math:: 2\\,(|v_v| + |\\dot c|)\\,T_c + 5\\ \\mathrm{cm}
+
+    (twice the distance the two close at their present speeds, plus 5 cm).
+    Physics plants scan for contacts only in such periods.  For an ellipse or
+    ellipsoid the exact clearance (an iterative solve) is computed only when its
+    bounding sphere (radius the largest semi-axis) is within reach; a state that
+    is not finite never touches.
+    """
+    if not obstacles or not np.all(np.isfinite(x)):
+        return False
+    pk = model.point(x)
+    p = pk.position
+    speed = float(np.linalg.norm(pk.velocity))
+    r = float(model.default_radius)
+    for ob in obstacles:
+        reach = 2.0 * (speed + float(np.linalg.norm(ob.velocity))) * period + 0.05
+        if ob.kind in ("ellipse", "ellipsoid"):
+            bound = float(np.linalg.norm(p - (ob.center + ob.velocity * t))) - float(np.max(ob.axes)) - r
+            if bound >= reach:  # a lower bound of the clearance is out of reach already
+                continue
+        if ob.at(t).clearance(p, r) < reach:
+            return True
+    return False
 
 
 class Plant:

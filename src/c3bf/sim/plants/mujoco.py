@@ -70,7 +70,7 @@ from c3bf.errors import C3BFInputError
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.models.quadrotor import rotation_zyx
-from c3bf.sim.plants.base import Contact, Plant, register_plant
+from c3bf.sim.plants.base import Contact, Plant, may_touch, register_plant
 from c3bf.sim.plants.scenes import (
     DEFAULT_TIMESTEP,
     ROBOT_BODY,
@@ -570,20 +570,8 @@ class MujocoPlant(Plant):
         self._x = self.robot.measure(m, d)
 
     def _near_obstacles(self, period: float) -> bool:
-        """Whether the shell can touch an obstacle during the coming period (else the contact scan is skipped).
-
-        True when some obstacle's true clearance to the shell is below
-        ``2 (|v_v| + |c_dot|) T_c + 5 cm`` at the start of the period.
-        """
-        if not self.obstacles:
-            return False
-        pk = self.model.point(self._x)
-        speed = float(np.linalg.norm(pk.velocity))
-        for ob in self.obstacles:
-            reach = 2.0 * (speed + float(np.linalg.norm(ob.velocity))) * period + 0.05
-            if ob.at(self.time).clearance(pk.position, self.model.default_radius) < reach:
-                return True
-        return False
+        """Whether the shell can touch an obstacle this period (:func:`c3bf.sim.plants.base.may_touch`)."""
+        return may_touch(self.model, self._x, self.obstacles, self.time, period)
 
     def _read_touch(self, t: float) -> None:
         """Record the shell-obstacle contacts of the last physics step (from the contact sensors)."""

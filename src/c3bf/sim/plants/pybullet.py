@@ -84,7 +84,7 @@ from c3bf.errors import C3BFInputError
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.models.quadrotor import rotation_zyx
-from c3bf.sim.plants.base import Contact, Plant, register_plant
+from c3bf.sim.plants.base import Contact, Plant, may_touch, register_plant
 from c3bf.sim.plants.scenes import (
     _SHELL_HALF_HEIGHT,
     DEFAULT_TIMESTEP,
@@ -102,15 +102,6 @@ SUPPORTED_MODELS = {k: DEFAULT_TIMESTEP[k] for k in ("unicycle", "quadrotor", "b
 _FLOOR, _SHELL = 1, 2
 #: points on a meridian/parallel of the convex hull standing in for an ellipse or an ellipsoid
 _HULL_N = 24
-
-
-def _quat_wxyz_to_xyzw(q) -> tuple[float, float, float, float]:
-    return (float(q[1]), float(q[2]), float(q[3]), float(q[0]))
-
-
-def _yaw_quat(theta: float) -> tuple[float, float, float, float]:
-    """Bullet quaternion ``(x, y, z, w)`` of a rotation ``theta`` about +z."""
-    return (0.0, 0.0, math.sin(0.5 * theta), math.cos(0.5 * theta))
 
 
 def _matrix_to_quat(R: np.ndarray) -> tuple[float, float, float, float]:
@@ -735,19 +726,8 @@ class PybulletPlant(Plant):
             self.diverged = f"PyBullet diverged (non-finite state) during the period starting at t = {t0:.4f} s"
 
     def _near_obstacles(self, period: float) -> bool:
-        """Whether the shell can touch an obstacle this period: some clearance < ``2 (|v_v| + |c_dot|) T_c + 5 cm``."""
-        if not self.obstacles:
-            return False
-        x = self._x
-        if not np.all(np.isfinite(x)):
-            return False
-        pk = self.model.point(x)
-        speed = float(np.linalg.norm(pk.velocity))
-        for ob in self.obstacles:
-            reach = 2.0 * (speed + float(np.linalg.norm(ob.velocity))) * period + 0.05
-            if ob.at(self.time).clearance(pk.position, self.model.default_radius) < reach:
-                return True
-        return False
+        """Whether the shell can touch an obstacle this period (:func:`c3bf.sim.plants.base.may_touch`)."""
+        return may_touch(self.model, self._x, self.obstacles, self.time, period)
 
     def _scan_contacts(self, t: float, body: int) -> None:
         seen: set[int] = set()
