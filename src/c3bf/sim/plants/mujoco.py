@@ -299,8 +299,11 @@ class _Car(_Robot):
         h = period / n
         step = self.hw.steer_rate * h
         change = self.delta_target - self.delta
-        k = min(n, int(math.ceil(abs(change) / step - 1e-9))) if step > 0 else 0
-        return (self.delta_target if k < n or abs(change) <= n * step else self.delta + math.copysign(n * step, change)), k
+        if step <= 0.0 or change == 0.0:  # a servo that cannot move, or nothing to do
+            return self.delta, 0
+        if abs(change) <= n * step:  # reached within the period, after k steps
+            return self.delta_target, max(1, int(math.ceil(abs(change) / step - 1e-9)))
+        return self.delta + math.copysign(n * step, change), n
 
     def _segments(self, d, period: float, n: int, delta_end: float, k: int) -> list[tuple[int, Any]]:
         d.ctrl[self.act["drive"]] = self.v_cmd / self.hw.wheel_radius
