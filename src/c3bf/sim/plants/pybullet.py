@@ -423,7 +423,7 @@ class _Car(_Robot):
         self.v_cmd = 0.0
         self.delta = self.delta_target = 0.0
         self._yaw = 0.0
-        self.frame = _Frame((0.0, 0.0, 0.02))  # the MuJoCo car's inertial offset
+        self.frame = _Frame((0.0, 0.0, self.hw.com_height))
         self._sent: float | None = None  # the steering angle last sent to the position motors
 
     def build(self, cid):
@@ -435,7 +435,7 @@ class _Car(_Robot):
         self.body = pb.createMultiBody(
             baseMass=hw.chassis_mass, baseCollisionShapeIndex=shell, basePosition=[0, 0, r],
             baseInertialFramePosition=list(self.frame.com),
-            linkMasses=[hw.wheel_mass, hw.wheel_mass, 0.02, hw.wheel_mass, 0.02, hw.wheel_mass],
+            linkMasses=[hw.wheel_mass, hw.wheel_mass, hw.knuckle_mass, hw.wheel_mass, hw.knuckle_mass, hw.wheel_mass],
             linkCollisionShapeIndices=[wheel, wheel, -1, wheel, -1, wheel],
             linkVisualShapeIndices=[-1] * 6,
             linkPositions=[[-self.l_r, hb, 0], [-self.l_r, -hb, 0], [self.l_f, hb, 0], [0, 0, 0],
@@ -451,7 +451,9 @@ class _Car(_Robot):
                               physicsClientId=cid)
             pb.setCollisionFilterGroupMask(b, k, _FLOOR, _FLOOR, physicsClientId=cid)
         for k in self.KNUCKLE:
-            pb.changeDynamics(b, k, localInertiaDiagonal=[1e-5] * 3, jointDamping=0.2, physicsClientId=cid)
+            # (Bullet has no armature: the MuJoCo knuckle's steer_armature is left out)
+            pb.changeDynamics(b, k, localInertiaDiagonal=[hw.knuckle_inertia] * 3, jointDamping=hw.steer_damping,
+                              physicsClientId=cid)
         pb.setCollisionFilterGroupMask(b, -1, _SHELL, _SHELL, physicsClientId=cid)
         # free-rolling wheels: switch off Bullet's default velocity motors (the rear ones get torques)
         pb.setJointMotorControlArray(b, list(self.REAR + self.FRONT), pb.VELOCITY_CONTROL, forces=[0.0] * 4,

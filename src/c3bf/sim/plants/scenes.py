@@ -293,6 +293,13 @@ class Car1_10:
     k_drive: float = 2.0
     tau_max: float = 0.6
     v_limit: float = 3.0
+    #: height of the chassis' centre of mass above the wheel axles, m
+    com_height: float = 0.02
+    #: each steering knuckle: mass (kg), principal moment (kg m^2), joint damping (N m s/rad), armature
+    knuckle_mass: float = 0.02
+    knuckle_inertia: float = 1e-5
+    steer_damping: float = 0.2
+    steer_armature: float = 0.001
 
     def ackermann(self, delta: float, wheelbase: float) -> tuple[float, float]:
         """Left and right wheel angles ``tan(delta_{L,R}) = L tan(delta) / (L -+ (b/2) tan(delta))``, rad."""
@@ -342,8 +349,8 @@ class Car1_10:
             parts.append(
                 f'<body name="knuckle_{side}" pos="{_f(l_f)} {_f(y)} 0">'
                 f'<joint name="steer_{side}" type="hinge" axis="0 0 1" range="-{lim} {lim}" limited="true" '
-                f'damping="0.2" armature="0.001"/>'
-                f'<inertial pos="0 0 0" mass="0.02" diaginertia="1e-5 1e-5 1e-5"/>'
+                f'damping="{_f(self.steer_damping)}" armature="{_f(self.steer_armature)}"/>'
+                f'<inertial pos="0 0 0" mass="{_f(self.knuckle_mass)}" diaginertia="{_vec([self.knuckle_inertia] * 3)}"/>'
                 f'<body name="front_{side}">{wheel("front_" + side)}</body></body>'
             )
         # steering servos: the set-point is the actuator's activation, moved by the plant at <= steer_rate
@@ -367,7 +374,7 @@ class Car1_10:
     <geom name="floor" type="plane" size="0 0 0.05" contype="1" conaffinity="1" rgba="0.8 0.8 0.8 1"/>
     <body name="{ROBOT_BODY}" pos="0 0 {_f(r)}">
       <freejoint name="base"/>
-      <inertial pos="0 0 0.02" mass="{_f(m)}" diaginertia="{_vec(inertia)}"/>
+      <inertial pos="0 0 {_f(self.com_height)}" mass="{_f(m)}" diaginertia="{_vec(inertia)}"/>
       <geom name="chassis" type="box" size="{_f(sx / 2)} {_f(sy / 2)} {_f(sz / 2)}" pos="0 0 0.03"
             contype="0" conaffinity="0" mass="0" rgba="0.7 0.1 0.1 1"/>
       <geom name="{SHELL_GEOM}" type="cylinder" size="{_f(max(radius, 1e-4))} {_f(_SHELL_HALF_HEIGHT)}"
