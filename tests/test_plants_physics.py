@@ -111,7 +111,7 @@ def test_bench_has_one_physics_row_per_model_and_plant(monkeypatch):
 
 @pytest.mark.parametrize("model_name", ["point2d", "point3d", "unicycle"])
 def test_may_touch_is_the_exact_reach_test_with_the_bounding_sphere_shortcut(model_name):
-    """The shortcut for ellipses/ellipsoids never changes the answer of the exact clearance-vs-reach test."""
+    """The shortcuts (circles/spheres directly, ellipses/ellipsoids bounded first) never change the exact answer."""
     from c3bf.sim.plants.base import may_touch
 
     model = c3bf.make_model(model_name)
@@ -122,7 +122,10 @@ def test_may_touch_is_the_exact_reach_test_with_the_bounding_sphere_shortcut(mod
     answers = []
     for _ in range(300):
         c = rng.uniform(-1, 1, d)
-        ob = Obstacle(center=c, axes=rng.uniform(0.05, 0.6, d), velocity=rng.uniform(-0.3, 0.3, d))
+        if rng.uniform() < 0.5:
+            ob = Obstacle(center=c, axes=rng.uniform(0.05, 0.6, d), velocity=rng.uniform(-0.3, 0.3, d))
+        else:
+            ob = Obstacle(center=c, radius=float(rng.uniform(0.05, 0.6)), velocity=rng.uniform(-0.3, 0.3, d))
         x = np.zeros(model.n)
         x[:d] = c + rng.uniform(-0.9, 0.9, d)
         if model_name == "unicycle":

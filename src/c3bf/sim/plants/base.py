@@ -89,6 +89,10 @@ def may_touch(model: Model, x: np.ndarray, obstacles: Sequence[Obstacle], t: flo
     r = float(model.default_radius)
     for ob in obstacles:
         reach = 2.0 * (speed + float(np.linalg.norm(ob.velocity))) * period + 0.05
+        if ob.kind in ("circle", "sphere"):  # the exact clearance, without building the moved obstacle
+            if float(np.linalg.norm(p - (ob.center + ob.velocity * t))) - ob.radius - r < reach:
+                return True
+            continue
         if ob.kind in ("ellipse", "ellipsoid"):
             bound = float(np.linalg.norm(p - (ob.center + ob.velocity * t))) - float(np.max(ob.axes)) - r
             if bound >= reach:  # a lower bound of the clearance is out of reach already
