@@ -592,8 +592,9 @@ class PybulletPlant(Plant):
         steps of ``T_c / N``.
     solver_iterations : int
         Bullet's constraint-solver iterations per step.  Default 20 (Bullet's
-        own is 50): the iterations are most of a step's cost, and 10, 20 and 50
-        give the same mismatch report to 0.1 mm and 1 mm/s (docs/physics.md).
+        own is 50): the iterations are most of a step's cost, and 20 and 50
+        give the same mismatch report to 0.02 mm and 1.3 mm/s at the p95
+        (docs/physics.md).
     **hardware
         Overrides of the hardware dataclass fields, as for the MuJoCo plant.
     """
