@@ -32,6 +32,8 @@ def test_pybullet_is_a_registered_plant_and_rejects_bad_input():
         make_plant("pybullet", c3bf.make_model("point2d"))
     with pytest.raises(C3BFInputError, match="hardware option"):
         make_plant("pybullet", c3bf.make_model("unicycle"), wheel_count=3)
+    with pytest.raises(C3BFInputError, match="no 'kv'"):
+        make_plant("pybullet", c3bf.make_model("unicycle"), kv=0.1)
     p = make_plant("pybullet", c3bf.make_model("unicycle"))
     with pytest.raises(C3BFInputError, match="reset"):
         p.step([0.0, 0.0], 0.05)

@@ -273,6 +273,9 @@ def _floor(cid: int) -> int:
 class _TurtleBot(_Robot):
     def __init__(self, model: Model, options: dict) -> None:
         super().__init__(model, options)
+        if "kv" in options:  # silently ignoring it would misreport what ran
+            raise C3BFInputError("pybullet plant: expected no 'kv' (MuJoCo's wheel-loop gain): Bullet's velocity "
+                                 f"motor has no gain, only the torque limit; got kv={options['kv']!r}")
         self.hw = TurtleBot3Burger(**options)
         p = model.params
         self.l, self.radius = float(p.l), float(model.default_radius)
