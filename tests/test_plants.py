@@ -63,10 +63,10 @@ def test_ideal_plant_interface():
 
 
 def test_plant_registry_and_bad_input():
-    assert available_plants() == ["ideal", "mujoco"]
+    assert available_plants() == ["ideal", "mujoco", "pybullet"]
     model = c3bf.make_model("unicycle")
-    with pytest.raises(C3BFInputError, match="unknown plant 'pybullet'"):
-        make_plant("pybullet", model)
+    with pytest.raises(C3BFInputError, match="unknown plant 'gazebo'"):
+        make_plant("gazebo", model)
     with pytest.raises(C3BFInputError, match="expected one of"):
         simulate("unicycle_overtaking", plant="rk4")
     with pytest.raises(C3BFInputError, match="dict of plant options"):
@@ -114,7 +114,7 @@ def test_mjcf_compiles_with_every_obstacle_shape(model_name):
     obs = _all_shapes(model.dim)
     xml = p.mjcf(obs)
     m = mujoco.MjModel.from_xml_string(xml)
-    assert m.nmocap == len(obs) and m.nu == {"unicycle": 2, "bicycle": 4, "quadrotor": 4}[model_name]
+    assert m.nmocap == len(obs) and m.nu == {"unicycle": 2, "bicycle": 3, "quadrotor": 4}[model_name]
     p.reset(_START[model_name], obs)
     p.step(_HOLD[model_name] or np.full(4, model.hover_thrust), 0.05)
     # the obstacles moved along their scripted paths
@@ -162,16 +162,12 @@ def test_physics_steps_per_second_runs():
     from c3bf.sim.plants.mujoco import physics_steps_per_second
 
     assert physics_steps_per_second("unicycle", periods=2) > 0
-    with pytest.raises(C3BFInputError, match="MuJoCo scene"):
-        physics_steps_per_second("point2d", periods=2)
+    with pytest.raises(C3BFInputError, match="periods"):
+        physics_steps_per_second("unicycle", periods=0)
 
 
 @needs_mujoco
-def test_mujoco_rejects_models_without_a_scene_and_unknown_options():
-    with pytest.raises(C3BFInputError, match="MuJoCo scene"):
-        make_plant("mujoco", c3bf.make_model("point2d"))
-    with pytest.raises(C3BFInputError, match="MuJoCo scene"):
-        make_plant("mujoco", c3bf.make_model("point3d"))
+def test_mujoco_rejects_unknown_hardware_options():
     with pytest.raises(C3BFInputError, match="hardware option"):
         make_plant("mujoco", c3bf.make_model("unicycle"), wheel_count=3)
 

@@ -25,13 +25,17 @@ import numpy as np
 
 from c3bf.geometry import Obstacle
 
-__all__ = ["TurtleBot3Burger", "Crazyflie2", "Car1_10", "obstacle_bodies", "ROBOT_BODY", "SHELL_GEOM"]
+__all__ = ["TurtleBot3Burger", "Crazyflie2", "Car1_10", "PointMassPuck", "obstacle_bodies", "contact_sensors", "ROBOT_BODY",
+           "SHELL_GEOM", "DEFAULT_TIMESTEP"]
 
 ROBOT_BODY = "robot"
 SHELL_GEOM = "footprint_shell"
 #: height of the centre of a planar robot's shell above the floor, m
 PLANAR_SHELL_Z = 0.10
 _SHELL_HALF_HEIGHT = 0.08
+#: models with a physics scene (MuJoCo and PyBullet), and the default physics step of each, s
+DEFAULT_TIMESTEP = {"unicycle": 0.002, "quadrotor": 0.001, "bicycle": 0.002, "bicycle-steer": 0.002,
+                    "point2d": 0.002, "point3d": 0.002}
 
 
 def _f(v: float) -> str:
@@ -85,6 +89,20 @@ def obstacle_bodies(obstacles: list[Obstacle]) -> str:
     return "\n    ".join(out)
 
 
+def contact_sensors(count: int) -> str:
+    """``<sensor>`` with one contact sensor per obstacle: ``found`` and the least ``dist`` of shell-obstacle contacts.
+
+    Obstacle ``k`` owns ``sensordata[2k : 2k + 2]``; all of it is zero while no
+    obstacle touches the shell, so the plant checks a whole physics step with one
+    ``sensordata.any()`` instead of scanning the contact list in Python.
+    """
+    if count == 0:
+        return ""
+    rows = "".join(f'<contact name="touch{k}" geom1="{SHELL_GEOM}" geom2="obstacle{k}" data="found dist" '
+                   f'reduce="mindist" num="1"/>' for k in range(count))
+    return f"<sensor>{rows}</sensor>"
+
+
 @dataclass(frozen=True)
 class TurtleBot3Burger:
     """A TurtleBot3 Burger-like differential drive (numbers and sources below).
@@ -130,6 +148,11 @@ class TurtleBot3Burger:
     kv: float = 0.05
     friction: float = 1.0
 
+    def wheel_speeds(self, v: float, omega: float) -> tuple[float, float]:
+        """Wheel-speed commands ``w_{L,R} = (v -+ omega b / 2) / r_w`` (rad/s) of a ``cmd_vel`` ``(v, omega)``."""
+        hb = 0.5 * self.track
+        return (v - omega * hb) / self.wheel_radius, (v + omega * hb) / self.wheel_radius
+
     def mjcf(self, l: float, radius: float, obstacles: list[Obstacle], timestep: float) -> str:
         """The MJCF of the robot on a floor with the obstacles; ``l`` and ``radius`` place the shell."""
         r = self.wheel_radius
@@ -168,6 +191,7 @@ class TurtleBot3Burger:
     {obstacle_bodies(obstacles)}
   </worldbody>
   <actuator>{acts}</actuator>
+  {contact_sensors(len(obstacles))}
 </mujoco>
 """
 
@@ -228,6 +252,7 @@ class Crazyflie2:
     {obstacle_bodies(obstacles)}
   </worldbody>
   <actuator>{"".join(acts)}</actuator>
+  {contact_sensors(len(obstacles))}
 </mujoco>
 """
 
@@ -249,7 +274,11 @@ class Car1_10:
       ``steer_rate = 6`` rad/s (a hobby servo's 0.17 s per 60 degrees).
     * Drive: the rear wheels are driven with equal torques (an open
       differential) ``tau = clip(k_drive (v_c - r_w w_rear), +-tau_max)`` with
-      ``k_drive = 2`` N m s/m and ``tau_max = 0.6`` N m (enough for 5 m/s^2).
+      ``k_drive = 2`` N m s/m and ``tau_max = 0.6`` N m (enough for 5 m/s^2),
+      ``w_rear`` the mean rear-wheel speed.  In MJCF: a velocity actuator on a
+      fixed tendon ``(q_L + q_R) / 2``; the servos are integrator-dynamics
+      actuators whose activation is the set-point (MuJoCo integrates both with
+      the rest of the step, no Python in the physics loop).
     """
 
     chassis_mass: float = 3.0
@@ -264,6 +293,37 @@ class Car1_10:
     k_drive: float = 2.0
     tau_max: float = 0.6
     v_limit: float = 3.0
+    #: height of the chassis' centre of mass above the wheel axles, m
+    com_height: float = 0.02
+    #: each steering knuckle: mass (kg), principal moment (kg m^2), joint damping (N m s/rad), armature
+    knuckle_mass: float = 0.02
+    knuckle_inertia: float = 1e-5
+    steer_damping: float = 0.2
+    steer_armature: float = 0.001
+
+    def ackermann(self, delta: float, wheelbase: float) -> tuple[float, float]:
+        """Left and right wheel angles ``tan(delta_{L,R}) = L tan(delta) / (L -+ (b/2) tan(delta))``, rad."""
+        hb = 0.5 * self.track
+        t = math.tan(delta)
+        return math.atan2(wheelbase * t, wheelbase - hb * t), math.atan2(wheelbase * t, wheelbase + hb * t)
+
+    def bicycle_angle(self, delta_left: float, delta_right: float, wheelbase: float) -> float:
+        """The bicycle angle of two front-wheel angles: the Ackermann split inverted and averaged, rad."""
+        hb = 0.5 * self.track
+        tl, tr = math.tan(delta_left), math.tan(delta_right)
+        return 0.5 * (math.atan2(wheelbase * tl, wheelbase + hb * tl) + math.atan2(wheelbase * tr, wheelbase - hb * tr))
+
+    def chassis_inertia(self) -> tuple[float, float, float]:
+        """Principal moments of the chassis box, kg m^2."""
+        sx, sy, sz = self.chassis_size
+        m = self.chassis_mass
+        return (m / 12 * (sy * sy + sz * sz), m / 12 * (sx * sx + sz * sz), m / 12 * (sx * sx + sy * sy))
+
+    def wheel_inertia(self) -> tuple[float, float, float]:
+        """Principal moments of a wheel (solid cylinder, spin axis second), kg m^2."""
+        r, mw = self.wheel_radius, self.wheel_mass
+        i_across = mw * (3 * r * r + self.wheel_width ** 2) / 12  # about a diameter
+        return (i_across, mw * r * r / 2, i_across)
 
     def mjcf(self, l_f: float, l_r: float, delta_max: float, radius: float, obstacles: list[Obstacle],
              timestep: float) -> str:
@@ -271,10 +331,9 @@ class Car1_10:
         r, hw = self.wheel_radius, 0.5 * self.wheel_width
         sx, sy, sz = self.chassis_size
         m = self.chassis_mass
-        inertia = (m / 12 * (sy * sy + sz * sz), m / 12 * (sx * sx + sz * sz), m / 12 * (sx * sx + sy * sy))
+        inertia = self.chassis_inertia()
         mw = self.wheel_mass
-        i_across = mw * (3 * r * r + self.wheel_width ** 2) / 12  # solid cylinder, about a diameter
-        wi = (i_across, mw * r * r / 2, i_across)
+        wi = self.wheel_inertia()
 
         def wheel(name: str) -> str:
             return (f'<joint name="{name}" type="hinge" axis="0 1 0"/>'
@@ -290,17 +349,24 @@ class Car1_10:
             parts.append(
                 f'<body name="knuckle_{side}" pos="{_f(l_f)} {_f(y)} 0">'
                 f'<joint name="steer_{side}" type="hinge" axis="0 0 1" range="-{lim} {lim}" limited="true" '
-                f'damping="0.2" armature="0.001"/>'
-                f'<inertial pos="0 0 0" mass="0.02" diaginertia="1e-5 1e-5 1e-5"/>'
+                f'damping="{_f(self.steer_damping)}" armature="{_f(self.steer_armature)}"/>'
+                f'<inertial pos="0 0 0" mass="{_f(self.knuckle_mass)}" diaginertia="{_vec([self.knuckle_inertia] * 3)}"/>'
                 f'<body name="front_{side}">{wheel("front_" + side)}</body></body>'
             )
+        # steering servos: the set-point is the actuator's activation, moved by the plant at <= steer_rate
+        # (ctrl = its rate, integrator dynamics), the torque kp (set-point - angle) (biasprm)
         acts = "".join(
-            f'<position name="steer_{side}" joint="steer_{side}" kp="{_f(self.steer_kp)}"/>'
+            f'<general name="steer_{side}" joint="steer_{side}" dyntype="integrator" actearly="true" '
+            f'actlimited="true" actrange="{_f(-1.5 * delta_max)} {_f(1.5 * delta_max)}" gaintype="fixed" gainprm="{_f(self.steer_kp)}" '
+            f'biastype="affine" biasprm="0 {_f(-self.steer_kp)} 0"/>'
             for side in ("left", "right")
-        ) + "".join(
-            f'<motor name="drive_{side}" joint="rear_{side}" ctrllimited="true" '
-            f'ctrlrange="{_f(-self.tau_max)} {_f(self.tau_max)}"/>' for side in ("left", "right")
         )
+        # rear drive: one velocity actuator on the mean rear-wheel speed (a fixed tendon of coefficients 1/2),
+        # so both wheels get the same torque tau = F / 2 = k_drive r_w (v_c / r_w - w_rear) (an open differential)
+        acts += (f'<velocity name="drive" tendon="rear_drive" kv="{_f(2.0 * self.k_drive * r)}" forcelimited="true" '
+                 f'forcerange="{_f(-2.0 * self.tau_max)} {_f(2.0 * self.tau_max)}"/>')
+        tendon = ('<tendon><fixed name="rear_drive"><joint joint="rear_left" coef="0.5"/>'
+                  '<joint joint="rear_right" coef="0.5"/></fixed></tendon>')
         return f"""<mujoco model="c3bf_car_1_10">
   <compiler angle="degree"/>
   <option timestep="{_f(timestep)}" integrator="implicitfast" gravity="0 0 -9.81"/>
@@ -308,7 +374,7 @@ class Car1_10:
     <geom name="floor" type="plane" size="0 0 0.05" contype="1" conaffinity="1" rgba="0.8 0.8 0.8 1"/>
     <body name="{ROBOT_BODY}" pos="0 0 {_f(r)}">
       <freejoint name="base"/>
-      <inertial pos="0 0 0.02" mass="{_f(m)}" diaginertia="{_vec(inertia)}"/>
+      <inertial pos="0 0 {_f(self.com_height)}" mass="{_f(m)}" diaginertia="{_vec(inertia)}"/>
       <geom name="chassis" type="box" size="{_f(sx / 2)} {_f(sy / 2)} {_f(sz / 2)}" pos="0 0 0.03"
             contype="0" conaffinity="0" mass="0" rgba="0.7 0.1 0.1 1"/>
       <geom name="{SHELL_GEOM}" type="cylinder" size="{_f(max(radius, 1e-4))} {_f(_SHELL_HALF_HEIGHT)}"
@@ -317,6 +383,51 @@ class Car1_10:
     </body>
     {obstacle_bodies(obstacles)}
   </worldbody>
+  {tendon}
   <actuator>{acts}</actuator>
+  {contact_sensors(len(obstacles))}
+</mujoco>
+"""
+
+
+@dataclass(frozen=True)
+class PointMassPuck:
+    """The point-mass models' robot: a rigid puck (2D) or ball (3D) pushed by a force along each axis.
+
+    The double integrator has no hardware; this is the nearest rigid body: a
+    body of ``mass`` (1 kg, assumed: only the response to a contact depends on
+    it) on one slide joint per axis, no gravity, no floor, one motor per axis
+    whose force is ``mass * u_i`` (``u`` clipped to the model's ``+-a_max``).
+    Its shape is the footprint shell itself (a cylinder of the model's radius in
+    2D, a sphere in 3D), so the obstacles push it on contact.
+    """
+
+    mass: float = 1.0
+
+    def mjcf(self, dim: int, radius: float, a_max: float, obstacles: list[Obstacle], timestep: float) -> str:
+        """The MJCF of the puck with the obstacles."""
+        axes = ("x", "y", "z")[:dim]
+        joints = "".join(
+            f'<joint name="{a}" type="slide" axis="{_vec(np.eye(3)[i])}"/>' for i, a in enumerate(axes)
+        )
+        shell = (f'type="cylinder" size="{_f(max(radius, 1e-4))} {_f(_SHELL_HALF_HEIGHT)}"' if dim == 2 else
+                 f'type="sphere" size="{_f(max(radius, 1e-4))}"')
+        z = PLANAR_SHELL_Z if dim == 2 else 0.0
+        acts = "".join(
+            f'<motor name="{a}" joint="{a}" gear="{_f(self.mass)}" ctrllimited="true" '
+            f'ctrlrange="{_f(-a_max)} {_f(a_max)}"/>' for a in axes
+        )
+        return f"""<mujoco model="c3bf_point_mass_{dim}d">
+  <option timestep="{_f(timestep)}" integrator="implicitfast" gravity="0 0 0"/>
+  <worldbody>
+    <body name="{ROBOT_BODY}" pos="0 0 {_f(z)}">
+      {joints}
+      <inertial pos="0 0 0" mass="{_f(self.mass)}" diaginertia="1e-3 1e-3 1e-3"/>
+      <geom name="{SHELL_GEOM}" {shell} contype="2" conaffinity="2" rgba="0.2 0.4 0.9 0.5"/>
+    </body>
+    {obstacle_bodies(obstacles)}
+  </worldbody>
+  <actuator>{acts}</actuator>
+  {contact_sensors(len(obstacles))}
 </mujoco>
 """
