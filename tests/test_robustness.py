@@ -155,7 +155,7 @@ def test_cli_restore_mode(tmp_path):
 @pytest.mark.parametrize("argv,match", [
     (["--knobs", "wind"], "--knobs: unknown name 'wind'"),
     (["--model", "bicycle", "--knobs", "l_ratio"], "l_ratio applies to"),
-    (["--model", "point2d", "--plant", "mujoco"], "expected a model with a MuJoCo robot"),
+    (["--model", "point2d", "--plant", "pybullet"], "expected a model with a PyBullet robot"),
     (["--barriers", "c3bf,nope"], "--barriers: unknown name 'nope'"),
     (["--address", "auto"], "--address: expected only with --executor ray"),
     (["--restore", "--margins", "x"], "--margins: expected comma-separated numbers"),

@@ -265,17 +265,19 @@ def _check(model: str, plant: str, samples: int, jobs: int | None, executor: str
         raise C3BFInputError(f"robustness --model: expected one of {sorted(MODEL_SPECS)}, got {model!r}")
     if plant not in available_plants():
         raise C3BFInputError(f"robustness --plant: expected one of {available_plants()}, got {plant!r}")
-    if plant == "mujoco":
+    engines = {"mujoco": ("mujoco", "physics", "MuJoCo"), "pybullet": ("pybullet", "pybullet", "PyBullet")}
+    if plant in engines:
+        import importlib
         import importlib.util
 
-        if importlib.util.find_spec("mujoco") is None:
-            raise C3BFInputError("robustness --plant mujoco: expected the optional extra 'physics' "
-                                 "(pip install 'c3bf[physics]'); mujoco is not installed")
-        from c3bf.sim.plants.mujoco import SUPPORTED_MODELS
-
-        if model not in SUPPORTED_MODELS:
-            raise C3BFInputError(f"robustness --plant mujoco: expected a model with a MuJoCo robot "
-                                 f"{sorted(set(SUPPORTED_MODELS) & set(MODEL_SPECS))}, got {model!r}")
+        module, extra, label = engines[plant]
+        if importlib.util.find_spec(module) is None:
+            raise C3BFInputError(f"robustness --plant {plant}: expected the optional extra '{extra}' "
+                                 f"(pip install 'c3bf[{extra}]'); {module} is not installed")
+        supported = importlib.import_module(f"c3bf.sim.plants.{plant}").SUPPORTED_MODELS
+        if model not in supported:
+            raise C3BFInputError(f"robustness --plant {plant}: expected a model with a {label} robot "
+                                 f"{sorted(set(supported) & set(MODEL_SPECS))}, got {model!r}")
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
         raise C3BFInputError(f"robustness --samples: expected an integer >= 1, got {samples!r}")
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
