@@ -3,12 +3,18 @@
 Sub-commands::
 
     c3bf list [--json]
-    c3bf run SCENARIO|FILE.toml [--barrier B] [--plant ideal|mujoco] [--out DIR] [--animate] [--json] [--allow-long]
+    c3bf run SCENARIO|FILE.toml [--barrier B] [--plant ideal|mujoco|pybullet] [--out DIR] [--animate] [--json]
+             [--allow-long]
     c3bf paper [--out DIR] [--jobs J] [--no-animate] [--quick] [--progress|--no-progress]
     c3bf validity [--samples N] [--seed S]
-    c3bf compare [--model M] [--barriers ...] [--samples N] [--seed S] [--jobs J] [--executor local|ray] ...
-    c3bf sweep [--model M] [--gammas 0.5,1,2] [--margins 0,0.05] [--samples N] ...
+    c3bf compare [--model M] [--barriers ...] [--samples N] [--seed S] [--jobs J] [--executor local|ray] [--bare] ...
+    c3bf sweep [--model M] [--gammas 0.5,1,2] [--margins 0,0.05] [--samples N] [--bare] ...
+    c3bf claims [--quick] [--out DIR] [--executor local|ray] [--jobs J] [--seed S]     (c3bf.study.claims_cli)
+    c3bf robustness --model M --plant P --samples N --seed S [--out DIR] [--quick]   (c3bf.cli_robustness)
     c3bf bench [--json] [--quick]
+    c3bf ros --config FILE.toml [--ros-args ...]                (c3bf.deploy.ros_cli, extra ros)
+    c3bf ros-demo --scenario NAME --duration S [--json]        (c3bf.deploy.ros_cli)
+    c3bf crazyflie-demo --fake-link [--json]                   (c3bf.deploy.crazyflie_demo)
 
 Errors in user input (scenario files, names, options, output folders) print
 one line ``c3bf: error: ...`` to stderr and exit with status 2, without a

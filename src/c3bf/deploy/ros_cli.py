@@ -4,7 +4,7 @@
 
     c3bf ros --config FILE.toml [--stats FILE.json] [--ros-args ...]
     c3bf ros-demo [--scenario NAME] [--duration S] [--time-scale X] [--kill-odometry-at S]
-                  [--plant ideal|mujoco] [--out DIR] [--json]
+                  [--plant ideal|mujoco|pybullet] [--out DIR] [--json]
 """
 
 from __future__ import annotations
