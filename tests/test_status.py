@@ -138,6 +138,7 @@ def test_a_wrong_optimal_answer_is_not_reported_optimal():
 
 def test_the_filter_verifies_its_solver(monkeypatch):
     filt = c3bf.SafetyFilter(c3bf.make_model("unicycle"))
+    filt._compiled = None  # the Python QP stage's check (the compiled call's: tests/test_compiled_limits.py)
     obs = [Obstacle(center=[1.5, 0.0], radius=0.5, velocity=[-1.0, 0.0]), Obstacle(center=[1.5, 1.0], radius=0.3)]
     ur = np.array([1.0, 0.0])
     monkeypatch.setattr(filt._solver.active_set, "solve", lambda u_ref, A, b: (list(u_ref), "optimal"))

@@ -38,8 +38,11 @@ import math
 import numpy as np
 from numba import njit
 
+from c3bf._numba import limits
 from c3bf._numba import qp as compiled_qp
 from c3bf.batch import _kernels as rows
+from c3bf.filter.info import ACTIVE_TOL, LG_NOISE_REL, MAGNITUDE_MAX, MODIFIED_TOL
+from c3bf.qp.scaling import ROW_SCALE_MAX
 
 #: model kinds (0-2 as :class:`c3bf.batch.filter.ModelKind`)
 UNICYCLE, BICYCLE, POINT2D, POINT3D, QUADROTOR = rows.UNICYCLE, rows.BICYCLE, rows.POINT2D, 3, 4
@@ -56,13 +59,15 @@ ACTIVE_SET, CLOSED_FORM = 8, 16
 MODIFIED = 32
 
 # layout of the constants vector
-_MK, _MP, _BK, _BP, _GAM, _RR, _MG, _AXES, _PROJ, _RELAXED, _WDIAG, _LVC, _M, _D, _CONSTS = range(15)
+_MK, _MP, _BK, _BP, _GAM, _RR, _MG, _AXES, _PROJ, _RELAXED, _WDIAG, _LVC, _M, _D, _OFF_U, _OFF_L, _CONSTS = range(17)
 _NCONSTS = 13  # the length of c3bf.batch.filter._numba_consts (checked in pack_constants)
-_BASE = _CONSTS + _NCONSTS  # then lo (m), hi (m), W (m*m), model extras
+_BASE = _CONSTS + _NCONSTS  # then lo (m), hi (m), W (m*m), model extras; umin (m), umax (m) at _OFF_U; limits at _OFF_L
 
 #: columns of the terms buffer (then Lg_h (m), dh/dp (d), dh/dv (d), p (d), v (d))
 T_H, T_LF, T_B, T_FLAGS, T_R, T_RES = range(6)
 T_LG = 6
+#: columns of the limit buffer: the residual ``A_l u - b_l`` and ``b_l`` of each limit row (model order)
+L_RES, L_B = 0, 1
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
@@ -71,13 +76,24 @@ def pack_constants(model_kind: int, model_param: float, barrier_kind: int, barri
                    robot_radius: float, margin: float, needs_axes: bool, projects: bool, relaxed: bool,
                    w_diag: bool, compiled_fallback: bool, m: int, d: int,
                    consts: np.ndarray, lo: np.ndarray, hi: np.ndarray, W: np.ndarray,
-                   extras: np.ndarray) -> np.ndarray:
-    """The per-filter constants of :func:`filter_one` in one float vector (layout in the module source)."""
-    head = [model_kind, model_param, barrier_kind, barrier_param, gamma, robot_radius, margin, float(needs_axes),
-            float(projects), float(relaxed), float(w_diag), float(compiled_fallback), m, d]
+                   extras: np.ndarray, umin: np.ndarray | None = None, umax: np.ndarray | None = None,
+                   limits: np.ndarray | None = None) -> np.ndarray:
+    """The per-filter constants of :func:`filter_one` in one float vector (layout in the module source).
+
+    ``lo, hi`` the QP's box (``+-INF`` for a missing bound), ``umin, umax`` the input bounds as given
+    (``+-inf``; default ``lo, hi``) that the final status check uses, ``limits`` the packed limit rows
+    (:func:`c3bf._numba.limits.pack_limits`; default none).
+    """
+    umin = lo if umin is None else umin
+    umax = hi if umax is None else umax
+    limits = np.zeros(1) if limits is None else limits
     if consts.shape != (_NCONSTS,):  # the kernel reads the constants at fixed offsets
         raise ValueError(f"pack_constants: expected {_NCONSTS} kernel constants, got {consts.shape[0]}")
-    parts = [np.array(head, dtype=float), consts, lo, hi, W.reshape(-1), extras]
+    off_u = _BASE + 2 * m + m * m + extras.shape[0]
+    off_l = off_u + 2 * m
+    head = [model_kind, model_param, barrier_kind, barrier_param, gamma, robot_radius, margin, float(needs_axes),
+            float(projects), float(relaxed), float(w_diag), float(compiled_fallback), m, d, off_u, off_l]
+    parts = [np.array(head, dtype=float), consts, lo, hi, W.reshape(-1), extras, umin, umax, limits]
     return np.ascontiguousarray(np.concatenate(parts), dtype=float)
 
 
@@ -220,17 +236,43 @@ def closed_form_into(w, u_ref, a, b, lo, hi, u, ts):
 
 
 @njit(**_JIT)
-def filter_one(P, x, u_ref, obs, u, T):
-    """One filter step: writes ``u`` (m,) and the terms of the ``N = obs.shape[0]`` obstacles into ``T``.
+def _row_scale(G, g, j, m, Gs, gs):
+    """Row ``j`` of ``G u >= g`` into ``Gs, gs``, divided by a power of two near its size when it is larger than
+    ``ROW_SCALE_MAX`` (the rule of :func:`c3bf.qp.scaling.rescale_rows`; the scaling itself is exact)."""
+    s = abs(g[j])
+    for q in range(m):
+        if abs(G[j, q]) > s:
+            s = abs(G[j, q])
+    f = 1.0
+    if s > ROW_SCALE_MAX and math.isfinite(s):
+        f = math.ldexp(1.0, -math.frexp(s)[1])
+    for q in range(m):
+        Gs[j, q] = G[j, q] * f
+    gs[j] = g[j] * f
+
+
+@njit(**_JIT)
+def filter_one(P, x, u_ref, obs, u, T, LR):
+    """One filter step: writes ``u`` (m,), the terms of the ``N = obs.shape[0]`` obstacles into ``T`` and
+    the limit rows' residuals into ``LR``.
 
     ``obs`` row ``j``: centre (d), velocity (d), radius before inflation (the enclosing radius of an
     unprojected cylinder), then the semi-axes (d) if the barrier reads them, then the unit axis (d;
     zeros: no projection) if the barrier projects cylinders.  ``T`` row ``j``: ``h, L_f h, b, flags,
-    r, residual, L_g h (m), dh/dp (d), dh/dv (d), p (d), v (d)``.  Returns a code: OPTIMAL,
-    INFEASIBLE (the closed form's infeasible answer, or an ``optimal`` answer violating a constraint by
-    more than ``FEAS_TOL (1 + |b_j|)``), ERROR (non-finite ``u``; replaced by ``clip(u_ref)``), each
-    plus ACTIVE_SET or CLOSED_FORM when a QP was solved (one obstacle and diagonal ``W``: the closed
-    form), plus MODIFIED when ``u != u_ref``; or NEEDS_CALLER, DEFER (module docstring).
+    r, residual, L_g h (m), dh/dp (d), dh/dv (d), p (d), v (d)``; ``LR`` row ``l``: ``A_l u - b_l, b_l``
+    of the model's limit rows (:mod:`c3bf._numba.limits`).
+
+    The QP stage follows :class:`c3bf.filter.single._StepSolver` step for step:
+    :func:`c3bf.filter.info.prepare_terms` (rounding-noise ``L_g h`` entries set to 0; a non-finite or
+    overflowing term hands the step back), the limit rows split into a tightened box and QP rows
+    (``_StepSolver.limit_data``), the closed form (one obstacle, diagonal ``W``, no general limit row)
+    or the compiled QP on the rows scaled as :func:`c3bf.qp.scaling.rescale_rows`, then
+    :func:`c3bf.filter.info.finish_step`'s rule (never NaN; a move within ``MODIFIED_TOL`` of
+    ``clip(u_ref)`` undone when that verifies; ``"optimal"`` only if every residual is within
+    ``FEAS_TOL (1 + |b_j| + sum |L_g h_ji u_i|)`` and ``u`` inside the bounds) and the limit check
+    (a violated limit row makes an optimal step infeasible).  Returns a code: OPTIMAL, INFEASIBLE,
+    ERROR, each plus ACTIVE_SET or CLOSED_FORM when a QP was solved, plus MODIFIED when ``u != u_ref``;
+    or NEEDS_CALLER, DEFER (module docstring).
     """
     m = int(P[_M])
     d = int(P[_D])
@@ -247,6 +289,10 @@ def filter_one(P, x, u_ref, obs, u, T):
     hi = P[_BASE + m:_BASE + 2 * m]
     W = P[_BASE + 2 * m:_BASE + 2 * m + m * m].reshape((m, m))
     extras = _BASE + 2 * m + m * m
+    off_u = int(P[_OFF_U])
+    umin = P[off_u:off_u + m]
+    umax = P[off_u + m:off_u + 2 * m]
+    LV = P[int(P[_OFF_L]):]
     pos = np.empty(d)
     vel = np.empty(d)
     a0 = np.empty(d)
@@ -275,6 +321,7 @@ def filter_one(P, x, u_ref, obs, u, T):
     for q in range(m):
         if not math.isfinite(u_ref[q]):
             finite = False
+    usable = True
     for j in range(N):
         for k in range(obs.shape[1]):
             if not math.isfinite(obs[j, k]):
@@ -308,6 +355,7 @@ def filter_one(P, x, u_ref, obs, u, T):
             T[j, o_hv + k] = hv[k]
         lf = lf - la
         gmax = 0.0
+        gsum = 0.0
         for q in range(m):
             gv = 0.0
             for k in range(d):
@@ -319,12 +367,27 @@ def filter_one(P, x, u_ref, obs, u, T):
                     gp += hp[k] * BP[k, q]
                 gq = gq - gp
             G[j, q] = gq
-            T[j, T_LG + q] = gq
+            gsum += gq
             if abs(gq) > gmax:
                 gmax = abs(gq)
         if gmax <= noin * (sc + 1e-300):
             fl |= 8
         bj = -(lf + gamma * hh)
+        # c3bf.filter.info.prepare_terms: refuse non-finite or overflowing terms, zero the rounding noise
+        if not (hh + lf + bj + gmax) * 0.0 == 0.0 or not gsum * 0.0 == 0.0:
+            usable = False
+        else:
+            big = abs(r) > MAGNITUDE_MAX
+            for k in range(d):
+                if abs(T[j, o_p + k]) > MAGNITUDE_MAX or abs(T[j, o_v + k]) > MAGNITUDE_MAX:
+                    big = True
+            if big:
+                usable = False
+        thr = LG_NOISE_REL * gmax
+        for q in range(m):
+            if 0.0 < abs(G[j, q]) <= thr:
+                G[j, q] = 0.0
+            T[j, T_LG + q] = G[j, q]
         g[j] = bj
         T[j, T_H] = hh
         T[j, T_LF] = lf
@@ -333,26 +396,57 @@ def filter_one(P, x, u_ref, obs, u, T):
         T[j, T_R] = r
     if not finite:
         return DEFER
-    if N == 0:
+    if not usable:  # refused (status "error"): the QP stage reports it with the terms as given
+        return NEEDS_CALLER
+    # the limit rows, split as _StepSolver.limit_data: a tightened box lo2, hi2 and the QP rows RA u >= Rb
+    LA = np.zeros((limits.MAX_ROWS, m))
+    Lb = np.zeros(limits.MAX_ROWS)
+    L = limits.limit_rows_into(LV, x, vel, a0, BV, P[extras + 14:extras + 17], P[extras + 17:extras + 20], LA, Lb)
+    lo2 = np.empty(m)
+    hi2 = np.empty(m)
+    RA = np.empty((limits.MAX_ROWS, m))
+    Rb = np.empty(limits.MAX_ROWS)
+    n_lim = 0
+    n_gen = 0
+    if L > 0:
+        n_lim, n_gen = limits.tighten_into(LA, Lb, L, umin, umax, lo2, hi2, RA, Rb)
+    else:
+        for q in range(m):
+            lo2[q] = lo[q]
+            hi2[q] = hi[q]
+    solver = 0
+    if N == 0 and n_gen == 0:
         code = OPTIMAL
         for q in range(m):
-            u[q] = min(max(u_ref[q], lo[q]), hi[q])
-            if u[q] != u_ref[q]:
-                code = OPTIMAL + MODIFIED
-        return code
-    if P[_RELAXED] != 0.0:
+            if L > 0:
+                u[q] = min(max(u_ref[q], lo2[q]), hi2[q])
+            else:
+                u[q] = min(max(u_ref[q], umin[q]), umax[q])
+    elif P[_RELAXED] != 0.0:
         return NEEDS_CALLER
-    if N == 1 and P[_WDIAG] != 0.0:  # the closed form, as the QP stage (its infeasible answer included)
+    elif N == 1 and P[_WDIAG] != 0.0 and n_gen == 0:  # the closed form, as the QP stage (its infeasible answer too)
         w = np.empty(m)
         for q in range(m):
             w[q] = W[q, q]
-        code = closed_form_into(w, u_ref, G[0], g[0], lo, hi, u, np.empty(2 * m))
+        code = closed_form_into(w, u_ref, G[0], g[0], lo2, hi2, u, np.empty(2 * m))
+        solver = CLOSED_FORM
     else:
-        mult = np.empty(N)
-        st = compiled_qp.solve_qp_into(W, u_ref, G[:N], g[:N], lo, hi, consts[rows._LV_FREL],
-                                       consts[rows._LV_DEP], rows._lv_max_iter(N, m), u, mult)
-        if st == INFEASIBLE and P[_LVC] != 0.0:  # fallback="exact": the compiled least-violating input
-            st = compiled_qp.least_violation_into(W, u_ref, G[:N], g[:N], lo, hi, consts[rows._LV_FREL],
+        K = N + n_lim
+        Gs = np.empty((K, m))
+        gs = np.empty(K)
+        for j in range(N):
+            _row_scale(G, g, j, m, Gs, gs)
+        for j in range(n_lim):
+            for q in range(m):
+                Gs[N + j, q] = RA[j, q]
+            gs[N + j] = Rb[j]
+        mult = np.empty(K)
+        st = compiled_qp.solve_qp_into(W, u_ref, Gs, gs, lo, hi, consts[rows._LV_FREL],
+                                       consts[rows._LV_DEP], rows._lv_max_iter(K, m), u, mult)
+        solver = ACTIVE_SET
+        if st == INFEASIBLE and P[_LVC] != 0.0 and N > 0 and n_gen == 0:
+            # fallback="exact": the compiled least-violating input of the obstacle rows in the tightened box
+            st = compiled_qp.least_violation_into(W, u_ref, Gs[:N], gs[:N], lo2, hi2, consts[rows._LV_FREL],
                                                   consts[rows._LV_DEP], rows._lv_max_iter(N, m), u)
             if st != INFEASIBLE:
                 return NEEDS_CALLER
@@ -370,21 +464,60 @@ def filter_one(P, x, u_ref, obs, u, T):
             return NEEDS_CALLER
         else:
             code = OPTIMAL
-    solver = CLOSED_FORM if N == 1 and P[_WDIAG] != 0.0 else ACTIVE_SET
+    # c3bf.filter.info.finish_step, in the same operations
+    ftol = consts[rows._FTOL]
+    ok = True
     for q in range(m):
         if not math.isfinite(u[q]):
-            code = ERROR
-    if code == ERROR:
+            ok = False
+    if not ok:  # never hand NaN to an actuator
+        code = ERROR
         for q in range(m):
-            u[q] = min(max(u_ref[q], lo[q]), hi[q])
-    ftol = consts[rows._FTOL]
+            u[q] = min(max(u_ref[q], umin[q]), umax[q])
+    differs = False
+    near = True
+    for q in range(m):
+        uc = min(max(u_ref[q], umin[q]), umax[q])
+        if u[q] != uc:
+            differs = True
+        if not abs(u[q] - uc) <= MODIFIED_TOL * (1.0 + abs(uc)):
+            near = False
+    if differs and near:
+        for j in range(N):
+            res = 0.0
+            mag = 0.0
+            for q in range(m):
+                e = G[j, q] * min(max(u_ref[q], umin[q]), umax[q])
+                res += e
+                mag += abs(e)
+            if not res - g[j] >= -(ftol * ((1.0 + abs(g[j])) + mag)):
+                near = False
+        if near:
+            for q in range(m):
+                u[q] = min(max(u_ref[q], umin[q]), umax[q])
+    inside = True
+    for q in range(m):
+        if not (umin[q] <= u[q] <= umax[q]):
+            inside = False
     for j in range(N):
         res = 0.0
+        mag = 0.0
         for q in range(m):
-            res += G[j, q] * u[q]
+            e = G[j, q] * u[q]
+            res += e
+            mag += abs(e)
         res = res - g[j]
         T[j, T_RES] = res
-        if code == OPTIMAL and -res > ftol * (1.0 + abs(g[j])):
+        if code == OPTIMAL and not (inside and res >= -(ftol * ((1.0 + abs(g[j])) + mag))):
+            code = INFEASIBLE
+    for l in range(L):  # the limit rows as the model gives them: a violated one makes the step infeasible
+        rl = 0.0
+        for q in range(m):
+            rl += LA[l, q] * u[q]
+        rl = rl - Lb[l]
+        LR[l, L_RES] = rl
+        LR[l, L_B] = Lb[l]
+        if code == OPTIMAL and rl <= ACTIVE_TOL * (1.0 + abs(Lb[l])) and -rl > ftol * (1.0 + abs(Lb[l])):
             code = INFEASIBLE
     for q in range(m):
         if u[q] != u_ref[q]:

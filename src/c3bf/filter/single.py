@@ -42,8 +42,8 @@ from c3bf._checks import MAX_OBSTACLES, count_at_most, obstacle_tuple
 from c3bf.barriers.base import FLAG_ENCLOSED, FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, LieBatch, paired, stack_obstacles
 from c3bf.filter.config import FilterConfig
 from c3bf.filter.info import (
-    ACTIVE_TOL, FEAS_TOL, LG_NOISE_REL, MAGNITUDE_MAX, FilterInfo, ObstacleTerms, finish_step, new_info,
-    prepare_terms, within_modified_tol,
+    ACTIVE_TOL, FEAS_TOL, FilterInfo, ObstacleTerms, finish_step, new_info,
+    prepare_terms,
 )
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
@@ -694,6 +694,13 @@ class _CompiledInfo(FilterInfo):
     def constraint_residuals(self) -> tuple:  # type: ignore[override]
         return tuple(self._T[:, 5].tolist())
 
+    @cached_property
+    def limits_active(self) -> tuple:  # type: ignore[override]
+        """The limit rows holding with equality or violated (``A_l u - b_l <= ACTIVE_TOL (1 + |b_l|)``)."""
+        if self._L is None:
+            return ()
+        return tuple(name for name, (rl, bl) in zip(self._names, self._L.tolist()) if rl <= ACTIVE_TOL * (1.0 + abs(bl)))
+
 
 def _terms_of(T: np.ndarray, m: int, d: int) -> tuple:
     """ObstacleTerms per row of a compiled terms buffer ``T`` (N, 6 + m + 4 d)."""
@@ -733,9 +740,14 @@ class _CompiledPath:
         from c3bf.models.unicycle import Unicycle
 
         bar = _numba_barrier(config.barrier)
-        if bar is None or config.limits is not None:  # the kernel has no state-limit rows: the float path
+        if bar is None:
             return None
+        from c3bf._numba import limits as compiled_limits
         from c3bf._numba import single as kernel
+
+        packed = compiled_limits.pack_limits(config.model, config.limits)
+        if packed is None:  # a limit set the kernel does not know by name: the float path keeps every row
+            return None
 
         model, t = config.model, type(config.model)  # exact classes: a subclass may change point()
         extras = np.zeros(0)
@@ -751,10 +763,12 @@ class _CompiledPath:
             kind, param, extras = kernel.QUADROTOR, 0.0, kernel.quadrotor_extras(model)
         else:
             return None
-        return cls(config, solver, kernel, kind, param, int(bar[0]), float(bar[1]), extras, _numba_consts(None))
+        return cls(config, solver, kernel, kind, param, int(bar[0]), float(bar[1]), extras, _numba_consts(None),
+                   packed)
 
     def __init__(self, config: FilterConfig, solver: _StepSolver, kernel: Any, kind: int, param: float,
-                 barrier_kind: int, barrier_param: float, extras: np.ndarray, consts: np.ndarray) -> None:
+                 barrier_kind: int, barrier_param: float, extras: np.ndarray, consts: np.ndarray,
+                 limits: tuple[np.ndarray, tuple[str, ...]]) -> None:
         model, barrier = config.model, config.barrier
         m, d = model.m, model.dim
         self.solver, self.kernel, self.run = solver, kernel, kernel.filter_one
@@ -772,28 +786,14 @@ class _CompiledPath:
                                        config.margin, self.needs_axes, self.projects, config.slack_penalty is not None,
                                        config.w_diag is not None, config.least_violation is solve_least_violation_auto,
                                        m, d, consts, lo, hi,
-                                       np.asarray(config.W, dtype=float), extras)
+                                       np.asarray(config.W, dtype=float), extras,
+                                       np.asarray(config.u_min, dtype=float), np.asarray(config.u_max, dtype=float),
+                                       limits[0])
+        self.limit_names = limits[1]
+        self.n_limits = len(limits[1])
         self.T = np.empty((MAX_OBSTACLES, 6 + m + 4 * d))
+        self.LR = np.empty((4, 2))  # c3bf._numba.limits.MAX_ROWS rows: residual, b
         self.empty = np.empty((0, self.cols))
-
-    def _needs_stage(self, T: np.ndarray) -> bool:
-        """Whether the kernel's step must go through the shared QP stage's rules (:func:`prepare_terms`):
-        an ``L_g h`` entry of rounding-noise size (``0 < |a| <= LG_NOISE_REL max |L_g h_j|``), or a
-        non-finite or overflowing term (``|p|, |v|, r > MAGNITUDE_MAX``).  Python floats: a handful of
-        obstacles costs less than the NumPy calls would."""
-        m, d = self.m, self.d
-        o = 6 + m
-        for row in T.tolist():
-            lg = [abs(a) for a in row[6:o]]
-            thr = LG_NOISE_REL * max(lg)
-            for a in lg:
-                if 0.0 < a <= thr:
-                    return True
-            if not sum(row[:o]) * 0.0 == 0.0:  # a non-finite term (or a sum that overflows: also refused)
-                return True
-            if abs(row[4]) > MAGNITUDE_MAX or max(map(abs, row[o + 2 * d:o + 4 * d])) > MAGNITUDE_MAX:
-                return True
-        return False
 
     def _row(self, ob: Obstacle) -> list:
         row = ob.center.tolist() + ob.velocity.tolist()
@@ -836,25 +836,25 @@ class _CompiledPath:
             return None
         if arr.ndim != 2 or arr.shape[1] != self.cols or arr.dtype is not _F64:
             return None
+        return self.finish(xa, ua, arr, t0)
+
+    def finish(self, xa: np.ndarray, ua: np.ndarray, arr: np.ndarray, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
+        """Run the kernel on packed obstacle rows ``arr`` (N, cols) and build ``(u, info)``, or None (defer)."""
         N = arr.shape[0]
         u = np.empty(self.m)
         T = self.T
-        code = self.run(self.P, xa, ua, arr, u, T)
+        code = self.run(self.P, xa, ua, arr, u, T, self.LR)
         if code == 5:  # DEFER
             return None
-        if code == 4:  # NEEDS_CALLER
-            return self.solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0)
-        if N and self._needs_stage(T[:N]):  # noise rows, overflowing or non-finite terms: the shared rules
-            return self.solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0)
-        if code >= 32:  # modified: a move within MODIFIED_TOL of clip(u_ref) is decided by finish_step's rule
-            solver = self.solver
-            uc = [min(max(e, lo), hi) for e, lo, hi in zip(ua.tolist(), solver.umin, solver.umax)]
-            if within_modified_tol(u.tolist(), uc):
-                return solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0)
+        solver = self.solver
+        if code == 4:  # NEEDS_CALLER: the shared QP stage, with the terms the kernel wrote
+            lim = None if solver.limits is None else solver.limit_data(xa)
+            return solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0, lim)
         info = object.__new__(_CompiledInfo)
         object.__setattr__(info, "__dict__", {
             "status": _LABELS[code & 7], "modified": code >= 32, "solver": _SOLVERS[(code >> 3) & 3],
             "solve_time_s": time.perf_counter() - t0, "m": self.m, "d": self.d, "_T": T[:N].copy(),
+            "_L": self.LR[:self.n_limits].copy() if self.n_limits else None, "_names": self.limit_names,
         })
         return u, info
 
@@ -869,10 +869,7 @@ def _float_array(value: Any, size: int) -> np.ndarray | None:
         if value.dtype is _F64 and value.shape == (size,):
             return value if value.flags.c_contiguous else np.ascontiguousarray(value)
         return None
-    if (type(value) is list or type(value) is tuple) and len(value) == size:
-        try:
-            arr = np.array(value, dtype=float)
-        except (TypeError, ValueError):
-            return None
-        return arr if arr.shape == (size,) else None
+    if type(value) is list or type(value) is tuple:
+        out = _floats(value, size)  # bools, strings and complex numbers: the strict checker decides
+        return None if out is None else np.array(out)
     return None

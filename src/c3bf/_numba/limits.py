@@ -1,0 +1,203 @@
+"""Compiled (numba) state-limit rows of the models: the twin of :meth:`c3bf.models.base.Model.limit_rows`.
+
+Each built-in model's limit barriers ``h_l`` give one CBF row ``L_g h_l u >= -(L_f h_l + k h_l)``
+(``k`` the limit gain, 1/s; docs/validity.md, "Speed and state limits"):
+
+* states that integrate one input (unicycle ``v``, ``omega``; bicycle ``v``; bicycle-steer ``v``,
+  ``delta``), kept in ``[lo, hi]`` (:func:`c3bf.models.base.interval_rows`):
+  ``-u_i >= -k (hi - s)`` and ``u_i >= -k (s - lo)``;
+* point masses, ``h = (v_max^2 - |v|^2) / (2 v_max)``: ``-(v^T / v_max) u >= -k h``;
+* the quadrotor, ``h = v_max - |v_v|_eps_v - l |(omega_x, omega_y)|_eps_w``:
+  ``A = -n_v^T B_v - l n_w^T (I^-1 M)_xy``, ``b = n_v^T a_0 + l n_w^T d_0,xy - k h``
+  (:meth:`c3bf.models.quadrotor.Quadrotor.limit_rows`).
+
+:func:`pack_limits` packs a model's limit values into one float vector once per filter, and only
+for a limit set this module knows *by name* (the exact model class, the row names
+:meth:`~c3bf.models.base.Model.limit_rows` returns and the limit keys): any other set (a new limit
+added to a model, a subclass) returns None and the caller keeps the Python path, so no row is ever
+dropped.  :func:`limit_rows_into` writes the rows at one state; :func:`tighten_into` splits them as
+:meth:`c3bf.filter.single._StepSolver.limit_data` does.  Tested row by row against
+``Model.limit_rows`` (tests/test_compiled_limits.py).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from c3bf.qp.result import INF
+
+#: limit kinds (the first entry of the packed vector)
+NONE, INTERVAL, SPEED, QUADROTOR = 0, 1, 2, 3
+#: largest number of limit rows of a built-in model
+MAX_ROWS = 4
+
+_JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+
+#: the limit sets known here: model class name -> (row names, limit keys, interval items (state, input, lo key, hi key))
+_KNOWN = {
+    "Unicycle": (("v_max", "v_rev", "omega_max", "omega_min"), {"v_max", "v_rev", "omega_max", "gain"},
+                 ((3, 0, "-v_rev", "v_max"), (4, 1, "-omega_max", "omega_max"))),
+    "Bicycle": (("v_max", "v_min"), {"v_max", "v_min", "gain"}, ((3, 0, "v_min", "v_max"),)),
+    "BicycleExact": (("v_max", "v_min"), {"v_max", "v_min", "gain"}, ((3, 0, "v_min", "v_max"),)),
+    "BicycleSteer": (("v_max", "v_min", "delta_max", "delta_min"), {"v_max", "v_min", "delta_max", "gain"},
+                     ((3, 0, "v_min", "v_max"), (4, 1, "-delta_max", "delta_max"))),
+    "PointMass2D": (("v_max",), {"v_max", "gain"}, None),
+    "PointMass3D": (("v_max",), {"v_max", "gain"}, None),
+    "Quadrotor": (("v_max",), {"v_max", "gain"}, None),
+}
+
+
+def _value(values: dict, key: str) -> float:
+    return -float(values[key[1:]]) if key.startswith("-") else float(values[key])
+
+
+def pack_limits(model: Any, values: dict[str, float] | None) -> tuple[np.ndarray, tuple[str, ...]] | None:
+    """``(vector, names)`` of the compiled limit rows of ``model`` for the limit ``values``, or None.
+
+    ``values`` None (limits off) gives ``([NONE], ())``.  None when the model's limit set is not one
+    this module knows by name (see module docstring): the caller then keeps the Python path.
+    """
+    if values is None:
+        return np.array([float(NONE)]), ()
+    from c3bf.models import bicycle, bicycle_steer, point_mass, quadrotor, unicycle
+
+    classes = {"Unicycle": unicycle.Unicycle, "Bicycle": bicycle.Bicycle, "BicycleExact": bicycle.BicycleExact,
+               "BicycleSteer": getattr(bicycle_steer, "BicycleSteer", None),
+               "PointMass2D": point_mass.PointMass2D, "PointMass3D": point_mass.PointMass3D,
+               "Quadrotor": quadrotor.Quadrotor}
+    name = type(model).__name__
+    if name not in _KNOWN or classes.get(name) is not type(model):  # exact classes: a subclass may add limits
+        return None
+    names, keys, items = _KNOWN[name]
+    if set(values) != keys:
+        return None
+    try:
+        got = model.limit_rows(np.zeros(model.n), values).names
+    except Exception:  # noqa: BLE001 - any surprise: the Python path decides
+        return None
+    if tuple(got) != names:
+        return None
+    gain = float(values["gain"])
+    if items is not None:
+        vec = [float(INTERVAL), float(len(items)), gain]
+        for s, i, lo, hi in items:
+            vec += [float(s), float(i), _value(values, lo), _value(values, hi)]
+    elif name == "Quadrotor":
+        vec = [float(QUADROTOR), float(values["v_max"]), gain, float(model.params.l), quadrotor.LIMIT_EPS_V,
+               quadrotor.LIMIT_EPS_W]
+        vec += np.asarray(model._Iinv_M[:2], dtype=float).reshape(-1).tolist()
+    else:
+        vec = [float(SPEED), float(values["v_max"]), gain, float(model.dim)]
+    return np.array(vec, dtype=float), names
+
+
+@njit(**_JIT)
+def limit_rows_into(V, x, vel, a0, BV, I0, Iinv0, LA, Lb):
+    """The limit rows ``LA u >= Lb`` at state ``x`` (rows 0..L-1 of ``LA`` (MAX_ROWS, m), ``Lb``); returns ``L``.
+
+    ``V`` the packed vector of :func:`pack_limits`; ``vel``, ``a0``, ``BV`` the reference-point
+    velocity, drift acceleration and input map (quadrotor only, from the kernel's kinematics);
+    ``I0``, ``Iinv0`` the quadrotor's inertia diagonal and its inverse (3, quadrotor only).
+    """
+    kind = int(V[0])
+    m = LA.shape[1]
+    if kind == INTERVAL:
+        n_items = int(V[1])
+        gain = V[2]
+        for j in range(n_items):
+            s = x[int(V[3 + 4 * j])]
+            i = int(V[4 + 4 * j])
+            lo, hi = V[5 + 4 * j], V[6 + 4 * j]
+            for q in range(m):
+                LA[2 * j, q] = 0.0
+                LA[2 * j + 1, q] = 0.0
+            LA[2 * j, i] = -1.0
+            LA[2 * j + 1, i] = 1.0
+            Lb[2 * j] = -gain * (hi - s)
+            Lb[2 * j + 1] = -gain * (s - lo)
+        return 2 * n_items
+    if kind == SPEED:
+        vmax, gain, d = V[1], V[2], int(V[3])
+        vv = 0.0
+        for k in range(d):
+            vk = x[d + k]
+            vv += vk * vk
+        h = (vmax * vmax - vv) / (2.0 * vmax)
+        for k in range(d):
+            LA[0, k] = -x[d + k] / vmax
+        Lb[0] = -gain * h
+        return 1
+    if kind == QUADROTOR:
+        vmax, gain, l, eps_v, eps_w = V[1], V[2], V[3], V[4], V[5]
+        nv_norm = math.sqrt((vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2]) + eps_v * eps_v)
+        w0, w1, w2 = x[9], x[10], x[11]
+        nw_norm = math.sqrt((w0 * w0 + w1 * w1) + eps_w * eps_w)
+        nv0, nv1, nv2 = vel[0] / nv_norm, vel[1] / nv_norm, vel[2] / nv_norm
+        nw0, nw1 = w0 / nw_norm, w1 / nw_norm
+        h = vmax - nv_norm - l * nw_norm
+        b0, b1, b2 = I0[0] * w0, I0[1] * w1, I0[2] * w2  # d_0 = -I^-1 (omega x I omega), its x, y entries
+        d0 = -Iinv0[0] * (w1 * b2 - w2 * b1)
+        d1 = -Iinv0[1] * (w2 * b0 - w0 * b2)
+        for q in range(m):
+            LA[0, q] = -(nv0 * BV[0, q] + nv1 * BV[1, q] + nv2 * BV[2, q]) - l * (nw0 * V[6 + q] + nw1 * V[6 + m + q])
+        Lb[0] = (nv0 * a0[0] + nv1 * a0[1] + nv2 * a0[2]) + l * (nw0 * d0 + nw1 * d1) - gain * h
+        return 1
+    return 0
+
+
+@njit(**_JIT)
+def tighten_into(LA, Lb, L, umin, umax, lo, hi, RA, Rb):
+    """Split the ``L`` limit rows as :meth:`c3bf.filter.single._StepSolver.limit_data`: returns ``(n_rows, n_gen)``.
+
+    A row with one coefficient ``+-1`` (``u_i >= c`` / ``u_i <= c``) tightens the box ``lo, hi``
+    (from ``umin, umax``), its value first clipped to the input bounds so the box never empties; the
+    QP rows ``RA u >= Rb`` are those rows (with their clipped values), then the other ("general")
+    rows.  Infinite box entries become ``+-INF``.
+    """
+    m = LA.shape[1]
+    for q in range(m):
+        lo[q] = umin[q]
+        hi[q] = umax[q]
+    n = 0
+    for j in range(L):
+        nz = 0
+        iq = -1
+        for q in range(m):
+            if LA[j, q] != 0.0:
+                nz += 1
+                iq = q
+        if nz == 1 and abs(LA[j, iq]) == 1.0:
+            if LA[j, iq] > 0.0:
+                val = min(Lb[j], umax[iq])
+                lo[iq] = max(lo[iq], val)
+                Rb[n] = val
+            else:
+                val = max(-Lb[j], umin[iq])
+                hi[iq] = min(hi[iq], val)
+                Rb[n] = -val
+            for q in range(m):
+                RA[n, q] = LA[j, q]
+            n += 1
+    n_single = n
+    for j in range(L):
+        nz = 0
+        iq = -1
+        for q in range(m):
+            if LA[j, q] != 0.0:
+                nz += 1
+                iq = q
+        if not (nz == 1 and abs(LA[j, iq]) == 1.0):
+            for q in range(m):
+                RA[n, q] = LA[j, q]
+            Rb[n] = Lb[j]
+            n += 1
+    for q in range(m):
+        if not math.isfinite(lo[q]):
+            lo[q] = -INF
+        if not math.isfinite(hi[q]):
+            hi[q] = INF
+    return n, n - n_single

@@ -1,0 +1,178 @@
+"""Compiled state-limit rows (c3bf._numba.limits) and the compiled single call with limits on (the default).
+
+The compiled rows equal ``Model.limit_rows`` row by row; their split equals ``_StepSolver.limit_data``;
+the compiled single call with limits gives the reference path's u, status, ``limits_active`` and
+``modified``; a limit set the kernel does not know by name keeps the Python path (no row is dropped).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import c3bf
+from c3bf import Obstacle, SafetyFilter
+from c3bf.models.base import LimitRows
+from c3bf.models.unicycle import Unicycle
+
+pytest.importorskip("numba", reason="the compiled limit rows need numba")
+
+from c3bf._numba import limits as compiled  # noqa: E402
+
+ROW_MODELS = ("unicycle", "bicycle", "bicycle-exact", "bicycle-steer", "point2d", "point3d", "quadrotor")
+CALL_MODELS = ("unicycle", "bicycle", "bicycle-exact", "point2d", "point3d", "quadrotor")
+
+
+def _state(rng, model):
+    x = rng.normal(size=model.n) * 0.8
+    if model.name == "quadrotor":
+        x[6:9] *= 0.4
+    return x
+
+
+def _overrides(rng, model):
+    values = model.limit_defaults()
+    out = {k: float(v) * rng.uniform(0.5, 1.5) for k, v in values.items()}
+    if "v_min" in out:
+        out["v_min"] = -abs(out["v_min"])
+    return model.limit_values(out)
+
+
+@pytest.mark.parametrize("name", ROW_MODELS)
+def test_compiled_limit_rows_equal_model_limit_rows(name):
+    model = c3bf.make_model(name)
+    rng = np.random.default_rng(7)
+    for trial in range(40):
+        x = _state(rng, model)
+        values = model.limit_defaults() if trial % 2 else _overrides(rng, model)
+        vec, names = compiled.pack_limits(model, values)
+        A, b, ref_names = model.limit_rows(x, values)
+        assert names == ref_names
+        pk = model.point(x)
+        LA = np.full((compiled.MAX_ROWS, model.m), np.nan)
+        Lb = np.full(compiled.MAX_ROWS, np.nan)
+        I0 = np.asarray(getattr(model, "I", np.zeros(3)), dtype=float)
+        Iinv = np.asarray(getattr(model, "I_inv", np.zeros(3)), dtype=float)
+        L = compiled.limit_rows_into(vec, x, pk.velocity, pk.accel_drift, pk.accel_input, I0, Iinv, LA, Lb)
+        assert L == A.shape[0]
+        np.testing.assert_allclose(LA[:L], A, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(Lb[:L], b, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("name", ROW_MODELS)
+def test_compiled_split_equals_limit_data(name):
+    model = c3bf.make_model(name)
+    rng = np.random.default_rng(11)
+    filt = SafetyFilter(model)
+    solver = filt._solver
+    vec, _ = compiled.pack_limits(model, filt.limits)
+    for _ in range(30):
+        x = _state(rng, model) * 3.0  # some states beyond a limit: clipped to the input bounds
+        lim = solver.limit_data(x)
+        pk = model.point(x)
+        LA = np.zeros((compiled.MAX_ROWS, model.m))
+        Lb = np.zeros(compiled.MAX_ROWS)
+        I0 = np.asarray(getattr(model, "I", np.zeros(3)), dtype=float)
+        Iinv = np.asarray(getattr(model, "I_inv", np.zeros(3)), dtype=float)
+        L = compiled.limit_rows_into(vec, x, pk.velocity, pk.accel_drift, pk.accel_input, I0, Iinv, LA, Lb)
+        lo, hi = np.empty(model.m), np.empty(model.m)
+        RA, Rb = np.empty((compiled.MAX_ROWS, model.m)), np.empty(compiled.MAX_ROWS)
+        n, n_gen = compiled.tighten_into(LA, Lb, L, np.asarray(model.u_min, float), np.asarray(model.u_max, float),
+                                         lo, hi, RA, Rb)
+        assert n == len(lim.rows_A) and n_gen == len(lim.gen_A)
+        np.testing.assert_allclose(lo, lim.lo, rtol=1e-12)
+        np.testing.assert_allclose(hi, lim.hi, rtol=1e-12)
+        np.testing.assert_allclose(RA[:n], np.array(lim.rows_A).reshape(n, model.m), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(Rb[:n], lim.rows_b, rtol=1e-12, atol=1e-14)
+
+
+def _obstacles(rng, d, k, near):
+    return [Obstacle(near + rng.normal(size=d) * 0.8, velocity=rng.normal(size=d) * 0.5,
+                     radius=rng.uniform(0.05, 0.5)) for _ in range(k)]
+
+
+@pytest.mark.parametrize("name", CALL_MODELS)
+@pytest.mark.parametrize("weights", ["identity", "full"])
+def test_compiled_call_with_limits_equals_reference(name, weights):
+    model = c3bf.make_model(name)
+    kw = {}
+    if weights == "full":
+        m = model.m
+        Q = np.eye(m) + 0.3 * np.ones((m, m))
+        kw["weights"] = Q
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        filt = SafetyFilter(model, "c3bf", **kw)
+    assert filt.limits is not None and filt._compiled is not None  # limits on (default) and compiled
+    rng = np.random.default_rng(3)
+    lo = np.where(np.isfinite(model.u_min), model.u_min, -3.0)
+    hi = np.where(np.isfinite(model.u_max), model.u_max, 3.0)
+    seen_active = 0
+    for _ in range(60):
+        x = _state(rng, model) * rng.choice([0.5, 1.0, 3.0])  # some states at or beyond a limit
+        ur = rng.uniform(lo, hi) * rng.choice([1.0, 1.5])
+        obs = _obstacles(rng, model.dim, int(rng.integers(0, 6)), model.position(x))
+        u1, i1 = filt(x, ur, obs)
+        u2, i2 = filt.call_reference(x, ur, obs)
+        assert i1.status == i2.status
+        assert i1.limits_active == i2.limits_active
+        assert i1.modified == i2.modified
+        scale = 1.0 + float(np.max(np.abs(u2)))
+        np.testing.assert_allclose(u1, u2, rtol=0, atol=1e-6 * scale)
+        np.testing.assert_allclose(i1.residual, i2.residual, rtol=1e-6, atol=1e-6 * scale)
+        seen_active += bool(i1.limits_active)
+    assert seen_active > 0  # the limits did bind in some of these problems
+
+
+def test_the_compiled_call_runs_with_limits_and_answers_itself(monkeypatch):
+    """With limits on, the step is the kernel's (the Python QP stage is not called)."""
+    filt = SafetyFilter(c3bf.make_model("unicycle"))
+    calls = []
+    orig = filt._solver.solve
+    monkeypatch.setattr(filt._solver, "solve", lambda *a, **k: calls.append(1) or orig(*a, **k))
+    v = filt.limits["v_max"] - 0.05
+    x = np.array([0.0, 0.0, 0.0, v, 0.0])
+    u, info = filt(x, np.array([1.0, 0.0]), [Obstacle([5.0, 3.1], radius=0.3), Obstacle([5.0, -3.0], radius=0.3)])
+    assert not calls
+    assert info.status == "optimal" and info.solver == "active_set"
+    assert info.limits_active == ("v_max",)  # a = 1 would exceed k (v_max - v) = 0.5: the limit binds
+    assert u[0] == pytest.approx(filt.limits["gain"] * 0.05, rel=1e-9)
+
+
+class _TiltUnicycle(Unicycle):
+    """A unicycle with one more limit row (as a new limit added to a model would be)."""
+
+    def limit_defaults(self):
+        return {**super().limit_defaults(), "tilt": 1.0}
+
+    def limit_rows(self, x, values=None):
+        q = self.limit_defaults() if values is None else values
+        base = Unicycle.limit_rows(self, x, {k: v for k, v in q.items() if k != "tilt"})
+        A = np.concatenate([base.A, np.array([[1.0, 1.0]])], axis=-2)
+        b = np.concatenate([base.b, [-q["tilt"]]], axis=-1)
+        return LimitRows(A, b, base.names + ("tilt",))
+
+
+def test_an_unknown_limit_set_keeps_the_python_path_and_every_row():
+    model = _TiltUnicycle()
+    assert compiled.pack_limits(model, model.limit_defaults()) is None
+    filt = SafetyFilter(model)
+    assert filt._compiled is None
+    x = np.array([0.0, 0.0, 0.0, 0.0, 0.0])
+    u, info = filt(x, np.array([-1.0, -1.0]), [])  # the tilt row u0 + u1 >= -1 binds
+    assert u[0] + u[1] >= -1.0 - 1e-9 and "tilt" in info.limits_active
+
+
+def test_a_renamed_row_of_a_known_model_keeps_the_python_path(monkeypatch):
+    model = c3bf.make_model("unicycle")
+    orig = Unicycle.limit_rows
+
+    def renamed(self, x, values=None):
+        A, b, names = orig(self, x, values)
+        return LimitRows(A, b, names[:-1] + ("omega_low",))
+
+    monkeypatch.setattr(Unicycle, "limit_rows", renamed)
+    assert compiled.pack_limits(model, model.limit_defaults()) is None
+    assert SafetyFilter(model)._compiled is None
