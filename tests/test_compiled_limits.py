@@ -176,3 +176,34 @@ def test_a_renamed_row_of_a_known_model_keeps_the_python_path(monkeypatch):
     monkeypatch.setattr(Unicycle, "limit_rows", renamed)
     assert compiled.pack_limits(model, model.limit_defaults()) is None
     assert SafetyFilter(model)._compiled is None
+
+
+@pytest.mark.parametrize("name", ROW_MODELS)
+def test_batched_compiled_filter_with_limits_equals_single_filter(name):
+    from c3bf.batch import BatchSafetyFilter
+
+    model = c3bf.make_model(name)
+    rng = np.random.default_rng(5)
+    B, N = 40, 4
+    X = np.stack([_state(rng, model) * rng.choice([0.5, 1.0, 3.0]) for _ in range(B)])
+    lo = np.where(np.isfinite(model.u_min), model.u_min, -3.0)
+    hi = np.where(np.isfinite(model.u_max), model.u_max, 3.0)
+    U = rng.uniform(lo, hi, size=(B, model.m))
+    C = model.position(X)[:, None, :] + rng.normal(size=(B, N, model.dim)) * 0.8
+    V = rng.normal(size=(B, N, model.dim)) * 0.5
+    R = rng.uniform(0.05, 0.4, size=(B, N))
+    M = rng.random((B, N)) < 0.7
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        batch = BatchSafetyFilter(model, "c3bf", limits=True, backend="numba")
+        single = SafetyFilter(model, "c3bf")
+    assert batch.backend == "numba"
+    ub, info = batch(X, U, C, V, R, mask=M)
+    limited = 0
+    for i in range(B):
+        obs = [Obstacle(C[i, j], velocity=V[i, j], radius=R[i, j]) for j in range(N) if M[i, j]]
+        us, si = single(X[i], U[i], obs)
+        assert info.status[i] == si.status, i
+        np.testing.assert_allclose(ub[i], us, rtol=0, atol=1e-6 * (1.0 + np.max(np.abs(us))))
+        limited += bool(si.limits_active)
+    assert limited > 0

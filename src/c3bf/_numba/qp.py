@@ -1470,3 +1470,80 @@ def least_violation_rows_checked(
     W, U, A, b, lo_, hi_ = _check_rows(W, U, A, b, lo, hi)
     it = default_max_iter(A.shape[1], U.shape[1]) if max_iter is None else int(max_iter)
     return least_violation_rows(W, U, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
+
+
+@njit(**_JIT)
+def closed_form_into(w, u_ref, a, b, lo, hi, u, ts):
+    """:func:`c3bf.qp.closed_form.closed_form` compiled (same operations, same order): writes ``u``.
+
+    ``min (u - u_ref)^T diag(w) (u - u_ref)`` s.t. ``a^T u >= b``, ``lo <= u <= hi`` (``+-inf`` for a
+    missing bound): ``u(t) = clip(u_ref + t W^{-1} a)`` with the multiplier ``t >= 0`` found on the
+    segment of the piecewise-linear ``phi(t) = a^T u(t)`` that crosses ``b``.  Returns OPTIMAL, or
+    INFEASIBLE with the box point maximising ``a^T u``.  Scratch ``ts`` (2 m,).
+    """
+    m = u_ref.shape[0]
+    phi0 = 0.0
+    for i in range(m):
+        ri = u_ref[i]
+        ui = lo[i] if ri < lo[i] else (hi[i] if ri > hi[i] else ri)
+        u[i] = ui
+        phi0 += a[i] * ui
+    if phi0 >= b:
+        return OPTIMAL
+    phi = 0.0
+    den = 0.0
+    for i in range(m):
+        phi += a[i] * u_ref[i]
+        den += a[i] * (a[i] / w[i])
+    if den > 0.0:
+        t = (b - phi) / den
+        if t >= 0.0:
+            inside = True
+            for i in range(m):
+                e = u_ref[i] + (a[i] / w[i]) * t
+                if e < lo[i] or e > hi[i]:
+                    inside = False
+            if inside:
+                for i in range(m):
+                    u[i] = u_ref[i] + (a[i] / w[i]) * t
+                return OPTIMAL
+    phimax = 0.0
+    for i in range(m):  # u holds clip(u_ref)
+        e = hi[i] if a[i] > 0.0 else (lo[i] if a[i] < 0.0 else u[i])
+        phimax += a[i] * e
+    if phimax < b:
+        for i in range(m):
+            u[i] = hi[i] if a[i] > 0.0 else (lo[i] if a[i] < 0.0 else u[i])
+        return INFEASIBLE
+    nt = 0
+    for i in range(m):
+        di = a[i] / w[i]
+        if di != 0.0:
+            t1 = (hi[i] - u_ref[i]) / di
+            t2 = (lo[i] - u_ref[i]) / di
+            if t1 >= 0.0 and t1 - t1 == 0.0:
+                ts[nt] = t1
+                nt += 1
+            if t2 >= 0.0 and t2 - t2 == 0.0:
+                ts[nt] = t2
+                nt += 1
+    ts[:nt].sort()
+    prev_t = 0.0
+    prev_phi = phi0
+    for k in range(nt):
+        t = ts[k]
+        phi = 0.0
+        for i in range(m):
+            e = u_ref[i] + t * (a[i] / w[i])
+            phi += a[i] * (lo[i] if e < lo[i] else (hi[i] if e > hi[i] else e))
+        if phi >= b:
+            lam = prev_t + (t - prev_t) * (b - prev_phi) / (phi - prev_phi) if phi > prev_phi else t
+            for i in range(m):
+                e = u_ref[i] + lam * (a[i] / w[i])
+                u[i] = lo[i] if e < lo[i] else (hi[i] if e > hi[i] else e)
+            return OPTIMAL
+        prev_t = t
+        prev_phi = phi
+    for i in range(m):
+        u[i] = hi[i] if a[i] > 0.0 else (lo[i] if a[i] < 0.0 else u[i])
+    return OPTIMAL

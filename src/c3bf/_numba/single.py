@@ -42,7 +42,8 @@ from c3bf._numba import limits
 from c3bf._numba import qp as compiled_qp
 from c3bf.batch import _kernels as rows
 from c3bf.filter.info import ACTIVE_TOL, LG_NOISE_REL, MAGNITUDE_MAX, MODIFIED_TOL
-from c3bf.qp.scaling import ROW_SCALE_MAX
+
+closed_form_into = compiled_qp.closed_form_into  # its home is c3bf._numba.qp (the batched kernels use it too)
 
 #: model kinds (0-2 as :class:`c3bf.batch.filter.ModelKind`)
 UNICYCLE, BICYCLE, POINT2D, POINT3D, QUADROTOR = rows.UNICYCLE, rows.BICYCLE, rows.POINT2D, 3, 4
@@ -156,99 +157,6 @@ def _kinematics(P, base, x, pos, vel, a0, BV, BP):
     BV[0, 0], BV[0, 1], BV[1, 0], BV[1, 1] = b00, b01, b10, b11
     BP[0, 0], BP[0, 1], BP[1, 0], BP[1, 1] = c00, c01, c10, c11
     return has_bp
-
-
-@njit(**_JIT)
-def closed_form_into(w, u_ref, a, b, lo, hi, u, ts):
-    """:func:`c3bf.qp.closed_form.closed_form` compiled (same operations, same order): writes ``u``.
-
-    ``min (u - u_ref)^T diag(w) (u - u_ref)`` s.t. ``a^T u >= b``, ``lo <= u <= hi`` (``+-inf`` for a
-    missing bound): ``u(t) = clip(u_ref + t W^{-1} a)`` with the multiplier ``t >= 0`` found on the
-    segment of the piecewise-linear ``phi(t) = a^T u(t)`` that crosses ``b``.  Returns OPTIMAL, or
-    INFEASIBLE with the box point maximising ``a^T u``.  Scratch ``ts`` (2 m,).
-    """
-    m = u_ref.shape[0]
-    phi0 = 0.0
-    for i in range(m):
-        ri = u_ref[i]
-        ui = lo[i] if ri < lo[i] else (hi[i] if ri > hi[i] else ri)
-        u[i] = ui
-        phi0 += a[i] * ui
-    if phi0 >= b:
-        return OPTIMAL
-    phi = 0.0
-    den = 0.0
-    for i in range(m):
-        phi += a[i] * u_ref[i]
-        den += a[i] * (a[i] / w[i])
-    if den > 0.0:
-        t = (b - phi) / den
-        if t >= 0.0:
-            inside = True
-            for i in range(m):
-                e = u_ref[i] + (a[i] / w[i]) * t
-                if e < lo[i] or e > hi[i]:
-                    inside = False
-            if inside:
-                for i in range(m):
-                    u[i] = u_ref[i] + (a[i] / w[i]) * t
-                return OPTIMAL
-    phimax = 0.0
-    for i in range(m):  # u holds clip(u_ref)
-        e = hi[i] if a[i] > 0.0 else (lo[i] if a[i] < 0.0 else u[i])
-        phimax += a[i] * e
-    if phimax < b:
-        for i in range(m):
-            u[i] = hi[i] if a[i] > 0.0 else (lo[i] if a[i] < 0.0 else u[i])
-        return INFEASIBLE
-    nt = 0
-    for i in range(m):
-        di = a[i] / w[i]
-        if di != 0.0:
-            t1 = (hi[i] - u_ref[i]) / di
-            t2 = (lo[i] - u_ref[i]) / di
-            if t1 >= 0.0 and t1 - t1 == 0.0:
-                ts[nt] = t1
-                nt += 1
-            if t2 >= 0.0 and t2 - t2 == 0.0:
-                ts[nt] = t2
-                nt += 1
-    ts[:nt].sort()
-    prev_t = 0.0
-    prev_phi = phi0
-    for k in range(nt):
-        t = ts[k]
-        phi = 0.0
-        for i in range(m):
-            e = u_ref[i] + t * (a[i] / w[i])
-            phi += a[i] * (lo[i] if e < lo[i] else (hi[i] if e > hi[i] else e))
-        if phi >= b:
-            lam = prev_t + (t - prev_t) * (b - prev_phi) / (phi - prev_phi) if phi > prev_phi else t
-            for i in range(m):
-                e = u_ref[i] + lam * (a[i] / w[i])
-                u[i] = lo[i] if e < lo[i] else (hi[i] if e > hi[i] else e)
-            return OPTIMAL
-        prev_t = t
-        prev_phi = phi
-    for i in range(m):
-        u[i] = hi[i] if a[i] > 0.0 else (lo[i] if a[i] < 0.0 else u[i])
-    return OPTIMAL
-
-
-@njit(**_JIT)
-def _row_scale(G, g, j, m, Gs, gs):
-    """Row ``j`` of ``G u >= g`` into ``Gs, gs``, divided by a power of two near its size when it is larger than
-    ``ROW_SCALE_MAX`` (the rule of :func:`c3bf.qp.scaling.rescale_rows`; the scaling itself is exact)."""
-    s = abs(g[j])
-    for q in range(m):
-        if abs(G[j, q]) > s:
-            s = abs(G[j, q])
-    f = 1.0
-    if s > ROW_SCALE_MAX and math.isfinite(s):
-        f = math.ldexp(1.0, -math.frexp(s)[1])
-    for q in range(m):
-        Gs[j, q] = G[j, q] * f
-    gs[j] = g[j] * f
 
 
 @njit(**_JIT)
@@ -435,7 +343,7 @@ def filter_one(P, x, u_ref, obs, u, T, LR):
         Gs = np.empty((K, m))
         gs = np.empty(K)
         for j in range(N):
-            _row_scale(G, g, j, m, Gs, gs)
+            rows.scale_row(G, g, j, m, Gs, gs)
         for j in range(n_lim):
             for q in range(m):
                 Gs[N + j, q] = RA[j, q]

@@ -36,7 +36,9 @@ from numba import njit, prange
 from c3bf._numba import qp as compiled_qp
 from c3bf.batch.filter import BarrierKind, ModelKind
 from c3bf.filter import Status
-from c3bf.filter.info import LG_NOISE_REL, MAGNITUDE_MAX, MODIFIED_TOL
+from c3bf._numba import limits as compiled_limits
+from c3bf.filter.info import ACTIVE_TOL, LG_NOISE_REL, MAGNITUDE_MAX, MODIFIED_TOL
+from c3bf.qp.scaling import ROW_SCALE_MAX
 
 # kinematics and barrier codes (values of c3bf.batch.filter.ModelKind / BarrierKind)
 UNICYCLE = int(ModelKind.UNICYCLE)
@@ -87,6 +89,22 @@ def point(model_kind, model_param, x):
         k = v * v / model_param
         return (x[0], x[1], v * c, v * s, 0.0, 0.0, c, -k * s, s, k * c, 0.0, -v * s, 0.0, v * c, True)
     return (x[0], x[1], x[2], x[3], 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, False)
+
+
+@njit(**_INL)
+def scale_row(G, g, j, m, Gs, gs):
+    """Row ``j`` of ``G u >= g`` into ``Gs, gs``, divided by a power of two near its size when it is larger than
+    ``ROW_SCALE_MAX`` (the rule of :func:`c3bf.qp.scaling.rescale_rows`; the scaling itself is exact)."""
+    s = abs(g[j])
+    for q in range(m):
+        if abs(G[j, q]) > s:
+            s = abs(G[j, q])
+    f = 1.0
+    if s > ROW_SCALE_MAX and math.isfinite(s):
+        f = math.ldexp(1.0, -math.frexp(s)[1])
+    for q in range(m):
+        Gs[j, q] = G[j, q] * f
+    gs[j] = g[j] * f
 
 
 @njit(**_INL)
@@ -656,7 +674,7 @@ def _project(n, a):
 @njit(**_JIT)
 def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Ax,
                         PN, M, rr, mg, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad,
-                        u, code, residual, active, slack, modified, has_axes, has_mask, has_proj):
+                        u, code, residual, active, slack, modified, has_axes, has_mask, has_proj, LA, Lb, n_lim_rows):
     """The filter of rows ``start..stop-1`` for any model: ``d``-dimensional workspace, ``m`` inputs.
 
     The point kinematics come in evaluated (``POS``, ``VEL``, ``A0`` (B, d), ``BV``, ``BP`` (B, d, m): the
@@ -668,15 +686,31 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
     fallback (one present obstacle and ``wdiag``), or the compiled exact least violation
     (``compiled_fallback``), or is handed back (NEEDS_CALLER_QP); with ``relaxed`` the slack QP
     (:func:`solve_relaxed_into`), handed back only if it fails.
-    Masked pairs as in :func:`filter_rows`.
+    Masked pairs as in :func:`filter_rows`.  Rows larger than ``ROW_SCALE_MAX`` are scaled for the QP
+    (:func:`scale_row`; the answer is verified against the unscaled rows).
+
+    With ``n_lim_rows > 0`` the model's limit rows ``LA[i] u >= Lb[i]`` (its ``limit_rows`` over the batch)
+    are hard rows, as the single filter's QP stage: split by
+    :func:`c3bf._numba.limits.tighten_into` into a tightened box and QP rows; one obstacle with
+    diagonal ``W`` and no general limit row: the closed form in the tightened box; an infeasible row's
+    least violation in the tightened box (rows with a general limit row, or the slack QP, are handed
+    back); a violated limit row makes an optimal row infeasible.
     """
     N = C.shape[1]
     d = C.shape[2]
     m = U.shape[1]
     Kc = max(N, 1)
-    G = np.empty((Kc, m))
-    gg = np.empty(Kc)
-    mult = np.empty(Kc)
+    G = np.empty((Kc + compiled_limits.MAX_ROWS, m))
+    gg = np.empty(Kc + compiled_limits.MAX_ROWS)
+    mult = np.empty(Kc + compiled_limits.MAX_ROWS)
+    lo2 = np.empty(m)
+    hi2 = np.empty(m)
+    RA = np.empty((compiled_limits.MAX_ROWS, m))
+    Rb = np.empty(compiled_limits.MAX_ROWS)
+    ts = np.empty(2 * m)
+    wv = np.empty(m)
+    for k in range(m):
+        wv[k] = W[k, k]
     urv = np.empty(m)
     uv = np.empty(m)
     pvec = np.empty(d)
@@ -767,13 +801,28 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
             gg[k_present] = bj
             k_present += 1
         code[i] = OPTIMAL
+        for j in range(k_present):  # rows beyond ROW_SCALE_MAX scaled for the QP (Lg, b keep the given rows)
+            scale_row(G, gg, j, m, G, gg)
+        n_lim = 0
+        n_gen = 0
+        if n_lim_rows > 0:
+            n_lim, n_gen = compiled_limits.tighten_into(LA[i], Lb[i], n_lim_rows, lo, hi, lo2, hi2, RA, Rb)
+        else:
+            for k in range(m):
+                lo2[k] = lo[k]
+                hi2[k] = hi[k]
         if unusable:  # overflowing or non-finite terms: refused (status ERROR, clip(u_ref)), as the single filter
             for k in range(m):
                 u[i, k] = min(max(urv[k], lo[k]), hi[k])
             code[i] = ERROR
-        elif k_present == 0:
+        elif k_present == 0 and n_gen == 0:
             for k in range(m):
-                u[i, k] = min(max(urv[k], lo[k]), hi[k])
+                u[i, k] = min(max(urv[k], lo2[k]), hi2[k])
+        elif relaxed and (n_lim_rows > 0 or k_present == 0):  # the slack QP with limits: the caller's QP stage
+            code[i] = NEEDS_CALLER_QP
+            for k in range(m):
+                u[i, k] = urv[k]
+            continue
         elif relaxed:  # the slack QP, compiled; the caller's DAQP only if it fails
             st = solve_relaxed_into(W, consts[_RHO], urv, G[:k_present], gg[:k_present], lo, hi, consts[_LV_FREL],
                                     consts[_LV_DEP], uv)
@@ -784,17 +833,28 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
                 continue
             for k in range(m):
                 u[i, k] = min(max(uv[k], lo[k]), hi[k])
+        elif n_lim_rows > 0 and wdiag and k_present == 1 and n_gen == 0:
+            # the single filter's closed form in the tightened box (its infeasible answer included)
+            code[i] = compiled_qp.closed_form_into(wv, urv, Lg[i, first_present(M, im, N, has_mask)], b[i, first_present(
+                M, im, N, has_mask)], lo2, hi2, uv, ts)
+            for k in range(m):
+                u[i, k] = uv[k]
         else:
-            st = compiled_qp.solve_qp_into(W, urv, G[:k_present], gg[:k_present], lo, hi, consts[_LV_FREL],
-                                           consts[_LV_DEP], _lv_max_iter(k_present, m), uv, mult)
+            K = k_present + n_lim
+            for j in range(n_lim):
+                for k in range(m):
+                    G[k_present + j, k] = RA[j, k]
+                gg[k_present + j] = Rb[j]
+            st = compiled_qp.solve_qp_into(W, urv, G[:K], gg[:K], lo, hi, consts[_LV_FREL],
+                                           consts[_LV_DEP], _lv_max_iter(K, m), uv, mult)
             if st == INFEASIBLE:
-                if wdiag and k_present == 1:  # closed form's fallback: the box point maximising a.u
+                if wdiag and k_present == 1 and n_lim_rows == 0:  # closed form's fallback: the box point maximising a.u
                     for k in range(m):
                         uc = min(max(urv[k], lo[k]), hi[k])
                         uv[k] = hi[k] if G[0, k] > 0 else (lo[k] if G[0, k] < 0 else uc)
                     code[i] = INFEASIBLE
-                elif compiled_fallback:
-                    code[i] = compiled_qp.least_violation_into(W, urv, G[:k_present], gg[:k_present], lo, hi,
+                elif compiled_fallback and k_present > 0 and n_gen == 0:
+                    code[i] = compiled_qp.least_violation_into(W, urv, G[:k_present], gg[:k_present], lo2, hi2,
                                                                consts[_LV_FREL], consts[_LV_DEP],
                                                                _lv_max_iter(k_present, m), uv)
                     if code[i] != INFEASIBLE:
@@ -808,13 +868,40 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
         if code[i] != NEEDS_CALLER_QP:
             finish_row_general(i, U, Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack,
                                modified)
+            if n_lim_rows > 0:
+                check_limits(i, LA, Lb, n_lim_rows, consts[_FTOL], u, code)
+
+
+@njit(**_INL)
+def first_present(M, im, N, has_mask):
+    """Index of the first present obstacle of a row (0 without a mask)."""
+    if not has_mask:
+        return 0
+    for j in range(N):
+        if M[im, j]:
+            return j
+    return 0
+
+
+@njit(**_INL)
+def check_limits(i, LA, Lb, n_lim_rows, ftol, u, code):
+    """The single filter's limit check: a limit row violated by more than ``ftol (1 + |b_l|)`` makes an
+    OPTIMAL row INFEASIBLE (the limit rows as the model gives them)."""
+    m = u.shape[1]
+    for l in range(n_lim_rows):
+        rl = 0.0
+        for k in range(m):
+            rl += LA[i, l, k] * u[i, k]
+        rl = rl - Lb[i, l]
+        if code[i] == OPTIMAL and rl <= ACTIVE_TOL * (1.0 + abs(Lb[i, l])) and -rl > ftol * (1.0 + abs(Lb[i, l])):
+            code[i] = INFEASIBLE
 
 
 @njit(**_JIT, parallel=True)
 def filter_rows_general_parallel(barrier_kind, barrier_param, gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Ax,
                                  PN, M, rr, mg, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b,
                                  flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask,
-                                 has_proj):
+                                 has_proj, LA, Lb, n_lim_rows):
     """:func:`filter_rows_general` on chunks of rows in parallel (``prange``)."""
     B = U.shape[0]
     nchunk = min(B, 64)
@@ -822,7 +909,7 @@ def filter_rows_general_parallel(barrier_kind, barrier_param, gamma, POS, VEL, A
         filter_rows_general(c * B // nchunk, (c + 1) * B // nchunk, barrier_kind, barrier_param, gamma, POS, VEL,
                             A0, BV, BP, has_bp, U, C, V, R, Ax, PN, M, rr, mg, W, lo, hi, wdiag, relaxed,
                             compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
-                            modified, has_axes, has_mask, has_proj)
+                            modified, has_axes, has_mask, has_proj, LA, Lb, n_lim_rows)
 
 
 @njit(**_INL)

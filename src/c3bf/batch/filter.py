@@ -328,9 +328,11 @@ class BatchSafetyFilter:
         is not fork-safe once used); same results either way.
     limits : bool or dict, default False
         The model's speed and state limits as hard rows (as :class:`c3bf.SafetyFilter`'s ``limits``,
-        whose default is True).  Off by default here for now: with limits on, every row goes through
-        the single filter's QP stage in Python (numpy backend; the compiled kernels have no limit
-        rows yet), row ``i`` equal to the single filter's answer.
+        whose default is True).  numba backend: the model's ``limit_rows`` over the batch enter the
+        compiled row loop (:func:`c3bf.batch._kernels.filter_rows_general`: the single filter's
+        tightened box, limit rows and limit check); numpy backend: every row through the single
+        filter's QP stage in Python.  Either way row ``i`` equals the single filter's answer (to the
+        solvers' tolerance).  Off by default here, so that the studies keep their published numbers.
     """
 
     def __init__(
@@ -384,11 +386,7 @@ class BatchSafetyFilter:
         self._box_fixed_coord = np.array([c for c, _v in fixed], dtype=np.int64)
         self._box_fixed_value = np.array([v for _c, v in fixed], dtype=float)
         self.limits = config.limits
-        if self.limits is not None and backend == "numba":
-            raise C3BFInputError("BatchSafetyFilter backend='numba': the compiled kernels have no limit rows yet; "
-                                 "use limits=False or backend='numpy'/'auto'")
-        # rows with limits take the numpy path, each row through the single filter's QP stage
-        self.backend = "numpy" if self.limits is not None else _resolve_backend(backend, model, config.barrier)
+        self.backend = _resolve_backend(backend, model, config.barrier)
         if self.backend == "numba":
             from c3bf.batch import _kernels
 
@@ -599,17 +597,17 @@ class BatchSafetyFilter:
                 u[k], status[k] = self._least_violation_row(i, U, A, bb)
         return u, status
 
-    def _limited(self, X, U, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
-        """Every row through the single filter's QP stage with the model's limit rows (``limits`` on).
+    def _limited(self, X, U, Lg, b, M, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``rows`` (default: all) through the single filter's QP stage with the model's limit rows (``limits`` on).
 
         Row ``i`` gets exactly the single filter's answer for the same constraints (one row at a time).
         """
         solver = self.single._solver
-        B = X.shape[0]
-        u = np.empty((B, self.m))
-        status = np.empty(B, dtype=object)
+        rows = np.arange(X.shape[0]) if rows is None else rows
+        u = np.empty((rows.size, self.m))
+        status = np.empty(rows.size, dtype=object)
         zero = (0.0,) * self.d
-        for i in range(B):
+        for k, i in enumerate(rows):
             A, bb = self._row_constraints(i, Lg, b, M)
             # only L_g h and b enter the QP stage; the other fields are finite placeholders (h = 0,
             # L_f h = -b) so the stage's own refusal of non-finite terms does not fire (this filter has
@@ -618,7 +616,7 @@ class BatchSafetyFilter:
                                                      zero, 0.0))
                           for a, bj in zip(A.tolist(), bb.tolist()))
             ui, info = solver.solve(U[i].tolist(), terms, 0.0, solver.limit_data(X[i]))
-            u[i], status[i] = ui, info.status
+            u[k], status[k] = ui, info.status
         return u, status
 
     def _dense_qp(self, rows: np.ndarray, U, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
@@ -697,7 +695,7 @@ class BatchSafetyFilter:
         if not np.all(np.isfinite(U)):
             raise C3BFInputError("BatchSafetyFilter u_ref: expected finite values")
         if self.backend == "numba":
-            if self._planar_kernel and projection_axes is None:
+            if self._planar_kernel and projection_axes is None and self.limits is None:
                 return self._call_numba(X, U, centers, velocities, radii, axes, mask)
             return self._call_numba_general(X, U, centers, velocities, radii, axes, mask, projection_axes)
         C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, mask=mask)
@@ -862,17 +860,29 @@ class BatchSafetyFilter:
         modified = np.empty(B, dtype=bool)
         relaxed = self.slack_penalty is not None
         lo, hi = f64(self.u_min), f64(self.u_max)
+        if self.limits is not None:  # the model's limit rows over the batch (the core's limit_rows), hard rows
+            LA, Lb, _names = self.model.limit_rows(X, self.limits)
+            LA, Lb = f64(LA), f64(Lb)
+            if LA.shape[1] > self._kernels.compiled_limits.MAX_ROWS:  # more rows than the kernel's buffers
+                raise C3BFInputError(f"BatchSafetyFilter: at most {self._kernels.compiled_limits.MAX_ROWS} limit "
+                                     f"rows on the numba backend, got {LA.shape[1]} (use backend='numpy')")
+        else:
+            LA, Lb = np.zeros((1, 1, m)), np.zeros((1, 1))
+        n_lim = LA.shape[1] if self.limits is not None else 0
         args = (self._barrier_kind, self._barrier_param, self.gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Axc,
                 PN, Mc, self.robot_radius, self.margin, f64(self.W), lo, hi, self.config.w_diag is not None, relaxed,
                 self.fallback == "exact", self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack,
-                modified, has_axes, has_mask, Pn is not None)
+                modified, has_axes, has_mask, Pn is not None, LA, Lb, n_lim)
         if self.parallel:
             kern.filter_rows_general_parallel(*args)
         else:
             kern.filter_rows_general(0, B, *args)
         bad = np.flatnonzero(code == kern.NEEDS_CALLER_QP)
         if bad.size:  # the numpy backend's DAQP solves (slack QP or least violation), then the same diagnostics
-            ub, sb = (self._relaxed if relaxed else self._least_violation)(bad, U, Lg, b, M)
+            if self.limits is not None:  # with limits: the single filter's QP stage, row by row
+                ub, sb = self._limited(X, U, Lg, b, M, bad)
+            else:
+                ub, sb = (self._relaxed if relaxed else self._least_violation)(bad, U, Lg, b, M)
             u[bad] = ub
             code[bad] = [_CODE_OF[str(st)] for st in sb]
             kern.finish_rows_general(bad, U, Lg, b, lo, hi, relaxed, self._consts, u, code, residual, active, slack,
