@@ -207,3 +207,40 @@ def test_batched_compiled_filter_with_limits_equals_single_filter(name):
         np.testing.assert_allclose(ub[i], us, rtol=0, atol=1e-6 * (1.0 + np.max(np.abs(us))))
         limited += bool(si.limits_active)
     assert limited > 0
+
+
+def test_kernels_scale_rows_as_rescale_rows():
+    """issue 10: the numba kernels scale rows beyond ROW_SCALE_MAX by the numpy rule, bit for bit."""
+    from c3bf.batch._kernels import scale_row
+    from c3bf.qp.scaling import rescale_rows
+
+    rng = np.random.default_rng(2)
+    G = rng.normal(size=(30, 3)) * 10.0 ** rng.uniform(-5, 40, size=(30, 1))
+    g = rng.normal(size=30) * 10.0 ** rng.uniform(-5, 40, size=30)
+    Gs, gs = np.empty_like(G), np.empty_like(g)
+    for j in range(30):
+        scale_row(G, g, j, 3, Gs, gs)
+    A2, b2 = rescale_rows([tuple(r) for r in G.tolist()], g.tolist())
+    assert np.array_equal(Gs, np.array(A2)) and np.array_equal(gs, np.array(b2))
+    assert np.any(Gs != G)  # some rows were scaled
+
+
+@pytest.mark.parametrize("name", ["point2d", "unicycle", "point3d"])
+def test_huge_rows_numba_backend_equals_numpy_backend(name):
+    from c3bf.batch import BatchSafetyFilter
+
+    model = c3bf.make_model(name)
+    d = model.dim
+    rng = np.random.default_rng(0)
+    B = 60
+    X = np.zeros((B, model.n))
+    s = 10.0 ** rng.uniform(14, 17, size=(B, 1, 1))  # rows of size ~1e30: scaled before the QP
+    C = rng.normal(size=(B, 2, d)) * s
+    V = -C * rng.uniform(0.5, 2, size=(B, 2, 1)) + rng.normal(size=(B, 2, d)) * s * 0.1
+    R = np.full((B, 2), 0.3)
+    U = rng.uniform(model.u_min, model.u_max, size=(B, model.m))
+    u1, i1 = BatchSafetyFilter(model, "c3bf", backend="numpy")(X, U, C, V, R)
+    u2, i2 = BatchSafetyFilter(model, "c3bf", backend="numba")(X, U, C, V, R)
+    assert np.array_equal(i1.status, i2.status)
+    np.testing.assert_allclose(u1, u2, rtol=0, atol=1e-6)
+    assert np.any(np.abs(i1.Lg_h) > 1e14)

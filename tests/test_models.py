@@ -73,8 +73,11 @@ def test_parameter_validation(name, bad):
 
 
 def test_unknown_parameter_is_named():
-    with pytest.raises(TypeError, match="wheelbase"):
+    # issue 10: a one-line C3BFInputError (a ValueError) naming the parameter and the known ones, not a TypeError
+    with pytest.raises(C3BFInputError, match=r"unknown parameter\(s\) \['wheelbase'\].*expected some of .*'l_r'"):
         c3bf.make_model("bicycle", wheelbase=0.4)
+    with pytest.raises(C3BFInputError, match=r"\['foo'\].*'omega_max'"):
+        c3bf.make_model("unicycle", foo=1)
 
 
 def test_steering_slip_round_trip():

@@ -365,6 +365,9 @@ class OutputLock:
     ``O_EXCL`` and a file whose pid is no longer running is taken over.
     """
 
+    #: folders (resolved) whose lock this process holds: a nested :func:`folder_lock` on one of them is a no-op
+    _held: set = set()
+
     def __init__(self, folder: str | os.PathLike, what: str = "--out") -> None:
         self.folder = Path(folder)
         self.path = self.folder / LOCK_NAME
@@ -400,6 +403,7 @@ class OutputLock:
                 os.write(fd, f"{os.getpid()}\n".encode())
                 os.fsync(fd)
                 self._fd = fd
+                OutputLock._held.add(str(self.folder.resolve()))
                 return self
             os.close(fd)
         raise self._busy(_read_pid(self.path))  # pragma: no cover - extreme contention
@@ -423,6 +427,7 @@ class OutputLock:
         """Release the lock and remove the lock file."""
         if self._fd is None:
             return
+        OutputLock._held.discard(str(self.folder.resolve()))
         try:
             self.path.unlink(missing_ok=True)
         finally:
@@ -439,6 +444,19 @@ class OutputLock:
 
     def __exit__(self, *exc: Any) -> None:
         self.release()
+
+
+@contextmanager
+def folder_lock(folder: str | os.PathLike, what: str = "out_dir") -> Iterator[Path]:
+    """Check and create ``folder`` (:func:`prepare_out_dir`) and hold its :class:`OutputLock` for the ``with`` block (the library functions'
+    lock; re-entrant: a folder this process already locks, e.g. through :class:`RunOutput`, is not locked
+    twice).  Raises :class:`OutputBusyError` when another run holds it."""
+    folder = prepare_out_dir(folder, what=what)  # checked (and created) before the work
+    if str(folder.resolve()) in OutputLock._held:
+        yield folder
+        return
+    with OutputLock(folder, what):
+        yield folder
 
 
 # ------------------------------------------------------------ manifest

@@ -428,6 +428,8 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
             fixv[k] = 0.0
             k += 1
         n_present = k
+        for j in range(n_present):  # rows beyond ROW_SCALE_MAX scaled for the QP, as the numpy backend
+            scale_row(G, gg, j, 2, G, gg)
         for q in range(kb):
             G[n_present + q, 0] = boxG[q, 0]
             G[n_present + q, 1] = boxG[q, 1]

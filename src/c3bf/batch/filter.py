@@ -69,7 +69,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from c3bf._checks import integer_at_least, real_array
-from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, flag_names, make_barrier
+from c3bf.barriers.base import FLAG_ENCLOSED, FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, flag_names, make_barrier
 from c3bf.errors import C3BFInputError
 from c3bf.filter import FEAS_TOL, FilterConfig, SafetyFilter, Status
 from c3bf.filter.info import MAGNITUDE_MAX, ObstacleTerms, denoise_rows, modified_rows, verify_rows
@@ -261,7 +261,8 @@ def obstacle_arrays(obstacles: Sequence[Obstacle], barrier: Barrier | str | None
 
     Returns ``{"centers": (N, d), "velocities": (N, d), "radii": (N,), "axes": (N, d)}`` and, when
     ``barrier`` projects cylinders (``"c3bf-projection"``) and there is one, ``"projection_axes"``
-    (N, d) (zero rows for the obstacles not projected).  ``radii`` is the largest semi-axis
+    (N, d) (zero rows for the obstacles not projected); when ``barrier`` sees some cylinder only
+    through its enclosing sphere (:meth:`c3bf.barriers.Barrier.encloses`), ``"enclosed"`` (N,) bool.  ``radii`` is the largest semi-axis
     (:attr:`c3bf.Obstacle.radius`); for a cylinder that is not projected, the radius of the sphere
     enclosing it (:meth:`c3bf.Obstacle.enclosing_radius`), as :class:`c3bf.SafetyFilter` uses.
     """
@@ -287,6 +288,10 @@ def obstacle_arrays(obstacles: Sequence[Obstacle], barrier: Barrier | str | None
     if projects and any(cyl):
         out["projection_axes"] = np.array([ob.axis if c else np.zeros(d) for ob, c in zip(obs, cyl)],
                                           dtype=float).reshape(n, d)
+    if bar is not None:
+        enclosed = np.array([bar.encloses(ob) for ob in obs], dtype=bool).reshape(n)
+        if enclosed.any():  # seen through their enclosing sphere: flagged "enclosed", as SafetyFilter does
+            out["enclosed"] = enclosed
     return out
 
 
@@ -654,6 +659,7 @@ class BatchSafetyFilter:
         axes: Any = None,
         mask: Any = None,
         projection_axes: Any = None,
+        enclosed: Any = None,
     ) -> tuple[np.ndarray, BatchInfo]:
         """Filter ``u_ref`` (B, m) at states ``x`` (B, n) against N obstacles per row.
 
@@ -679,6 +685,11 @@ class BatchSafetyFilter:
         projection_axes : array_like, shape (N, d) or (B, N, d), optional
             Axis of each cylinder the barrier projects (``c3bf-projection``): ``h(P p, P v)`` with
             ``P = I - n n^T``, ``n`` the normalised axis; a zero row is not projected.
+        enclosed : array_like of bool, shape (N,) or (B, N), optional
+            True for an obstacle given through the sphere enclosing it (a cylinder the barrier does
+            not project; ``radii`` its enclosing radius): its ``flags`` carry
+            :data:`c3bf.barriers.FLAG_ENCLOSED` (``"enclosed"``), as :class:`c3bf.SafetyFilter`
+            reports (:func:`obstacle_arrays` fills it).  The QP is unchanged.
 
         Returns
         -------
@@ -694,10 +705,34 @@ class BatchSafetyFilter:
             raise C3BFInputError(f"BatchSafetyFilter u_ref: expected shape ({B}, {m}), got {U.shape}")
         if not np.all(np.isfinite(U)):
             raise C3BFInputError("BatchSafetyFilter u_ref: expected finite values")
+        E = None
+        if enclosed is not None:
+            E = np.asarray(enclosed)
+            N_ = np.shape(centers)[-2] if np.ndim(centers) >= 2 else -1
+            if E.dtype != np.bool_ or E.shape not in ((N_,), (B, N_)):
+                raise C3BFInputError(f"BatchSafetyFilter enclosed: expected a bool array of shape ({N_},) or "
+                                     f"({B}, {N_}), got {E.dtype} {E.shape}")
+            E = np.broadcast_to(E, (B, N_))
         if self.backend == "numba":
             if self._planar_kernel and projection_axes is None and self.limits is None:
-                return self._call_numba(X, U, centers, velocities, radii, axes, mask)
-            return self._call_numba_general(X, U, centers, velocities, radii, axes, mask, projection_axes)
+                u, info = self._call_numba(X, U, centers, velocities, radii, axes, mask)
+            else:
+                u, info = self._call_numba_general(X, U, centers, velocities, radii, axes, mask, projection_axes)
+            return u, self._flag_enclosed(info, E, mask)
+        return self._call_numpy(X, U, centers, velocities, radii, axes, mask, projection_axes, E)
+
+    @staticmethod
+    def _flag_enclosed(info: BatchInfo, E: np.ndarray | None, mask: Any) -> BatchInfo:
+        """``info`` with :data:`~c3bf.barriers.FLAG_ENCLOSED` set on the present entries ``E`` marks."""
+        if E is None or not E.any():
+            return info
+        sel = E if mask is None else E & np.broadcast_to(np.asarray(mask, dtype=bool), E.shape)
+        info.flags[sel] |= FLAG_ENCLOSED
+        return info
+
+    def _call_numpy(self, X, U, centers, velocities, radii, axes, mask, projection_axes, E):
+        """The numpy backend of :meth:`__call__`."""
+        B, m = U.shape
         C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, mask=mask)
         N = C.shape[1]
         huge = np.zeros((B, N), dtype=bool)
@@ -778,7 +813,7 @@ class BatchSafetyFilter:
             modified=np.any(u != U, axis=1),
             r=r,
         )
-        return u, info
+        return u, self._flag_enclosed(info, E, mask)
 
     def _solve_numba(self, X, U, C, V, R, Ax, has_axes: bool, M: np.ndarray | None = None):
         """Compiled filter on validated arrays: ``u, status codes, h, Lf, Lg, b, flags, r`` and diagnostics.

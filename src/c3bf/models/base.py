@@ -192,7 +192,7 @@ class Model:
             names = {f.name for f in fields(self.Params)}
             unknown = sorted(set(overrides) - names)
             if unknown:
-                raise TypeError(
+                raise C3BFInputError(
                     f"{self.name}: unknown parameter(s) {unknown}; expected some of {sorted(names)}"
                 )
             try:

@@ -460,14 +460,20 @@ def run_compare(
     str
         The summary table (Markdown) and the list of files written.
     """
+    with _io.folder_lock(out_dir, "run_compare out_dir") as out:  # one run per folder (issue 10)
+        return _run_compare(model, barriers, samples, seed, jobs, executor, address, out, progress, gamma, margin,
+                            chunk_size, plots, sample_options)
+
+
+def _run_compare(model, barriers, samples, seed, jobs, executor, address, out, progress, gamma, margin, chunk_size,
+                 plots, sample_options) -> str:
+    """:func:`run_compare` in the locked folder ``out``."""
     t0 = time.perf_counter()
     rows = run_rows(
         model, barriers, samples, seed, jobs, executor, address, progress, gamma, margin, chunk_size, sample_options
     )
     wall = time.perf_counter() - t0
     bars = tuple(barriers)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     files = [str(write_rows(rows, out / "runs.csv"))]
     summary = summarize(rows, bars, seed=seed)
     meta = {

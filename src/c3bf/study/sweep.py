@@ -113,8 +113,14 @@ def sweep(
     """
     gs = _check_list(gammas, "gammas", positive=True)
     ms = _check_list(margins, "margins", positive=False)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    with _io.folder_lock(out_dir, "sweep out_dir") as out:  # one run per folder (issue 10)
+        return _sweep(model, gs, ms, samples, seed, barriers, jobs, executor, address, out, progress, sample_options,
+                      plot)
+
+
+def _sweep(model, gs, ms, samples, seed, barriers, jobs, executor, address, out, progress, sample_options,
+           plot) -> list[dict[str, Any]]:
+    """:func:`sweep` in the locked folder ``out``."""
     records: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     for g in gs:
