@@ -38,8 +38,9 @@ from typing import Any, Callable, NamedTuple, Sequence
 
 import numpy as np
 
-from c3bf._checks import MAX_OBSTACLES, count_at_most, obstacle_tuple
+from c3bf._checks import MAX_OBSTACLES, count_at_most, obstacle_tuple, real_array
 from c3bf.barriers.base import FLAG_ENCLOSED, FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, LieBatch, paired, stack_obstacles
+from c3bf.errors import C3BFInputError
 from c3bf.filter.config import FilterConfig
 from c3bf.filter.info import (
     ACTIVE_TOL, FEAS_TOL, FilterInfo, ObstacleTerms, finish_step, new_info,
@@ -247,6 +248,11 @@ class SafetyFilter:
         A, b, lie = self.constraints(x, obstacles)
         if not self._warn_enclosed.done and np.any(lie.flags & FLAG_ENCLOSED):
             self._warn_enclosed(next(ob for ob in obstacles if self._config.barrier.encloses(ob)), stacklevel=3)
+        return self._solve_lie(x, u_ref, A, b, lie, t0)
+
+    def _solve_lie(self, x: np.ndarray, u_ref: np.ndarray, A: np.ndarray, b: np.ndarray, lie: LieBatch,
+                   t0: float) -> tuple[np.ndarray, FilterInfo]:
+        """The shared QP stage on the constraints of a :class:`LieBatch` (the reference paths)."""
         terms = tuple(
             _new_terms(ObstacleTerms, row)
             for row in zip(
@@ -256,6 +262,123 @@ class SafetyFilter:
             )
         )
         return self._solver.solve(u_ref.tolist(), terms, t0, self._solver.limit_data(x))
+
+    def filter_arrays(
+        self,
+        x: Any,
+        u_ref: Any,
+        centers: Any,
+        velocities: Any = None,
+        radii: Any = None,
+        axes: Any = None,
+        projection_axes: Any = None,
+        enclosed: Any = None,
+    ) -> tuple[np.ndarray, FilterInfo]:
+        """:meth:`__call__` with the obstacles given as arrays (no :class:`~c3bf.geometry.Obstacle` objects).
+
+        The same problem and answer as ``filt(x, u_ref, obstacles)`` for the obstacles that
+        :func:`c3bf.batch.obstacle_arrays` turns into these arrays (``filt.filter_arrays(x, u_ref,
+        **obstacle_arrays(obstacles, filt.barrier))``), without the per-call packing of objects: the
+        arrays go to the compiled single call as one block (numba installed), else to the vectorised
+        reference path.  The arrays are validated on every call (shapes, ``radii > 0``; non-finite
+        values raise), as the object form validates its obstacles.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+        u_ref : array_like, shape (m,)
+        centers : array_like, shape (N, d)
+            Obstacle centres, m.
+        velocities : array_like, shape (N, d), optional
+            Obstacle velocities, m/s (default: static).
+        radii : array_like, shape (N,)
+            Largest semi-axis of each obstacle (a cylinder the barrier does not project: the radius of
+            its enclosing sphere), m, before the robot radius and margin are added.  Default: the
+            largest entry of ``axes``.
+        axes : array_like, shape (N, d), optional
+            Semi-axes (the ellipse barriers read them); default ``radii`` in every axis.
+        projection_axes : array_like, shape (N, d), optional
+            Axis of each cylinder the barrier projects (``c3bf-projection``); a zero row is not projected.
+        enclosed : array_like of bool, shape (N,), optional
+            Obstacles given through an enclosing sphere: flagged ``"enclosed"`` (no warning: the caller
+            built the sphere).
+
+        Returns
+        -------
+        u : ndarray, shape (m,)
+        info : FilterInfo
+
+        Raises
+        ------
+        C3BFInputError
+            Wrong shapes, non-finite values, radii or axes <= 0, projection axes for a barrier that does
+            not project, more than :data:`c3bf._checks.MAX_OBSTACLES` obstacles.
+        """
+        t0 = time.perf_counter()
+        d = self._config.model.dim
+        C = _array2(centers, d, "centers")
+        N = C.shape[0]
+        if N > MAX_OBSTACLES:
+            count_at_most(N, MAX_OBSTACLES, "SafetyFilter obstacles per call",
+                          hint="split the scene or keep the nearest ones")
+        V = np.zeros((N, d)) if velocities is None else _array2(velocities, d, "velocities", N)
+        Ax = None if axes is None else _array2(axes, d, "axes", N)
+        if radii is None:
+            if Ax is None:
+                raise C3BFInputError("SafetyFilter.filter_arrays: expected radii (N,) or axes (N, d)")
+            R = Ax.max(axis=1) if N else np.zeros(0)
+        else:
+            R = _array1(radii, N, "radii")
+        if N and not (R.min() > 0.0 and (Ax is None or Ax.min() > 0.0)):
+            raise C3BFInputError("SafetyFilter.filter_arrays: expected finite radii and axes > 0, got "
+                                 f"radii={R.tolist()}" + ("" if Ax is None else f" axes={Ax.tolist()}"))
+        Pn = None
+        if projection_axes is not None:
+            if "cylinder" not in self._config.barrier.project_kinds:
+                raise C3BFInputError(
+                    f"SafetyFilter.filter_arrays projection_axes: barrier {self._config.barrier.name!r} does not "
+                    "project cylinders (expected projection_axes=None, or barrier 'c3bf-projection')")
+            Pn = _array2(projection_axes, d, "projection_axes", N)
+            norm = np.sqrt((Pn * Pn).sum(axis=1))
+            if not np.all(np.isfinite(norm)):
+                raise C3BFInputError("SafetyFilter.filter_arrays projection_axes: expected finite values")
+            Pn = np.divide(Pn, norm[:, None], out=np.zeros_like(Pn), where=norm[:, None] > 0)
+        E = None
+        if enclosed is not None:
+            E = np.asarray(enclosed)
+            if E.dtype != np.bool_ or E.shape != (N,):
+                raise C3BFInputError(f"SafetyFilter.filter_arrays enclosed: expected a bool array of shape ({N},), "
+                                     f"got {E.dtype} {E.shape}")
+            if not E.any():
+                E = None
+        compiled = self._compiled
+        if compiled is not None:
+            out = compiled.call_arrays(x, u_ref, C, V, R, Ax, Pn, E, t0)
+            if out is not None:
+                return out
+        return self._reference_arrays(x, u_ref, C, V, R, Ax, Pn, E, t0)
+
+    def _reference_arrays(self, x, u_ref, C, V, R, Ax, Pn, E, t0) -> tuple[np.ndarray, FilterInfo]:
+        """:meth:`filter_arrays` by the vectorised reference path (``lie_batch`` on the stacked arrays)."""
+        from c3bf.barriers.base import ObstacleArrays
+
+        c = self._config
+        model = c.model
+        x = model.check_state(x)
+        u_ref = model.check_input(u_ref, "reference input u_ref")
+        for name, arr in (("centers", C), ("velocities", V)):
+            if not np.all(np.isfinite(arr)):
+                raise C3BFInputError(f"SafetyFilter.filter_arrays {name}: expected finite values")
+        N, d = C.shape
+        grow = c.robot_radius + c.margin
+        axes = (np.broadcast_to(R[:, None], (N, d)) if Ax is None else Ax) + grow
+        proj = None
+        if Pn is not None and np.any(Pn != 0.0):
+            proj = np.eye(d)[None] - Pn[:, :, None] * Pn[:, None, :]
+        arr = ObstacleArrays(np.ascontiguousarray(C, dtype=float), np.ascontiguousarray(V, dtype=float), R + grow,
+                             np.ascontiguousarray(axes, dtype=float), proj, (), E)
+        lie = c.barrier.lie_batch(model, x, arr)
+        return self._solve_lie(x, u_ref, lie.Lg_h, -(lie.Lf_h + c.gamma * lie.h), lie, t0)
 
     def __repr__(self) -> str:
         c = self._config
@@ -678,6 +801,25 @@ def _floats(value: Any, size: int) -> list | None:
     return out if sum(out) * 0.0 == 0.0 else None
 
 
+def _array2(value: Any, d: int, name: str, N: int | None = None) -> np.ndarray:
+    """An (N, d) float array of obstacle data (strictly checked unless it already is a float64 array)."""
+    if not (type(value) is np.ndarray and value.dtype is _F64):
+        value = real_array(value, f"SafetyFilter.filter_arrays {name}")
+    if value.ndim != 2 or value.shape[1] != d or (N is not None and value.shape[0] != N):
+        want = f"({'N' if N is None else N}, {d})"
+        raise C3BFInputError(f"SafetyFilter.filter_arrays {name}: expected shape {want}, got {value.shape}")
+    return value
+
+
+def _array1(value: Any, N: int, name: str) -> np.ndarray:
+    """An (N,) float array of obstacle data."""
+    if not (type(value) is np.ndarray and value.dtype is _F64):
+        value = real_array(value, f"SafetyFilter.filter_arrays {name}")
+    if value.shape != (N,):
+        raise C3BFInputError(f"SafetyFilter.filter_arrays {name}: expected shape ({N},), got {value.shape}")
+    return value
+
+
 #: whether :class:`SafetyFilter` may use the compiled single call (numba importable); tests set it False
 USE_COMPILED = True
 
@@ -838,14 +980,47 @@ class _CompiledPath:
             return None
         return self.finish(xa, ua, arr, t0)
 
-    def finish(self, xa: np.ndarray, ua: np.ndarray, arr: np.ndarray, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
-        """Run the kernel on packed obstacle rows ``arr`` (N, cols) and build ``(u, info)``, or None (defer)."""
+    def call_arrays(self, x: Any, u_ref: Any, C: np.ndarray, V: np.ndarray, R: np.ndarray, Ax: np.ndarray | None,
+                    Pn: np.ndarray | None, E: np.ndarray | None, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
+        """:meth:`SafetyFilter.filter_arrays` on the kernel: the arrays packed as one block, or None (defer)."""
+        if type(x) is np.ndarray and x.dtype is _F64 and x.shape == self.xshape and x.flags.c_contiguous:
+            xa = x
+        else:
+            xa = _float_array(x, self.n)
+            if xa is None:
+                return None
+        ua = u_ref
+        if not (type(ua) is np.ndarray and ua.dtype is _F64 and ua.shape == self.ushape and ua.flags.c_contiguous):
+            ua = _float_array(u_ref, self.m)
+            if ua is None:
+                return None
+        d = self.d
+        arr = np.empty((C.shape[0], self.cols))
+        arr[:, :d] = C
+        arr[:, d:2 * d] = V
+        arr[:, 2 * d] = R
+        k = 2 * d + 1
+        if self.needs_axes:
+            arr[:, k:k + d] = R[:, None] if Ax is None else Ax
+            k += d
+        if self.projects:
+            arr[:, k:k + d] = 0.0 if Pn is None else Pn
+        return self.finish(xa, ua, arr, t0, E)
+
+    def finish(self, xa: np.ndarray, ua: np.ndarray, arr: np.ndarray, t0: float,
+               enclosed: np.ndarray | None = None) -> tuple[np.ndarray, FilterInfo] | None:
+        """Run the kernel on packed obstacle rows ``arr`` (N, cols) and build ``(u, info)``, or None (defer).
+
+        ``enclosed`` (N,) bool or None: rows seen through an enclosing sphere, flagged ``"enclosed"``."""
         N = arr.shape[0]
         u = np.empty(self.m)
         T = self.T
         code = self.run(self.P, xa, ua, arr, u, T, self.LR)
         if code == 5:  # DEFER
             return None
+        if enclosed is not None:
+            rows = T[:N]
+            rows[enclosed, 3] = (rows[enclosed, 3].astype(np.int64) | FLAG_ENCLOSED).astype(float)
         solver = self.solver
         if code == 4:  # NEEDS_CALLER: the shared QP stage, with the terms the kernel wrote
             lim = None if solver.limits is None else solver.limit_data(xa)
