@@ -339,7 +339,7 @@ def test_temporary_worktree_is_removed_on_error(monkeypatch, error):
 def test_before_after_end_to_end_against_head():
     proc = subprocess.run([sys.executable, str(BENCHMARKS / "before_after.py"), "--old", "HEAD", "--quick",
                            "--rounds", "1", "--cases", "single/unicycle/1obs", "--json"],
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=900)  # the temporary tree compiles the kernels
     assert proc.returncode in (0, 1), proc.stderr  # 1 = flagged slower: load noise, not asserted
     out = json.loads(proc.stdout, parse_constant=_reject_constant)
     (row,) = out["rows"]
@@ -383,3 +383,14 @@ def test_cvxpy_baseline_keeps_the_finite_half_of_partial_bounds():
     set_values((np.zeros((1, 2)), np.array([-1.0]), np.array([-5.0, 5.0])))  # the row always holds
     prob.solve()
     np.testing.assert_allclose(u.value, [-1.0, 1.0], atol=1e-4)
+
+
+def test_targets_report_the_array_api_against_cvxpy_too():
+    recs = [_rec("unicycle/1obs", "c3bf", 2.0), _rec("unicycle/1obs", "c3bf-arrays", 1.0),
+            _rec("unicycle/1obs", "cvxpy", 400.0)]
+    got = {t["case"]: t for t in bench.targets(recs)}
+    assert got["unicycle/1obs: speed-up vs cvxpy solve"]["result"] == "FAIL"  # 200x
+    arr = got["unicycle/1obs: speed-up vs cvxpy solve (array API)"]
+    assert arr["result"] == "pass" and arr["measured"] == pytest.approx(400.0)
+    out = bench.finish_records(recs)
+    assert next(r for r in out if r["impl"] == "c3bf-arrays")["speed_up_vs_cvxpy"] == pytest.approx(400.0)

@@ -61,6 +61,7 @@ import numpy as np
 from c3bf._io import write_figure
 from c3bf.errors import C3BFInputError
 from c3bf.filter import SafetyFilter
+from c3bf.batch.filter import obstacle_arrays
 from c3bf.geometry import Obstacle
 from c3bf.models import make_model
 
@@ -286,7 +287,18 @@ def _single_case(records: list, case: str, model_name: str, barrier: str, probs:
                   infeasible_share=statuses.count("infeasible") / len(statuses),
                   note="statuses: " + ", ".join(f"{s} {c / len(statuses):.0%}" for s, c in counts.items()))
     records.append(rec)
+    # the array API (SafetyFilter.filter_arrays): the same problems, the obstacle arrays built before the timer
+    arrays = [(x, u_ref, obstacle_arrays(obs, filt.barrier)) for x, u_ref, obs in probs]
+    times = _time_calls(lambda p: filt.filter_arrays(p[0], p[1], **p[2])[1].status, arrays, 512 if quick else 4096)
+    records.append(_record(case, "c3bf-arrays", times, model=model_name, n_obstacles=n_obs, barrier=barrier,
+                           note="SafetyFilter.filter_arrays (obstacle arrays built before the timer)"))
     if peers:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            limited = SafetyFilter(model, barrier)  # the default: state limits on
+        times = _time_calls(lambda p: limited(*p)[1].status, probs, 512 if quick else 4096)
+        records.append(_record(case, "c3bf-limits", times, model=model_name, n_obstacles=n_obs, barrier=barrier,
+                               note="SafetyFilter defaults (state limits on; the peers solve the QP without them)"))
         _peer_rows(records, rec, filt, probs, n_obs, quick, peers)
 
 
@@ -609,6 +621,11 @@ def targets(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
         value = b / a if a and b is not None else None
         reason = None if value is not None else (_missing(mine, "c3bf") if a is None else _missing(peer, "cvxpy"))
         add(f"{case}: speed-up vs cvxpy solve", ">=", need, value, reason)
+        arr = _find(records, case=case, impl="c3bf-arrays")
+        a2 = _number(arr, "median_us")
+        value = b / a2 if a2 and b is not None else None
+        reason = None if value is not None else (_missing(arr, "c3bf-arrays") if a2 is None else _missing(peer, "cvxpy"))
+        add(f"{case}: speed-up vs cvxpy solve (array API)", ">=", need, value, reason)
     for case, _need in CVXPY_TARGETS:
         mine = _find(records, case=case, impl="c3bf")
         value = _number(mine, "p95_over_median")
@@ -640,7 +657,7 @@ def targets(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def _add_derived(records: list[dict[str, Any]]) -> None:
     """``speed_up_vs_cvxpy`` = cvxpy's median / the record's median on every record of a case cvxpy ran."""
     for r in records:
-        if r.get("impl") in ("c3bf", "osqp", "cvxpy"):
+        if r.get("impl") in ("c3bf", "c3bf-arrays", "c3bf-limits", "osqp", "cvxpy"):
             peer = _find(records, case=r["case"], impl="cvxpy")
             a, b = _number(r, "median_us"), _number(peer, "median_us")
             if peer is not None and a and b is not None:
