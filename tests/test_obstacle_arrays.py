@@ -89,6 +89,7 @@ def test_the_array_call_takes_the_compiled_kernel():
     (dict(centers=np.zeros((2, 2)), radii=np.ones(3)), r"radii: expected shape \(2,\)"),
     (dict(centers=np.zeros((1, 2)), radii=np.zeros(1)), "radii and axes > 0"),
     (dict(centers=np.zeros((1, 2)), radii=np.array([np.nan])), "radii and axes > 0"),
+    (dict(centers=np.zeros((2, 2)), radii=np.array([0.3, np.nan])), "radii: expected finite"),
     (dict(centers=np.array([[np.inf, 0.0]]), radii=np.ones(1)), "centers: expected finite"),
     (dict(centers=np.zeros((1, 2)), velocities=np.zeros((2, 2)), radii=np.ones(1)), r"velocities: expected shape"),
     (dict(centers=[[True, 0.0]], radii=[1.0]), "centers"),

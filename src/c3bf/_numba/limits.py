@@ -150,6 +150,18 @@ def limit_rows_into(V, x, vel, a0, BV, I0, Iinv0, LA, Lb):
 
 
 @njit(**_JIT)
+def _single_input(LA, j):
+    """The input ``i`` of a row ``+-u_i`` (one nonzero coefficient, ``+-1``), or -1 for a general row."""
+    nz = 0
+    iq = -1
+    for q in range(LA.shape[1]):
+        if LA[j, q] != 0.0:
+            nz += 1
+            iq = q
+    return iq if nz == 1 and abs(LA[j, iq]) == 1.0 else -1
+
+
+@njit(**_JIT)
 def tighten_into(LA, Lb, L, umin, umax, lo, hi, RA, Rb):
     """Split the ``L`` limit rows as :meth:`c3bf.filter.single._StepSolver.limit_data`: returns ``(n_rows, n_gen)``.
 
@@ -164,13 +176,8 @@ def tighten_into(LA, Lb, L, umin, umax, lo, hi, RA, Rb):
         hi[q] = umax[q]
     n = 0
     for j in range(L):
-        nz = 0
-        iq = -1
-        for q in range(m):
-            if LA[j, q] != 0.0:
-                nz += 1
-                iq = q
-        if nz == 1 and abs(LA[j, iq]) == 1.0:
+        iq = _single_input(LA, j)
+        if iq >= 0:
             if LA[j, iq] > 0.0:
                 val = min(Lb[j], umax[iq])
                 lo[iq] = max(lo[iq], val)
@@ -184,13 +191,7 @@ def tighten_into(LA, Lb, L, umin, umax, lo, hi, RA, Rb):
             n += 1
     n_single = n
     for j in range(L):
-        nz = 0
-        iq = -1
-        for q in range(m):
-            if LA[j, q] != 0.0:
-                nz += 1
-                iq = q
-        if not (nz == 1 and abs(LA[j, iq]) == 1.0):
+        if _single_input(LA, j) < 0:
             for q in range(m):
                 RA[n, q] = LA[j, q]
             Rb[n] = Lb[j]

@@ -329,7 +329,7 @@ class SafetyFilter:
             R = Ax.max(axis=1) if N else np.zeros(0)
         else:
             R = _array1(radii, N, "radii")
-        if N and not (R.min() > 0.0 and (Ax is None or Ax.min() > 0.0)):
+        if N and not (min(R.tolist()) > 0.0 and (Ax is None or Ax.min() > 0.0)):  # NaN fails too
             raise C3BFInputError("SafetyFilter.filter_arrays: expected finite radii and axes > 0, got "
                                  f"radii={R.tolist()}" + ("" if Ax is None else f" axes={Ax.tolist()}"))
         Pn = None
@@ -366,7 +366,7 @@ class SafetyFilter:
         model = c.model
         x = model.check_state(x)
         u_ref = model.check_input(u_ref, "reference input u_ref")
-        for name, arr in (("centers", C), ("velocities", V)):
+        for name, arr in (("centers", C), ("velocities", V), ("radii", R), ("axes", R if Ax is None else Ax)):
             if not np.all(np.isfinite(arr)):
                 raise C3BFInputError(f"SafetyFilter.filter_arrays {name}: expected finite values")
         N, d = C.shape
@@ -841,7 +841,7 @@ class _CompiledInfo(FilterInfo):
         """The limit rows holding with equality or violated (``A_l u - b_l <= ACTIVE_TOL (1 + |b_l|)``)."""
         if self._L is None:
             return ()
-        return tuple(name for name, (rl, bl) in zip(self._names, self._L.tolist()) if rl <= ACTIVE_TOL * (1.0 + abs(bl)))
+        return tuple(name for name, (rl, bl) in zip(self._names, self._L) if rl <= ACTIVE_TOL * (1.0 + abs(bl)))
 
 
 def _terms_of(T: np.ndarray, m: int, d: int) -> tuple:
@@ -949,18 +949,21 @@ class _CompiledPath:
             row += ob.axis.tolist() if ob.kind == "cylinder" else self.no_axis
         return row
 
-    def __call__(self, x: Any, u_ref: Any, obstacles: Any, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
+    def _inputs(self, x: Any, u_ref: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """``x`` and ``u_ref`` as contiguous float64 arrays of the right shape (None: the next path decides)."""
         if type(x) is np.ndarray and x.dtype is _F64 and x.shape == self.xshape and x.flags.c_contiguous:
             xa = x
         else:
             xa = _float_array(x, self.n)
-            if xa is None:
-                return None
         ua = u_ref
         if not (type(ua) is np.ndarray and ua.dtype is _F64 and ua.shape == self.ushape and ua.flags.c_contiguous):
             ua = _float_array(u_ref, self.m)
-            if ua is None:
-                return None
+        return xa, ua
+
+    def __call__(self, x: Any, u_ref: Any, obstacles: Any, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
+        xa, ua = self._inputs(x, u_ref)
+        if xa is None or ua is None:
+            return None
         if isinstance(obstacles, Obstacle):
             obstacles = (obstacles,)
         try:
@@ -983,17 +986,9 @@ class _CompiledPath:
     def call_arrays(self, x: Any, u_ref: Any, C: np.ndarray, V: np.ndarray, R: np.ndarray, Ax: np.ndarray | None,
                     Pn: np.ndarray | None, E: np.ndarray | None, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
         """:meth:`SafetyFilter.filter_arrays` on the kernel: the arrays packed as one block, or None (defer)."""
-        if type(x) is np.ndarray and x.dtype is _F64 and x.shape == self.xshape and x.flags.c_contiguous:
-            xa = x
-        else:
-            xa = _float_array(x, self.n)
-            if xa is None:
-                return None
-        ua = u_ref
-        if not (type(ua) is np.ndarray and ua.dtype is _F64 and ua.shape == self.ushape and ua.flags.c_contiguous):
-            ua = _float_array(u_ref, self.m)
-            if ua is None:
-                return None
+        xa, ua = self._inputs(x, u_ref)
+        if xa is None or ua is None:
+            return None
         d = self.d
         arr = np.empty((C.shape[0], self.cols))
         arr[:, :d] = C
@@ -1029,7 +1024,7 @@ class _CompiledPath:
         object.__setattr__(info, "__dict__", {
             "status": _LABELS[code & 7], "modified": code >= 32, "solver": _SOLVERS[(code >> 3) & 3],
             "solve_time_s": time.perf_counter() - t0, "m": self.m, "d": self.d, "_T": T[:N].copy(),
-            "_L": self.LR[:self.n_limits].copy() if self.n_limits else None, "_names": self.limit_names,
+            "_L": self.LR.tolist() if self.n_limits else None, "_names": self.limit_names,
         })
         return u, info
 
