@@ -75,9 +75,8 @@ def test_every_model_matches_single_filter(model_name, barrier, qp, monkeypatch)
             np.testing.assert_allclose(info.h[i], si.h, rtol=1e-10, atol=1e-10)
             np.testing.assert_allclose(info.Lg_h[i], si.Lg_h, rtol=1e-9, atol=1e-9 * (1 + np.abs(si.Lg_h).max()))
             np.testing.assert_allclose(info.Lf_h[i], si.Lf_h, rtol=1e-9, atol=1e-9 * (1 + np.abs(si.Lf_h).max()))
-            # the batched filter sees radii, not shapes: it cannot know which sphere encloses a cylinder
-            single_flags = tuple(tuple(f for f in fl if f != "enclosed") for fl in si.flags)
-            assert tuple(info.flag_names(i, j) for j in range(N)) == single_flags
+            # obstacle_arrays marks the cylinders seen through their enclosing sphere: the same flags
+            assert tuple(info.flag_names(i, j) for j in range(N)) == si.flags
             seen.add(si.status)
     assert "optimal" in seen and modified >= 5, (seen, modified)  # the filter acted on feasible rows
 

@@ -41,7 +41,7 @@ from numba import njit
 from c3bf._numba import limits
 from c3bf._numba import qp as compiled_qp
 from c3bf.batch import _kernels as rows
-from c3bf.filter.info import ACTIVE_TOL, LG_NOISE_REL, MAGNITUDE_MAX, MODIFIED_TOL
+from c3bf.filter.info import ACTIVE_TOL, MODIFIED_TOL
 
 closed_form_into = compiled_qp.closed_form_into  # its home is c3bf._numba.qp (the batched kernels use it too)
 
@@ -215,7 +215,9 @@ def filter_one(P, x, u_ref, obs, u, T, LR):
     hv = np.empty(d)
     ax = np.empty(d)
     nvec = np.empty(d)
-    noin = consts[rows._NOIN]
+    pp = np.empty(d)
+    vp = np.empty(d)
+    lgv = np.empty(m)
     c_ax = 2 * d + 1
     c_axis = c_ax + (d if has_axes else 0)
     o_hp = T_LG + m
@@ -245,57 +247,16 @@ def filter_one(P, x, u_ref, obs, u, T, LR):
             nvec[k] = obs[j, c_axis + k] if has_proj else 0.0
             if nvec[k] != 0.0:
                 proj = True
-        if proj:
-            rows._project(nvec, pq)
-            rows._project(nvec, vq)
-        hh, fl = rows.barrier_nd(bkind, bparam, pq, vq, r, ax, consts, hp, hv)
-        if proj:
-            rows._project(nvec, hp)
-            rows._project(nvec, hv)
-        lf = 0.0
-        la = 0.0
-        sc = 0.0
+        hh, lf, bj, fl, ok = rows.pair_terms(bkind, bparam, consts, gamma, pq, vq, r, ax, nvec, proj, a0, BV, BP,
+                                             has_bp, pp, vp, hp, hv, lgv)
+        if not ok:  # c3bf.filter.info.prepare_terms: non-finite or overflowing terms are refused
+            usable = False
         for k in range(d):
-            lf += hp[k] * T[j, o_v + k]
-            la += hv[k] * a0[k]
-            sc += abs(hp[k]) + abs(hv[k])
             T[j, o_hp + k] = hp[k]
             T[j, o_hv + k] = hv[k]
-        lf = lf - la
-        gmax = 0.0
-        gsum = 0.0
         for q in range(m):
-            gv = 0.0
-            for k in range(d):
-                gv += hv[k] * BV[k, q]
-            gq = -gv
-            if has_bp:
-                gp = 0.0
-                for k in range(d):
-                    gp += hp[k] * BP[k, q]
-                gq = gq - gp
-            G[j, q] = gq
-            gsum += gq
-            if abs(gq) > gmax:
-                gmax = abs(gq)
-        if gmax <= noin * (sc + 1e-300):
-            fl |= 8
-        bj = -(lf + gamma * hh)
-        # c3bf.filter.info.prepare_terms: refuse non-finite or overflowing terms, zero the rounding noise
-        if not (hh + lf + bj + gmax) * 0.0 == 0.0 or not gsum * 0.0 == 0.0:
-            usable = False
-        else:
-            big = abs(r) > MAGNITUDE_MAX
-            for k in range(d):
-                if abs(T[j, o_p + k]) > MAGNITUDE_MAX or abs(T[j, o_v + k]) > MAGNITUDE_MAX:
-                    big = True
-            if big:
-                usable = False
-        thr = LG_NOISE_REL * gmax
-        for q in range(m):
-            if 0.0 < abs(G[j, q]) <= thr:
-                G[j, q] = 0.0
-            T[j, T_LG + q] = G[j, q]
+            G[j, q] = lgv[q]
+            T[j, T_LG + q] = lgv[q]
         g[j] = bj
         T[j, T_H] = hh
         T[j, T_LF] = lf

@@ -673,6 +673,72 @@ def _project(n, a):
         a[k] = a[k] - n[k] * na
 
 
+@njit(**_INL)
+def pair_terms(barrier_kind, barrier_param, consts, gamma, p, v, r, ax, n, proj, a0, BV, BP, has_bp, pp, vp, hp, hv,
+               lg):
+    """The constraint terms of one (robot, obstacle) pair in any dimension: ``(h, L_f h, b, flags, usable)``.
+
+    ``p = c - p_v``, ``v = c_dot - v_v`` (d,), ``r`` the enclosing radius, ``ax`` the inflated semi-axes;
+    with ``proj`` the barrier sees ``P p``, ``P v`` (``P = I - n n^T``, in ``pp``, ``vp``) and
+    ``dh/dp <- P dh/dp``, ``dh/dv <- P dh/dv`` (written to ``hp``, ``hv``); then
+    ``L_f h = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h = -dh/dv^T B_v - dh/dp^T B_p`` (into ``lg`` (m,)), the
+    ``no_input`` flag, and :func:`c3bf.filter.info.prepare_terms`' rules: entries of rounding-noise size
+    (``|L_g h_i| <= LG_NOISE_REL max |L_g h|``) set to 0, ``usable`` False for non-finite terms or
+    ``|p|, |v|, r > MAGNITUDE_MAX``.  The one pair evaluation of the compiled single call and the general
+    batched kernel.
+    """
+    d = p.shape[0]
+    m = lg.shape[0]
+    for k in range(d):
+        pp[k] = p[k]
+        vp[k] = v[k]
+    if proj:
+        _project(n, pp)
+        _project(n, vp)
+    hh, fl = barrier_nd(barrier_kind, barrier_param, pp, vp, r, ax, consts, hp, hv)
+    if proj:
+        _project(n, hp)
+        _project(n, hv)
+    lf = 0.0
+    la = 0.0
+    sc_p = 0.0
+    sc_v = 0.0
+    for k in range(d):
+        lf += hp[k] * v[k]
+        la += hv[k] * a0[k]
+        sc_p += abs(hp[k])
+        sc_v += abs(hv[k])
+    lf = lf - la
+    gmax = 0.0
+    gsum = 0.0
+    for q in range(m):
+        gv = 0.0
+        for k in range(d):
+            gv += hv[k] * BV[k, q]
+        g = -gv
+        if has_bp:
+            gp = 0.0
+            for k in range(d):
+                gp += hp[k] * BP[k, q]
+            g = g - gp
+        lg[q] = g
+        gsum += g
+        if abs(g) > gmax:
+            gmax = abs(g)
+    if gmax <= consts[_NOIN] * (sc_p + sc_v + 1e-300):
+        fl |= 8
+    bj = -(lf + gamma * hh)
+    usable = (hh + lf + bj + gmax) * 0.0 == 0.0 and gsum * 0.0 == 0.0 and not abs(r) > MAGNITUDE_MAX
+    for k in range(d):
+        if abs(p[k]) > MAGNITUDE_MAX or abs(v[k]) > MAGNITUDE_MAX:
+            usable = False
+    thr = LG_NOISE_REL * gmax
+    for q in range(m):
+        if abs(lg[q]) <= thr:  # rounding noise carries no constraint
+            lg[q] = 0.0
+    return hh, lf, bj, fl, usable
+
+
 @njit(**_JIT)
 def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Ax,
                         PN, M, rr, mg, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad,
@@ -710,6 +776,7 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
     RA = np.empty((compiled_limits.MAX_ROWS, m))
     Rb = np.empty(compiled_limits.MAX_ROWS)
     ts = np.empty(2 * m)
+    lgv = np.empty(m)
     wv = np.empty(m)
     for k in range(m):
         wv[k] = W[k, k]
@@ -722,7 +789,6 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
     ppv = np.empty(d)
     vpv = np.empty(d)
     axv = np.empty(d)
-    noin = consts[_NOIN]
     for i in range(start, stop):
         ia = i if has_axes else 0
         im = i if has_mask else 0
@@ -745,55 +811,15 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
                 vvec[k] = V[i, j, k] - VEL[i, k]
             r = R[i, j] + rr + mg
             for k in range(d):
-                ppv[k] = pvec[k]
-                vpv[k] = vvec[k]
                 axv[k] = Ax[ia, j, k] + rr + mg if has_axes else r
-            if has_proj:
-                _project(PN[i, j], ppv)
-                _project(PN[i, j], vpv)
-            hh, fl = barrier_nd(barrier_kind, barrier_param, ppv, vpv, r, axv, consts, hp, hv)
-            if has_proj:
-                _project(PN[i, j], hp)
-                _project(PN[i, j], hv)
-            lf = 0.0
-            la = 0.0
-            sc_p = 0.0
-            sc_v = 0.0
-            for k in range(d):
-                lf += hp[k] * vvec[k]
-                la += hv[k] * A0[i, k]
-                sc_p += abs(hp[k])
-                sc_v += abs(hv[k])
-            lf = lf - la
-            gmax = 0.0
+            hh, lf, bj, fl, ok = pair_terms(barrier_kind, barrier_param, consts, gamma, pvec, vvec, r, axv,
+                                            PN[i if has_proj else 0, j if has_proj else 0],
+                                            has_proj, A0[i], BV[i], BP[i if has_bp else 0], has_bp, ppv, vpv, hp,
+                                            hv, lgv)
             for q in range(m):
-                gv = 0.0
-                for k in range(d):
-                    gv += hv[k] * BV[i, k, q]
-                g = -gv
-                if has_bp:
-                    gp = 0.0
-                    for k in range(d):
-                        gp += hp[k] * BP[i, k, q]
-                    g = g - gp
-                Lg[i, j, q] = g
-                G[k_present, q] = g
-                if abs(g) > gmax:
-                    gmax = abs(g)
-            if gmax <= noin * (sc_p + sc_v + 1e-300):
-                fl |= 8
-            big = abs(r) > MAGNITUDE_MAX
-            for q in range(m):
-                if abs(G[k_present, q]) <= LG_NOISE_REL * gmax:  # rounding noise (filter.info.prepare_terms)
-                    G[k_present, q] = 0.0
-                    Lg[i, j, q] = 0.0
-                if not math.isfinite(G[k_present, q]):
-                    big = True
-            for k in range(d):
-                if abs(pvec[k]) > MAGNITUDE_MAX or abs(vvec[k]) > MAGNITUDE_MAX:
-                    big = True
-            bj = -(lf + gamma * hh)
-            if big or not (math.isfinite(hh) and math.isfinite(lf) and math.isfinite(bj)):
+                Lg[i, j, q] = lgv[q]
+                G[k_present, q] = lgv[q]
+            if not ok:
                 unusable = True
             h[i, j] = hh
             Lf[i, j] = lf
