@@ -1036,6 +1036,24 @@ def solve_qp_batch(W, U, A, b, lo, hi, feas_rel, dep_tol, out):
 
 
 @njit(**_JIT)
+def least_violation_batch(W, U, A, b, lo, hi, feas_rel, dep_tol, out):
+    """:func:`c3bf._numba.qp.least_violation_into` on each row, serially: ``out`` (R, m) and the codes (R,) int8.
+
+    Row ``i``: ``U[i]``, ``A[i]`` (K, m), ``b[i]`` (K,) with every row present, exactly the arguments
+    :func:`c3bf.qp.solve_least_violation_auto` passes the kernel for that row alone (so each row's answer
+    is the per-row call's); one workspace for all rows.
+    """
+    R, m = U.shape
+    K = A.shape[1]
+    code = np.empty(R, dtype=np.int8)
+    fws, iws = compiled_qp.lv_workspace(m, K)
+    for i in range(R):
+        code[i] = compiled_qp.least_violation_ws(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol,
+                                                 _lv_max_iter(K, m), out[i], fws, iws)
+    return code
+
+
+@njit(**_JIT)
 def check_obstacles(C, V, R, Ax, M, has_axes, has_mask):
     """All present obstacle data finite, radii (and axes) > 0 (masked entries are not read)."""
     for i in range(C.shape[0]):

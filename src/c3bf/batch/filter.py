@@ -75,7 +75,7 @@ from c3bf.filter import FEAS_TOL, FilterConfig, SafetyFilter, Status
 from c3bf.filter.info import MAGNITUDE_MAX, ObstacleTerms, denoise_rows, modified_rows, verify_rows
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
-from c3bf.qp import enumeration, solve_daqp
+from c3bf.qp import enumeration, solve_daqp, solve_least_violation_auto
 from c3bf.qp.enumeration import solve_two_input
 from c3bf.qp.scaling import rescale_row_arrays
 
@@ -581,7 +581,28 @@ class BatchSafetyFilter:
         """
         u = np.empty((rows.size, self.m))
         status = np.empty(rows.size, dtype=object)
-        for k, i in enumerate(rows):
+        todo = np.arange(rows.size)
+        c = self.config
+        compiled = _compiled_qp()
+        if (compiled is not None and M is None and rows.size > 1 and c.least_violation is solve_least_violation_auto):
+            # fallback="exact" with numba: the per-row kernel calls of solve_least_violation_auto in one compiled
+            # loop (the same arguments row by row, without the per-row Python checks); what it cannot finish,
+            # row by row as before
+            A = np.ascontiguousarray(Lg[rows], dtype=float)
+            bb = np.ascontiguousarray(b[rows], dtype=float)
+            Ur = np.ascontiguousarray(U[rows], dtype=float)
+            finite = (np.isfinite(A).all(axis=(1, 2)) & np.isfinite(bb).all(axis=1) & np.isfinite(Ur).all(axis=1))
+            if finite.all():
+                m = self.m
+                lo = np.full(m, -np.inf) if c.lo is None else np.ascontiguousarray(c.lo, dtype=float)
+                hi = np.full(m, np.inf) if c.hi is None else np.ascontiguousarray(c.hi, dtype=float)
+                code = compiled.least_violation_batch(np.ascontiguousarray(c.W, dtype=float), Ur, A, bb, lo, hi,
+                                                      compiled.compiled_qp.FEAS_REL, compiled.compiled_qp.DEP_TOL, u)
+                done = (code == int(Status.INFEASIBLE)) & np.isfinite(u).all(axis=1)
+                status[done] = "infeasible"
+                todo = np.flatnonzero(~done)
+        for k in todo:
+            i = rows[k]
             u[k], status[k] = self._least_violation_row(i, U, *self._row_constraints(i, Lg, b, M))
         return u, status
 
