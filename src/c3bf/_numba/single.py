@@ -41,7 +41,7 @@ from numba import njit
 from c3bf._numba import limits
 from c3bf._numba import qp as compiled_qp
 from c3bf.batch import _kernels as rows
-from c3bf.filter.info import ACTIVE_TOL, MODIFIED_TOL
+from c3bf.filter.info import ACTIVE_TOL
 
 closed_form_into = compiled_qp.closed_form_into  # its home is c3bf._numba.qp (the batched kernels use it too)
 
@@ -207,8 +207,8 @@ def filter_one(P, x, u_ref, obs, u, T, LR):
     BV = np.empty((d, m))
     BP = np.empty((d, m))
     has_bp = _kinematics(P, extras, x, pos, vel, a0, BV, BP)
-    G = np.empty((max(N, 1), m))
-    g = np.empty(max(N, 1))
+    G = np.empty((N, m))
+    g = np.empty(N)
     pq = np.empty(d)
     vq = np.empty(d)
     hp = np.empty(d)
@@ -333,52 +333,18 @@ def filter_one(P, x, u_ref, obs, u, T, LR):
             return NEEDS_CALLER
         else:
             code = OPTIMAL
-    # c3bf.filter.info.finish_step, in the same operations
-    ftol = consts[rows._FTOL]
-    ok = True
-    for q in range(m):
-        if not math.isfinite(u[q]):
-            ok = False
-    if not ok:  # never hand NaN to an actuator
-        code = ERROR
-        for q in range(m):
-            u[q] = min(max(u_ref[q], umin[q]), umax[q])
-    differs = False
-    near = True
-    for q in range(m):
-        uc = min(max(u_ref[q], umin[q]), umax[q])
-        if u[q] != uc:
-            differs = True
-        if not abs(u[q] - uc) <= MODIFIED_TOL * (1.0 + abs(uc)):
-            near = False
-    if differs and near:
-        for j in range(N):
-            res = 0.0
-            mag = 0.0
-            for q in range(m):
-                e = G[j, q] * min(max(u_ref[q], umin[q]), umax[q])
-                res += e
-                mag += abs(e)
-            if not res - g[j] >= -(ftol * ((1.0 + abs(g[j])) + mag)):
-                near = False
-        if near:
-            for q in range(m):
-                u[q] = min(max(u_ref[q], umin[q]), umax[q])
-    inside = True
-    for q in range(m):
-        if not (umin[q] <= u[q] <= umax[q]):
-            inside = False
+    # c3bf.filter.info.finish_step: the batched kernels' rule (batch._kernels.finish_row_general) on one row
+    code1 = np.empty(1, dtype=np.int8)
+    code1[0] = code
+    residual = np.empty((1, N))
+    modified = np.empty(1, dtype=np.bool_)
+    rows.finish_row_general(0, u_ref.reshape((1, m)), G.reshape((1, N, m)), g.reshape((1, N)), umin, umax,
+                            False, consts[rows._FTOL], u.reshape((1, m)), code1, residual, np.empty((1, N), np.bool_),
+                            np.empty((1, N)), modified)
+    code = code1[0]
     for j in range(N):
-        res = 0.0
-        mag = 0.0
-        for q in range(m):
-            e = G[j, q] * u[q]
-            res += e
-            mag += abs(e)
-        res = res - g[j]
-        T[j, T_RES] = res
-        if code == OPTIMAL and not (inside and res >= -(ftol * ((1.0 + abs(g[j])) + mag))):
-            code = INFEASIBLE
+        T[j, T_RES] = residual[0, j]
+    ftol = consts[rows._FTOL]
     for l in range(L):  # the limit rows as the model gives them: a violated one makes the step infeasible
         rl = 0.0
         for q in range(m):

@@ -276,11 +276,9 @@ def finish_step(
         u = uc
     residuals = tuple([sum([a * e for a, e in zip(t.Lg_h, u)]) - t.b for t in terms])
     if status == "optimal":
-        inside = all([lo <= a <= hi for a, lo, hi in zip(u, umin, umax)])
-        for rj, t in zip(residuals, terms):
-            if not (inside and rj >= -feasibility_tolerance(t.Lg_h, t.b, u)):
-                status = "relaxed" if relaxed else "infeasible"
-                break
+        inside = all([lo <= a <= hi for a, lo, hi in zip(u, umin, umax)])  # also without any obstacle
+        if not inside or not all([rj >= -feasibility_tolerance(t.Lg_h, t.b, u) for rj, t in zip(residuals, terms)]):
+            status = "relaxed" if relaxed else "infeasible"
     return u, status, residuals, u != ur
 
 
