@@ -21,8 +21,12 @@ barrier projects), the barrier's ``h, dh/dp, dh/dv`` and flags,
     L_f h = \\langle \\partial_p h, v\\rangle - \\langle \\partial_v h, a_0\\rangle, \\qquad
     L_g h = -\\partial_p h^T B_p - \\partial_v h^T B_v,
 
-and the QP by the compiled dual active-set solver
-(:func:`c3bf._numba.qp.solve_qp_into`).  A step the kernel does not finish
+the model's state-limit rows (:mod:`c3bf._numba.limits`: a tightened box and hard rows, as
+:meth:`c3bf.filter.single._StepSolver.limit_data`), and the QP by the closed form or the compiled
+dual active-set solver (:func:`c3bf._numba.qp.solve_qp_into`) on rows scaled as
+:func:`c3bf.qp.scaling.rescale_rows`, then the final-status rule of
+:func:`c3bf.filter.info.finish_step` (:func:`c3bf.batch._kernels.finish_row_general`, shared with the
+batched kernels) and the limit check, all inside the kernel.  A step the kernel does not finish
 (a failed QP, an infeasible one that the compiled exact least violation of
 ``fallback="exact"`` does not settle, the slack QP, non-finite data) is
 handed back (``NEEDS_CALLER``, or ``DEFER`` for the data) with the

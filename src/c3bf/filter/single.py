@@ -198,8 +198,11 @@ class SafetyFilter:
         Python floats, no per-call array allocation but the returned ``u``)
         whenever the model and barrier provide float twins; otherwise by the
         vectorised reference path :meth:`call_reference`.  All compute the same
-        maths; a step the compiled QP does not finish (infeasible, slack QP)
-        goes to the shared QP stage (:class:`_StepSolver`).
+        maths, the model's state limits (``limits``, on by default) included;
+        a step the compiled QP does not finish (slack QP, a refused step, a
+        QP it could not settle) goes to the shared QP stage
+        (:class:`_StepSolver`).  Callers with obstacle arrays:
+        :meth:`filter_arrays` (no per-call packing of objects).
 
         Returns
         -------
@@ -861,9 +864,15 @@ class _CompiledPath:
     The filter's constants are packed once (:func:`c3bf._numba.single.pack_constants`); per call the
     obstacles are packed into one ``(N, k)`` array by one list comprehension, the kernel writes ``u``
     and the per-obstacle terms, and :class:`FilterInfo` reads them lazily (:class:`_CompiledInfo`).
-    A step the kernel hands back goes to the shared QP stage (:class:`_StepSolver`) with the terms
-    it computed; input it cannot take (not float64 arrays or float sequences of the right length,
-    non-finite values, non-Obstacle items, a wrong dimension) returns None and the next path decides.
+    The model's state-limit rows are the kernel's too (:mod:`c3bf._numba.limits`, packed once when the
+    model's limit set is one the kernel knows by name; otherwise :meth:`build` returns None and the
+    float path keeps every row), and so are the verification rules of the QP stage (noise entries,
+    overflow refusal, row scaling, :func:`~c3bf.filter.info.finish_step`'s rule, the limit check).
+    A step the kernel hands back (a refused or slack step, a QP it could not finish) goes to the shared
+    QP stage (:class:`_StepSolver`) with the terms it computed; input it cannot take (not float64
+    arrays or float sequences of the right length, non-finite values, non-Obstacle items, a wrong
+    dimension) returns None and the next path decides.  :meth:`call_arrays` takes the obstacles as
+    arrays (:meth:`SafetyFilter.filter_arrays`).
     """
 
     @classmethod
