@@ -244,3 +244,23 @@ def test_huge_rows_numba_backend_equals_numpy_backend(name):
     assert np.array_equal(i1.status, i2.status)
     np.testing.assert_allclose(u1, u2, rtol=0, atol=1e-6)
     assert np.any(np.abs(i1.Lg_h) > 1e14)
+
+
+def test_compiled_closed_loop_keeps_the_speed_limit():
+    """The numba closed loop with limits on: the batched filter is compiled and the unicycle stays within v_max."""
+    from c3bf.sim.batch import BatchSimulator
+
+    model = c3bf.make_model("unicycle")
+    B = 6
+    x0 = np.zeros((B, 5))
+    x0[:, 1] = np.linspace(-0.5, 0.5, B)
+    goals = np.column_stack([np.full(B, 6.0), x0[:, 1]])
+    centers = np.array([[[3.0, 0.05]]] * B)
+    sim = BatchSimulator(model, "c3bf", duration=8.0, backend="numba", filter_options={"limits": {"v_max": 0.15}})
+    assert sim.filter.backend == "numba" and sim.filter.limits is not None
+    res = sim.run(x0, goals, centers, None, np.full((B, 1), 0.3))
+    v_max = sim.filter.limits["v_max"]
+    free = BatchSimulator(model, "c3bf", duration=8.0, backend="numba").run(x0, goals, centers, None,
+                                                                             np.full((B, 1), 0.3))
+    assert v_max == 0.15 and np.max(free.peak_speed) > v_max * 1.3  # without the limit it drives faster
+    assert np.max(res.peak_speed) <= v_max * 1.01
