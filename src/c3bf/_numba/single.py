@@ -362,3 +362,24 @@ def filter_one(P, x, u_ref, obs, u, T, LR):
         if u[q] != u_ref[q]:
             return code + solver + MODIFIED
     return code + solver
+
+
+@njit(**_JIT)
+def filter_one_arrays(P, x, u_ref, C, V, R, EX, u, T, LR):
+    """:func:`filter_one` with the obstacle block built here from arrays (no per-call NumPy packing).
+
+    ``C``, ``V`` (N, d) centres and velocities, ``R`` (N,) radii, ``EX`` the further columns of each row
+    (semi-axes and/or projection axis, as :func:`filter_one` reads them; ``EX.shape[1] == 0`` for none).
+    """
+    N = C.shape[0]
+    d = C.shape[1]
+    k = EX.shape[1]
+    obs = np.empty((N, 2 * d + 1 + k))
+    for j in range(N):
+        for q in range(d):
+            obs[j, q] = C[j, q]
+            obs[j, d + q] = V[j, q]
+        obs[j, 2 * d] = R[j]
+        for q in range(k):
+            obs[j, 2 * d + 1 + q] = EX[j, q]
+    return filter_one(P, x, u_ref, obs, u, T, LR)

@@ -923,6 +923,8 @@ class _CompiledPath:
         model, barrier = config.model, config.barrier
         m, d = model.m, model.dim
         self.solver, self.kernel, self.run = solver, kernel, kernel.filter_one
+        self.run_arrays = kernel.filter_one_arrays
+        self.no_extra = np.empty((1, 0))
         self.n, self.m, self.d = model.n, m, d
         self.needs_axes = bool(getattr(barrier, "scalar_needs_axes", False))
         self.projects = d == 3 and "cylinder" in barrier.project_kinds
@@ -998,28 +1000,31 @@ class _CompiledPath:
         xa, ua = self._inputs(x, u_ref)
         if xa is None or ua is None:
             return None
-        d = self.d
-        arr = np.empty((C.shape[0], self.cols))
-        arr[:, :d] = C
-        arr[:, d:2 * d] = V
-        arr[:, 2 * d] = R
-        k = 2 * d + 1
-        if self.needs_axes:
-            arr[:, k:k + d] = R[:, None] if Ax is None else Ax
-            k += d
-        if self.projects:
-            arr[:, k:k + d] = 0.0 if Pn is None else Pn
-        return self.finish(xa, ua, arr, t0, E)
+        if self.needs_axes or self.projects:  # the further columns of each row, as _row packs them
+            parts = []
+            if self.needs_axes:
+                parts.append(np.broadcast_to(R[:, None], C.shape) if Ax is None else Ax)
+            if self.projects:
+                parts.append(np.zeros(C.shape) if Pn is None else Pn)
+            extra = np.ascontiguousarray(np.concatenate(parts, axis=1))
+        else:
+            extra = self.no_extra
+        return self.finish(xa, ua, (C, V, R, extra), t0, E)
 
-    def finish(self, xa: np.ndarray, ua: np.ndarray, arr: np.ndarray, t0: float,
+    def finish(self, xa: np.ndarray, ua: np.ndarray, arr: np.ndarray | tuple, t0: float,
                enclosed: np.ndarray | None = None) -> tuple[np.ndarray, FilterInfo] | None:
-        """Run the kernel on packed obstacle rows ``arr`` (N, cols) and build ``(u, info)``, or None (defer).
+        """Run the kernel on packed obstacle rows ``arr`` (N, cols), or on the arrays ``(C, V, R, extra)`` of
+        :meth:`call_arrays`, and build ``(u, info)``, or None (defer).
 
         ``enclosed`` (N,) bool or None: rows seen through an enclosing sphere, flagged ``"enclosed"``."""
-        N = arr.shape[0]
         u = np.empty(self.m)
         T = self.T
-        code = self.run(self.P, xa, ua, arr, u, T, self.LR)
+        if type(arr) is tuple:  # the arrays of call_arrays: the kernel builds the block
+            N = arr[0].shape[0]
+            code = self.run_arrays(self.P, xa, ua, *arr[:3], arr[3], u, T, self.LR)
+        else:
+            N = arr.shape[0]
+            code = self.run(self.P, xa, ua, arr, u, T, self.LR)
         if code == 5:  # DEFER
             return None
         if enclosed is not None:
