@@ -21,8 +21,12 @@ barrier projects), the barrier's ``h, dh/dp, dh/dv`` and flags,
     L_f h = \\langle \\partial_p h, v\\rangle - \\langle \\partial_v h, a_0\\rangle, \\qquad
     L_g h = -\\partial_p h^T B_p - \\partial_v h^T B_v,
 
-and the QP by the compiled dual active-set solver
-(:func:`c3bf._numba.qp.solve_qp_into`).  A step the kernel does not finish
+the model's state-limit rows (:mod:`c3bf._numba.limits`: a tightened box and hard rows, as
+:meth:`c3bf.filter.single._StepSolver.limit_data`), and the QP by the closed form or the compiled
+dual active-set solver (:func:`c3bf._numba.qp.solve_qp_into`) on rows scaled as
+:func:`c3bf.qp.scaling.rescale_rows`, then the final-status rule of
+:func:`c3bf.filter.info.finish_step` (:func:`c3bf.batch._kernels.finish_row_general`, shared with the
+batched kernels) and the limit check, all inside the kernel.  A step the kernel does not finish
 (a failed QP, an infeasible one that the compiled exact least violation of
 ``fallback="exact"`` does not settle, the slack QP, non-finite data) is
 handed back (``NEEDS_CALLER``, or ``DEFER`` for the data) with the
@@ -38,8 +42,12 @@ import math
 import numpy as np
 from numba import njit
 
+from c3bf._numba import limits
 from c3bf._numba import qp as compiled_qp
 from c3bf.batch import _kernels as rows
+from c3bf.filter.info import ACTIVE_TOL
+
+closed_form_into = compiled_qp.closed_form_into  # its home is c3bf._numba.qp (the batched kernels use it too)
 
 #: model kinds (0-2 as :class:`c3bf.batch.filter.ModelKind`)
 UNICYCLE, BICYCLE, POINT2D, POINT3D, QUADROTOR = rows.UNICYCLE, rows.BICYCLE, rows.POINT2D, 3, 4
@@ -56,13 +64,15 @@ ACTIVE_SET, CLOSED_FORM = 8, 16
 MODIFIED = 32
 
 # layout of the constants vector
-_MK, _MP, _BK, _BP, _GAM, _RR, _MG, _AXES, _PROJ, _RELAXED, _WDIAG, _LVC, _M, _D, _CONSTS = range(15)
+_MK, _MP, _BK, _BP, _GAM, _RR, _MG, _AXES, _PROJ, _RELAXED, _WDIAG, _LVC, _M, _D, _OFF_U, _OFF_L, _CONSTS = range(17)
 _NCONSTS = 13  # the length of c3bf.batch.filter._numba_consts (checked in pack_constants)
-_BASE = _CONSTS + _NCONSTS  # then lo (m), hi (m), W (m*m), model extras
+_BASE = _CONSTS + _NCONSTS  # then lo (m), hi (m), W (m*m), model extras; umin (m), umax (m) at _OFF_U; limits at _OFF_L
 
 #: columns of the terms buffer (then Lg_h (m), dh/dp (d), dh/dv (d), p (d), v (d))
 T_H, T_LF, T_B, T_FLAGS, T_R, T_RES = range(6)
 T_LG = 6
+#: columns of the limit buffer: the residual ``A_l u - b_l`` and ``b_l`` of each limit row (model order)
+L_RES, L_B = 0, 1
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 
@@ -71,13 +81,24 @@ def pack_constants(model_kind: int, model_param: float, barrier_kind: int, barri
                    robot_radius: float, margin: float, needs_axes: bool, projects: bool, relaxed: bool,
                    w_diag: bool, compiled_fallback: bool, m: int, d: int,
                    consts: np.ndarray, lo: np.ndarray, hi: np.ndarray, W: np.ndarray,
-                   extras: np.ndarray) -> np.ndarray:
-    """The per-filter constants of :func:`filter_one` in one float vector (layout in the module source)."""
-    head = [model_kind, model_param, barrier_kind, barrier_param, gamma, robot_radius, margin, float(needs_axes),
-            float(projects), float(relaxed), float(w_diag), float(compiled_fallback), m, d]
+                   extras: np.ndarray, umin: np.ndarray | None = None, umax: np.ndarray | None = None,
+                   limits: np.ndarray | None = None) -> np.ndarray:
+    """The per-filter constants of :func:`filter_one` in one float vector (layout in the module source).
+
+    ``lo, hi`` the QP's box (``+-INF`` for a missing bound), ``umin, umax`` the input bounds as given
+    (``+-inf``; default ``lo, hi``) that the final status check uses, ``limits`` the packed limit rows
+    (:func:`c3bf._numba.limits.pack_limits`; default none).
+    """
+    umin = lo if umin is None else umin
+    umax = hi if umax is None else umax
+    limits = np.zeros(1) if limits is None else limits
     if consts.shape != (_NCONSTS,):  # the kernel reads the constants at fixed offsets
         raise ValueError(f"pack_constants: expected {_NCONSTS} kernel constants, got {consts.shape[0]}")
-    parts = [np.array(head, dtype=float), consts, lo, hi, W.reshape(-1), extras]
+    off_u = _BASE + 2 * m + m * m + extras.shape[0]
+    off_l = off_u + 2 * m
+    head = [model_kind, model_param, barrier_kind, barrier_param, gamma, robot_radius, margin, float(needs_axes),
+            float(projects), float(relaxed), float(w_diag), float(compiled_fallback), m, d, off_u, off_l]
+    parts = [np.array(head, dtype=float), consts, lo, hi, W.reshape(-1), extras, umin, umax, limits]
     return np.ascontiguousarray(np.concatenate(parts), dtype=float)
 
 
@@ -143,94 +164,27 @@ def _kinematics(P, base, x, pos, vel, a0, BV, BP):
 
 
 @njit(**_JIT)
-def closed_form_into(w, u_ref, a, b, lo, hi, u, ts):
-    """:func:`c3bf.qp.closed_form.closed_form` compiled (same operations, same order): writes ``u``.
-
-    ``min (u - u_ref)^T diag(w) (u - u_ref)`` s.t. ``a^T u >= b``, ``lo <= u <= hi`` (``+-inf`` for a
-    missing bound): ``u(t) = clip(u_ref + t W^{-1} a)`` with the multiplier ``t >= 0`` found on the
-    segment of the piecewise-linear ``phi(t) = a^T u(t)`` that crosses ``b``.  Returns OPTIMAL, or
-    INFEASIBLE with the box point maximising ``a^T u``.  Scratch ``ts`` (2 m,).
-    """
-    m = u_ref.shape[0]
-    phi0 = 0.0
-    for i in range(m):
-        ri = u_ref[i]
-        ui = lo[i] if ri < lo[i] else (hi[i] if ri > hi[i] else ri)
-        u[i] = ui
-        phi0 += a[i] * ui
-    if phi0 >= b:
-        return OPTIMAL
-    phi = 0.0
-    den = 0.0
-    for i in range(m):
-        phi += a[i] * u_ref[i]
-        den += a[i] * (a[i] / w[i])
-    if den > 0.0:
-        t = (b - phi) / den
-        if t >= 0.0:
-            inside = True
-            for i in range(m):
-                e = u_ref[i] + (a[i] / w[i]) * t
-                if e < lo[i] or e > hi[i]:
-                    inside = False
-            if inside:
-                for i in range(m):
-                    u[i] = u_ref[i] + (a[i] / w[i]) * t
-                return OPTIMAL
-    phimax = 0.0
-    for i in range(m):  # u holds clip(u_ref)
-        e = hi[i] if a[i] > 0.0 else (lo[i] if a[i] < 0.0 else u[i])
-        phimax += a[i] * e
-    if phimax < b:
-        for i in range(m):
-            u[i] = hi[i] if a[i] > 0.0 else (lo[i] if a[i] < 0.0 else u[i])
-        return INFEASIBLE
-    nt = 0
-    for i in range(m):
-        di = a[i] / w[i]
-        if di != 0.0:
-            t1 = (hi[i] - u_ref[i]) / di
-            t2 = (lo[i] - u_ref[i]) / di
-            if t1 >= 0.0 and t1 - t1 == 0.0:
-                ts[nt] = t1
-                nt += 1
-            if t2 >= 0.0 and t2 - t2 == 0.0:
-                ts[nt] = t2
-                nt += 1
-    ts[:nt].sort()
-    prev_t = 0.0
-    prev_phi = phi0
-    for k in range(nt):
-        t = ts[k]
-        phi = 0.0
-        for i in range(m):
-            e = u_ref[i] + t * (a[i] / w[i])
-            phi += a[i] * (lo[i] if e < lo[i] else (hi[i] if e > hi[i] else e))
-        if phi >= b:
-            lam = prev_t + (t - prev_t) * (b - prev_phi) / (phi - prev_phi) if phi > prev_phi else t
-            for i in range(m):
-                e = u_ref[i] + lam * (a[i] / w[i])
-                u[i] = lo[i] if e < lo[i] else (hi[i] if e > hi[i] else e)
-            return OPTIMAL
-        prev_t = t
-        prev_phi = phi
-    for i in range(m):
-        u[i] = hi[i] if a[i] > 0.0 else (lo[i] if a[i] < 0.0 else u[i])
-    return OPTIMAL
-
-
-@njit(**_JIT)
-def filter_one(P, x, u_ref, obs, u, T):
-    """One filter step: writes ``u`` (m,) and the terms of the ``N = obs.shape[0]`` obstacles into ``T``.
+def filter_one(P, x, u_ref, obs, u, T, LR):
+    """One filter step: writes ``u`` (m,), the terms of the ``N = obs.shape[0]`` obstacles into ``T`` and
+    the limit rows' residuals into ``LR``.
 
     ``obs`` row ``j``: centre (d), velocity (d), radius before inflation (the enclosing radius of an
     unprojected cylinder), then the semi-axes (d) if the barrier reads them, then the unit axis (d;
     zeros: no projection) if the barrier projects cylinders.  ``T`` row ``j``: ``h, L_f h, b, flags,
-    r, residual, L_g h (m), dh/dp (d), dh/dv (d), p (d), v (d)``.  Returns a code: OPTIMAL,
-    INFEASIBLE (the closed form's infeasible answer, or an ``optimal`` answer violating a constraint by
-    more than ``FEAS_TOL (1 + |b_j|)``), ERROR (non-finite ``u``; replaced by ``clip(u_ref)``), each
-    plus ACTIVE_SET or CLOSED_FORM when a QP was solved (one obstacle and diagonal ``W``: the closed
-    form), plus MODIFIED when ``u != u_ref``; or NEEDS_CALLER, DEFER (module docstring).
+    r, residual, L_g h (m), dh/dp (d), dh/dv (d), p (d), v (d)``; ``LR`` row ``l``: ``A_l u - b_l, b_l``
+    of the model's limit rows (:mod:`c3bf._numba.limits`).
+
+    The QP stage follows :class:`c3bf.filter.single._StepSolver` step for step:
+    :func:`c3bf.filter.info.prepare_terms` (rounding-noise ``L_g h`` entries set to 0; a non-finite or
+    overflowing term hands the step back), the limit rows split into a tightened box and QP rows
+    (``_StepSolver.limit_data``), the closed form (one obstacle, diagonal ``W``, no general limit row)
+    or the compiled QP on the rows scaled as :func:`c3bf.qp.scaling.rescale_rows`, then
+    :func:`c3bf.filter.info.finish_step`'s rule (never NaN; a move within ``MODIFIED_TOL`` of
+    ``clip(u_ref)`` undone when that verifies; ``"optimal"`` only if every residual is within
+    ``FEAS_TOL (1 + |b_j| + sum |L_g h_ji u_i|)`` and ``u`` inside the bounds) and the limit check
+    (a violated limit row makes an optimal step infeasible).  Returns a code: OPTIMAL, INFEASIBLE,
+    ERROR, each plus ACTIVE_SET or CLOSED_FORM when a QP was solved, plus MODIFIED when ``u != u_ref``;
+    or NEEDS_CALLER, DEFER (module docstring).
     """
     m = int(P[_M])
     d = int(P[_D])
@@ -247,21 +201,27 @@ def filter_one(P, x, u_ref, obs, u, T):
     hi = P[_BASE + m:_BASE + 2 * m]
     W = P[_BASE + 2 * m:_BASE + 2 * m + m * m].reshape((m, m))
     extras = _BASE + 2 * m + m * m
+    off_u = int(P[_OFF_U])
+    umin = P[off_u:off_u + m]
+    umax = P[off_u + m:off_u + 2 * m]
+    LV = P[int(P[_OFF_L]):]
     pos = np.empty(d)
     vel = np.empty(d)
     a0 = np.empty(d)
     BV = np.empty((d, m))
     BP = np.empty((d, m))
     has_bp = _kinematics(P, extras, x, pos, vel, a0, BV, BP)
-    G = np.empty((max(N, 1), m))
-    g = np.empty(max(N, 1))
+    G = np.empty((N, m))
+    g = np.empty(N)
     pq = np.empty(d)
     vq = np.empty(d)
     hp = np.empty(d)
     hv = np.empty(d)
     ax = np.empty(d)
     nvec = np.empty(d)
-    noin = consts[rows._NOIN]
+    pp = np.empty(d)
+    vp = np.empty(d)
+    lgv = np.empty(m)
     c_ax = 2 * d + 1
     c_axis = c_ax + (d if has_axes else 0)
     o_hp = T_LG + m
@@ -275,6 +235,7 @@ def filter_one(P, x, u_ref, obs, u, T):
     for q in range(m):
         if not math.isfinite(u_ref[q]):
             finite = False
+    usable = True
     for j in range(N):
         for k in range(obs.shape[1]):
             if not math.isfinite(obs[j, k]):
@@ -290,41 +251,16 @@ def filter_one(P, x, u_ref, obs, u, T):
             nvec[k] = obs[j, c_axis + k] if has_proj else 0.0
             if nvec[k] != 0.0:
                 proj = True
-        if proj:
-            rows._project(nvec, pq)
-            rows._project(nvec, vq)
-        hh, fl = rows.barrier_nd(bkind, bparam, pq, vq, r, ax, consts, hp, hv)
-        if proj:
-            rows._project(nvec, hp)
-            rows._project(nvec, hv)
-        lf = 0.0
-        la = 0.0
-        sc = 0.0
+        hh, lf, bj, fl, ok = rows.pair_terms(bkind, bparam, consts, gamma, pq, vq, r, ax, nvec, proj, a0, BV, BP,
+                                             has_bp, pp, vp, hp, hv, lgv)
+        if not ok:  # c3bf.filter.info.prepare_terms: non-finite or overflowing terms are refused
+            usable = False
         for k in range(d):
-            lf += hp[k] * T[j, o_v + k]
-            la += hv[k] * a0[k]
-            sc += abs(hp[k]) + abs(hv[k])
             T[j, o_hp + k] = hp[k]
             T[j, o_hv + k] = hv[k]
-        lf = lf - la
-        gmax = 0.0
         for q in range(m):
-            gv = 0.0
-            for k in range(d):
-                gv += hv[k] * BV[k, q]
-            gq = -gv
-            if has_bp:
-                gp = 0.0
-                for k in range(d):
-                    gp += hp[k] * BP[k, q]
-                gq = gq - gp
-            G[j, q] = gq
-            T[j, T_LG + q] = gq
-            if abs(gq) > gmax:
-                gmax = abs(gq)
-        if gmax <= noin * (sc + 1e-300):
-            fl |= 8
-        bj = -(lf + gamma * hh)
+            G[j, q] = lgv[q]
+            T[j, T_LG + q] = lgv[q]
         g[j] = bj
         T[j, T_H] = hh
         T[j, T_LF] = lf
@@ -333,26 +269,57 @@ def filter_one(P, x, u_ref, obs, u, T):
         T[j, T_R] = r
     if not finite:
         return DEFER
-    if N == 0:
+    if not usable:  # refused (status "error"): the QP stage reports it with the terms as given
+        return NEEDS_CALLER
+    # the limit rows, split as _StepSolver.limit_data: a tightened box lo2, hi2 and the QP rows RA u >= Rb
+    LA = np.zeros((limits.MAX_ROWS, m))
+    Lb = np.zeros(limits.MAX_ROWS)
+    L = limits.limit_rows_into(LV, x, vel, a0, BV, P[extras + 14:extras + 17], P[extras + 17:extras + 20], LA, Lb)
+    lo2 = np.empty(m)
+    hi2 = np.empty(m)
+    RA = np.empty((limits.MAX_ROWS, m))
+    Rb = np.empty(limits.MAX_ROWS)
+    n_lim = 0
+    n_gen = 0
+    if L > 0:
+        n_lim, n_gen = limits.tighten_into(LA, Lb, L, umin, umax, lo2, hi2, RA, Rb)
+    else:
+        for q in range(m):
+            lo2[q] = lo[q]
+            hi2[q] = hi[q]
+    solver = 0
+    if N == 0 and n_gen == 0:
         code = OPTIMAL
         for q in range(m):
-            u[q] = min(max(u_ref[q], lo[q]), hi[q])
-            if u[q] != u_ref[q]:
-                code = OPTIMAL + MODIFIED
-        return code
-    if P[_RELAXED] != 0.0:
+            if L > 0:
+                u[q] = min(max(u_ref[q], lo2[q]), hi2[q])
+            else:
+                u[q] = min(max(u_ref[q], umin[q]), umax[q])
+    elif P[_RELAXED] != 0.0:
         return NEEDS_CALLER
-    if N == 1 and P[_WDIAG] != 0.0:  # the closed form, as the QP stage (its infeasible answer included)
+    elif N == 1 and P[_WDIAG] != 0.0 and n_gen == 0:  # the closed form, as the QP stage (its infeasible answer too)
         w = np.empty(m)
         for q in range(m):
             w[q] = W[q, q]
-        code = closed_form_into(w, u_ref, G[0], g[0], lo, hi, u, np.empty(2 * m))
+        code = closed_form_into(w, u_ref, G[0], g[0], lo2, hi2, u, np.empty(2 * m))
+        solver = CLOSED_FORM
     else:
-        mult = np.empty(N)
-        st = compiled_qp.solve_qp_into(W, u_ref, G[:N], g[:N], lo, hi, consts[rows._LV_FREL],
-                                       consts[rows._LV_DEP], rows._lv_max_iter(N, m), u, mult)
-        if st == INFEASIBLE and P[_LVC] != 0.0:  # fallback="exact": the compiled least-violating input
-            st = compiled_qp.least_violation_into(W, u_ref, G[:N], g[:N], lo, hi, consts[rows._LV_FREL],
+        K = N + n_lim
+        Gs = np.empty((K, m))
+        gs = np.empty(K)
+        for j in range(N):
+            rows.scale_row(G, g, j, m, Gs, gs)
+        for j in range(n_lim):
+            for q in range(m):
+                Gs[N + j, q] = RA[j, q]
+            gs[N + j] = Rb[j]
+        mult = np.empty(K)
+        st = compiled_qp.solve_qp_into(W, u_ref, Gs, gs, lo, hi, consts[rows._LV_FREL],
+                                       consts[rows._LV_DEP], rows._lv_max_iter(K, m), u, mult)
+        solver = ACTIVE_SET
+        if st == INFEASIBLE and P[_LVC] != 0.0 and N > 0 and n_gen == 0:
+            # fallback="exact": the compiled least-violating input of the obstacle rows in the tightened box
+            st = compiled_qp.least_violation_into(W, u_ref, Gs[:N], gs[:N], lo2, hi2, consts[rows._LV_FREL],
                                                   consts[rows._LV_DEP], rows._lv_max_iter(N, m), u)
             if st != INFEASIBLE:
                 return NEEDS_CALLER
@@ -370,23 +337,49 @@ def filter_one(P, x, u_ref, obs, u, T):
             return NEEDS_CALLER
         else:
             code = OPTIMAL
-    solver = CLOSED_FORM if N == 1 and P[_WDIAG] != 0.0 else ACTIVE_SET
-    for q in range(m):
-        if not math.isfinite(u[q]):
-            code = ERROR
-    if code == ERROR:
-        for q in range(m):
-            u[q] = min(max(u_ref[q], lo[q]), hi[q])
-    ftol = consts[rows._FTOL]
+    # c3bf.filter.info.finish_step: the batched kernels' rule (batch._kernels.finish_row_general) on one row
+    code1 = np.empty(1, dtype=np.int8)
+    code1[0] = code
+    residual = np.empty((1, N))
+    modified = np.empty(1, dtype=np.bool_)
+    rows.finish_row_general(0, u_ref.reshape((1, m)), G.reshape((1, N, m)), g.reshape((1, N)), umin, umax,
+                            False, consts[rows._FTOL], u.reshape((1, m)), code1, residual, np.empty((1, N), np.bool_),
+                            np.empty((1, N)), modified)
+    code = code1[0]
     for j in range(N):
-        res = 0.0
+        T[j, T_RES] = residual[0, j]
+    ftol = consts[rows._FTOL]
+    for l in range(L):  # the limit rows as the model gives them: a violated one makes the step infeasible
+        rl = 0.0
         for q in range(m):
-            res += G[j, q] * u[q]
-        res = res - g[j]
-        T[j, T_RES] = res
-        if code == OPTIMAL and -res > ftol * (1.0 + abs(g[j])):
+            rl += LA[l, q] * u[q]
+        rl = rl - Lb[l]
+        LR[l, L_RES] = rl
+        LR[l, L_B] = Lb[l]
+        if code == OPTIMAL and rl <= ACTIVE_TOL * (1.0 + abs(Lb[l])) and -rl > ftol * (1.0 + abs(Lb[l])):
             code = INFEASIBLE
     for q in range(m):
         if u[q] != u_ref[q]:
             return code + solver + MODIFIED
     return code + solver
+
+
+@njit(**_JIT)
+def filter_one_arrays(P, x, u_ref, C, V, R, EX, u, T, LR):
+    """:func:`filter_one` with the obstacle block built here from arrays (no per-call NumPy packing).
+
+    ``C``, ``V`` (N, d) centres and velocities, ``R`` (N,) radii, ``EX`` the further columns of each row
+    (semi-axes and/or projection axis, as :func:`filter_one` reads them; ``EX.shape[1] == 0`` for none).
+    """
+    N = C.shape[0]
+    d = C.shape[1]
+    k = EX.shape[1]
+    obs = np.empty((N, 2 * d + 1 + k))
+    for j in range(N):
+        for q in range(d):
+            obs[j, q] = C[j, q]
+            obs[j, d + q] = V[j, q]
+        obs[j, 2 * d] = R[j]
+        for q in range(k):
+            obs[j, 2 * d + 1 + q] = EX[j, q]
+    return filter_one(P, x, u_ref, obs, u, T, LR)

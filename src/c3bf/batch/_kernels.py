@@ -36,7 +36,9 @@ from numba import njit, prange
 from c3bf._numba import qp as compiled_qp
 from c3bf.batch.filter import BarrierKind, ModelKind
 from c3bf.filter import Status
-from c3bf.filter.info import LG_NOISE_REL, MAGNITUDE_MAX, MODIFIED_TOL
+from c3bf._numba import limits as compiled_limits
+from c3bf.filter.info import ACTIVE_TOL, LG_NOISE_REL, MAGNITUDE_MAX, MODIFIED_TOL
+from c3bf.qp.scaling import ROW_SCALE_MAX
 
 # kinematics and barrier codes (values of c3bf.batch.filter.ModelKind / BarrierKind)
 UNICYCLE = int(ModelKind.UNICYCLE)
@@ -87,6 +89,22 @@ def point(model_kind, model_param, x):
         k = v * v / model_param
         return (x[0], x[1], v * c, v * s, 0.0, 0.0, c, -k * s, s, k * c, 0.0, -v * s, 0.0, v * c, True)
     return (x[0], x[1], x[2], x[3], 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, False)
+
+
+@njit(**_INL)
+def scale_row(G, g, j, m, Gs, gs):
+    """Row ``j`` of ``G u >= g`` into ``Gs, gs``, divided by a power of two near its size when it is larger than
+    ``ROW_SCALE_MAX`` (the rule of :func:`c3bf.qp.scaling.rescale_rows`; the scaling itself is exact)."""
+    s = abs(g[j])
+    for q in range(m):
+        if abs(G[j, q]) > s:
+            s = abs(G[j, q])
+    f = 1.0
+    if s > ROW_SCALE_MAX and math.isfinite(s):
+        f = math.ldexp(1.0, -math.frexp(s)[1])
+    for q in range(m):
+        Gs[j, q] = G[j, q] * f
+    gs[j] = g[j] * f
 
 
 @njit(**_INL)
@@ -410,6 +428,8 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
             fixv[k] = 0.0
             k += 1
         n_present = k
+        for j in range(n_present):  # rows beyond ROW_SCALE_MAX scaled for the QP, as the numpy backend
+            scale_row(G, gg, j, 2, G, gg)
         for q in range(kb):
             G[n_present + q, 0] = boxG[q, 0]
             G[n_present + q, 1] = boxG[q, 1]
@@ -653,10 +673,76 @@ def _project(n, a):
         a[k] = a[k] - n[k] * na
 
 
+@njit(**_INL)
+def pair_terms(barrier_kind, barrier_param, consts, gamma, p, v, r, ax, n, proj, a0, BV, BP, has_bp, pp, vp, hp, hv,
+               lg):
+    """The constraint terms of one (robot, obstacle) pair in any dimension: ``(h, L_f h, b, flags, usable)``.
+
+    ``p = c - p_v``, ``v = c_dot - v_v`` (d,), ``r`` the enclosing radius, ``ax`` the inflated semi-axes;
+    with ``proj`` the barrier sees ``P p``, ``P v`` (``P = I - n n^T``, in ``pp``, ``vp``) and
+    ``dh/dp <- P dh/dp``, ``dh/dv <- P dh/dv`` (written to ``hp``, ``hv``); then
+    ``L_f h = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h = -dh/dv^T B_v - dh/dp^T B_p`` (into ``lg`` (m,)), the
+    ``no_input`` flag, and :func:`c3bf.filter.info.prepare_terms`' rules: entries of rounding-noise size
+    (``|L_g h_i| <= LG_NOISE_REL max |L_g h|``) set to 0, ``usable`` False for non-finite terms or
+    ``|p|, |v|, r > MAGNITUDE_MAX``.  The one pair evaluation of the compiled single call and the general
+    batched kernel.
+    """
+    d = p.shape[0]
+    m = lg.shape[0]
+    for k in range(d):
+        pp[k] = p[k]
+        vp[k] = v[k]
+    if proj:
+        _project(n, pp)
+        _project(n, vp)
+    hh, fl = barrier_nd(barrier_kind, barrier_param, pp, vp, r, ax, consts, hp, hv)
+    if proj:
+        _project(n, hp)
+        _project(n, hv)
+    lf = 0.0
+    la = 0.0
+    sc_p = 0.0
+    sc_v = 0.0
+    for k in range(d):
+        lf += hp[k] * v[k]
+        la += hv[k] * a0[k]
+        sc_p += abs(hp[k])
+        sc_v += abs(hv[k])
+    lf = lf - la
+    gmax = 0.0
+    gsum = 0.0
+    for q in range(m):
+        gv = 0.0
+        for k in range(d):
+            gv += hv[k] * BV[k, q]
+        g = -gv
+        if has_bp:
+            gp = 0.0
+            for k in range(d):
+                gp += hp[k] * BP[k, q]
+            g = g - gp
+        lg[q] = g
+        gsum += g
+        if abs(g) > gmax:
+            gmax = abs(g)
+    if gmax <= consts[_NOIN] * (sc_p + sc_v + 1e-300):
+        fl |= 8
+    bj = -(lf + gamma * hh)
+    usable = (hh + lf + bj + gmax) * 0.0 == 0.0 and gsum * 0.0 == 0.0 and not abs(r) > MAGNITUDE_MAX
+    for k in range(d):
+        if abs(p[k]) > MAGNITUDE_MAX or abs(v[k]) > MAGNITUDE_MAX:
+            usable = False
+    thr = LG_NOISE_REL * gmax
+    for q in range(m):
+        if abs(lg[q]) <= thr:  # rounding noise carries no constraint
+            lg[q] = 0.0
+    return hh, lf, bj, fl, usable
+
+
 @njit(**_JIT)
 def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Ax,
                         PN, M, rr, mg, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad,
-                        u, code, residual, active, slack, modified, has_axes, has_mask, has_proj):
+                        u, code, residual, active, slack, modified, has_axes, has_mask, has_proj, LA, Lb, n_lim_rows):
     """The filter of rows ``start..stop-1`` for any model: ``d``-dimensional workspace, ``m`` inputs.
 
     The point kinematics come in evaluated (``POS``, ``VEL``, ``A0`` (B, d), ``BV``, ``BP`` (B, d, m): the
@@ -668,15 +754,32 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
     fallback (one present obstacle and ``wdiag``), or the compiled exact least violation
     (``compiled_fallback``), or is handed back (NEEDS_CALLER_QP); with ``relaxed`` the slack QP
     (:func:`solve_relaxed_into`), handed back only if it fails.
-    Masked pairs as in :func:`filter_rows`.
+    Masked pairs as in :func:`filter_rows`.  Rows larger than ``ROW_SCALE_MAX`` are scaled for the QP
+    (:func:`scale_row`; the answer is verified against the unscaled rows).
+
+    With ``n_lim_rows > 0`` the model's limit rows ``LA[i] u >= Lb[i]`` (its ``limit_rows`` over the batch)
+    are hard rows, as the single filter's QP stage: split by
+    :func:`c3bf._numba.limits.tighten_into` into a tightened box and QP rows; one obstacle with
+    diagonal ``W`` and no general limit row: the closed form in the tightened box; an infeasible row's
+    least violation in the tightened box (rows with a general limit row, or the slack QP, are handed
+    back); a violated limit row makes an optimal row infeasible.
     """
     N = C.shape[1]
     d = C.shape[2]
     m = U.shape[1]
     Kc = max(N, 1)
-    G = np.empty((Kc, m))
-    gg = np.empty(Kc)
-    mult = np.empty(Kc)
+    G = np.empty((Kc + compiled_limits.MAX_ROWS, m))
+    gg = np.empty(Kc + compiled_limits.MAX_ROWS)
+    mult = np.empty(Kc + compiled_limits.MAX_ROWS)
+    lo2 = np.empty(m)
+    hi2 = np.empty(m)
+    RA = np.empty((compiled_limits.MAX_ROWS, m))
+    Rb = np.empty(compiled_limits.MAX_ROWS)
+    ts = np.empty(2 * m)
+    lgv = np.empty(m)
+    wv = np.empty(m)
+    for k in range(m):
+        wv[k] = W[k, k]
     urv = np.empty(m)
     uv = np.empty(m)
     pvec = np.empty(d)
@@ -686,7 +789,6 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
     ppv = np.empty(d)
     vpv = np.empty(d)
     axv = np.empty(d)
-    noin = consts[_NOIN]
     for i in range(start, stop):
         ia = i if has_axes else 0
         im = i if has_mask else 0
@@ -709,55 +811,15 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
                 vvec[k] = V[i, j, k] - VEL[i, k]
             r = R[i, j] + rr + mg
             for k in range(d):
-                ppv[k] = pvec[k]
-                vpv[k] = vvec[k]
                 axv[k] = Ax[ia, j, k] + rr + mg if has_axes else r
-            if has_proj:
-                _project(PN[i, j], ppv)
-                _project(PN[i, j], vpv)
-            hh, fl = barrier_nd(barrier_kind, barrier_param, ppv, vpv, r, axv, consts, hp, hv)
-            if has_proj:
-                _project(PN[i, j], hp)
-                _project(PN[i, j], hv)
-            lf = 0.0
-            la = 0.0
-            sc_p = 0.0
-            sc_v = 0.0
-            for k in range(d):
-                lf += hp[k] * vvec[k]
-                la += hv[k] * A0[i, k]
-                sc_p += abs(hp[k])
-                sc_v += abs(hv[k])
-            lf = lf - la
-            gmax = 0.0
+            hh, lf, bj, fl, ok = pair_terms(barrier_kind, barrier_param, consts, gamma, pvec, vvec, r, axv,
+                                            PN[i if has_proj else 0, j if has_proj else 0],
+                                            has_proj, A0[i], BV[i], BP[i if has_bp else 0], has_bp, ppv, vpv, hp,
+                                            hv, lgv)
             for q in range(m):
-                gv = 0.0
-                for k in range(d):
-                    gv += hv[k] * BV[i, k, q]
-                g = -gv
-                if has_bp:
-                    gp = 0.0
-                    for k in range(d):
-                        gp += hp[k] * BP[i, k, q]
-                    g = g - gp
-                Lg[i, j, q] = g
-                G[k_present, q] = g
-                if abs(g) > gmax:
-                    gmax = abs(g)
-            if gmax <= noin * (sc_p + sc_v + 1e-300):
-                fl |= 8
-            big = abs(r) > MAGNITUDE_MAX
-            for q in range(m):
-                if abs(G[k_present, q]) <= LG_NOISE_REL * gmax:  # rounding noise (filter.info.prepare_terms)
-                    G[k_present, q] = 0.0
-                    Lg[i, j, q] = 0.0
-                if not math.isfinite(G[k_present, q]):
-                    big = True
-            for k in range(d):
-                if abs(pvec[k]) > MAGNITUDE_MAX or abs(vvec[k]) > MAGNITUDE_MAX:
-                    big = True
-            bj = -(lf + gamma * hh)
-            if big or not (math.isfinite(hh) and math.isfinite(lf) and math.isfinite(bj)):
+                Lg[i, j, q] = lgv[q]
+                G[k_present, q] = lgv[q]
+            if not ok:
                 unusable = True
             h[i, j] = hh
             Lf[i, j] = lf
@@ -767,13 +829,28 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
             gg[k_present] = bj
             k_present += 1
         code[i] = OPTIMAL
+        for j in range(k_present):  # rows beyond ROW_SCALE_MAX scaled for the QP (Lg, b keep the given rows)
+            scale_row(G, gg, j, m, G, gg)
+        n_lim = 0
+        n_gen = 0
+        if n_lim_rows > 0:
+            n_lim, n_gen = compiled_limits.tighten_into(LA[i], Lb[i], n_lim_rows, lo, hi, lo2, hi2, RA, Rb)
+        else:
+            for k in range(m):
+                lo2[k] = lo[k]
+                hi2[k] = hi[k]
         if unusable:  # overflowing or non-finite terms: refused (status ERROR, clip(u_ref)), as the single filter
             for k in range(m):
                 u[i, k] = min(max(urv[k], lo[k]), hi[k])
             code[i] = ERROR
-        elif k_present == 0:
+        elif k_present == 0 and n_gen == 0:
             for k in range(m):
-                u[i, k] = min(max(urv[k], lo[k]), hi[k])
+                u[i, k] = min(max(urv[k], lo2[k]), hi2[k])
+        elif relaxed and (n_lim_rows > 0 or k_present == 0):  # the slack QP with limits: the caller's QP stage
+            code[i] = NEEDS_CALLER_QP
+            for k in range(m):
+                u[i, k] = urv[k]
+            continue
         elif relaxed:  # the slack QP, compiled; the caller's DAQP only if it fails
             st = solve_relaxed_into(W, consts[_RHO], urv, G[:k_present], gg[:k_present], lo, hi, consts[_LV_FREL],
                                     consts[_LV_DEP], uv)
@@ -784,17 +861,28 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
                 continue
             for k in range(m):
                 u[i, k] = min(max(uv[k], lo[k]), hi[k])
+        elif n_lim_rows > 0 and wdiag and k_present == 1 and n_gen == 0:
+            # the single filter's closed form in the tightened box (its infeasible answer included)
+            code[i] = compiled_qp.closed_form_into(wv, urv, Lg[i, first_present(M, im, N, has_mask)], b[i, first_present(
+                M, im, N, has_mask)], lo2, hi2, uv, ts)
+            for k in range(m):
+                u[i, k] = uv[k]
         else:
-            st = compiled_qp.solve_qp_into(W, urv, G[:k_present], gg[:k_present], lo, hi, consts[_LV_FREL],
-                                           consts[_LV_DEP], _lv_max_iter(k_present, m), uv, mult)
+            K = k_present + n_lim
+            for j in range(n_lim):
+                for k in range(m):
+                    G[k_present + j, k] = RA[j, k]
+                gg[k_present + j] = Rb[j]
+            st = compiled_qp.solve_qp_into(W, urv, G[:K], gg[:K], lo, hi, consts[_LV_FREL],
+                                           consts[_LV_DEP], _lv_max_iter(K, m), uv, mult)
             if st == INFEASIBLE:
-                if wdiag and k_present == 1:  # closed form's fallback: the box point maximising a.u
+                if wdiag and k_present == 1 and n_lim_rows == 0:  # closed form's fallback: the box point maximising a.u
                     for k in range(m):
                         uc = min(max(urv[k], lo[k]), hi[k])
                         uv[k] = hi[k] if G[0, k] > 0 else (lo[k] if G[0, k] < 0 else uc)
                     code[i] = INFEASIBLE
-                elif compiled_fallback:
-                    code[i] = compiled_qp.least_violation_into(W, urv, G[:k_present], gg[:k_present], lo, hi,
+                elif compiled_fallback and k_present > 0 and n_gen == 0:
+                    code[i] = compiled_qp.least_violation_into(W, urv, G[:k_present], gg[:k_present], lo2, hi2,
                                                                consts[_LV_FREL], consts[_LV_DEP],
                                                                _lv_max_iter(k_present, m), uv)
                     if code[i] != INFEASIBLE:
@@ -808,13 +896,40 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
         if code[i] != NEEDS_CALLER_QP:
             finish_row_general(i, U, Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack,
                                modified)
+            if n_lim_rows > 0:
+                check_limits(i, LA, Lb, n_lim_rows, consts[_FTOL], u, code)
+
+
+@njit(**_INL)
+def first_present(M, im, N, has_mask):
+    """Index of the first present obstacle of a row (0 without a mask)."""
+    if not has_mask:
+        return 0
+    for j in range(N):
+        if M[im, j]:
+            return j
+    return 0
+
+
+@njit(**_INL)
+def check_limits(i, LA, Lb, n_lim_rows, ftol, u, code):
+    """The single filter's limit check: a limit row violated by more than ``ftol (1 + |b_l|)`` makes an
+    OPTIMAL row INFEASIBLE (the limit rows as the model gives them)."""
+    m = u.shape[1]
+    for l in range(n_lim_rows):
+        rl = 0.0
+        for k in range(m):
+            rl += LA[i, l, k] * u[i, k]
+        rl = rl - Lb[i, l]
+        if code[i] == OPTIMAL and rl <= ACTIVE_TOL * (1.0 + abs(Lb[i, l])) and -rl > ftol * (1.0 + abs(Lb[i, l])):
+            code[i] = INFEASIBLE
 
 
 @njit(**_JIT, parallel=True)
 def filter_rows_general_parallel(barrier_kind, barrier_param, gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Ax,
                                  PN, M, rr, mg, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b,
                                  flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask,
-                                 has_proj):
+                                 has_proj, LA, Lb, n_lim_rows):
     """:func:`filter_rows_general` on chunks of rows in parallel (``prange``)."""
     B = U.shape[0]
     nchunk = min(B, 64)
@@ -822,7 +937,7 @@ def filter_rows_general_parallel(barrier_kind, barrier_param, gamma, POS, VEL, A
         filter_rows_general(c * B // nchunk, (c + 1) * B // nchunk, barrier_kind, barrier_param, gamma, POS, VEL,
                             A0, BV, BP, has_bp, U, C, V, R, Ax, PN, M, rr, mg, W, lo, hi, wdiag, relaxed,
                             compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
-                            modified, has_axes, has_mask, has_proj)
+                            modified, has_axes, has_mask, has_proj, LA, Lb, n_lim_rows)
 
 
 @njit(**_INL)
@@ -917,6 +1032,24 @@ def solve_qp_batch(W, U, A, b, lo, hi, feas_rel, dep_tol, out):
                 k_present += 1
         code[i] = compiled_qp.solve_qp_into(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol,
                                             _lv_max_iter(k_present, m), out[i], mult)
+    return code
+
+
+@njit(**_JIT)
+def least_violation_batch(W, U, A, b, lo, hi, feas_rel, dep_tol, out):
+    """:func:`c3bf._numba.qp.least_violation_into` on each row, serially: ``out`` (R, m) and the codes (R,) int8.
+
+    Row ``i``: ``U[i]``, ``A[i]`` (K, m), ``b[i]`` (K,) with every row present, exactly the arguments
+    :func:`c3bf.qp.solve_least_violation_auto` passes the kernel for that row alone (so each row's answer
+    is the per-row call's); one workspace for all rows.
+    """
+    R, m = U.shape
+    K = A.shape[1]
+    code = np.empty(R, dtype=np.int8)
+    fws, iws = compiled_qp.lv_workspace(m, K)
+    for i in range(R):
+        code[i] = compiled_qp.least_violation_ws(W, U[i], A[i], b[i], lo, hi, feas_rel, dep_tol,
+                                                 _lv_max_iter(K, m), out[i], fws, iws)
     return code
 
 

@@ -69,13 +69,13 @@ from typing import Any, Sequence
 import numpy as np
 
 from c3bf._checks import integer_at_least, real_array
-from c3bf.barriers.base import FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, flag_names, make_barrier
+from c3bf.barriers.base import FLAG_ENCLOSED, FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, flag_names, make_barrier
 from c3bf.errors import C3BFInputError
 from c3bf.filter import FEAS_TOL, FilterConfig, SafetyFilter, Status
 from c3bf.filter.info import MAGNITUDE_MAX, ObstacleTerms, denoise_rows, modified_rows, verify_rows
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
-from c3bf.qp import enumeration, solve_daqp
+from c3bf.qp import enumeration, solve_daqp, solve_least_violation_auto
 from c3bf.qp.enumeration import solve_two_input
 from c3bf.qp.scaling import rescale_row_arrays
 
@@ -261,7 +261,8 @@ def obstacle_arrays(obstacles: Sequence[Obstacle], barrier: Barrier | str | None
 
     Returns ``{"centers": (N, d), "velocities": (N, d), "radii": (N,), "axes": (N, d)}`` and, when
     ``barrier`` projects cylinders (``"c3bf-projection"``) and there is one, ``"projection_axes"``
-    (N, d) (zero rows for the obstacles not projected).  ``radii`` is the largest semi-axis
+    (N, d) (zero rows for the obstacles not projected); when ``barrier`` sees some cylinder only
+    through its enclosing sphere (:meth:`c3bf.barriers.Barrier.encloses`), ``"enclosed"`` (N,) bool.  ``radii`` is the largest semi-axis
     (:attr:`c3bf.Obstacle.radius`); for a cylinder that is not projected, the radius of the sphere
     enclosing it (:meth:`c3bf.Obstacle.enclosing_radius`), as :class:`c3bf.SafetyFilter` uses.
     """
@@ -287,6 +288,10 @@ def obstacle_arrays(obstacles: Sequence[Obstacle], barrier: Barrier | str | None
     if projects and any(cyl):
         out["projection_axes"] = np.array([ob.axis if c else np.zeros(d) for ob, c in zip(obs, cyl)],
                                           dtype=float).reshape(n, d)
+    if bar is not None:
+        enclosed = np.array([bar.encloses(ob) for ob in obs], dtype=bool).reshape(n)
+        if enclosed.any():  # seen through their enclosing sphere: flagged "enclosed", as SafetyFilter does
+            out["enclosed"] = enclosed
     return out
 
 
@@ -328,9 +333,11 @@ class BatchSafetyFilter:
         is not fork-safe once used); same results either way.
     limits : bool or dict, default False
         The model's speed and state limits as hard rows (as :class:`c3bf.SafetyFilter`'s ``limits``,
-        whose default is True).  Off by default here for now: with limits on, every row goes through
-        the single filter's QP stage in Python (numpy backend; the compiled kernels have no limit
-        rows yet), row ``i`` equal to the single filter's answer.
+        whose default is True).  numba backend: the model's ``limit_rows`` over the batch enter the
+        compiled row loop (:func:`c3bf.batch._kernels.filter_rows_general`: the single filter's
+        tightened box, limit rows and limit check); numpy backend: every row through the single
+        filter's QP stage in Python.  Either way row ``i`` equals the single filter's answer (to the
+        solvers' tolerance).  Off by default here (the studies pass ``limits=True`` unless ``bare``).
     sample_period : float, optional
         Control period (s) of the sampled-data margin (as :class:`c3bf.SafetyFilter`); it enters as an
         inflated radius, which every backend understands.  None (default): none.
@@ -388,11 +395,7 @@ class BatchSafetyFilter:
         self._box_fixed_coord = np.array([c for c, _v in fixed], dtype=np.int64)
         self._box_fixed_value = np.array([v for _c, v in fixed], dtype=float)
         self.limits = config.limits
-        if self.limits is not None and backend == "numba":
-            raise C3BFInputError("BatchSafetyFilter backend='numba': the compiled kernels have no limit rows yet; "
-                                 "use limits=False or backend='numpy'/'auto'")
-        # rows with limits take the numpy path, each row through the single filter's QP stage
-        self.backend = "numpy" if self.limits is not None else _resolve_backend(backend, model, config.barrier)
+        self.backend = _resolve_backend(backend, model, config.barrier)
         if self.backend == "numba":
             from c3bf.batch import _kernels
 
@@ -582,7 +585,28 @@ class BatchSafetyFilter:
         """
         u = np.empty((rows.size, self.m))
         status = np.empty(rows.size, dtype=object)
-        for k, i in enumerate(rows):
+        todo = np.arange(rows.size)
+        c = self.config
+        compiled = _compiled_qp()
+        if (compiled is not None and M is None and rows.size > 1 and c.least_violation is solve_least_violation_auto):
+            # fallback="exact" with numba: the per-row kernel calls of solve_least_violation_auto in one compiled
+            # loop (the same arguments row by row, without the per-row Python checks); what it cannot finish,
+            # row by row as before
+            A = np.ascontiguousarray(Lg[rows], dtype=float)
+            bb = np.ascontiguousarray(b[rows], dtype=float)
+            Ur = np.ascontiguousarray(U[rows], dtype=float)
+            finite = (np.isfinite(A).all(axis=(1, 2)) & np.isfinite(bb).all(axis=1) & np.isfinite(Ur).all(axis=1))
+            if finite.all():
+                m = self.m
+                lo = np.full(m, -np.inf) if c.lo is None else np.ascontiguousarray(c.lo, dtype=float)
+                hi = np.full(m, np.inf) if c.hi is None else np.ascontiguousarray(c.hi, dtype=float)
+                code = compiled.least_violation_batch(np.ascontiguousarray(c.W, dtype=float), Ur, A, bb, lo, hi,
+                                                      compiled.compiled_qp.FEAS_REL, compiled.compiled_qp.DEP_TOL, u)
+                done = (code == int(Status.INFEASIBLE)) & np.isfinite(u).all(axis=1)
+                status[done] = "infeasible"
+                todo = np.flatnonzero(~done)
+        for k in todo:
+            i = rows[k]
             u[k], status[k] = self._least_violation_row(i, U, *self._row_constraints(i, Lg, b, M))
         return u, status
 
@@ -603,17 +627,17 @@ class BatchSafetyFilter:
                 u[k], status[k] = self._least_violation_row(i, U, A, bb)
         return u, status
 
-    def _limited(self, X, U, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
-        """Every row through the single filter's QP stage with the model's limit rows (``limits`` on).
+    def _limited(self, X, U, Lg, b, M, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``rows`` (default: all) through the single filter's QP stage with the model's limit rows (``limits`` on).
 
         Row ``i`` gets exactly the single filter's answer for the same constraints (one row at a time).
         """
         solver = self.single._solver
-        B = X.shape[0]
-        u = np.empty((B, self.m))
-        status = np.empty(B, dtype=object)
+        rows = np.arange(X.shape[0]) if rows is None else rows
+        u = np.empty((rows.size, self.m))
+        status = np.empty(rows.size, dtype=object)
         zero = (0.0,) * self.d
-        for i in range(B):
+        for k, i in enumerate(rows):
             A, bb = self._row_constraints(i, Lg, b, M)
             # only L_g h and b enter the QP stage; the other fields are finite placeholders (h = 0,
             # L_f h = -b) so the stage's own refusal of non-finite terms does not fire (this filter has
@@ -622,7 +646,7 @@ class BatchSafetyFilter:
                                                      zero, 0.0))
                           for a, bj in zip(A.tolist(), bb.tolist()))
             ui, info = solver.solve(U[i].tolist(), terms, 0.0, solver.limit_data(X[i]))
-            u[i], status[i] = ui, info.status
+            u[k], status[k] = ui, info.status
         return u, status
 
     def _dense_qp(self, rows: np.ndarray, U, Lg, b, M) -> tuple[np.ndarray, np.ndarray]:
@@ -660,6 +684,7 @@ class BatchSafetyFilter:
         axes: Any = None,
         mask: Any = None,
         projection_axes: Any = None,
+        enclosed: Any = None,
     ) -> tuple[np.ndarray, BatchInfo]:
         """Filter ``u_ref`` (B, m) at states ``x`` (B, n) against N obstacles per row.
 
@@ -685,6 +710,11 @@ class BatchSafetyFilter:
         projection_axes : array_like, shape (N, d) or (B, N, d), optional
             Axis of each cylinder the barrier projects (``c3bf-projection``): ``h(P p, P v)`` with
             ``P = I - n n^T``, ``n`` the normalised axis; a zero row is not projected.
+        enclosed : array_like of bool, shape (N,) or (B, N), optional
+            True for an obstacle given through the sphere enclosing it (a cylinder the barrier does
+            not project; ``radii`` its enclosing radius): its ``flags`` carry
+            :data:`c3bf.barriers.FLAG_ENCLOSED` (``"enclosed"``), as :class:`c3bf.SafetyFilter`
+            reports (:func:`obstacle_arrays` fills it).  The QP is unchanged.
 
         Returns
         -------
@@ -700,10 +730,34 @@ class BatchSafetyFilter:
             raise C3BFInputError(f"BatchSafetyFilter u_ref: expected shape ({B}, {m}), got {U.shape}")
         if not np.all(np.isfinite(U)):
             raise C3BFInputError("BatchSafetyFilter u_ref: expected finite values")
+        E = None
+        if enclosed is not None:
+            E = np.asarray(enclosed)
+            N_ = np.shape(centers)[-2] if np.ndim(centers) >= 2 else -1
+            if E.dtype != np.bool_ or E.shape not in ((N_,), (B, N_)):
+                raise C3BFInputError(f"BatchSafetyFilter enclosed: expected a bool array of shape ({N_},) or "
+                                     f"({B}, {N_}), got {E.dtype} {E.shape}")
+            E = np.broadcast_to(E, (B, N_))
         if self.backend == "numba":
-            if self._planar_kernel and projection_axes is None:
-                return self._call_numba(X, U, centers, velocities, radii, axes, mask)
-            return self._call_numba_general(X, U, centers, velocities, radii, axes, mask, projection_axes)
+            if self._planar_kernel and projection_axes is None and self.limits is None:
+                u, info = self._call_numba(X, U, centers, velocities, radii, axes, mask)
+            else:
+                u, info = self._call_numba_general(X, U, centers, velocities, radii, axes, mask, projection_axes)
+            return u, self._flag_enclosed(info, E, mask)
+        return self._call_numpy(X, U, centers, velocities, radii, axes, mask, projection_axes, E)
+
+    @staticmethod
+    def _flag_enclosed(info: BatchInfo, E: np.ndarray | None, mask: Any) -> BatchInfo:
+        """``info`` with :data:`~c3bf.barriers.FLAG_ENCLOSED` set on the present entries ``E`` marks."""
+        if E is None or not E.any():
+            return info
+        sel = E if mask is None else E & np.broadcast_to(np.asarray(mask, dtype=bool), E.shape)
+        info.flags[sel] |= FLAG_ENCLOSED
+        return info
+
+    def _call_numpy(self, X, U, centers, velocities, radii, axes, mask, projection_axes, E):
+        """The numpy backend of :meth:`__call__`."""
+        B, m = U.shape
         C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, mask=mask)
         N = C.shape[1]
         huge = np.zeros((B, N), dtype=bool)
@@ -784,7 +838,7 @@ class BatchSafetyFilter:
             modified=np.any(u != U, axis=1),
             r=r,
         )
-        return u, info
+        return u, self._flag_enclosed(info, E, mask)
 
     def _solve_numba(self, X, U, C, V, R, Ax, has_axes: bool, M: np.ndarray | None = None):
         """Compiled filter on validated arrays: ``u, status codes, h, Lf, Lg, b, flags, r`` and diagnostics.
@@ -866,17 +920,29 @@ class BatchSafetyFilter:
         modified = np.empty(B, dtype=bool)
         relaxed = self.slack_penalty is not None
         lo, hi = f64(self.u_min), f64(self.u_max)
+        if self.limits is not None:  # the model's limit rows over the batch (the core's limit_rows), hard rows
+            LA, Lb, _names = self.model.limit_rows(X, self.limits)
+            LA, Lb = f64(LA), f64(Lb)
+            if LA.shape[1] > self._kernels.compiled_limits.MAX_ROWS:  # more rows than the kernel's buffers
+                raise C3BFInputError(f"BatchSafetyFilter: at most {self._kernels.compiled_limits.MAX_ROWS} limit "
+                                     f"rows on the numba backend, got {LA.shape[1]} (use backend='numpy')")
+        else:
+            LA, Lb = np.zeros((1, 1, m)), np.zeros((1, 1))
+        n_lim = LA.shape[1] if self.limits is not None else 0
         args = (self._barrier_kind, self._barrier_param, self.gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Axc,
                 PN, Mc, self.robot_radius, self.margin, f64(self.W), lo, hi, self.config.w_diag is not None, relaxed,
                 self.fallback == "exact", self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack,
-                modified, has_axes, has_mask, Pn is not None)
+                modified, has_axes, has_mask, Pn is not None, LA, Lb, n_lim)
         if self.parallel:
             kern.filter_rows_general_parallel(*args)
         else:
             kern.filter_rows_general(0, B, *args)
         bad = np.flatnonzero(code == kern.NEEDS_CALLER_QP)
         if bad.size:  # the numpy backend's DAQP solves (slack QP or least violation), then the same diagnostics
-            ub, sb = (self._relaxed if relaxed else self._least_violation)(bad, U, Lg, b, M)
+            if self.limits is not None:  # with limits: the single filter's QP stage, row by row
+                ub, sb = self._limited(X, U, Lg, b, M, bad)
+            else:
+                ub, sb = (self._relaxed if relaxed else self._least_violation)(bad, U, Lg, b, M)
             u[bad] = ub
             code[bad] = [_CODE_OF[str(st)] for st in sb]
             kern.finish_rows_general(bad, U, Lg, b, lo, hi, relaxed, self._consts, u, code, residual, active, slack,

@@ -38,12 +38,13 @@ from typing import Any, Callable, NamedTuple, Sequence
 
 import numpy as np
 
-from c3bf._checks import MAX_OBSTACLES, count_at_most, obstacle_tuple
+from c3bf._checks import MAX_OBSTACLES, count_at_most, obstacle_tuple, real_array
 from c3bf.barriers.base import FLAG_ENCLOSED, FLAG_NO_INPUT, NO_INPUT_TOL, Barrier, LieBatch, paired, stack_obstacles
+from c3bf.errors import C3BFInputError
 from c3bf.filter.config import FilterConfig
 from c3bf.filter.info import (
-    ACTIVE_TOL, FEAS_TOL, LG_NOISE_REL, MAGNITUDE_MAX, FilterInfo, ObstacleTerms, finish_step, new_info,
-    prepare_terms, within_modified_tol,
+    ACTIVE_TOL, FEAS_TOL, FilterInfo, ObstacleTerms, finish_step, new_info,
+    prepare_terms,
 )
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
@@ -206,8 +207,11 @@ class SafetyFilter:
         Python floats, no per-call array allocation but the returned ``u``)
         whenever the model and barrier provide float twins; otherwise by the
         vectorised reference path :meth:`call_reference`.  All compute the same
-        maths; a step the compiled QP does not finish (infeasible, slack QP)
-        goes to the shared QP stage (:class:`_StepSolver`).
+        maths, the model's state limits (``limits``, on by default) included;
+        a step the compiled QP does not finish (slack QP, a refused step, a
+        QP it could not settle) goes to the shared QP stage
+        (:class:`_StepSolver`).  Callers with obstacle arrays:
+        :meth:`filter_arrays` (no per-call packing of objects).
 
         Returns
         -------
@@ -256,6 +260,11 @@ class SafetyFilter:
         A, b, lie = self.constraints(x, obstacles)
         if not self._warn_enclosed.done and np.any(lie.flags & FLAG_ENCLOSED):
             self._warn_enclosed(next(ob for ob in obstacles if self._config.barrier.encloses(ob)), stacklevel=3)
+        return self._solve_lie(x, u_ref, A, b, lie, t0)
+
+    def _solve_lie(self, x: np.ndarray, u_ref: np.ndarray, A: np.ndarray, b: np.ndarray, lie: LieBatch,
+                   t0: float) -> tuple[np.ndarray, FilterInfo]:
+        """The shared QP stage on the constraints of a :class:`LieBatch` (the reference paths)."""
         terms = tuple(
             _new_terms(ObstacleTerms, row)
             for row in zip(
@@ -265,6 +274,123 @@ class SafetyFilter:
             )
         )
         return self._solver.solve(u_ref.tolist(), terms, t0, self._solver.limit_data(x))
+
+    def filter_arrays(
+        self,
+        x: Any,
+        u_ref: Any,
+        centers: Any,
+        velocities: Any = None,
+        radii: Any = None,
+        axes: Any = None,
+        projection_axes: Any = None,
+        enclosed: Any = None,
+    ) -> tuple[np.ndarray, FilterInfo]:
+        """:meth:`__call__` with the obstacles given as arrays (no :class:`~c3bf.geometry.Obstacle` objects).
+
+        The same problem and answer as ``filt(x, u_ref, obstacles)`` for the obstacles that
+        :func:`c3bf.batch.obstacle_arrays` turns into these arrays (``filt.filter_arrays(x, u_ref,
+        **obstacle_arrays(obstacles, filt.barrier))``), without the per-call packing of objects: the
+        arrays go to the compiled single call as one block (numba installed), else to the vectorised
+        reference path.  The arrays are validated on every call (shapes, ``radii > 0``; non-finite
+        values raise), as the object form validates its obstacles.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+        u_ref : array_like, shape (m,)
+        centers : array_like, shape (N, d)
+            Obstacle centres, m.
+        velocities : array_like, shape (N, d), optional
+            Obstacle velocities, m/s (default: static).
+        radii : array_like, shape (N,)
+            Largest semi-axis of each obstacle (a cylinder the barrier does not project: the radius of
+            its enclosing sphere), m, before the robot radius and margin are added.  Default: the
+            largest entry of ``axes``.
+        axes : array_like, shape (N, d), optional
+            Semi-axes (the ellipse barriers read them); default ``radii`` in every axis.
+        projection_axes : array_like, shape (N, d), optional
+            Axis of each cylinder the barrier projects (``c3bf-projection``); a zero row is not projected.
+        enclosed : array_like of bool, shape (N,), optional
+            Obstacles given through an enclosing sphere: flagged ``"enclosed"`` (no warning: the caller
+            built the sphere).
+
+        Returns
+        -------
+        u : ndarray, shape (m,)
+        info : FilterInfo
+
+        Raises
+        ------
+        C3BFInputError
+            Wrong shapes, non-finite values, radii or axes <= 0, projection axes for a barrier that does
+            not project, more than :data:`c3bf._checks.MAX_OBSTACLES` obstacles.
+        """
+        t0 = time.perf_counter()
+        d = self._config.model.dim
+        C = _array2(centers, d, "centers")
+        N = C.shape[0]
+        if N > MAX_OBSTACLES:
+            count_at_most(N, MAX_OBSTACLES, "SafetyFilter obstacles per call",
+                          hint="split the scene or keep the nearest ones")
+        V = np.zeros((N, d)) if velocities is None else _array2(velocities, d, "velocities", N)
+        Ax = None if axes is None else _array2(axes, d, "axes", N)
+        if radii is None:
+            if Ax is None:
+                raise C3BFInputError("SafetyFilter.filter_arrays: expected radii (N,) or axes (N, d)")
+            R = Ax.max(axis=1) if N else np.zeros(0)
+        else:
+            R = _array1(radii, N, "radii")
+        if N and not (min(R.tolist()) > 0.0 and (Ax is None or Ax.min() > 0.0)):  # NaN fails too
+            raise C3BFInputError("SafetyFilter.filter_arrays: expected finite radii and axes > 0, got "
+                                 f"radii={R.tolist()}" + ("" if Ax is None else f" axes={Ax.tolist()}"))
+        Pn = None
+        if projection_axes is not None:
+            if "cylinder" not in self._config.barrier.project_kinds:
+                raise C3BFInputError(
+                    f"SafetyFilter.filter_arrays projection_axes: barrier {self._config.barrier.name!r} does not "
+                    "project cylinders (expected projection_axes=None, or barrier 'c3bf-projection')")
+            Pn = _array2(projection_axes, d, "projection_axes", N)
+            norm = np.sqrt((Pn * Pn).sum(axis=1))
+            if not np.all(np.isfinite(norm)):
+                raise C3BFInputError("SafetyFilter.filter_arrays projection_axes: expected finite values")
+            Pn = np.divide(Pn, norm[:, None], out=np.zeros_like(Pn), where=norm[:, None] > 0)
+        E = None
+        if enclosed is not None:
+            E = np.asarray(enclosed)
+            if E.dtype != np.bool_ or E.shape != (N,):
+                raise C3BFInputError(f"SafetyFilter.filter_arrays enclosed: expected a bool array of shape ({N},), "
+                                     f"got {E.dtype} {E.shape}")
+            if not E.any():
+                E = None
+        compiled = self._compiled
+        if compiled is not None:
+            out = compiled.call_arrays(x, u_ref, C, V, R, Ax, Pn, E, t0)
+            if out is not None:
+                return out
+        return self._reference_arrays(x, u_ref, C, V, R, Ax, Pn, E, t0)
+
+    def _reference_arrays(self, x, u_ref, C, V, R, Ax, Pn, E, t0) -> tuple[np.ndarray, FilterInfo]:
+        """:meth:`filter_arrays` by the vectorised reference path (``lie_batch`` on the stacked arrays)."""
+        from c3bf.barriers.base import ObstacleArrays
+
+        c = self._config
+        model = c.model
+        x = model.check_state(x)
+        u_ref = model.check_input(u_ref, "reference input u_ref")
+        for name, arr in (("centers", C), ("velocities", V), ("radii", R), ("axes", R if Ax is None else Ax)):
+            if not np.all(np.isfinite(arr)):
+                raise C3BFInputError(f"SafetyFilter.filter_arrays {name}: expected finite values")
+        N, d = C.shape
+        grow = c.robot_radius + c.margin
+        axes = (np.broadcast_to(R[:, None], (N, d)) if Ax is None else Ax) + grow
+        proj = None
+        if Pn is not None and np.any(Pn != 0.0):
+            proj = np.eye(d)[None] - Pn[:, :, None] * Pn[:, None, :]
+        arr = ObstacleArrays(np.ascontiguousarray(C, dtype=float), np.ascontiguousarray(V, dtype=float), R + grow,
+                             np.ascontiguousarray(axes, dtype=float), proj, (), E)
+        lie = c.barrier.lie_batch(model, x, arr)
+        return self._solve_lie(x, u_ref, lie.Lg_h, -(lie.Lf_h + c.gamma * lie.h), lie, t0)
 
     def __repr__(self) -> str:
         c = self._config
@@ -700,6 +826,25 @@ def _floats(value: Any, size: int) -> list | None:
     return out if sum(out) * 0.0 == 0.0 else None
 
 
+def _array2(value: Any, d: int, name: str, N: int | None = None) -> np.ndarray:
+    """An (N, d) float array of obstacle data (strictly checked unless it already is a float64 array)."""
+    if not (type(value) is np.ndarray and value.dtype is _F64):
+        value = real_array(value, f"SafetyFilter.filter_arrays {name}")
+    if value.ndim != 2 or value.shape[1] != d or (N is not None and value.shape[0] != N):
+        want = f"({'N' if N is None else N}, {d})"
+        raise C3BFInputError(f"SafetyFilter.filter_arrays {name}: expected shape {want}, got {value.shape}")
+    return value
+
+
+def _array1(value: Any, N: int, name: str) -> np.ndarray:
+    """An (N,) float array of obstacle data."""
+    if not (type(value) is np.ndarray and value.dtype is _F64):
+        value = real_array(value, f"SafetyFilter.filter_arrays {name}")
+    if value.shape != (N,):
+        raise C3BFInputError(f"SafetyFilter.filter_arrays {name}: expected shape ({N},), got {value.shape}")
+    return value
+
+
 #: whether :class:`SafetyFilter` may use the compiled single call (numba importable); tests set it False
 USE_COMPILED = True
 
@@ -715,6 +860,13 @@ class _CompiledInfo(FilterInfo):
     @cached_property
     def constraint_residuals(self) -> tuple:  # type: ignore[override]
         return tuple(self._T[:, 5].tolist())
+
+    @cached_property
+    def limits_active(self) -> tuple:  # type: ignore[override]
+        """The limit rows holding with equality or violated (``A_l u - b_l <= ACTIVE_TOL (1 + |b_l|)``)."""
+        if self._L is None:
+            return ()
+        return tuple(name for name, (rl, bl) in zip(self._names, self._L) if rl <= ACTIVE_TOL * (1.0 + abs(bl)))
 
 
 def _terms_of(T: np.ndarray, m: int, d: int) -> tuple:
@@ -734,9 +886,15 @@ class _CompiledPath:
     The filter's constants are packed once (:func:`c3bf._numba.single.pack_constants`); per call the
     obstacles are packed into one ``(N, k)`` array by one list comprehension, the kernel writes ``u``
     and the per-obstacle terms, and :class:`FilterInfo` reads them lazily (:class:`_CompiledInfo`).
-    A step the kernel hands back goes to the shared QP stage (:class:`_StepSolver`) with the terms
-    it computed; input it cannot take (not float64 arrays or float sequences of the right length,
-    non-finite values, non-Obstacle items, a wrong dimension) returns None and the next path decides.
+    The model's state-limit rows are the kernel's too (:mod:`c3bf._numba.limits`, packed once when the
+    model's limit set is one the kernel knows by name; otherwise :meth:`build` returns None and the
+    float path keeps every row), and so are the verification rules of the QP stage (noise entries,
+    overflow refusal, row scaling, :func:`~c3bf.filter.info.finish_step`'s rule, the limit check).
+    A step the kernel hands back (a refused or slack step, a QP it could not finish) goes to the shared
+    QP stage (:class:`_StepSolver`) with the terms it computed; input it cannot take (not float64
+    arrays or float sequences of the right length, non-finite values, non-Obstacle items, a wrong
+    dimension) returns None and the next path decides.  :meth:`call_arrays` takes the obstacles as
+    arrays (:meth:`SafetyFilter.filter_arrays`).
     """
 
     @classmethod
@@ -755,9 +913,14 @@ class _CompiledPath:
         from c3bf.models.unicycle import Unicycle
 
         bar = _numba_barrier(config.barrier)
-        if bar is None or config.limits is not None:  # the kernel has no state-limit rows: the float path
+        if bar is None:
             return None
+        from c3bf._numba import limits as compiled_limits
         from c3bf._numba import single as kernel
+
+        packed = compiled_limits.pack_limits(config.model, config.limits)
+        if packed is None:  # a limit set the kernel does not know by name: the float path keeps every row
+            return None
 
         model, t = config.model, type(config.model)  # exact classes: a subclass may change point()
         extras = np.zeros(0)
@@ -773,13 +936,17 @@ class _CompiledPath:
             kind, param, extras = kernel.QUADROTOR, 0.0, kernel.quadrotor_extras(model)
         else:
             return None
-        return cls(config, solver, kernel, kind, param, int(bar[0]), float(bar[1]), extras, _numba_consts(None))
+        return cls(config, solver, kernel, kind, param, int(bar[0]), float(bar[1]), extras, _numba_consts(None),
+                   packed)
 
     def __init__(self, config: FilterConfig, solver: _StepSolver, kernel: Any, kind: int, param: float,
-                 barrier_kind: int, barrier_param: float, extras: np.ndarray, consts: np.ndarray) -> None:
+                 barrier_kind: int, barrier_param: float, extras: np.ndarray, consts: np.ndarray,
+                 limits: tuple[np.ndarray, tuple[str, ...]]) -> None:
         model, barrier = config.model, config.barrier
         m, d = model.m, model.dim
         self.solver, self.kernel, self.run = solver, kernel, kernel.filter_one
+        self.run_arrays = kernel.filter_one_arrays
+        self.no_extra = np.empty((1, 0))
         self.n, self.m, self.d = model.n, m, d
         self.needs_axes = bool(getattr(barrier, "scalar_needs_axes", False))
         self.projects = d == 3 and "cylinder" in barrier.project_kinds
@@ -794,28 +961,14 @@ class _CompiledPath:
                                        config.margin, self.needs_axes, self.projects, config.slack_penalty is not None,
                                        config.w_diag is not None, config.least_violation is solve_least_violation_auto,
                                        m, d, consts, lo, hi,
-                                       np.asarray(config.W, dtype=float), extras)
+                                       np.asarray(config.W, dtype=float), extras,
+                                       np.asarray(config.u_min, dtype=float), np.asarray(config.u_max, dtype=float),
+                                       limits[0])
+        self.limit_names = limits[1]
+        self.n_limits = len(limits[1])
         self.T = np.empty((MAX_OBSTACLES, 6 + m + 4 * d))
+        self.LR = np.empty((4, 2))  # c3bf._numba.limits.MAX_ROWS rows: residual, b
         self.empty = np.empty((0, self.cols))
-
-    def _needs_stage(self, T: np.ndarray) -> bool:
-        """Whether the kernel's step must go through the shared QP stage's rules (:func:`prepare_terms`):
-        an ``L_g h`` entry of rounding-noise size (``0 < |a| <= LG_NOISE_REL max |L_g h_j|``), or a
-        non-finite or overflowing term (``|p|, |v|, r > MAGNITUDE_MAX``).  Python floats: a handful of
-        obstacles costs less than the NumPy calls would."""
-        m, d = self.m, self.d
-        o = 6 + m
-        for row in T.tolist():
-            lg = [abs(a) for a in row[6:o]]
-            thr = LG_NOISE_REL * max(lg)
-            for a in lg:
-                if 0.0 < a <= thr:
-                    return True
-            if not sum(row[:o]) * 0.0 == 0.0:  # a non-finite term (or a sum that overflows: also refused)
-                return True
-            if abs(row[4]) > MAGNITUDE_MAX or max(map(abs, row[o + 2 * d:o + 4 * d])) > MAGNITUDE_MAX:
-                return True
-        return False
 
     def _row(self, ob: Obstacle) -> list:
         row = ob.center.tolist() + ob.velocity.tolist()
@@ -829,18 +982,21 @@ class _CompiledPath:
             row += ob.axis.tolist() if ob.kind == "cylinder" else self.no_axis
         return row
 
-    def __call__(self, x: Any, u_ref: Any, obstacles: Any, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
+    def _inputs(self, x: Any, u_ref: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """``x`` and ``u_ref`` as contiguous float64 arrays of the right shape (None: the next path decides)."""
         if type(x) is np.ndarray and x.dtype is _F64 and x.shape == self.xshape and x.flags.c_contiguous:
             xa = x
         else:
             xa = _float_array(x, self.n)
-            if xa is None:
-                return None
         ua = u_ref
         if not (type(ua) is np.ndarray and ua.dtype is _F64 and ua.shape == self.ushape and ua.flags.c_contiguous):
             ua = _float_array(u_ref, self.m)
-            if ua is None:
-                return None
+        return xa, ua
+
+    def __call__(self, x: Any, u_ref: Any, obstacles: Any, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
+        xa, ua = self._inputs(x, u_ref)
+        if xa is None or ua is None:
+            return None
         if isinstance(obstacles, Obstacle):
             obstacles = (obstacles,)
         try:
@@ -858,25 +1014,53 @@ class _CompiledPath:
             return None
         if arr.ndim != 2 or arr.shape[1] != self.cols or arr.dtype is not _F64:
             return None
-        N = arr.shape[0]
+        return self.finish(xa, ua, arr, t0)
+
+    def call_arrays(self, x: Any, u_ref: Any, C: np.ndarray, V: np.ndarray, R: np.ndarray, Ax: np.ndarray | None,
+                    Pn: np.ndarray | None, E: np.ndarray | None, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
+        """:meth:`SafetyFilter.filter_arrays` on the kernel: the arrays packed as one block, or None (defer)."""
+        xa, ua = self._inputs(x, u_ref)
+        if xa is None or ua is None:
+            return None
+        if self.needs_axes or self.projects:  # the further columns of each row, as _row packs them
+            parts = []
+            if self.needs_axes:
+                parts.append(np.broadcast_to(R[:, None], C.shape) if Ax is None else Ax)
+            if self.projects:
+                parts.append(np.zeros(C.shape) if Pn is None else Pn)
+            extra = np.ascontiguousarray(np.concatenate(parts, axis=1))
+        else:
+            extra = self.no_extra
+        return self.finish(xa, ua, (C, V, R, extra), t0, E)
+
+    def finish(self, xa: np.ndarray, ua: np.ndarray, arr: np.ndarray | tuple, t0: float,
+               enclosed: np.ndarray | None = None) -> tuple[np.ndarray, FilterInfo] | None:
+        """Run the kernel on packed obstacle rows ``arr`` (N, cols), or on the arrays ``(C, V, R, extra)`` of
+        :meth:`call_arrays`, and build ``(u, info)``, or None (defer).
+
+        ``enclosed`` (N,) bool or None: rows seen through an enclosing sphere, flagged ``"enclosed"``."""
         u = np.empty(self.m)
         T = self.T
-        code = self.run(self.P, xa, ua, arr, u, T)
+        if type(arr) is tuple:  # the arrays of call_arrays: the kernel builds the block
+            N = arr[0].shape[0]
+            code = self.run_arrays(self.P, xa, ua, *arr[:3], arr[3], u, T, self.LR)
+        else:
+            N = arr.shape[0]
+            code = self.run(self.P, xa, ua, arr, u, T, self.LR)
         if code == 5:  # DEFER
             return None
-        if code == 4:  # NEEDS_CALLER
-            return self.solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0)
-        if N and self._needs_stage(T[:N]):  # noise rows, overflowing or non-finite terms: the shared rules
-            return self.solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0)
-        if code >= 32:  # modified: a move within MODIFIED_TOL of clip(u_ref) is decided by finish_step's rule
-            solver = self.solver
-            uc = [min(max(e, lo), hi) for e, lo, hi in zip(ua.tolist(), solver.umin, solver.umax)]
-            if within_modified_tol(u.tolist(), uc):
-                return solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0)
+        if enclosed is not None:
+            rows = T[:N]
+            rows[enclosed, 3] = (rows[enclosed, 3].astype(np.int64) | FLAG_ENCLOSED).astype(float)
+        solver = self.solver
+        if code == 4:  # NEEDS_CALLER: the shared QP stage, with the terms the kernel wrote
+            lim = None if solver.limits is None else solver.limit_data(xa)
+            return solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0, lim)
         info = object.__new__(_CompiledInfo)
         object.__setattr__(info, "__dict__", {
             "status": _LABELS[code & 7], "modified": code >= 32, "solver": _SOLVERS[(code >> 3) & 3],
             "solve_time_s": time.perf_counter() - t0, "m": self.m, "d": self.d, "_T": T[:N].copy(),
+            "_L": self.LR.tolist() if self.n_limits else None, "_names": self.limit_names,
         })
         return u, info
 
@@ -891,10 +1075,7 @@ def _float_array(value: Any, size: int) -> np.ndarray | None:
         if value.dtype is _F64 and value.shape == (size,):
             return value if value.flags.c_contiguous else np.ascontiguousarray(value)
         return None
-    if (type(value) is list or type(value) is tuple) and len(value) == size:
-        try:
-            arr = np.array(value, dtype=float)
-        except (TypeError, ValueError):
-            return None
-        return arr if arr.shape == (size,) else None
+    if type(value) is list or type(value) is tuple:
+        out = _floats(value, size)  # bools, strings and complex numbers: the strict checker decides
+        return None if out is None else np.array(out)
     return None
