@@ -57,7 +57,7 @@ MODIFIED = 32
 
 # layout of the constants vector
 _MK, _MP, _BK, _BP, _GAM, _RR, _MG, _AXES, _PROJ, _RELAXED, _WDIAG, _LVC, _M, _D, _CONSTS = range(15)
-_NCONSTS = 13  # the length of c3bf.batch.filter._numba_consts (checked in pack_constants)
+_NCONSTS = 15  # the length of c3bf.batch.filter._numba_consts (checked in pack_constants)
 _BASE = _CONSTS + _NCONSTS  # then lo (m), hi (m), W (m*m), model extras
 
 #: columns of the terms buffer (then Lg_h (m), dh/dp (d), dh/dv (d), p (d), v (d))

@@ -41,6 +41,8 @@ from c3bf.models.base import Model
 
 __all__ = [
     "rowdot",
+    "speed_term",
+    "speed_term_scalar",
     "Barrier",
     "LieDerivative",
     "LieBatch",
@@ -79,8 +81,13 @@ _FLAG_NAMES = {
 
 #: speed below which ``FLAG_LOW_SPEED`` is raised, m/s
 LOW_SPEED = 1e-3
-#: regularisation of ``|v|``: ``sqrt(|v|^2 + eps^2) - eps`` (<= |v|), m/s
+#: regularisation of ``|v|`` (:func:`speed_term`): ``|v| - eps <= psi <= |v|``, and ``psi = |v| - eps``
+#: exactly for ``|v| >= (1 + REST_BLEND) eps``, m/s
 SPEED_EPS = 1e-4
+#: smoothing of the rest-start tilt, ``delta = SPEED_SOFT * a`` (:func:`speed_term`; slope at rest ``0.99875 e``)
+SPEED_SOFT = 0.05
+#: width of the blend from the tilted speed to ``|v| - eps``, in units of ``eps``: ``eps <= |v| <= (1 + REST_BLEND) eps``
+REST_BLEND = 4.0
 #: relative width of the band where the tangent length is extended, ``delta = BAND * r``
 BAND = 0.02
 #: ``|L_g h|`` below this (relative to the scale of ``dh/dx``) counts as zero
@@ -126,6 +133,131 @@ def tangent_length(q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray
         s[near] = np.where(band, dn * (1.0 + 0.5 * t - 0.5 * t * t), 1.5 * qn / dn)
         ds[near] = np.where(band, (0.5 - t) / dn, 1.5 / dn)
     return s, ds
+
+
+def speed_term(
+    p: np.ndarray, v: np.ndarray, r: np.ndarray, s: np.ndarray, ds: np.ndarray, eps: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Regularised speed ``psi(p, v) ~ |v|`` of the cone barriers, and its gradients (docs/validity.md,
+    "Starting from rest").
+
+    .. math::
+
+        \\psi = (1 - \\lambda)\\,\\psi_0 + \\lambda\\,(\\|v\\| - \\varepsilon), \\qquad
+        \\psi_0 = N_\\delta(v + a e) - N_\\delta(a e), \\quad N_\\delta(z) = \\sqrt{\\|z\\|^2 + \\delta^2},
+
+        e = \\frac{-s\\, p + r\\, K p}{\\|p\\|^2}, \\quad K p = (-p_1, p_0[, 0]), \\quad
+        a = \\frac{\\varepsilon}{1 + \\sqrt{1 + \\sigma^2}}, \\quad \\delta = \\sigma a, \\quad
+        \\lambda = S\\Big(\\frac{\\|v\\| - \\varepsilon}{\\beta \\varepsilon}\\Big),\\ S(x) = 3x^2 - 2x^3 \\text{ on } [0, 1],
+
+    ``sigma = SPEED_SOFT``, ``beta = REST_BLEND``, ``s`` the (regularised) tangent length.  Outside the
+    obstacle ``e`` is the unit direction of the relative velocity along the cone's right edge
+    (``<p, e> = -s``; ``|e| = 1`` in the plane, ``<= 1`` in space), so at rest
+    ``dh/dv = p + s psi_v = p + (1 + sigma^2)^(-1/2) s e`` is (almost) the normal of the cone's right
+    tangent: the linearised constraint of a robot at rest admits starting directions up to the cone's
+    right edge, instead of none.  Properties (proved in docs/validity.md): ``|v| - eps <= psi <= |v|``,
+    ``psi(0) = 0``, C1, ``|psi_v| <= 1``, and ``psi = |v| - eps`` *exactly* (isotropic: exact symmetries of
+    a scene are kept) for ``|v| >= (1 + beta) eps``.
+
+    Parameters
+    ----------
+    p, v : ndarray (K, d)
+        Relative position ``c - p_v`` (m) and velocity ``c_dot - v_v`` (m/s), d = 2 or 3.
+    r, s, ds : ndarray (K,)
+        Enclosing radius (m), tangent length ``s`` (m) and ``ds/dq`` (1/m) of :func:`tangent_length`.
+    eps : float
+        ``eps >= 0`` (m/s); ``eps = 0`` gives the exact ``|v|`` (``v != 0``).
+
+    Returns
+    -------
+    psi : ndarray (K,)
+    psi_p : ndarray (K, d)
+        ``(1 - lambda) a J_e^T (u_1 - u_2)``, ``u_1 = (v + a e)/N_delta(v + a e)``, ``u_2 = a e/N_delta(a e)``,
+        ``J_e^T y = (r K^T y - s y - 2 (s' <p, y> + <e, y>) p) / |p|^2``, ``s' = ds/dq``.
+    psi_v : ndarray (K, d)
+        ``(1 - lambda) u_1 + lambda v/|v| + (|v| - eps - psi_0) lambda' v/|v|``.
+    """
+    vv = rowdot(v, v)
+    t = np.sqrt(vv)
+    if eps == 0.0:
+        return t, np.zeros_like(p), v / t[:, None]
+    psi = t - eps
+    psi_p = np.zeros_like(p)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        psi_v = v / t[:, None]
+    near = t < (1.0 + REST_BLEND) * eps
+    if near.any():
+        a = eps / (1.0 + math.sqrt(1.0 + SPEED_SOFT * SPEED_SOFT))
+        dl = SPEED_SOFT * a
+        d2 = dl * dl
+        pn, vn, rn, sn, dsn, tn = p[near], v[near], r[near], s[near], ds[near], t[near]
+        n2 = rowdot(pn, pn)
+        inv = np.divide(1.0, n2, out=np.zeros_like(n2), where=n2 > 0.0)
+        e = (-sn * inv)[:, None] * pn
+        e[:, 0] -= rn * inv * pn[:, 1]
+        e[:, 1] += rn * inv * pn[:, 0]
+        ae = a * e
+        w = vn + ae
+        nw = np.sqrt(rowdot(w, w) + d2)
+        ne = np.sqrt(rowdot(ae, ae) + d2)
+        psi0 = nw - ne
+        u1 = w / nw[:, None]
+        y = u1 - ae / ne[:, None]  # u_1 - u_2
+        g = (-sn)[:, None] * y  # J_e^T y |p|^2 = r K^T y - s y - 2 (s' <p, y> + <e, y>) p
+        g[:, 0] += rn * y[:, 1]
+        g[:, 1] -= rn * y[:, 0]
+        g -= (2.0 * (dsn * rowdot(pn, y) + rowdot(e, y)))[:, None] * pn
+        x = np.clip((tn - eps) / (REST_BLEND * eps), 0.0, 1.0)
+        lam = x * x * (3.0 - 2.0 * x)
+        dlam = 6.0 * x * (1.0 - x) / (REST_BLEND * eps)
+        far = tn - eps
+        psi[near] = psi0 + lam * (far - psi0)
+        psi_p[near] = ((1.0 - lam) * a * inv)[:, None] * g
+        with np.errstate(invalid="ignore", divide="ignore"):
+            unit = np.where((lam > 0.0)[:, None], vn / tn[:, None], 0.0)
+        psi_v[near] = (1.0 - lam)[:, None] * u1 + (lam + (far - psi0) * dlam)[:, None] * unit
+    return psi, psi_p, psi_v
+
+
+def speed_term_scalar(
+    p: Sequence[float], v: Sequence[float], r: float, s: float, ds: float, eps: float
+) -> tuple[float, list, list]:
+    """:func:`speed_term` for one obstacle in Python floats (same branches, same formulas)."""
+    d = len(p)
+    t = math.sqrt(sum(b * b for b in v))
+    if eps == 0.0:
+        return t, [0.0] * d, [b / t for b in v]
+    if t >= (1.0 + REST_BLEND) * eps:
+        return t - eps, [0.0] * d, [b / t for b in v]
+    a = eps / (1.0 + math.sqrt(1.0 + SPEED_SOFT * SPEED_SOFT))
+    dl = SPEED_SOFT * a
+    d2 = dl * dl
+    n2 = sum(c * c for c in p)
+    inv = 1.0 / n2 if n2 > 0.0 else 0.0
+    e = [-s * inv * c for c in p]
+    e[0] -= r * inv * p[1]
+    e[1] += r * inv * p[0]
+    ae = [a * c for c in e]
+    w = [b + c for b, c in zip(v, ae)]
+    nw = math.sqrt(sum(c * c for c in w) + d2)
+    ne = math.sqrt(sum(c * c for c in ae) + d2)
+    psi0 = nw - ne
+    u1 = [c / nw for c in w]
+    y = [c - f / ne for c, f in zip(u1, ae)]
+    k = 2.0 * (ds * sum(c * f for c, f in zip(p, y)) + sum(c * f for c, f in zip(e, y)))
+    g = [-s * c for c in y]  # J_e^T y |p|^2, in the operation order of speed_term
+    g[0] += r * y[1]
+    g[1] -= r * y[0]
+    g = [c - k * f for c, f in zip(g, p)]
+    x = min(max((t - eps) / (REST_BLEND * eps), 0.0), 1.0)
+    lam = x * x * (3.0 - 2.0 * x)
+    dlam = 6.0 * x * (1.0 - x) / (REST_BLEND * eps)
+    far = t - eps
+    cp = (1.0 - lam) * a * inv
+    cu = lam + (far - psi0) * dlam
+    unit = [b / t for b in v] if lam > 0.0 else [0.0] * d
+    return (psi0 + lam * (far - psi0), [cp * c for c in g],
+            [(1.0 - lam) * c + cu * b for c, b in zip(u1, unit)])
 
 
 def tangent_length_scalar(q: float, r: float) -> tuple[float, float]:

@@ -13,11 +13,16 @@ cone of half-angle ``phi`` (``cos phi = sqrt(|p|^2 - r^2)/|p|``).  With
 
     \\partial_p h = v + \\|v\\|\\, p / s, \\qquad \\partial_v h = p + s\\, v / \\|v\\| .
 
+(regularised: ``partial_p h = v + 2 psi s' p + s psi_p``, ``partial_v h = p + s psi_v``.)
+
 Singularities (documented treatment, flagged):
 
-* ``|v| -> 0``: ``|v|`` is replaced by ``sqrt(|v|^2 + eps^2) - eps <= |v|``
-  (``eps = 1e-4`` m/s), smooth, and never larger than the true ``h`` since ``s >= 0``;
-  flag ``low_speed`` below 1 mm/s.
+* ``|v| -> 0``: ``|v|`` is replaced by ``psi`` of :func:`~c3bf.barriers.base.speed_term`
+  (``eps = 1e-4`` m/s): ``|v| - eps <= psi <= |v|``, C1, ``psi = |v| - eps`` exactly for
+  ``|v| >= 5 eps``, and near rest tilted so that ``dh/dv ~ p + s e`` at ``v = 0`` is the normal of
+  the cone's right tangent: a robot at rest may start in a direction outside the cone instead of
+  being frozen (docs/validity.md, "Starting from rest"); never larger than the true ``h`` since
+  ``s >= 0``; flag ``low_speed`` below 1 mm/s.
 * ``|p| <= r`` and the thin band just outside: ``s`` from
   :func:`~c3bf.barriers.base.tangent_length` (never above the true ``s``,
   negative inside); flags ``boundary_band`` / ``inside``.
@@ -34,11 +39,14 @@ from c3bf.barriers.base import (
     FLAG_INSIDE,
     FLAG_LOW_SPEED,
     LOW_SPEED,
+    REST_BLEND,
     SPEED_EPS,
     BAND,
     Barrier,
     register_barrier,
     rowdot,
+    speed_term,
+    speed_term_scalar,
     tangent_length,
     tangent_length_scalar,
 )
@@ -95,29 +103,38 @@ class CollisionConeCBF(Barrier):
 
     def value_and_grad(self, p, v, r, axes):
         pv, s, ds, vv, flags = cone_terms(p, v, r)
-        root = np.sqrt(vv + SPEED_EPS * SPEED_EPS)
-        speed = root - SPEED_EPS
+        speed, speed_p, speed_v = speed_term(p, v, r, s, ds, SPEED_EPS)
         h = pv + speed * s
-        hp = v + (2.0 * speed * ds)[:, None] * p
-        hv = p + (s / root)[:, None] * v
+        hp = v + ((2.0 * speed * ds)[:, None] * p + s[:, None] * speed_p)
+        hv = p + s[:, None] * speed_v
         return h, hp, hv, flags
 
     def scalar_value_and_grad(self, p, v, r, axes):
         pv, s, ds, vv, _pp, flags = cone_terms_scalar(p, v, r)
-        root = math.sqrt(vv + SPEED_EPS * SPEED_EPS)
-        speed = root - SPEED_EPS
+        eps = SPEED_EPS
+        t = math.sqrt(vv)
+        if eps > 0.0 and t >= (1.0 + REST_BLEND) * eps:  # away from rest (hot path): psi = |v| - eps
+            speed = t - eps
+            kp = 2.0 * speed * ds
+            if len(p) == 2:
+                p0, p1 = p
+                v0, v1 = v
+                return (pv + speed * s, (v0 + kp * p0, v1 + kp * p1), (p0 + s * (v0 / t), p1 + s * (v1 / t)),
+                        flags)
+            p0, p1, p2 = p
+            v0, v1, v2 = v
+            return (
+                pv + speed * s,
+                (v0 + kp * p0, v1 + kp * p1, v2 + kp * p2),
+                (p0 + s * (v0 / t), p1 + s * (v1 / t), p2 + s * (v2 / t)),
+                flags,
+            )
+        speed, sp, sv = speed_term_scalar(p, v, r, s, ds, eps)
         kp = 2.0 * speed * ds
-        kv = s / root
-        if len(p) == 2:
-            p0, p1 = p
-            v0, v1 = v
-            return pv + speed * s, (v0 + kp * p0, v1 + kp * p1), (p0 + kv * v0, p1 + kv * v1), flags
-        p0, p1, p2 = p
-        v0, v1, v2 = v
         return (
             pv + speed * s,
-            (v0 + kp * p0, v1 + kp * p1, v2 + kp * p2),
-            (p0 + kv * v0, p1 + kv * v1, p2 + kv * v2),
+            tuple(b + (kp * a + s * c) for a, b, c in zip(p, v, sp)),
+            tuple(a + s * c for a, c in zip(p, sv)),
             flags,
         )
 

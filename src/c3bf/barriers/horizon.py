@@ -64,7 +64,8 @@ whenever ``gamma tau >= 1``; the default ``tau`` is at least :data:`TAU_MIN` = 1
 
 Regularisation (conservative, never NaN, flags as the C3BF)
 -----------------------------------------------------------
-``|v|`` -> ``sqrt(|v|^2 + eps^2) - eps`` and ``s`` -> the regularised tangent
+``|v|`` -> ``psi`` of :func:`~c3bf.barriers.base.speed_term` (``|v| - eps <= psi <= |v|``, tilted at rest so
+that a robot at rest may start outside the cone: docs/validity.md "Starting from rest") and ``s`` -> the regularised tangent
 length of :func:`~c3bf.barriers.base.tangent_length`, as in the C3BF; in the
 last term ``|v| s`` is the same regularised product ``y`` (clipped at 0 inside
 the obstacle) and the denominator gets ``+ mu``, ``mu = eps r``.  Since
@@ -147,12 +148,13 @@ class HorizonC3BF(Barrier):
         """``h_tau``, ``dh/dp``, ``dh/dv``, flags for stacked ``p, v`` (N, d) (module docstring)."""
         eps = base.SPEED_EPS
         pv, s, ds, vv, flags = cone_terms(p, v, r)
-        root = np.sqrt(vv + eps * eps)
-        speed = root - eps
+        speed, speed_p, speed_v = base.speed_term(p, v, r, s, ds, eps)
         y = speed * s
+        y_p = (2.0 * speed * ds)[:, None] * p + s[:, None] * speed_p  # dy/dp, dy/dv
+        y_v = s[:, None] * speed_v
         h = pv + y
-        hp = v + (2.0 * speed * ds)[:, None] * p
-        hv = p + (s / root)[:, None] * v
+        hp = v + y_p
+        hv = p + y_v
         w = -pv - self.horizon(r) * vv
         act = w > 0.0
         if act.any():  # closest approach beyond the horizon: add w^2 / D
@@ -163,8 +165,8 @@ class HorizonC3BF(Barrier):
             D = ya - pv[act] + eps * r[act]
             k = wa / D
             # dy+/dp, dy+/dv (zero inside the obstacle, where y <= 0)
-            yp = np.where(outside, 2.0 * speed[act] * ds[act], 0.0)[:, None] * pa
-            yv = np.where(outside, s[act] / root[act], 0.0)[:, None] * va
+            yp = np.where(outside[:, None], y_p[act], 0.0)
+            yv = np.where(outside[:, None], y_v[act], 0.0)
             h[act] += wa * k
             hp[act] += k[:, None] * (-2.0 * va - k[:, None] * (yp - va))
             hv[act] += k[:, None] * (-2.0 * pa - (4.0 * tau)[:, None] * va - k[:, None] * (yv - pa))
@@ -174,23 +176,22 @@ class HorizonC3BF(Barrier):
         """:meth:`value_and_grad` for one obstacle in Python floats (same branches and formulas)."""
         eps = base.SPEED_EPS
         pv, s, ds, vv, _pp, flags = cone_terms_scalar(p, v, r)
-        root = math.sqrt(vv + eps * eps)
-        speed = root - eps
+        speed, speed_p, speed_v = base.speed_term_scalar(p, v, r, s, ds, eps)
         y = speed * s
         kp = 2.0 * speed * ds
-        kv = s / root
+        y_p = [kp * a + s * c for a, c in zip(p, speed_p)]  # dy/dp, dy/dv
+        y_v = [s * c for c in speed_v]
         h = pv + y
-        hp = [b + kp * a for a, b in zip(p, v)]
-        hv = [a + kv * b for a, b in zip(p, v)]
+        hp = [b + c for b, c in zip(v, y_p)]
+        hv = [a + c for a, c in zip(p, y_v)]
         tau = self.horizon(r)
         w = -pv - tau * vv
         if w > 0.0:
-            if y > 0.0:
-                yp, yv = kp, kv
-            else:
-                y, yp, yv = 0.0, 0.0, 0.0
+            if not y > 0.0:
+                y = 0.0
+                y_p = y_v = [0.0] * len(p)
             k = w / (y - pv + eps * r)
             h += w * k
-            hp = [g - k * (2.0 * b + k * (yp * a - b)) for g, a, b in zip(hp, p, v)]
-            hv = [g - k * (2.0 * a + 4.0 * tau * b + k * (yv * b - a)) for g, a, b in zip(hv, p, v)]
+            hp = [g - k * (2.0 * b + k * (c - b)) for g, b, c in zip(hp, v, y_p)]
+            hv = [g - k * (2.0 * a + 4.0 * tau * b + k * (c - a)) for g, a, b, c in zip(hv, p, v, y_v)]
         return h, hp, hv, flags

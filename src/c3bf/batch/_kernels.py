@@ -57,7 +57,8 @@ RELAXED = int(Status.RELAXED)
 NEEDS_CALLER_QP = 4
 
 # indices into ``consts``
-_BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL, _LV_FREL, _LV_DEP, _RHO, _TAU_MIN, _TAU_FACTOR = range(13)
+(_BAND, _LOW2, _SEPS, _NOIN, _FREL, _MTOL, _DTOL, _FTOL, _LV_FREL, _LV_DEP, _RHO, _TAU_MIN, _TAU_FACTOR,
+ _SOFT, _BLEND) = range(15)
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 #: row helpers are inlined into the batch loops (no per-call reference counting of ~30 array arguments)
@@ -113,6 +114,109 @@ def cone_terms(q, vv, r, consts):
 
 
 @njit(**_INL)
+def speed_term(p0, p1, v0, v1, r, s, ds, consts):
+    """``(psi, psi_p0, psi_p1, psi_v0, psi_v1)``: the regularised speed of the cone barriers and its gradients,
+    as :func:`c3bf.barriers.base.speed_term` (same branches, same operations) for one planar pair."""
+    eps = consts[_SEPS]
+    t = math.sqrt(v0 * v0 + v1 * v1)
+    if eps == 0.0 or t >= (1.0 + consts[_BLEND]) * eps:  # away from rest: psi = |v| - eps
+        return t - eps, 0.0, 0.0, v0 / t, v1 / t
+    soft = consts[_SOFT]
+    a = eps / (1.0 + math.sqrt(1.0 + soft * soft))
+    dl = soft * a
+    d2 = dl * dl
+    n2 = p0 * p0 + p1 * p1
+    inv = 1.0 / n2 if n2 > 0.0 else 0.0
+    si = -s * inv
+    e0 = si * p0 - r * inv * p1  # the cone's right-edge direction
+    e1 = si * p1 + r * inv * p0
+    ae0, ae1 = a * e0, a * e1
+    w0, w1 = v0 + ae0, v1 + ae1
+    nw = math.sqrt((w0 * w0 + w1 * w1) + d2)
+    ne = math.sqrt((ae0 * ae0 + ae1 * ae1) + d2)
+    psi0 = nw - ne
+    u0, u1 = w0 / nw, w1 / nw
+    y0, y1 = u0 - ae0 / ne, u1 - ae1 / ne
+    k = 2.0 * (ds * (p0 * y0 + p1 * y1) + (e0 * y0 + e1 * y1))
+    g0 = (-s * y0 + r * y1) - k * p0
+    g1 = (-s * y1 - r * y0) - k * p1
+    x = (t - eps) / (consts[_BLEND] * eps)
+    x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+    lam = x * x * (3.0 - 2.0 * x)
+    dlam = 6.0 * x * (1.0 - x) / (consts[_BLEND] * eps)
+    far = t - eps
+    cp = (1.0 - lam) * a * inv
+    cu = lam + (far - psi0) * dlam
+    n0, n1 = (v0 / t, v1 / t) if lam > 0.0 else (0.0, 0.0)
+    return psi0 + lam * (far - psi0), cp * g0, cp * g1, (1.0 - lam) * u0 + cu * n0, (1.0 - lam) * u1 + cu * n1
+
+
+@njit(**_INL)
+def speed_term_nd(p, v, r, s, ds, consts, sp, sv):
+    """:func:`speed_term` in any dimension ``d``: returns ``psi``, writes ``psi_p``, ``psi_v`` into ``sp``, ``sv``."""
+    d = p.shape[0]
+    eps = consts[_SEPS]
+    vv = 0.0
+    for k in range(d):
+        vv += v[k] * v[k]
+    t = math.sqrt(vv)
+    if eps == 0.0 or t >= (1.0 + consts[_BLEND]) * eps:  # away from rest: psi = |v| - eps
+        for k in range(d):
+            sp[k] = 0.0
+            sv[k] = v[k] / t
+        return t - eps
+    soft = consts[_SOFT]
+    a = eps / (1.0 + math.sqrt(1.0 + soft * soft))
+    dl = soft * a
+    d2 = dl * dl
+    n2 = 0.0
+    for k in range(d):
+        n2 += p[k] * p[k]
+    inv = 1.0 / n2 if n2 > 0.0 else 0.0
+    si = -s * inv
+    for k in range(d):
+        sp[k] = si * p[k]  # e (the cone's right-edge direction), in sp for now
+    sp[0] -= r * inv * p[1]
+    sp[1] += r * inv * p[0]
+    ww = 0.0
+    ee = 0.0
+    for k in range(d):
+        ww += (v[k] + a * sp[k]) * (v[k] + a * sp[k])
+        ee += (a * sp[k]) * (a * sp[k])
+    nw = math.sqrt(ww + d2)
+    ne = math.sqrt(ee + d2)
+    psi0 = nw - ne
+    py = 0.0
+    ey = 0.0
+    for k in range(d):
+        sv[k] = (v[k] + a * sp[k]) / nw  # u_1, in sv for now
+        yk = sv[k] - (a * sp[k]) / ne
+        py += p[k] * yk
+        ey += sp[k] * yk
+    kk = 2.0 * (ds * py + ey)
+    x = (t - eps) / (consts[_BLEND] * eps)
+    x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+    lam = x * x * (3.0 - 2.0 * x)
+    dlam = 6.0 * x * (1.0 - x) / (consts[_BLEND] * eps)
+    far = t - eps
+    cp = (1.0 - lam) * a * inv
+    cu = lam + (far - psi0) * dlam
+    y0 = sv[0] - (a * sp[0]) / ne
+    y1 = sv[1] - (a * sp[1]) / ne
+    for k in range(d):
+        yk = sv[k] - (a * sp[k]) / ne
+        gk = -s * yk
+        if k == 0:
+            gk += r * y1
+        elif k == 1:
+            gk -= r * y0
+        sp[k] = cp * (gk - kk * p[k])
+        nk = v[k] / t if lam > 0.0 else 0.0
+        sv[k] = (1.0 - lam) * sv[k] + cu * nk
+    return psi0 + lam * (far - psi0)
+
+
+@njit(**_INL)
 def horizon(barrier_param, r, consts):
     """``tau`` (s) of :meth:`c3bf.barriers.horizon.HorizonC3BF.horizon`: ``barrier_param`` if > 0, else
     ``max(TAU_MIN, TAU_FACTOR r / v_max)`` with ``v_max = -barrier_param``."""
@@ -158,20 +262,18 @@ def barrier(barrier_kind, barrier_param, p0, p1, v0, v1, r, ax0, ax1, consts):
     q = pp - r * r
     s, ds, flags = cone_terms(q, vv, r, consts)
     if barrier_kind == C3BF or barrier_kind == HORIZON:
-        eps = consts[_SEPS]
-        root = math.sqrt(vv + eps * eps)
-        speed = root - eps
+        speed, sp0, sp1, sv0, sv1 = speed_term(p0, p1, v0, v1, r, s, ds, consts)
         kp = 2.0 * speed * ds
-        kv = s / root
-        h, hp0, hp1, hv0, hv1 = pv + speed * s, v0 + kp * p0, v1 + kp * p1, p0 + kv * v0, p1 + kv * v1
+        yp0, yp1, yv0, yv1 = kp * p0 + s * sp0, kp * p1 + s * sp1, s * sv0, s * sv1  # dy/dp, dy/dv, y = psi s
+        h, hp0, hp1, hv0, hv1 = pv + speed * s, v0 + yp0, v1 + yp1, p0 + yv0, p1 + yv1
         if barrier_kind == HORIZON:  # closest approach beyond the horizon: + w^2 / D (barriers/horizon.py)
-            act, k, yp, yv, tau = horizon_terms(barrier_param, r, consts, pv, vv, speed, s, kp, kv)
-            if act:
+            act, k, yp, yv, tau = horizon_terms(barrier_param, r, consts, pv, vv, speed, s, 1.0, 1.0)
+            if act:  # yp = yv = 1 outside the obstacle, 0 inside (y+ = 0)
                 h += (-pv - tau * vv) * k
-                hp0 += k * (-2.0 * v0 - k * (yp * p0 - v0))
-                hp1 += k * (-2.0 * v1 - k * (yp * p1 - v1))
-                hv0 += k * (-2.0 * p0 - (4.0 * tau) * v0 - k * (yv * v0 - p0))
-                hv1 += k * (-2.0 * p1 - (4.0 * tau) * v1 - k * (yv * v1 - p1))
+                hp0 += k * (-2.0 * v0 - k * (yp * yp0 - v0))
+                hp1 += k * (-2.0 * v1 - k * (yp * yp1 - v1))
+                hv0 += k * (-2.0 * p0 - (4.0 * tau) * v0 - k * (yv * yv0 - p0))
+                hv1 += k * (-2.0 * p1 - (4.0 * tau) * v1 - k * (yv * yv1 - p1))
         return h, hp0, hp1, hv0, hv1, flags
     if barrier_kind == HOCBF:  # h = psi_1
         k2 = 2.0 * barrier_param
@@ -613,22 +715,24 @@ def barrier_nd(barrier_kind, barrier_param, p, v, r, ax, consts, hp, hv):
     q = pp - r * r
     s, ds, flags = cone_terms(q, vv, r, consts)
     if barrier_kind == C3BF or barrier_kind == HORIZON:
-        eps = consts[_SEPS]
-        root = math.sqrt(vv + eps * eps)
-        speed = root - eps
+        speed = speed_term_nd(p, v, r, s, ds, consts, hp, hv)  # psi_p, psi_v in hp, hv for now
         kp = 2.0 * speed * ds
-        kv = s / root
         for k in range(d):
-            hp[k] = v[k] + kp * p[k]
-            hv[k] = p[k] + kv * v[k]
+            hp[k] = kp * p[k] + s * hp[k]  # dy/dp, dy/dv (y = psi s), for now
+            hv[k] = s * hv[k]
         h = pv + speed * s
         if barrier_kind == HORIZON:  # closest approach beyond the horizon: + w^2 / D (barriers/horizon.py)
-            act, c, yp, yv, tau = horizon_terms(barrier_param, r, consts, pv, vv, speed, s, kp, kv)
-            if act:
+            act, c, yp, yv, tau = horizon_terms(barrier_param, r, consts, pv, vv, speed, s, 1.0, 1.0)
+            if act:  # yp = yv = 1 outside the obstacle, 0 inside (y+ = 0)
                 h += (-pv - tau * vv) * c
                 for k in range(d):
-                    hp[k] += c * (-2.0 * v[k] - c * (yp * p[k] - v[k]))
-                    hv[k] += c * (-2.0 * p[k] - (4.0 * tau) * v[k] - c * (yv * v[k] - p[k]))
+                    dyp, dyv = hp[k], hv[k]
+                    hp[k] = v[k] + dyp + c * (-2.0 * v[k] - c * (yp * dyp - v[k]))
+                    hv[k] = p[k] + dyv + c * (-2.0 * p[k] - (4.0 * tau) * v[k] - c * (yv * dyv - p[k]))
+                return h, flags
+        for k in range(d):
+            hp[k] = v[k] + hp[k]
+            hv[k] = p[k] + hv[k]
         return h, flags
     if barrier_kind == HOCBF:  # h = psi_1
         k2 = 2.0 * barrier_param

@@ -174,7 +174,8 @@ def _numba_barrier(barrier: Barrier) -> tuple[BarrierKind, float] | None:
 def _numba_consts(slack_penalty: float | None) -> np.ndarray:
     """Tolerances and constants the kernels read (indices in :mod:`c3bf.batch._kernels`).
 
-    ``rho`` (or 0) at index ``_RHO``, then the default-horizon constants of ``c3bf-horizon``.
+    ``rho`` (or 0) at index ``_RHO``, then the default-horizon constants of ``c3bf-horizon``, then the
+    rest-start constants of :func:`c3bf.barriers.base.speed_term` (``SPEED_SOFT``, ``REST_BLEND``).
     """
     from c3bf.barriers import base
     from c3bf.barriers import horizon as horizon_barrier
@@ -185,7 +186,8 @@ def _numba_consts(slack_penalty: float | None) -> np.ndarray:
                      enumeration.FEAS_REL, enumeration.MULT_TOL, enumeration.DET_TOL, FEAS_TOL,
                      compiled_qp.FEAS_REL, compiled_qp.DEP_TOL,
                      0.0 if slack_penalty is None else float(slack_penalty),
-                     horizon_barrier.TAU_MIN, horizon_barrier.TAU_FACTOR])
+                     horizon_barrier.TAU_MIN, horizon_barrier.TAU_FACTOR,
+                     base.SPEED_SOFT, base.REST_BLEND])
 
 
 def _resolve_backend(backend: str, model: Model, barrier: Barrier) -> str:
