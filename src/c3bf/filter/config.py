@@ -27,6 +27,7 @@ import numpy as np
 from c3bf._checks import fail, non_negative_length, number, positive, real_array
 from c3bf.barriers.base import Barrier, make_barrier
 from c3bf.errors import C3BFInputError
+from c3bf.filter.tie_break import TieBreak, make_tie_break
 from c3bf.models.base import Model
 from c3bf.qp import INF, solve_least_violation, solve_least_violation_auto
 
@@ -74,6 +75,8 @@ class FilterConfig:
     limits : dict of str to float, or None
         The model's speed/state limit values (:meth:`~c3bf.models.base.Model.limit_values`)
         whose CBF rows the filter adds to the QP as hard constraints; None: no limits.
+    tie_break : TieBreak or None
+        The tie-breaker for symmetric deadlocks (:mod:`c3bf.filter.tie_break`), single filter only; None: off.
     """
 
     model: Model
@@ -91,6 +94,7 @@ class FilterConfig:
     fallback: str
     relative_degree: int
     limits: dict[str, float] | None = None
+    tie_break: TieBreak | None = None
 
     @property
     def m(self) -> int:
@@ -109,6 +113,7 @@ class FilterConfig:
             weights=self.W if self.w_diag is None else self.w_diag, u_min=self.u_min, u_max=self.u_max,
             robot_radius=self.robot_radius, margin=self.margin, slack_penalty=self.slack_penalty,
             fallback=self.fallback, limits=False if self.limits is None else dict(self.limits),
+            tie_break=False if self.tie_break is None else self.tie_break.options(),
         )
 
     def replace(self, owner: str = "SafetyFilter", **changes: Any) -> "FilterConfig":
@@ -132,6 +137,7 @@ class FilterConfig:
         slack_penalty: float | None = None,
         fallback: str | None = None,
         limits: bool | dict[str, float] = True,
+        tie_break: bool | dict[str, float] = False,
         *,
         owner: str = "SafetyFilter",
         warn: bool = True,
@@ -161,6 +167,9 @@ class FilterConfig:
             Add the model's speed and state limits (:meth:`~c3bf.models.base.Model.limit_rows`) to the
             QP as hard constraints: True (the model's values), False (none), or a dict overriding some
             values (e.g. ``{"v_max": 0.3, "gain": 5.0}``).
+        tie_break : bool or dict, default False
+            Rotate a stalled reference to break symmetric deadlocks (:mod:`c3bf.filter.tie_break`): False (off),
+            True (defaults), or a dict with ``angle`` (rad, clockwise) and/or ``speed`` (stall speed, m/s).
         owner : str
             Name used in error messages (the class being built).
         warn : bool
@@ -209,6 +218,7 @@ class FilterConfig:
             limit_values = model.limit_values(limits) or None
         else:
             raise fail(f"{owner} limits", "True, False or a dict of limit values", limits)
+        tie = make_tie_break(tie_break, model, owner)
         degree = bar.relative_degree(model)
         if warn and degree > 1:
             warnings.warn(
@@ -233,6 +243,7 @@ class FilterConfig:
             fallback=fallback,
             relative_degree=degree,
             limits=limit_values,
+            tie_break=tie,
         )
 
 

@@ -123,6 +123,8 @@ class FilterInfo:
     limits_active : tuple of str
         Names of the model's limit rows (:meth:`~c3bf.models.base.Model.limit_rows`) holding with
         equality or violated at ``u`` (empty when the filter has no limits or none binds).
+    tie_break : bool
+        The reference was rotated by the tie-breaker before this solve (:mod:`c3bf.filter.tie_break`).
     h, Lf_h : ndarray, shape (N,)
     Lg_h : ndarray, shape (N, m)
     residual : ndarray, shape (N,)
@@ -147,6 +149,7 @@ class FilterInfo:
     m: int = 0
     d: int = 0
     limits_active: tuple[str, ...] = ()
+    tie_break: bool = False
 
     @property
     def ok(self) -> bool:

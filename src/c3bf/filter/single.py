@@ -97,6 +97,11 @@ class SafetyFilter:
         (:func:`c3bf.qp.solve_least_violation`; badly conditioned for large
         ``|L_g h|``, e.g. the quadrotor with many obstacles).
 
+    tie_break : bool or dict, optional
+        Break symmetric deadlocks by a consistent clockwise rotation of a stalled reference
+        (:mod:`c3bf.filter.tie_break`; off by default): True, or a dict with ``angle`` (rad) and/or
+        ``speed`` (stall speed, m/s).  ``info.tie_break`` marks the steps it acted on.
+
     The options are validated once into :attr:`config`
     (:class:`~c3bf.filter.config.FilterConfig`); assigning an option attribute
     (``filt.gamma = 2.0``) validates it and rebuilds the config.
@@ -115,9 +120,11 @@ class SafetyFilter:
         slack_penalty: float | None = None,
         fallback: str | None = None,
         limits: bool | dict[str, float] = True,
+        tie_break: bool | dict[str, float] = False,
     ) -> None:
         self._set_config(FilterConfig.from_args(
-            model, barrier, gamma, weights, u_min, u_max, robot_radius, margin, slack_penalty, fallback, limits
+            model, barrier, gamma, weights, u_min, u_max, robot_radius, margin, slack_penalty, fallback, limits,
+            tie_break,
         ))
 
     # -- options -------------------------------------------------------
@@ -156,6 +163,7 @@ class SafetyFilter:
     slack_penalty = _option("slack_penalty", doc="``rho`` of the relaxed QP, or None.")
     fallback = _option("fallback", doc="Name of the least-violation fallback.")
     limits = _option("limits", doc="The model's limit values the filter enforces, or None.")
+    tie_break = _option("tie_break", doc="The tie-breaker (:class:`~c3bf.filter.tie_break.TieBreak`), or None.")
 
     @property
     def m(self) -> int:
@@ -218,6 +226,13 @@ class SafetyFilter:
         if type(obstacles) is not Obstacle and len(obstacles) > MAX_OBSTACLES:
             count_at_most(len(obstacles), MAX_OBSTACLES, "SafetyFilter obstacles per call",
                           hint="split the scene or keep the nearest ones")
+        out = self._call(x, u_ref, obstacles, t0)
+        tie = self._config.tie_break
+        if tie is None or not out[1].modified:
+            return out
+        return self._tie_break(tie, x, u_ref, obstacles, out, t0)
+
+    def _call(self, x: Any, u_ref: Any, obstacles: Any, t0: float) -> tuple[np.ndarray, FilterInfo]:
         compiled = self._compiled
         if compiled is not None:  # first choice: the compiled single call (numba installed, kernels cover the pair)
             out = compiled(x, u_ref, obstacles, t0)
@@ -229,6 +244,19 @@ class SafetyFilter:
             if out is not None:
                 return out
         return self.call_reference(x, u_ref, obstacles)
+
+    def _tie_break(self, tie: Any, x: Any, u_ref: Any, obstacles: Any, out: tuple, t0: float) -> tuple:
+        """The step again with the rotated reference if the first one stalled the robot (:mod:`.tie_break`)."""
+        c = self._config
+        xa = c.model.check_state(x)
+        ur = c.model.check_input(u_ref, "reference input u_ref")
+        B = tie.stalled(c.model, xa, ur, out[0])
+        if B is None:
+            return out
+        u, info = self._call(xa, tie.rotated(B, ur, c.W, c.lo, c.hi), obstacles, t0)
+        object.__setattr__(info, "tie_break", True)  # the frozen info of this call, before anyone reads it
+        object.__setattr__(info, "modified", True)  # u differs from the caller's u_ref (the rotation moved it)
+        return u, info
 
     def call_reference(
         self, x: Any, u_ref: Any, obstacles: Sequence[Obstacle] = ()

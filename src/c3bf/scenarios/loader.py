@@ -107,6 +107,8 @@ class FilterSpec:
     options: dict = field(default_factory=dict)
     #: the model's speed/state limits: True (on, the model's values), False, or a dict of overrides
     limits: bool | dict = True
+    #: the tie-breaker of symmetric deadlocks (:mod:`c3bf.filter.tie_break`): False, True or {angle, speed}
+    tie_break: bool | dict = False
 
 
 @dataclass(frozen=True)
@@ -261,7 +263,7 @@ _AGENT = {"name": False, "model": False, "params": False, "state": True, "radius
           "reference": True, "filter": False}
 _REFERENCE = {"type": True, "goal": False, "velocity": False, "speed": False, "tolerance": False, "gains": False}
 _FILTER = {"barrier": False, "gamma": False, "u_min": False, "u_max": False, "weights": False,
-           "margin": False, "slack_penalty": False, "options": False, "limits": False}
+           "margin": False, "slack_penalty": False, "options": False, "limits": False, "tie_break": False}
 _OBSTACLE = {"name": False, "shape": True, "center": True, "velocity": False, "radius": False,
              "axes": False, "axis": False, "height": False}
 _SHAPES = {
@@ -374,7 +376,17 @@ def _filter(ctx: _Ctx, v: Any, path: str, m: int, base: FilterSpec | None = None
         ),
         options={k: float(o) for k, o in options.items()},
         limits=_limits(ctx, t.get("limits", b.limits), _join(path, "limits")),
+        tie_break=_tie_break(ctx, t.get("tie_break", b.tie_break), _join(path, "tie_break")),
     )
+
+
+def _tie_break(ctx: _Ctx, value: Any, path: str) -> bool | dict:
+    """``[filter] tie_break``: true, false or a table ``{angle = rad, speed = m/s}`` (the filter checks the values)."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, dict):
+        return {str(k): _number(ctx, v, _join(path, str(k))) for k, v in value.items()}
+    raise ctx.fail(path, "true, false or a table {angle = rad, speed = m/s}", value)
 
 
 def _limits(ctx: _Ctx, value: Any, path: str) -> bool | dict:
@@ -393,6 +405,14 @@ def _check_limits(ctx: _Ctx, path: str, model: Any, spec: FilterSpec) -> None:
             model.limit_values(spec.limits)
         except C3BFInputError as exc:
             raise ctx.fail(path, f"limits of the {model.name} model ({exc})", spec.limits) from None
+    if isinstance(spec.tie_break, dict):  # (and the tie-breaker's table, checked with the model too)
+        from c3bf.filter.tie_break import make_tie_break
+
+        tpath = path.rsplit("limits", 1)[0] + "tie_break"
+        try:
+            make_tie_break(spec.tie_break, model, owner="tie_break")
+        except C3BFInputError as exc:
+            raise ctx.fail(tpath, f"a valid tie-breaker table ({exc})", spec.tie_break) from None
 
 
 def _check_bounds(ctx: _Ctx, path: str, u_min, u_max, min_given: bool, max_given: bool,

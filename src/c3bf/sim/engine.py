@@ -89,6 +89,7 @@ class _Agent:
             robot_radius=self.radius,
             margin=fs.margin,
             limits=fs.limits,
+            tie_break=fs.tie_break,
         )
         probe_name = fs.barrier if name == "none" else name
         opts = fs.options if probe_name == fs.barrier else {}
