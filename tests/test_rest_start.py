@@ -134,7 +134,7 @@ def _random_pairs(rng, n, dim, speeds=(-7.0, -2.5)):
 @pytest.mark.parametrize("dim", [2, 3])
 def test_speed_term_bounds_slope_and_exact_far_field(dim):
     """``|v| - eps <= psi <= |v|``, ``|psi_v| <= 1`` (so ``dh/dv = p + s psi_v != 0`` outside the obstacle),
-    and ``psi = |v| - eps``, ``psi_v = v/|v|``, ``psi_p = 0`` exactly from ``|v| = 5 eps`` on."""
+    and ``psi = |v| - eps``, ``psi_v = v/|v|``, ``psi_p = 0`` exactly from ``|v| = (1 + REST_BLEND) eps`` on."""
     rng = np.random.default_rng(40 + dim)
     eps = base_module.SPEED_EPS
     p, v, r, s, ds = _random_pairs(rng, 20000, dim, speeds=(-7.0, -2.0))
@@ -229,8 +229,8 @@ def _rk4(model, x, u, dt):
 @pytest.mark.parametrize("model_name", ["point2d", "point3d", "unicycle", "bicycle", "quadrotor"])
 def test_lie_derivatives_near_rest_match_finite_differences_with_the_obstacle_moving(model_name, barrier_name):
     """``L_f h + L_g h u`` against a central difference of ``h`` along the model's trajectory, the obstacle moving
-    at (almost) the robot's velocity, so that ``|v_rel|`` lies in the tilted zone and the blend
-    (0 to 6 eps).  Inputs of ~1e-7 and steps of 1e-6 s keep ``v_rel`` within ~1e-7 m/s of its value over the
+    at (almost) the robot's velocity, so that ``|v_rel|`` lies in the tilted zone, the blend and just beyond
+    (0 to 25 eps).  Inputs of ~1e-7 and steps of 1e-6 s keep ``v_rel`` within ~1e-7 m/s of its value over the
     difference (``psi`` curves on the scale ``delta = 2.5e-6`` m/s)."""
     model = c3bf.make_model(model_name)
     barrier = c3bf.make_barrier(barrier_name, tau=1.5) if barrier_name == "c3bf-horizon" else c3bf.make_barrier(
@@ -257,7 +257,7 @@ def test_lie_derivatives_near_rest_match_finite_differences_with_the_obstacle_mo
         p = rng.normal(size=d)
         p *= rng.uniform(1.3, 4.0) * (r + model.default_radius) / np.linalg.norm(p)
         dv = rng.normal(size=d)
-        dv *= rng.uniform(0.0, 6.0) * eps / np.linalg.norm(dv)
+        dv *= rng.uniform(0.0, 1.2 * (1.0 + base_module.REST_BLEND)) * eps / np.linalg.norm(dv)
         obs = c3bf.Obstacle(pk.position + p, velocity=pk.velocity + dv, radius=r)
         # tiny inputs: at |v_rel| ~ eps every term of dh/dt (psi_p's included) is ~ eps^2, and none may hide
         u = rng.uniform(-1.0, 1.0, model.m) * 1e-7
@@ -272,3 +272,37 @@ def test_lie_derivatives_near_rest_match_finite_differences_with_the_obstacle_mo
         scale = abs(lie.Lf_h) + float(np.abs(lie.Lg_h * u).sum()) + 1e-15
         worst = max(worst, abs(rate - fd) / max(abs(fd), scale))
     assert worst < 1e-5, worst
+
+
+@pytest.mark.parametrize("model_name", ["point2d", "point3d", "unicycle", "bicycle", "quadrotor"])
+def test_compiled_single_call_matches_the_reference_path_at_rest(model_name):
+    """End to end at rest (the tilted slope decides the step): the compiled single call (limits off, the path
+    it covers) and the NumPy reference path give the same input and barrier terms."""
+    pytest.importorskip("numba", reason="the compiled single call needs numba (extra 'fast')")
+    from c3bf.filter import single as single_module
+
+    model = c3bf.make_model(model_name)
+    filt = c3bf.SafetyFilter(model, "c3bf", limits=False, margin=0.02)
+    if single_module.USE_COMPILED:
+        assert filt._compiled is not None
+    rng = np.random.default_rng(len(model_name))
+    d = model.dim
+    for _ in range(10):
+        x = np.zeros(model.n)
+        if model_name == "quadrotor":
+            x[2] = 1.0
+        elif model_name in ("unicycle", "bicycle"):
+            x[2] = rng.uniform(-math.pi, math.pi)
+        pk = model.point(x)
+        obs = []
+        for _ in range(3):
+            p = rng.normal(size=d)
+            obs.append(c3bf.Obstacle(pk.position + rng.uniform(1.0, 4.0) * p / np.linalg.norm(p),
+                                     radius=rng.uniform(0.1, 0.4)))
+        u_ref = rng.uniform(model.u_min, model.u_max)
+        u1, i1 = filt(x, u_ref, obs)
+        u2, i2 = filt.call_reference(x, u_ref, obs)
+        assert i1.status == i2.status
+        np.testing.assert_allclose(u1, u2, rtol=0, atol=1e-9 * (1 + np.abs(u2).max()))
+        np.testing.assert_allclose(i1.h, i2.h, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(i1.Lg_h, i2.Lg_h, rtol=1e-12, atol=1e-12)

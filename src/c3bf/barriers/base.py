@@ -87,7 +87,8 @@ SPEED_EPS = 1e-4
 #: smoothing of the rest-start tilt, ``delta = SPEED_SOFT * a`` (:func:`speed_term`; slope at rest ``0.99875 e``)
 SPEED_SOFT = 0.05
 #: width of the blend from the tilted speed to ``|v| - eps``, in units of ``eps``: ``eps <= |v| <= (1 + REST_BLEND) eps``
-REST_BLEND = 4.0
+#: (2.1 mm/s; a narrower blend, 4 or 10, let a TurtleBot braking to rest chatter at the blend's edge: docs/validity.md)
+REST_BLEND = 20.0
 #: relative width of the band where the tangent length is extended, ``delta = BAND * r``
 BAND = 0.02
 #: ``|L_g h|`` below this (relative to the scale of ``dh/dx``) counts as zero

@@ -19,7 +19,7 @@ Singularities (documented treatment, flagged):
 
 * ``|v| -> 0``: ``|v|`` is replaced by ``psi`` of :func:`~c3bf.barriers.base.speed_term`
   (``eps = 1e-4`` m/s): ``|v| - eps <= psi <= |v|``, C1, ``psi = |v| - eps`` exactly for
-  ``|v| >= 5 eps``, and near rest tilted so that ``dh/dv ~ p + s e`` at ``v = 0`` is the normal of
+  ``|v| >= 21 eps``, and near rest tilted so that ``dh/dv ~ p + s e`` at ``v = 0`` is the normal of
   the cone's right tangent: a robot at rest may start in a direction outside the cone instead of
   being frozen (docs/validity.md, "Starting from rest"); never larger than the true ``h`` since
   ``s >= 0``; flag ``low_speed`` below 1 mm/s.
