@@ -86,7 +86,8 @@ LOW_SPEED = 1e-3
 SPEED_EPS = 1e-4
 #: smoothing of the rest-start tilt, ``delta = SPEED_SOFT * a`` (:func:`speed_term`; slope at rest ``0.99875 e``)
 SPEED_SOFT = 0.05
-#: width of the blend from the tilted speed to ``|v| - eps``, in units of ``eps``: ``eps <= |v| <= (1 + REST_BLEND) eps``
+#: width of the blend from the tilted speed to ``|v| - eps``, in units of ``eps``:
+#: ``eps <= |v| <= (1 + REST_BLEND) eps``
 #: (2.1 mm/s; a narrower blend, 4 or 10, let a TurtleBot braking to rest chatter at the blend's edge: docs/validity.md)
 REST_BLEND = 20.0
 #: relative width of the band where the tangent length is extended, ``delta = BAND * r``
@@ -149,7 +150,8 @@ def speed_term(
 
         e = \\frac{-s\\, p + r\\, K p}{\\|p\\|^2}, \\quad K p = (-p_1, p_0[, 0]), \\quad
         a = \\frac{\\varepsilon}{1 + \\sqrt{1 + \\sigma^2}}, \\quad \\delta = \\sigma a, \\quad
-        \\lambda = S\\Big(\\frac{\\|v\\| - \\varepsilon}{\\beta \\varepsilon}\\Big),\\ S(x) = 3x^2 - 2x^3 \\text{ on } [0, 1],
+        \\lambda = S\\Big(\\frac{\\|v\\| - \\varepsilon}{\\beta \\varepsilon}\\Big),\\
+        S(x) = 3x^2 - 2x^3 \\text{ on } [0, 1],
 
     ``sigma = SPEED_SOFT``, ``beta = REST_BLEND``, ``s`` the (regularised) tangent length.  Outside the
     obstacle ``e`` is the unit direction of the relative velocity along the cone's right edge

@@ -64,9 +64,9 @@ whenever ``gamma tau >= 1``; the default ``tau`` is at least :data:`TAU_MIN` = 1
 
 Regularisation (conservative, never NaN, flags as the C3BF)
 -----------------------------------------------------------
-``|v|`` -> ``psi`` of :func:`~c3bf.barriers.base.speed_term` (``|v| - eps <= psi <= |v|``, tilted at rest so
-that a robot at rest may start outside the cone: docs/validity.md "Starting from rest") and ``s`` -> the regularised tangent
-length of :func:`~c3bf.barriers.base.tangent_length`, as in the C3BF; in the
+``|v|`` -> ``psi`` of :func:`~c3bf.barriers.base.speed_term` (``|v| - eps <= psi <= |v|``, tilted at
+rest so that a robot at rest may start outside the cone: docs/validity.md "Starting from rest") and
+``s`` -> the regularised tangent length of :func:`~c3bf.barriers.base.tangent_length`, as in the C3BF; in the
 last term ``|v| s`` is the same regularised product ``y`` (clipped at 0 inside
 the obstacle) and the denominator gets ``+ mu``, ``mu = eps r``.  Since
 ``y + w^2/(y - <p, v> + mu)`` increases with ``y`` (``w <= -<p, v>``) and decreases
@@ -84,7 +84,6 @@ takes it from the model; :data:`DEFAULT_V_MAX` otherwise) to cover
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
