@@ -251,6 +251,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                 address=args.address,
                 out_dir=Path(args.out),
                 progress=_progress(args),
+                bare=args.bare,
             )
         except ConnectionError as exc:  # ray.init(address="auto") without a cluster
             raise C3BFInputError(f"--executor ray: cannot connect to a Ray cluster ({exc})") from None
@@ -286,6 +287,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             jobs=args.jobs,
             out_dir=Path(args.out),
             progress=_progress(args),
+            bare=args.bare,
         )
     print(f"wrote {Path(args.out) / 'sweep.csv'} ({len(records)} grid points) and sweep.png")
     for r in records:
@@ -393,6 +395,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--executor", choices=("local", "ray"), default="local")
     s.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     s.add_argument("--out", default="out/compare")
+    s.add_argument("--bare", action="store_true",
+                   help="the paper's filter: no speed/state limits, no sampled-data margin (default: both on)")
     _add_progress(s)
     s.set_defaults(func=_cmd_compare)
 
@@ -402,13 +406,29 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--gammas", default="0.25,0.5,1,2,4", help="comma-separated class-K gains, 1/s")
     s.add_argument("--margins", default="0,0.05,0.1", help="comma-separated safety margins, m")
     s.add_argument("--out", default="out/sweep")
+    s.add_argument("--bare", action="store_true",
+                   help="the paper's filter: no speed/state limits, no sampled-data margin (default: both on)")
     _add_progress(s)
     s.set_defaults(func=_cmd_sweep)
+
+    # -- c3bf robustness (issue 11): the parser and the command live in c3bf.cli_robustness
+    from c3bf.cli_robustness import add_parser as add_robustness
+
+    add_robustness(sub, models=models, barriers=barriers, command=_command)
 
     s = sub.add_parser("bench", help="benchmark the filter against cvxpy / OSQP, single and batched")
     s.add_argument("--json", action="store_true", help="print a JSON list of records")
     s.add_argument("--quick", action="store_true", help="fewer repetitions")
     s.set_defaults(func=_cmd_bench)
+
+    # -- crazyflie-demo: parser and dispatch live in c3bf.deploy.crazyflie_demo (imports no cflib) --
+    from c3bf.deploy.crazyflie_demo import add_cli_parser as _add_crazyflie_demo
+
+    _add_crazyflie_demo(sub)
+    # -- deployment on a robot: ROS 2 (c3bf ros, c3bf ros-demo; c3bf.deploy.ros_cli, extra "ros") --
+    from c3bf.deploy.ros_cli import add_ros_parsers
+
+    add_ros_parsers(sub)
     return p
 
 

@@ -107,6 +107,8 @@ class FilterSpec:
     options: dict = field(default_factory=dict)
     #: the model's speed/state limits: True (on, the model's values), False, or a dict of overrides
     limits: bool | dict = True
+    #: the sampled-data margin for the scenario's control period (issue 9 item 4): True (on) or False
+    sampled_margin: bool = True
     #: the tie-breaker of symmetric deadlocks (:mod:`c3bf.filter.tie_break`): False, True or {angle, speed}
     tie_break: bool | dict = False
 
@@ -160,6 +162,8 @@ class Scenario:
     source: str = ""
     #: the ``[plant]`` table: ``engine`` (plant name) and the plant's options (empty: the ideal plant)
     plant: dict = field(default_factory=dict)
+    #: the ``[realism]`` table (c3bf.sim.realism knobs; empty: an ideal run)
+    realism: dict = field(default_factory=dict)
 
     @property
     def model(self) -> str:
@@ -257,13 +261,15 @@ _TOP = {
     "agents": False,
     "expect": False,
     "plant": False,
+    "realism": False,
 }
 _ROBOT = {"model": True, "params": False, "state": True, "radius": False, "name": False}
 _AGENT = {"name": False, "model": False, "params": False, "state": True, "radius": False,
           "reference": True, "filter": False}
 _REFERENCE = {"type": True, "goal": False, "velocity": False, "speed": False, "tolerance": False, "gains": False}
 _FILTER = {"barrier": False, "gamma": False, "u_min": False, "u_max": False, "weights": False,
-           "margin": False, "slack_penalty": False, "options": False, "limits": False, "tie_break": False}
+           "margin": False, "slack_penalty": False, "options": False, "limits": False, "sampled_margin": False,
+           "tie_break": False}
 _OBSTACLE = {"name": False, "shape": True, "center": True, "velocity": False, "radius": False,
              "axes": False, "axis": False, "height": False}
 _SHAPES = {
@@ -291,6 +297,35 @@ def _plant(ctx: _Ctx, v: Any, path: str) -> dict:
         raise ctx.fail(_join(path, "options"), "a table of plant hardware options", options)
     for k, o in options.items():
         out[k] = _number(ctx, o, _join(_join(path, "options"), k))
+    return out
+
+
+def _realism(ctx: _Ctx, v: Any, path: str, models: list[Any]) -> dict:
+    """The ``[realism]`` table: the knobs of :data:`c3bf.sim.realism.REALISM_KEYS` (checked for every robot's model)."""
+    from c3bf.sim.realism import REALISM_KEYS, Realism
+
+    t = _table(ctx, v, path, {k: False for k in REALISM_KEYS})
+    out: dict = {}
+    for k, val in t.items():
+        key = _join(path, k)
+        if k == "obstacle_velocity":
+            out[k] = _string(ctx, val, key, ("true", "difference"))
+        elif k in ("latency", "seed"):
+            out[k] = ctx.check(checks.integer_at_least, val, key, 0)
+        elif k.endswith("_ratio"):
+            out[k] = _number(ctx, val, key, positive=True)
+        else:
+            out[k] = _number(ctx, val, key, nonneg=True)
+    Realism(**out)
+    for k in ("l_ratio", "wheelbase_ratio", "mass_ratio"):
+        if k not in out:
+            continue
+        for model in models:
+            try:
+                Realism(**{k: out[k]}).plant_model(model)
+                Realism(**{k: out[k]}).plant_options(model, "ideal", {})
+            except C3BFInputError as exc:
+                raise ScenarioError(f"{ctx.source}: {_join(path, k)}: {str(exc).split(': ', 1)[-1]}") from None
     return out
 
 
@@ -376,6 +411,8 @@ def _filter(ctx: _Ctx, v: Any, path: str, m: int, base: FilterSpec | None = None
         ),
         options={k: float(o) for k, o in options.items()},
         limits=_limits(ctx, t.get("limits", b.limits), _join(path, "limits")),
+        sampled_margin=(ctx.check(checks.boolean, t["sampled_margin"], _join(path, "sampled_margin"))
+                        if "sampled_margin" in t else b.sampled_margin),
         tie_break=_tie_break(ctx, t.get("tie_break", b.tie_break), _join(path, "tie_break")),
     )
 
@@ -647,6 +684,8 @@ def parse_scenario(data: Mapping[str, Any], source: str = "<dict>", *, allow_lon
         tags=tags,
         source=source,
         plant=_plant(ctx, top["plant"], "plant") if "plant" in top else {},
+        realism=_realism(ctx, top["realism"], "realism", [make_model(a.model, **a.params) for a in agents])
+        if "realism" in top else {},
     )
 
 
