@@ -28,6 +28,7 @@ import numpy as np
 from c3bf._checks import fail, non_negative_length, number, positive, real_array
 from c3bf.barriers.base import Barrier, make_barrier
 from c3bf.errors import C3BFInputError
+from c3bf.filter.tie_break import TieBreak, make_tie_break
 from c3bf.models.base import Model
 from c3bf.qp import INF, solve_least_violation, solve_least_violation_auto
 
@@ -126,6 +127,8 @@ class FilterConfig:
         :attr:`margin` includes it.
     user_margin : float
         The ``margin`` option as given, m (:attr:`margin` minus the sampled-data margin).
+    tie_break : TieBreak or None
+        The tie-breaker for symmetric deadlocks (:mod:`c3bf.filter.tie_break`), single filter only; None: off.
     """
 
     model: Model
@@ -146,6 +149,7 @@ class FilterConfig:
     sample_period: float | None = None
     sampled_margin: float = 0.0
     user_margin: float | None = None
+    tie_break: TieBreak | None = None
 
     @property
     def m(self) -> int:
@@ -165,6 +169,7 @@ class FilterConfig:
             robot_radius=self.robot_radius, margin=self.margin if self.user_margin is None else self.user_margin,
             slack_penalty=self.slack_penalty, fallback=self.fallback,
             limits=False if self.limits is None else dict(self.limits), sample_period=self.sample_period,
+            tie_break=False if self.tie_break is None else self.tie_break.options(),
         )
 
     def replace(self, owner: str = "SafetyFilter", **changes: Any) -> "FilterConfig":
@@ -189,6 +194,7 @@ class FilterConfig:
         fallback: str | None = None,
         limits: bool | dict[str, float] = True,
         sample_period: float | None = None,
+        tie_break: bool | dict[str, float] = False,
         *,
         owner: str = "SafetyFilter",
         warn: bool = True,
@@ -223,6 +229,9 @@ class FilterConfig:
             margin :func:`sampled_margin` (from ``T``, the input box and the speeds the limits allow; the
             model's default limits when ``limits`` is False) to every enclosing radius.  None (default):
             no sampled-data margin, the paper's continuous-time setting.
+        tie_break : bool or dict, default False
+            Rotate a stalled reference to break symmetric deadlocks (:mod:`c3bf.filter.tie_break`): False (off),
+            True (defaults), or a dict with ``angle`` (rad, clockwise) and/or ``speed`` (stall speed, m/s).
         owner : str
             Name used in error messages (the class being built).
         warn : bool
@@ -282,6 +291,7 @@ class FilterConfig:
                     f"these input bounds (u_min={lo.tolist()}, u_max={hi.tolist()}): expected finite input "
                     "bounds, or sample_period=None"
                 )
+        tie = make_tie_break(tie_break, model, owner)
         degree = bar.relative_degree(model)
         if warn and degree > 1:
             warnings.warn(
@@ -309,6 +319,7 @@ class FilterConfig:
             sample_period=period,
             sampled_margin=delta,
             user_margin=mg,
+            tie_break=tie,
         )
 
 

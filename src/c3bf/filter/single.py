@@ -104,6 +104,11 @@ class SafetyFilter:
         Control period (s) of the zero-order hold the filter runs under: every enclosing radius grows
         by the sampled-data margin :func:`c3bf.filter.config.sampled_margin`; None (default): none.
 
+    tie_break : bool or dict, optional
+        Break symmetric deadlocks by a consistent clockwise rotation of a stalled reference
+        (:mod:`c3bf.filter.tie_break`; off by default): True, or a dict with ``angle`` (rad) and/or
+        ``speed`` (stall speed, m/s).  ``info.tie_break`` marks the steps it acted on.
+
     The options are validated once into :attr:`config`
     (:class:`~c3bf.filter.config.FilterConfig`); assigning an option attribute
     (``filt.gamma = 2.0``) validates it and rebuilds the config.
@@ -123,10 +128,11 @@ class SafetyFilter:
         fallback: str | None = None,
         limits: bool | dict[str, float] = True,
         sample_period: float | None = None,
+        tie_break: bool | dict[str, float] = False,
     ) -> None:
         self._set_config(FilterConfig.from_args(
             model, barrier, gamma, weights, u_min, u_max, robot_radius, margin, slack_penalty, fallback, limits,
-            sample_period,
+            sample_period, tie_break,
         ))
 
     # -- options -------------------------------------------------------
@@ -166,6 +172,7 @@ class SafetyFilter:
     fallback = _option("fallback", doc="Name of the least-violation fallback.")
     limits = _option("limits", doc="The model's limit values the filter enforces, or None.")
     sample_period = _option("sample_period", doc="Control period of the sampled-data margin, s, or None.")
+    tie_break = _option("tie_break", doc="The tie-breaker (:class:`~c3bf.filter.tie_break.TieBreak`), or None.")
 
     @property
     def m(self) -> int:
@@ -231,6 +238,13 @@ class SafetyFilter:
         if type(obstacles) is not Obstacle and len(obstacles) > MAX_OBSTACLES:
             count_at_most(len(obstacles), MAX_OBSTACLES, "SafetyFilter obstacles per call",
                           hint="split the scene or keep the nearest ones")
+        out = self._call(x, u_ref, obstacles, t0)
+        tie = self._config.tie_break
+        if tie is None or not out[1].modified:
+            return out
+        return self._tie_break(tie, x, u_ref, obstacles, out, t0)
+
+    def _call(self, x: Any, u_ref: Any, obstacles: Any, t0: float) -> tuple[np.ndarray, FilterInfo]:
         compiled = self._compiled
         if compiled is not None:  # first choice: the compiled single call (numba installed, kernels cover the pair)
             out = compiled(x, u_ref, obstacles, t0)
@@ -242,6 +256,19 @@ class SafetyFilter:
             if out is not None:
                 return out
         return self.call_reference(x, u_ref, obstacles)
+
+    def _tie_break(self, tie: Any, x: Any, u_ref: Any, obstacles: Any, out: tuple, t0: float) -> tuple:
+        """The step again with the rotated reference if the first one stalled the robot (:mod:`.tie_break`)."""
+        c = self._config
+        xa = c.model.check_state(x)
+        ur = c.model.check_input(u_ref, "reference input u_ref")
+        B = tie.stalled(c.model, xa, ur, out[0])
+        if B is None:
+            return out
+        u, info = self._call(xa, tie.rotated(B, ur, c.W, c.lo, c.hi), obstacles, t0)
+        object.__setattr__(info, "tie_break", True)  # the frozen info of this call, before anyone reads it
+        object.__setattr__(info, "modified", True)  # u differs from the caller's u_ref (the rotation moved it)
+        return u, info
 
     def call_reference(
         self, x: Any, u_ref: Any, obstacles: Sequence[Obstacle] = ()

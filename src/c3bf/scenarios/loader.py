@@ -109,6 +109,8 @@ class FilterSpec:
     limits: bool | dict = True
     #: the sampled-data margin for the scenario's control period (issue 9 item 4): True (on) or False
     sampled_margin: bool = True
+    #: the tie-breaker of symmetric deadlocks (:mod:`c3bf.filter.tie_break`): False, True or {angle, speed}
+    tie_break: bool | dict = False
 
 
 @dataclass(frozen=True)
@@ -266,7 +268,8 @@ _AGENT = {"name": False, "model": False, "params": False, "state": True, "radius
           "reference": True, "filter": False}
 _REFERENCE = {"type": True, "goal": False, "velocity": False, "speed": False, "tolerance": False, "gains": False}
 _FILTER = {"barrier": False, "gamma": False, "u_min": False, "u_max": False, "weights": False,
-           "margin": False, "slack_penalty": False, "options": False, "limits": False, "sampled_margin": False}
+           "margin": False, "slack_penalty": False, "options": False, "limits": False, "sampled_margin": False,
+           "tie_break": False}
 _OBSTACLE = {"name": False, "shape": True, "center": True, "velocity": False, "radius": False,
              "axes": False, "axis": False, "height": False}
 _SHAPES = {
@@ -410,7 +413,17 @@ def _filter(ctx: _Ctx, v: Any, path: str, m: int, base: FilterSpec | None = None
         limits=_limits(ctx, t.get("limits", b.limits), _join(path, "limits")),
         sampled_margin=(ctx.check(checks.boolean, t["sampled_margin"], _join(path, "sampled_margin"))
                         if "sampled_margin" in t else b.sampled_margin),
+        tie_break=_tie_break(ctx, t.get("tie_break", b.tie_break), _join(path, "tie_break")),
     )
+
+
+def _tie_break(ctx: _Ctx, value: Any, path: str) -> bool | dict:
+    """``[filter] tie_break``: true, false or a table ``{angle = rad, speed = m/s}`` (the filter checks the values)."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, dict):
+        return {str(k): _number(ctx, v, _join(path, str(k))) for k, v in value.items()}
+    raise ctx.fail(path, "true, false or a table {angle = rad, speed = m/s}", value)
 
 
 def _limits(ctx: _Ctx, value: Any, path: str) -> bool | dict:
@@ -429,6 +442,14 @@ def _check_limits(ctx: _Ctx, path: str, model: Any, spec: FilterSpec) -> None:
             model.limit_values(spec.limits)
         except C3BFInputError as exc:
             raise ctx.fail(path, f"limits of the {model.name} model ({exc})", spec.limits) from None
+    if isinstance(spec.tie_break, dict):  # (and the tie-breaker's table, checked with the model too)
+        from c3bf.filter.tie_break import make_tie_break
+
+        tpath = path.rsplit("limits", 1)[0] + "tie_break"
+        try:
+            make_tie_break(spec.tie_break, model, owner="tie_break")
+        except C3BFInputError as exc:
+            raise ctx.fail(tpath, f"a valid tie-breaker table ({exc})", spec.tie_break) from None
 
 
 def _check_bounds(ctx: _Ctx, path: str, u_min, u_max, min_given: bool, max_given: bool,

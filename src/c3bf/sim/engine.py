@@ -120,6 +120,7 @@ class _Agent:
             margin=fs.margin,
             limits=fs.limits,
             sample_period=control_period if getattr(fs, "sampled_margin", False) else None,
+            tie_break=fs.tie_break,
         )
         probe_name = fs.barrier if name == "none" else name
         opts = fs.options if probe_name == fs.barrier else {}
