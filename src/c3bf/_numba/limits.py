@@ -32,8 +32,9 @@ from c3bf.qp.result import INF
 
 #: limit kinds (the first entry of the packed vector)
 NONE, INTERVAL, SPEED, QUADROTOR = 0, 1, 2, 3
-#: largest number of limit rows of a built-in model
-MAX_ROWS = 4
+#: largest number of limit rows the kernels' buffers hold (the quadrotor's numpy limit_rows has 7: speed,
+#: tilt and yaw rate; only its speed row has a compiled twin here, see pack_limits)
+MAX_ROWS = 8  # = the single filter's LR buffer rows (filter/single.py)
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 

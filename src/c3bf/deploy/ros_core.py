@@ -296,7 +296,7 @@ class RosConfig:
 
         try:
             return make_model(self.model, **self.params)
-        except TypeError as exc:  # unknown parameter names
+        except (TypeError, C3BFInputError) as exc:  # unknown parameter names, bad values
             raise C3BFInputError(f"{source}: robot.params: {exc}") from None
 
     def build_filter(self, source: str = "ros config"):

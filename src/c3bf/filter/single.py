@@ -994,7 +994,7 @@ class _CompiledPath:
         self.limit_names = limits[1]
         self.n_limits = len(limits[1])
         self.T = np.empty((MAX_OBSTACLES, 6 + m + 4 * d))
-        self.LR = np.empty((4, 2))  # c3bf._numba.limits.MAX_ROWS rows: residual, b
+        self.LR = np.empty((8, 2))  # c3bf._numba.limits.MAX_ROWS rows: residual, b
         self.empty = np.empty((0, self.cols))
 
     def _row(self, ob: Obstacle) -> list:

@@ -515,11 +515,11 @@ def run_compare(
     """
     with _io.folder_lock(out_dir, "run_compare out_dir") as out:  # one run per folder (issue 10)
         return _run_compare(model, barriers, samples, seed, jobs, executor, address, out, progress, gamma, margin,
-                            chunk_size, plots, sample_options)
+                            chunk_size, plots, sample_options, bare)
 
 
 def _run_compare(model, barriers, samples, seed, jobs, executor, address, out, progress, gamma, margin, chunk_size,
-                 plots, sample_options) -> str:
+                 plots, sample_options, bare) -> str:
     """:func:`run_compare` in the locked folder ``out``."""
     t0 = time.perf_counter()
     rows = run_rows(

@@ -119,11 +119,11 @@ def sweep(
     ms = _check_list(margins, "margins", positive=False)
     with _io.folder_lock(out_dir, "sweep out_dir") as out:  # one run per folder (issue 10)
         return _sweep(model, gs, ms, samples, seed, barriers, jobs, executor, address, out, progress, sample_options,
-                      plot)
+                      plot, bare)
 
 
 def _sweep(model, gs, ms, samples, seed, barriers, jobs, executor, address, out, progress, sample_options,
-           plot) -> list[dict[str, Any]]:
+           plot, bare) -> list[dict[str, Any]]:
     """:func:`sweep` in the locked folder ``out``."""
     records: list[dict[str, Any]] = []
     t0 = time.perf_counter()
