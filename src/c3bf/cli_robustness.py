@@ -17,15 +17,12 @@ ROBUSTNESS_OUTPUTS = ("runs.csv", "summary.json", "summary.md", "robustness.png"
 
 
 def _names(text: str | None, what: str, choices: Sequence[str]) -> tuple[str, ...] | None:
+    """None, or the comma-separated names of ``text``, each among ``choices`` (the CLI's one parser of lists)."""
     if text is None:
         return None
-    names = tuple(t.strip() for t in text.split(",") if t.strip())
-    if not names:
-        raise C3BFInputError(f"{what}: expected comma-separated names among {', '.join(choices)}, got {text!r}")
-    for n in names:
-        if n not in choices:
-            raise C3BFInputError(f"{what}: unknown name {n!r}; expected some of {', '.join(choices)}")
-    return names
+    from c3bf.cli import _names_arg
+
+    return _names_arg(text, what, choices)
 
 
 def _floats(text: str, what: str, nonneg: bool = False, positive: bool = False) -> tuple[float, ...]:

@@ -672,15 +672,12 @@ class KnownEncounter:
 
 
 def _state(model: Model, p: Sequence[float], heading: float = 0.0, speed: float = 0.0) -> np.ndarray:
-    c, s = math.cos(heading), math.sin(heading)
-    if model.name == "unicycle":
-        l = model.params.l
-        return np.array([p[0] - l * c, p[1] - l * s, heading, speed, 0.0])
-    if model.name == "bicycle":
-        return np.array([p[0], p[1], heading, speed])
-    if model.name == "point2d":
-        return np.array([p[0], p[1], speed * c, speed * s])
-    return np.array([p[0], p[1], 0.0, speed * c, speed * s, 0.0])
+    """The study's start state (:func:`c3bf.study.generators.initial_state`); point3d moves in its x-y plane."""
+    if model.name == "point3d":
+        return np.array([p[0], p[1], 0.0, speed * math.cos(heading), speed * math.sin(heading), 0.0])
+    from c3bf.study.generators import initial_state
+
+    return initial_state(model, np.asarray(p, dtype=float), heading, speed)
 
 
 def known_answer_encounters(models: Sequence[str] = SUPPORTED_MODELS) -> list[KnownEncounter]:
