@@ -266,7 +266,8 @@ ZOH_TOL = 0.02
 def test_done_when_every_builtin_scenario(name):
     """Issue 9 "done when", per built-in scenario with the defaults (limits and sampled-data margin on):
     no robot beyond its speed limit (+ the ZOH tolerance), and no overlap at any depth along the holds
-    when every QP was feasible.  (A frozen robot on a free line: checked by the rest-start work.)"""
+    when every QP was feasible; and no frozen robot: every robot reaches a quarter of its speed limit and
+    travels at least 0.1 m (the rest-start cases from rest on a free line are tests/test_rest_start.py)."""
     warnings.simplefilter("ignore")
     res = simulate(name)
     m = compute_metrics(res)
@@ -274,6 +275,8 @@ def test_done_when_every_builtin_scenario(name):
         assert a["limits"] is True and a["sampled_margin_m"] > 0.0
         assert a["peak_speed"] <= a["speed_limit"] * (1 + ZOH_TOL), (a["name"], a["peak_speed"], a["speed_limit"])
         assert tr.hold_clearance is not None and np.isfinite(tr.hold_clearance[:-1]).all()  # the holds were checked
+        travelled = float(np.linalg.norm(np.diff(np.asarray(tr.position), axis=0), axis=1).sum())
+        assert a["peak_speed"] >= 0.25 * a["speed_limit"] and travelled >= 0.1, (a["name"], a["peak_speed"], travelled)
         if a["infeasible_steps"] == 0:
             assert not a["collided"] and a["min_clearance_m"] >= 0.0, (a["name"], a["min_clearance_m"])
 
