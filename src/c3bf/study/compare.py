@@ -244,15 +244,27 @@ def _progress(total: int, enabled: bool, desc: str) -> Callable[[int], None]:
         return upd
 
 
-def _execute(
+def execute(
+    fn: Callable[..., Any],
     tasks: list[tuple],
     jobs: int,
     executor: str,
     address: str | None,
-    progress: Callable[[int], None],
-) -> list[list[dict]]:
-    """Run ``run_chunk(*task)`` for every task; results in task order."""
+    progress: Callable[[int], None] | None = None,
+    size: Callable[[tuple], int] | None = None,
+) -> list[Any]:
+    """Run ``fn(*task)`` for every task, serially, in a process pool (``"local"``, ``jobs`` workers) or as Ray
+    tasks (``"ray"``, at ``address`` or a local Ray of ``jobs`` CPUs); results in task order.
+
+    ``progress(size(task))`` is called as each task finishes (``size`` defaults to 1 per task).
+    """
     results: list[Any] = [None] * len(tasks)
+    size = (lambda t: 1) if size is None else size
+
+    def done(k: int) -> None:
+        if progress is not None:
+            progress(size(tasks[k]))
+
     if executor == "ray":
         try:
             import ray
@@ -271,7 +283,7 @@ def _execute(
             ray.init(**kw)
             started = True
         try:
-            remote = ray.remote(run_chunk)
+            remote = ray.remote(fn)
             refs = [remote.remote(*t) for t in tasks]
             pending = {ref: k for k, ref in enumerate(refs)}
             while pending:
@@ -279,22 +291,22 @@ def _execute(
                 for ref in ready:
                     k = pending.pop(ref)
                     results[k] = ray.get(ref)
-                    progress(len(tasks[k][3]))
+                    done(k)
         finally:
             if started:
                 ray.shutdown()
         return results
     if jobs <= 1 or len(tasks) == 1:
         for k, t in enumerate(tasks):
-            results[k] = run_chunk(*t)
-            progress(len(t[3]))
+            results[k] = fn(*t)
+            done(k)
         return results
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futs = {pool.submit(run_chunk, *t): k for k, t in enumerate(tasks)}
+        futs = {pool.submit(fn, *t): k for k, t in enumerate(tasks)}
         for fut in as_completed(futs):
             k = futs[fut]
             results[k] = fut.result()
-            progress(len(tasks[k][3]))
+            done(k)
     return results
 
 
@@ -348,7 +360,7 @@ def run_rows(
         for idx in _chunks(int(samples), int(chunk_size))
     ]
     upd = _progress(int(samples), progress, f"compare {model}")
-    chunks = _execute(tasks, jobs, executor, address, upd)
+    chunks = execute(run_chunk, tasks, jobs, executor, address, upd, size=lambda t: len(t[3]))
     order = {b: k for k, b in enumerate(bars)}
     rows = [r for ch in chunks for r in ch]
     rows.sort(key=lambda r: (r["sample"], order[r["barrier"]]))

@@ -38,10 +38,9 @@ import math
 import os
 import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from scipy.stats import binomtest
@@ -50,6 +49,7 @@ from c3bf import _io
 from c3bf._checks import positive
 from c3bf.errors import C3BFInputError
 from c3bf.scenarios.loader import AgentSpec, FilterSpec, ReferenceSpec, Scenario
+from c3bf.study.compare import execute
 from c3bf.study.generators import MODEL_SPECS, Sample, generate_sample
 from c3bf.study.stats import wilson_interval
 
@@ -223,39 +223,6 @@ def run_chunk(model: str, plant: str, barriers: Sequence[str], seed: int, indice
     return rows
 
 
-def _execute(fn: Callable, tasks: list[tuple], jobs: int, executor: str, address: str | None) -> list[list[dict]]:
-    """``fn(*task)`` for every task, in a process pool (``"local"``) or as Ray tasks; results in task order."""
-    results: list[Any] = [None] * len(tasks)
-    if executor == "ray":
-        try:
-            import ray
-        except ImportError:
-            raise C3BFInputError("executor 'ray': expected the optional dependency ray to be installed "
-                                 "(pip install 'c3bf[ray]'); it is not") from None
-        started = False
-        if not ray.is_initialized():
-            kw: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False}
-            if address:
-                kw["address"] = address
-            else:
-                kw["num_cpus"] = jobs
-            ray.init(**kw)
-            started = True
-        try:
-            remote = ray.remote(fn)
-            return ray.get([remote.remote(*t) for t in tasks])
-        finally:
-            if started:
-                ray.shutdown()
-    if jobs <= 1 or len(tasks) == 1:
-        return [fn(*t) for t in tasks]
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futs = {pool.submit(fn, *t): k for k, t in enumerate(tasks)}
-        for fut in as_completed(futs):
-            results[futs[fut]] = fut.result()
-    return results
-
-
 def _check(model: str, plant: str, samples: int, jobs: int | None, executor: str,
            barriers: Sequence[str]) -> tuple[int, tuple[str, ...]]:
     from c3bf.barriers import available_barriers
@@ -316,7 +283,7 @@ def run_rows(model: str = "unicycle", plant: str = "ideal", barriers: Sequence[s
                                                     for m in restore.get("margins", (0.0,))]
     tasks = [(model, plant, bars, int(seed), list(range(a, min(a + chunk_size, samples))), settings, max_duration)
              for a in range(0, int(samples), int(chunk_size))]
-    chunks = _execute(run_chunk, tasks, jobs, executor, address)
+    chunks = execute(run_chunk, tasks, jobs, executor, address)
     order = {(k, v, g, m): n for n, (k, v, _rl, g, m) in enumerate(settings)}
     border = {b: n for n, b in enumerate(bars)}
     rows = [r for ch in chunks for r in ch]
