@@ -15,7 +15,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(VENV)/.stamp-all: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e ".[viz,baselines,physics,pybullet]"
+	$(BIN)/python -m pip install --quiet -e ".[viz,baselines,physics,pybullet,fast]"
 	touch $@
 
 $(VENV)/.stamp-dev: pyproject.toml | $(BIN)/python
