@@ -45,7 +45,9 @@ def test_filter_node_brings_the_turtlebot_to_its_goal_without_collision(tmp_path
 
 
 def test_killed_odometry_publisher_makes_the_robot_stop(tmp_path):
-    m = run_ros_demo("unicycle_crossing", duration=6.0, time_scale=SCALE, kill_odometry_at=2.5,
+    # killed at 4 s (sim): a start-up stall on a loaded machine (a stale-data stop, then the robot goes on) must
+    # not leave it standing when the kill comes, or the check below tests nothing
+    m = run_ros_demo("unicycle_crossing", duration=8.0, time_scale=SCALE, kill_odometry_at=4.0,
                      stop_at_goal=False, workdir=tmp_path)
     assert m["speed_at_kill"] > 0.05, m  # it was driving when its odometry died
     assert m["stop_reasons"].get("stale_odometry", 0) >= 1, m
