@@ -25,6 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
+import math
+
 import numpy as np
 
 from c3bf._checks import Registry, positive
@@ -33,8 +35,8 @@ from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.sim.integrate import hold
 
-__all__ = ["Plant", "IdealPlant", "Contact", "make_plant", "available_plants", "register_plant", "substeps_of",
-           "may_touch"]
+__all__ = ["Plant", "IdealPlant", "EnginePlant", "Contact", "make_plant", "available_plants", "register_plant",
+           "substeps_of", "may_touch"]
 
 
 @dataclass(frozen=True)
@@ -154,6 +156,145 @@ class Plant:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.model.name}, t={self.time:g})"
+
+
+class EnginePlant(Plant):
+    """What the physics-engine plants (MuJoCo, PyBullet) share; each engine's calls stay in its subclass.
+
+    The subclass sets :attr:`robots` (model name -> its robot class) and
+    :attr:`default_timesteps`, and implements :meth:`_built`, :meth:`_build`,
+    :meth:`_start` and :meth:`step` (with :meth:`_begin_step`).  This class resolves the physics step, builds the robot from the
+    hardware options, validates :meth:`reset` and :meth:`step` arguments, keeps
+    the obstacles' straight-line motion ``c(t) = c_0 + c_dot t``, records the
+    contacts, and answers :meth:`state` (all NaN once :attr:`diverged` is set)
+    and :meth:`contacts`.
+
+    Parameters
+    ----------
+    model : Model
+        The filter's model; its name must be a key of :attr:`robots`.
+    dt : float, optional
+        The scenario's integration step: the physics step is
+        ``min(dt, default)`` unless ``timestep`` is given.
+    timestep : float, optional
+        Physics step, s.  Each control period ``T_c`` takes
+        ``N = ceil(T_c / timestep)`` steps of ``T_c / N``.
+    hardware : dict
+        Overrides of the robot's hardware dataclass fields.
+    """
+
+    #: model name -> the engine's robot class ``cls(model, hardware)``
+    robots: dict[str, type] = {}
+    #: model name -> default physics step, s
+    default_timesteps: dict[str, float] = {}
+    #: what a supported model has, for the error message ("MuJoCo scene", "PyBullet robot")
+    supported_what = "physics robot"
+
+    def __init__(self, model: Model, dt: float | None = None, timestep: float | None = None,
+                 hardware: dict | None = None) -> None:
+        super().__init__(model)
+        if model.name not in self.robots:
+            raise C3BFInputError(f"{self.name} plant: expected a model with a {self.supported_what} "
+                                 f"{sorted(self.robots)}, got {model.name!r}")
+        default = self.default_timesteps[model.name]
+        if timestep is not None:
+            self.timestep = positive(timestep, f"{self.name} plant timestep", unit="s")
+        elif dt is not None:
+            self.timestep = min(positive(dt, f"{self.name} plant dt", unit="s"), default)
+        else:
+            self.timestep = default
+        try:
+            self.robot = self.robots[model.name](model, dict(hardware or {}))
+        except TypeError as exc:
+            raise C3BFInputError(f"{self.name} plant: unknown hardware option ({exc})") from None
+        self._scene_key: Any = None
+        self._contacts: list[Contact] = []
+        self._x = np.zeros(model.n)
+        #: physics steps since the last :meth:`reset`
+        self.physics_steps = 0
+        #: why the simulation stopped being trustworthy, ``None`` while it is
+        self.diverged: str | None = None
+
+    def _built(self) -> bool:
+        """Whether :meth:`reset` has built a scene."""
+        raise NotImplementedError
+
+    def _build(self, obstacles: list[Obstacle]) -> None:
+        """Build the engine's scene: the robot and one body per obstacle."""
+        raise NotImplementedError
+
+    def _start(self, x: np.ndarray, u0: np.ndarray | None) -> np.ndarray:
+        """Put the robot at ``x`` (actuators at ``u0``) and the obstacles at ``t = 0``; returns the measured state."""
+        raise NotImplementedError
+
+    def _require_scene(self, what: str) -> None:
+        if not self._built():
+            raise C3BFInputError(f"{self.name} plant: call reset(x0, obstacles) before {what}")
+
+    def reset(self, x0: Any, obstacles: Sequence[Obstacle] = (), u0: Any = None) -> None:
+        """Build (or reuse) the scene, put the robot at ``x0``; ``u0`` presets the actuator state (quadrotor).
+
+        The scene is rebuilt only when the obstacles changed (it is keyed by their ``repr``).
+        """
+        obs = self._check_obstacles(obstacles)
+        x = np.array(self.model.check_state(x0, "plant initial state x0"), dtype=float)
+        u0a = None if u0 is None else self.model.check_input(u0, "plant initial input u0")
+        key = tuple(repr(ob) for ob in obs)
+        if not self._built() or key != self._scene_key:
+            self._build(obs)
+            self._scene_key = key
+        self.obstacles = obs
+        self._c0 = np.array([ob.center for ob in obs], dtype=float).reshape(len(obs), self.model.dim)
+        self._cv = np.array([ob.velocity for ob in obs], dtype=float).reshape(len(obs), self.model.dim)
+        self._moving = bool(np.any(self._cv))
+        self.time = 0.0
+        self._x = self._start(x, u0a)
+        self._contacts = []
+        self.physics_steps = 0
+        self.diverged = None
+
+    def _obstacle_centres(self, t: float) -> np.ndarray:
+        """The obstacles' centres ``c(t) = c_0 + c_dot t``, shape (obstacles, dim)."""
+        return self._c0 + self._cv * t
+
+    def _begin_step(self, u: Any, period: float) -> tuple[np.ndarray, float, int]:
+        """Check the arguments of :meth:`step`; returns ``(u, T_c, N)`` with ``N = ceil(T_c / timestep)``.
+
+        Clears the contacts of the previous period.
+        """
+        self._require_scene("step")
+        ua = np.asarray(u, dtype=float) if isinstance(u, np.ndarray) else None
+        if ua is None or ua.shape != (self.model.m,) or not np.isfinite(ua).all():  # else the fast path
+            ua = self.model.check_input(u, "plant input u")
+        T = positive(period, f"{self.name} plant period", unit="s")
+        n = max(1, int(math.ceil(T / self.timestep - 1e-9)))
+        self._contacts = []
+        return ua, T, n
+
+    def _near_obstacles(self, period: float) -> bool:
+        """Whether the shell can touch an obstacle this period (:func:`may_touch`)."""
+        return may_touch(self.model, self._x, self.obstacles, self.time, period)
+
+    def _add_contact(self, t: float, k: int, depth: float) -> None:
+        """Record a contact with obstacle ``k`` at time ``t`` of penetration ``depth`` (m)."""
+        name = self.obstacles[k].name or f"obstacle{k}"
+        self._contacts.append(Contact(time=t, obstacle=k, name=name, depth=depth))
+
+    def state(self) -> np.ndarray:
+        """The measured state in the model's coordinates; all NaN once the simulation has diverged.
+
+        A diverged engine goes on from a state that is not the robot's (MuJoCo
+        resets it to the model's initial pose, Bullet's may be non-finite); the
+        plant reports NaN instead (see :attr:`diverged`) and
+        :func:`c3bf.sim.simulate` stops the run with its non-finite-state message.
+        """
+        self._require_scene("state")
+        if self.diverged is not None:
+            return np.full(self.model.n, np.nan)
+        return self._x.copy()
+
+    def contacts(self) -> list[Contact]:
+        return list(self._contacts)
 
 
 _PLANTS: Registry = Registry("plant")

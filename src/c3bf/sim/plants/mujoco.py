@@ -64,21 +64,13 @@ try:
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise ImportError("the MuJoCo plant needs the optional extra 'physics': pip install 'c3bf[physics]'") from exc
 
-from c3bf._checks import positive
-from c3bf._math import wrap_angle
-from c3bf.errors import C3BFInputError
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.models.quadrotor import rotation_zyx
-from c3bf.sim.plants.base import Contact, Plant, may_touch, register_plant
-from c3bf.sim.plants.scenes import (
-    DEFAULT_TIMESTEP,
-    ROBOT_BODY,
-    Car1_10,
-    Crazyflie2,
-    PointMassPuck,
-    TurtleBot3Burger,
-)
+from c3bf.sim.plants._robots import CarLogic, CarSteerLogic, DiffDriveLogic, QuadrotorLogic, RobotLogic
+from c3bf.sim.plants.base import EnginePlant, register_plant
+from c3bf.sim.plants.scenes import DEFAULT_TIMESTEP, ROBOT_BODY, PointMassPuck
+from c3bf.sim.plants.speed import physics_rate
 
 __all__ = ["MujocoPlant", "SUPPORTED_MODELS", "physics_steps_per_second", "STEP_HOOKS"]
 
@@ -109,14 +101,11 @@ def _matrix_to_quat(R: np.ndarray) -> np.ndarray:
     return q
 
 
-class _Robot:
-    """Robot-specific part of a MuJoCo plant: scene, state in/out, command mapping."""
+class _Robot(RobotLogic):
+    """Robot-specific part of a MuJoCo plant: scene, state in/out, command mapping.
 
-    #: whether :meth:`before_substep` does anything (else a period far from obstacles is one mj_step call)
-    per_substep = False
-
-    def __init__(self, model: Model, options: dict) -> None:
-        self.model = model
+    A period far from obstacles is one ``mj_step`` call unless ``per_substep``.
+    """
 
     def mjcf(self, obstacles: list[Obstacle], timestep: float) -> str:
         raise NotImplementedError
@@ -143,16 +132,7 @@ class _Robot:
         raise NotImplementedError
 
 
-class _TurtleBot(_Robot):
-    def __init__(self, model: Model, options: dict) -> None:
-        super().__init__(model, options)
-        self.hw = TurtleBot3Burger(**options)
-        p = model.params
-        self.l, self.radius = float(p.l), float(model.default_radius)
-        self.v_max, self.omega_max = float(p.v_max), float(p.omega_max)
-        self.v_cmd = self.w_cmd = 0.0
-        self._yaw = 0.0
-
+class _TurtleBot(_Robot, DiffDriveLogic):
     def mjcf(self, obstacles, timestep):
         return self.hw.mjcf(self.l, self.radius, obstacles, timestep)
 
@@ -162,46 +142,27 @@ class _TurtleBot(_Robot):
         self.vadr_left = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "wheel_left")]
         self.vadr_right = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "wheel_right")]
 
-    def _wheels(self, v: float, w: float) -> tuple[float, float]:
-        return self.hw.wheel_speeds(v, w)
-
     def set_state(self, m, d, x, u0):
         x0, y0, th, v, w = (float(a) for a in x)
         d.qpos[0:3] = (x0, y0, self.hw.wheel_radius)
         d.qpos[3:7] = (math.cos(0.5 * th), 0.0, 0.0, math.sin(0.5 * th))
         d.qvel[0:6] = (v * math.cos(th), v * math.sin(th), 0.0, 0.0, 0.0, w)
-        wl, wr = self._wheels(v, w)
+        wl, wr = self._reset_cmd_vel(v, w, th)
         d.qvel[self.vadr_left], d.qvel[self.vadr_right] = wl, wr
         d.ctrl[0:2] = (wl, wr)
-        self.v_cmd, self.w_cmd = v, w
-        self._yaw = th
 
     def command(self, d, u, period, n):
-        a, alpha = float(u[0]), float(u[1])
-        self.v_cmd = min(max(self.v_cmd + a * period, -self.v_max), self.v_max)
-        self.w_cmd = min(max(self.w_cmd + alpha * period, -self.omega_max), self.omega_max)
-        d.ctrl[0:2] = self._wheels(self.v_cmd, self.w_cmd)
+        d.ctrl[0:2] = self._integrate_cmd_vel(u, period)
         return [(n, None)]
 
     def measure(self, m, d):
         R = _quat_to_matrix(d.qpos[3:7])
-        yaw = math.atan2(R[1, 0], R[0, 0])
-        self._yaw = self._yaw + float(wrap_angle(yaw - self._yaw))
-        c, s = math.cos(self._yaw), math.sin(self._yaw)
-        v = float(d.qvel[0]) * c + float(d.qvel[1]) * s
-        w = float(R[2] @ d.qvel[3:6])
-        return np.array([float(d.qpos[0]), float(d.qpos[1]), self._yaw, v, w])
+        # MuJoCo's free-joint angular velocity is in the body frame: the world yaw rate is R[2] @ omega
+        return self._state(float(d.qpos[0]), float(d.qpos[1]), R, float(d.qvel[0]), float(d.qvel[1]),
+                           float(R[2] @ d.qvel[3:6]))
 
 
-class _Crazyflie(_Robot):
-    per_substep = True
-    def __init__(self, model: Model, options: dict) -> None:
-        super().__init__(model, options)
-        self.hw = Crazyflie2(**options)
-        self.fmax = float(model.u_max[0])
-        self.hover = float(model.hover_thrust)
-        self._yaw = 0.0
-
+class _Crazyflie(_Robot, QuadrotorLogic):
     def mjcf(self, obstacles, timestep):
         p = self.model.params
         return self.hw.mjcf(p.mass, p.inertia, self.model.mixer, self.fmax, p.g, p.l,
@@ -215,10 +176,9 @@ class _Crazyflie(_Robot):
         d.qpos[3:7] = _matrix_to_quat(rotation_zyx(float(x[6]), float(x[7]), float(x[8])))
         d.qvel[0:3] = x[3:6]
         d.qvel[3:6] = x[9:12]
-        f0 = np.full(4, self.hover) if u0 is None else np.clip(u0, 0.0, self.fmax)
+        f0 = self._start_thrusts(u0, float(x[8]))
         d.act[0:4] = f0
         d.ctrl[0:4] = f0
-        self._yaw = float(x[8])
 
     def command(self, d, u, period, n):
         d.ctrl[0:4] = np.clip(u, 0.0, self.fmax)
@@ -226,27 +186,15 @@ class _Crazyflie(_Robot):
 
     def before_substep(self, m, d):
         R = _quat_to_matrix(d.qpos[3:7])
-        v_body = R.T @ d.qvel[0:3]
         f = np.maximum(np.asarray(d.act[0:4]), 0.0)
-        omega_sum = (2.0 * math.pi / 60.0) * float(np.sqrt(f / self.hw.kf).sum())
-        k = np.array([self.hw.drag_xy, self.hw.drag_xy, self.hw.drag_z])
-        d.xfrc_applied[self.body, 0:3] = R @ (-k * omega_sum * v_body)
+        d.xfrc_applied[self.body, 0:3] = R @ self._drag(f, R.T @ d.qvel[0:3])
 
     def measure(self, m, d):
-        R = _quat_to_matrix(d.qpos[3:7])
-        phi = math.atan2(R[2, 1], R[2, 2])
-        theta = math.asin(min(1.0, max(-1.0, -R[2, 0])))
-        psi = math.atan2(R[1, 0], R[0, 0])
-        self._yaw = self._yaw + float(wrap_angle(psi - self._yaw))
-        x = np.empty(12)
-        x[0:3] = d.qpos[0:3]
-        x[3:6] = d.qvel[0:3]
-        x[6:9] = (phi, theta, self._yaw)
-        x[9:12] = d.qvel[3:6]
-        return x
+        # the free joint's angular velocity is in the body frame already
+        return self._state(d.qpos[0:3], d.qvel[0:3], _quat_to_matrix(d.qpos[3:7]), d.qvel[3:6])
 
 
-class _Car(_Robot):
+class _Car(_Robot, CarLogic):
     """The 1/10 car: the servo set-points are actuator activations, the drive a tendon velocity actuator.
 
     Over a period of ``n`` steps of ``h`` the steering angle ``delta`` moves
@@ -258,15 +206,6 @@ class _Car(_Robot):
     ``n - k``.  The drive's ``ctrl`` is ``v_c / r_w``.  So a period far from
     obstacles is at most two ``mj_step(nstep=...)`` calls.
     """
-
-    def __init__(self, model: Model, options: dict) -> None:
-        super().__init__(model, options)
-        self.hw = Car1_10(**options)
-        p = model.params
-        self.l_f, self.l_r, self.delta_max = float(p.l_f), float(p.l_r), float(p.delta_max)
-        self.v_cmd = 0.0
-        self.delta = self.delta_target = 0.0
-        self._yaw = 0.0
 
     def mjcf(self, obstacles, timestep):
         return self.hw.mjcf(self.l_f, self.l_r, self.delta_max, self.model.default_radius, obstacles, timestep)
@@ -292,8 +231,7 @@ class _Car(_Robot):
         d.qvel[0:6] = (v * math.cos(th), v * math.sin(th), 0.0, 0.0, 0.0, 0.0)
         for n in ("rear_left", "rear_right", "front_left", "front_right"):
             d.qvel[self.dof[n]] = v / r
-        self.v_cmd, self.delta, self.delta_target = v, 0.0, 0.0
-        self._yaw = th
+        self._reset_commands(v, th)
         d.act[self.steer_act] = 0.0
         d.ctrl[self.steer_ctrl] = 0.0
         d.ctrl[self.act["drive"]] = v / r
@@ -329,25 +267,16 @@ class _Car(_Robot):
         return [(k, None), (n - k, hold)]
 
     def command(self, d, u, period, n):
-        a, beta = float(u[0]), float(u[1])
-        lim = self.hw.v_limit
-        self.v_cmd = min(max(self.v_cmd + a * period, -lim), lim)
-        delta = float(self.model.slip_to_steering(beta))
-        self.delta_target = min(max(delta, -self.delta_max), self.delta_max)
+        self._command_slip(u, period)
         delta_end, k = self._end_of_period(period, n)
         return self._segments(d, period, n, delta_end, k)
 
     def measure(self, m, d):
-        R = _quat_to_matrix(d.qpos[3:7])
-        yaw = math.atan2(R[1, 0], R[0, 0])
-        self._yaw = self._yaw + float(wrap_angle(yaw - self._yaw))
-        vx, vy = float(d.qvel[0]), float(d.qvel[1])
-        speed = math.hypot(vx, vy)
-        forward = vx * math.cos(self._yaw) + vy * math.sin(self._yaw)
-        return np.array([float(d.qpos[0]), float(d.qpos[1]), self._yaw, speed if forward >= 0 else -speed])
+        return self._state(float(d.qpos[0]), float(d.qpos[1]), _quat_to_matrix(d.qpos[3:7]), float(d.qvel[0]),
+                           float(d.qvel[1]))
 
 
-class _CarSteer(_Car):
+class _CarSteer(_Car, CarSteerLogic):
     """The same car for the ``bicycle-steer`` model: the steering angle is a state, its rate the input.
 
     The servo set-point moves at the commanded rate ``omega_delta`` (clipped to
@@ -356,10 +285,6 @@ class _CarSteer(_Car):
     angles (the inverse of the Ackermann split, averaged).
     """
 
-    def __init__(self, model: Model, options: dict) -> None:
-        super().__init__(model, options)
-        self.rate = 0.0
-
     def _joint_angles(self, delta: float, m, d) -> None:
         dl, dr = self._ackermann(delta)
         d.qpos[self.qadr["steer_left"]], d.qpos[self.qadr["steer_right"]] = dl, dr
@@ -367,20 +292,14 @@ class _CarSteer(_Car):
 
     def set_state(self, m, d, x, u0):
         super().set_state(m, d, x[:4], u0)
-        self.delta = self.delta_target = float(x[4])
-        self.rate = 0.0
+        self._reset_steering(float(x[4]))
         self._joint_angles(self.delta, m, d)
-        # the CoM moves along psi = theta + beta(delta) and the car yaws at v sin(beta) / l_r (the model's f)
-        th, v = float(x[2]), float(x[3])
-        beta = math.atan2(self.l_r * math.sin(self.delta), (self.l_f + self.l_r) * math.cos(self.delta))
-        d.qvel[0:2] = (v * math.cos(th + beta), v * math.sin(th + beta))
-        d.qvel[5] = v * math.sin(beta) / self.l_r
+        vx, vy, yaw_rate = self._start_motion(float(x[2]), float(x[3]))
+        d.qvel[0:2] = (vx, vy)
+        d.qvel[5] = yaw_rate
 
     def command(self, d, u, period, n):
-        a, rate = float(u[0]), float(u[1])
-        lim = self.hw.v_limit
-        self.v_cmd = min(max(self.v_cmd + a * period, -lim), lim)
-        self.rate = min(max(rate, -self.hw.steer_rate), self.hw.steer_rate)
+        self._command_rate(u, period)
         # the set-point moves at the rate until it reaches +-delta_max
         free = self.delta + self.rate * period
         delta_end = min(max(free, -self.delta_max), self.delta_max)
@@ -430,7 +349,7 @@ _ROBOTS = {"unicycle": _TurtleBot, "quadrotor": _Crazyflie, "bicycle": _Car, "bi
 
 
 @register_plant("mujoco")
-class MujocoPlant(Plant):
+class MujocoPlant(EnginePlant):
     """The robot and the scripted obstacles in MuJoCo (see the module docstring).
 
     Parameters
@@ -456,63 +375,40 @@ class MujocoPlant(Plant):
         ``motor_tau=0.02``).
     """
 
+    robots = _ROBOTS
+    default_timesteps = SUPPORTED_MODELS
+    supported_what = "MuJoCo scene"
+
     def __init__(self, model: Model, dt: float | None = None, *, timestep: float | None = None,
                  **hardware: Any) -> None:
-        super().__init__(model)
-        if model.name not in _ROBOTS:
-            raise C3BFInputError(f"mujoco plant: expected a model with a MuJoCo scene {sorted(_ROBOTS)}, "
-                                 f"got {model.name!r}")
-        default = SUPPORTED_MODELS[model.name]
-        if timestep is not None:
-            self.timestep = positive(timestep, "mujoco plant timestep", unit="s")
-        elif dt is not None:
-            self.timestep = min(positive(dt, "mujoco plant dt", unit="s"), default)
-        else:
-            self.timestep = default
-        try:
-            self.robot = _ROBOTS[model.name](model, hardware)
-        except TypeError as exc:
-            raise C3BFInputError(f"mujoco plant: unknown hardware option ({exc})") from None
+        super().__init__(model, dt, timestep, hardware)
         self.mj_model: Any = None
         self.mj_data: Any = None
-        self._scene_key: Any = None
-        self._contacts: list[Contact] = []
-        self.physics_steps = 0
-        #: why the simulation stopped being trustworthy (MuJoCo diverged), ``None`` while it is
-        self.diverged: str | None = None
 
     # ------------------------------------------------------------------ scene
     def mjcf(self, obstacles: Sequence[Obstacle] = ()) -> str:
         """The scene's MJCF text for these obstacles (what :meth:`reset` compiles)."""
         return self.robot.mjcf(list(obstacles), self.timestep)
 
-    def reset(self, x0: Any, obstacles: Sequence[Obstacle] = (), u0: Any = None) -> None:
-        """Build (or reuse) the scene, put the robot at ``x0``; ``u0`` presets the actuator state (quadrotor)."""
-        obs = self._check_obstacles(obstacles)
-        x = np.array(self.model.check_state(x0, "plant initial state x0"), dtype=float)
-        u0a = None if u0 is None else self.model.check_input(u0, "plant initial input u0")
-        key = tuple(repr(ob) for ob in obs)
-        if self.mj_model is None or key != self._scene_key:
-            self.mj_model = mujoco.MjModel.from_xml_string(self.mjcf(obs))
-            self.mj_data = mujoco.MjData(self.mj_model)
-            self.robot.bind(self.mj_model)
-            m = self.mj_model
-            self._touch = self.mj_data.sensordata[: 2 * len(obs)]  # (found, dist) per obstacle, a live view
-            self._scene_key = key
+    def _built(self) -> bool:
+        return self.mj_data is not None
+
+    def _build(self, obs: list[Obstacle]) -> None:
+        self.mj_model = mujoco.MjModel.from_xml_string(self.mjcf(obs))
+        self.mj_data = mujoco.MjData(self.mj_model)
+        self.robot.bind(self.mj_model)
+        self._touch = self.mj_data.sensordata[: 2 * len(obs)]  # (found, dist) per obstacle, a live view
+
+    def _start(self, x: np.ndarray, u0: np.ndarray | None) -> np.ndarray:
         m, d = self.mj_model, self.mj_data
         mujoco.mj_resetData(m, d)
-        self.obstacles = obs
-        self._c0 = np.array([ob.center for ob in obs], dtype=float).reshape(len(obs), self.model.dim)
-        self._cv = np.array([ob.velocity for ob in obs], dtype=float).reshape(len(obs), self.model.dim)
-        self._moving = bool(np.any(self._cv))
-        self.robot.set_state(m, d, x, u0a)
-        self.time = 0.0
+        self.robot.set_state(m, d, x, u0)
         self._place_obstacles(0.0)
         mujoco.mj_forward(m, d)
-        self._x = self.robot.measure(m, d)
-        self._contacts = []
-        self.physics_steps = 0
-        self.diverged = None
+        return self.robot.measure(m, d)
+
+    def reset(self, x0: Any, obstacles: Sequence[Obstacle] = (), u0: Any = None) -> None:
+        super().reset(x0, obstacles, u0)
         for hook in STEP_HOOKS:
             hook(self)
 
@@ -523,7 +419,7 @@ class MujocoPlant(Plant):
     def _place_obstacles(self, t: float) -> None:
         if not self.obstacles:
             return
-        c = self._c0 + self._cv * t
+        c = self._obstacle_centres(t)
         d = self.mj_data
         if self.model.dim == 2:
             d.mocap_pos[:, 0:2] = c
@@ -532,17 +428,10 @@ class MujocoPlant(Plant):
 
     # ------------------------------------------------------------------- step
     def step(self, u: Any, period: float) -> None:
-        if self.mj_data is None:
-            raise C3BFInputError("mujoco plant: call reset(x0, obstacles) before step")
-        ua = np.asarray(u, dtype=float) if isinstance(u, np.ndarray) else None
-        if ua is None or ua.shape != (self.model.m,) or not np.isfinite(ua).all():  # else the fast path
-            ua = self.model.check_input(u, "plant input u")
-        T = positive(period, "mujoco plant period", unit="s")
-        n = max(1, int(math.ceil(T / self.timestep - 1e-9)))
+        ua, T, n = self._begin_step(u, period)
         m, d = self.mj_model, self.mj_data
         m.opt.timestep = T / n
         segments = self.robot.command(d, ua, T, n)
-        self._contacts = []
         t0 = self.time
         warned = self._warnings()
         near = self._near_obstacles(T)
@@ -580,43 +469,14 @@ class MujocoPlant(Plant):
         for hook in STEP_HOOKS:
             hook(self)
 
-    def _near_obstacles(self, period: float) -> bool:
-        """Whether the shell can touch an obstacle this period (:func:`c3bf.sim.plants.base.may_touch`)."""
-        return may_touch(self.model, self._x, self.obstacles, self.time, period)
-
     def _read_touch(self, t: float) -> None:
         """Record the shell-obstacle contacts of the last physics step (from the contact sensors)."""
         touch = self._touch
         for k in range(len(self.obstacles)):
             if touch[2 * k] > 0.0:
-                name = self.obstacles[k].name or f"obstacle{k}"
-                self._contacts.append(Contact(time=t, obstacle=k, name=name, depth=-float(touch[2 * k + 1])))
-
-    def state(self) -> np.ndarray:
-        """The measured state; all NaN once the simulation has diverged (see :attr:`diverged`).
-
-        MuJoCo resets a diverged simulation to the model's initial pose and goes
-        on; a state from after that would be a silent teleport, so the plant
-        reports NaN instead and :func:`c3bf.sim.simulate` stops the run with
-        its non-finite-state message.
-        """
-        if self.mj_data is None:
-            raise C3BFInputError("mujoco plant: call reset(x0, obstacles) before state")
-        if self.diverged is not None:
-            return np.full(self.model.n, np.nan)
-        return self._x.copy()
-
-    def contacts(self) -> list[Contact]:
-        return list(self._contacts)
+                self._add_contact(t, k, -float(touch[2 * k + 1]))
 
 
 def physics_steps_per_second(model_name: str, periods: int = 200) -> float:
-    """Physics steps per wall-clock second of the MuJoCo plant of a model (``c3bf bench``).
-
-    See :func:`c3bf.sim.plants.speed.physics_rate` (the robot holds its start
-    input for ``periods`` control periods of its first built-in scenario, no
-    obstacles, no filter).
-    """
-    from c3bf.sim.plants.speed import physics_rate
-
+    """Physics steps per wall-clock second of the MuJoCo plant of a model (:func:`~c3bf.sim.plants.speed.physics_rate`)."""
     return physics_rate("mujoco", model_name, periods)["steps_per_second"]

@@ -78,21 +78,15 @@ try:
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise ImportError("the PyBullet plant needs the optional extra 'pybullet': pip install 'c3bf[pybullet]'") from exc
 
-from c3bf._checks import positive
-from c3bf._math import wrap_angle
+from c3bf._checks import integer_at_least
 from c3bf.errors import C3BFInputError
 from c3bf.geometry import Obstacle
 from c3bf.models.base import Model
 from c3bf.models.quadrotor import rotation_zyx
-from c3bf.sim.plants.base import Contact, Plant, may_touch, register_plant
-from c3bf.sim.plants.scenes import (
-    _SHELL_HALF_HEIGHT,
-    DEFAULT_TIMESTEP,
-    PLANAR_SHELL_Z,
-    Car1_10,
-    Crazyflie2,
-    TurtleBot3Burger,
-)
+from c3bf.sim.plants._robots import CarLogic, CarSteerLogic, DiffDriveLogic, QuadrotorLogic, RobotLogic
+from c3bf.sim.plants.base import EnginePlant, register_plant
+from c3bf.sim.plants.scenes import _SHELL_HALF_HEIGHT, DEFAULT_TIMESTEP, PLANAR_SHELL_Z, quat_z_to
+from c3bf.sim.plants.speed import physics_rate
 
 __all__ = ["PybulletPlant", "SUPPORTED_MODELS", "physics_steps_per_second"]
 
@@ -124,15 +118,9 @@ def _matrix_to_quat(R: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def _quat_z_to(axis: np.ndarray) -> tuple[float, float, float, float]:
-    """Bullet quaternion rotating +z onto the unit vector ``axis``."""
-    z = np.array([0.0, 0.0, 1.0])
-    c = float(z @ axis)
-    if c < -1.0 + 1e-12:
-        return (1.0, 0.0, 0.0, 0.0)
-    cr = np.cross(z, axis)
-    q = np.array([cr[0], cr[1], cr[2], 1.0 + c])
-    q /= np.linalg.norm(q)
-    return tuple(float(a) for a in q)
+    """Bullet quaternion ``(x, y, z, w)`` rotating +z onto the unit vector ``axis`` (the MJCF one reordered)."""
+    w, x, y, z = quat_z_to(axis)
+    return (x, y, z, w)
 
 
 def _ellipsoid_hull(a: float, b: float, c: float) -> list[list[float]]:
@@ -222,14 +210,11 @@ def _rot_z(theta: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-class _Robot:
+class _Robot(RobotLogic):
     """Robot-specific part of a PyBullet plant: bodies, state in/out, command mapping."""
 
-    #: whether :meth:`before_substep` does anything
-    per_substep = False
-
     def __init__(self, model: Model, options: dict) -> None:
-        self.model = model
+        super().__init__(model, options)
         self.cid = -1
         self.body = -1
 
@@ -270,18 +255,12 @@ def _floor(cid: int) -> int:
     return body
 
 
-class _TurtleBot(_Robot):
+class _TurtleBot(_Robot, DiffDriveLogic):
     def __init__(self, model: Model, options: dict) -> None:
-        super().__init__(model, options)
         if "kv" in options:  # silently ignoring it would misreport what ran
             raise C3BFInputError("pybullet plant: expected no 'kv' (MuJoCo's wheel-loop gain): Bullet's velocity "
                                  f"motor has no gain, only the torque limit; got kv={options['kv']!r}")
-        self.hw = TurtleBot3Burger(**options)
-        p = model.params
-        self.l, self.radius = float(p.l), float(model.default_radius)
-        self.v_max, self.omega_max = float(p.v_max), float(p.omega_max)
-        self.v_cmd = self.w_cmd = 0.0
-        self._yaw = 0.0
+        super().__init__(model, options)
         self.frame = _Frame(self.hw.chassis_com)
 
     def build(self, cid):
@@ -315,8 +294,7 @@ class _TurtleBot(_Robot):
         self.cid = cid
         return b
 
-    def _drive(self) -> None:
-        wl, wr = self.hw.wheel_speeds(self.v_cmd, self.w_cmd)
+    def _drive(self, wl: float, wr: float) -> None:
         pb.setJointMotorControlArray(self.body, [1, 2], pb.VELOCITY_CONTROL, targetVelocities=[wl, wr],
                                      forces=[self.hw.torque_limit] * 2, physicsClientId=self.cid)
 
@@ -324,40 +302,25 @@ class _TurtleBot(_Robot):
         x0, y0, th, v, w = (float(a) for a in x)
         self.frame.set(self.cid, self.body, (x0, y0, self.hw.wheel_radius), _rot_z(th),
                        (v * math.cos(th), v * math.sin(th), 0.0), np.array([0.0, 0.0, w]))
-        wl, wr = self.hw.wheel_speeds(v, w)
+        wl, wr = self._reset_cmd_vel(v, w, th)
         pb.resetJointState(self.body, 1, 0.0, wl, physicsClientId=self.cid)
         pb.resetJointState(self.body, 2, 0.0, wr, physicsClientId=self.cid)
-        self.v_cmd, self.w_cmd = v, w
-        self._drive()
-        self._yaw = th
+        self._drive(wl, wr)
 
     def command(self, u, period):
-        a, alpha = float(u[0]), float(u[1])
-        self.v_cmd = min(max(self.v_cmd + a * period, -self.v_max), self.v_max)
-        self.w_cmd = min(max(self.w_cmd + alpha * period, -self.omega_max), self.omega_max)
-        self._drive()
+        self._drive(*self._integrate_cmd_vel(u, period))
 
     def measure(self):
         p, R, v, w = self.frame.get(self.cid, self.body)
-        yaw = math.atan2(R[1, 0], R[0, 0])
-        self._yaw = self._yaw + float(wrap_angle(yaw - self._yaw))
-        speed = float(v[0]) * math.cos(self._yaw) + float(v[1]) * math.sin(self._yaw)
-        return np.array([float(p[0]), float(p[1]), self._yaw, speed, float(w[2])])
+        return self._state(float(p[0]), float(p[1]), R, float(v[0]), float(v[1]), float(w[2]))
 
 
-class _Crazyflie(_Robot):
-    per_substep = True
-
+class _Crazyflie(_Robot, QuadrotorLogic):
     def __init__(self, model: Model, options: dict) -> None:
         super().__init__(model, options)
-        self.hw = Crazyflie2(**options)
-        self.fmax = float(model.u_max[0])
-        self.hover = float(model.hover_thrust)
         self.mixer = np.asarray(model.mixer, dtype=float)
         self.f = np.full(4, self.hover)
         self.f_cmd = self.f.copy()
-        self._k = np.array([self.hw.drag_xy, self.hw.drag_xy, self.hw.drag_z])
-        self._yaw = 0.0
 
     def build(self, cid):
         p = self.model.params
@@ -376,9 +339,8 @@ class _Crazyflie(_Robot):
         pb.resetBasePositionAndOrientation(self.body, [float(a) for a in x[0:3]], _matrix_to_quat(R),
                                            physicsClientId=self.cid)
         pb.resetBaseVelocity(self.body, [float(a) for a in x[3:6]], list(R @ x[9:12]), physicsClientId=self.cid)
-        self.f = np.full(4, self.hover) if u0 is None else np.clip(u0, 0.0, self.fmax)
+        self.f = self._start_thrusts(u0, float(x[8]))
         self.f_cmd = self.f.copy()
-        self._yaw = float(x[8])
 
     def command(self, u, period):
         self.f_cmd = np.clip(u, 0.0, self.fmax)
@@ -389,8 +351,7 @@ class _Crazyflie(_Robot):
         v, _ = pb.getBaseVelocity(b, physicsClientId=cid)
         R = np.array(pb.getMatrixFromQuaternion(q)).reshape(3, 3)
         f = np.maximum(self.f, 0.0)
-        omega_sum = (2.0 * math.pi / 60.0) * float(np.sqrt(f / self.hw.kf).sum())
-        force_body = -self._k * omega_sum * (R.T @ np.asarray(v))
+        force_body = self._drag(f, R.T @ np.asarray(v))
         force_body[2] += float(f.sum())
         pb.applyExternalForce(b, -1, list(R @ force_body), pos, pb.WORLD_FRAME, physicsClientId=cid)
         pb.applyExternalTorque(b, -1, list(R @ (self.mixer @ f)), pb.WORLD_FRAME, physicsClientId=cid)
@@ -401,31 +362,16 @@ class _Crazyflie(_Robot):
         pos, q = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.cid)
         v, w = pb.getBaseVelocity(self.body, physicsClientId=self.cid)
         R = np.array(pb.getMatrixFromQuaternion(q)).reshape(3, 3)
-        phi = math.atan2(R[2, 1], R[2, 2])
-        theta = math.asin(min(1.0, max(-1.0, -R[2, 0])))
-        psi = math.atan2(R[1, 0], R[0, 0])
-        self._yaw = self._yaw + float(wrap_angle(psi - self._yaw))
-        x = np.empty(12)
-        x[0:3] = pos
-        x[3:6] = v
-        x[6:9] = (phi, theta, self._yaw)
-        x[9:12] = R.T @ np.asarray(w)  # body rates
-        return x
+        return self._state(pos, v, R, R.T @ np.asarray(w))  # Bullet's angular velocity is in the world frame
 
 
-class _Car(_Robot):
+class _Car(_Robot, CarLogic):
     per_substep = True
     #: link indices: rear left, rear right, knuckle left, front left, knuckle right, front right
     REAR, KNUCKLE, FRONT = (0, 1), (2, 4), (3, 5)
 
     def __init__(self, model: Model, options: dict) -> None:
         super().__init__(model, options)
-        self.hw = Car1_10(**options)
-        p = model.params
-        self.l_f, self.l_r, self.delta_max = float(p.l_f), float(p.l_r), float(p.delta_max)
-        self.v_cmd = 0.0
-        self.delta = self.delta_target = 0.0
-        self._yaw = 0.0
         self.frame = _Frame((0.0, 0.0, self.hw.com_height))
         self._sent: float | None = None  # the steering angle last sent to the position motors
 
@@ -483,17 +429,12 @@ class _Car(_Robot):
             pb.resetJointState(self.body, k, 0.0, v / r, physicsClientId=self.cid)
         for k in self.KNUCKLE:
             pb.resetJointState(self.body, k, 0.0, 0.0, physicsClientId=self.cid)
-        self.v_cmd, self.delta, self.delta_target = v, 0.0, 0.0
-        self._yaw = th
+        self._reset_commands(v, th)
         self._sent = None
         self._steer(0.0)
 
     def command(self, u, period):
-        a, beta = float(u[0]), float(u[1])
-        lim = self.hw.v_limit
-        self.v_cmd = min(max(self.v_cmd + a * period, -lim), lim)
-        delta = float(self.model.slip_to_steering(beta))
-        self.delta_target = min(max(delta, -self.delta_max), self.delta_max)
+        self._command_slip(u, period)
 
     def before_substep(self, h):
         step = self.hw.steer_rate * h
@@ -507,42 +448,27 @@ class _Car(_Robot):
 
     def measure(self):
         p, R, v, _ = self.frame.get(self.cid, self.body)
-        yaw = math.atan2(R[1, 0], R[0, 0])
-        self._yaw = self._yaw + float(wrap_angle(yaw - self._yaw))
-        vx, vy = float(v[0]), float(v[1])
-        speed = math.hypot(vx, vy)
-        forward = vx * math.cos(self._yaw) + vy * math.sin(self._yaw)
-        return np.array([float(p[0]), float(p[1]), self._yaw, speed if forward >= 0 else -speed])
+        return self._state(float(p[0]), float(p[1]), R, float(v[0]), float(v[1]))
 
 
-class _CarSteer(_Car):
+class _CarSteer(_Car, CarSteerLogic):
     """The same car for ``bicycle-steer``: the servo set-point moves at the commanded rate (as on MuJoCo)."""
-
-    def __init__(self, model: Model, options: dict) -> None:
-        super().__init__(model, options)
-        self.rate = 0.0
 
     def set_state(self, x, u0):
         super().set_state(x[:4], u0)
-        self.delta = self.delta_target = float(x[4])
-        self.rate = 0.0
+        self._reset_steering(float(x[4]))
         dl, dr = self.hw.ackermann(self.delta, self.l_f + self.l_r)
         pb.resetJointState(self.body, self.KNUCKLE[0], dl, 0.0, physicsClientId=self.cid)
         pb.resetJointState(self.body, self.KNUCKLE[1], dr, 0.0, physicsClientId=self.cid)
         self._sent = None
         self._steer(self.delta)
-        # the CoM moves along psi = theta + beta(delta) and the car yaws at v sin(beta) / l_r (the model's f)
-        th, v = float(x[2]), float(x[3])
-        beta = math.atan2(self.l_r * math.sin(self.delta), (self.l_f + self.l_r) * math.cos(self.delta))
+        th = float(x[2])
+        vx, vy, yaw_rate = self._start_motion(th, float(x[3]))
         self.frame.set(self.cid, self.body, (float(x[0]), float(x[1]), self.hw.wheel_radius), _rot_z(th),
-                       (v * math.cos(th + beta), v * math.sin(th + beta), 0.0),
-                       np.array([0.0, 0.0, v * math.sin(beta) / self.l_r]))
+                       (vx, vy, 0.0), np.array([0.0, 0.0, yaw_rate]))
 
     def command(self, u, period):
-        a, rate = float(u[0]), float(u[1])
-        lim = self.hw.v_limit
-        self.v_cmd = min(max(self.v_cmd + a * period, -lim), lim)
-        self.rate = min(max(rate, -self.hw.steer_rate), self.hw.steer_rate)
+        self._command_rate(u, period)
 
     def before_substep(self, h):
         self.delta = min(max(self.delta + self.rate * h, -self.delta_max), self.delta_max)
@@ -578,7 +504,7 @@ def _obstacle_shape(cid: int, ob: Obstacle) -> tuple[int, tuple, tuple[float, fl
 
 
 @register_plant("pybullet")
-class PybulletPlant(Plant):
+class PybulletPlant(EnginePlant):
     """The robot and the scripted obstacles in PyBullet (``DIRECT`` mode; see the module docstring).
 
     Parameters
@@ -602,33 +528,16 @@ class PybulletPlant(Plant):
         Overrides of the hardware dataclass fields, as for the MuJoCo plant.
     """
 
+    robots = _ROBOTS
+    default_timesteps = SUPPORTED_MODELS
+    supported_what = "PyBullet robot"
+
     def __init__(self, model: Model, dt: float | None = None, *, timestep: float | None = None,
                  solver_iterations: int = 20, **hardware: Any) -> None:
-        super().__init__(model)
-        if model.name not in _ROBOTS:
-            raise C3BFInputError(f"pybullet plant: expected a model with a PyBullet robot {sorted(_ROBOTS)}, "
-                                 f"got {model.name!r}")
-        default = SUPPORTED_MODELS[model.name]
-        if timestep is not None:
-            self.timestep = positive(timestep, "pybullet plant timestep", unit="s")
-        elif dt is not None:
-            self.timestep = min(positive(dt, "pybullet plant dt", unit="s"), default)
-        else:
-            self.timestep = default
-        from c3bf._checks import integer_at_least
-
-        self.solver_iterations = integer_at_least(solver_iterations, 1, "pybullet plant solver_iterations")
-        try:
-            self.robot = _ROBOTS[model.name](model, hardware)
-        except TypeError as exc:
-            raise C3BFInputError(f"pybullet plant: unknown hardware option ({exc})") from None
+        super().__init__(model, dt, timestep, hardware)
         self.cid: int | None = None
+        self.solver_iterations = integer_at_least(solver_iterations, 1, "pybullet plant solver_iterations")
         self._h = -1.0
-        self._scene_key: Any = None
-        self._contacts: list[Contact] = []
-        self.physics_steps = 0
-        #: why the simulation stopped being trustworthy (a non-finite state), ``None`` while it is
-        self.diverged: str | None = None
 
     def __del__(self) -> None:
         self.close()
@@ -667,29 +576,16 @@ class PybulletPlant(Plant):
             self._offset.append(off)
             self._quat.append(quat)
 
-    def reset(self, x0: Any, obstacles: Sequence[Obstacle] = (), u0: Any = None) -> None:
-        """Build (or reuse) the scene, put the robot at ``x0``; ``u0`` presets the motors (quadrotor)."""
-        obs = self._check_obstacles(obstacles)
-        x = np.array(self.model.check_state(x0, "plant initial state x0"), dtype=float)
-        u0a = None if u0 is None else self.model.check_input(u0, "plant initial input u0")
-        key = tuple(repr(ob) for ob in obs)
-        if self.cid is None or key != self._scene_key:
-            self._build(obs)
-            self._scene_key = key
-        self.obstacles = obs
-        self._c0 = np.array([ob.center for ob in obs], dtype=float).reshape(len(obs), self.model.dim)
-        self._cv = np.array([ob.velocity for ob in obs], dtype=float).reshape(len(obs), self.model.dim)
-        self._moving = bool(np.any(self._cv))
-        self.robot.set_state(x, u0a)
-        self.time = 0.0
+    def _built(self) -> bool:
+        return self.cid is not None
+
+    def _start(self, x: np.ndarray, u0: np.ndarray | None) -> np.ndarray:
+        self.robot.set_state(x, u0)
         self._place_obstacles(0.0)
-        self._x = self.robot.measure()
-        self._contacts = []
-        self.physics_steps = 0
-        self.diverged = None
+        return self.robot.measure()
 
     def _place_obstacles(self, t: float) -> None:
-        c = self._c0 + self._cv * t
+        c = self._obstacle_centres(t)
         cid = self.cid
         for k, body in enumerate(self._obstacle_ids):
             pos = (float(c[k, 0]), float(c[k, 1])) + self._offset[k] if self.model.dim == 2 else \
@@ -698,20 +594,13 @@ class PybulletPlant(Plant):
 
     # ------------------------------------------------------------------- step
     def step(self, u: Any, period: float) -> None:
-        if self.cid is None:
-            raise C3BFInputError("pybullet plant: call reset(x0, obstacles) before step")
-        ua = np.asarray(u, dtype=float) if isinstance(u, np.ndarray) else None
-        if ua is None or ua.shape != (self.model.m,) or not np.isfinite(ua).all():  # else the fast path
-            ua = self.model.check_input(u, "plant input u")
-        T = positive(period, "pybullet plant period", unit="s")
-        n = max(1, int(math.ceil(T / self.timestep - 1e-9)))
+        ua, T, n = self._begin_step(u, period)
         h = T / n
         cid = self.cid
         if h != self._h:
             pb.setTimeStep(h, physicsClientId=cid)
             self._h = h
         self.robot.command(ua, T)
-        self._contacts = []
         t0 = self.time
         near = self._near_obstacles(T)
         moving = self._moving
@@ -731,10 +620,6 @@ class PybulletPlant(Plant):
         if self.diverged is None and not np.all(np.isfinite(self._x)):
             self.diverged = f"PyBullet diverged (non-finite state) during the period starting at t = {t0:.4f} s"
 
-    def _near_obstacles(self, period: float) -> bool:
-        """Whether the shell can touch an obstacle this period (:func:`c3bf.sim.plants.base.may_touch`)."""
-        return may_touch(self.model, self._x, self.obstacles, self.time, period)
-
     def _scan_contacts(self, t: float, body: int) -> None:
         seen: set[int] = set()
         for c in pb.getContactPoints(bodyA=body, linkIndexA=-1, physicsClientId=self.cid):
@@ -742,28 +627,9 @@ class PybulletPlant(Plant):
             if k is None or k in seen or c[8] > 0.0:  # Bullet keeps manifold points just outside contact too
                 continue
             seen.add(k)
-            name = self.obstacles[k].name or f"obstacle{k}"
-            self._contacts.append(Contact(time=t, obstacle=k, name=name, depth=-float(c[8])))
-
-    def state(self) -> np.ndarray:
-        """The measured state in the model's coordinates; all NaN once the simulation has diverged."""
-        if self.cid is None:
-            raise C3BFInputError("pybullet plant: call reset(x0, obstacles) before state")
-        if self.diverged is not None:
-            return np.full(self.model.n, np.nan)
-        return self._x.copy()
-
-    def contacts(self) -> list[Contact]:
-        return list(self._contacts)
+            self._add_contact(t, k, -float(c[8]))
 
 
 def physics_steps_per_second(model_name: str, periods: int = 200) -> float:
-    """Physics steps per wall-clock second of the PyBullet plant of a model (``c3bf bench``).
-
-    See :func:`c3bf.sim.plants.speed.physics_rate` (the robot holds its start
-    input for ``periods`` control periods of its first built-in scenario, no
-    obstacles, no filter).
-    """
-    from c3bf.sim.plants.speed import physics_rate
-
+    """Physics steps per wall-clock second of the PyBullet plant of a model (:func:`~c3bf.sim.plants.speed.physics_rate`)."""
     return physics_rate("pybullet", model_name, periods)["steps_per_second"]

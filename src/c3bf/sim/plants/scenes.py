@@ -46,7 +46,7 @@ def _vec(v) -> str:
     return " ".join(_f(a) for a in v)
 
 
-def _quat_z_to(axis: np.ndarray) -> tuple[float, float, float, float]:
+def quat_z_to(axis: np.ndarray) -> tuple[float, float, float, float]:
     """Unit quaternion (w, x, y, z) rotating +z onto the unit vector ``axis``."""
     z = np.array([0.0, 0.0, 1.0])
     c = float(z @ axis)
@@ -57,6 +57,36 @@ def _quat_z_to(axis: np.ndarray) -> tuple[float, float, float, float]:
     q = np.array([w, cr[0], cr[1], cr[2]])
     q /= np.linalg.norm(q)
     return tuple(float(a) for a in q)
+
+
+def _scene(name: str, timestep: float, gravity_z: float, floor: str | None, robot_z: float, robot: str,
+           actuators: str, obstacles: list[Obstacle], compiler: str = "", tendon: str = "") -> str:
+    """The MJCF document every scene shares: options, floor, the robot's body, the obstacles and their sensors.
+
+    ``floor`` is ``None`` (no floor), ``"contact"`` (the wheels' floor, bit 1)
+    or ``"drawn"`` (seen, touching nothing); ``robot`` is the inside of the
+    robot's body at height ``robot_z`` (m), ``gravity_z`` the gravity's z
+    component (m/s^2).
+    """
+    layers = {"contact": "1", "drawn": "0"}
+    floor_geom = "" if floor is None else (
+        f'<geom name="floor" type="plane" size="0 0 0.05" contype="{layers[floor]}" '
+        f'conaffinity="{layers[floor]}" rgba="0.8 0.8 0.8 1"/>')
+    return f"""<mujoco model="{name}">
+  {compiler}
+  <option timestep="{_f(timestep)}" integrator="implicitfast" gravity="0 0 {_f(gravity_z)}"/>
+  <worldbody>
+    {floor_geom}
+    <body name="{ROBOT_BODY}" pos="0 0 {_f(robot_z)}">
+      {robot}
+    </body>
+    {obstacle_bodies(obstacles)}
+  </worldbody>
+  {tendon}
+  <actuator>{actuators}</actuator>
+  {contact_sensors(len(obstacles))}
+</mujoco>
+"""
 
 
 def obstacle_bodies(obstacles: list[Obstacle]) -> str:
@@ -81,7 +111,7 @@ def obstacle_bodies(obstacles: list[Obstacle]) -> str:
             else:
                 half = 0.5 * ob.height if math.isfinite(ob.height) else 100.0
                 geom = f'type="cylinder" size="{_f(ob.radius)} {_f(half)}"'
-                quat = _vec(_quat_z_to(ob.axis))
+                quat = _vec(quat_z_to(ob.axis))
         out.append(
             f'<body name="obstacle{k}" mocap="true" pos="{_vec(pos)}" quat="{quat}">'
             f'<geom name="obstacle{k}" {geom} contype="2" conaffinity="2" rgba="0.85 0.3 0.2 0.6"/></body>'
@@ -173,12 +203,7 @@ class TurtleBot3Burger:
             f'forcerange="{_f(-self.torque_limit)} {_f(self.torque_limit)}"/>'
             for side in ("left", "right")
         )
-        return f"""<mujoco model="c3bf_turtlebot3_burger">
-  <option timestep="{_f(timestep)}" integrator="implicitfast" gravity="0 0 -9.81"/>
-  <worldbody>
-    <geom name="floor" type="plane" size="0 0 0.05" contype="1" conaffinity="1" rgba="0.8 0.8 0.8 1"/>
-    <body name="{ROBOT_BODY}" pos="0 0 {_f(r)}">
-      <freejoint name="base"/>
+        robot = f"""<freejoint name="base"/>
       <inertial pos="{_vec(self.chassis_com)}" mass="{_f(self.chassis_mass)}"
                 diaginertia="{_vec(self.chassis_inertia)}"/>
       <geom name="caster" type="sphere" size="{_f(self.caster_radius)}"
@@ -186,14 +211,8 @@ class TurtleBot3Burger:
             contype="1" conaffinity="1" condim="1" priority="1" mass="0"/>
       <geom name="{SHELL_GEOM}" type="cylinder" size="{_f(shell_r)} {_f(_SHELL_HALF_HEIGHT)}"
             pos="{_f(l)} 0 {_f(PLANAR_SHELL_Z - r)}" contype="2" conaffinity="2" mass="0" rgba="0.2 0.4 0.9 0.4"/>
-      {"".join(wheels)}
-    </body>
-    {obstacle_bodies(obstacles)}
-  </worldbody>
-  <actuator>{acts}</actuator>
-  {contact_sensors(len(obstacles))}
-</mujoco>
-"""
+      {"".join(wheels)}"""
+        return _scene("c3bf_turtlebot3_burger", timestep, -9.81, "contact", r, robot, acts, obstacles)
 
 
 @dataclass(frozen=True)
@@ -237,24 +256,13 @@ class Crazyflie2:
                 f'ctrllimited="true" ctrlrange="0 {_f(fmax)}" actlimited="false" '
                 f'gear="0 0 1 0 0 {_f(mixer[2, i])}"/>'
             )
-        return f"""<mujoco model="c3bf_crazyflie2">
-  <option timestep="{_f(timestep)}" integrator="implicitfast" gravity="0 0 {_f(-g)}"/>
-  <worldbody>
-    <geom name="floor" type="plane" size="0 0 0.05" contype="0" conaffinity="0" rgba="0.8 0.8 0.8 1"/>
-    <body name="{ROBOT_BODY}" pos="0 0 1">
-      <freejoint name="base"/>
+        robot = f"""<freejoint name="base"/>
       <inertial pos="0 0 0" mass="{_f(mass)}" diaginertia="{_vec(inertia)}"/>
       <geom name="frame" type="box" size="0.03 0.03 0.005" contype="0" conaffinity="0" mass="0" rgba="0.1 0.1 0.1 1"/>
       <geom name="{SHELL_GEOM}" type="sphere" size="{_f(max(radius, 1e-4))}" pos="0 0 {_f(l)}"
             contype="2" conaffinity="2" mass="0" rgba="0.2 0.4 0.9 0.3"/>
-      {"".join(sites)}
-    </body>
-    {obstacle_bodies(obstacles)}
-  </worldbody>
-  <actuator>{"".join(acts)}</actuator>
-  {contact_sensors(len(obstacles))}
-</mujoco>
-"""
+      {"".join(sites)}"""
+        return _scene("c3bf_crazyflie2", timestep, -g, "drawn", 1.0, robot, "".join(acts), obstacles)
 
 
 @dataclass(frozen=True)
@@ -367,27 +375,15 @@ class Car1_10:
                  f'forcerange="{_f(-2.0 * self.tau_max)} {_f(2.0 * self.tau_max)}"/>')
         tendon = ('<tendon><fixed name="rear_drive"><joint joint="rear_left" coef="0.5"/>'
                   '<joint joint="rear_right" coef="0.5"/></fixed></tendon>')
-        return f"""<mujoco model="c3bf_car_1_10">
-  <compiler angle="degree"/>
-  <option timestep="{_f(timestep)}" integrator="implicitfast" gravity="0 0 -9.81"/>
-  <worldbody>
-    <geom name="floor" type="plane" size="0 0 0.05" contype="1" conaffinity="1" rgba="0.8 0.8 0.8 1"/>
-    <body name="{ROBOT_BODY}" pos="0 0 {_f(r)}">
-      <freejoint name="base"/>
+        robot = f"""<freejoint name="base"/>
       <inertial pos="0 0 {_f(self.com_height)}" mass="{_f(m)}" diaginertia="{_vec(inertia)}"/>
       <geom name="chassis" type="box" size="{_f(sx / 2)} {_f(sy / 2)} {_f(sz / 2)}" pos="0 0 0.03"
             contype="0" conaffinity="0" mass="0" rgba="0.7 0.1 0.1 1"/>
       <geom name="{SHELL_GEOM}" type="cylinder" size="{_f(max(radius, 1e-4))} {_f(_SHELL_HALF_HEIGHT)}"
             pos="0 0 {_f(PLANAR_SHELL_Z - r)}" contype="2" conaffinity="2" mass="0" rgba="0.2 0.4 0.9 0.3"/>
-      {"".join(parts)}
-    </body>
-    {obstacle_bodies(obstacles)}
-  </worldbody>
-  {tendon}
-  <actuator>{acts}</actuator>
-  {contact_sensors(len(obstacles))}
-</mujoco>
-"""
+      {"".join(parts)}"""
+        return _scene("c3bf_car_1_10", timestep, -9.81, "contact", r, robot, acts, obstacles,
+                      compiler='<compiler angle="degree"/>', tendon=tendon)
 
 
 @dataclass(frozen=True)
@@ -417,17 +413,7 @@ class PointMassPuck:
             f'<motor name="{a}" joint="{a}" gear="{_f(self.mass)}" ctrllimited="true" '
             f'ctrlrange="{_f(-a_max)} {_f(a_max)}"/>' for a in axes
         )
-        return f"""<mujoco model="c3bf_point_mass_{dim}d">
-  <option timestep="{_f(timestep)}" integrator="implicitfast" gravity="0 0 0"/>
-  <worldbody>
-    <body name="{ROBOT_BODY}" pos="0 0 {_f(z)}">
-      {joints}
+        robot = f"""{joints}
       <inertial pos="0 0 0" mass="{_f(self.mass)}" diaginertia="1e-3 1e-3 1e-3"/>
-      <geom name="{SHELL_GEOM}" {shell} contype="2" conaffinity="2" rgba="0.2 0.4 0.9 0.5"/>
-    </body>
-    {obstacle_bodies(obstacles)}
-  </worldbody>
-  <actuator>{acts}</actuator>
-  {contact_sensors(len(obstacles))}
-</mujoco>
-"""
+      <geom name="{SHELL_GEOM}" {shell} contype="2" conaffinity="2" rgba="0.2 0.4 0.9 0.5"/>"""
+        return _scene(f"c3bf_point_mass_{dim}d", timestep, 0.0, None, z, robot, acts, obstacles)
