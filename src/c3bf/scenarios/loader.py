@@ -417,22 +417,23 @@ def _filter(ctx: _Ctx, v: Any, path: str, m: int, base: FilterSpec | None = None
     )
 
 
-def _tie_break(ctx: _Ctx, value: Any, path: str) -> bool | dict:
-    """``[filter] tie_break``: true, false or a table ``{angle = rad, speed = m/s}`` (the filter checks the values)."""
+def _switch_or_numbers(ctx: _Ctx, value: Any, path: str, table: str) -> bool | dict:
+    """True, false or a table of numbers (the filter checks the names and values); ``table`` says which, for errors."""
     if isinstance(value, bool):
         return value
     if isinstance(value, dict):
         return {str(k): _number(ctx, v, _join(path, str(k))) for k, v in value.items()}
-    raise ctx.fail(path, "true, false or a table {angle = rad, speed = m/s}", value)
+    raise ctx.fail(path, f"true, false or a table {table}", value)
+
+
+def _tie_break(ctx: _Ctx, value: Any, path: str) -> bool | dict:
+    """``[filter] tie_break``: true, false or a table ``{angle = rad, speed = m/s}``."""
+    return _switch_or_numbers(ctx, value, path, "{angle = rad, speed = m/s}")
 
 
 def _limits(ctx: _Ctx, value: Any, path: str) -> bool | dict:
-    """``[filter] limits``: true, false or a table of limit values (numbers; the filter checks the names)."""
-    if isinstance(value, bool):
-        return value
-    if isinstance(value, dict):
-        return {str(k): _number(ctx, v, _join(path, str(k))) for k, v in value.items()}
-    raise ctx.fail(path, "true, false or a table of limit values (e.g. {v_max = 0.3})", value)
+    """``[filter] limits``: true, false or a table of limit values."""
+    return _switch_or_numbers(ctx, value, path, "of limit values (e.g. {v_max = 0.3})")
 
 
 def _check_limits(ctx: _Ctx, path: str, model: Any, spec: FilterSpec) -> None:
