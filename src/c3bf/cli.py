@@ -35,7 +35,7 @@ import socket
 import sys
 import warnings
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 from c3bf import _checks as checks
 from c3bf import _io
@@ -89,6 +89,12 @@ def _progress(args: argparse.Namespace) -> bool:
     if args.progress is not None:
         return bool(args.progress)
     return sys.stderr.isatty()
+
+
+def _print_records(records: Any, as_json: bool, formatter: Callable[[Any], str]) -> int:
+    """Print ``records`` as strict JSON (NaN/inf -> null) or as ``formatter(records)``; exit status 0."""
+    print(_io.dumps_strict(records) if as_json else formatter(records))
+    return 0
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
@@ -197,12 +203,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 def _cmd_validity(args: argparse.Namespace) -> int:
     from c3bf.study.validity import format_validity, validity_table
 
-    rows = validity_table(samples=args.samples, seed=args.seed)
-    if args.json:
-        print(_io.dumps_strict(rows))
-    else:
-        print(format_validity(rows))
-    return 0
+    return _print_records(validity_table(samples=args.samples, seed=args.seed), args.json, format_validity)
 
 
 #: ``ray.init`` addresses that need no host (``auto``: a running local cluster; ``local``: start one)
@@ -308,12 +309,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from c3bf.bench import format_table, run_benchmarks
 
-    records = run_benchmarks(quick=args.quick)
-    if args.json:  # strict JSON: NaN/inf -> null, named in each record's "nulls"
-        print(_io.dumps_strict(records))
-    else:
-        print(format_table(records))
-    return 0
+    # with --json, NaN/inf become null, named in each record's "nulls"
+    return _print_records(run_benchmarks(quick=args.quick), args.json, format_table)
 
 
 def _add_progress(s: argparse.ArgumentParser) -> None:
@@ -325,13 +322,15 @@ def _add_progress(s: argparse.ArgumentParser) -> None:
 
 def _add_study_args(s: argparse.ArgumentParser, models: Sequence[str], barriers: Sequence[str], *, default_barriers: str,
                     samples_help: str | None, jobs_help: str | None) -> None:
-    """The options ``compare`` and ``sweep`` share: model, barriers, samples, seed, jobs."""
+    """The options ``compare`` and ``sweep`` share: model, barriers, samples, seed, jobs, bare."""
     s.add_argument("--model", choices=models, default="unicycle", help="default unicycle")
     s.add_argument("--barriers", default=default_barriers,
                    help=f"comma-separated barrier names among {', '.join(barriers)}")
     s.add_argument("--samples", type=_int_at_least(1), default=200, help=samples_help)
     s.add_argument("--seed", type=_int_at_least(0), default=0)
     s.add_argument("--jobs", type=_int_at_least(1), default=None, help=jobs_help)
+    s.add_argument("--bare", action="store_true",
+                   help="the paper's filter: no speed/state limits, no sampled-data margin (default: both on)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -401,8 +400,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--executor", choices=("local", "ray"), default="local")
     s.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     s.add_argument("--out", default="out/compare")
-    s.add_argument("--bare", action="store_true",
-                   help="the paper's filter: no speed/state limits, no sampled-data margin (default: both on)")
     _add_progress(s)
     s.set_defaults(func=_cmd_compare)
 
@@ -412,8 +409,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--gammas", default="0.25,0.5,1,2,4", help="comma-separated class-K gains, 1/s")
     s.add_argument("--margins", default="0,0.05,0.1", help="comma-separated safety margins, m")
     s.add_argument("--out", default="out/sweep")
-    s.add_argument("--bare", action="store_true",
-                   help="the paper's filter: no speed/state limits, no sampled-data margin (default: both on)")
     _add_progress(s)
     s.set_defaults(func=_cmd_sweep)
 

@@ -70,17 +70,9 @@ def add_parser(sub: Any, *, models: Sequence[str], barriers: Sequence[str],
     from c3bf.sim.plants import available_plants
     from c3bf.study.robustness import DEFAULT_BARRIERS, KNOBS
 
-    def count(text: str) -> int:
-        try:
-            return checks.integer_at_least(int(text), 1, "value")
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    from c3bf.cli import _int_at_least  # the argparse integer types of the other commands
 
-    def seed(text: str) -> int:
-        try:
-            return checks.integer_at_least(int(text), 0, "value")
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    count, seed = _int_at_least(1), _int_at_least(0)
 
     bars = [b for b in barriers if b != "none"]
     s = sub.add_parser("robustness", help="the filters under sensor noise, latency, lag and model mismatch")
