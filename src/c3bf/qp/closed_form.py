@@ -35,6 +35,16 @@ from c3bf.qp.result import QPResult
 __all__ = ["closed_form", "solve_closed_form"]
 
 
+def _phi_den(w: list, u_ref: list, a: list) -> tuple[float, float]:
+    """``(a^T u_ref, a^T W^-1 a)``: the ray ``u_ref + t W^-1 a`` meets ``a^T u = b`` at ``t = (b - phi) / den``."""
+    phi = 0.0
+    den = 0.0
+    for ai, wi, ri in zip(a, w, u_ref):
+        phi += ai * ri
+        den += ai * (ai / wi)
+    return phi, den
+
+
 def closed_form(
     w: list, u_ref: list, a: list, b: float, lo: list | None, hi: list | None
 ) -> tuple[list, str]:
@@ -58,11 +68,7 @@ def closed_form(
         ``"optimal"`` or ``"infeasible"`` (then ``u`` is the box point maximising ``a^T u``).
     """
     if lo is None:
-        phi = 0.0
-        den = 0.0
-        for ai, wi, ri in zip(a, w, u_ref):
-            phi += ai * ri
-            den += ai * (ai / wi)
+        phi, den = _phi_den(w, u_ref, a)
         if phi >= b:
             return list(u_ref), "optimal"
         if den <= 0.0:
@@ -79,11 +85,7 @@ def closed_form(
         return u0, "optimal"
     # exact shortcut: if the unbounded solution u_ref + t W^-1 a (t >= 0) lies in the box, it meets the
     # KKT conditions of the bounded problem (box multipliers 0), so it is the solution
-    phi = 0.0
-    den = 0.0
-    for ai, wi, ri in zip(a, w, u_ref):
-        phi += ai * ri
-        den += ai * (ai / wi)
+    phi, den = _phi_den(w, u_ref, a)
     if den > 0.0:
         t = (b - phi) / den
         if t >= 0.0:

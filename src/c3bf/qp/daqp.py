@@ -58,6 +58,16 @@ def _run(
     return u, status, x
 
 
+def _bounds(size: int, m: int, lo: np.ndarray | None, hi: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """DAQP's ``(bupper, blower)`` of ``size`` entries: ``lo <= u <= hi`` on the first ``m``, free elsewhere."""
+    bupper = np.full(size, INF)
+    blower = np.full(size, -INF)
+    if lo is not None:
+        blower[:m] = lo
+        bupper[:m] = hi
+    return bupper, blower
+
+
 def slack_qp(
     W: np.ndarray, u_ref: np.ndarray, A: np.ndarray, b: np.ndarray, lo: np.ndarray | None, hi: np.ndarray | None,
     rho: float,
@@ -78,11 +88,7 @@ def slack_qp(
     f = np.zeros(nv)
     f[:m] = -2.0 * (W @ u_ref)
     Ac = np.hstack([A, np.eye(k)])
-    bupper = np.full(nv + k, INF)
-    blower = np.full(nv + k, -INF)
-    if lo is not None:
-        blower[:m] = lo
-        bupper[:m] = hi
+    bupper, blower = _bounds(nv + k, m, lo, hi)
     blower[m:nv] = 0.0
     blower[nv:] = b
     return H, f, np.ascontiguousarray(Ac), bupper, blower, np.zeros(nv + k, dtype=np.int32)
@@ -109,11 +115,7 @@ def solve_daqp(
     if slack_penalty is None:
         H = np.ascontiguousarray(2.0 * W)
         f = -2.0 * (W @ u_ref)
-        bupper = np.full(m + k, INF)
-        blower = np.full(m + k, -INF)
-        if lo is not None:
-            blower[:m] = lo
-            bupper[:m] = hi
+        bupper, blower = _bounds(m + k, m, lo, hi)
         blower[m:] = b
         Ac = np.ascontiguousarray(A)
         sense = np.zeros(m + k, dtype=np.int32)
