@@ -46,6 +46,7 @@ __all__ = [
     "non_negative_length",
     "integer_at_least",
     "finite_vector",
+    "point_coordinates",
     "real_array",
     "boolean",
     "obstacle_tuple",
@@ -193,6 +194,14 @@ def finite_vector(
         i = int(np.flatnonzero(bad)[0])
         w, pth = at(i)
         raise fail(w, "a finite number" if not allow_inf else "a number (not NaN)", arr[i].item(), pth)
+    return arr
+
+
+def point_coordinates(value: Any, what: str, size: int | None = None) -> np.ndarray:
+    """A point of 2 (planar) or 3 (spatial) finite coordinates (``size`` of them when given), as a float array."""
+    arr = finite_vector(value, what, size)
+    if arr.size not in (2, 3):
+        raise fail(what, f"2 (planar) or 3 (spatial) values, got {arr.size}", value, show=False)
     return arr
 
 

@@ -31,7 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from c3bf._checks import finite_vector, non_negative_length, positive
+from c3bf._checks import non_negative_length, point_coordinates, positive
 from c3bf.errors import C3BFInputError
 
 __all__ = ["Obstacle", "point_ellipsoid_distance"]
@@ -41,10 +41,7 @@ _KINDS_3D = ("sphere", "ellipsoid", "cylinder")
 
 
 def _vec(value: Any, what: str, size: int | None = None) -> np.ndarray:
-    arr = finite_vector(value, f"Obstacle {what}", size)
-    if arr.size not in (2, 3):
-        raise C3BFInputError(f"Obstacle {what}: expected 2 (planar) or 3 (spatial) values, got {arr.size}")
-    return arr
+    return point_coordinates(value, f"Obstacle {what}", size)
 
 
 def _positive(value: Any, what: str) -> float:

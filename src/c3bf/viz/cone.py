@@ -22,22 +22,14 @@ from typing import Any
 
 import numpy as np
 
+from c3bf._checks import point_coordinates
 from c3bf.errors import C3BFInputError
 
 __all__ = ["cone_tangent_points", "in_cone"]
 
 
 def _point(value: Any, what: str, size: int | None = None) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"cone_tangent_points {what}: expected 2 or 3 numbers, got {value!r}") from None
-    if arr.size not in (2, 3) or (size is not None and arr.size != size):
-        want = size if size is not None else "2 or 3"
-        raise C3BFInputError(f"cone_tangent_points {what}: expected {want} values, got {arr.size}")
-    if not np.all(np.isfinite(arr)):
-        raise C3BFInputError(f"cone_tangent_points {what}: expected finite values, got {arr.tolist()}")
-    return arr
+    return point_coordinates(value, f"cone_tangent_points {what}", size)
 
 
 def _perpendicular(p_hat: np.ndarray) -> np.ndarray:
