@@ -43,6 +43,16 @@ def _report(u_ref: np.ndarray, u: np.ndarray, status: str, modified: bool, min_h
     return {"u_ref": u_ref, "u": u, "modified": bool(modified), "status": str(status), "min_h": float(min_h)}
 
 
+def _step_filtered(env: Any, u: np.ndarray, report: dict[str, Any]) -> tuple:
+    """Step ``env`` with the filtered action ``u`` (cast to a Box space's dtype); ``info["safety_filter"] = report``."""
+    space = env.action_space
+    act = u.astype(space.dtype) if isinstance(space, spaces.Box) else u
+    obs, reward, terminated, truncated, info = env.step(act)
+    info = dict(info)
+    info["safety_filter"] = report
+    return obs, reward, terminated, truncated, info
+
+
 class SafetyFilterWrapper(gymnasium.Wrapper):
     """Filter every action through a CBF-QP safety filter.
 
@@ -85,12 +95,7 @@ class SafetyFilterWrapper(gymnasium.Wrapper):
         base = self.env.unwrapped
         u, finfo = self.filter(self.state_fn(base), u_ref, list(self.obstacles_fn(base)))
         self.interventions += int(finfo.modified)
-        space = self.env.action_space
-        act = u.astype(space.dtype) if isinstance(space, spaces.Box) else u
-        obs, reward, terminated, truncated, info = self.env.step(act)
-        info = dict(info)
-        info["safety_filter"] = _report(u_ref, u, finfo.status, finfo.modified, finfo.min_h)
-        return obs, reward, terminated, truncated, info
+        return _step_filtered(self.env, u, _report(u_ref, u, finfo.status, finfo.modified, finfo.min_h))
 
 
 class SafetyFilterVectorWrapper(gymnasium.vector.VectorWrapper):
@@ -141,13 +146,8 @@ class SafetyFilterVectorWrapper(gymnasium.vector.VectorWrapper):
             status = np.array([r[1].status for r in res])
             modified = np.array([r[1].modified for r in res])
             min_h = np.array([r[1].min_h for r in res])
-        space = self.env.action_space
-        act = u.astype(space.dtype) if isinstance(space, spaces.Box) else u
-        obs, reward, terminated, truncated, info = self.env.step(act)
-        info = dict(info)
-        info["safety_filter"] = {"u_ref": U, "u": u, "modified": np.asarray(modified, dtype=bool),
-                                 "status": np.asarray(status), "min_h": np.asarray(min_h, dtype=float)}
-        return obs, reward, terminated, truncated, info
+        return _step_filtered(self.env, u, {"u_ref": U, "u": u, "modified": np.asarray(modified, dtype=bool),
+                                            "status": np.asarray(status), "min_h": np.asarray(min_h, dtype=float)})
 
 
 class C3BFNavEnv(gymnasium.Env):

@@ -115,6 +115,15 @@ def title_of(result: Any, what: str) -> str:
     return f"{result.scenario} — barrier: {barrier_label(result)} ({models}) — {what}"
 
 
+def decorate_plan_view(ax: Any, result: Any, what: str, fontsize: float) -> None:
+    """Grid, ``x [m]`` / ``y [m]`` labels and the title of a plan view (3D results: "top view")."""
+    ax.grid(True, alpha=0.3)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    view = " (top view)" if dim_of(result) == 3 else ""
+    ax.set_title(title_of(result, what + view), fontsize=fontsize)
+
+
 def obstacle_center_at(result: Any, j: int, i: int) -> np.ndarray:
     """Centre of scripted obstacle ``j`` at control instant ``i``."""
     oc = np.asarray(result.obstacle_centers)
@@ -154,22 +163,23 @@ def cone_instants(trace: Any, cone_times: Sequence[float] | None) -> list[int]:
     return sorted(chosen)
 
 
+def _argmin_instant(values: Any) -> int | None:
+    """Row (control instant) of the minimum finite entry of a per-instant array (None if none)."""
+    a = np.asarray(values, dtype=float)
+    if a.size == 0 or not np.any(np.isfinite(a)):
+        return None
+    finite = np.where(np.isfinite(a), a, np.inf)
+    return int(np.unravel_index(np.argmin(finite), finite.shape)[0])
+
+
 def argmin_clearance(trace: Any) -> int | None:
     """Control instant of the minimum finite true clearance (None if none)."""
-    cl = np.asarray(trace.clearance, dtype=float)
-    if cl.size == 0 or not np.any(np.isfinite(cl)):
-        return None
-    cc = np.where(np.isfinite(cl), cl, np.inf)
-    return int(np.unravel_index(np.argmin(cc), cc.shape)[0])
+    return _argmin_instant(trace.clearance)
 
 
 def argmin_h(trace: Any) -> int | None:
     """Control instant of the minimum finite ``h`` over all obstacles (None if none)."""
-    h = np.asarray(trace.h, dtype=float)
-    if h.size == 0 or not np.any(np.isfinite(h)):
-        return None
-    hh = np.where(np.isfinite(h), h, np.inf)
-    return int(np.unravel_index(np.argmin(hh), hh.shape)[0])
+    return _argmin_instant(trace.h)
 
 
 def critical_obstacle(trace: Any, i: int) -> int | None:

@@ -117,11 +117,7 @@ def animate(
     ax.set_xlim(lo[0] - pad, hi[0] + pad)
     ax.set_ylim(lo[1] - pad, hi[1] + pad)
     ax.set_aspect("equal", adjustable="box")
-    ax.grid(True, alpha=0.3)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    view = " (top view)" if C.dim_of(result) == 3 else ""
-    ax.set_title(C.title_of(result, "animation" + view), fontsize=8)
+    C.decorate_plan_view(ax, result, "animation", 8)
     fig.tight_layout()
 
     # moving artists

@@ -189,11 +189,7 @@ def plot_trajectory(result: Any, path: str | Path, cone_times: Sequence[float] |
     ax.legend(handles=handles, fontsize=7, loc="best", framealpha=0.85)
     ax.set_aspect("equal", adjustable="datalim")
     ax.autoscale_view()
-    ax.grid(True, alpha=0.3)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    view = " (top view)" if C.dim_of(result) == 3 else ""
-    ax.set_title(C.title_of(result, "trajectory" + view), fontsize=10)
+    C.decorate_plan_view(ax, result, "trajectory", 10)
     write_figure(out, fig)
     return out
 
