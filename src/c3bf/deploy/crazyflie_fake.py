@@ -644,18 +644,14 @@ class FakeCrazyflie:
                         status = 2
                         break
                     block.items.append((index, fetch))
-        elif cmd == 3:  # start, period in 10 ms units
+        elif cmd in (3, 4):  # start (period in 10 ms units) / stop
             block = self._blocks.get(ident)
             if block is None:
                 status = 2
-            else:
+            elif cmd == 3:
                 block.period = max(1, data[2]) * 0.01
                 block.next_t = self.time + block.period
                 block.started = True
-        elif cmd == 4:  # stop
-            block = self._blocks.get(ident)
-            if block is None:
-                status = 2
             else:
                 block.started = False
         elif cmd == 2:  # delete
