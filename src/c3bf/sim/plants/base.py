@@ -161,13 +161,14 @@ class Plant:
 class EnginePlant(Plant):
     """What the physics-engine plants (MuJoCo, PyBullet) share; each engine's calls stay in its subclass.
 
-    The subclass sets :attr:`robots` (model name -> its robot class) and
-    :attr:`default_timesteps`, and implements :meth:`_built`, :meth:`_build`,
-    :meth:`_start` and :meth:`step` (with :meth:`_begin_step`).  This class resolves the physics step, builds the robot from the
-    hardware options, validates :meth:`reset` and :meth:`step` arguments, keeps
-    the obstacles' straight-line motion ``c(t) = c_0 + c_dot t``, records the
-    contacts, and answers :meth:`state` (all NaN once :attr:`diverged` is set)
-    and :meth:`contacts`.
+    The subclass sets :attr:`robots` (model name -> its robot class),
+    :attr:`default_timesteps` and :attr:`supported_what`, and implements
+    :meth:`_built`, :meth:`_build`, :meth:`_start` and :meth:`step` (starting
+    with :meth:`_begin_step`).  This class resolves the physics step, builds
+    the robot from the hardware options, validates the arguments of
+    :meth:`reset` and :meth:`step`, keeps the obstacles' straight-line motion
+    ``c(t) = c_0 + c_dot t``, records the contacts, and answers :meth:`state`
+    (all NaN once :attr:`diverged` is set) and :meth:`contacts`.
 
     Parameters
     ----------
