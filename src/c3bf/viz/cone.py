@@ -22,8 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from c3bf._checks import point_coordinates
-from c3bf.errors import C3BFInputError
+from c3bf._checks import point_coordinates, positive
 
 __all__ = ["cone_tangent_points", "in_cone"]
 
@@ -76,12 +75,7 @@ def cone_tangent_points(apex: Any, center: Any, r: float) -> tuple[np.ndarray, n
     """
     a = _point(apex, "apex")
     c = _point(center, "center", a.size)
-    try:
-        rr = float(r)
-    except (TypeError, ValueError):
-        raise C3BFInputError(f"cone_tangent_points r: expected a number > 0, got {r!r}") from None
-    if not np.isfinite(rr) or rr <= 0:
-        raise C3BFInputError(f"cone_tangent_points r: expected a finite number > 0, got {r!r}")
+    rr = positive(r, "cone_tangent_points r", unit="m")
     p = c - a
     d = float(np.linalg.norm(p))
     if d <= rr:
