@@ -52,7 +52,9 @@ def _synthetic_records():
         {"case": "closed-loop unicycle/10obs [numpy]", "impl": "c3bf-batched", "median_us": 1.0, "p95_us": 1.0,
          "per_second": 4e4},
         {"case": "closed-loop unicycle/10obs [numba]", "impl": "c3bf-batched", "median_us": 1.0, "p95_us": 1.0,
-         "per_second": 1e5},  # the fastest simulator row is the one compared
+         "per_second": 1e6},  # a faster simulator row on another workload: not the one compared
+        {"case": "closed-loop compare workload [numba]", "impl": "c3bf-batched", "median_us": 1.0, "p95_us": 1.0,
+         "per_second": 1e5, "workload": bench.COMPARE_WORKLOAD},  # the compare's workload: the one compared
         {"case": "closed-loop unicycle/10obs", "impl": "c3bf", "median_us": 1.0, "p95_us": 1.0, "per_second": 1e6},
         {"case": "closed-loop compare unicycle/c3bf", "impl": "c3bf compare", "median_us": 1.0, "p95_us": 1.0,
          "per_second": 2e4},  # 1e5 / 2e4 = 5x > 2x: FAIL
@@ -79,7 +81,8 @@ def test_targets_mark_failing_ratios():
     assert quad["result"] == "-" and "planar models only" in quad["reason"]
     assert got["point2d/10obs: batched (numba) vs single call, per state"]["result"] == "-"
     cl = got["closed loop: batched simulator vs c3bf compare, steps/s"]
-    assert cl["result"] == "FAIL" and cl["measured"] == pytest.approx(5.0) and "[numba]" in cl["note"]
+    assert cl["result"] == "FAIL" and cl["measured"] == pytest.approx(5.0)
+    assert "compare workload [numba]" in cl["note"] and "same samples" in cl["note"]
 
 
 def test_targets_pass_at_the_threshold_and_fail_just_below():

@@ -27,10 +27,13 @@ record is a dict with at least ``case``, ``impl``, ``median_us``, ``p95_us``, ``
   kernel with ``parallel=True``, rows spread over all cores); the ``first
   call`` rows give the one-off JIT cost (compilation, or loading numba's cache);
 * closed loop: ``c3bf`` (Python loop, one scenario, SafetyFilter + RK4),
-  ``c3bf-batched`` (:class:`c3bf.sim.batch.BatchSimulator`, per backend) and
-  ``c3bf compare`` (:func:`c3bf.study.compare.run_rows` on that simulator, in
-  the same run, ``ratio`` = simulator over compare), ``per_second`` in
-  scenario-steps per second;
+  ``c3bf-batched`` (:class:`c3bf.sim.batch.BatchSimulator`, per backend, on
+  random corridor scenes without limit rows: the filter's closed-loop
+  workload), and the comparison's workload twice in the same run
+  (:func:`_compare_rows`): the simulator on the compare samples in one batch
+  (``workload = "compare samples"``) and ``c3bf compare``
+  (:func:`c3bf.study.compare.run_rows`, everything timed), ``ratio`` =
+  simulator over compare; ``per_second`` in scenario-steps per second;
 * growth with the number of obstacles (single) and of agents (batched);
 * ``group = "physics"``: physics steps per second per model and plant (ideal
   RK4, MuJoCo, PyBullet), ``realtime_factor`` = simulated over wall seconds.
@@ -508,19 +511,54 @@ def _closed_loop_rows(quick: bool, records: list) -> None:
                         "note": f"BatchSimulator, B={B}, {steps} scenario-steps (<= {int(res.steps.max())} control "
                                 f"steps x 5 RK4 substeps each); collided {res.collided.mean():.1%}, infeasible steps "
                                 f"{res.infeasible_steps.sum()}, 8 x 6 m field"})
-    # c3bf compare (one process, one barrier) on the same simulator, measured in this run
+    _compare_rows(quick, records)
+
+
+def _compare_rows(quick: bool, records: list) -> None:
+    """``c3bf compare`` and the batched simulator on the SAME workload, in this run (issue 8's target).
+
+    The workload is the comparison's own: ``samples`` seeded encounters of :mod:`c3bf.study.generators`
+    (unicycle, 1-20 obstacles, per-sample horizons, crash and goal stops), barrier ``c3bf``, the study's filter
+    (limit rows and the sampled-data margin, :func:`c3bf.study.compare.filter_options`), control period 0.05 s
+    with 2 RK4 substeps, one process.  The simulator row is :func:`~c3bf.study.compare.simulate_samples` on all
+    samples at once (generated before the timer); the compare row is
+    :func:`~c3bf.study.compare.run_rows` (``jobs=1``) with everything it does timed: sample generation, the
+    obstacle-free reference runs, the chunking and the rows.  Both count the c3bf runs' control steps.
+    """
+    from c3bf.study.compare import effective_margin, run_rows, simulate_samples
+    from c3bf.study.generators import generate_sample
+
     samples = 50 if quick else 200
-    t0 = time.perf_counter()
-    rows = run_rows("unicycle", ("c3bf",), samples=samples, seed=0, jobs=1)
-    wall = time.perf_counter() - t0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        S = [generate_sample("unicycle", 0, i, margin=effective_margin("unicycle")) for i in range(samples)]
+        simulate_samples("unicycle", "c3bf", S[:2])  # compiled kernels loaded (or compiled) before the timer
+        t0 = time.perf_counter()
+        res = simulate_samples("unicycle", "c3bf", S)
+        wall = time.perf_counter() - t0
+        sim_steps = int(res.steps.sum())
+        backend = res.meta["backend"]
+        records.append({
+            "case": f"closed-loop compare workload [{backend}]", "impl": "c3bf-batched", "backend": backend,
+            "workload": COMPARE_WORKLOAD, "median_us": wall / sim_steps * 1e6, "p95_us": wall / sim_steps * 1e6,
+            "per_second": sim_steps / wall, "batch": samples,
+            "note": f"BatchSimulator via simulate_samples: the {samples} compare samples (seed 0) in one batch, one "
+                    f"core, c3bf, limits + sampled-data margin, 2 RK4 substeps, {sim_steps} scenario-steps; "
+                    f"collided {res.collided.mean():.1%}, infeasible steps {int(res.infeasible_steps.sum())}"})
+        run_rows("unicycle", ("c3bf",), samples=2, seed=0, jobs=1)  # the same warm-up
+        t0 = time.perf_counter()
+        rows = run_rows("unicycle", ("c3bf",), samples=samples, seed=0, jobs=1)
+        wall = time.perf_counter() - t0
     steps = sum(int(r["steps"]) for r in rows)
+    sim = _find(records, impl="c3bf-batched", workload=COMPARE_WORKLOAD)
     rate = steps / wall
-    best = max(sim_rate.values())
     records.append({"case": "closed-loop compare unicycle/c3bf", "impl": "c3bf compare", "median_us": wall / steps * 1e6,
-                    "p95_us": wall / steps * 1e6, "per_second": rate, "ratio": best / rate,
-                    "note": f"run_rows, {samples} samples, jobs=1, chunks of 50: scenario-steps of the c3bf runs "
-                            f"({steps}) over the whole wall time (sample generation and the obstacle-free reference "
-                            f"runs included); ratio = fastest BatchSimulator row above / this (target <= 2)"})
+                    "p95_us": wall / steps * 1e6, "per_second": rate,
+                    "ratio": sim["per_second"] / rate if sim else math.nan,
+                    "note": f"run_rows, {samples} samples (seed 0), jobs=1: scenario-steps of the c3bf runs ({steps}"
+                            f"{'' if steps == sim_steps else ' != the simulator row: different runs!'}) over the "
+                            f"whole wall time (sample generation and the obstacle-free reference runs included); "
+                            f"ratio = the one-core simulator row on the same samples / this (target <= 2)"})
 
 
 def _growth_rows(quick: bool, records: list) -> None:
@@ -600,6 +638,8 @@ P95_TARGET = 3.0
 BATCH_TARGET = 20.0
 #: maximum ratio of the batched simulator's throughput to ``c3bf compare``'s
 COMPARE_TARGET = 2.0
+#: ``workload`` field of the simulator record the compare target is measured against (:func:`_compare_rows`)
+COMPARE_WORKLOAD = "compare samples"
 
 
 def _find(records: list[dict[str, Any]], **match: Any) -> dict[str, Any] | None:
@@ -635,9 +675,10 @@ def targets(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
     * ``p95/median`` of c3bf's call time in those cases (its ``infeasible_share`` in the note);
     * ``batched vs single`` = single-call median (``MODEL/10obs``) / the compiled batched filter's median per
       state (group ``batched-per-model``, backend ``numba``), for every model of :data:`MODELS`;
-    * ``simulator vs compare`` = the fastest batched simulator's scenario-steps/s (records ``impl =
-      "c3bf-batched"`` whose case starts with ``"closed-loop "``) / ``c3bf compare``'s (``impl = "c3bf
-      compare"``), both from the closed-loop rows of this run.
+    * ``simulator vs compare`` = the batched simulator's scenario-steps/s on the comparison's own workload
+      (the record ``impl = "c3bf-batched"``, ``workload =`` :data:`COMPARE_WORKLOAD`: same samples, filter
+      settings and core count) / ``c3bf compare``'s (``impl = "c3bf compare"``), both from this run
+      (:func:`_compare_rows`).
     """
     out: list[dict[str, Any]] = []
 
@@ -678,15 +719,13 @@ def targets(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
         reason = None if value is not None else (_missing(batch, "batched numba") if b is None
                                                  else _missing(single, "single call"))
         add(f"{model_name}/10obs: batched (numba) vs single call, per state", ">=", BATCH_TARGET, value, reason)
-    sims = [r for r in records if r.get("impl") == "c3bf-batched" and str(r.get("case", "")).startswith("closed-loop ")
-            and _number(r, "per_second") is not None]
-    sim = max(sims, key=lambda r: r["per_second"]) if sims else None
+    sim = _find(records, impl="c3bf-batched", workload=COMPARE_WORKLOAD)
     cmp_ = _find(records, impl="c3bf compare")
     a, b = _number(sim, "per_second"), _number(cmp_, "per_second")
     value = a / b if a is not None and b else None
     reason = None if value is not None else (_missing(sim, "simulator") if a is None else _missing(cmp_, "compare"))
     add("closed loop: batched simulator vs c3bf compare, steps/s", "<=", COMPARE_TARGET, value, reason,
-        "" if sim is None else f"simulator: {sim['case']}")
+        "" if sim is None else f"simulator: {sim['case']} (same samples, settings and core count)")
     add("no case slower than before the merge", "<=", 1.1, None,
         "measured by a separate run: python benchmarks/before_after.py --old REV")
     return out

@@ -29,10 +29,14 @@ reference path.  Outputs in ``out_dir``:
     rates against obstacle speed and count, clearance histograms (if
     matplotlib is installed).
 
-Work is cut into chunks of ``chunk_size`` consecutive samples, *independent of
-the number of jobs*; chunks run in a ``ProcessPoolExecutor`` (``executor="local"``)
-or as Ray tasks (``executor="ray"``); rows are sorted afterwards, so the same
-seed gives the same ``runs.csv`` for any executor and any number of jobs.
+Work is cut into chunks of ``chunk_size`` consecutive samples (default
+:func:`auto_chunk`: a worker's share in one lockstep batch, so the per-step cost
+of the batch is spread over as many rows as possible); chunks run in a
+``ProcessPoolExecutor`` (``executor="local"``) or as Ray tasks
+(``executor="ray"``).  Each row of the batch simulator is computed as if it were
+alone (absent obstacles masked, its own horizon and stop), and rows are sorted
+afterwards, so the same seed gives the same ``runs.csv`` for any chunking, any
+executor and any number of jobs.
 """
 
 from __future__ import annotations
@@ -57,7 +61,7 @@ from c3bf.study.generators import MODEL_SPECS, Sample, generate_sample
 from c3bf.study.stats import RATE_METRICS, format_summary, summarize, wilson_interval
 
 __all__ = ["run_compare", "run_chunk", "simulate_samples", "run_rows", "write_rows", "read_rows", "RUN_COLUMNS",
-           "plot_compare", "filter_options", "effective_margin"]
+           "plot_compare", "filter_options", "effective_margin", "auto_chunk", "index_chunks", "progress_callback", "csv_cell"]
 
 #: outcome columns of runs.csv (the sample's features follow)
 RUN_COLUMNS = (
@@ -78,7 +82,10 @@ RUN_COLUMNS = (
     "max_speed_mps",
 )
 DEFAULT_BARRIERS = ("c3bf", "hocbf", "ho-sqrt", "ellipse")
+#: smallest and largest default number of samples per task (:func:`auto_chunk`), and tasks per worker
 DEFAULT_CHUNK = 50
+MAX_CHUNK = 1000
+TASKS_PER_JOB = 4
 #: a run with true clearance below this is a crash (and stops), m; any clearance < 0 is a collision
 CRASH_CLEARANCE = -1e-3
 #: control period (s) and RK4 steps per period of the simulated encounters
@@ -122,7 +129,7 @@ def study_barrier(model: str, barrier: str, margin: float = 0.0, bare: bool = Fa
 
 def simulate_samples(
     model: str, barrier: str | None, samples: Sequence[Sample], gamma: float = 1.0, margin: float = 0.0,
-    with_obstacles: bool = True, backend: str = "auto", bare: bool = False,
+    with_obstacles: bool = True, backend: str = "auto", bare: bool = False, parallel: bool = False,
 ) -> BatchResult:
     """Simulate ``samples`` with one barrier (``None``/``"none"``: unfiltered) in one lockstep batch.
 
@@ -132,7 +139,8 @@ def simulate_samples(
     at its goal (``MODEL_SPECS[model].goal_tol``).  ``with_obstacles=False``
     gives the obstacle-free reference runs.  The filter enforces the model's
     limits and adds the sampled-data margin for :data:`CONTROL_DT`
-    (:func:`filter_options`) unless ``bare``.
+    (:func:`filter_options`) unless ``bare``.  ``parallel``: the compiled filter's rows on all cores
+    (:class:`~c3bf.sim.batch.BatchSimulator`'s option; the rows do not change).
     """
     B = len(samples)
     d = 2
@@ -148,7 +156,7 @@ def simulate_samples(
         model, None if barrier in (None, "none") else study_barrier(model, barrier, margin, bare), gamma, margin,
         control_dt=CONTROL_DT,
         substeps=SUBSTEPS, stop_clearance=CRASH_CLEARANCE, goal_tol=MODEL_SPECS[model].goal_tol, backend=backend,
-        filter_options=filter_options(bare),
+        filter_options=filter_options(bare), parallel=parallel,
     )
     return sim.run(
         np.stack([s.x0 for s in samples]).astype(float), np.stack([s.goal for s in samples]).astype(float), C, V, R,
@@ -216,32 +224,37 @@ def run_chunk(
     return rows
 
 
-def _chunks(samples: int, size: int) -> list[list[int]]:
+def index_chunks(samples: int, size: int) -> list[list[int]]:
+    """Consecutive index chunks ``[0, size), [size, 2 size), ...`` covering ``range(samples)``."""
     return [list(range(a, min(a + size, samples))) for a in range(0, samples, size)]
 
 
-def _progress(total: int, enabled: bool, desc: str) -> Callable[[int], None]:
+def auto_chunk(samples: int, jobs: int) -> int:
+    """Default samples per task: every sample of a worker's share in one lockstep batch.
+
+    ``ceil(samples / (jobs * TASKS_PER_JOB))`` (one task per process when ``jobs = 1``; a few per worker
+    otherwise, so a slow chunk does not leave the others idle), clipped to ``[DEFAULT_CHUNK, MAX_CHUNK]``.
+    The chunking never changes a row (each row of the batch simulator is computed as if alone, obstacle
+    padding masked): only the wall time depends on it.
+    """
+    share = -(-int(samples) // (int(jobs) * (1 if jobs <= 1 else TASKS_PER_JOB)))
+    return max(DEFAULT_CHUNK, min(MAX_CHUNK, share))
+
+
+def progress_callback(total: int, enabled: bool, desc: str, unit: str = "sample") -> Callable[[int], None]:
+    """``update(n)``: a tqdm bar on stderr advanced by ``n`` (closed at ``total``); a no-op when not ``enabled``."""
     if not enabled:
         return lambda n: None
-    try:
-        from tqdm import tqdm
+    from tqdm import tqdm
 
-        bar = tqdm(total=total, desc=desc, unit="sample", file=sys.stderr)
+    bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr)
 
-        def upd(n: int) -> None:
-            bar.update(n)
-            if bar.n >= total:
-                bar.close()
+    def upd(n: int) -> None:
+        bar.update(n)
+        if bar.n >= total:
+            bar.close()
 
-        return upd
-    except ImportError:  # pragma: no cover - tqdm is in the cli extra
-        done = [0]
-
-        def upd(n: int) -> None:
-            done[0] += n
-            print(f"{desc}: {done[0]}/{total}", file=sys.stderr)
-
-        return upd
+    return upd
 
 
 def execute(
@@ -344,22 +357,25 @@ def run_rows(
     progress: bool = False,
     gamma: float = 1.0,
     margin: float = 0.0,
-    chunk_size: int = DEFAULT_CHUNK,
+    chunk_size: int | None = None,
     sample_options: dict | None = None,
     bare: bool = False,
 ) -> list[dict[str, Any]]:
     """Simulate and return the rows of ``runs.csv`` (sorted by sample, then barrier order).
 
     ``bare``: the paper's filter (no limit rows, no sampled-data margin); default: both on.
+    ``chunk_size``: samples per task (default :func:`auto_chunk`); it does not change the rows.
     """
     jobs, bars = _check_common(model, samples, jobs, executor, barriers)
-    if int(chunk_size) < 1:
-        raise C3BFInputError(f"chunk_size: expected an integer >= 1, got {chunk_size!r}")
+    if chunk_size is None:
+        chunk_size = auto_chunk(int(samples), jobs)
+    elif isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise C3BFInputError(f"chunk_size: expected an integer >= 1 (or None), got {chunk_size!r}")
     tasks = [
         (model, bars, int(seed), idx, float(gamma), float(margin), sample_options, bool(bare))
-        for idx in _chunks(int(samples), int(chunk_size))
+        for idx in index_chunks(int(samples), int(chunk_size))
     ]
-    upd = _progress(int(samples), progress, f"compare {model}")
+    upd = progress_callback(int(samples), progress, f"compare {model}")
     chunks = execute(run_chunk, tasks, jobs, executor, address, upd, size=lambda t: len(t[3]))
     order = {b: k for k, b in enumerate(bars)}
     rows = [r for ch in chunks for r in ch]
@@ -367,8 +383,9 @@ def run_rows(
     return rows
 
 
-def _cell(v: Any) -> Any:
-    if isinstance(v, bool):
+def csv_cell(v: Any) -> Any:
+    """A CSV cell of a study's rows: booleans as 0/1, NaN as empty, anything else as it is."""
+    if isinstance(v, (bool, np.bool_)):
         return int(v)
     if isinstance(v, float) and math.isnan(v):
         return ""
@@ -383,7 +400,7 @@ def write_rows(rows: Sequence[dict[str, Any]], path: Path | str) -> Path:
         w = csv.DictWriter(fh, fieldnames=cols, lineterminator="\n")
         w.writeheader()
         for r in rows:
-            w.writerow({k: _cell(r[k]) for k in cols})
+            w.writerow({k: csv_cell(r[k]) for k in cols})
     return path
 
 
@@ -485,7 +502,7 @@ def run_compare(
     progress: bool = True,
     gamma: float = 1.0,
     margin: float = 0.0,
-    chunk_size: int = DEFAULT_CHUNK,
+    chunk_size: int | None = None,
     plots: bool = True,
     sample_options: dict | None = None,
     bare: bool = False,
@@ -511,8 +528,9 @@ def run_compare(
         Progress bar on stderr.
     gamma, margin : float
         Class-K gain and safety margin (m) of every barrier.
-    chunk_size : int
-        Samples per task (fixed, so that the results do not depend on ``jobs``).
+    chunk_size : int, optional
+        Samples per task (default :func:`auto_chunk`: one lockstep batch per worker's share).  The rows
+        do not depend on it, nor on ``jobs`` or the executor.
     plots : bool
     sample_options : dict, optional
         Keyword options of :func:`~c3bf.study.generators.generate_sample`.
@@ -554,6 +572,8 @@ def _run_compare(model, barriers, samples, seed, jobs, executor, address, out, p
         "sampled_margin_m": effective_margin(model, 0.0, bare),
         "executor": executor,
         "jobs": int(jobs) if jobs else (os.cpu_count() or 1),
+        "chunk_size": int(chunk_size) if chunk_size is not None else auto_chunk(
+            int(samples), int(jobs) if jobs else (os.cpu_count() or 1)),
         "wall_time_s": round(wall, 2),
         "sample_options": sample_options or {},
     }

@@ -244,9 +244,13 @@ def start_safety(
     clear = min((ob.clearance(pos, model.default_radius) for ob in obstacles), default=math.inf)
     hs: dict[str, float] = {}
     safe: dict[str, bool] = {}
+    stacked: dict[tuple, Any] = {}  # barriers that see the obstacles alike share one stack (circles: all)
     for name in barriers:
         bar = make_barrier(name)
-        arr = stack_obstacles(obstacles, model.dim, model.default_radius, margin, bar)
+        key = tuple((bar.projects(ob), bar.encloses(ob)) for ob in obstacles)
+        if key not in stacked:
+            stacked[key] = stack_obstacles(obstacles, model.dim, model.default_radius, margin, bar)
+        arr = stacked[key]
         lie = bar.lie_batch(model, x0, arr)
         q = np.einsum("nd,nd->n", lie.p, lie.p) - lie.r**2
         hmin = float(lie.h.min()) if lie.h.size else math.inf
@@ -316,6 +320,7 @@ def generate_sample(
     centers = np.empty((K, 2))
     vels = np.empty((K, 2))
     radii = np.empty(K)
+    p0 = mdl.position(x0)
     for j in range(K):
         kj = _OBSTACLE_KINDS[rng.integers(4)] if kind == "mixed" else kind
         for _attempt in range(30):
@@ -334,15 +339,15 @@ def generate_sample(
             t_enc = f * T_L * (1.0 + rng.uniform(-0.2, 0.2))
             vel = spd * dirn
             c0 = e - vel * t_enc
-            ob = Obstacle(c0, vel, radius=r)
-            ok = ob.clearance(mdl.position(x0), R) > 0.05
+            # the circle's true clearance at t = 0, as Obstacle.clearance computes it
+            ok = (float(np.linalg.norm(p0 - c0)) - r) - R > 0.05
             if kj == "static" or spd == 0.0:
                 ok = ok and float(np.linalg.norm(c0 - goal)) - r - R > 0.3
             if ok:
                 break
         centers[j], vels[j], radii[j] = c0, vel, r
         kinds.append(kj)
-        existing.append(ob)
+        existing.append(Obstacle(c0, vel, radius=r))
 
     hs, safe, clear = start_safety(mdl, x0, existing, margin=margin)
     return Sample(

@@ -49,7 +49,7 @@ from c3bf import _io
 from c3bf._checks import positive
 from c3bf.errors import C3BFInputError
 from c3bf.scenarios.loader import AgentSpec, FilterSpec, ReferenceSpec, Scenario
-from c3bf.study.compare import execute
+from c3bf.study.compare import index_chunks, csv_cell, execute
 from c3bf.study.generators import MODEL_SPECS, Sample, generate_sample
 from c3bf.study.stats import wilson_interval
 
@@ -281,8 +281,7 @@ def run_rows(model: str = "unicycle", plant: str = "ideal", barriers: Sequence[s
         settings = [("none", 0.0, {}, 1.0, 0.0)] + [("margin", float(m), rl, float(g), float(m))
                                                     for g in restore.get("gammas", (1.0,))
                                                     for m in restore.get("margins", (0.0,))]
-    tasks = [(model, plant, bars, int(seed), list(range(a, min(a + chunk_size, samples))), settings, max_duration)
-             for a in range(0, int(samples), int(chunk_size))]
+    tasks = [(model, plant, bars, int(seed), idx, settings, max_duration) for idx in index_chunks(int(samples), int(chunk_size))]
     chunks = execute(run_chunk, tasks, jobs, executor, address)
     order = {(k, v, g, m): n for n, (k, v, _rl, g, m) in enumerate(settings)}
     border = {b: n for n, b in enumerate(bars)}
@@ -392,18 +391,10 @@ def format_robustness(summary: dict[str, Any], title: str = "") -> str:
 
 
 # ------------------------------------------------------------------- CSV
-def _cell(v: Any) -> Any:
-    if isinstance(v, (bool, np.bool_)):
-        return int(v)
-    if isinstance(v, float) and math.isnan(v):
-        return ""
-    return v
-
-
 def write_rows(rows: Sequence[dict[str, Any]], path: Path | str) -> Path:
     """``runs.csv`` (booleans as 0/1, NaN empty), atomically."""
     cols = list(ROBUST_COLUMNS) + ([k for k in rows[0] if k not in ROBUST_COLUMNS] if rows else [])
-    return _io.write_csv(path, cols, rows, _cell)
+    return _io.write_csv(path, cols, rows, csv_cell)
 
 
 def read_rows(path: Path | str) -> list[dict[str, Any]]:
