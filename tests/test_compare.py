@@ -75,6 +75,61 @@ def test_compare_runs_each_sample_as_alone():
     assert np.array_equal(batch.crashed, batch.min_clearance < CRASH_CLEARANCE)
 
 
+@pytest.mark.parametrize("barrier", ["hocbf", "ho-sqrt", "ellipse"])
+@pytest.mark.parametrize("bare", [False, True])
+def test_every_barrier_runs_each_padded_sample_as_alone(barrier, bare):
+    """The masks hold for every default barrier, with and without the study's limit rows and margin."""
+    samples = generate_samples("unicycle", 3, 8, approach="toward", speed_ratio=(0.5, 1.5))
+    assert len({s.n_obstacles for s in samples}) > 2
+    batch = simulate_samples("unicycle", barrier, samples, bare=bare)
+    for i in (0, 3, 7):
+        alone = simulate_samples("unicycle", barrier, samples[i : i + 1], bare=bare)
+        assert batch.steps[i] == alone.steps[0] and batch.infeasible_steps[i] == alone.infeasible_steps[0]
+        np.testing.assert_array_equal(batch.final_state[i], alone.final_state[0])
+        assert batch.min_clearance[i] == alone.min_clearance[0]
+
+
+def test_a_far_obstacle_is_not_neutral_padding_for_the_cone():
+    """Why compare pads with masks: a C3BF cone ignores distance, so an obstacle 1 km straight ahead
+    steers the robot, while the same entry masked changes nothing (the run equals the obstacle-free one)."""
+    from c3bf.sim.batch import BatchSimulator
+
+    sim = BatchSimulator("unicycle", "c3bf", control_dt=0.05, substeps=2, duration=3.0)
+    x0 = np.array([[0.0, 0.0, 0.0, 0.1, 0.0]])
+    goal = np.array([[3.0, 0.3]])
+    far = dict(centers=np.array([[[1000.0, 100.0]]]), velocities=np.zeros((1, 1, 2)), radii=np.array([[0.3]]))
+    free = sim.run(x0, goal, np.zeros((1, 0, 2)), np.zeros((1, 0, 2)), np.zeros((1, 0)))
+    padded = sim.run(x0, goal, **far)
+    masked = sim.run(x0, goal, **far, mask=np.zeros((1, 1), dtype=bool))
+    assert padded.modified_steps[0] > 0 and not np.array_equal(padded.final_state, free.final_state)
+    assert masked.modified_steps[0] == 0
+    np.testing.assert_array_equal(masked.final_state, free.final_state)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("numba") is None, reason="numba (extra 'fast') is not installed")
+@pytest.mark.parametrize("model", sorted(MODEL_SPECS))
+def test_compare_runs_on_the_compiled_batched_path(model):
+    """Every default barrier of compare, limits on or bare, and the reference runs use the compiled loop."""
+    from c3bf.study.compare import DEFAULT_BARRIERS
+
+    samples = generate_samples(model, 2, 2)
+    for bare in (False, True):
+        for b in DEFAULT_BARRIERS + (None,):
+            res = simulate_samples(model, b, samples, bare=bare, with_obstacles=b is not None)
+            assert res.meta["backend"] == "numba", (model, b, bare)
+
+
+def test_default_chunking_does_not_change_the_rows():
+    from c3bf.study.compare import DEFAULT_CHUNK, MAX_CHUNK, auto_chunk
+
+    assert auto_chunk(200, 1) == 200 and auto_chunk(10, 1) == DEFAULT_CHUNK and auto_chunk(10**6, 1) == MAX_CHUNK
+    assert auto_chunk(800, 2) == 100  # a few tasks per worker
+    kw = dict(model="unicycle", barriers=("c3bf",), samples=5, seed=2)
+    assert _norm(run_rows(**kw, jobs=1)) == _norm(run_rows(**kw, jobs=1, chunk_size=2))
+    with pytest.raises(C3BFInputError, match="chunk_size"):
+        run_rows(**kw, jobs=1, chunk_size=0)
+
+
 # ---------------------------------------------------------------------- stats
 def _wilson_by_hand(k, n, z=1.959963984540054):
     """The Wilson score interval written out (independent of scipy)."""
