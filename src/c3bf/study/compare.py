@@ -61,7 +61,8 @@ from c3bf.study.generators import MODEL_SPECS, Sample, generate_sample
 from c3bf.study.stats import RATE_METRICS, format_summary, summarize, wilson_interval
 
 __all__ = ["run_compare", "run_chunk", "simulate_samples", "run_rows", "write_rows", "read_rows", "RUN_COLUMNS",
-           "plot_compare", "filter_options", "effective_margin", "auto_chunk", "index_chunks", "progress_callback", "csv_cell"]
+           "plot_compare", "filter_options", "effective_margin", "auto_chunk", "index_chunks",
+           "progress_callback", "csv_cell", "round9"]
 
 #: outcome columns of runs.csv (the sample's features follow)
 RUN_COLUMNS = (
@@ -164,8 +165,8 @@ def simulate_samples(
     )
 
 
-def _r(x: float) -> float:
-    """Round to 9 significant digits (stable CSV text); NaN and inf pass through."""
+def round9(x: float) -> float:
+    """Round to 9 significant digits (stable CSV text of the studies' rows); NaN and inf pass through."""
     x = float(x)
     if not math.isfinite(x) or x == 0.0:
         return x
@@ -209,15 +210,15 @@ def run_chunk(
                 "crashed": bool(r.crashed[i]),
                 "infeasible_steps": int(r.infeasible_steps[i]),
                 "steps": steps,
-                "infeasible_step_frac": _r(r.infeasible_steps[i] / steps) if steps else 0.0,
+                "infeasible_step_frac": round9(r.infeasible_steps[i] / steps) if steps else 0.0,
                 "any_infeasible": bool(r.infeasible_steps[i] > 0),
                 "reached_goal": reached,
-                "time_to_goal_s": _r(r.time_to_goal[i]) if reached else math.nan,
-                "min_clearance_m": _r(r.min_clearance[i]),
-                "path_length_m": _r(r.path_length[i]),
-                "ref_path_length_m": _r(ref_len),
-                "path_length_ratio": _r(ratio),
-                "max_speed_mps": _r(r.peak_speed[i]),
+                "time_to_goal_s": round9(r.time_to_goal[i]) if reached else math.nan,
+                "min_clearance_m": round9(r.min_clearance[i]),
+                "path_length_m": round9(r.path_length[i]),
+                "ref_path_length_m": round9(ref_len),
+                "path_length_ratio": round9(ratio),
+                "max_speed_mps": round9(r.peak_speed[i]),
             }
             row.update(feats)
             rows.append(row)

@@ -49,7 +49,7 @@ from c3bf import _io
 from c3bf._checks import positive
 from c3bf.errors import C3BFInputError
 from c3bf.scenarios.loader import AgentSpec, FilterSpec, ReferenceSpec, Scenario
-from c3bf.study.compare import index_chunks, csv_cell, execute
+from c3bf.study.compare import csv_cell, execute, index_chunks, round9
 from c3bf.study.generators import MODEL_SPECS, Sample, generate_sample
 from c3bf.study.stats import wilson_interval
 
@@ -169,13 +169,6 @@ def _noise_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence(int(seed), spawn_key=(int(index), 7)).generate_state(1)[0])
 
 
-def _r(x: float) -> float:
-    x = float(x)
-    if not math.isfinite(x) or x == 0.0:
-        return x
-    return float(f"{x:.9g}")
-
-
 def run_sample(sample: Sample, barrier: str, plant: str, realism: dict, gamma: float = 1.0,
                margin: float = 0.0, max_duration: float | None = None) -> dict[str, Any]:
     """Outcomes of one run (see the module docstring); ``max_duration`` (s) caps the sample's horizon."""
@@ -196,11 +189,11 @@ def run_sample(sample: Sample, barrier: str, plant: str, realism: dict, gamma: f
     return {
         "collided": collided,
         "reached_goal": reached,
-        "time_to_goal_s": _r(tr.t[hit[0]]) if reached else math.nan,
-        "min_clearance_m": _r(cmin),
+        "time_to_goal_s": round9(tr.t[hit[0]]) if reached else math.nan,
+        "min_clearance_m": round9(cmin),
         "aborted": res.aborted is not None,
         "contacts": int(contacts["robot"]["count"]) if contacts else 0,
-        "first_contact_s": _r(contacts["robot"]["first_contact_s"]) if contacts and contacts["robot"]["count"]
+        "first_contact_s": round9(contacts["robot"]["first_contact_s"]) if contacts and contacts["robot"]["count"]
         else math.nan,
     }
 
@@ -281,7 +274,8 @@ def run_rows(model: str = "unicycle", plant: str = "ideal", barriers: Sequence[s
         settings = [("none", 0.0, {}, 1.0, 0.0)] + [("margin", float(m), rl, float(g), float(m))
                                                     for g in restore.get("gammas", (1.0,))
                                                     for m in restore.get("margins", (0.0,))]
-    tasks = [(model, plant, bars, int(seed), idx, settings, max_duration) for idx in index_chunks(int(samples), int(chunk_size))]
+    tasks = [(model, plant, bars, int(seed), idx, settings, max_duration)
+             for idx in index_chunks(int(samples), int(chunk_size))]
     chunks = execute(run_chunk, tasks, jobs, executor, address)
     order = {(k, v, g, m): n for n, (k, v, _rl, g, m) in enumerate(settings)}
     border = {b: n for n, b in enumerate(bars)}
