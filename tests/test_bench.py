@@ -85,6 +85,18 @@ def test_targets_mark_failing_ratios():
     assert "compare workload [numba]" in cl["note"] and "same samples" in cl["note"]
 
 
+def test_compare_rows_measure_the_same_runs_on_both_sides():
+    """The simulator vs compare target is fair: both records count the same control steps of the same samples."""
+    recs: list = []
+    bench._compare_rows(True, recs)
+    sim = next(r for r in recs if r.get("workload") == bench.COMPARE_WORKLOAD)
+    cmp_ = next(r for r in recs if r["impl"] == "c3bf compare")
+    assert sim["impl"] == "c3bf-batched" and sim["batch"] == 50
+    assert sim["steps"] == cmp_["steps"] > 50 and "different runs" not in cmp_["note"]
+    goal = next(t for t in bench.targets(recs) if t["case"].startswith("closed loop"))
+    assert goal["measured"] == pytest.approx(sim["per_second"] / cmp_["per_second"])
+
+
 def test_targets_pass_at_the_threshold_and_fail_just_below():
     recs = [_rec("unicycle/1obs", "c3bf", 1.0), _rec("unicycle/1obs", "cvxpy", 300.0)]
     assert bench.targets(recs)[0]["result"] == "pass"

@@ -541,7 +541,7 @@ def _compare_rows(quick: bool, records: list) -> None:
         records.append({
             "case": f"closed-loop compare workload [{backend}]", "impl": "c3bf-batched", "backend": backend,
             "workload": COMPARE_WORKLOAD, "median_us": wall / sim_steps * 1e6, "p95_us": wall / sim_steps * 1e6,
-            "per_second": sim_steps / wall, "batch": samples,
+            "per_second": sim_steps / wall, "batch": samples, "steps": sim_steps,
             "note": f"BatchSimulator via simulate_samples: the {samples} compare samples (seed 0) in one batch, one "
                     f"core, c3bf, limits + sampled-data margin, 2 RK4 substeps, {sim_steps} scenario-steps; "
                     f"collided {res.collided.mean():.1%}, infeasible steps {int(res.infeasible_steps.sum())}"})
@@ -553,7 +553,7 @@ def _compare_rows(quick: bool, records: list) -> None:
     sim = _find(records, impl="c3bf-batched", workload=COMPARE_WORKLOAD)
     rate = steps / wall
     records.append({"case": "closed-loop compare unicycle/c3bf", "impl": "c3bf compare", "median_us": wall / steps * 1e6,
-                    "p95_us": wall / steps * 1e6, "per_second": rate,
+                    "p95_us": wall / steps * 1e6, "per_second": rate, "steps": steps,
                     "ratio": sim["per_second"] / rate if sim else math.nan,
                     "note": f"run_rows, {samples} samples (seed 0), jobs=1: scenario-steps of the c3bf runs ({steps}"
                             f"{'' if steps == sim_steps else ' != the simulator row: different runs!'}) over the "
