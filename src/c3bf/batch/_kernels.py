@@ -31,7 +31,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.extending import intrinsic
 
 from c3bf._numba import qp as compiled_qp
 from c3bf.batch.filter import BarrierKind, ModelKind
@@ -67,6 +68,42 @@ _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 _INL = dict(_JIT, inline="always")
 #: iteration bound of the compiled QPs, the one formula of c3bf._numba.qp
 _lv_max_iter = njit(**_INL)(compiled_qp.default_max_iter)
+
+
+@intrinsic
+def _borrow(typingctx, arr):
+    """A view of ``arr`` without its reference count (a borrowed array: valid while ``arr`` lives).
+
+    numba increments and decrements (atomically) the reference count of every array bound to a
+    variable, passed to an inlined helper or sliced; in the row loops that is tens of atomic
+    operations per (row, obstacle) pair, most of the kernels' time.  A view whose meminfo is NULL
+    turns each of them into a test of a null pointer.  The kernels borrow their array arguments
+    (held by the caller for the whole call) and their scratch arrays (kept alive by :func:`_keep`
+    at the end of the kernel); the data, shapes and strides are those of ``arr``, so results are
+    unchanged bit for bit.
+    """
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, sig, args):
+        src = context.make_array(arr)(context, builder, value=args[0])
+        dst = context.make_array(arr)(context, builder)
+        context.populate_array(dst, data=src.data, shape=src.shape, strides=src.strides, itemsize=src.itemsize,
+                               meminfo=None, parent=None)
+        return dst._getvalue()
+
+    return arr(arr), codegen
+
+
+@intrinsic
+def _keep(typingctx, arr):
+    """A use of ``arr`` that does nothing: placed after the last use of its borrowed views, so the array
+    (the owner of their memory) is not freed before."""
+
+    def codegen(context, builder, sig, args):
+        return context.get_dummy_value()
+
+    return types.none(arr), codegen
 
 
 @njit(**_INL)
@@ -455,17 +492,36 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
     N = C.shape[1]
     kb = boxg.shape[0]
     K = max(N + kb, 1)
-    G = np.empty((K, 2))
-    gg = np.empty(K)
-    gl = np.empty(K)
-    vi = np.empty(K, dtype=np.int64)
-    cs = np.empty((K, 4))
-    viol1 = np.empty((K, K), dtype=np.bool_)
-    xs = np.empty((K * K, 4))
-    fixc = np.empty(K, dtype=np.int64)
-    fixv = np.empty(K)
-    ur_vec = np.empty(2)
-    lv_u = np.empty(2)
+    # every array borrowed (_borrow): no atomic reference counting in the row loop
+    X, U, C, V, R, Ax, M, boxG, boxg = _borrow(X), _borrow(U), _borrow(C), _borrow(V), _borrow(R), _borrow(Ax), \
+        _borrow(M), _borrow(boxG), _borrow(boxg)
+    box_fixed_coord, box_fixed_value, Winv, W, lo, hi = _borrow(box_fixed_coord), _borrow(box_fixed_value), \
+        _borrow(Winv), _borrow(W), _borrow(lo), _borrow(hi)
+    consts, h, Lf, Lg, b, flags, rad, u, code = _borrow(consts), _borrow(h), _borrow(Lf), _borrow(Lg), _borrow(b), \
+        _borrow(flags), _borrow(rad), _borrow(u), _borrow(code)
+    residual, active, slack, modified = _borrow(residual), _borrow(active), _borrow(slack), _borrow(modified)
+    fbuf = np.empty(2 * K + K + 4 * K + 4 * K * K + K + 2 + 2 + K)  # the float scratch, carved below
+    ibuf = np.empty(2 * K, dtype=np.int64)
+    bbuf = np.empty(K * K, dtype=np.bool_)
+    fb, ib = _borrow(fbuf), _borrow(ibuf)
+    G = fb[0:2 * K].reshape((K, 2))
+    o = 2 * K
+    gg = fb[o:o + K]
+    o += K
+    cs = fb[o:o + 4 * K].reshape((K, 4))
+    o += 4 * K
+    xs = fb[o:o + 4 * K * K].reshape((K * K, 4))
+    o += 4 * K * K
+    fixv = fb[o:o + K]
+    o += K
+    ur_vec = fb[o:o + 2]
+    lv_u = fb[o + 2:o + 4]
+    gl = fb[o + 4:o + 4 + K]
+    vi = ib[0:K]
+    fixc = ib[K:2 * K]
+    viol1 = _borrow(bbuf).reshape((K, K))
+    lv_f, lv_i = compiled_qp.lv_workspace(2, max(N, 1))
+    lvf, lvi = _borrow(lv_f), _borrow(lv_i)
     for i in range(start, stop):
         ia = i if has_axes else 0
         im = i if has_mask else 0
@@ -575,9 +631,9 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
             elif compiled_fallback:  # min sum max(0, b - A u)^2 over the box, ties toward u_ref (W metric)
                 ur_vec[0] = ur0
                 ur_vec[1] = ur1
-                code[i] = compiled_qp.least_violation_into(
+                code[i] = compiled_qp.least_violation_ws(
                     W, ur_vec, G[:n_present], gg[:n_present], lo, hi, consts[_LV_FREL], consts[_LV_DEP],
-                    _lv_max_iter(n_present, 2), lv_u)
+                    _lv_max_iter(n_present, 2), lv_u, lvf, lvi)
                 u0 = lv_u[0]
                 u1 = lv_u[1]
                 if code[i] != INFEASIBLE:  # the kernel could not finish: the caller's exact fallback decides
@@ -589,6 +645,11 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
         if code[i] != NEEDS_CALLER_QP:
             finish_row(i, ur0, ur1, Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack,
                        modified)
+    _keep(fbuf)  # the owners of the borrowed scratch live to here
+    _keep(ibuf)
+    _keep(bbuf)
+    _keep(lv_f)
+    _keep(lv_i)
 
 
 @njit(**_JIT)
