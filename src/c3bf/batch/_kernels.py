@@ -933,27 +933,49 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
     d = C.shape[2]
     m = U.shape[1]
     Kc = max(N, 1)
-    G = np.empty((Kc + compiled_limits.MAX_ROWS, m))
-    gg = np.empty(Kc + compiled_limits.MAX_ROWS)
-    mult = np.empty(Kc + compiled_limits.MAX_ROWS)
-    lo2 = np.empty(m)
-    hi2 = np.empty(m)
-    RA = np.empty((compiled_limits.MAX_ROWS, m))
-    Rb = np.empty(compiled_limits.MAX_ROWS)
-    ts = np.empty(2 * m)
-    lgv = np.empty(m)
-    wv = np.empty(m)
+    Kq = Kc + compiled_limits.MAX_ROWS
+    # every array borrowed (_borrow): no atomic reference counting in the row loop
+    POS, VEL, A0, BV, BP, U, C, V, R, Ax = _borrow(POS), _borrow(VEL), _borrow(A0), _borrow(BV), _borrow(BP), \
+        _borrow(U), _borrow(C), _borrow(V), _borrow(R), _borrow(Ax)
+    PN, M, W, lo, hi, consts, h, Lf, Lg, b = _borrow(PN), _borrow(M), _borrow(W), _borrow(lo), _borrow(hi), \
+        _borrow(consts), _borrow(h), _borrow(Lf), _borrow(Lg), _borrow(b)
+    flags, rad, u, code, residual, active, slack, modified = _borrow(flags), _borrow(rad), _borrow(u), \
+        _borrow(code), _borrow(residual), _borrow(active), _borrow(slack), _borrow(modified)
+    LA, Lb = _borrow(LA), _borrow(Lb)
+    fbuf = np.empty(Kq * m + 2 * Kq + 2 * m + compiled_limits.MAX_ROWS * (m + 1) + 2 * m + 4 * m + 7 * d)
+    fb = _borrow(fbuf)  # the float scratch, carved below
+    G = fb[0:Kq * m].reshape((Kq, m))
+    o = Kq * m
+    gg = fb[o:o + Kq]
+    o += Kq
+    mult = fb[o:o + Kq]
+    o += Kq
+    lo2 = fb[o:o + m]
+    hi2 = fb[o + m:o + 2 * m]
+    o += 2 * m
+    RA = fb[o:o + compiled_limits.MAX_ROWS * m].reshape((compiled_limits.MAX_ROWS, m))
+    o += compiled_limits.MAX_ROWS * m
+    Rb = fb[o:o + compiled_limits.MAX_ROWS]
+    o += compiled_limits.MAX_ROWS
+    ts = fb[o:o + 2 * m]
+    o += 2 * m
+    lgv = fb[o:o + m]
+    wv = fb[o + m:o + 2 * m]
+    urv = fb[o + 2 * m:o + 3 * m]
+    uv = fb[o + 3 * m:o + 4 * m]
+    o += 4 * m
+    pvec = fb[o:o + d]
+    vvec = fb[o + d:o + 2 * d]
+    hp = fb[o + 2 * d:o + 3 * d]
+    hv = fb[o + 3 * d:o + 4 * d]
+    ppv = fb[o + 4 * d:o + 5 * d]
+    vpv = fb[o + 5 * d:o + 6 * d]
+    axv = fb[o + 6 * d:o + 7 * d]
     for k in range(m):
         wv[k] = W[k, k]
-    urv = np.empty(m)
-    uv = np.empty(m)
-    pvec = np.empty(d)
-    vvec = np.empty(d)
-    hp = np.empty(d)
-    hv = np.empty(d)
-    ppv = np.empty(d)
-    vpv = np.empty(d)
-    axv = np.empty(d)
+    qp_f, qp_i = compiled_qp.qp_workspace(m, Kq)  # one workspace for every row's QP and least violation
+    lv_f, lv_i = compiled_qp.lv_workspace(m, Kc)
+    qpf, qpi, lvf, lvi = _borrow(qp_f), _borrow(qp_i), _borrow(lv_f), _borrow(lv_i)
     for i in range(start, stop):
         ia = i if has_axes else 0
         im = i if has_mask else 0
@@ -1038,8 +1060,8 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
                 for k in range(m):
                     G[k_present + j, k] = RA[j, k]
                 gg[k_present + j] = Rb[j]
-            st = compiled_qp.solve_qp_into(W, urv, G[:K], gg[:K], lo, hi, consts[_LV_FREL],
-                                           consts[_LV_DEP], _lv_max_iter(K, m), uv, mult)
+            st = compiled_qp.solve_qp_ws(W, urv, G[:K], gg[:K], lo, hi, consts[_LV_FREL],
+                                         consts[_LV_DEP], _lv_max_iter(K, m), uv, mult[:K], qpf, qpi)
             if st == INFEASIBLE:
                 if wdiag and k_present == 1 and n_lim_rows == 0:  # closed form's fallback: the box point maximising a.u
                     for k in range(m):
@@ -1047,9 +1069,9 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
                         uv[k] = hi[k] if G[0, k] > 0 else (lo[k] if G[0, k] < 0 else uc)
                     code[i] = INFEASIBLE
                 elif compiled_fallback and k_present > 0 and n_gen == 0:
-                    code[i] = compiled_qp.least_violation_into(W, urv, G[:k_present], gg[:k_present], lo2, hi2,
-                                                               consts[_LV_FREL], consts[_LV_DEP],
-                                                               _lv_max_iter(k_present, m), uv)
+                    code[i] = compiled_qp.least_violation_ws(W, urv, G[:k_present], gg[:k_present], lo2, hi2,
+                                                             consts[_LV_FREL], consts[_LV_DEP],
+                                                             _lv_max_iter(k_present, m), uv, lvf, lvi)
                     if code[i] != INFEASIBLE:
                         code[i] = NEEDS_CALLER_QP
                 else:
@@ -1063,6 +1085,11 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
                                modified)
             if n_lim_rows > 0:
                 check_limits(i, LA, Lb, n_lim_rows, consts[_FTOL], u, code)
+    _keep(fbuf)  # the owners of the borrowed scratch live to here
+    _keep(qp_f)
+    _keep(qp_i)
+    _keep(lv_f)
+    _keep(lv_i)
 
 
 @njit(**_INL)
