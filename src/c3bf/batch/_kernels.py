@@ -1247,15 +1247,16 @@ def least_violation_batch(W, U, A, b, lo, hi, feas_rel, dep_tol, out):
 
 @njit(**_JIT)
 def check_obstacles(C, V, R, Ax, M, has_axes, has_mask):
-    """All present obstacle data finite, radii (and axes) > 0 (masked entries are not read)."""
+    """All present obstacle data finite, radii (and axes) > 0 (masked entries are not read); any dimension."""
     for i in range(C.shape[0]):
         for j in range(C.shape[1]):
             if has_mask and not M[i, j]:
                 continue
-            if not (math.isfinite(C[i, j, 0]) and math.isfinite(C[i, j, 1]) and math.isfinite(V[i, j, 0])
-                    and math.isfinite(V[i, j, 1]) and math.isfinite(R[i, j]) and R[i, j] > 0):
+            if not (math.isfinite(R[i, j]) and R[i, j] > 0):
                 return False
-            if has_axes and not (math.isfinite(Ax[i, j, 0]) and math.isfinite(Ax[i, j, 1])
-                                 and Ax[i, j, 0] > 0 and Ax[i, j, 1] > 0):
-                return False
+            for k in range(C.shape[2]):
+                if not (math.isfinite(C[i, j, k]) and math.isfinite(V[i, j, k])):
+                    return False
+                if has_axes and not (math.isfinite(Ax[i, j, k]) and Ax[i, j, k] > 0):
+                    return False
     return True

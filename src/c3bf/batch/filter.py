@@ -114,6 +114,26 @@ def _single_filter(config: FilterConfig) -> SafetyFilter:
     return single
 
 
+def _output_arrays(B: int, N: int, m: int) -> tuple[np.ndarray, ...]:
+    """The compiled kernels' output arrays, carved from two blocks (one allocation each).
+
+    ``h, Lf, b, r, residual, slack`` (B, N) float, ``flags`` (B, N) int64, ``Lg`` (B, N, m), ``u`` (B, m),
+    then ``active`` (B, N), ``modified`` (B,) bool and ``code`` (B,) int8: each C-contiguous.  One block
+    instead of twelve arrays: a large block freed by the previous call is reused by the allocator,
+    where twelve separate ones are returned to the system and fault their pages in again on every
+    call (a third of the time of a batch of unmodified rows).  The arrays of one call share the block.
+    """
+    k = B * N
+    f = np.empty(k * (7 + m) + B * m)
+    h, Lf, b, r, residual, slack = (f[i * k:(i + 1) * k].reshape(B, N) for i in range(6))
+    flags = f[6 * k:7 * k].view(np.int64).reshape(B, N)
+    Lg = f[7 * k:(7 + m) * k].reshape(B, N, m)
+    u = f[(7 + m) * k:].reshape(B, m)
+    z = np.empty(k + 2 * B, dtype=np.bool_)
+    return (h, Lf, b, r, residual, slack, flags, Lg, u, z[:k].reshape(B, N), z[k:k + B],
+            z[k + B:].view(np.int8))
+
+
 def _compiled_qp():
     """:mod:`c3bf.batch._kernels` (its compiled dense QP over rows), or None without numba."""
     if not numba_available():
@@ -853,13 +873,7 @@ class BatchSafetyFilter:
         has_mask = M is not None
         Mc = np.ascontiguousarray(M, dtype=np.bool_) if has_mask else np.ones((1, 1), dtype=np.bool_)
         B, N = C.shape[0], C.shape[1]
-        h, Lf, b, r, residual, slack = (np.empty((B, N)) for _ in range(6))
-        Lg = np.empty((B, N, 2))
-        flags = np.empty((B, N), dtype=np.int64)
-        active = np.empty((B, N), dtype=bool)
-        u = np.empty((B, 2))
-        code = np.empty(B, dtype=np.int8)
-        modified = np.empty(B, dtype=bool)
+        h, Lf, b, r, residual, slack, flags, Lg, u, active, modified, code = _output_arrays(B, N, 2)
         single = self.single
         relaxed = self.slack_penalty is not None
         run = kern.filter_batch_parallel if self.parallel else kern.filter_batch
@@ -899,8 +913,12 @@ class BatchSafetyFilter:
         (barrier, Lie derivatives, dense QP, fallbacks) in :func:`c3bf.batch._kernels.filter_rows_general`."""
         kern = self._kernels
         B, m = U.shape
-        C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, mask=mask)
+        C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, check=False, mask=mask)
         N = C.shape[1]
+        if not kern.check_obstacles(C, V, R, Ax if axes is not None else np.zeros((1, 1, self.d)),
+                                    M if M is not None else np.ones((1, 1), dtype=np.bool_), axes is not None,
+                                    M is not None):
+            self._check_values(C, V, R, Ax, M)  # raises the numpy backend's message
         Pn = self._projection_axes(B, N, projection_axes, M)
         pos, vel, a0, Bv, Bp = self.model.point(X)
         has_bp = Bp is not None
@@ -913,13 +931,7 @@ class BatchSafetyFilter:
         has_mask = M is not None
         Mc = M if has_mask else np.ones((1, 1), dtype=np.bool_)
         PN = f64(Pn) if Pn is not None else np.zeros((1, 1, self.d))
-        h, Lf, b, r, residual, slack = (np.empty((B, N)) for _ in range(6))
-        Lg = np.empty((B, N, m))
-        flags = np.empty((B, N), dtype=np.int64)
-        active = np.empty((B, N), dtype=bool)
-        u = np.empty((B, m))
-        code = np.empty(B, dtype=np.int8)
-        modified = np.empty(B, dtype=bool)
+        h, Lf, b, r, residual, slack, flags, Lg, u, active, modified, code = _output_arrays(B, N, m)
         relaxed = self.slack_penalty is not None
         lo, hi = f64(self.u_min), f64(self.u_max)
         if self.limits is not None:  # the model's limit rows over the batch (the core's limit_rows), hard rows
