@@ -194,9 +194,10 @@ def test_batched_rows_report_unsupported_models_with_the_filters_own_reason(monk
     records: list = []
     bench._batched_model_rows(True, records, models=("point2d", "quadrotor"), batch=6)
     got = {(r["model"], r["backend"]): r for r in records}
-    assert set(got) == {(m, b) for m in ("point2d", "quadrotor") for b in ("numpy", "numba")}
+    assert set(got) == {(m, b) for m in ("point2d", "quadrotor") for b in ("numpy", "numba", "numba, parallel")}
     assert got["point2d", "numpy"]["median_us"] > 0 and got["point2d", "numpy"]["batch"] == 6
     assert "numba not installed" in got["point2d", "numba"]["reason"]
+    assert "numba not installed" in got["point2d", "numba, parallel"]["reason"]
     try:  # whatever the batched filter says about the quadrotor at this commit is what the record says
         BatchSafetyFilter(make_model("quadrotor"), "c3bf", backend="numpy")(
             *(a[:4] for a in bench._batch_arrays(bench._problems("quadrotor", 10, 4, seed=0))))

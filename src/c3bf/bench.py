@@ -341,11 +341,13 @@ def _batched_model_rows(
     B = batch if batch is not None else (1024 if quick else 8192)
     reps = 3 if quick else 7
     labels = [label for label, _ in _backends()]
+    configs = (("numpy", {"backend": "numpy"}), ("numba", {"backend": "numba"}),
+               ("numba, parallel", {"backend": "numba", "parallel": True}))
     for model_name in models:
         probs = _problems(model_name, 10, B, seed=1000)
         args = _batch_arrays(probs)
         model = make_model(model_name)
-        for backend in ("numpy", "numba"):
+        for backend, kw in configs:
             case = f"{model_name}/10obs [{backend}]"
             base = {"case": case, "impl": "c3bf-batched", "backend": backend, "model": model_name, "n_obstacles": 10,
                     "batch": B, "group": "batched-per-model", "workload": "single-call problems"}
@@ -356,7 +358,7 @@ def _batched_model_rows(
             try:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    bf = BatchSafetyFilter(model, "c3bf", backend=backend)
+                    bf = BatchSafetyFilter(model, "c3bf", **kw)
                     bf(*(a[:4] for a in args))
             except (C3BFInputError, NotImplementedError) as exc:
                 records.append({**base, "median_us": None, "p95_us": None, "per_second": None,
