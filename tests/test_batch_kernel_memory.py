@@ -44,6 +44,8 @@ def test_output_arrays_are_disjoint_contiguous_and_typed(B, N, m):
     dtypes = [np.float64] * 6 + [np.int64, np.float64, np.float64, np.bool_, np.bool_, np.int8]
     for a, shp, dt in zip(arrs, shapes, dtypes):
         assert a.shape == shp and a.dtype == dt and a.flags.c_contiguous
+    if B * N:  # u is its own array: keeping it does not keep the per-pair block alive
+        assert not np.shares_memory(arrs[8], arrs[0].base)
     # write a distinct pattern into each array, then check none overwrote another
     for k, a in enumerate(arrs):
         a[...] = (k % 2 == 1) if a.dtype == np.bool_ else k + 1

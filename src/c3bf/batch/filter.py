@@ -115,20 +115,22 @@ def _single_filter(config: FilterConfig) -> SafetyFilter:
 
 
 def _output_arrays(B: int, N: int, m: int) -> tuple[np.ndarray, ...]:
-    """The compiled kernels' output arrays, carved from two blocks (one allocation each).
+    """The compiled kernels' output arrays: the per-pair ones carved from one block (one allocation).
 
-    ``h, Lf, b, r, residual, slack`` (B, N) float, ``flags`` (B, N) int64, ``Lg`` (B, N, m), ``u`` (B, m),
-    then ``active`` (B, N), ``modified`` (B,) bool and ``code`` (B,) int8: each C-contiguous.  One block
-    instead of twelve arrays: a large block freed by the previous call is reused by the allocator,
-    where twelve separate ones are returned to the system and fault their pages in again on every
-    call (a third of the time of a batch of unmodified rows).  The arrays of one call share the block.
+    ``h, Lf, b, r, residual, slack`` (B, N) float and ``flags`` (B, N) int64, ``Lg`` (B, N, m) from one
+    block; ``u`` (B, m) its own array (a caller keeping only ``u`` does not keep the block); ``active``
+    (B, N), ``modified`` (B,) bool and ``code`` (B,) int8 from a second block: each C-contiguous.  One
+    block instead of eight large arrays: a large block freed by the previous call is reused by the
+    allocator, where separate ones are returned to the system and fault their pages in again on every
+    call (a third of the time of a batch of unmodified rows).  The per-pair arrays of one
+    :class:`BatchInfo` share the block.
     """
     k = B * N
-    f = np.empty(k * (7 + m) + B * m)
+    f = np.empty(k * (7 + m))
     h, Lf, b, r, residual, slack = (f[i * k:(i + 1) * k].reshape(B, N) for i in range(6))
     flags = f[6 * k:7 * k].view(np.int64).reshape(B, N)
     Lg = f[7 * k:(7 + m) * k].reshape(B, N, m)
-    u = f[(7 + m) * k:].reshape(B, m)
+    u = np.empty((B, m))
     z = np.empty(k + 2 * B, dtype=np.bool_)
     return (h, Lf, b, r, residual, slack, flags, Lg, u, z[:k].reshape(B, N), z[k:k + B],
             z[k + B:].view(np.int8))
