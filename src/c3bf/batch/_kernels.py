@@ -31,7 +31,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.extending import intrinsic
 
 from c3bf._numba import qp as compiled_qp
 from c3bf.batch.filter import BarrierKind, ModelKind
@@ -67,6 +68,42 @@ _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 _INL = dict(_JIT, inline="always")
 #: iteration bound of the compiled QPs, the one formula of c3bf._numba.qp
 _lv_max_iter = njit(**_INL)(compiled_qp.default_max_iter)
+
+
+@intrinsic
+def _borrow(typingctx, arr):
+    """A view of ``arr`` without its reference count (a borrowed array: valid while ``arr`` lives).
+
+    numba increments and decrements (atomically) the reference count of every array bound to a
+    variable, passed to an inlined helper or sliced; in the row loops that is tens of atomic
+    operations per (row, obstacle) pair, most of the kernels' time.  A view whose meminfo is NULL
+    turns each of them into a test of a null pointer.  The kernels borrow their array arguments
+    (held by the caller for the whole call) and their scratch arrays (kept alive by :func:`_keep`
+    at the end of the kernel); the data, shapes and strides are those of ``arr``, so results are
+    unchanged bit for bit.
+    """
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, sig, args):
+        src = context.make_array(arr)(context, builder, value=args[0])
+        dst = context.make_array(arr)(context, builder)
+        context.populate_array(dst, data=src.data, shape=src.shape, strides=src.strides, itemsize=src.itemsize,
+                               meminfo=None, parent=None)
+        return dst._getvalue()
+
+    return arr(arr), codegen
+
+
+@intrinsic
+def _keep(typingctx, arr):
+    """A use of ``arr`` that does nothing: placed after the last use of its borrowed views, so the array
+    (the owner of their memory) is not freed before."""
+
+    def codegen(context, builder, sig, args):
+        return context.get_dummy_value()
+
+    return types.none(arr), codegen
 
 
 @njit(**_INL)
@@ -455,17 +492,36 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
     N = C.shape[1]
     kb = boxg.shape[0]
     K = max(N + kb, 1)
-    G = np.empty((K, 2))
-    gg = np.empty(K)
-    gl = np.empty(K)
-    vi = np.empty(K, dtype=np.int64)
-    cs = np.empty((K, 4))
-    viol1 = np.empty((K, K), dtype=np.bool_)
-    xs = np.empty((K * K, 4))
-    fixc = np.empty(K, dtype=np.int64)
-    fixv = np.empty(K)
-    ur_vec = np.empty(2)
-    lv_u = np.empty(2)
+    # every array borrowed (_borrow): no atomic reference counting in the row loop
+    X, U, C, V, R, Ax, M, boxG, boxg = _borrow(X), _borrow(U), _borrow(C), _borrow(V), _borrow(R), _borrow(Ax), \
+        _borrow(M), _borrow(boxG), _borrow(boxg)
+    box_fixed_coord, box_fixed_value, Winv, W, lo, hi = _borrow(box_fixed_coord), _borrow(box_fixed_value), \
+        _borrow(Winv), _borrow(W), _borrow(lo), _borrow(hi)
+    consts, h, Lf, Lg, b, flags, rad, u, code = _borrow(consts), _borrow(h), _borrow(Lf), _borrow(Lg), _borrow(b), \
+        _borrow(flags), _borrow(rad), _borrow(u), _borrow(code)
+    residual, active, slack, modified = _borrow(residual), _borrow(active), _borrow(slack), _borrow(modified)
+    fbuf = np.empty(2 * K + K + 4 * K + 4 * K * K + K + 2 + 2 + K)  # the float scratch, carved below
+    ibuf = np.empty(2 * K, dtype=np.int64)
+    bbuf = np.empty(K * K, dtype=np.bool_)
+    fb, ib = _borrow(fbuf), _borrow(ibuf)
+    G = fb[0:2 * K].reshape((K, 2))
+    o = 2 * K
+    gg = fb[o:o + K]
+    o += K
+    cs = fb[o:o + 4 * K].reshape((K, 4))
+    o += 4 * K
+    xs = fb[o:o + 4 * K * K].reshape((K * K, 4))
+    o += 4 * K * K
+    fixv = fb[o:o + K]
+    o += K
+    ur_vec = fb[o:o + 2]
+    lv_u = fb[o + 2:o + 4]
+    gl = fb[o + 4:o + 4 + K]
+    vi = ib[0:K]
+    fixc = ib[K:2 * K]
+    viol1 = _borrow(bbuf).reshape((K, K))
+    lv_f, lv_i = compiled_qp.lv_workspace(2, max(N, 1))
+    lvf, lvi = _borrow(lv_f), _borrow(lv_i)
     for i in range(start, stop):
         ia = i if has_axes else 0
         im = i if has_mask else 0
@@ -575,9 +631,9 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
             elif compiled_fallback:  # min sum max(0, b - A u)^2 over the box, ties toward u_ref (W metric)
                 ur_vec[0] = ur0
                 ur_vec[1] = ur1
-                code[i] = compiled_qp.least_violation_into(
+                code[i] = compiled_qp.least_violation_ws(
                     W, ur_vec, G[:n_present], gg[:n_present], lo, hi, consts[_LV_FREL], consts[_LV_DEP],
-                    _lv_max_iter(n_present, 2), lv_u)
+                    _lv_max_iter(n_present, 2), lv_u, lvf, lvi)
                 u0 = lv_u[0]
                 u1 = lv_u[1]
                 if code[i] != INFEASIBLE:  # the kernel could not finish: the caller's exact fallback decides
@@ -589,6 +645,11 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
         if code[i] != NEEDS_CALLER_QP:
             finish_row(i, ur0, ur1, Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack,
                        modified)
+    _keep(fbuf)  # the owners of the borrowed scratch live to here
+    _keep(ibuf)
+    _keep(bbuf)
+    _keep(lv_f)
+    _keep(lv_i)
 
 
 @njit(**_JIT)
@@ -872,27 +933,49 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
     d = C.shape[2]
     m = U.shape[1]
     Kc = max(N, 1)
-    G = np.empty((Kc + compiled_limits.MAX_ROWS, m))
-    gg = np.empty(Kc + compiled_limits.MAX_ROWS)
-    mult = np.empty(Kc + compiled_limits.MAX_ROWS)
-    lo2 = np.empty(m)
-    hi2 = np.empty(m)
-    RA = np.empty((compiled_limits.MAX_ROWS, m))
-    Rb = np.empty(compiled_limits.MAX_ROWS)
-    ts = np.empty(2 * m)
-    lgv = np.empty(m)
-    wv = np.empty(m)
+    Kq = Kc + compiled_limits.MAX_ROWS
+    # every array borrowed (_borrow): no atomic reference counting in the row loop
+    POS, VEL, A0, BV, BP, U, C, V, R, Ax = _borrow(POS), _borrow(VEL), _borrow(A0), _borrow(BV), _borrow(BP), \
+        _borrow(U), _borrow(C), _borrow(V), _borrow(R), _borrow(Ax)
+    PN, M, W, lo, hi, consts, h, Lf, Lg, b = _borrow(PN), _borrow(M), _borrow(W), _borrow(lo), _borrow(hi), \
+        _borrow(consts), _borrow(h), _borrow(Lf), _borrow(Lg), _borrow(b)
+    flags, rad, u, code, residual, active, slack, modified = _borrow(flags), _borrow(rad), _borrow(u), \
+        _borrow(code), _borrow(residual), _borrow(active), _borrow(slack), _borrow(modified)
+    LA, Lb = _borrow(LA), _borrow(Lb)
+    fbuf = np.empty(Kq * m + 2 * Kq + 2 * m + compiled_limits.MAX_ROWS * (m + 1) + 2 * m + 4 * m + 7 * d)
+    fb = _borrow(fbuf)  # the float scratch, carved below
+    G = fb[0:Kq * m].reshape((Kq, m))
+    o = Kq * m
+    gg = fb[o:o + Kq]
+    o += Kq
+    mult = fb[o:o + Kq]
+    o += Kq
+    lo2 = fb[o:o + m]
+    hi2 = fb[o + m:o + 2 * m]
+    o += 2 * m
+    RA = fb[o:o + compiled_limits.MAX_ROWS * m].reshape((compiled_limits.MAX_ROWS, m))
+    o += compiled_limits.MAX_ROWS * m
+    Rb = fb[o:o + compiled_limits.MAX_ROWS]
+    o += compiled_limits.MAX_ROWS
+    ts = fb[o:o + 2 * m]
+    o += 2 * m
+    lgv = fb[o:o + m]
+    wv = fb[o + m:o + 2 * m]
+    urv = fb[o + 2 * m:o + 3 * m]
+    uv = fb[o + 3 * m:o + 4 * m]
+    o += 4 * m
+    pvec = fb[o:o + d]
+    vvec = fb[o + d:o + 2 * d]
+    hp = fb[o + 2 * d:o + 3 * d]
+    hv = fb[o + 3 * d:o + 4 * d]
+    ppv = fb[o + 4 * d:o + 5 * d]
+    vpv = fb[o + 5 * d:o + 6 * d]
+    axv = fb[o + 6 * d:o + 7 * d]
     for k in range(m):
         wv[k] = W[k, k]
-    urv = np.empty(m)
-    uv = np.empty(m)
-    pvec = np.empty(d)
-    vvec = np.empty(d)
-    hp = np.empty(d)
-    hv = np.empty(d)
-    ppv = np.empty(d)
-    vpv = np.empty(d)
-    axv = np.empty(d)
+    qp_f, qp_i = compiled_qp.qp_workspace(m, Kq)  # one workspace for every row's QP and least violation
+    lv_f, lv_i = compiled_qp.lv_workspace(m, Kc)
+    qpf, qpi, lvf, lvi = _borrow(qp_f), _borrow(qp_i), _borrow(lv_f), _borrow(lv_i)
     for i in range(start, stop):
         ia = i if has_axes else 0
         im = i if has_mask else 0
@@ -977,8 +1060,8 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
                 for k in range(m):
                     G[k_present + j, k] = RA[j, k]
                 gg[k_present + j] = Rb[j]
-            st = compiled_qp.solve_qp_into(W, urv, G[:K], gg[:K], lo, hi, consts[_LV_FREL],
-                                           consts[_LV_DEP], _lv_max_iter(K, m), uv, mult)
+            st = compiled_qp.solve_qp_ws(W, urv, G[:K], gg[:K], lo, hi, consts[_LV_FREL],
+                                         consts[_LV_DEP], _lv_max_iter(K, m), uv, mult[:K], qpf, qpi)
             if st == INFEASIBLE:
                 if wdiag and k_present == 1 and n_lim_rows == 0:  # closed form's fallback: the box point maximising a.u
                     for k in range(m):
@@ -986,9 +1069,9 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
                         uv[k] = hi[k] if G[0, k] > 0 else (lo[k] if G[0, k] < 0 else uc)
                     code[i] = INFEASIBLE
                 elif compiled_fallback and k_present > 0 and n_gen == 0:
-                    code[i] = compiled_qp.least_violation_into(W, urv, G[:k_present], gg[:k_present], lo2, hi2,
-                                                               consts[_LV_FREL], consts[_LV_DEP],
-                                                               _lv_max_iter(k_present, m), uv)
+                    code[i] = compiled_qp.least_violation_ws(W, urv, G[:k_present], gg[:k_present], lo2, hi2,
+                                                             consts[_LV_FREL], consts[_LV_DEP],
+                                                             _lv_max_iter(k_present, m), uv, lvf, lvi)
                     if code[i] != INFEASIBLE:
                         code[i] = NEEDS_CALLER_QP
                 else:
@@ -1002,6 +1085,11 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
                                modified)
             if n_lim_rows > 0:
                 check_limits(i, LA, Lb, n_lim_rows, consts[_FTOL], u, code)
+    _keep(fbuf)  # the owners of the borrowed scratch live to here
+    _keep(qp_f)
+    _keep(qp_i)
+    _keep(lv_f)
+    _keep(lv_i)
 
 
 @njit(**_INL)
@@ -1159,15 +1247,16 @@ def least_violation_batch(W, U, A, b, lo, hi, feas_rel, dep_tol, out):
 
 @njit(**_JIT)
 def check_obstacles(C, V, R, Ax, M, has_axes, has_mask):
-    """All present obstacle data finite, radii (and axes) > 0 (masked entries are not read)."""
+    """All present obstacle data finite, radii (and axes) > 0 (masked entries are not read); any dimension."""
     for i in range(C.shape[0]):
         for j in range(C.shape[1]):
             if has_mask and not M[i, j]:
                 continue
-            if not (math.isfinite(C[i, j, 0]) and math.isfinite(C[i, j, 1]) and math.isfinite(V[i, j, 0])
-                    and math.isfinite(V[i, j, 1]) and math.isfinite(R[i, j]) and R[i, j] > 0):
+            if not (math.isfinite(R[i, j]) and R[i, j] > 0):
                 return False
-            if has_axes and not (math.isfinite(Ax[i, j, 0]) and math.isfinite(Ax[i, j, 1])
-                                 and Ax[i, j, 0] > 0 and Ax[i, j, 1] > 0):
-                return False
+            for k in range(C.shape[2]):
+                if not (math.isfinite(C[i, j, k]) and math.isfinite(V[i, j, k])):
+                    return False
+                if has_axes and not (math.isfinite(Ax[i, j, k]) and Ax[i, j, k] > 0):
+                    return False
     return True
