@@ -39,11 +39,19 @@ def test_limits_decide_the_chasing_wall():
     assert avoidable("point2d", [enc], limits=False)[0].verdict == "avoidable"
 
 
-@pytest.mark.parametrize("model", ["point2d", "unicycle", "bicycle"])
+def _study_samples(model, seed, n):
+    if model == "quadrotor":
+        from c3bf.study.claims_tasks import quadrotor_sample
+
+        return [quadrotor_sample(seed, i) for i in range(n)]
+    return generate_samples(model, seed, n)
+
+
+@pytest.mark.parametrize("model", ["point2d", "unicycle", "bicycle", "quadrotor"])
 def test_witnesses_replay_clear_and_within_limits(model):
-    """A witness re-simulated four times finer (plain zero-order hold, no governor) stays clear and within limits."""
+    """A witness re-simulated eight times finer (plain zero-order hold, no governor) stays clear and within limits."""
     mdl = make_model(model)
-    samples = generate_samples(model, 3, 6)
+    samples = _study_samples(model, 3, 6 if model != "quadrotor" else 4)
     res = avoidable(model, samples)
     checked = 0
     for s, v in zip(samples, res.verdicts):
@@ -52,7 +60,7 @@ def test_witnesses_replay_clear_and_within_limits(model):
         assert v.witness is not None and v.witness.shape[1] == mdl.m
         assert np.all(v.witness >= mdl.u_min - 1e-12) and np.all(v.witness <= mdl.u_max + 1e-12)
         x = s.x0.astype(float)
-        dt = 0.05
+        dt = 0.02 if model == "quadrotor" else 0.05
         worst = np.inf
         states = []
         for k, u in enumerate(v.witness):
@@ -74,13 +82,17 @@ def test_witnesses_replay_clear_and_within_limits(model):
         elif model == "bicycle":
             q = mdl.limit_values()
             assert q["v_min"] - 1e-9 <= X[:, 3].min() and X[:, 3].max() <= q["v_max"] + 1e-9
+        elif model == "quadrotor":
+            q = mdl.limit_values()
+            assert np.linalg.norm(X[:, 3:6], axis=1).max() <= q["v_max"]
+            assert np.abs(X[:, 6:8]).max() <= q["tilt_max"] and np.abs(X[:, 11]).max() <= q["yaw_rate_max"]
         else:
             assert np.linalg.norm(X[:, 2:], axis=1).max() <= mdl.limit_values()["v_max"] + 1e-9
         checked += 1
-    assert checked >= 4
+    assert checked >= (3 if model == "quadrotor" else 4)
 
 
-@pytest.mark.parametrize("model", SUPPORTED_MODELS)
+@pytest.mark.parametrize("model", [m for m in SUPPORTED_MODELS if m != "quadrotor"])
 @pytest.mark.parametrize("limits", [True, False])
 def test_reachable_sets_contain_random_trajectories(model, limits):
     """The certificate's reachable sets hold every simulated admissible trajectory (the bound is sound)."""
@@ -126,7 +138,7 @@ def test_deterministic_and_independent_of_workers():
 
 def test_bad_input_is_one_clear_error():
     with pytest.raises(C3BFInputError, match="expected a model among"):
-        avoidable("quadrotor", [])
+        avoidable("bicycle-steer", [])
     with pytest.raises(C3BFInputError, match="x0, centers"):
         avoidable("point2d", [object()])
     bad = Encounter(np.zeros(4), np.zeros((2, 2)), np.zeros((1, 2)), np.ones(2), 5.0)
@@ -139,3 +151,49 @@ def test_bad_input_is_one_clear_error():
         avoidable("point2d", [], n_jobs=0)
     with pytest.raises(C3BFInputError):
         avoidable("point2d", [], limits="yes")
+
+
+@pytest.mark.parametrize("limits", [True, False])
+def test_quadrotor_reachable_balls_contain_random_flights(limits):
+    """Every ball of the quadrotor's certificate holds simulated flights: tumbling random thrusts without limits,
+    random velocity commands of the witness controller that keep the limits with them."""
+    from c3bf.study.oracle import _limits_ok, _QuadWitness, reachable_balls
+
+    mdl = make_model("quadrotor")
+    rng = np.random.default_rng(3)
+    B, N, dt, sub = 48, 60, 0.02, 2
+    x0 = np.zeros(12)
+    x0[2], x0[3], x0[4], x0[8] = 1.0, 0.5, -0.3, 0.4
+    t = np.arange(N * sub + 1) * dt / sub
+    balls = reachable_balls(mdl, x0, t, limits=limits)
+    assert len(balls) == 2
+    x = np.repeat(x0[None], B, axis=0)
+    ctrl = _QuadWitness(mdl, x0, limits)
+    cmds = rng.uniform(-3.0, 3.0, (B, N // 10 + 1, 3))
+    thr = np.where(rng.random((B, N, 4)) < 0.5, mdl.u_min, mdl.u_max)
+    ok = np.ones(B, dtype=bool)
+    P = [mdl.position(x)]
+    for i in range(N):
+        u = ctrl(x, cmds[:, i // 10]) if limits else thr[:, i]
+        for _ in range(sub):
+            x = hold(mdl.plant().dynamics, x, u, dt / sub, 1)
+            ok &= _limits_ok(mdl, x, x0, True, tol=0.0)
+            P.append(mdl.position(x))
+    P = np.array(P)  # (T, B, 3)
+    if limits:
+        assert ok.sum() >= B // 2  # the witness controller keeps the limits on most random commands
+        P = P[:, ok]
+    else:
+        assert np.abs(P[-1, :, 2] - P[0, :, 2]).max() > 0.3  # they really tumble away
+    for ctr, rad in balls:
+        assert np.all(np.linalg.norm(P - ctr[:, None, :], axis=-1) <= rad[:, None] + 1e-9)
+    if not limits:
+        # the extreme of the thrust ball: upside down at full thrust, falling at g + a_T
+        xi = x0.copy()
+        xi[6] = np.pi
+        ctr, rad = reachable_balls(mdl, xi, t, limits=False)[1]
+        x = xi.copy()
+        for k in range(1, t.size):
+            x = hold(mdl.plant().dynamics, x, mdl.u_max, dt / sub, 1)
+            assert np.linalg.norm(mdl.position(x) - ctr[k]) <= rad[k] + 1e-9
+        assert np.linalg.norm(mdl.position(x) - ctr[-1]) >= rad[-1] - 2 * mdl.params.l - 1e-6  # on the edge

@@ -31,6 +31,22 @@ period (``v`` is affine in ``t`` within a period and the limit sets are convex).
 
 Verdicts and their soundness
 ----------------------------
+Quadrotor
+---------
+Its inputs are the four rotor thrusts in ``[0, f_max]`` (N); with ``limits`` an
+admissible sequence also keeps ``|p_dot| <= v_max``, ``|phi|, |theta| <= tilt_max``
+and ``|omega_z| <= yaw_rate_max`` (:meth:`Quadrotor.limit_defaults`).  The open
+loop is unstable in attitude, so the search is over *velocity commands* ``c``
+(piecewise constant, ``|c| <= 0.85 v_max`` with limits, 3 m/s without) fed to a
+cascaded controller (:class:`_QuadWitness`, the gains of
+:class:`c3bf.control.QuadrotorPD`, roll and pitch set points clipped to
+``0.8 tilt_max``); the witness is the thrust sequence it applied, piecewise
+constant at ``T_c = 0.02`` s, and is an admissible input sequence in its own
+right.  Its limits are checked on the sampled states with the margins of
+:data:`_QUAD_LIMIT_MARGINS` (the limited states are not integrators of an input,
+so the governor argument below does not apply; the clearance is certified as for
+every model).
+
 ``avoidable`` (sound up to RK4's integration error): a *witness* input sequence
 found by search, re-simulated with the project's RK4
 (:func:`c3bf.sim.integrate.rk4_step`) at ``T_c / substeps``, whose sampled
@@ -44,6 +60,11 @@ position the robot can reach lies inside one obstacle:
 * point masses (input box ``|a_i| <= a_i^max``, independent axes): the reachable
   positions lie in the box ``p_0 + v_0 t +- a^max t^2 / 2``; a box is inside a
   ball iff its ``2^d`` corners are;
+* quadrotor: ``p_ddot = -g e_3 + a`` with ``|a| <= a_T = 4 f_max / m``, so the
+  centre of mass lies in the ball about ``p_0 + p_dot_0 t - g e_3 t^2 / 2`` of
+  radius ``a_T t^2 / 2``, and (``|p_ddot| <= g + a_T``, with limits
+  ``|p_dot| <= max(v_max, |p_dot_0|)``) in the ball about ``p_0`` of radius
+  ``int_0^t s``; the reference point ``p + l R e_3`` adds ``2 l`` to both radii;
 * unicycle and car: ``|p_dot| <= s(t)`` with ``s(t)`` the largest speed of the
   reference point reachable at ``t`` (``|v| + l |omega|`` for the unicycle's
   offset point, ``|v|`` for the car, each bounded by ``|v_0| + a^max t`` and,
@@ -105,10 +126,15 @@ __all__ = [
 #: the three answers of the oracle
 VERDICTS = ("avoidable", "unavoidable", "unknown")
 #: models the oracle knows the limits and reachable sets of
-SUPPORTED_MODELS = ("point2d", "point3d", "unicycle", "bicycle")
+SUPPORTED_MODELS = ("point2d", "point3d", "unicycle", "bicycle", "quadrotor")
 #: control period and RK4 steps per period of the study (c3bf.study.compare)
 CONTROL_DT = 0.05
 SUBSTEPS = 2
+#: models whose default control period and RK4 steps differ (the quadrotor's 50 Hz attitude loop)
+_TIMING = {"quadrotor": (0.02, 1)}
+#: the quadrotor witness keeps its sampled states this far inside the limits: speed (m/s), tilt (rad),
+#: yaw rate (rad/s) (its limits are not integrators of an input, so no governor makes them exact)
+_QUAD_LIMIT_MARGINS = (0.02, 0.02, 0.1)
 #: softmin sharpness of the refinement objective, 1/m
 _BETA = 60.0
 #: two-phase switch times of the candidate set, s
@@ -243,6 +269,14 @@ def _check_model(model: str | Model) -> Model:
     return mdl
 
 
+def _timing(model: Model, control_dt: float | None, substeps: int | None) -> tuple[float, int]:
+    """Control period and RK4 steps per period: the given ones, else the model's default (:data:`_TIMING`)."""
+    dt0, sub0 = _TIMING.get(model.name, (CONTROL_DT, SUBSTEPS))
+    dt = dt0 if control_dt is None else positive(control_dt, "avoidable control_dt")
+    sub = sub0 if substeps is None else integer_at_least(substeps, 1, "avoidable substeps")
+    return float(dt), int(sub)
+
+
 def _limit_intervals(model: Model, limits: bool) -> list[tuple[int, int, float, float]]:
     """``(state index, input index, lo, hi)`` of every limited integrator state ``x_i_dot = u_j``."""
     if not limits:
@@ -278,23 +312,89 @@ def _govern(model: Model, x: np.ndarray, u: np.ndarray, period: float, limits: b
     return u
 
 
-def _limits_kept(model: Model, X: np.ndarray, limits: bool, tol: float = 1e-9) -> np.ndarray:
-    """Per trajectory: every sampled state within the limits (those it started inside). ``X`` (T, B, n)."""
-    ok = np.ones(X.shape[1], dtype=bool)
+def _limits_ok(model: Model, x: np.ndarray, x0: np.ndarray, limits: bool, tol: float = 1e-9) -> np.ndarray:
+    """Per row of ``x`` (B, n): within the limits (those the start ``x0`` was inside; a start above may only come down).
+
+    The quadrotor's limits are checked with the margins :data:`_QUAD_LIMIT_MARGINS` (module docstring).
+    """
+    ok = np.ones(x.shape[0], dtype=bool)
     if not limits:
         return ok
+    q = model.limit_values()
     if model.name in ("point2d", "point3d"):
-        vmax = model.limit_values()["v_max"]
-        sp = np.linalg.norm(X[..., model.dim:], axis=-1)
-        bound = np.maximum(vmax, sp[0])  # a start above the limit may only come down
-        return ok & (sp <= bound[None] * (1 + tol) + tol).all(axis=0)
+        sp = np.linalg.norm(x[:, model.dim:], axis=1)
+        bound = max(q["v_max"], float(np.linalg.norm(x0[model.dim:])))
+        return sp <= bound * (1 + tol) + tol
+    if model.name == "quadrotor":
+        m_v, m_t, m_w = _QUAD_LIMIT_MARGINS
+        sp = np.linalg.norm(x[:, 3:6], axis=1)
+        ok &= sp <= max(q["v_max"] - m_v, float(np.linalg.norm(x0[3:6])) * (1 + tol) + tol)
+        tilt = max(q["tilt_max"] - m_t, abs(float(x0[6])) + tol, abs(float(x0[7])) + tol)
+        ok &= (np.abs(x[:, 6]) <= tilt) & (np.abs(x[:, 7]) <= tilt)
+        return ok & (np.abs(x[:, 11]) <= max(q["yaw_rate_max"] - m_w, abs(float(x0[11])) + tol))
     for i, _j, lo, hi in _limit_intervals(model, limits):
-        s = X[..., i]
-        ok &= (s <= np.maximum(hi, s[0]) + tol).all(axis=0) & (s >= np.minimum(lo, s[0]) - tol).all(axis=0)
+        s = x[:, i]
+        ok &= (s <= max(hi, float(x0[i])) + tol) & (s >= min(lo, float(x0[i])) - tol)
     return ok
 
 
+def _limits_kept(model: Model, X: np.ndarray, limits: bool, tol: float = 1e-9) -> np.ndarray:
+    """Per trajectory: every sampled state within the limits (those it started inside). ``X`` (T, B, n)."""
+    ok = np.ones(X.shape[1], dtype=bool)
+    for k in range(X.shape[0]):
+        ok &= _limits_ok(model, X[k], X[0, 0], limits, tol)
+    return ok
+
+
+class _QuadWitness:
+    """Velocity-command controller of the quadrotor's witness search (module docstring, "Quadrotor").
+
+    A command ``c`` (3,) in the box ``[-v_c, v_c]^3`` is scaled into the ball ``|c| <= v_c``; the outer loop
+    ``a_d = k_v (c - p_dot)`` (horizontal part saturated at ``a_h``, vertical clipped to ``[-a_z, a_z]``) gives
+    the force ``F = m (a_d + g e_3)`` and the attitude set point (:meth:`QuadrotorPD.attitude_command`, roll
+    and pitch clipped to ``+-tilt_c``); the yaw is held at its start; the rotor thrusts come from
+    :meth:`QuadrotorPD.attitude_thrusts` (clipped to the thrust box).
+    """
+
+    def __init__(self, model: Model, x0: np.ndarray, limits: bool) -> None:
+        from c3bf.control import QuadrotorPD
+
+        self.model = model
+        self.pd = QuadrotorPD(model, x0, kind="velocity", velocity=np.zeros(3))
+        q = model.limit_values()
+        if limits:
+            self.v_c, self.a_h, self.tilt_c = 0.85 * q["v_max"], 4.5, 0.8 * q["tilt_max"]
+        else:
+            self.v_c, self.a_h, self.tilt_c = 3.0, 8.0, 1.0
+        self.a_z = 6.0
+        self.psi0 = float(x0[8])
+
+    def __call__(self, x: np.ndarray, cmd: np.ndarray) -> np.ndarray:
+        from c3bf._math import wrap_angle
+
+        n = np.linalg.norm(cmd, axis=1, keepdims=True)
+        vc = cmd * np.minimum(1.0, self.v_c / np.maximum(n, 1e-300))
+        a = self.pd.k_vel * (vc - x[:, 3:6])
+        ah = np.hypot(a[:, 0], a[:, 1])
+        a[:, :2] *= np.minimum(1.0, self.a_h / np.maximum(ah, 1e-300))[:, None]
+        a[:, 2] = np.clip(a[:, 2], -self.a_z, self.a_z)
+        F, phi_d, th_d = self.pd.attitude_command(a, x[:, 8])
+        phi_d = np.clip(phi_d, -self.tilt_c, self.tilt_c)
+        th_d = np.clip(th_d, -self.tilt_c, self.tilt_c)
+        R = self.model.rotation(x)
+        T = np.maximum(np.einsum("bi,bi->b", F, R[:, :, 2]), 0.0)
+        yaw_acc = self.pd.k_yaw * wrap_angle(self.psi0 - x[:, 8]) - self.pd.k_yaw_rate * x[:, 11]
+        return self.pd.attitude_thrusts(x, T, phi_d, th_d, yaw_acc)
+
+
 # --------------------------------------------------------------------------- certificates
+
+
+def _quad_accel(model: Model) -> tuple[float, float]:
+    """Quadrotor: largest thrust acceleration ``a_T = 4 f_max / m`` and largest ``|p_ddot| <= g + a_T``, m/s^2."""
+    p = model.params
+    a_t = float(np.sum(model.u_max)) / p.mass
+    return a_t, p.g + a_t
 
 
 def reachable_sets(
@@ -311,6 +411,10 @@ def reachable_sets(
       unicycle ``s = s_v + l s_omega`` with each part bounded so);
       ``rho(t) = int_0^t s`` (a right Riemann sum of the nondecreasing ``s``,
       an upper bound);
+    * quadrotor: the same for the centre of mass, ``|p_ddot| <= g + a_T``
+      (``a_T = 4 f_max / m``) and, with limits, ``|p_dot| <= max(v_max, |p_dot(0)|)``;
+      the reference point ``p + l R e_3`` adds at most ``2 l``:
+      ``rho = int_0^t s + 2 l``;
     * point masses: ``p(t) = p_0 + v_0 t + int_0^t (t - tau) a(tau) dtau`` with
       every ``a_i`` in ``[a_i^min, a_i^max]``, so
       ``mid = p_0 + v_0 t + (a^max + a^min) t^2 / 4`` and ``half = (a^max - a^min) t^2 / 4``.
@@ -333,6 +437,7 @@ def reachable_sets(
     t = np.asarray(t, dtype=float).reshape(-1)
     amax = np.maximum(np.abs(mdl.u_min), np.abs(mdl.u_max))
     mid = half = None
+    extra = 0.0
     if mdl.name in ("point2d", "point3d"):
         d = mdl.dim
         v0 = x0[d:]
@@ -344,6 +449,12 @@ def reachable_sets(
         p0 = x0[:d]
         mid = p0[None] + t[:, None] * v0[None] + t2 * (mdl.u_max + mdl.u_min)[None]
         half = t2 * (mdl.u_max - mdl.u_min)[None]
+    elif mdl.name == "quadrotor":
+        sp0 = float(np.linalg.norm(x0[3:6]))
+        s = sp0 + _quad_accel(mdl)[1] * t
+        if limits:
+            s = np.minimum(s, max(mdl.limit_values()["v_max"], sp0))
+        extra = 2.0 * mdl.params.l
     else:
         v_abs = abs(float(x0[3]))
         s = v_abs + amax[0] * t
@@ -358,7 +469,36 @@ def reachable_sets(
                 s_w = np.minimum(s_w, max(mdl.limit_values()["omega_max"], w_abs))
             s = s + mdl.params.l * s_w
     rho = np.concatenate([[0.0], np.cumsum(np.diff(t) * s[1:])]) if t.size else t
+    if extra and t.size:
+        rho = rho + np.where(t > 0, extra, 0.0)
     return rho, mid, half
+
+
+def reachable_balls(model: str | Model, x0: Any, t: Any, *, limits: bool = True) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Balls ``(centre (T, d), radius (T,))`` each holding every position reachable at the times ``t``.
+
+    Always the ball ``|p - p(0)| <= rho(t)`` of :func:`reachable_sets`; for the
+    quadrotor also the ball of the thrust bound: with ``p_ddot = -g e_3 + a``,
+    ``|a| <= a_T``,
+
+    .. math:: p(t) = p_0 + \\dot p_0 t - g e_3 t^2 / 2 + \\int_0^t (t - \\tau) a(\\tau) d\\tau,
+              \\quad \\Big|\\int_0^t (t - \\tau) a\\, d\\tau\\Big| \\le a_T t^2 / 2,
+
+    so the reference point lies in the ball about ``p_v(0) + p_dot(0) t - g e_3 t^2 / 2``
+    of radius ``a_T t^2 / 2 + 2 l``.
+    """
+    mdl = _check_model(model)
+    x0 = finite_vector(x0, "reachable_balls x0", mdl.n)
+    t = np.asarray(t, dtype=float).reshape(-1)
+    rho, _, _ = reachable_sets(mdl, x0, t, limits=limits)
+    p0 = np.asarray(mdl.position(x0), dtype=float)
+    balls = [(np.repeat(p0[None], t.size, axis=0), rho)]
+    if mdl.name == "quadrotor":
+        a_t = _quad_accel(mdl)[0]
+        ctr = p0[None] + t[:, None] * x0[None, 3:6]
+        ctr[:, 2] -= 0.5 * mdl.params.g * t**2
+        balls.append((ctr, 0.5 * a_t * t**2 + np.where(t > 0, 2.0 * mdl.params.l, 0.0)))
+    return balls
 
 
 def reachability_certificate(
@@ -366,11 +506,11 @@ def reachability_certificate(
 ) -> float | None:
     """The first time at which every reachable position lies inside one obstacle, or None.
 
-    Uses :func:`reachable_sets`: at a time ``t`` of a grid over the horizon, the
-    disc ``|p - p_0| <= rho(t)`` lies inside obstacle ``j`` when
-    ``|p_0 - c_j(t)| + rho(t) <= r_j + R``; the point masses' box does when its
-    ``2^d`` corners do (a ball is convex).  A returned time proves that every
-    admissible input sequence collides.
+    Uses :func:`reachable_balls` and :func:`reachable_sets`: at a time ``t`` of a
+    grid over the horizon, a ball ``|p - m(t)| <= rho(t)`` lies inside obstacle
+    ``j`` when ``|m(t) - c_j(t)| + rho(t) <= r_j + R``; the point masses' box
+    does when its ``2^d`` corners do (a ball is convex).  A returned time proves
+    that every admissible input sequence collides.
     """
     mdl = _check_model(model)
     enc = Encounter.of(encounter, mdl)
@@ -379,10 +519,11 @@ def reachability_certificate(
     rt = enc.radii + mdl.default_radius
     t = np.linspace(0.0, enc.horizon_s, integer_at_least(n_times, 2, "reachability n_times"))
     ctr = enc.centers[None] + t[:, None, None] * enc.velocities[None]  # (T, K, d)
-    p0 = np.asarray(mdl.position(enc.x0), dtype=float)
-    rho, mid, half = reachable_sets(mdl, enc.x0, t, limits=limits)
-    dist = np.linalg.norm(ctr - p0[None, None, :], axis=-1)  # (T, K)
-    inside = ((dist + rho[:, None]) <= rt[None]).any(axis=1)
+    inside = np.zeros(t.size, dtype=bool)
+    for m_t, rho in reachable_balls(mdl, enc.x0, t, limits=limits):
+        dist = np.linalg.norm(ctr - m_t[:, None, :], axis=-1)  # (T, K)
+        inside |= ((dist + rho[:, None]) <= rt[None]).any(axis=1)
+    _, mid, half = reachable_sets(mdl, enc.x0, t, limits=limits)
     if mid is not None:
         d = mdl.dim
         signs = np.array(np.meshgrid(*([[-1.0, 1.0]] * d), indexing="ij")).reshape(d, -1).T  # (2^d, d)
@@ -397,7 +538,12 @@ def reachability_certificate(
 
 
 class _Problem:
-    """One encounter prepared for batched simulation of input sequences."""
+    """One encounter prepared for batched simulation of command sequences.
+
+    The search variables are *commands* in the box ``cmd_lo <= c <= cmd_hi``: the
+    model's inputs (governed, :func:`_govern`) for the planar models and point
+    masses, the velocity commands of :class:`_QuadWitness` for the quadrotor.
+    """
 
     def __init__(self, model: Model, enc: Encounter, limits: bool, control_dt: float, substeps: int) -> None:
         self.model, self.enc, self.limits = model, enc, limits
@@ -406,51 +552,84 @@ class _Problem:
         self.dyn = model.plant().dynamics
         self.rt = enc.radii + model.default_radius
         self.vmax_obs = float(np.linalg.norm(enc.velocities, axis=1).max()) if enc.radii.size else 0.0
+        if model.name == "quadrotor":
+            self.quad: _QuadWitness | None = _QuadWitness(model, enc.x0, limits)
+            self.cmd_lo, self.cmd_hi = -self.quad.v_c * np.ones(3), self.quad.v_c * np.ones(3)
+        else:
+            self.quad = None
+            self.cmd_lo, self.cmd_hi = model.u_min.astype(float), model.u_max.astype(float)
+        self.mc = self.cmd_lo.size
 
-    def rollout(self, U: np.ndarray, keep: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, Any]:
-        """Simulate input sequences ``U`` (B, N, m).
+    def apply(self, x: np.ndarray, cmd: np.ndarray) -> np.ndarray:
+        """The model input (B, m) applied over the next period at states ``x`` (B, n) for commands (B, mc)."""
+        if self.quad is not None:
+            return self.quad(x, np.clip(cmd, self.cmd_lo, self.cmd_hi))
+        return _govern(self.model, x, cmd, self.dt, self.limits)
 
-        Returns the sampled clearances (B, N*substeps + 1) (min over obstacles),
-        the applied inputs (B, N, m), the largest reference-point speed (B,), and
-        the states (T, B, n) when ``keep`` else None.
+    def rollout(self, U: np.ndarray, prune: bool = False) -> tuple[np.ndarray, np.ndarray | None, np.ndarray,
+                                                                  np.ndarray, np.ndarray]:
+        """Simulate command sequences ``U`` (B, N, mc).
+
+        Returns ``(cmin, clear, applied, speed, ok)``: the smallest sampled
+        clearance (B,) (min over obstacles and samples), the sampled clearances
+        (B, N*substeps + 1) (None when ``prune``), the applied inputs (B, N, m),
+        the largest reference-point speed (B,) and whether every sampled state
+        kept the limits (B,).  With ``prune`` a trajectory stops being simulated
+        once it cannot be a witness (a sampled clearance <= 0 or a limit broken):
+        its ``cmin`` is then the smallest clearance up to that time.
         """
         B = U.shape[0]
         m, enc = self.model, self.enc
         x = np.repeat(enc.x0[None], B, axis=0)
         h = self.dt / self.substeps
-        clear = np.empty((B, self.N * self.substeps + 1))
-        applied = np.empty_like(U)
+        cmin = self._clearance(x, 0.0)
+        clear = None
+        if not prune:
+            clear = np.empty((B, self.N * self.substeps + 1))
+            clear[:, 0] = cmin
+        applied = np.zeros((B, self.N, m.m))
         speed = np.zeros(B)
-        states = [x] if keep else None
-        clear[:, 0] = self._clearance(x, 0.0)
+        ok = np.ones(B, dtype=bool)
+        alive = np.arange(B)
         k = 1
         for i in range(self.N):
-            u = _govern(m, x, U[:, i], self.dt, self.limits)
-            applied[:, i] = u
+            u = self.apply(x, U[alive, i])
+            applied[alive, i] = u
             for _ in range(self.substeps):
                 x = rk4_step(self.dyn, x, u, h)
-                clear[:, k] = self._clearance(x, k * h)
-                speed = np.maximum(speed, np.linalg.norm(m.point_velocity(x), axis=-1))
+                pk = m.point(x)
+                c = self._clearance_at(pk.position, k * h)
+                cmin[alive] = np.minimum(cmin[alive], c)
+                if clear is not None:
+                    clear[:, k] = c
+                speed[alive] = np.maximum(speed[alive], np.linalg.norm(pk.velocity, axis=-1))
+                if self.limits:
+                    ok[alive] &= _limits_ok(m, x, enc.x0, True)
                 k += 1
-                if states is not None:
-                    states.append(x)
-        return clear, applied, speed, (np.stack(states) if states is not None else None)
+            if prune:
+                keep = (cmin[alive] > 0.0) & ok[alive]
+                if not keep.all():
+                    alive, x = alive[keep], x[keep]
+                    if alive.size == 0:
+                        break
+        return cmin, clear, applied, speed, ok
 
     def _clearance(self, x: np.ndarray, t: float) -> np.ndarray:
+        return self._clearance_at(self.model.position(x), t)
+
+    def _clearance_at(self, p: np.ndarray, t: float) -> np.ndarray:
+        """Smallest clearance over the obstacles of reference points ``p`` (B, d) at time ``t``, shape (B,)."""
         if self.rt.size == 0:
-            return np.full(x.shape[0], math.inf)
-        p = self.model.position(x)  # (B, d)
+            return np.full(p.shape[0], math.inf)
         c = self.enc.centers + t * self.enc.velocities  # (K, d)
         dist = np.linalg.norm(p[:, None, :] - c[None], axis=-1) - self.rt[None]
         return dist.min(axis=1)
 
-    def certified(self, clear: np.ndarray, speed: np.ndarray, X: np.ndarray | None) -> np.ndarray:
+    def certified(self, cmin: np.ndarray, speed: np.ndarray, ok: np.ndarray) -> np.ndarray:
         """Per trajectory: the certified clearance ``min_k d(t_k) - L dt / 2`` (-inf if a limit is broken)."""
         L = speed + self.vmax_obs
-        cert = clear.min(axis=1) - 0.5 * L * (self.dt / self.substeps)
-        if self.limits and X is not None:
-            cert = np.where(_limits_kept(self.model, X, self.limits), cert, -math.inf)
-        return cert
+        cert = cmin - 0.5 * L * (self.dt / self.substeps)
+        return np.where(ok, cert, -math.inf)
 
 
 def _segments(N: int, dt: float, segment_s: float) -> np.ndarray:
@@ -460,29 +639,30 @@ def _segments(N: int, dt: float, segment_s: float) -> np.ndarray:
 
 
 def _candidate_groups(
-    model: Model, N: int, dt: float, segment_s: float, n_random: int, rng: np.random.Generator
+    prob: _Problem, segment_s: float, n_random: int, rng: np.random.Generator
 ) -> Iterable[np.ndarray]:
-    """The candidate input sequences of the search, in groups of shape (B, N, m), cheapest first.
+    """The candidate command sequences of the search, in groups of shape (B, N, mc), cheapest first.
 
-    Constant inputs from ``{u_min, 0, u_max}^m``; then the two-phase sequences;
-    then ``n_random`` random piecewise-constant ones (module docstring).  The
-    random group is drawn only when it is reached, so the stream is the same for
-    the same encounter and seed.
+    Constant commands from ``{lo, 0, hi}^mc``; then the two-phase sequences
+    (of the constants when there are at most 9, else of the ``2 mc + 1`` commands
+    with at most one nonzero component); then ``n_random`` random
+    piecewise-constant ones (module docstring).  The random group is drawn only
+    when it is reached, so the stream is the same for the same encounter and seed.
     """
-    lo, hi = model.u_min, model.u_max
-    m = model.m
+    lo, hi, m, N, dt = prob.cmd_lo, prob.cmd_hi, prob.mc, prob.N, prob.dt
     levels = np.stack([lo, np.zeros(m), hi])  # (3, m)
     combos = np.array(np.meshgrid(*([np.arange(3)] * m), indexing="ij")).reshape(m, -1).T  # (3^m, m)
     consts = levels[combos, np.arange(m)]  # (3^m, m)
     yield np.repeat(consts[:, None, :], N, axis=1)
+    base = consts if consts.shape[0] <= 9 else consts[(combos != 1).sum(axis=1) <= 1]
     t = (np.arange(N) + 0.5) * dt
     phases = []
     for ts in _SWITCH_TIMES:
         if ts >= N * dt:
             continue
         first = t < ts
-        a = np.repeat(consts[:, None, :], consts.shape[0], axis=0)  # first phase
-        b = np.tile(consts[:, None, :], (consts.shape[0], 1, 1))  # second phase
+        a = np.repeat(base[:, None, :], base.shape[0], axis=0)  # first phase
+        b = np.tile(base[:, None, :], (base.shape[0], 1, 1))  # second phase
         phases.append(np.where(first[None, :, None], a, b))
     if phases:
         yield np.concatenate(phases, axis=0)
@@ -496,18 +676,18 @@ def _candidate_groups(
 
 
 def _refine(prob: _Problem, U0: np.ndarray, segment_s: float, max_iter: int) -> tuple[np.ndarray, int]:
-    """L-BFGS-B on the segment inputs from ``U0`` (N, m); returns the best sequence found and the evaluations."""
+    """L-BFGS-B on the segment commands from ``U0`` (N, mc); returns the best sequence found and the evaluations."""
     from scipy.optimize import minimize
 
-    model, N = prob.model, prob.N
+    N = prob.N
     seg = _segments(N, prob.dt, segment_s)
-    S, m = int(seg[-1]) + 1, model.m
+    S, m = int(seg[-1]) + 1, prob.mc
     # segment values of U0: its value at each segment's first period
     first = np.searchsorted(seg, np.arange(S))
     z0 = U0[first].reshape(-1)
-    scale = (model.u_max - model.u_min).astype(float)
-    lo = np.tile(model.u_min, S)
-    hi = np.tile(model.u_max, S)
+    scale = (prob.cmd_hi - prob.cmd_lo).astype(float)
+    lo = np.tile(prob.cmd_lo, S)
+    hi = np.tile(prob.cmd_hi, S)
     eps = 1e-4 * np.tile(scale, S)
     evals = 0
 
@@ -523,7 +703,7 @@ def _refine(prob: _Problem, U0: np.ndarray, segment_s: float, max_iter: int) -> 
         step = np.where(z + eps <= hi, eps, -eps)
         Z[1:] += np.diag(step)
         U = Z.reshape(-1, S, m)[:, seg, :]
-        clear, _, _, _ = prob.rollout(U)
+        _, clear, _, _, _ = prob.rollout(U)
         evals += U.shape[0]
         f = softmin_neg(clear)
         return float(f[0]), (f[1:] - f[0]) / step
@@ -542,13 +722,14 @@ def decide(
     segment_s: float = 0.5,
     n_refine: int = 2,
     max_iter: int = 30,
-    control_dt: float = CONTROL_DT,
-    substeps: int = SUBSTEPS,
+    control_dt: float | None = None,
+    substeps: int | None = None,
     rng: np.random.Generator | None = None,
 ) -> OracleVerdict:
     """Decide one encounter (see :func:`avoidable` for the parameters)."""
     mdl = _check_model(model)
     enc = Encounter.of(encounter, mdl)
+    control_dt, substeps = _timing(mdl, control_dt, substeps)
     rng = np.random.default_rng(0) if rng is None else rng
     prob = _Problem(mdl, enc, limits, control_dt, substeps)
     start = prob._clearance(enc.x0[None], 0.0)[0]
@@ -560,15 +741,15 @@ def decide(
 
     evals = 0
     pool_u, pool_c = [], []
-    for U in _candidate_groups(mdl, prob.N, control_dt, segment_s, n_random, rng):
-        clear, applied, speed, X = prob.rollout(U, keep=limits)
+    for U in _candidate_groups(prob, segment_s, n_random, rng):
+        cmin, _, applied, speed, ok = prob.rollout(U, prune=True)
         evals += U.shape[0]
-        cert = prob.certified(clear, speed, X)
+        cert = prob.certified(cmin, speed, ok)
         best = int(np.argmax(cert))
         if cert[best] > 0.0:
             return OracleVerdict("avoidable", "candidate", float(cert[best]), witness=applied[best], evaluations=evals)
         pool_u.append(U)
-        pool_c.append(clear.min(axis=1))
+        pool_c.append(cmin)
     U = np.concatenate(pool_u)
     sampled = np.concatenate(pool_c)
     best_sampled = float(sampled.max())
@@ -576,10 +757,10 @@ def decide(
     for i in np.argsort(-sampled, kind="stable")[: max(0, int(n_refine))]:
         Ur, n_ev = _refine(prob, U[i], refine_s, max_iter)
         evals += n_ev
-        c, a, s, Xr = prob.rollout(Ur[None], keep=limits)
+        c, _, a, s, okr = prob.rollout(Ur[None])
         evals += 1
-        cr = prob.certified(c, s, Xr)[0]
-        best_sampled = max(best_sampled, float(c.min()))
+        cr = prob.certified(c, s, okr)[0]
+        best_sampled = max(best_sampled, float(c[0]))
         if cr > 0.0:
             return OracleVerdict("avoidable", "refined", float(cr), witness=a[0], evaluations=evals)
     return OracleVerdict("unknown", "no witness and no certificate found", best_sampled, evaluations=evals)
@@ -600,8 +781,8 @@ def avoidable(
     segment_s: float = 0.5,
     n_refine: int = 2,
     max_iter: int = 30,
-    control_dt: float = CONTROL_DT,
-    substeps: int = SUBSTEPS,
+    control_dt: float | None = None,
+    substeps: int | None = None,
     seed: int = 0,
     n_jobs: int = 1,
 ) -> OracleResult:
@@ -623,8 +804,9 @@ def avoidable(
         (rounded to whole control periods).
     n_refine, max_iter : int
         Candidates refined by L-BFGS-B when none is a witness, and its iterations.
-    control_dt, substeps : float, int
-        Control period ``T_c`` (s) and RK4 steps per period (the study's by default).
+    control_dt, substeps : float, int, optional
+        Control period ``T_c`` (s) and RK4 steps per period; by default
+        :data:`CONTROL_DT` and :data:`SUBSTEPS` (0.02 s and 1 for the quadrotor).
     seed : int
         Encounter ``i`` draws its candidates from child ``i`` of ``SeedSequence(seed)``.
     n_jobs : int
@@ -645,8 +827,8 @@ def avoidable(
         segment_s=positive(segment_s, "avoidable segment_s"),
         n_refine=integer_at_least(n_refine, 0, "avoidable n_refine"),
         max_iter=integer_at_least(max_iter, 1, "avoidable max_iter"),
-        control_dt=positive(control_dt, "avoidable control_dt"),
-        substeps=integer_at_least(substeps, 1, "avoidable substeps"),
+        control_dt=None if control_dt is None else positive(control_dt, "avoidable control_dt"),
+        substeps=None if substeps is None else integer_at_least(substeps, 1, "avoidable substeps"),
     )
     jobs = [(mdl, e, seed, i, options) for i, e in enumerate(encs)]
     if n_jobs == 1 or len(jobs) <= 1:
@@ -709,10 +891,29 @@ def known_answer_encounters(models: Sequence[str] = SUPPORTED_MODELS) -> list[Kn
       face advances ``1.5 t - 1``: unavoidable (caught by ``t = 2`` s at the
       latest).  Without limits, full acceleration away keeps the gap at
       ``1 + a^max t^2 / 2 - 1.5 t >= 1 - 1.5^2 / (2 a^max) = 0.44`` m: avoidable.
+    * quadrotor (hovering level at 1 m height unless said): ``far static``,
+      ``passing`` and ``brake for a crossing`` (cruising at ``v_max``: a
+      horizontal deceleration of 4.5 m/s^2, a tilt of 0.43 rad, stops within
+      0.25 m, 0.1 s of attitude lag included, of a line 1.1 m away) avoidable;
+      ``dodge a head-on obstacle`` (0.3 m sphere closing at 0.5 m/s from 3 m:
+      climbing 0.5 m at 0.5 m/s takes 1 s of its 5 s) avoidable; ``engulf, speed
+      limit`` (a 1.5 m sphere at 6 m/s through the start from 4 m: at ``t = 2/3`` s
+      ``|p - p_0| <= v_max t + 2 l = 0.77`` m) and ``engulf at 30 m/s`` (from 3 m, no
+      limits: at ``t = 0.1`` s the reach is ``(g + a_T) t^2 / 2 + 2 l = 0.26`` m)
+      unavoidable; ``wall 3 cm ahead at 3 m/s`` (no limits: the thrust gives at most
+      ``a_T = 22`` m/s^2 of deceleration, so the centre of mass advances
+      ``v^2 / (2 a_T) = 0.20`` m, the reference point at least 0.15 m) unavoidable;
+      ``chasing wall`` (the point masses' wall at 1.5 m/s from 1 m behind):
+      unavoidable with ``|p_dot| <= 1`` m/s, avoidable without (tilting 0.6 rad
+      takes under 0.1 s at the rotors' 300 rad/s^2 and then ``g tan 0.6 = 6.7`` m/s^2
+      reaches 1.5 m/s within 0.25 s: the wall gains at most 0.5 m of its 1 m).
     """
     out: list[KnownEncounter] = []
     for name in models:
         mdl = _check_model(name)
+        if mdl.name == "quadrotor":
+            out.extend(_quadrotor_known(mdl))
+            continue
         d = mdl.dim
         z = np.zeros(d)
 
@@ -759,6 +960,47 @@ def known_answer_encounters(models: Sequence[str] = SUPPORTED_MODELS) -> list[Kn
             out.append(KnownEncounter(name, chase, "unavoidable", "chasing wall, speed limit", True))
             out.append(KnownEncounter(name, chase, "avoidable", "chasing wall, no limit", False))
     return out
+
+
+def _quadrotor_known(mdl: Model) -> list[KnownEncounter]:
+    """The quadrotor's known-answer encounters (:func:`known_answer_encounters`), at 1 m height, level, yaw 0."""
+    name = mdl.name
+    R, l = mdl.default_radius, mdl.params.l
+    a_t = _quad_accel(mdl)[0]
+
+    def state(v: float = 0.0) -> np.ndarray:
+        x = np.zeros(12)
+        x[2], x[3] = 1.0, v
+        return x
+
+    def one(c: Sequence[float], v: Sequence[float], r: float, T: float, x0: np.ndarray) -> Encounter:
+        return Encounter(x0, np.array([c], dtype=float), np.array([v], dtype=float), np.array([r]), T)
+
+    big = 1000.0
+    v_fast = 3.0
+    # wall at 0.03 m ahead of the reference point at 3 m/s, no limits: x_com(t) >= v t - a_T t^2 / 2 reaches
+    # v^2 / (2 a_T) = 0.20 m at t = v / a_T, the reference point is within l of the centre of mass in x: past 0.03 m
+    gap = 0.03
+    wall = one([l + gap + R + big, 0.0, 1.0 + l], [0.0, 0.0, 0.0], big, 2.0, state(v_fast))
+    assert v_fast**2 / (2 * a_t) - l > gap
+    chase = one([-(big + R + 1.0), 0.0, 1.0], [1.5, 0.0, 0.0], big, 10.0, state())
+    return [
+        KnownEncounter(name, one([0.0, 2.0, 1.0], [0.0, 0.0, 0.0], 0.4, 10.0, state()), "avoidable", "far static",
+                       True),
+        KnownEncounter(name, one([3.0, -6.0, 1.0], [0.0, 1.0, 0.0], 0.3, 12.0, state()), "avoidable", "passing",
+                       True),
+        KnownEncounter(name, one([1.5, -4.0, 1.0], [0.0, 1.0, 0.0], 0.3, 12.0, state(mdl.params.v_max)), "avoidable",
+                       "brake for a crossing", True),
+        KnownEncounter(name, one([3.0, 0.0, 1.0], [-0.5, 0.0, 0.0], 0.3, 10.0, state()), "avoidable",
+                       "dodge a head-on obstacle", True),
+        KnownEncounter(name, one([-4.0, 0.0, 1.0], [6.0, 0.0, 0.0], 1.5, 3.0, state()), "unavoidable",
+                       "engulf, speed limit", True),
+        KnownEncounter(name, one([-3.0, 0.0, 1.0], [30.0, 0.0, 0.0], 1.5, 1.0, state()), "unavoidable",
+                       "engulf at 30 m/s", False),
+        KnownEncounter(name, wall, "unavoidable", "wall 3 cm ahead at 3 m/s", False),
+        KnownEncounter(name, chase, "unavoidable", "chasing wall, speed limit", True),
+        KnownEncounter(name, chase, "avoidable", "chasing wall, no limit", False),
+    ]
 
 
 def oracle_error_rate(
