@@ -197,3 +197,82 @@ def test_quadrotor_reachable_balls_contain_random_flights(limits):
             x = hold(mdl.plant().dynamics, x, mdl.u_max, dt / sub, 1)
             assert np.linalg.norm(mdl.position(x) - ctr[k]) <= rad[k] + 1e-9
         assert np.linalg.norm(mdl.position(x) - ctr[-1]) >= rad[-1] - 2 * mdl.params.l - 1e-6  # on the edge
+
+
+@pytest.mark.parametrize("model", ["unicycle", "point2d", "bicycle"])
+@pytest.mark.parametrize("limits", [True, False])
+def test_reachable_support_contains_random_trajectories(model, limits):
+    """The support polygon (heading-aware for the unicycle) holds every simulated admissible trajectory."""
+    from c3bf.study.oracle import _govern, _polygon_vertices, reachable_sets, reachable_support
+
+    mdl = make_model(model)
+    rng = np.random.default_rng(5)
+    B, N, dt, sub = 128, 60, 0.05, 4
+    x0 = np.zeros(mdl.n)
+    if model == "point2d":
+        x0[2] = 0.6
+    else:
+        x0[2], x0[3] = 0.7, 0.5 * mdl.limit_values()["v_max"]
+    if model == "unicycle":
+        x0[4] = 1.0
+    t = np.arange(N * sub + 1) * dt / sub
+    nrm, h = reachable_support(mdl, x0, t, limits=limits)
+    x = np.repeat(x0[None], B, axis=0)
+    p0 = mdl.position(x0)
+    ext = np.where(rng.random((B, N // 4 + 1, mdl.m)) < 0.5, mdl.u_min, mdl.u_max)
+    k = 0
+    for i in range(N):
+        u = _govern(mdl, x, ext[:, i // 4], dt, limits)
+        for _ in range(sub):
+            x = hold(mdl.plant().dynamics, x, u, dt / sub, 1)
+            k += 1
+            assert np.all((mdl.position(x) - p0) @ nrm.T <= h[k] + 1e-9)
+    if model == "unicycle":  # the heading makes it much tighter than the disc
+        rho = reachable_sets(mdl, x0, t, limits=limits)[0]
+        V = _polygon_vertices(nrm, h[80:81])[0]
+        area = 0.5 * abs(np.sum(V[:, 0] * np.roll(V[:, 1], -1) - np.roll(V[:, 0], -1) * V[:, 1]))
+        assert area < 0.6 * np.pi * rho[80] ** 2  # 0.43 of it at 1 s
+
+
+def test_sweep_sets_hold_every_survivor():
+    """Random admissible unicycle trajectories in a crowd: at every step of the sweep, each one that has not
+    collided yet lies in a cell of the propagated set; all have collided by the certificate's time."""
+    from c3bf.study.claims_tasks import _samples
+    from c3bf.study.oracle import _govern, _sweep
+
+    mdl = make_model("unicycle")
+    enc = Encounter.of(_samples("unicycle", 0, [9])[0], mdl)
+    trace = []
+    t_cert = _sweep(mdl, enc, True, None, 3.0, trace)
+    assert t_cert is not None and trace
+    rng = np.random.default_rng(1)
+    B, dt, sub = 300, 0.05, 5
+    h = dt / sub
+    N = int(np.ceil(t_cert / dt)) + 1
+    ext = np.where(rng.random((B, N // 5 + 1, 2)) < 0.5, mdl.u_min, mdl.u_max)
+    uni = mdl.u_min + (mdl.u_max - mdl.u_min) * rng.random((B, N // 5 + 1, 2))
+    U = np.where(rng.random((B, 1, 1)) < 0.5, ext, uni)
+    x = np.repeat(enc.x0[None], B, axis=0)
+    alive = np.ones(B, dtype=bool)
+    rt = enc.radii + mdl.default_radius
+    s_max = mdl.limit_values()["v_max"] + mdl.params.l * mdl.limit_values()["omega_max"]  # |p_dot| bound
+    checked = 0
+    k = 0
+    j = 0  # next sweep step
+    for i in range(N):
+        u = _govern(mdl, x, U[:, i // 5], dt, True)
+        for _ in range(sub):
+            x = hold(mdl.plant().dynamics, x, u, h, 1)
+            k += 1
+            p = mdl.position(x)
+            c = enc.centers + k * h * enc.velocities
+            alive &= (np.linalg.norm(p[:, None] - c[None], axis=-1) - rt).min(axis=1) > 0
+            while j < len(trace) and trace[j][0] <= k * h + 1e-12:
+                tk, C, delta = trace[j]
+                j += 1
+                if alive.any():  # alive now, so alive at tk too, and within s_max (k h - tk) of where it was
+                    assert len(C)
+                    d = np.linalg.norm(p[alive][:, None] - C[None], axis=-1).min(axis=1)
+                    assert np.all(d <= delta + s_max * (k * h - tk) + 1e-9)
+                    checked += int(alive.sum())
+    assert checked >= B and not alive.any()

@@ -118,7 +118,10 @@ __all__ = [
     "avoidable",
     "decide",
     "reachability_certificate",
+    "sweep_certificate",
     "reachable_sets",
+    "reachable_balls",
+    "reachable_support",
     "known_answer_encounters",
     "oracle_error_rate",
 ]
@@ -501,6 +504,108 @@ def reachable_balls(model: str | Model, x0: Any, t: Any, *, limits: bool = True)
     return balls
 
 
+def _cos_range(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Largest and smallest ``cos`` over the angle intervals ``[a, b]`` (elementwise, ``a <= b``)."""
+    two_pi = 2.0 * math.pi
+    cmax = np.where(np.ceil(a / two_pi) <= np.floor(b / two_pi), 1.0, np.maximum(np.cos(a), np.cos(b)))
+    cmin = np.where(np.ceil((a - math.pi) / two_pi) <= np.floor((b - math.pi) / two_pi), -1.0,
+                    np.minimum(np.cos(a), np.cos(b)))
+    wide = (b - a) >= two_pi
+    return np.where(wide, 1.0, cmax), np.where(wide, -1.0, cmin)
+
+
+def _rate_bounds(x0: float, rate: float, lo: float, hi: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of an integrator state ``s_dot = u``, ``|u| <= rate``, kept in ``[lo, hi]`` (or where it started)."""
+    return (np.maximum(x0 - rate * t, min(lo, x0)), np.minimum(x0 + rate * t, max(hi, x0)))
+
+
+def reachable_support(
+    model: str | Model, x0: Any, t: Any, *, limits: bool = True, n_dirs: int = 32
+) -> tuple[np.ndarray, np.ndarray]:
+    """Support values of an outer bound of the reachable positions of a planar model (2D models only).
+
+    For the unit directions ``n_i = (cos phi_i, sin phi_i)``, ``phi_i = 2 pi i / M``,
+    returns ``h[k, i] >= sup n_i . (p(t_k) - p(0))`` over every admissible input
+    sequence: the smallest of
+
+    * ``rho(t)`` of :func:`reachable_sets` (its disc);
+    * point masses: the box's support ``n . (mid - p_0) + |n| . half``;
+    * unicycle (heading and speed limits used): with ``v`` in
+      ``[v_lo(t), v_hi(t)]`` (``|v_dot| <= a^max``, kept in ``[-v_rev, v_max]``),
+      ``omega`` in ``[w_lo(t), w_hi(t)]`` likewise and
+      ``theta - theta_0 in [int w_lo, int w_hi]``, the axle ``c`` obeys
+      ``n . c_dot = v cos(theta - phi)``, so on each grid interval
+      ``[t_k, t_{k+1}]``
+
+      .. math:: n \\cdot (c(t_{k+1}) - c(t_k)) \\le (t_{k+1} - t_k)
+                \\max_{v \\in V_k,\\ \\theta \\in \\Theta_k} v \\cos(\\theta - \\phi),
+
+      with ``V_k = [v_lo(t_{k+1}), v_hi(t_{k+1})]`` (``v_lo`` falls, ``v_hi`` rises) and
+      ``Theta_k`` the hull of the heading bounds at both ends (``int w_lo`` is
+      concave and ``int w_hi`` convex, so their extremes over the interval are at
+      its ends; the integrals are bounded by right Riemann sums, below and above).
+      The maximum of a bilinear ``v cos`` over the box ``V_k x cos(Theta_k)`` is at
+      a corner.  The reference point ``p = c + l (cos theta, sin theta)`` adds
+      ``l (max_{theta in Theta(t)} cos(theta - phi) - cos(theta_0 - phi))``.
+
+    A convex set with support values ``h_i`` lies in the polygon of the vertices
+    ``v_i`` where the lines ``n_i . v = h_i`` and ``n_{i+1} . v = h_{i+1}`` meet
+    (for ``M >= 3``), so ``|p - o| <= max_i |p_0 + v_i - o|`` for every reachable ``p``
+    (used by :func:`reachability_certificate`).
+
+    Returns
+    -------
+    normals : ndarray, shape (M, 2)
+    h : ndarray, shape (T, M)
+    """
+    mdl = _check_model(model)
+    if mdl.dim != 2:
+        raise C3BFInputError(f"reachable_support: expected a planar model, got {mdl.name!r} (dimension {mdl.dim})")
+    x0 = finite_vector(x0, "reachable_support x0", mdl.n)
+    t = np.asarray(t, dtype=float).reshape(-1)
+    M = integer_at_least(n_dirs, 3, "reachable_support n_dirs")
+    phi = 2.0 * math.pi * np.arange(M) / M
+    nrm = np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    rho, mid, half = reachable_sets(mdl, x0, t, limits=limits)
+    h = np.repeat(rho[:, None], M, axis=1)
+    if mid is not None:
+        p0 = x0[:2]
+        h = np.minimum(h, (mid - p0[None]) @ nrm.T + half @ np.abs(nrm).T)
+    if mdl.name == "unicycle" and t.size > 1:
+        q = mdl.limit_values()
+        big = math.inf
+        v_lim = (-q["v_rev"], q["v_max"]) if limits else (-big, big)
+        w_lim = (-q["omega_max"], q["omega_max"]) if limits else (-big, big)
+        a_max = float(max(abs(mdl.u_min[0]), abs(mdl.u_max[0])))
+        al_max = float(max(abs(mdl.u_min[1]), abs(mdl.u_max[1])))
+        v_lo, v_hi = _rate_bounds(float(x0[3]), a_max, *v_lim, t)
+        w_lo, w_hi = _rate_bounds(float(x0[4]), al_max, *w_lim, t)
+        dt = np.diff(t)
+        th_lo = np.concatenate([[0.0], np.cumsum(dt * w_lo[1:])])  # <= int w_lo (w_lo non-increasing)
+        th_hi = np.concatenate([[0.0], np.cumsum(dt * w_hi[1:])])  # >= int w_hi (w_hi non-decreasing)
+        rel = float(x0[2]) - phi  # theta_0 - phi_i, (M,)
+        a_k = rel[None] + np.minimum(th_lo[:-1], th_lo[1:])[:, None]
+        b_k = rel[None] + np.maximum(th_hi[:-1], th_hi[1:])[:, None]
+        cmax, cmin = _cos_range(a_k, b_k)  # (T-1, M)
+        vl, vh = v_lo[1:, None], v_hi[1:, None]
+        rate = np.maximum(np.maximum(vh * cmax, vl * cmax), np.maximum(vh * cmin, vl * cmin))
+        h_axle = np.concatenate([np.zeros((1, M)), np.cumsum(dt[:, None] * rate, axis=0)])
+        cmax_t, _ = _cos_range(rel[None] + th_lo[:, None], rel[None] + th_hi[:, None])
+        l = mdl.params.l
+        h = np.minimum(h, h_axle + l * (cmax_t - np.cos(rel)[None]))
+    return nrm, h
+
+
+def _polygon_vertices(nrm: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Vertices (T, M, 2) where the lines ``n_i . v = h_i`` and ``n_{i+1} . v = h_{i+1}`` meet."""
+    n1, n2 = nrm, np.roll(nrm, -1, axis=0)
+    h1, h2 = h, np.roll(h, -1, axis=1)
+    det = n1[:, 0] * n2[:, 1] - n1[:, 1] * n2[:, 0]  # sin of the angle step, > 0
+    vx = (h1 * n2[None, :, 1] - h2 * n1[None, :, 1]) / det[None]
+    vy = (n1[None, :, 0] * h2 - n2[None, :, 0] * h1) / det[None]
+    return np.stack([vx, vy], axis=-1)
+
+
 def reachability_certificate(
     model: str | Model, encounter: Any, *, limits: bool = True, n_times: int = 400
 ) -> float | None:
@@ -530,8 +635,102 @@ def reachability_certificate(
         corners = mid[:, None, :] + signs[None] * half[:, None, :]  # (T, 2^d, d)
         cd = np.linalg.norm(corners[:, :, None, :] - ctr[:, None, :, :], axis=-1)  # (T, 2^d, K)
         inside |= (cd <= rt[None, None, :]).all(axis=1).any(axis=1)
+    if mdl.dim == 2:
+        nrm, h = reachable_support(mdl, enc.x0, t, limits=limits)
+        verts = np.asarray(mdl.position(enc.x0), dtype=float)[None, None] + _polygon_vertices(nrm, h)  # (T, M, 2)
+        vd = np.linalg.norm(verts[:, :, None, :] - ctr[:, None, :, :], axis=-1)  # (T, M, K)
+        inside |= (vd.max(axis=1) <= rt[None]).any(axis=1)
     hit = np.flatnonzero(inside)
     return float(t[hit[0]]) if hit.size else None
+
+
+def sweep_certificate(
+    model: str | Model, encounter: Any, *, limits: bool = True, cell: float | None = None, window: float = 3.0
+) -> float | None:
+    """A time by which every admissible input sequence has collided with *some* obstacle, or None (2D models).
+
+    Propagates an outer bound of the positions of the trajectories that have not
+    collided yet, on a grid of cells of side ``cell`` (half-diagonal ``delta``)
+    centred on ``p_0``, at times ``t_k``:
+
+    * ``S_0`` is the cell of ``p_0``;
+    * over ``[t_k, t_{k+1}]`` the reference point moves at most
+      ``rho(t_{k+1}) - rho(t_k)`` (:func:`reachable_sets`, ``s`` non-decreasing), so a
+      survivor at ``t_{k+1}`` lies in a cell whose centre is within
+      ``rho(t_{k+1}) - rho(t_k) + 2 delta`` of a centre of ``S_k`` (a point is within
+      ``delta`` of its cell's centre);
+    * it also lies in the polygon of :func:`reachable_support` at ``t_{k+1}``, so its
+      cell's centre satisfies every ``n_i . (c - p_0) <= h_i + delta``;
+    * a cell whose centre lies ``delta`` or more inside an obstacle at ``t_{k+1}``
+      is wholly inside it: no survivor is there.
+
+    ``S_{k+1}`` keeps the cells passing all three tests.  If it is empty, every
+    admissible sequence has collided by ``t_{k+1}``.  The propagation gives up
+    (None) when ``S_k`` reaches the edge of the ``window`` (m, half-width), after
+    the last time an obstacle is within the window, or at the horizon.
+    """
+    mdl = _check_model(model)
+    if mdl.dim != 2:
+        raise C3BFInputError(f"sweep_certificate: expected a planar model, got {mdl.name!r}")
+    enc = Encounter.of(encounter, mdl)
+    if enc.radii.shape[0] == 0:
+        return None
+    return _sweep(mdl, enc, limits, cell, window, None)
+
+
+def _sweep(mdl: Model, enc: Encounter, limits: bool, cell: float | None, window: float,
+           trace: list | None) -> float | None:
+    """:func:`sweep_certificate`'s propagation; ``trace`` (a list) receives ``(t_k, cell centres (n, 2), delta)``."""
+    from scipy.ndimage import distance_transform_edt
+
+    rt = enc.radii + mdl.default_radius
+    dc = float(cell) if cell is not None else min(0.02, float(rt.min()) / 8.0)
+    dc = positive(dc, "sweep_certificate cell")
+    delta = dc / math.sqrt(2.0)
+    p0 = np.asarray(mdl.position(enc.x0), dtype=float)
+    # time grid: about four cells of motion per step at the largest speed
+    T = enc.horizon_s
+    fine = np.linspace(0.0, T, 4001)
+    rho_f = reachable_sets(mdl, enc.x0, fine, limits=limits)[0]
+    s_max = max(float(np.max(np.diff(rho_f) / np.diff(fine))), 1e-6)
+    n_steps = int(min(4000, max(8, math.ceil(T * s_max / (4.0 * dc)))))
+    t = np.linspace(0.0, T, n_steps + 1)
+    rho = reachable_sets(mdl, enc.x0, t, limits=limits)[0]
+    nrm, h = reachable_support(mdl, enc.x0, t, limits=limits)
+    W = int(math.ceil(min(window, float(rho[-1]) + 2 * dc) / dc))
+    n = 2 * W + 1
+    # last time any obstacle comes within the window (plus its radius), on the grid
+    ctr = enc.centers[None] + t[:, None, None] * enc.velocities[None]  # (T, K, 2)
+    near = (np.abs(ctr - p0[None, None]).max(axis=-1) <= (W + 1) * dc + rt[None]).any(axis=1)
+    if not near.any():
+        return None
+    k_last = int(np.flatnonzero(near)[-1])
+    S = np.zeros((n, n), dtype=bool)
+    S[W, W] = True
+    lo_i, hi_i, lo_j, hi_j = W, W, W, W  # bounding box of S (inclusive)
+    for k in range(min(k_last, n_steps)):
+        r = (rho[k + 1] - rho[k] + 2.0 * delta) / dc  # dilation radius, cells
+        g = int(math.ceil(r)) + 1
+        a0, a1, b0, b1 = lo_i - g, hi_i + g, lo_j - g, hi_j + g
+        if a0 < 0 or b0 < 0 or a1 >= n or b1 >= n:
+            return None
+        sub = S[a0:a1 + 1, b0:b1 + 1]
+        new = distance_transform_edt(~sub) <= r
+        ii, jj = np.meshgrid(np.arange(a0, a1 + 1) - W, np.arange(b0, b1 + 1) - W, indexing="ij")
+        rel = np.stack([ii * dc, jj * dc], axis=-1)  # cell centres - p0, (ni, nj, 2)
+        new &= (rel @ nrm.T <= h[k + 1][None, None] + delta).all(axis=-1)
+        dist = np.linalg.norm(rel[:, :, None, :] + (p0 - ctr[k + 1])[None, None], axis=-1)  # (ni, nj, K)
+        new &= ~(dist <= (rt - delta)[None, None]).any(axis=-1)
+        S[a0:a1 + 1, b0:b1 + 1] = new
+        idx = np.argwhere(new)
+        if trace is not None:
+            trace.append((float(t[k + 1]), p0[None] + rel[new], delta))
+        if idx.size == 0:
+            return float(t[k + 1])
+        lo_i, lo_j = idx.min(axis=0) + (a0, b0)
+        hi_i, hi_j = idx.max(axis=0) + (a0, b0)
+        # cells of S outside the sub-window are unchanged (they were empty: the sub-window holds S's box)
+    return None
 
 
 # --------------------------------------------------------------------------- simulation
@@ -753,6 +952,10 @@ def decide(
     U = np.concatenate(pool_u)
     sampled = np.concatenate(pool_c)
     best_sampled = float(sampled.max())
+    if mdl.dim == 2:
+        t_sweep = sweep_certificate(mdl, enc, limits=limits)
+        if t_sweep is not None:
+            return OracleVerdict("unavoidable", "sweep", best_sampled, certificate_time=t_sweep, evaluations=evals)
     refine_s = max(segment_s, enc.horizon_s / _MAX_REFINE_SEGMENTS)
     for i in np.argsort(-sampled, kind="stable")[: max(0, int(n_refine))]:
         Ur, n_ev = _refine(prob, U[i], refine_s, max_iter)
