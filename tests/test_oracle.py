@@ -243,7 +243,7 @@ def test_sweep_sets_hold_every_survivor():
     mdl = make_model("unicycle")
     enc = Encounter.of(_samples("unicycle", 0, [9])[0], mdl)
     trace = []
-    t_cert = _sweep(mdl, enc, True, None, 3.0, trace)
+    t_cert, _ = _sweep(mdl, enc, True, 0.02, 3.0, trace)
     assert t_cert is not None and trace
     rng = np.random.default_rng(1)
     B, dt, sub = 300, 0.05, 5

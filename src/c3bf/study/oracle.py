@@ -71,9 +71,25 @@ position the robot can reach lies inside one obstacle:
   with limits, by the limit), so ``p(t)`` lies in the disc of radius
   ``rho(t) = int_0^t s`` about ``p_0``.
 
-The test ``||centre(t) - c_j(t)|| + rho(t) <= r_j + R`` is checked on a grid of
-``t``; one hit proves that every admissible sequence collides.  An encounter
-that starts in overlap is unavoidable at ``t = 0``.
+* planar models, tighter: the support values ``h_i(t)`` of the reachable positions
+  in 32 directions (:func:`reachable_support`): the disc's, the point masses'
+  box's and, for the unicycle, a bound that uses the heading (``theta`` can
+  only have turned by ``int omega``, and the axle moves along it at a speed in
+  ``[v_lo(t), v_hi(t)]``): early on the unicycle's reachable set is a thin
+  sliver along its heading, not a disc; the polygon of the support lines is
+  inside an obstacle when its vertices are.
+
+The test ``||centre(t) - c_j(t)|| + rho(t) <= r_j + R`` (a ball), the corners'
+(a box) and the vertices' (the polygon) are checked on a grid of ``t``; one hit
+proves that every admissible sequence collides.  An encounter that starts in
+overlap is unavoidable at ``t = 0``.
+
+*Sweep* (planar models; run only when the candidates found no witness): a crowd
+can be unavoidable although no one obstacle ever holds the reachable set.
+:func:`sweep_certificate` propagates, on a grid of cells, an outer bound of the
+positions of the trajectories that have not collided yet (dilated by the speed
+bound, cut by the support polygon, minus the cells wholly inside an obstacle);
+when it empties, every admissible sequence has collided.
 
 ``unknown``: neither a witness nor a certificate was found.
 
@@ -85,7 +101,10 @@ Search
    sequences on segments of ``segment_s`` (inputs at the bounds or uniform in
    the box).  Any candidate whose certified clearance is positive is a witness.
    The groups run cheapest first and the search stops at the first witness.
-2. *Refinement* of the best ``n_refine`` candidates (largest minimum clearance):
+   Candidates that can no longer be witnesses (a sampled clearance <= 0, a
+   limit broken) stop being simulated.
+2. *Sweep* certificate (above), planar models.
+3. *Refinement* of the best ``n_refine`` candidates (largest minimum clearance):
    L-BFGS-B (``scipy.optimize``) on the inputs of at most 16 segments (of
    ``max(segment_s, T / 16)``), inside the input box,
    maximising the soft minimum of the sampled clearances
@@ -644,8 +663,22 @@ def reachability_certificate(
     return float(t[hit[0]]) if hit.size else None
 
 
+def _has_free_cell(rel: np.ndarray, dist: np.ndarray, ctr: np.ndarray, rt: np.ndarray, grow: np.ndarray,
+                   margin: float, n_try: int = 8) -> bool:
+    """Whether one of the ``n_try`` cells farthest from the obstacles (centres ``rel`` (n, 2), distances ``dist``
+    (n, K)) keeps its reach disc (radius ``grow`` (T,) + ``margin``) clear of every obstacle at the future times
+    (centres ``ctr`` (T, K, 2) relative to the same origin): then that cell's survivors are never all removed."""
+    if rel.shape[0] == 0 or ctr.shape[0] == 0:
+        return False
+    score = (dist - rt[None]).min(axis=1)
+    pick = np.argsort(-score)[:n_try]
+    d = np.linalg.norm(rel[pick][:, None, None, :] - ctr[None], axis=-1) - rt[None, None]  # (n_try, T, K)
+    return bool(((d.min(axis=2) - grow[None] - margin) > 0.0).all(axis=1).any())
+
+
 def sweep_certificate(
-    model: str | Model, encounter: Any, *, limits: bool = True, cell: float | None = None, window: float = 3.0
+    model: str | Model, encounter: Any, *, limits: bool = True, cell: float | None = None,
+    window: Sequence[float] = (3.0, 8.0),
 ) -> float | None:
     """A time by which every admissible input sequence has collided with *some* obstacle, or None (2D models).
 
@@ -666,8 +699,13 @@ def sweep_certificate(
 
     ``S_{k+1}`` keeps the cells passing all three tests.  If it is empty, every
     admissible sequence has collided by ``t_{k+1}``.  The propagation gives up
-    (None) when ``S_k`` reaches the edge of the ``window`` (m, half-width), after
-    the last time an obstacle is within the window, or at the horizon.
+    (None) when ``S_k`` reaches the edge of the window, after the last time an
+    obstacle is within the window, or at the horizon.  The grid is tried for
+    each half-width of ``window`` (m) in turn, the next only when the last reached
+    its edge: the first with cells of ``min(0.02, min_j (r_j + R) / 8)`` m (or
+    ``cell``), each further one with at most 401 x 401 cells; a time step moves
+    the reference point at most six cells, and it and any obstacle together at most
+    half the smallest ``r_j + R``.
     """
     mdl = _check_model(model)
     if mdl.dim != 2:
@@ -675,25 +713,36 @@ def sweep_certificate(
     enc = Encounter.of(encounter, mdl)
     if enc.radii.shape[0] == 0:
         return None
-    return _sweep(mdl, enc, limits, cell, window, None)
+    rt = enc.radii + mdl.default_radius
+    dc = positive(cell, "sweep_certificate cell") if cell is not None else min(0.02, float(rt.min()) / 8.0)
+    for i, w in enumerate(window):
+        w = positive(w, "sweep_certificate window")
+        t_hit, edge = _sweep(mdl, enc, limits, dc if i == 0 else max(dc, w / 200.0), w, None)
+        if t_hit is not None or not edge:
+            return t_hit
+    return None
 
 
-def _sweep(mdl: Model, enc: Encounter, limits: bool, cell: float | None, window: float,
-           trace: list | None) -> float | None:
-    """:func:`sweep_certificate`'s propagation; ``trace`` (a list) receives ``(t_k, cell centres (n, 2), delta)``."""
+def _sweep(mdl: Model, enc: Encounter, limits: bool, dc: float, window: float,
+           trace: list | None) -> tuple[float | None, bool]:
+    """:func:`sweep_certificate`'s propagation on one grid: (time or None, whether it gave up at the window's edge).
+
+    ``trace`` (a list) receives ``(t_k, cell centres (n, 2), delta)`` of every step.
+    """
     from scipy.ndimage import distance_transform_edt
 
     rt = enc.radii + mdl.default_radius
-    dc = float(cell) if cell is not None else min(0.02, float(rt.min()) / 8.0)
-    dc = positive(dc, "sweep_certificate cell")
     delta = dc / math.sqrt(2.0)
     p0 = np.asarray(mdl.position(enc.x0), dtype=float)
-    # time grid: about four cells of motion per step at the largest speed
+    # time grid: at most six cells of motion per step at the largest speed, and the robot and an obstacle
+    # together move at most half the thinnest obstacle's radius (else survivors tunnel through it)
     T = enc.horizon_s
     fine = np.linspace(0.0, T, 4001)
     rho_f = reachable_sets(mdl, enc.x0, fine, limits=limits)[0]
     s_max = max(float(np.max(np.diff(rho_f) / np.diff(fine))), 1e-6)
-    n_steps = int(min(4000, max(8, math.ceil(T * s_max / (4.0 * dc)))))
+    v_obs = float(np.linalg.norm(enc.velocities, axis=1).max())
+    step = min(6.0 * dc / s_max, 0.5 * float(rt.min()) / (s_max + v_obs))
+    n_steps = int(min(4000, max(8, math.ceil(T / step))))
     t = np.linspace(0.0, T, n_steps + 1)
     rho = reachable_sets(mdl, enc.x0, t, limits=limits)[0]
     nrm, h = reachable_support(mdl, enc.x0, t, limits=limits)
@@ -703,7 +752,7 @@ def _sweep(mdl: Model, enc: Encounter, limits: bool, cell: float | None, window:
     ctr = enc.centers[None] + t[:, None, None] * enc.velocities[None]  # (T, K, 2)
     near = (np.abs(ctr - p0[None, None]).max(axis=-1) <= (W + 1) * dc + rt[None]).any(axis=1)
     if not near.any():
-        return None
+        return None, False
     k_last = int(np.flatnonzero(near)[-1])
     S = np.zeros((n, n), dtype=bool)
     S[W, W] = True
@@ -713,24 +762,28 @@ def _sweep(mdl: Model, enc: Encounter, limits: bool, cell: float | None, window:
         g = int(math.ceil(r)) + 1
         a0, a1, b0, b1 = lo_i - g, hi_i + g, lo_j - g, hi_j + g
         if a0 < 0 or b0 < 0 or a1 >= n or b1 >= n:
-            return None
+            return None, True
         sub = S[a0:a1 + 1, b0:b1 + 1]
-        new = distance_transform_edt(~sub) <= r
-        ii, jj = np.meshgrid(np.arange(a0, a1 + 1) - W, np.arange(b0, b1 + 1) - W, indexing="ij")
-        rel = np.stack([ii * dc, jj * dc], axis=-1)  # cell centres - p0, (ni, nj, 2)
-        new &= (rel @ nrm.T <= h[k + 1][None, None] + delta).all(axis=-1)
-        dist = np.linalg.norm(rel[:, :, None, :] + (p0 - ctr[k + 1])[None, None], axis=-1)  # (ni, nj, K)
-        new &= ~(dist <= (rt - delta)[None, None]).any(axis=-1)
-        S[a0:a1 + 1, b0:b1 + 1] = new
-        idx = np.argwhere(new)
+        ci, cj = np.nonzero(distance_transform_edt(~sub) <= r)  # the dilation's cells
+        rel = np.stack([(ci + a0 - W) * dc, (cj + b0 - W) * dc], axis=1)  # their centres - p0, (n_c, 2)
+        keep = (rel @ nrm.T <= h[k + 1][None] + delta).all(axis=1)
+        ci, cj, rel = ci[keep], cj[keep], rel[keep]
+        dist = np.linalg.norm(rel[:, None, :] + (p0 - ctr[k + 1])[None], axis=-1)  # (n_c, K)
+        keep = ~(dist <= (rt - delta)[None]).any(axis=1)
+        ci, cj, rel, dist = ci[keep], cj[keep], rel[keep], dist[keep]
+        sub[:] = False
+        sub[ci, cj] = True
         if trace is not None:
-            trace.append((float(t[k + 1]), p0[None] + rel[new], delta))
-        if idx.size == 0:
-            return float(t[k + 1])
-        lo_i, lo_j = idx.min(axis=0) + (a0, b0)
-        hi_i, hi_j = idx.max(axis=0) + (a0, b0)
+            trace.append((float(t[k + 1]), p0[None] + rel, delta))
+        if ci.size == 0:
+            return float(t[k + 1]), False
+        lo_i, hi_i = int(ci.min()) + a0, int(ci.max()) + a0
+        lo_j, hi_j = int(cj.min()) + b0, int(cj.max()) + b0
+        if k % 5 == 4 and _has_free_cell(rel, dist, ctr[k + 1:] - p0[None, None], rt, rho[k + 1:] - rho[k + 1],
+                                         delta + 0.5 * (s_max + v_obs) * (t[1] - t[0])):
+            return None, False  # a survivor cell no obstacle can reach again: S never empties
         # cells of S outside the sub-window are unchanged (they were empty: the sub-window holds S's box)
-    return None
+    return None, False
 
 
 # --------------------------------------------------------------------------- simulation
@@ -1094,6 +1147,17 @@ def known_answer_encounters(models: Sequence[str] = SUPPORTED_MODELS) -> list[Kn
       face advances ``1.5 t - 1``: unavoidable (caught by ``t = 2`` s at the
       latest).  Without limits, full acceleration away keeps the gap at
       ``1 + a^max t^2 / 2 - 1.5 t >= 1 - 1.5^2 / (2 a^max) = 0.44`` m: avoidable.
+    * ``wall of discs`` (planar models, limits): discs of radius 0.4 m, centres
+      0.4 m apart on a line across the robot's path (out to ``|y| <= Y``), sweep
+      over it from 3 m behind at ``w = 1.5 s + 0.2`` m/s, ``s`` the largest speed
+      of the reference point under the limits.  Their union holds the strip
+      ``|x - x_w(t)| <= sqrt((0.4 + R)^2 - 0.2^2)`` for ``|y| <= Y``; the robot's
+      ``x - x_w`` falls at ``w - s`` or faster from ``3 + r + R`` m, so it is
+      inside the strip by ``t_c = (3 + 2 (r + R)) / (w - s)``, where
+      ``|y| <= s t_c < Y``: unavoidable, while no one disc ever holds the
+      reachable set (the sweep certificate decides it).  With the discs within
+      1.1 m of the robot's line removed (``with a gap``), the robot at rest stays
+      0.7 m clear: avoidable.
     * quadrotor (hovering level at 1 m height unless said): ``far static``,
       ``passing`` and ``brake for a crossing`` (cruising at ``v_max``: a
       horizontal deceleration of 4.5 m/s^2, a tilt of 0.43 rad, stops within
@@ -1144,6 +1208,8 @@ def known_answer_encounters(models: Sequence[str] = SUPPORTED_MODELS) -> list[Kn
             # arrival after (3 - 0.41) / 0.5 = 5.2 s
             out.append(KnownEncounter(name, Encounter(x0, vec(3.0, 0.0)[None], vec(-0.5, 0.0)[None],
                                                       np.array([0.3]), 10.0), "avoidable", "turn away", True))
+        if d == 2:
+            out.extend(_wall_of_discs(mdl, x0))
         if name in ("point2d", "point3d"):
             a = float(mdl.u_max[0])
             v0 = 1.0
@@ -1162,6 +1228,31 @@ def known_answer_encounters(models: Sequence[str] = SUPPORTED_MODELS) -> list[Kn
             chase = Encounter(x_rest, vec(-(big + R + 1.0), 0.0)[None], vec(1.5, 0.0)[None], np.array([big]), 10.0)
             out.append(KnownEncounter(name, chase, "unavoidable", "chasing wall, speed limit", True))
             out.append(KnownEncounter(name, chase, "avoidable", "chasing wall, no limit", False))
+    return out
+
+
+def _wall_of_discs(mdl: Model, x0: np.ndarray) -> list[KnownEncounter]:
+    """A planar robot at rest and a wall of 21 overlapping discs sweeping over it; and the same wall with a gap."""
+    q = mdl.limit_values()
+    s_cap = max(q.get("v_max", 0.0), q.get("v_rev", 0.0), -q.get("v_min", 0.0))
+    if mdl.name == "unicycle":
+        s_cap += mdl.params.l * q["omega_max"]
+    w = 1.5 * s_cap + 0.2
+    r, D = 0.4, 3.0
+    rt = r + mdl.default_radius
+    t_cross = (D + 2 * rt) / (w - s_cap)  # x - x_w has fallen past the strip by then
+    half = 0.4 * math.ceil((s_cap * t_cross + 1.0) / 0.4)
+    y = np.round(np.arange(-half, half + 1e-9, 0.4), 6)
+    x_w = -(D + rt)
+    T = t_cross + 1.0
+    out = []
+    for gap in (False, True):
+        ys = y[np.abs(y) > 1.1] if gap else y
+        C = np.stack([np.full(ys.size, x_w), ys], axis=1)
+        V = np.tile([w, 0.0], (ys.size, 1))
+        enc = Encounter(x0, C, V, np.full(ys.size, r), T)
+        out.append(KnownEncounter(mdl.name, enc, "avoidable" if gap else "unavoidable",
+                                  "wall of discs with a gap" if gap else "wall of discs", True))
     return out
 
 
