@@ -161,6 +161,8 @@ _QUAD_LIMIT_MARGINS = (0.02, 0.02, 0.1)
 _BETA = 60.0
 #: two-phase switch times of the candidate set, s
 _SWITCH_TIMES = (0.5, 1.0, 2.0, 4.0)
+#: survivor cells after which the sweep leaves its fine grid for the next, coarser one
+_SWEEP_FINE_CELLS = 20_000
 #: most segments of the refinement's inputs (longer segments over long horizons)
 _MAX_REFINE_SEGMENTS = 16
 
@@ -700,9 +702,10 @@ def sweep_certificate(
     ``S_{k+1}`` keeps the cells passing all three tests.  If it is empty, every
     admissible sequence has collided by ``t_{k+1}``.  The propagation gives up
     (None) when ``S_k`` reaches the edge of the window, after the last time an
-    obstacle is within the window, or at the horizon.  The grid is tried for
-    each half-width of ``window`` (m) in turn, the next only when the last reached
-    its edge: the first with cells of ``min(0.02, min_j (r_j + R) / 8)`` m (or
+    obstacle is within the window, when a cell of ``S_k`` can no longer be
+    reached by any obstacle, or at the horizon.  The grid is tried for each
+    half-width of ``window`` (m) in turn, the next only when the last reached its
+    edge or (all but the last) held more than 20 000 cells: the first with cells of ``min(0.02, min_j (r_j + R) / 8)`` m (or
     ``cell``), each further one with at most 401 x 401 cells; a time step moves
     the reference point at most six cells, and it and any obstacle together at most
     half the smallest ``r_j + R``.
@@ -717,15 +720,18 @@ def sweep_certificate(
     dc = positive(cell, "sweep_certificate cell") if cell is not None else min(0.02, float(rt.min()) / 8.0)
     for i, w in enumerate(window):
         w = positive(w, "sweep_certificate window")
-        t_hit, edge = _sweep(mdl, enc, limits, dc if i == 0 else max(dc, w / 200.0), w, None)
+        last = i == len(window) - 1
+        t_hit, edge = _sweep(mdl, enc, limits, dc if i == 0 else max(dc, w / 200.0), w, None,
+                             max_cells=None if last else _SWEEP_FINE_CELLS)
         if t_hit is not None or not edge:
             return t_hit
     return None
 
 
 def _sweep(mdl: Model, enc: Encounter, limits: bool, dc: float, window: float,
-           trace: list | None) -> tuple[float | None, bool]:
-    """:func:`sweep_certificate`'s propagation on one grid: (time or None, whether it gave up at the window's edge).
+           trace: list | None, max_cells: int | None = None) -> tuple[float | None, bool]:
+    """:func:`sweep_certificate`'s propagation on one grid: (time or None, whether it gave up at the window's edge
+    or at ``max_cells`` survivor cells, when a coarser grid may still decide).
 
     ``trace`` (a list) receives ``(t_k, cell centres (n, 2), delta)`` of every step.
     """
@@ -777,6 +783,8 @@ def _sweep(mdl: Model, enc: Encounter, limits: bool, dc: float, window: float,
             trace.append((float(t[k + 1]), p0[None] + rel, delta))
         if ci.size == 0:
             return float(t[k + 1]), False
+        if max_cells is not None and ci.size > max_cells:
+            return None, True
         lo_i, hi_i = int(ci.min()) + a0, int(ci.max()) + a0
         lo_j, hi_j = int(cj.min()) + b0, int(cj.max()) + b0
         if k % 5 == 4 and _has_free_cell(rel, dist, ctr[k + 1:] - p0[None, None], rt, rho[k + 1:] - rho[k + 1],
