@@ -231,7 +231,7 @@ def test_reachable_support_contains_random_trajectories(model, limits):
         rho = reachable_sets(mdl, x0, t, limits=limits)[0]
         V = _polygon_vertices(nrm, h[80:81])[0]
         area = 0.5 * abs(np.sum(V[:, 0] * np.roll(V[:, 1], -1) - np.roll(V[:, 0], -1) * V[:, 1]))
-        assert area < 0.6 * np.pi * rho[80] ** 2  # 0.43 of it at 1 s
+        assert area < 0.6 * np.pi * rho[80] ** 2  # 0.40 of it at 1 s
 
 
 def test_sweep_sets_hold_every_survivor():
