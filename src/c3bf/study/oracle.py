@@ -362,14 +362,6 @@ def _limits_ok(model: Model, x: np.ndarray, x0: np.ndarray, limits: bool, tol: f
     return ok
 
 
-def _limits_kept(model: Model, X: np.ndarray, limits: bool, tol: float = 1e-9) -> np.ndarray:
-    """Per trajectory: every sampled state within the limits (those it started inside). ``X`` (T, B, n)."""
-    ok = np.ones(X.shape[1], dtype=bool)
-    for k in range(X.shape[0]):
-        ok &= _limits_ok(model, X[k], X[0, 0], limits, tol)
-    return ok
-
-
 class _QuadWitness:
     """Velocity-command controller of the quadrotor's witness search (module docstring, "Quadrotor").
 
