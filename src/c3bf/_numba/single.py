@@ -163,16 +163,38 @@ def _kinematics(P, base, x, pos, vel, a0, BV, BP):
     return has_bp
 
 
+#: rows of the limit buffer ``LR`` at the head of the workspace: ``A_l u - b_l`` and ``b_l`` per limit row
+LR_ROWS = limits.MAX_ROWS
+
+
 @njit(**_JIT)
-def filter_one(P, x, u_ref, obs, u, T, LR):
+def workspace_sizes(m, d, n_max):
+    """Lengths ``(floats, ints)`` of the workspace of :func:`filter_one` for ``m`` inputs, dimension ``d`` and up
+    to ``n_max`` obstacles; allocated once per filter (:func:`workspace`) and reused by every call."""
+    K = n_max + LR_ROWS
+    lf, li = compiled_qp._lv_work_sizes(m, K)
+    fixed = 4 * LR_ROWS + 11 * d + 2 * d * m + (2 * LR_ROWS + 6) * m
+    return fixed + n_max * (m + 3) + K * (m + 2) + lf, li + n_max + 2
+
+
+def workspace(m: int, d: int, n_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """The reusable workspace ``(WS, IWS)`` of :func:`filter_one`; ``WS[:2 LR_ROWS]`` is the limit buffer."""
+    nf, ni = workspace_sizes(m, d, n_max)
+    return np.zeros(nf), np.zeros(ni, dtype=np.int64)
+
+
+@njit(**_JIT)
+def filter_one(P, x, u_ref, obs, u, T, WS, IWS):
     """One filter step: writes ``u`` (m,), the terms of the ``N = obs.shape[0]`` obstacles into ``T`` and
-    the limit rows' residuals into ``LR``.
+    the limit rows' residuals into the head of the workspace ``WS``.
 
     ``obs`` row ``j``: centre (d), velocity (d), radius before inflation (the enclosing radius of an
     unprojected cylinder), then the semi-axes (d) if the barrier reads them, then the unit axis (d;
     zeros: no projection) if the barrier projects cylinders.  ``T`` row ``j``: ``h, L_f h, b, flags,
-    r, residual, L_g h (m), dh/dp (d), dh/dv (d), p (d), v (d)``; ``LR`` row ``l``: ``A_l u - b_l, b_l``
-    of the model's limit rows (:mod:`c3bf._numba.limits`).
+    r, residual, L_g h (m), dh/dp (d), dh/dv (d), p (d), v (d)``; ``WS[:2 LR_ROWS]`` viewed as
+    ``(LR_ROWS, 2)``, row ``l``: ``A_l u - b_l, b_l`` of the model's limit rows (:mod:`c3bf._numba.limits`).
+    ``WS``, ``IWS``: the workspace of :func:`workspace` (every scratch array of the step is a slice of it,
+    so the call allocates nothing); one too small for ``N`` returns DEFER.
 
     The QP stage follows :class:`c3bf.filter.single._StepSolver` step for step:
     :func:`c3bf.filter.info.prepare_terms` (rounding-noise ``L_g h`` entries set to 0; a non-finite or
@@ -189,6 +211,9 @@ def filter_one(P, x, u_ref, obs, u, T, LR):
     m = int(P[_M])
     d = int(P[_D])
     N = obs.shape[0]
+    nf, ni = workspace_sizes(m, d, N)
+    if WS.shape[0] < nf or IWS.shape[0] < ni:
+        return DEFER
     rr = P[_RR]
     mg = P[_MG]
     gamma = P[_GAM]
@@ -205,23 +230,42 @@ def filter_one(P, x, u_ref, obs, u, T, LR):
     umin = P[off_u:off_u + m]
     umax = P[off_u + m:off_u + 2 * m]
     LV = P[int(P[_OFF_L]):]
-    pos = np.empty(d)
-    vel = np.empty(d)
-    a0 = np.empty(d)
-    BV = np.empty((d, m))
-    BP = np.empty((d, m))
+    # the scratch arrays, carved from the workspace in the order of workspace_sizes
+    o = 2 * LR_ROWS  # after the limit buffer
+    pos = WS[o:o + d]
+    vel = WS[o + d:o + 2 * d]
+    a0 = WS[o + 2 * d:o + 3 * d]
+    pq = WS[o + 3 * d:o + 4 * d]
+    vq = WS[o + 4 * d:o + 5 * d]
+    hp = WS[o + 5 * d:o + 6 * d]
+    hv = WS[o + 6 * d:o + 7 * d]
+    ax = WS[o + 7 * d:o + 8 * d]
+    nvec = WS[o + 8 * d:o + 9 * d]
+    pp = WS[o + 9 * d:o + 10 * d]
+    vp = WS[o + 10 * d:o + 11 * d]
+    o += 11 * d
+    BV = WS[o:o + d * m].reshape((d, m))
+    BP = WS[o + d * m:o + 2 * d * m].reshape((d, m))
+    o += 2 * d * m
+    lgv = WS[o:o + m]
+    lo2 = WS[o + m:o + 2 * m]
+    hi2 = WS[o + 2 * m:o + 3 * m]
+    w = WS[o + 3 * m:o + 4 * m]
+    ts = WS[o + 4 * m:o + 6 * m]
+    o += 6 * m
+    LA = WS[o:o + LR_ROWS * m].reshape((LR_ROWS, m))
+    RA = WS[o + LR_ROWS * m:o + 2 * LR_ROWS * m].reshape((LR_ROWS, m))
+    o += 2 * LR_ROWS * m
+    Lb = WS[o:o + LR_ROWS]
+    Rb = WS[o + LR_ROWS:o + 2 * LR_ROWS]
+    o += 2 * LR_ROWS
+    G = WS[o:o + N * m].reshape((N, m))
+    o += N * m
+    g = WS[o:o + N]
+    residual = WS[o + N:o + 2 * N].reshape((1, N))
+    slack = WS[o + 2 * N:o + 3 * N].reshape((1, N))
+    o += 3 * N
     has_bp = _kinematics(P, extras, x, pos, vel, a0, BV, BP)
-    G = np.empty((N, m))
-    g = np.empty(N)
-    pq = np.empty(d)
-    vq = np.empty(d)
-    hp = np.empty(d)
-    hv = np.empty(d)
-    ax = np.empty(d)
-    nvec = np.empty(d)
-    pp = np.empty(d)
-    vp = np.empty(d)
-    lgv = np.empty(m)
     c_ax = 2 * d + 1
     c_axis = c_ax + (d if has_axes else 0)
     o_hp = T_LG + m
@@ -272,13 +316,11 @@ def filter_one(P, x, u_ref, obs, u, T, LR):
     if not usable:  # refused (status "error"): the QP stage reports it with the terms as given
         return NEEDS_CALLER
     # the limit rows, split as _StepSolver.limit_data: a tightened box lo2, hi2 and the QP rows RA u >= Rb
-    LA = np.zeros((limits.MAX_ROWS, m))
-    Lb = np.zeros(limits.MAX_ROWS)
+    for l in range(LR_ROWS):
+        Lb[l] = 0.0
+        for q in range(m):
+            LA[l, q] = 0.0
     L = limits.limit_rows_into(LV, x, vel, a0, BV, P[extras + 14:extras + 17], P[extras + 17:extras + 20], LA, Lb)
-    lo2 = np.empty(m)
-    hi2 = np.empty(m)
-    RA = np.empty((limits.MAX_ROWS, m))
-    Rb = np.empty(limits.MAX_ROWS)
     n_lim = 0
     n_gen = 0
     if L > 0:
@@ -298,29 +340,31 @@ def filter_one(P, x, u_ref, obs, u, T, LR):
     elif P[_RELAXED] != 0.0:
         return NEEDS_CALLER
     elif N == 1 and P[_WDIAG] != 0.0 and n_gen == 0:  # the closed form, as the QP stage (its infeasible answer too)
-        w = np.empty(m)
         for q in range(m):
             w[q] = W[q, q]
-        code = closed_form_into(w, u_ref, G[0], g[0], lo2, hi2, u, np.empty(2 * m))
+        code = closed_form_into(w, u_ref, G[0], g[0], lo2, hi2, u, ts)
         solver = CLOSED_FORM
     else:
         K = N + n_lim
-        Gs = np.empty((K, m))
-        gs = np.empty(K)
+        Gs = WS[o:o + K * m].reshape((K, m))
+        o += K * m
+        gs = WS[o:o + K]
+        mult = WS[o + K:o + 2 * K]
+        o += 2 * K
+        fws = WS[o:]
         for j in range(N):
             rows.scale_row(G, g, j, m, Gs, gs)
         for j in range(n_lim):
             for q in range(m):
                 Gs[N + j, q] = RA[j, q]
             gs[N + j] = Rb[j]
-        mult = np.empty(K)
-        st = compiled_qp.solve_qp_into(W, u_ref, Gs, gs, lo, hi, consts[rows._LV_FREL],
-                                       consts[rows._LV_DEP], rows._lv_max_iter(K, m), u, mult)
+        st = compiled_qp.solve_qp_ws(W, u_ref, Gs, gs, lo, hi, consts[rows._LV_FREL], consts[rows._LV_DEP],
+                                     rows._lv_max_iter(K, m), u, mult, fws, IWS)
         solver = ACTIVE_SET
         if st == INFEASIBLE and P[_LVC] != 0.0 and N > 0 and n_gen == 0:
             # fallback="exact": the compiled least-violating input of the obstacle rows in the tightened box
-            st = compiled_qp.least_violation_into(W, u_ref, Gs[:N], gs[:N], lo2, hi2, consts[rows._LV_FREL],
-                                                  consts[rows._LV_DEP], rows._lv_max_iter(N, m), u)
+            st = compiled_qp.least_violation_ws(W, u_ref, Gs[:N], gs[:N], lo2, hi2, consts[rows._LV_FREL],
+                                                consts[rows._LV_DEP], rows._lv_max_iter(N, m), u, fws, IWS)
             if st != INFEASIBLE:
                 return NEEDS_CALLER
             clearly_infeasible = False
@@ -338,13 +382,12 @@ def filter_one(P, x, u_ref, obs, u, T, LR):
         else:
             code = OPTIMAL
     # c3bf.filter.info.finish_step: the batched kernels' rule (batch._kernels.finish_row_general) on one row
-    code1 = np.empty(1, dtype=np.int8)
+    code1 = IWS[0:1]
+    modified = IWS[1:2]
+    active = IWS[2:2 + N].reshape((1, N))
     code1[0] = code
-    residual = np.empty((1, N))
-    modified = np.empty(1, dtype=np.bool_)
     rows.finish_row_general(0, u_ref.reshape((1, m)), G.reshape((1, N, m)), g.reshape((1, N)), umin, umax,
-                            False, consts[rows._FTOL], u.reshape((1, m)), code1, residual, np.empty((1, N), np.bool_),
-                            np.empty((1, N)), modified)
+                            False, consts[rows._FTOL], u.reshape((1, m)), code1, residual, active, slack, modified)
     code = code1[0]
     for j in range(N):
         T[j, T_RES] = residual[0, j]
@@ -354,8 +397,8 @@ def filter_one(P, x, u_ref, obs, u, T, LR):
         for q in range(m):
             rl += LA[l, q] * u[q]
         rl = rl - Lb[l]
-        LR[l, L_RES] = rl
-        LR[l, L_B] = Lb[l]
+        WS[2 * l + L_RES] = rl
+        WS[2 * l + L_B] = Lb[l]
         if code == OPTIMAL and rl <= ACTIVE_TOL * (1.0 + abs(Lb[l])) and -rl > ftol * (1.0 + abs(Lb[l])):
             code = INFEASIBLE
     for q in range(m):
@@ -365,7 +408,7 @@ def filter_one(P, x, u_ref, obs, u, T, LR):
 
 
 @njit(**_JIT)
-def filter_one_arrays(P, x, u_ref, C, V, R, EX, u, T, LR):
+def filter_one_arrays(P, x, u_ref, C, V, R, EX, u, T, WS, IWS):
     """:func:`filter_one` with the obstacle block built here from arrays (no per-call NumPy packing).
 
     ``C``, ``V`` (N, d) centres and velocities, ``R`` (N,) radii, ``EX`` the further columns of each row
@@ -382,4 +425,4 @@ def filter_one_arrays(P, x, u_ref, C, V, R, EX, u, T, LR):
         obs[j, 2 * d] = R[j]
         for q in range(k):
             obs[j, 2 * d + 1 + q] = EX[j, q]
-    return filter_one(P, x, u_ref, obs, u, T, LR)
+    return filter_one(P, x, u_ref, obs, u, T, WS, IWS)

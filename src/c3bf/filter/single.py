@@ -31,6 +31,7 @@ Bad *input* (wrong shapes, NaN/inf in the state, reference or an obstacle,
 from __future__ import annotations
 
 import math
+import struct
 import time
 import warnings
 from functools import cached_property, partial
@@ -54,6 +55,7 @@ from c3bf.qp.scaling import rescale_rows
 __all__ = ["SafetyFilter"]
 
 _F64 = np.dtype(np.float64)
+_clock = time.perf_counter
 _new_terms = tuple.__new__  # ObstacleTerms from a plain tuple, without NamedTuple.__new__'s call overhead
 
 
@@ -150,6 +152,7 @@ class SafetyFilter:
         if self._fast.value_and_grad is None:
             self._fast = None
         self._compiled = _CompiledPath.build(config, self._solver)
+        self._plain = config.tie_break is None  # __call__ may return the compiled answer as it is
 
     def __getstate__(self) -> dict:
         return {"config": self._config}  # the solver stages are rebuilt from it
@@ -231,21 +234,30 @@ class SafetyFilter:
         C3BFInputError
             More than :data:`c3bf._checks.MAX_OBSTACLES` obstacles in one call.
         """
-        t0 = time.perf_counter()
+        t0 = _clock()
+        compiled = self._compiled
+        if compiled is not None and self._plain:
+            # first choice: the compiled single call (numba installed, kernels cover the pair; it defers on
+            # input it cannot take, which the checks below then see)
+            out = compiled(x, u_ref, obstacles, t0)
+            if out is not None:
+                return out
+            if type(obstacles) is tuple or type(obstacles) is list or type(obstacles) is Obstacle:
+                compiled = None  # deferred as it was: not twice
         if type(obstacles) is not tuple and type(obstacles) is not list and not isinstance(obstacles, Obstacle):
             # an iterator: the reference path must see the same obstacles (None or a number: an error)
             obstacles = obstacle_tuple(obstacles, "SafetyFilter obstacles")
         if type(obstacles) is not Obstacle and len(obstacles) > MAX_OBSTACLES:
             count_at_most(len(obstacles), MAX_OBSTACLES, "SafetyFilter obstacles per call",
                           hint="split the scene or keep the nearest ones")
-        out = self._call(x, u_ref, obstacles, t0)
+        out = self._call(x, u_ref, obstacles, t0, compiled)
         tie = self._config.tie_break
         if tie is None or not out[1].modified:
             return out
         return self._tie_break(tie, x, u_ref, obstacles, out, t0)
 
-    def _call(self, x: Any, u_ref: Any, obstacles: Any, t0: float) -> tuple[np.ndarray, FilterInfo]:
-        compiled = self._compiled
+    def _call(self, x: Any, u_ref: Any, obstacles: Any, t0: float,
+              compiled: "_CompiledPath | None") -> tuple[np.ndarray, FilterInfo]:
         if compiled is not None:  # first choice: the compiled single call (numba installed, kernels cover the pair)
             out = compiled(x, u_ref, obstacles, t0)
             if out is not None:
@@ -265,7 +277,7 @@ class SafetyFilter:
         B = tie.stalled(c.model, xa, ur, out[0])
         if B is None:
             return out
-        u, info = self._call(xa, tie.rotated(B, ur, c.W, c.lo, c.hi), obstacles, t0)
+        u, info = self._call(xa, tie.rotated(B, ur, c.W, c.lo, c.hi), obstacles, t0, self._compiled)
         object.__setattr__(info, "tie_break", True)  # the frozen info of this call, before anyone reads it
         object.__setattr__(info, "modified", True)  # u differs from the caller's u_ref (the rotation moved it)
         return u, info
@@ -978,9 +990,10 @@ class _CompiledPath:
         self.needs_axes = bool(getattr(barrier, "scalar_needs_axes", False))
         self.projects = d == 3 and "cylinder" in barrier.project_kinds
         self.xshape, self.ushape = (model.n,), (m,)
-        self.simple = not self.needs_axes and d == 2  # rows: centre, velocity, radius
+        self.simple = not self.needs_axes and not self.projects  # rows: centre, velocity, radius
         self.projects_only = self.projects and not self.needs_axes  # rows: centre, velocity, radius, axis
         self.cols = 2 * d + 1 + (d if self.needs_axes else 0) + (d if self.projects else 0)
+        self.tcols = 6 + m + 4 * d  # the terms buffer's columns (kernel.filter_one)
         self.no_axis = [0.0] * d
         lo = np.full(m, -np.inf) if config.lo is None else config.lo
         hi = np.full(m, np.inf) if config.hi is None else config.hi
@@ -993,9 +1006,14 @@ class _CompiledPath:
                                        limits[0])
         self.limit_names = limits[1]
         self.n_limits = len(limits[1])
-        self.T = np.empty((MAX_OBSTACLES, 6 + m + 4 * d))
-        self.LR = np.empty((8, 2))  # c3bf._numba.limits.MAX_ROWS rows: residual, b
-        self.empty = np.empty((0, self.cols))
+        # one workspace per filter, sized for MAX_OBSTACLES: the kernel carves every scratch array from it
+        # (a filter object is therefore not for concurrent calls from several threads: one filter per thread)
+        self.WS, self.IWS = kernel.workspace(m, d, MAX_OBSTACLES)
+        self.LR = self.WS[:2 * kernel.LR_ROWS].reshape(kernel.LR_ROWS, 2)  # the limit rows' residual and b
+        # the obstacle rows of the object API are written into one buffer by struct (views and formats per N)
+        self.obuf = np.empty(MAX_OBSTACLES * self.cols)
+        self.views: dict[int, np.ndarray] = {}
+        self.packers: dict[int, Callable] = {}
 
     def _row(self, ob: Obstacle) -> list:
         row = ob.center.tolist() + ob.velocity.tolist()
@@ -1009,6 +1027,13 @@ class _CompiledPath:
             row += ob.axis.tolist() if ob.kind == "cylinder" else self.no_axis
         return row
 
+    def _block(self, N: int) -> tuple[np.ndarray, Callable]:
+        """The (N, cols) view of the obstacle buffer and the ``struct`` packer of its N rows (made once per N)."""
+        view = self.obuf[:N * self.cols].reshape(N, self.cols)
+        pack = struct.Struct(f"{N * self.cols}d").pack_into
+        self.views[N], self.packers[N] = view, pack
+        return view, pack
+
     def _inputs(self, x: Any, u_ref: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
         """``x`` and ``u_ref`` as contiguous float64 arrays of the right shape (None: the next path decides)."""
         if type(x) is np.ndarray and x.dtype is _F64 and x.shape == self.xshape and x.flags.c_contiguous:
@@ -1021,27 +1046,57 @@ class _CompiledPath:
         return xa, ua
 
     def __call__(self, x: Any, u_ref: Any, obstacles: Any, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
-        xa, ua = self._inputs(x, u_ref)
-        if xa is None or ua is None:
-            return None
-        if isinstance(obstacles, Obstacle):
+        """The step on the kernel, or None (defer): input it cannot take, more than MAX_OBSTACLES obstacles."""
+        if type(x) is np.ndarray and x.dtype is _F64 and x.shape == self.xshape and x.flags.c_contiguous:
+            xa = x
+        else:
+            xa = _float_array(x, self.n)
+            if xa is None:
+                return None
+        ua = u_ref
+        if not (type(ua) is np.ndarray and ua.dtype is _F64 and ua.shape == self.ushape and ua.flags.c_contiguous):
+            ua = _float_array(u_ref, self.m)
+            if ua is None:
+                return None
+        to = type(obstacles)
+        if to is Obstacle:
             obstacles = (obstacles,)
+        elif to is not list and to is not tuple:
+            return None
+        N = len(obstacles)
+        if N > MAX_OBSTACLES:
+            return None
         try:
-            if not obstacles:
-                arr = self.empty
-            elif self.simple:
-                arr = np.array([[*ob.center.tolist(), *ob.velocity.tolist(), ob.radius] for ob in obstacles])
+            flat: list = []
+            if self.simple:
+                for ob in obstacles:
+                    flat += ob.center.tolist()
+                    flat += ob.velocity.tolist()
+                    flat.append(ob.radius)
+                    if ob.kind == "cylinder":
+                        raise TypeError("enclosed cylinder")  # the float path flags 'enclosed' and warns
             elif self.projects_only:  # a cylinder's axis, zeros (no projection) for the other shapes
                 no_axis = self.no_axis
-                arr = np.array([[*ob.center.tolist(), *ob.velocity.tolist(), ob.radius,
-                                 *(no_axis if ob.axis is None else ob.axis.tolist())] for ob in obstacles])
+                for ob in obstacles:
+                    flat += ob.center.tolist()
+                    flat += ob.velocity.tolist()
+                    flat.append(ob.radius)
+                    axis = ob.axis
+                    flat += no_axis if axis is None else axis.tolist()
             else:
-                arr = np.array([self._row(ob) for ob in obstacles])
-        except (AttributeError, TypeError, ValueError):  # not Obstacles, or rows of mixed dimension
+                for ob in obstacles:
+                    flat += self._row(ob)
+            view = self.views.get(N)
+            if view is None:
+                view, pack = self._block(N)
+            else:
+                pack = self.packers[N]
+            pack(self.obuf, 0, *flat)
+        except (AttributeError, TypeError, ValueError, struct.error):  # not Obstacles, rows of mixed dimension
             return None
-        if arr.ndim != 2 or arr.shape[1] != self.cols or arr.dtype is not _F64:
-            return None
-        return self.finish(xa, ua, arr, t0)
+        u = np.empty(self.m)
+        T = np.empty((N, self.tcols))
+        return self.finish(xa, ua, u, T, self.run(self.P, xa, ua, view, u, T, self.WS, self.IWS), t0)
 
     def call_arrays(self, x: Any, u_ref: Any, C: np.ndarray, V: np.ndarray, R: np.ndarray, Ax: np.ndarray | None,
                     Pn: np.ndarray | None, E: np.ndarray | None, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
@@ -1058,38 +1113,34 @@ class _CompiledPath:
             extra = np.ascontiguousarray(np.concatenate(parts, axis=1))
         else:
             extra = self.no_extra
-        return self.finish(xa, ua, (C, V, R, extra), t0, E)
-
-    def finish(self, xa: np.ndarray, ua: np.ndarray, arr: np.ndarray | tuple, t0: float,
-               enclosed: np.ndarray | None = None) -> tuple[np.ndarray, FilterInfo] | None:
-        """Run the kernel on packed obstacle rows ``arr`` (N, cols), or on the arrays ``(C, V, R, extra)`` of
-        :meth:`call_arrays`, and build ``(u, info)``, or None (defer).
-
-        ``enclosed`` (N,) bool or None: rows seen through an enclosing sphere, flagged ``"enclosed"``."""
+        N = C.shape[0]
         u = np.empty(self.m)
-        T = self.T
-        if type(arr) is tuple:  # the arrays of call_arrays: the kernel builds the block
-            N = arr[0].shape[0]
-            code = self.run_arrays(self.P, xa, ua, *arr[:3], arr[3], u, T, self.LR)
-        else:
-            N = arr.shape[0]
-            code = self.run(self.P, xa, ua, arr, u, T, self.LR)
-        if code == 5:  # DEFER
-            return None
-        if enclosed is not None:
-            rows = T[:N]
-            rows[enclosed, 3] = (rows[enclosed, 3].astype(np.int64) | FLAG_ENCLOSED).astype(float)
-        solver = self.solver
-        if code == 4:  # NEEDS_CALLER: the shared QP stage, with the terms the kernel wrote
+        T = np.empty((N, self.tcols))
+        code = self.run_arrays(self.P, xa, ua, C, V, R, extra, u, T, self.WS, self.IWS)
+        if E is not None and code != 5:  # rows seen through an enclosing sphere
+            T[E, 3] = (T[E, 3].astype(np.int64) | FLAG_ENCLOSED).astype(float)
+        return self.finish(xa, ua, u, T, code, t0)
+
+    def finish(self, xa: np.ndarray, ua: np.ndarray, u: np.ndarray, T: np.ndarray, code: int,
+               t0: float) -> tuple[np.ndarray, FilterInfo] | None:
+        """``(u, info)`` from the kernel's return ``code`` and its buffers ``u``, ``T`` (N, tcols), or None (defer)."""
+        if code == 4 or code == 5:
+            if code == 5:  # DEFER
+                return None
+            solver = self.solver  # NEEDS_CALLER: the shared QP stage, with the terms the kernel wrote
             lim = None if solver.limits is None else solver.limit_data(xa)
-            return solver.solve(ua.tolist(), _terms_of(T[:N], self.m, self.d), t0, lim)
-        info = object.__new__(_CompiledInfo)
-        object.__setattr__(info, "__dict__", {
+            return solver.solve(ua.tolist(), _terms_of(T, self.m, self.d), t0, lim)
+        info = _new_object(_CompiledInfo)
+        _set_attr(info, "__dict__", {
             "status": _LABELS[code & 7], "modified": code >= 32, "solver": _SOLVERS[(code >> 3) & 3],
-            "solve_time_s": time.perf_counter() - t0, "m": self.m, "d": self.d, "_T": T[:N].copy(),
-            "_L": self.LR.tolist() if self.n_limits else None, "_names": self.limit_names,
+            "solve_time_s": time.perf_counter() - t0, "m": self.m, "d": self.d, "_T": T,
+            "_L": self.LR[:self.n_limits].tolist() if self.n_limits else None, "_names": self.limit_names,
         })
         return u, info
+
+
+_new_object = object.__new__
+_set_attr = object.__setattr__
 
 
 _LABELS = ("optimal", "infeasible", "error", "relaxed")  # Status codes
