@@ -75,6 +75,12 @@ T_LG = 6
 L_RES, L_B = 0, 1
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+#: the small helpers are inlined into filter_one (a call of a separately compiled function passes each array
+#: argument with its reference counting: that, not the arithmetic, was most of a one-obstacle step)
+_INL = dict(_JIT, inline="always")
+_closed_form = njit(**_INL)(compiled_qp.closed_form_into.py_func)
+_limit_rows = njit(**_INL)(limits.limit_rows_into.py_func)
+_tighten = njit(**_INL)(limits.tighten_into.py_func)
 
 
 def pack_constants(model_kind: int, model_param: float, barrier_kind: int, barrier_param: float, gamma: float,
@@ -111,7 +117,7 @@ def quadrotor_extras(model) -> np.ndarray:
                            np.asarray(model.I, dtype=float), np.asarray(model.I_inv, dtype=float)])
 
 
-@njit(**_JIT)
+@njit(**_INL)
 def _kinematics(P, base, x, pos, vel, a0, BV, BP):
     """The model's reference-point kinematics into ``pos, vel, a0`` (d), ``BV, BP`` (d, m); returns has ``B_p``.
 
@@ -320,11 +326,11 @@ def filter_one(P, x, u_ref, obs, u, T, WS, IWS):
         Lb[l] = 0.0
         for q in range(m):
             LA[l, q] = 0.0
-    L = limits.limit_rows_into(LV, x, vel, a0, BV, P[extras + 14:extras + 17], P[extras + 17:extras + 20], LA, Lb)
+    L = _limit_rows(LV, x, vel, a0, BV, P[extras + 14:extras + 17], P[extras + 17:extras + 20], LA, Lb)
     n_lim = 0
     n_gen = 0
     if L > 0:
-        n_lim, n_gen = limits.tighten_into(LA, Lb, L, umin, umax, lo2, hi2, RA, Rb)
+        n_lim, n_gen = _tighten(LA, Lb, L, umin, umax, lo2, hi2, RA, Rb)
     else:
         for q in range(m):
             lo2[q] = lo[q]
@@ -342,7 +348,7 @@ def filter_one(P, x, u_ref, obs, u, T, WS, IWS):
     elif N == 1 and P[_WDIAG] != 0.0 and n_gen == 0:  # the closed form, as the QP stage (its infeasible answer too)
         for q in range(m):
             w[q] = W[q, q]
-        code = closed_form_into(w, u_ref, G[0], g[0], lo2, hi2, u, ts)
+        code = _closed_form(w, u_ref, G[0], g[0], lo2, hi2, u, ts)
         solver = CLOSED_FORM
     else:
         K = N + n_lim
@@ -408,21 +414,46 @@ def filter_one(P, x, u_ref, obs, u, T, WS, IWS):
 
 
 @njit(**_JIT)
-def filter_one_arrays(P, x, u_ref, C, V, R, EX, u, T, WS, IWS):
+def filter_one_arrays(P, x, u_ref, C, V, R, AX, PN, u, T, WS, IWS):
     """:func:`filter_one` with the obstacle block built here from arrays (no per-call NumPy packing).
 
-    ``C``, ``V`` (N, d) centres and velocities, ``R`` (N,) radii, ``EX`` the further columns of each row
-    (semi-axes and/or projection axis, as :func:`filter_one` reads them; ``EX.shape[1] == 0`` for none).
+    ``C`` (N, d) centres, ``V`` (N, d) velocities or (0, d) for static obstacles, ``R`` (N,) radii,
+    ``AX`` (N, d) semi-axes or (0, d) for ``R`` in every axis (read if the barrier reads semi-axes),
+    ``PN`` (N, d) projection axes or (0, d) for none (read if the barrier projects cylinders; each
+    row is normalised here, a zero row is not projected).  The checks of
+    :meth:`c3bf.SafetyFilter.filter_arrays` are made here too: a radius or semi-axis that is not
+    ``> 0``, or a value that is not finite, returns DEFER (the caller's validating path then raises).
     """
     N = C.shape[0]
     d = C.shape[1]
-    k = EX.shape[1]
-    obs = np.empty((N, 2 * d + 1 + k))
+    has_axes = P[_AXES] != 0.0
+    has_proj = P[_PROJ] != 0.0
+    k = 2 * d + 1
+    c_axis = k + (d if has_axes else 0)
+    obs = np.empty((N, c_axis + (d if has_proj else 0)))
     for j in range(N):
         for q in range(d):
             obs[j, q] = C[j, q]
-            obs[j, d + q] = V[j, q]
+            obs[j, d + q] = V[j, q] if V.shape[0] == N else 0.0
+        if not R[j] > 0.0:  # NaN fails too
+            return DEFER
         obs[j, 2 * d] = R[j]
-        for q in range(k):
-            obs[j, 2 * d + 1 + q] = EX[j, q]
+        if has_axes:
+            for q in range(d):
+                a = AX[j, q] if AX.shape[0] == N else R[j]
+                if not a > 0.0:
+                    return DEFER
+                obs[j, k + q] = a
+        if has_proj:
+            nn = 0.0
+            for q in range(d):
+                e = PN[j, q] if PN.shape[0] == N else 0.0
+                obs[j, c_axis + q] = e
+                nn += e * e
+            norm = math.sqrt(nn)
+            if not math.isfinite(norm):
+                return DEFER
+            if norm > 0.0:
+                for q in range(d):
+                    obs[j, c_axis + q] = obs[j, c_axis + q] / norm
     return filter_one(P, x, u_ref, obs, u, T, WS, IWS)

@@ -365,7 +365,14 @@ class SafetyFilter:
             Wrong shapes, non-finite values, radii or axes <= 0, projection axes for a barrier that does
             not project, more than :data:`c3bf._checks.MAX_OBSTACLES` obstacles.
         """
-        t0 = time.perf_counter()
+        t0 = _clock()
+        compiled = self._compiled
+        if compiled is not None and enclosed is None:
+            # the arrays as they come (float64, C order, right shapes) go straight to the kernel, which makes
+            # the value checks; anything else, or a check that fails, takes the validating path below
+            out = compiled.arrays_as_given(x, u_ref, centers, velocities, radii, axes, projection_axes, t0)
+            if out is not None:
+                return out
         d = self._config.model.dim
         C = _array2(centers, d, "centers")
         N = C.shape[0]
@@ -985,7 +992,7 @@ class _CompiledPath:
         m, d = model.m, model.dim
         self.solver, self.kernel, self.run = solver, kernel, kernel.filter_one
         self.run_arrays = kernel.filter_one_arrays
-        self.no_extra = np.empty((1, 0))
+        self.none_rows = np.empty((0, d))  # an absent optional array of filter_one_arrays
         self.n, self.m, self.d = model.n, m, d
         self.needs_axes = bool(getattr(barrier, "scalar_needs_axes", False))
         self.projects = d == 3 and "cylinder" in barrier.project_kinds
@@ -1098,25 +1105,41 @@ class _CompiledPath:
         T = np.empty((N, self.tcols))
         return self.finish(xa, ua, u, T, self.run(self.P, xa, ua, view, u, T, self.WS, self.IWS), t0)
 
-    def call_arrays(self, x: Any, u_ref: Any, C: np.ndarray, V: np.ndarray, R: np.ndarray, Ax: np.ndarray | None,
-                    Pn: np.ndarray | None, E: np.ndarray | None, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
-        """:meth:`SafetyFilter.filter_arrays` on the kernel: the arrays packed as one block, or None (defer)."""
+    def arrays_as_given(self, x: Any, u_ref: Any, C: Any, V: Any, R: Any, Ax: Any, Pn: Any,
+                        t0: float) -> tuple[np.ndarray, FilterInfo] | None:
+        """:meth:`call_arrays` when every array is a float64 array of the shape :meth:`SafetyFilter.filter_arrays`
+        expects (and projection axes only for a projecting barrier); else None, without checking more."""
+        nd = np.ndarray
+        if type(C) is not nd or type(R) is not nd or C.dtype is not _F64 or R.dtype is not _F64:
+            return None
+        shape = C.shape
+        if len(shape) != 2 or shape[1] != self.d or shape[0] > MAX_OBSTACLES or R.shape != shape[:1]:
+            return None
+        if V is not None and not (type(V) is nd and V.dtype is _F64 and V.shape == shape):
+            return None
+        if Ax is not None and not (type(Ax) is nd and Ax.dtype is _F64 and Ax.shape == shape):
+            return None
+        if Pn is not None and not (type(Pn) is nd and Pn.dtype is _F64 and Pn.shape == shape):
+            return None
+        if Pn is not None and not self.projects:
+            return None  # the validating path raises
+        return self.call_arrays(x, u_ref, C, V, R, Ax, Pn, None, t0)
+
+    def call_arrays(self, x: Any, u_ref: Any, C: np.ndarray, V: np.ndarray | None, R: np.ndarray,
+                    Ax: np.ndarray | None, Pn: np.ndarray | None, E: np.ndarray | None,
+                    t0: float) -> tuple[np.ndarray, FilterInfo] | None:
+        """:meth:`SafetyFilter.filter_arrays` on the kernel (:func:`c3bf._numba.single.filter_one_arrays`, which
+        builds the obstacle block and makes the value checks), or None (defer).  ``V``, ``Ax``, ``Pn`` None:
+        static, ``R`` in every axis, no projection."""
         xa, ua = self._inputs(x, u_ref)
         if xa is None or ua is None:
             return None
-        if self.needs_axes or self.projects:  # the further columns of each row, as _row packs them
-            parts = []
-            if self.needs_axes:
-                parts.append(np.broadcast_to(R[:, None], C.shape) if Ax is None else Ax)
-            if self.projects:
-                parts.append(np.zeros(C.shape) if Pn is None else Pn)
-            extra = np.ascontiguousarray(np.concatenate(parts, axis=1))
-        else:
-            extra = self.no_extra
+        none = self.none_rows
         N = C.shape[0]
         u = np.empty(self.m)
         T = np.empty((N, self.tcols))
-        code = self.run_arrays(self.P, xa, ua, C, V, R, extra, u, T, self.WS, self.IWS)
+        code = self.run_arrays(self.P, xa, ua, C, none if V is None else V, R, none if Ax is None else Ax,
+                               none if Pn is None else Pn, u, T, self.WS, self.IWS)
         if E is not None and code != 5:  # rows seen through an enclosing sphere
             T[E, 3] = (T[E, 3].astype(np.int64) | FLAG_ENCLOSED).astype(float)
         return self.finish(xa, ua, u, T, code, t0)
