@@ -1,7 +1,7 @@
 """Before/after timing: ``python benchmarks/before_after.py --old REV [--quick] [--rounds K] [--cases A,B]``.
 
-Checks ``REV`` out into a temporary ``git worktree`` (removed at the end, also on an error, Ctrl-C or
-SIGTERM), then runs the same timing script, ``benchmarks/cases.py`` of THIS tree, once per tree in a
+Checks ``REV`` out into a temporary ``git worktree`` (removed at the end, also on an error, Ctrl-C,
+SIGTERM or SIGHUP; a tree left by a killed run is removed by the next run), then runs the same timing script, ``benchmarks/cases.py`` of THIS tree, once per tree in a
 subprocess whose ``PYTHONPATH`` is that tree's ``src``, alternating old/new (old-new, new-old, ...) for
 ``--rounds`` rounds so both sides see the same machine load.  Prints one side-by-side table: for every
 case the median over rounds of each side's median time, ``new/old``, the round-to-round spread, and a
@@ -33,32 +33,82 @@ def _git(repo: Path, *args: str) -> str:
     return subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True, text=True).stdout
 
 
+PREFIX = "c3bf-before-after-"
+#: the lock reason of a temporary tree names the process that owns it
+_REASON = "c3bf before_after pid "
+#: signals that unwind through the clean-up (SIGINT already does, as KeyboardInterrupt)
+_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True
+
+
+def _remove_tree(repo: Path, tree: Path) -> None:
+    """Unregister and delete one temporary tree (``--force`` twice: it is locked)."""
+    subprocess.run(["git", "-C", str(repo), "worktree", "remove", "--force", "--force", str(tree)],
+                   capture_output=True, text=True)
+    shutil.rmtree(tree.parent if tree.parent.name.startswith(PREFIX) else tree, ignore_errors=True)
+
+
+def remove_stale_trees(repo: Path) -> list[Path]:
+    """Remove the temporary trees of earlier runs whose process is gone (killed before its clean-up ran,
+    e.g. by SIGKILL), and prune registrations whose directory is gone; returns the trees removed.
+
+    Only trees this script made are touched: registered under a ``c3bf-before-after-*`` directory and
+    locked with the reason ``c3bf before_after pid N`` of a process ``N`` that no longer runs (a run in
+    progress, this one or another, keeps its tree)."""
+    subprocess.run(["git", "-C", str(repo), "worktree", "prune"], capture_output=True, text=True)
+    out = subprocess.run(["git", "-C", str(repo), "worktree", "list", "--porcelain"], capture_output=True,
+                         text=True).stdout
+    removed = []
+    for block in out.split("\n\n"):
+        lines = block.splitlines()
+        path = next((Path(ln[len("worktree "):]) for ln in lines if ln.startswith("worktree ")), None)
+        reason = next((ln[len("locked "):] for ln in lines if ln.startswith("locked ")), "")
+        if path is None or not path.parent.name.startswith(PREFIX) or not reason.startswith(_REASON):
+            continue
+        pid = reason[len(_REASON):].strip()
+        if pid.isdigit() and not _alive(int(pid)):
+            _remove_tree(repo, path)
+            removed.append(path)
+    return removed
+
+
 @contextmanager
 def temporary_worktree(repo: Path, rev: str) -> Iterator[Path]:
-    """A detached checkout of ``rev`` in a new temporary directory; removed (and pruned) on exit."""
-    tmp = Path(tempfile.mkdtemp(prefix="c3bf-before-after-"))
+    """A detached checkout of ``rev`` in a new temporary directory; removed (and pruned) on exit.
+
+    The tree is locked with this process's id, so that a later run removes it if this process is killed
+    before the ``finally`` below runs (:func:`remove_stale_trees`)."""
+    remove_stale_trees(repo)
+    tmp = Path(tempfile.mkdtemp(prefix=PREFIX))
     tree = tmp / "old"
     main_thread = threading.current_thread() is threading.main_thread()  # signal handlers: main thread only
-    previous = signal.getsignal(signal.SIGTERM) if main_thread else None
+    previous = {sig: signal.getsignal(sig) for sig in _SIGNALS} if main_thread else {}
 
-    def on_term(signum: int, frame: Any) -> None:  # make SIGTERM unwind through the finally below
+    def on_term(signum: int, frame: Any) -> None:  # make SIGTERM / SIGHUP unwind through the finally below
         raise SystemExit(128 + signum)
 
-    if main_thread:
-        signal.signal(signal.SIGTERM, on_term)
+    for sig in previous:
+        signal.signal(sig, on_term)
     try:
-        _git(repo, "worktree", "add", "--detach", str(tree), rev)
+        _git(repo, "worktree", "add", "--detach", "--lock", "--reason", f"{_REASON}{os.getpid()}", str(tree), rev)
         yield tree
     finally:
         try:
-            if tree.exists():
-                subprocess.run(["git", "-C", str(repo), "worktree", "remove", "--force", str(tree)],
-                               capture_output=True, text=True)
+            _remove_tree(repo, tree)
             shutil.rmtree(tmp, ignore_errors=True)
             subprocess.run(["git", "-C", str(repo), "worktree", "prune"], capture_output=True, text=True)
         finally:
-            if main_thread:
-                signal.signal(signal.SIGTERM, previous)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
 
 
 def run_tree(tree: Path, quick: bool, cases: list[str] | None) -> dict[str, Any]:

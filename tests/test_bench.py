@@ -6,6 +6,7 @@ import ast
 import importlib.util
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -336,12 +337,42 @@ def test_temporary_worktree_is_removed_on_error(monkeypatch, error):
 
 
 @pytest.mark.skipif(not _git_checkout(), reason="needs a git checkout")
+def test_a_tree_left_by_a_killed_run_is_removed_and_a_live_runs_tree_kept(tmp_path):
+    import tempfile
+
+    ba = _load("before_after")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # its pid names no process now
+    trees = {}
+    for who, pid in (("dead", dead.pid), ("live", os.getpid())):
+        tree = Path(tempfile.mkdtemp(prefix=ba.PREFIX)) / "old"
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "--lock", "--reason",
+                        f"{ba._REASON}{pid}", str(tree), "HEAD"], check=True, capture_output=True)
+        trees[who] = tree
+    try:
+        removed = ba.remove_stale_trees(ROOT)
+        assert trees["dead"] in removed and trees["live"] not in removed
+        assert not trees["dead"].exists() and str(trees["dead"]) not in _worktrees()
+        assert trees["live"].is_dir() and str(trees["live"]) in _worktrees()
+    finally:
+        for tree in trees.values():
+            ba._remove_tree(ROOT, tree)
+    assert not any(str(t) in _worktrees() for t in trees.values())
+
+
+@pytest.mark.skipif(not _git_checkout(), reason="needs a git checkout")
 def test_before_after_end_to_end_against_head():
-    proc = subprocess.run([sys.executable, str(BENCHMARKS / "before_after.py"), "--old", "HEAD", "--quick",
-                           "--rounds", "1", "--cases", "single/unicycle/1obs", "--json"],
-                          capture_output=True, text=True, timeout=900)  # the temporary tree compiles the kernels
-    assert proc.returncode in (0, 1), proc.stderr  # 1 = flagged slower: load noise, not asserted
-    out = json.loads(proc.stdout, parse_constant=_reject_constant)
+    proc = subprocess.Popen([sys.executable, str(BENCHMARKS / "before_after.py"), "--old", "HEAD", "--quick",
+                             "--rounds", "1", "--cases", "single/unicycle/1obs", "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        stdout, stderr = proc.communicate(timeout=900)  # the temporary tree compiles the kernels
+    finally:
+        if proc.poll() is None:  # SIGTERM first: the script removes its tree (SIGKILL would leave it)
+            proc.terminate()
+            proc.communicate(timeout=60)
+    assert proc.returncode in (0, 1), stderr  # 1 = flagged slower: load noise, not asserted
+    out = json.loads(stdout, parse_constant=_reject_constant)
     (row,) = out["rows"]
     assert row["case"] == "single/unicycle/1obs" and row["old_median_us"] > 0 and row["new_median_us"] > 0
     old_tree = Path(out["old_tree"])
@@ -350,7 +381,7 @@ def test_before_after_end_to_end_against_head():
 
 
 @pytest.mark.skipif(not _git_checkout(), reason="needs a git checkout")
-@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT", "SIGHUP"])
 def test_before_after_removes_its_worktree_when_interrupted(sig):
     import signal
 
@@ -363,10 +394,12 @@ def test_before_after_removes_its_worktree_when_interrupted(sig):
         old_tree = Path(line.split(": ", 1)[1].split(" (")[0])
         assert old_tree.is_dir() and str(old_tree) in _worktrees()
         proc.send_signal(getattr(signal, sig))
-        proc.communicate(timeout=60)
+        proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
+            ba = _load("before_after")
+            ba._remove_tree(ROOT, old_tree)  # killed before its clean-up ran
     assert proc.returncode != 0
     assert not old_tree.exists() and not old_tree.parent.exists()
     assert str(old_tree) not in _worktrees()
