@@ -198,3 +198,59 @@ def test_without_numba_the_filter_still_works(monkeypatch):
         for f in (off, no_numba):
             u, i = f(x, u_ref, obs)
             _assert_same(i, i0, u, u0)
+
+
+def test_the_workspace_holds_the_largest_call_and_a_short_one_defers():
+    """The kernel carves every scratch array from one workspace sized for MAX_OBSTACLES: a call with that
+    many obstacles (many infeasible rows: the least-violation stage uses the most) equals the reference,
+    and a workspace too small for the call makes the kernel defer instead of writing past it."""
+    from c3bf._checks import MAX_OBSTACLES
+    from c3bf._numba import single as kernel
+
+    model = c3bf.make_model("quadrotor")
+    f = _filter(model, "c3bf-projection")
+    rng = np.random.default_rng(5)
+    x = np.zeros(model.n)
+    x[2], x[3] = 1.0, 0.8
+    obs = _obstacles(rng, 3, MAX_OBSTACLES, model.position(x))
+    u_ref = np.full(4, model.hover_thrust)
+    calls = []
+    run = f._compiled.run
+    f._compiled.run = lambda *a: calls.append(a[3].shape[0]) or run(*a)
+    u1, i1 = f(x, u_ref, obs)
+    u2, i2 = f.call_reference(x, u_ref, obs)
+    assert calls == [MAX_OBSTACLES]
+    _assert_same(i1, i2, u1, u2)
+    c = f._compiled
+    obs4 = np.array([c._row(ob) for ob in obs[:4]])
+    nf, ni = kernel.workspace_sizes(c.m, c.d, 4)
+    T = np.empty((4, c.tcols))
+    for WS, IWS in ((np.zeros(nf - 1), np.zeros(ni, np.int64)), (np.zeros(nf), np.zeros(ni - 1, np.int64))):
+        assert kernel.filter_one(c.P, x, u_ref, obs4, np.empty(4), T, WS, IWS) == kernel.DEFER
+    assert kernel.filter_one(c.P, x, u_ref, obs4, np.empty(4), T, np.zeros(nf), np.zeros(ni, np.int64)) != kernel.DEFER
+
+
+def test_arrays_with_bad_values_raise_after_the_kernel_defers():
+    """filter_arrays hands float64 arrays of the right shapes to the kernel unchecked; the kernel's own checks
+    (radii and semi-axes > 0, finite values and projection axes) defer, and the validating path raises."""
+    from c3bf.errors import C3BFInputError
+
+    ell = _filter(c3bf.make_model("point2d"), "ellipse")
+    x, u = np.array([0.0, 0.0, 0.1, 0.0]), np.array([0.5, 0.0])
+    C = np.array([[1.0, 0.2]])
+    good = ell.filter_arrays(x, u, C, radii=np.array([0.3]), axes=np.array([[0.3, 0.2]]))
+    assert good[1].status == "optimal"
+    for axes in ([[0.3, 0.0]], [[0.3, -1.0]], [[np.nan, 0.2]]):
+        with pytest.raises(C3BFInputError, match="axes"):
+            ell.filter_arrays(x, u, C, radii=np.array([0.3]), axes=np.array(axes))
+    proj = _filter(c3bf.make_model("quadrotor"), "c3bf-projection")
+    xq = np.zeros(12)
+    uq = np.full(4, proj.model.hover_thrust)
+    with pytest.raises(C3BFInputError, match="projection_axes"):
+        proj.filter_arrays(xq, uq, np.array([[1.0, 0.0, 0.0]]), radii=np.array([0.2]),
+                           projection_axes=np.array([[0.0, np.inf, 1.0]]))
+    a = proj.filter_arrays(xq, uq, np.array([[1.0, 0.0, 0.0]]), radii=np.array([0.2]),
+                           projection_axes=np.array([[0.0, 0.0, 2.0]]))  # normalised in the kernel
+    b = proj(xq, uq, [Obstacle([1.0, 0.0, 0.0], radius=0.2, axis=[0.0, 0.0, 1.0])])
+    np.testing.assert_array_equal(a[0], b[0])
+    assert a[1].terms == b[1].terms
