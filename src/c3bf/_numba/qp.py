@@ -76,6 +76,7 @@ calls inside compiled row loops.  ``*_rows`` run rows in parallel;
 from __future__ import annotations
 
 import math
+from typing import Any, Callable
 
 import numpy as np
 from numba import njit, prange
@@ -1330,6 +1331,16 @@ def _check_rows(W, U, A, b, lo, hi):
     return W, U, A, b, lo_, hi_
 
 
+def _validated(kernel: Any, check: Callable, W: ArrayLike, U: ArrayLike, A: ArrayLike, b: ArrayLike, lo: Any, hi: Any,
+               feas_rel: float, dep_tol: float, max_iter: int | None) -> Any:
+    """``kernel`` on the input as ``check`` validates it (one problem or rows of problems; the row count of
+    ``A`` is its second-to-last axis), ``max_iter`` defaulting to :func:`default_max_iter`: the one body of
+    the four ``*_checked`` entry points, whose signatures are parallel so that each documents itself."""
+    W, U, A, b, lo_, hi_ = check(W, U, A, b, lo, hi)
+    it = default_max_iter(A.shape[-2], U.shape[-1]) if max_iter is None else int(max_iter)
+    return kernel(W, U, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
+
+
 def solve_qp_checked(
     W: ArrayLike,
     u_ref: ArrayLike,
@@ -1371,9 +1382,7 @@ def solve_qp_checked(
     C3BFInputError
         On a shape mismatch, NaN or +inf data, ``W`` not symmetric positive definite or ``lo > hi``.
     """
-    W, u_ref, A, b, lo_, hi_ = _check_problem(W, u_ref, A, b, lo, hi)
-    it = default_max_iter(A.shape[0], u_ref.shape[0]) if max_iter is None else int(max_iter)
-    u, status = solve_qp(W, u_ref, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
+    u, status = _validated(solve_qp, _check_problem, W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter)
     return u, int(status)
 
 
@@ -1407,9 +1416,7 @@ def least_violation_checked(
     C3BFInputError
         As :func:`solve_qp_checked`.
     """
-    W, u_ref, A, b, lo_, hi_ = _check_problem(W, u_ref, A, b, lo, hi)
-    it = default_max_iter(A.shape[0], u_ref.shape[0]) if max_iter is None else int(max_iter)
-    u, status = least_violation(W, u_ref, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
+    u, status = _validated(least_violation, _check_problem, W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter)
     return u, int(status)
 
 
@@ -1443,9 +1450,7 @@ def solve_qp_rows_checked(
     u : ndarray, shape (R, m)
     status : ndarray of int8, shape (R,)
     """
-    W, U, A, b, lo_, hi_ = _check_rows(W, U, A, b, lo, hi)
-    it = default_max_iter(A.shape[1], U.shape[1]) if max_iter is None else int(max_iter)
-    return solve_qp_rows(W, U, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
+    return _validated(solve_qp_rows, _check_rows, W, U, A, b, lo, hi, feas_rel, dep_tol, max_iter)
 
 
 def least_violation_rows_checked(
@@ -1467,9 +1472,7 @@ def least_violation_rows_checked(
     u : ndarray, shape (R, m)
     status : ndarray of int8, shape (R,)
     """
-    W, U, A, b, lo_, hi_ = _check_rows(W, U, A, b, lo, hi)
-    it = default_max_iter(A.shape[1], U.shape[1]) if max_iter is None else int(max_iter)
-    return least_violation_rows(W, U, A, b, lo_, hi_, float(feas_rel), float(dep_tol), it)
+    return _validated(least_violation_rows, _check_rows, W, U, A, b, lo, hi, feas_rel, dep_tol, max_iter)
 
 
 @njit(**_JIT)
