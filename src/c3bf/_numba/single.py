@@ -9,8 +9,9 @@ One entry point, :func:`filter_one`, evaluates one filter step (paper eq. 10)
 
 for one state with few, pre-packed arguments: the per-filter constants in
 one float vector (:func:`pack_constants`, built once per filter), the state,
-the reference input, one ``(N, k)`` array of obstacle data and two output
-buffers.  It follows the same laws as the NumPy core, row kernels shared with
+the reference input, one ``(N, k)`` array of obstacle data, two output
+buffers and a workspace (:func:`workspace`, built once per filter) that every
+scratch array of the step is a slice of.  It follows the same laws as the NumPy core, row kernels shared with
 the batched filter (:mod:`c3bf.batch._kernels`): the model's reference-point
 kinematics (``p_v, v_v, a_0, B_v, B_p``), per obstacle ``p = c - p_v``,
 ``v = c_dot - v_v`` (projected by ``P = I - n n^T`` for cylinders the

@@ -929,9 +929,12 @@ def _terms_of(T: np.ndarray, m: int, d: int) -> tuple:
 class _CompiledPath:
     """The compiled single call (:func:`c3bf._numba.single.filter_one`) behind :meth:`SafetyFilter.__call__`.
 
-    The filter's constants are packed once (:func:`c3bf._numba.single.pack_constants`); per call the
-    obstacles are packed into one ``(N, k)`` array by one list comprehension, the kernel writes ``u``
-    and the per-obstacle terms, and :class:`FilterInfo` reads them lazily (:class:`_CompiledInfo`).
+    The filter's constants are packed once (:func:`c3bf._numba.single.pack_constants`), and so is the
+    kernel's workspace (:func:`c3bf._numba.single.workspace`, sized for ``MAX_OBSTACLES``: the kernel
+    allocates nothing; one filter object is therefore not for concurrent calls from several threads).
+    Per call the obstacles' floats are written by one ``struct`` packer into a reused ``(N, k)`` buffer,
+    the kernel writes ``u`` and the per-obstacle terms into two fresh arrays, and :class:`FilterInfo`
+    reads them lazily (:class:`_CompiledInfo`).
     The model's state-limit rows are the kernel's too (:mod:`c3bf._numba.limits`, packed once when the
     model's limit set is one the kernel knows by name; otherwise :meth:`build` returns None and the
     float path keeps every row), and so are the verification rules of the QP stage (noise entries,
