@@ -1057,6 +1057,7 @@ class _CompiledPath:
 
     def __call__(self, x: Any, u_ref: Any, obstacles: Any, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
         """The step on the kernel, or None (defer): input it cannot take, more than MAX_OBSTACLES obstacles."""
+        # _inputs written out (one call and one tuple less per step: this is the hot path)
         if type(x) is np.ndarray and x.dtype is _F64 and x.shape == self.xshape and x.flags.c_contiguous:
             xa = x
         else:
