@@ -21,9 +21,8 @@ pytest.importorskip("numba", reason="the compiled limit rows need numba")
 
 from c3bf._numba import limits as compiled  # noqa: E402
 
-# the quadrotor's limit set (speed, tilt HOCBF, yaw rate) has no compiled twin: see the fallback test below
-ROW_MODELS = ("unicycle", "bicycle", "bicycle-exact", "bicycle-steer", "point2d", "point3d")
-CALL_MODELS = ("unicycle", "bicycle", "bicycle-exact", "point2d", "point3d")
+ROW_MODELS = ("unicycle", "bicycle", "bicycle-exact", "bicycle-steer", "point2d", "point3d", "quadrotor")
+CALL_MODELS = ("unicycle", "bicycle", "bicycle-exact", "point2d", "point3d", "quadrotor")
 
 
 def _state(rng, model):
@@ -265,16 +264,3 @@ def test_compiled_closed_loop_keeps_the_speed_limit():
                                                                              np.full((B, 1), 0.3))
     assert v_max == 0.15 and np.max(free.peak_speed) > v_max * 1.3  # without the limit it drives faster
     assert np.max(res.peak_speed) <= v_max * 1.01
-
-
-def test_quadrotor_tilt_rows_keep_the_python_path_and_are_never_dropped():
-    """The quadrotor's tilt and yaw-rate rows have no compiled twin: pack_limits refuses the set, the single
-    call stays on the Python path with all seven rows, and the batched numba kernel takes the numpy rows."""
-    model = c3bf.make_model("quadrotor")
-    assert compiled.pack_limits(model, model.limit_defaults()) is None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        filt = SafetyFilter(model, "c3bf")
-    assert filt.limits is not None and filt._compiled is None
-    names = model.limit_rows(np.zeros(model.n), model.limit_defaults()).names
-    assert len(names) == 7 and len(names) <= compiled.MAX_ROWS

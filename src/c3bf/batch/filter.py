@@ -922,8 +922,14 @@ class BatchSafetyFilter:
         modified = np.empty(B, dtype=bool)
         relaxed = self.slack_penalty is not None
         lo, hi = f64(self.u_min), f64(self.u_max)
-        if self.limits is not None:  # the model's limit rows over the batch (the core's limit_rows), hard rows
-            LA, Lb, _names = self.model.limit_rows(X, self.limits)
+        if self.limits is not None:  # the model's limit rows over the batch, hard rows: compiled
+            # (c3bf._numba.limits) for a limit set that module knows by name, else the core's limit_rows
+            if not hasattr(self, "_packed_limits"):
+                self._packed_limits = self._kernels.compiled_limits.pack_limits(self.model, self.limits)
+            if self._packed_limits is not None:
+                LA, Lb = self._kernels.compiled_limits.batch_rows(self.model, self._packed_limits, X, VEL, A0, BV)
+            else:
+                LA, Lb, _names = self.model.limit_rows(X, self.limits)
             LA, Lb = f64(LA), f64(Lb)
             if LA.shape[1] > self._kernels.compiled_limits.MAX_ROWS:  # more rows than the kernel's buffers
                 raise C3BFInputError(f"BatchSafetyFilter: at most {self._kernels.compiled_limits.MAX_ROWS} limit "
