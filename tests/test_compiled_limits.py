@@ -22,7 +22,7 @@ pytest.importorskip("numba", reason="the compiled limit rows need numba")
 from c3bf._numba import limits as compiled  # noqa: E402
 
 ROW_MODELS = ("unicycle", "bicycle", "bicycle-exact", "bicycle-steer", "point2d", "point3d", "quadrotor")
-CALL_MODELS = ("unicycle", "bicycle", "bicycle-exact", "point2d", "point3d", "quadrotor")
+CALL_MODELS = ("unicycle", "bicycle", "bicycle-exact", "bicycle-steer", "point2d", "point3d", "quadrotor")
 
 
 def _state(rng, model):
@@ -264,3 +264,21 @@ def test_compiled_closed_loop_keeps_the_speed_limit():
                                                                              np.full((B, 1), 0.3))
     assert v_max == 0.15 and np.max(free.peak_speed) > v_max * 1.3  # without the limit it drives faster
     assert np.max(res.peak_speed) <= v_max * 1.01
+
+
+@pytest.mark.parametrize("name", c3bf.available_models())
+def test_every_builtin_model_runs_compiled_with_its_default_limits(name):
+    """Each built-in model with its default limit set: the single call and the batched filter are compiled."""
+    from c3bf.batch import BatchSafetyFilter
+
+    model = c3bf.make_model(name)
+    barriers = [b for b in c3bf.available_barriers() if model.dim == 3 or b != "c3bf-projection"]
+    for bar in barriers:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            filt = SafetyFilter(model, bar)
+            batch = BatchSafetyFilter(model, bar, limits=True)
+        assert filt.limits is not None and filt.limits == model.limit_defaults()
+        assert filt._compiled is not None, (name, bar)
+        assert filt._compiled.limit_names == model.limit_rows(np.zeros(model.n)).names  # every row, none dropped
+        assert batch.backend == "numba", (name, bar)

@@ -23,7 +23,7 @@ from c3bf.qp import closed_form
 
 pytest.importorskip("numba")
 
-MODELS = ("unicycle", "bicycle", "bicycle-exact", "point2d", "point3d", "quadrotor")
+MODELS = ("unicycle", "bicycle", "bicycle-exact", "bicycle-steer", "point2d", "point3d", "quadrotor")
 BARRIERS = ("c3bf", "c3bf-projection", "hocbf", "ho-sqrt", "ellipse")
 
 

@@ -51,6 +51,7 @@ closed_form_into = compiled_qp.closed_form_into  # its home is c3bf._numba.qp (t
 
 #: model kinds (0-2 as :class:`c3bf.batch.filter.ModelKind`)
 UNICYCLE, BICYCLE, POINT2D, POINT3D, QUADROTOR = rows.UNICYCLE, rows.BICYCLE, rows.POINT2D, 3, 4
+BICYCLE_STEER = 5  #: extras ``l_f, l_r``
 #: return codes (0-3 as :class:`c3bf.filter.Status`)
 OPTIMAL, INFEASIBLE, ERROR = rows.OPTIMAL, rows.INFEASIBLE, rows.ERROR
 NEEDS_CALLER = 4  #: terms written, the caller's QP stage solves the step
@@ -147,6 +148,18 @@ def _kinematics(P, base, x, pos, vel, a0, BV, BP):
         vel[0] = x[3] + l * (r00 * w1 - r01 * w0)
         vel[1] = x[4] + l * (r10 * w1 - r11 * w0)
         vel[2] = x[5] + l * (r20 * w1 - r21 * w0)
+        return False
+    if kind == BICYCLE_STEER:  # the CoM and its true velocity v (cos psi, sin psi): as BicycleSteer.point
+        lf, lr = P[base], P[base + 1]
+        L = lf + lr
+        sd, cd = math.sin(x[4]), math.cos(x[4])
+        beta = math.atan2(lr * sd, L * cd)  # slip angle beta(delta) and beta'(delta)
+        dbeta = lr * L / (L * L * cd * cd + lr * lr * sd * sd)
+        c, s = math.cos(x[2] + beta), math.sin(x[2] + beta)
+        v = x[3]
+        k, w = v * v * math.sin(beta) / lr, v * dbeta
+        pos[0], pos[1], vel[0], vel[1], a0[0], a0[1] = x[0], x[1], v * c, v * s, -k * s, k * c
+        BV[0, 0], BV[0, 1], BV[1, 0], BV[1, 1] = c, -w * s, s, w * c
         return False
     if kind == POINT3D:
         for k in range(3):

@@ -935,6 +935,7 @@ class _CompiledPath:
             return None
         from c3bf.batch.filter import _numba_barrier, _numba_consts
         from c3bf.models.bicycle import Bicycle, BicycleExact
+        from c3bf.models.bicycle_steer import BicycleSteer
         from c3bf.models.point_mass import PointMass2D, PointMass3D
         from c3bf.models.quadrotor import Quadrotor
         from c3bf.models.unicycle import Unicycle
@@ -961,6 +962,8 @@ class _CompiledPath:
             kind, param = kernel.POINT3D, 0.0
         elif t is Quadrotor:
             kind, param, extras = kernel.QUADROTOR, 0.0, kernel.quadrotor_extras(model)
+        elif t is BicycleSteer:
+            kind, param, extras = kernel.BICYCLE_STEER, 0.0, np.array([model.params.l_f, model.params.l_r], float)
         else:
             return None
         return cls(config, solver, kernel, kind, param, int(bar[0]), float(bar[1]), extras, _numba_consts(None),
