@@ -44,6 +44,7 @@ NONE, INTERVAL, SPEED, QUADROTOR = 0, 1, 2, 3
 MAX_ROWS = 8  # = the single filter's LR buffer rows (filter/single.py)
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
+_INL = dict(_JIT, inline="always")
 
 #: the limit sets known here: model class name -> (row names, limit keys, interval items (state, input, lo key, hi key))
 _KNOWN = {
@@ -106,6 +107,95 @@ def pack_limits(model: Any, values: dict[str, float] | None) -> tuple[np.ndarray
     return np.array(vec, dtype=float), names
 
 
+@njit(**_INL)
+def _interval_into(V, x, LA, Lb):
+    """Rows of the states that integrate one input: ``-u_i >= -k (hi - s)``, ``u_i >= -k (s - lo)``."""
+    m = LA.shape[1]
+    n_items = int(V[1])
+    gain = V[2]
+    for j in range(n_items):
+        s = x[int(V[3 + 4 * j])]
+        i = int(V[4 + 4 * j])
+        lo, hi = V[5 + 4 * j], V[6 + 4 * j]
+        for q in range(m):
+            LA[2 * j, q] = 0.0
+            LA[2 * j + 1, q] = 0.0
+        LA[2 * j, i] = -1.0
+        LA[2 * j + 1, i] = 1.0
+        Lb[2 * j] = -gain * (hi - s)
+        Lb[2 * j + 1] = -gain * (s - lo)
+    return 2 * n_items
+
+
+@njit(**_INL)
+def _speed_into(V, x, LA, Lb):
+    """The point mass's row ``-(v^T / v_max) u >= -k h``, ``h = (v_max^2 - |v|^2) / (2 v_max)``."""
+    vmax, gain, d = V[1], V[2], int(V[3])
+    vv = 0.0
+    for k in range(d):
+        vk = x[d + k]
+        vv += vk * vk
+    h = (vmax * vmax - vv) / (2.0 * vmax)
+    for k in range(d):
+        LA[0, k] = -x[d + k] / vmax
+    Lb[0] = -gain * h
+    return 1
+
+
+@njit(**_INL)
+def _quadrotor_into(V, x, vel, a0, BV, I0, Iinv0, LA, Lb):
+    """The quadrotor's seven rows: speed, tilt HOCBF (roll, pitch) and yaw rate (module docstring)."""
+    m = LA.shape[1]
+    vmax, gain, l, eps_v, eps_w = V[1], V[2], V[3], V[4], V[5]
+    oj = 6  # J = I^-1 M: row r, column q at V[oj + r m + q]
+    ot = oj + 3 * m  # tilt_max, k_t, yaw_rate_max
+    smax, kt, wzmax = V[ot], V[ot + 1], V[ot + 2]
+    # speed (row 0)
+    nv_norm = math.sqrt((vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2]) + eps_v * eps_v)
+    w0, w1, w2 = x[9], x[10], x[11]
+    nw_norm = math.sqrt((w0 * w0 + w1 * w1) + eps_w * eps_w)
+    nv0, nv1, nv2 = vel[0] / nv_norm, vel[1] / nv_norm, vel[2] / nv_norm
+    nw0, nw1 = w0 / nw_norm, w1 / nw_norm
+    h = vmax - nv_norm - l * nw_norm
+    b0, b1, b2 = I0[0] * w0, I0[1] * w1, I0[2] * w2  # d_0 = -I^-1 (omega x I omega)
+    d0 = -Iinv0[0] * (w1 * b2 - w2 * b1)
+    d1 = -Iinv0[1] * (w2 * b0 - w0 * b2)
+    d2 = -Iinv0[2] * (w0 * b1 - w1 * b0)
+    for q in range(m):
+        LA[0, q] = -(nv0 * BV[0, q] + nv1 * BV[1, q] + nv2 * BV[2, q]) - l * (nw0 * V[oj + q] + nw1 * V[oj + m + q])
+    Lb[0] = (nv0 * a0[0] + nv1 * a0[1] + nv2 * a0[2]) + l * (nw0 * d0 + nw1 * d1) - gain * h
+    # tilt HOCBF (rows 1-4): the Euler-angle rates s_dot = e_s . omega and their drift c_s
+    phi, th = x[6], x[7]
+    sf, cf, tt, ct = math.sin(phi), math.cos(phi), math.tan(th), math.cos(th)
+    e10, e11 = sf * tt, cf * tt  # e_phi = (1, s_phi t_theta, c_phi t_theta)
+    phi_dot = w0 + e10 * w1 + e11 * w2
+    th_dot = cf * w1 - sf * w2  # e_theta = (0, c_phi, -s_phi)
+    r2 = th_dot / (ct * ct)
+    # d_phi e_phi phi_dot + d_theta e_phi theta_dot
+    #   = (0, c_phi t_theta, -s_phi t_theta) phi_dot + (0, s_phi, c_phi) theta_dot / c_theta^2
+    de_phi1 = cf * tt * phi_dot + sf * r2
+    de_phi2 = -sf * tt * phi_dot + cf * r2
+    c_phi = (d0 + e10 * d1 + e11 * d2) + (w1 * de_phi1 + w2 * de_phi2)
+    # d_phi e_theta phi_dot = (0, -s_phi, -c_phi) phi_dot
+    c_th = (cf * d1 - sf * d2) + (w1 * (-sf * phi_dot) + w2 * (-cf * phi_dot))
+    for q in range(m):
+        ej_phi = V[oj + q] + e10 * V[oj + m + q] + e11 * V[oj + 2 * m + q]
+        ej_th = cf * V[oj + m + q] - sf * V[oj + 2 * m + q]
+        LA[1, q] = -ej_phi
+        LA[2, q] = ej_phi
+        LA[3, q] = -ej_th
+        LA[4, q] = ej_th
+        LA[5, q] = -V[oj + 2 * m + q]  # yaw rate (rows 5, 6)
+        LA[6, q] = V[oj + 2 * m + q]
+    Lb[1] = c_phi + 2.0 * kt * phi_dot - kt * kt * (smax - phi)
+    Lb[2] = -c_phi - 2.0 * kt * phi_dot - kt * kt * (smax + phi)
+    Lb[3] = c_th + 2.0 * kt * th_dot - kt * kt * (smax - th)
+    Lb[4] = -c_th - 2.0 * kt * th_dot - kt * kt * (smax + th)
+    Lb[5] = d2 - gain * (wzmax - w2)
+    Lb[6] = -d2 - gain * (wzmax + w2)
+    return 7
+
+
 @njit(**_JIT)
 def limit_rows_into(V, x, vel, a0, BV, I0, Iinv0, LA, Lb):
     """The limit rows ``LA u >= Lb`` at state ``x`` (rows 0..L-1 of ``LA`` (MAX_ROWS, m), ``Lb``); returns ``L``.
@@ -115,82 +205,12 @@ def limit_rows_into(V, x, vel, a0, BV, I0, Iinv0, LA, Lb):
     ``I0``, ``Iinv0`` the quadrotor's inertia diagonal and its inverse (3, quadrotor only).
     """
     kind = int(V[0])
-    m = LA.shape[1]
     if kind == INTERVAL:
-        n_items = int(V[1])
-        gain = V[2]
-        for j in range(n_items):
-            s = x[int(V[3 + 4 * j])]
-            i = int(V[4 + 4 * j])
-            lo, hi = V[5 + 4 * j], V[6 + 4 * j]
-            for q in range(m):
-                LA[2 * j, q] = 0.0
-                LA[2 * j + 1, q] = 0.0
-            LA[2 * j, i] = -1.0
-            LA[2 * j + 1, i] = 1.0
-            Lb[2 * j] = -gain * (hi - s)
-            Lb[2 * j + 1] = -gain * (s - lo)
-        return 2 * n_items
+        return _interval_into(V, x, LA, Lb)
     if kind == SPEED:
-        vmax, gain, d = V[1], V[2], int(V[3])
-        vv = 0.0
-        for k in range(d):
-            vk = x[d + k]
-            vv += vk * vk
-        h = (vmax * vmax - vv) / (2.0 * vmax)
-        for k in range(d):
-            LA[0, k] = -x[d + k] / vmax
-        Lb[0] = -gain * h
-        return 1
+        return _speed_into(V, x, LA, Lb)
     if kind == QUADROTOR:
-        vmax, gain, l, eps_v, eps_w = V[1], V[2], V[3], V[4], V[5]
-        oj = 6  # J = I^-1 M: row r, column q at V[oj + r m + q]
-        ot = oj + 3 * m  # tilt_max, k_t, yaw_rate_max
-        smax, kt, wzmax = V[ot], V[ot + 1], V[ot + 2]
-        # speed (row 0)
-        nv_norm = math.sqrt((vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2]) + eps_v * eps_v)
-        w0, w1, w2 = x[9], x[10], x[11]
-        nw_norm = math.sqrt((w0 * w0 + w1 * w1) + eps_w * eps_w)
-        nv0, nv1, nv2 = vel[0] / nv_norm, vel[1] / nv_norm, vel[2] / nv_norm
-        nw0, nw1 = w0 / nw_norm, w1 / nw_norm
-        h = vmax - nv_norm - l * nw_norm
-        b0, b1, b2 = I0[0] * w0, I0[1] * w1, I0[2] * w2  # d_0 = -I^-1 (omega x I omega)
-        d0 = -Iinv0[0] * (w1 * b2 - w2 * b1)
-        d1 = -Iinv0[1] * (w2 * b0 - w0 * b2)
-        d2 = -Iinv0[2] * (w0 * b1 - w1 * b0)
-        for q in range(m):
-            LA[0, q] = -(nv0 * BV[0, q] + nv1 * BV[1, q] + nv2 * BV[2, q]) - l * (nw0 * V[oj + q] + nw1 * V[oj + m + q])
-        Lb[0] = (nv0 * a0[0] + nv1 * a0[1] + nv2 * a0[2]) + l * (nw0 * d0 + nw1 * d1) - gain * h
-        # tilt HOCBF (rows 1-4): the Euler-angle rates s_dot = e_s . omega and their drift c_s
-        phi, th = x[6], x[7]
-        sf, cf, tt, ct = math.sin(phi), math.cos(phi), math.tan(th), math.cos(th)
-        e10, e11 = sf * tt, cf * tt  # e_phi = (1, s_phi t_theta, c_phi t_theta)
-        phi_dot = w0 + e10 * w1 + e11 * w2
-        th_dot = cf * w1 - sf * w2  # e_theta = (0, c_phi, -s_phi)
-        r2 = th_dot / (ct * ct)
-        # d_phi e_phi phi_dot + d_theta e_phi theta_dot
-        #   = (0, c_phi t_theta, -s_phi t_theta) phi_dot + (0, s_phi, c_phi) theta_dot / c_theta^2
-        de_phi1 = cf * tt * phi_dot + sf * r2
-        de_phi2 = -sf * tt * phi_dot + cf * r2
-        c_phi = (d0 + e10 * d1 + e11 * d2) + (w1 * de_phi1 + w2 * de_phi2)
-        # d_phi e_theta phi_dot = (0, -s_phi, -c_phi) phi_dot
-        c_th = (cf * d1 - sf * d2) + (w1 * (-sf * phi_dot) + w2 * (-cf * phi_dot))
-        for q in range(m):
-            ej_phi = V[oj + q] + e10 * V[oj + m + q] + e11 * V[oj + 2 * m + q]
-            ej_th = cf * V[oj + m + q] - sf * V[oj + 2 * m + q]
-            LA[1, q] = -ej_phi
-            LA[2, q] = ej_phi
-            LA[3, q] = -ej_th
-            LA[4, q] = ej_th
-            LA[5, q] = -V[oj + 2 * m + q]  # yaw rate (rows 5, 6)
-            LA[6, q] = V[oj + 2 * m + q]
-        Lb[1] = c_phi + 2.0 * kt * phi_dot - kt * kt * (smax - phi)
-        Lb[2] = -c_phi - 2.0 * kt * phi_dot - kt * kt * (smax + phi)
-        Lb[3] = c_th + 2.0 * kt * th_dot - kt * kt * (smax - th)
-        Lb[4] = -c_th - 2.0 * kt * th_dot - kt * kt * (smax + th)
-        Lb[5] = d2 - gain * (wzmax - w2)
-        Lb[6] = -d2 - gain * (wzmax + w2)
-        return 7
+        return _quadrotor_into(V, x, vel, a0, BV, I0, Iinv0, LA, Lb)
     return 0
 
 
@@ -199,10 +219,18 @@ def limit_rows_batch(V, X, VEL, A0, BV, I0, Iinv0, LA, Lb):
     """:func:`limit_rows_into` over a batch: the rows of state ``X[i]`` into ``LA[i]`` (L, m) and ``Lb[i]`` (L).
 
     ``VEL``, ``A0`` (B, d) and ``BV`` (B, d, m) are the reference-point kinematics of each state (the
-    batched filter's ``model.point(X)``).
+    batched filter's ``model.point(X)``).  The kind is read once and the row code inlined in the loop.
     """
-    for i in range(X.shape[0]):
-        limit_rows_into(V, X[i], VEL[i], A0[i], BV[i], I0, Iinv0, LA[i], Lb[i])
+    kind = int(V[0])
+    if kind == INTERVAL:
+        for i in range(X.shape[0]):
+            _interval_into(V, X[i], LA[i], Lb[i])
+    elif kind == SPEED:
+        for i in range(X.shape[0]):
+            _speed_into(V, X[i], LA[i], Lb[i])
+    elif kind == QUADROTOR:
+        for i in range(X.shape[0]):
+            _quadrotor_into(V, X[i], VEL[i], A0[i], BV[i], I0, Iinv0, LA[i], Lb[i])
 
 
 def batch_rows(model: Any, packed: tuple[np.ndarray, tuple[str, ...]], X: np.ndarray, VEL: np.ndarray,
