@@ -100,6 +100,8 @@ GRID_BARRIERS = ("c3bf", "hocbf", "ho-sqrt", "c3bf-horizon")
 GRID_SPEEDS = {"unicycle": (0.5, 1.0, 1.5), "point2d": (2.0, 3.0, 4.0), "quadrotor": (0.5, 1.0, 1.5)}
 SCENARIO_WEIGHTS = (10.0, 0.1)  # unicycle_fast_oncoming's [filter] weights
 ORACLE_MODELS = ("unicycle", "point2d")
+#: relative CPU cost of one Monte-Carlo run per model (measured; orders the tasks only)
+MC_COST = {"unicycle": 1.0, "bicycle": 1.0, "point2d": 1.0, "quadrotor": 4.0}
 
 
 @dataclass(frozen=True)
@@ -109,7 +111,10 @@ class Scale:
     name: str
     mc_samples: dict = field(default_factory=dict)
     chunk: int = 20
+    mc_batch: int = 1000
     mc_secondary: tuple = (BARE,)
+    #: encounters per model in every secondary setting (the first ones of the primary's; default all)
+    mc_secondary_samples: dict = field(default_factory=dict)
     gain_models: tuple = ("unicycle",)
     gain_samples: int = 40
     hocbf_k1: tuple = (0.25, 1.0, 4.0)
@@ -121,6 +126,7 @@ class Scale:
     swaps: tuple = (2, 4, 8, 16)
     validity_samples: int = 300
     oracle_samples: int = 40
+    oracle_models: tuple = ("unicycle", "point2d")
 
 
 QUICK = Scale("quick", {"unicycle": 40, "bicycle": 40, "point2d": 60, "quadrotor": 16}, hocbf_gamma=(1.0,),
@@ -281,22 +287,32 @@ def _tasks(scale: Scale, seed: int) -> list[tuple[str, str, tuple]]:
     def chunks(n: int) -> list[tuple[int, ...]]:
         return [tuple(range(a, min(a + scale.chunk, n))) for a in range(0, n, scale.chunk)]
 
+    # Monte Carlo and gain grids: one task per model and block of encounters runs EVERY barrier and
+    # setting on that block (the encounters are drawn once; each run is one big batch)
+    heavy: list[tuple[float, int, tuple[str, str, tuple]]] = []
     for m in MC_MODELS:
         n = scale.mc_samples.get(m, 0)
-        for st in (PRIMARY,) + tuple(scale.mc_secondary):
-            for b in MC_BARRIERS:
-                for c in chunks(n):
-                    out.append((f"mc|{m}|{b}|{st.key}", "mc_task", (m, b, st, seed, c)))
-    for m in scale.gain_models:
-        for k1 in scale.hocbf_k1:
-            for g in scale.hocbf_gamma:
-                st = Setting(gamma=g, barrier_params=(("k1", k1),))
-                for c in chunks(scale.gain_samples):
-                    out.append((f"gain|{m}|hocbf|{st.key}", "mc_task", (m, "hocbf", st, seed, c)))
-        for k in scale.hosqrt_k:
-            st = Setting(barrier_params=(("k", k),))
-            for c in chunks(scale.gain_samples):
-                out.append((f"gain|{m}|ho-sqrt|{st.key}", "mc_task", (m, "ho-sqrt", st, seed, c)))
+        n_sec = min(scale.mc_secondary_samples.get(m, n), n)
+        mc_runs = [(f"mc|{m}|{b}|{PRIMARY.key}", b, PRIMARY) for b in MC_BARRIERS]
+        sec_runs = [(f"mc|{m}|{b}|{st.key}", b, st) for st in scale.mc_secondary for b in MC_BARRIERS]
+        gain_runs: list[tuple[str, str, Setting]] = []
+        gs = scale.gain_samples if m in scale.gain_models else 0
+        if gs:
+            for k1 in scale.hocbf_k1:
+                for g in scale.hocbf_gamma:
+                    st = Setting(gamma=g, barrier_params=(("k1", k1),))
+                    gain_runs.append((f"gain|{m}|hocbf|{st.key}", "hocbf", st))
+            for k in scale.hosqrt_k:
+                st = Setting(barrier_params=(("k", k),))
+                gain_runs.append((f"gain|{m}|ho-sqrt|{st.key}", "ho-sqrt", st))
+        cuts = sorted({0, n, n_sec, gs} | set(range(0, max(n, gs), scale.mc_batch)))
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            runs = (mc_runs if a < n else []) + (sec_runs if a < n_sec else []) + (gain_runs if a < gs else [])
+            if runs and b > a:
+                weight = (b - a) * len(runs) * MC_COST.get(m, 1.0)
+                heavy.append((weight, len(heavy), (f"mc|{m}", "mc_runs_task", (m, tuple(runs), seed, tuple(range(a, b))))))
+    # the largest tasks first (a better packing on few workers); the results do not depend on the order
+    out += [t for _w, _i, t in sorted(heavy, key=lambda h: (-h[0], h[1]))]
     offsets = tuple(float(v) for v in np.round(np.linspace(-0.45, 0.45, scale.grid_offsets), 6))
     for m in scale.grid_models:
         for st in _grid_settings(m):
@@ -308,7 +324,7 @@ def _tasks(scale: Scale, seed: int) -> list[tuple[str, str, tuple]]:
     for nag in scale.swaps:
         for b in SWAP_BARRIERS:
             out.append((f"swap|{nag}|{b}|{PRIMARY.key}", "swap_task", (nag, b, PRIMARY, seed)))
-    for m in ORACLE_MODELS:
+    for m in scale.oracle_models:
         for c in chunks(min(scale.oracle_samples, scale.mc_samples.get(m, 0))):
             out.append((f"oracle|{m}", "oracle_task", (m, seed, c, True)))
     return out
@@ -373,7 +389,9 @@ def _gather(tasks, results) -> tuple[dict[str, list[dict]], dict[str, str], dict
     errors: dict[str, str] = {}
     cpu: dict[str, float] = {}
     for (key, _fn, _a), res in zip(tasks, results):
-        rows.setdefault(key, []).extend(res["rows"])
+        got = res["rows"]
+        for k, rr in (got.items() if isinstance(got, dict) else ((key, got),)):  # a task may fill several keys
+            rows.setdefault(k, []).extend(rr)
         if res["error"]:
             errors[key] = res["error"]
         exp = key.split("|")[0]
@@ -391,6 +409,35 @@ def _paired_rec(claim, cmd, a_rows, b_rows, key, direction, statistic, seed, not
     v = verdict(direction, pr["lo"], pr["hi"], 0.0, delta, sec)
     full = (f"{pr['ka']}/{pr['n']} vs {pr['kb']}/{pr['n']}; discordant {pr['n10']} vs {pr['n01']}. " + note).strip()
     return _rec(claim, cmd, pr["n"], statistic, pr["value"], pr["lo"], pr["hi"], pr["p"], v, full), pr
+
+
+def _pair_records(where: str, cmd: str, barriers: Sequence[str], runs: Callable[..., list[dict]],
+                  secondary: Sequence[str], seed: int) -> list[dict]:
+    """One McNemar record per pair of ``barriers`` on the same encounters (crashes, > 1 mm).
+
+    The claim of pair ``(A, B)`` (in the order of ``barriers``, C3BF first): "A crashes less often
+    than B"; the statistic ``p_A - p_B`` with Newcombe's interval, ``p_value`` McNemar's exact
+    two-sided p on the discordant pairs.  ``runs(b)`` gives barrier ``b``'s rows of the primary
+    setting sorted by encounter, ``runs(b, key)`` those of the secondary setting ``key`` (their
+    intervals decide "partly").  The note adds the paired goal-reached counts.
+    """
+    out = []
+    for i, a in enumerate(barriers):
+        for b in barriers[i + 1:]:
+            ra, rb = runs(a), runs(b)
+            if not ra or len(ra) != len(rb):
+                continue
+            sec = [paired(_col(runs(a, k), "crash"), _col(runs(b, k), "crash"), seed) for k in secondary
+                   if runs(a, k) and len(runs(a, k)) == len(runs(b, k))]
+            g = paired(_col(ra, "reached_goal"), _col(rb, "reached_goal"), seed)
+            note = (f"goals {g['ka']} vs {g['kb']} (discordant {g['n10']} vs {g['n01']}, McNemar p={g['p']:.3g})"
+                    + ("; secondary crash differences: " + "; ".join(
+                        f"{k}: {s['ka']} vs {s['kb']}, p={s['p']:.3g}" for k, s in zip(secondary, sec)) if sec else ""))
+            rec, _ = _paired_rec(f"McNemar: {a} crashes less often than {b} ({where}, same encounters)", cmd, ra, rb,
+                                 "crash", -1, f"paired crash-rate difference {a} - {b} (> 1 mm); p: McNemar's exact "
+                                 "test on the discordant pairs", seed, note, sec)
+            out.append(rec)
+    return out
 
 
 def _validity_records(cmd: str, scale: Scale, seed: int) -> list[dict]:
@@ -457,6 +504,9 @@ def build_records(rows: dict[str, list[dict]], errors: dict[str, str], scale: Sc
             f"infeasible step, {num} shallow overlaps (< 1 mm, not crashes). Secondary: " + "; ".join(parts),
             secondary)
         recs.append(rec)
+        recs += _pair_records(f"{m}, fast-oncoming grid", cmd, GRID_BARRIERS,
+                              lambda b, k=P, m=m: rows.get(f"grid|{m}|{b}|{k}", []), [st.key for st in sec_settings],
+                              seed)
         hz = grid("c3bf-horizon", PRIMARY)
         if hz:
             rec, _ = _paired_rec(f"c3bf-horizon vs c3bf on the fast oncoming grid ({m}): no more crashes", cmd, hz,
@@ -468,6 +518,8 @@ def build_records(rows: dict[str, list[dict]], errors: dict[str, str], scale: Sc
     cyl = {b: sorted(rows.get(f"cyl|{b}|{P}", []), key=lambda r: r["sample"]) for b in CYL_BARRIERS}
     proj = cyl["c3bf-projection"]
     if proj:
+        recs += _pair_records("quadrotor, long cylinders", cmd, CYL_BARRIERS,
+                              lambda b, k=P: cyl[b] if k == P else [], [], seed)
         rec, _ = _paired_rec(
             "HOCBF cannot avoid long obstacles (quadrotor, cylinders)", cmd, cyl["hocbf"], proj, "crash", +1,
             "paired crash-rate difference projected HOCBF - c3bf-projection over random cylinders (length 0.5-3 m, "
@@ -523,12 +575,9 @@ def build_records(rows: dict[str, list[dict]], errors: dict[str, str], scale: Sc
                              "any_infeasible", +1, "paired infeasible-run-rate difference c3bf - c3bf-horizon", seed,
                              "")
         recs.append(rec)
-        # every pair of barriers, McNemar on crashes (primary)
-        pairs = []
-        for i, a in enumerate(MC_BARRIERS):
-            for b in MC_BARRIERS[i + 1:]:
-                n10, n01, p = mcnemar(_col(mc(m, a), "crash"), _col(mc(m, b), "crash"))
-                pairs.append(f"{a} vs {b}: {n10}/{n01}, p={p:.3g}")
+        # every pair of barriers on the same encounters: McNemar's exact test on crashes, one record each
+        recs += _pair_records(f"{m}, Monte Carlo", cmd, MC_BARRIERS, lambda b, st=P: mc(m, b, st),
+                              [st.key for st in scale.mc_secondary], seed)
         # start-safe by each barrier's own safe set, every QP feasible: the guarantee
         for b in MC_BARRIERS:
             rr = mc(m, b)
@@ -544,8 +593,7 @@ def build_records(rows: dict[str, list[dict]], errors: dict[str, str], scale: Sc
                 f"{len(safe)}/{len(rr)} start in its safe set; crashes {ka} ({kf} with every QP feasible); overlaps "
                 f"> 1 um {sum(1 for r in safe if r['overlap'])}, numerical {sum(1 for r in safe if r['numerical'])}; "
                 f"{len(multi)} of these with >= 2 obstacles. Whole sample: crashes {sum(_col(rr, 'crash'))}, goals "
-                f"{sum(_col(rr, 'reached_goal'))}." + (" McNemar on crashes (n10/n01): " + "; ".join(pairs)
-                                                       if b == "c3bf" else "")))
+                f"{sum(_col(rr, 'reached_goal'))}."))
         # multiple obstacles (paper): C3BF with >= 2 obstacles
         safe = [r for r in c if r["start_safe_own"] and r["n_obstacles"] >= 2]
         kf = sum(1 for r in safe if r["crash"] and not r["any_infeasible"])
@@ -593,7 +641,7 @@ def build_records(rows: dict[str, list[dict]], errors: dict[str, str], scale: Sc
                          None, safety_verdict(kf, ka, len(allr)), detail))
 
     # avoidability ------------------------------------------------------------
-    for m in ORACLE_MODELS:
+    for m in scale.oracle_models:
         key = f"oracle|{m}"
         orc = {r["sample"]: r["verdict"] for r in rows.get(key, [])}
         if key in errors or not orc:
@@ -670,6 +718,7 @@ def run_claims(
     command: str | None = None,
     run: Any = None,
     samples: int | None = None,
+    oracle_samples: int | None = None,
 ) -> list[dict[str, Any]]:
     """Run the claims study; write ``claims.json``, ``claims.md``, ``results.json`` and ``timing.json``.
 
@@ -695,6 +744,9 @@ def run_claims(
         The locked output folder of the CLI (files are recorded in its manifest).
     samples : int, optional
         Monte-Carlo encounters per model and barrier instead of the scale's (:func:`scaled`).
+    oracle_samples : int, optional
+        Encounters per model given to the avoidability oracle (the first ones of the Monte
+        Carlo; 0: none) instead of the scale's.
 
     Returns
     -------
@@ -708,8 +760,11 @@ def run_claims(
     sc = scale or (QUICK if quick else FULL)
     if samples is not None:
         sc = scaled(sc, samples)
+    if oracle_samples is not None:
+        sc = replace(sc, oracle_samples=integer_at_least(oracle_samples, 0, "claims --oracle-samples"))
     if command is None:
         command = "c3bf claims" + (" --quick" if quick else "") + (f" --samples {samples}" if samples else "") + \
+            (f" --oracle-samples {oracle_samples}" if oracle_samples is not None else "") + \
             f" --seed {seed}"
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -35,6 +35,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     s.add_argument("--samples", type=_count, default=None,
                    help="Monte-Carlo encounters per model and barrier (quadrotor a quarter; gain grid half; "
                    "cylinders a fifth) instead of the scale's")
+    s.add_argument("--oracle-samples", type=_count, default=None,
+                   help="encounters per model given to the avoidability oracle (the first ones of the Monte Carlo; "
+                   "0: none) instead of the scale's")
     s.add_argument("--no-plots", action="store_true", help="skip the pictures")
     g = s.add_mutually_exclusive_group()
     g.add_argument("--progress", dest="progress", action="store_true", default=None)
@@ -60,7 +63,8 @@ def cmd_claims(args: argparse.Namespace) -> int:
         try:
             records = run_claims(quick=args.quick, out_dir=out, executor=args.executor, seed=args.seed,
                                  jobs=args.jobs, address=args.address, progress=progress,
-                                 command=" ".join(command), run=run, samples=args.samples)
+                                 command=" ".join(command), run=run, samples=args.samples,
+                                 oracle_samples=args.oracle_samples)
         except ConnectionError as exc:
             raise C3BFInputError(f"--executor ray: cannot connect to a Ray cluster ({exc})") from None
         if not args.no_plots:

@@ -53,6 +53,7 @@ __all__ = [
     "oncoming_arrays",
     "swap_scenario",
     "mc_task",
+    "mc_runs_task",
     "grid_task",
     "cylinder_task",
     "swap_task",
@@ -339,31 +340,51 @@ def _rows(res: Any, i: int) -> dict[str, Any]:
     }
 
 
+def mc_runs_task(model_name: str, runs: Sequence[tuple[str, str, Setting]], seed: int,
+                 indices: Sequence[int]) -> dict[str, list[dict]]:
+    """Monte-Carlo runs of encounters ``indices`` under several barriers and settings: ``{key: rows}``.
+
+    ``runs`` lists ``(key, barrier, setting)``; the encounters are drawn once and every run
+    simulates all of them as ONE batch of the batch simulator (its compiled loop for the
+    planar models), so the cost per encounter is the simulation's alone.  Each run's rows
+    (one dict per encounter, in the order of ``indices``) have the keys of :func:`mc_task`.
+    A row is a function of its encounter, barrier and setting only: the simulator treats
+    rows independently, so neither the batch size nor the grouping of runs changes it.
+    """
+    warnings.simplefilter("ignore")
+    model = make_model(model_name)
+    samples = _samples(model_name, seed, indices)
+    cdt, sub = STUDY_TIMING[model_name]
+    goal_tol = MODEL_SPECS[model_name].goal_tol if model_name in MODEL_SPECS else 0.1
+    C, V, R, M = _padded(samples, model.dim)
+    X0 = np.stack([s.x0 for s in samples])
+    G = np.stack([s.goal for s in samples])
+    H = np.array([s.horizon_s for s in samples])
+    obs = [s.obstacles() for s in samples]
+    cone = make_barrier("c3bf")
+    in_cone = [start_safe(model, cone, s.x0, o) for s, o in zip(samples, obs)]
+    own: dict[tuple, list[bool]] = {}  # the start-safe flags depend on the barrier and its options only
+    out: dict[str, list[dict]] = {}
+    for key, barrier, setting in runs:
+        bar = setting.barrier(barrier)
+        tag = (barrier, setting.barrier_params)
+        if tag not in own:
+            own[tag] = [start_safe(model, bar, s.x0, o) for s, o in zip(samples, obs)]
+        res = _simulator(model, bar, setting, cdt, sub, goal_tol).run(X0, G, C, V, R, mask=M, horizon=H)
+        out[key] = [{"sample": int(s.index), **_rows(res, i), "start_safe_own": own[tag][i],
+                     "start_in_cone": in_cone[i], "n_obstacles": int(s.n_obstacles)} for i, s in enumerate(samples)]
+    return out
+
+
 def mc_task(model_name: str, barrier: str, setting: Setting, seed: int, indices: Sequence[int]) -> list[dict]:
     """Monte-Carlo runs of encounters ``indices`` with one barrier and setting: one dict per encounter.
 
     Keys: ``sample``, the outcome flags (:func:`outcome`), ``min_clearance_m``, ``reached_goal``,
     ``any_infeasible``, ``peak_speed_mps``, ``start_safe_own`` (start in this barrier's own safe set,
     with its options), ``start_in_cone`` (start in C3BF's safe set: outside every collision cone),
-    ``n_obstacles``.
+    ``n_obstacles``.  (:func:`mc_runs_task` with one run.)
     """
-    warnings.simplefilter("ignore")
-    model = make_model(model_name)
-    samples = _samples(model_name, seed, indices)
-    bar = setting.barrier(barrier)
-    cone = make_barrier("c3bf")
-    cdt, sub = STUDY_TIMING[model_name]
-    goal_tol = MODEL_SPECS[model_name].goal_tol if model_name in MODEL_SPECS else 0.1
-    C, V, R, M = _padded(samples, model.dim)
-    sim = _simulator(model, bar, setting, cdt, sub, goal_tol)
-    res = sim.run(np.stack([s.x0 for s in samples]), np.stack([s.goal for s in samples]), C, V, R, mask=M,
-                  horizon=np.array([s.horizon_s for s in samples]))
-    out = []
-    for i, s in enumerate(samples):
-        obs = s.obstacles()
-        out.append({"sample": int(s.index), **_rows(res, i), "start_safe_own": start_safe(model, bar, s.x0, obs),
-                    "start_in_cone": start_safe(model, cone, s.x0, obs), "n_obstacles": int(s.n_obstacles)})
-    return out
+    return mc_runs_task(model_name, [("run", barrier, setting)], seed, indices)["run"]
 
 
 def grid_task(model_name: str, barrier: str, setting: Setting, offsets: Sequence[float],
