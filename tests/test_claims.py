@@ -187,3 +187,65 @@ def test_cli_claims_rejects_bad_arguments(capsys):
     assert main(["claims", "--samples", "0", "--out", "/tmp/c3bf-claims-never"]) == 2
     with pytest.raises(C3BFInputError, match="executor"):
         CL.run_claims(executor="dask")
+
+
+# ----------------------------------------------------------------------------- batching and paired records
+def test_monte_carlo_rows_do_not_depend_on_the_block_or_the_grouping_of_runs():
+    """One task runs every barrier on a block of encounters: the same rows as one run per task, in any blocks."""
+    runs = (("a", "c3bf", T.Setting()), ("b", "hocbf", T.Setting(limits=False)))
+    whole = T.mc_runs_task("point2d", runs, 0, range(6))
+    parts = [T.mc_runs_task("point2d", runs, 0, range(0, 2)), T.mc_runs_task("point2d", runs, 0, range(2, 6))]
+    same = lambda x, y: json.dumps(x) == json.dumps(y)  # noqa: E731 - NaN (no goal time) equals itself here
+    for key, barrier, st in runs:
+        assert same(whole[key], parts[0][key] + parts[1][key])
+        assert same(whole[key], T.mc_task("point2d", barrier, st, 0, range(6)))
+        assert [r["sample"] for r in whole[key]] == list(range(6))
+
+
+def test_monte_carlo_tasks_cover_every_run_once():
+    """Every (model, barrier, setting) key gets each encounter exactly once; gains only on their first encounters;
+    the secondary settings only on theirs."""
+    sc = CL.replace(CL.QUICK, mc_batch=7, mc_secondary_samples={"unicycle": 10}, gain_samples=12,
+                    oracle_samples=0, validity_samples=0)
+    seen: dict[str, list[int]] = {}
+    for _k, fn, args in CL._tasks(sc, 0):
+        if fn == "mc_runs_task":
+            assert len(args[3]) <= 7
+            for key, _b, _st in args[1]:
+                seen.setdefault(key, []).extend(args[3])
+    for key, idx in seen.items():
+        exp, m, _b, st = key.split("|")
+        n = sc.gain_samples if exp == "gain" else sc.mc_samples[m]
+        if exp == "mc" and st != CL.PRIMARY.key:
+            n = min(sc.mc_secondary_samples.get(m, n), n)
+        assert sorted(idx) == list(range(n)), key
+
+
+def test_mcnemar_record_for_every_barrier_pair(micro):
+    out, recs = micro
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    bars = CL.MC_BARRIERS
+    got = [r for r in recs if r["claim"].startswith("McNemar:") and "(point2d, Monte Carlo" in r["claim"]]
+    assert len(got) == len(bars) * (len(bars) - 1) // 2
+    for r in got:
+        a, b = r["claim"][len("McNemar: "):].split(" crashes less often than ")
+        b = b.split(" (")[0]
+        ra = sorted(rows[f"mc|point2d|{a}|{CL.PRIMARY.key}"], key=lambda x: x["sample"])
+        rb = sorted(rows[f"mc|point2d|{b}|{CL.PRIMARY.key}"], key=lambda x: x["sample"])
+        n10, n01, p = CL.mcnemar([x["crash"] for x in ra], [x["crash"] for x in rb])
+        assert r["p_value"] == pytest.approx(p) and r["n"] == len(ra)
+        assert r["value"] == pytest.approx((n10 - n01) / len(ra))
+        assert tuple(r) == CL.RECORD_KEYS
+
+
+def test_cli_oracle_samples(tmp_path, monkeypatch):
+    from c3bf.cli import main
+
+    monkeypatch.setattr(CL, "QUICK", CL.replace(NANO, oracle_samples=2))
+    out = tmp_path / "c"
+    assert main(["claims", "--quick", "--out", str(out), "--jobs", "1", "--no-plots", "--oracle-samples", "0",
+                 "--no-progress"]) == 0
+    recs = json.loads((out / "claims.json").read_text())
+    av = [r for r in recs if "avoidable" in r["claim"] and "point2d" in r["claim"]]
+    assert av and all(r["verdict"] == "not-tested" and "no encounters given" in r["note"] for r in av)
+    assert all("--oracle-samples 0" in r["command"] for r in recs)

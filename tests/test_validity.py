@@ -139,3 +139,46 @@ def test_horizon_c3bf_valid_unbounded(rows, model, obstacle):
     assert r["domain"] == ("C" if model == "bicycle" else "D")
     assert r["inputs_never_entering"] == []
     assert r["agrees"] == "n/a"
+
+
+# ----------------------------------------------------------------------------- {L_g h = 0} for every Table I row
+@pytest.fixture(scope="module")
+def degenerate():
+    from c3bf.study.validity import degenerate_states
+
+    return degenerate_states(seed=0)
+
+
+def test_degenerate_states_cover_every_table_i_row(degenerate):
+    """One answer per paper row: a state rebuilt from the record lies on {L_g h = 0} in the row's domain, with the
+    reported Lf h + gamma h; or the set is empty there, with the algebra, and the search finds nothing."""
+    from c3bf.barriers import make_barrier
+    from c3bf.geometry import Obstacle
+    from c3bf.study.validity import DEGENERATE_TOL, EMPTY_DEGENERATE, ROWS
+
+    paper = [s for s in ROWS if not s.extra]
+    assert [d["row"] for d in degenerate] == [
+        f"{s.barrier} / {s.model} / {'moving' if s.moving else 'static'}" for s in paper]
+    for spec, d in zip(paper, degenerate):
+        key = (spec.barrier, spec.model, "moving" if spec.moving else "static")
+        assert d["empty"] == (key in EMPTY_DEGENERATE)
+        if d["empty"]:
+            assert not d["found"] and "empty in" in d["reason"], d["row"]
+            continue
+        assert d["found"], d["row"]
+        model = make_model(spec.model)
+        kw = {"axes": np.array([0.3, 0.2, 0.25][:model.dim])} if spec.shape == "ellipse" else {"radius": 0.3}
+        obs = Obstacle(d["center"], velocity=d["velocity"], **kw)
+        lie = make_barrier(spec.barrier).lie(model, np.array(d["x"]), obs)
+        scale = np.abs(lie.dh_dp).sum() + np.abs(lie.dh_dv).sum()
+        assert np.max(np.abs(lie.Lg_h)) <= DEGENERATE_TOL * scale + 1e-15, d["row"]
+        assert lie.Lf_h + lie.h == pytest.approx(d["value"], rel=1e-9, abs=1e-12)
+        assert obs.clearance(model.position(np.array(d["x"])), model.default_radius) > 0  # in D
+        if spec.domain == "C":
+            assert lie.h >= -1e-9
+        if spec.paper.startswith("Not a valid"):  # the paper's "not valid" rows: the condition fails on the set
+            assert d["value"] < 0, d["row"]
+    # the rows the paper calls valid keep the condition on the set where a state exists
+    byrow = {d["row"]: d for d in degenerate}
+    assert byrow["hocbf / bicycle / static"]["value"] >= 0
+    assert byrow["c3bf / bicycle / moving"]["value"] >= -1e-6

@@ -101,7 +101,7 @@ GRID_SPEEDS = {"unicycle": (0.5, 1.0, 1.5), "point2d": (2.0, 3.0, 4.0), "quadrot
 SCENARIO_WEIGHTS = (10.0, 0.1)  # unicycle_fast_oncoming's [filter] weights
 ORACLE_MODELS = ("unicycle", "point2d")
 #: relative CPU cost of one Monte-Carlo run per model (measured; orders the tasks only)
-MC_COST = {"unicycle": 1.0, "bicycle": 1.0, "point2d": 1.0, "quadrotor": 4.0}
+MC_COST = {"unicycle": 1.0, "bicycle": 1.0, "point2d": 1.0, "quadrotor": 6.0}
 
 
 @dataclass(frozen=True)
@@ -125,16 +125,24 @@ class Scale:
     cylinders: int = 12
     swaps: tuple = (2, 4, 8, 16)
     validity_samples: int = 300
+    #: search a constructed state on {L_g h = 0} for every Table I row
+    degenerate: bool = True
     oracle_samples: int = 40
     oracle_models: tuple = ("unicycle", "point2d")
 
 
 QUICK = Scale("quick", {"unicycle": 40, "bicycle": 40, "point2d": 60, "quadrotor": 16}, hocbf_gamma=(1.0,),
               hosqrt_k=(0.25, 1.0), gain_samples=30, grid_offsets=5, cylinders=8)
+#: the full study: 10,000 encounters per model and barrier in the primary setting (every model), the same
+#: 10,000 in both secondary settings for the planar models and the first 2,500 for the quadrotor (its numpy
+#: simulation is the cost), gain grids on the first 1,000 planar encounters, the oracle on the first 1,000 of
+#: every model (docs/claims.md: "How long it takes")
 FULL = Scale(
     "full", {m: 10_000 for m in MC_MODELS}, chunk=100, mc_secondary=(BARE, Setting(gamma=2.0)),
+    mc_secondary_samples={"quadrotor": 2500},
     gain_models=PLANAR, gain_samples=1000, hocbf_k1=(0.25, 0.5, 1.0, 2.0, 4.0), hocbf_gamma=(0.5, 1.0, 2.0),
     hosqrt_k=(0.25, 0.5, 0.75, 1.0), grid_offsets=19, cylinders=400, validity_samples=2000, oracle_samples=1000,
+    oracle_models=MC_MODELS,
 )
 #: a few encounters of everything (tests: executors agree)
 TINY = Scale("tiny", {"unicycle": 4, "bicycle": 2, "point2d": 4, "quadrotor": 2}, chunk=2, gain_samples=2,
@@ -313,6 +321,13 @@ def _tasks(scale: Scale, seed: int) -> list[tuple[str, str, tuple]]:
                 heavy.append((weight, len(heavy), (f"mc|{m}", "mc_runs_task", (m, tuple(runs), seed, tuple(range(a, b))))))
     # the largest tasks first (a better packing on few workers); the results do not depend on the order
     out += [t for _w, _i, t in sorted(heavy, key=lambda h: (-h[0], h[1]))]
+    if scale.validity_samples:
+        from c3bf.study.validity import ROWS as VROWS
+
+        out.append(("validity|table", "validity_task", (scale.validity_samples, seed)))
+        out.append(("validity|own", "validity_own_task", (scale.validity_samples, seed)))
+        for i in range(sum(1 for spec in VROWS if not spec.extra) if scale.degenerate else 0):
+            out.append(("validity|degenerate", "degenerate_task", (seed, i)))
     offsets = tuple(float(v) for v in np.round(np.linspace(-0.45, 0.45, scale.grid_offsets), 6))
     for m in scale.grid_models:
         for st in _grid_settings(m):
@@ -440,28 +455,41 @@ def _pair_records(where: str, cmd: str, barriers: Sequence[str], runs: Callable[
     return out
 
 
-def _validity_records(cmd: str, scale: Scale, seed: int) -> list[dict]:
-    from c3bf.study import validity as V
-
-    if scale.validity_samples == 0:
+def _validity_records(rows: dict[str, list[dict]], cmd: str, scale: Scale) -> list[dict]:
+    """Table I records from the validity tasks: on D, on the barrier's own safe set, and the constructed
+    state on ``{L_g h = 0}`` of every row (:func:`c3bf.study.validity.degenerate_states`)."""
+    table = [r for r in rows.get("validity|table", []) if not r["extra"]]
+    if scale.validity_samples == 0 or not table:
         return [_rec("Table I (every row)", cmd, 0, "fraction of sampled states violating the CBF condition",
                      math.nan, math.nan, math.nan, None, "not-tested", "not run at this scale")]
-    rows = V.validity_table(scale.validity_samples, seed)
-    seeds = np.random.SeedSequence(seed + 7).spawn(len(V.ROWS))
+    own_rows = rows.get("validity|own", [])
+    degs = {d["row"]: d for d in rows.get("validity|degenerate", [])}
     out = []
-    for spec, r, s in zip(V.ROWS, rows, seeds):
-        if r["extra"]:
-            continue
-        own = V._evaluate(replace(spec, domain="C"), scale.validity_samples, np.random.default_rng(s), 1.0)
+    for i, r in enumerate(table):
+        own = own_rows[i] if i < len(own_rows) else None
         n = int(r["n"])
         k = int(round(r["fail_unbounded"] * n))
         p, lo, hi = wilson_interval(k, n)
-        v = {"yes": "reproduced", "partly": "partly", "no": "refuted"}.get(r["agrees"], "not-tested")
-        deg = r["degenerate_counterexample"]
+        agrees = r["agrees"]
+        deg = degs.get(f"{r['barrier']} / {r['model']} / {r['obstacle']}")
+        if deg is None:
+            dnote = "constructed state on {L_g h = 0}: not searched at this scale"
+        elif deg["found"]:
+            dnote = (f"constructed state on {{L_g h = 0}} (|L_g h| rel. {deg['residual']:.1g}, h = {deg['h']:.3g}): "
+                     f"min Lf h + gamma h = {deg['value']:.3g} over {deg['starts']} searches")
+            if deg["value"] < -1e-9 and r["paper"].startswith("Not a valid"):
+                agrees = "yes"
+            elif deg["value"] < -1e-9 and r["paper"].startswith("Valid"):
+                agrees = "no"
+        else:
+            dnote = ("{L_g h = 0} " + (deg["reason"] if deg["empty"] else
+                                      f"not reached by {deg['starts']} searches (no state constructed)"))
+        v = {"yes": "reproduced", "partly": "partly", "no": "refuted"}.get(agrees, "not-tested")
+        old = r["degenerate_counterexample"]
         note = (f"on D: {k}/{n} states fail with u free, fail fraction with the input box {r['fail_bounded']:.3f}; "
-                f"on its own safe set (h >= 0): {own['fail_unbounded']:.3f} free, {own['fail_bounded']:.3f} boxed "
-                f"(n={own['n']})" + (f"; constructed degenerate state (L_g h = 0): Lf h + gamma h = "
-                                     f"{deg['Lf_h + gamma h']:.3g}" if deg else "")
+                + (f"on its own safe set (h >= 0): {own['fail_unbounded']:.3f} free, {own['fail_bounded']:.3f} boxed "
+                   f"(n={own['n']}); " if own else "") + dnote
+                + (f"; hand-built degenerate state: Lf h + gamma h = {old['Lf_h + gamma h']:.3g}" if old else "")
                 + (f"; {r['note']}" if r["note"] else ""))
         out.append(_rec(f"Table I: {r['barrier']} / {r['model']} / {r['obstacle']} obstacle is '{r['paper']}'",
                         cmd, n, "fraction of sampled states in D with sup_u (Lf h + Lg h u + gamma h) < 0 (u free)",
@@ -480,7 +508,7 @@ def build_records(rows: dict[str, list[dict]], errors: dict[str, str], scale: Sc
         return sorted(rows.get(f"mc|{m}|{b}|{st}", []), key=lambda r: r["sample"])
 
     # (4) Table I ------------------------------------------------------------
-    recs += _validity_records(cmd, scale, seed)
+    recs += _validity_records(rows, cmd, scale)
 
     # (1) fast oncoming obstacle -------------------------------------------
     for m in scale.grid_models:

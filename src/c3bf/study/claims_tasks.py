@@ -58,6 +58,9 @@ __all__ = [
     "cylinder_task",
     "swap_task",
     "oracle_task",
+    "validity_task",
+    "validity_own_task",
+    "degenerate_task",
     "outcome",
     "start_safe",
     "STUDY_TIMING",
@@ -451,3 +454,35 @@ def oracle_task(model_name: str, seed: int, indices: Sequence[int], limits: bool
         res = avoidable(model_name, [s], limits=limits, seed=int(seed) * 1_000_003 + int(s.index))
         out.append({"sample": int(s.index), "verdict": str(res.verdicts[0].verdict)})
     return out
+
+
+def validity_task(samples: int, seed: int) -> dict[str, list[dict]]:
+    """Table I sampled on the domain ``D`` (:func:`c3bf.study.validity.validity_table`): ``{"validity|table": rows}``."""
+    warnings.simplefilter("ignore")
+    from c3bf.study.validity import validity_table
+
+    return {"validity|table": validity_table(samples, seed)}
+
+
+def validity_own_task(samples: int, seed: int) -> dict[str, list[dict]]:
+    """Every Table I row sampled on the barrier's own safe set (``h >= 0``): ``{"validity|own": rows}``.
+
+    Row ``i`` of :data:`c3bf.study.validity.ROWS` draws from child ``i`` of ``SeedSequence(seed + 7)``;
+    the extra rows are skipped (one dict per paper row, in order).
+    """
+    warnings.simplefilter("ignore")
+    from dataclasses import replace
+
+    from c3bf.study import validity as V
+
+    seeds = np.random.SeedSequence(seed + 7).spawn(len(V.ROWS))
+    return {"validity|own": [V._evaluate(replace(spec, domain="C"), samples, np.random.default_rng(s), 1.0)
+                             for spec, s in zip(V.ROWS, seeds) if not spec.extra]}
+
+
+def degenerate_task(seed: int, row: int) -> dict[str, list[dict]]:
+    """The constructed state on ``{L_g h = 0}`` of Table I row ``row`` (:func:`c3bf.study.validity.degenerate_states`)."""
+    warnings.simplefilter("ignore")
+    from c3bf.study.validity import degenerate_states
+
+    return {"validity|degenerate": degenerate_states(1.0, seed, rows=[row])}

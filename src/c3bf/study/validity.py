@@ -42,7 +42,7 @@ from c3bf.barriers import make_barrier
 from c3bf.geometry import Obstacle
 from c3bf.models import make_model
 
-__all__ = ["validity_table", "format_validity", "degenerate_examples", "ROWS"]
+__all__ = ["validity_table", "format_validity", "degenerate_examples", "degenerate_states", "EMPTY_DEGENERATE", "ROWS"]
 
 #: ``L_g h`` is zero when its largest entry is below this times ``|dh/dp| + |dh/dv|``
 ZERO_LG = 1e-9
@@ -359,6 +359,194 @@ def degenerate_examples(gamma: float = 1.0) -> list[dict]:
             }
         )
     return rows
+
+
+#: why ``{L_g h = 0}`` has no state in the row's domain (Table I rows where it is empty), with the algebra
+_EMPTY = {
+    ("c3bf", "unicycle"): (
+        "empty in D: the input enters only through the vehicle point's acceleration, "
+        "dv/dt = c_ddot - B(x) u + (drift), B = [[cos th, -l sin th], [sin th, l cos th]] with det B = l > 0, so "
+        "L_g h = -(dh/dv)^T B = 0 iff dh/dv = p + s v/|v| = 0, which needs s = |p|; but s = sqrt(|p|^2 - r^2) < |p| "
+        "for r > 0 (and |dh/dv| >= |p| - s > 0 also at the regularised |v| -> 0)"),
+    ("c3bf", "quadrotor"): (
+        "empty in D: the thrusts enter dv/dt through B(x) u = R (e3 F / m + l (I^-1 tau) x e3); the collective "
+        "thrust and the roll and pitch torques span R e3, R e1 and R e2, so B has rank 3 and L_g h = -(dh/dv)^T B = 0 "
+        "iff dh/dv = p + s v/|v| = 0, impossible for r > 0 as |p| > s"),
+    ("hocbf", "unicycle"): (
+        "empty in D: psi_1 = 2 p.v + k1 (|p|^2 - r^2), the input enters through dv/dt = -B(x) u + (drift) with B "
+        "invertible (det B = l > 0), so L_g psi_1 = -2 p^T B = 0 iff p = 0, the obstacle's centre"),
+    ("hocbf", "quadrotor"): (
+        "empty in D: L_g psi_1 = -2 p^T B(x) with B of rank 3 (collective thrust, roll and pitch torques through "
+        "the offset l), so L_g psi_1 = 0 iff p = 0, the obstacle's centre"),
+}
+EMPTY_DEGENERATE = {(b, m, o): why for (b, m), why in _EMPTY.items() for o in ("static", "moving")}
+EMPTY_DEGENERATE[("c3bf", "bicycle", "static")] = (
+    "empty in C for v > 0: with a static obstacle v_rel = -v e_th, so L_g h = (-(p.e_th - s), "
+    "-+ v^2 (p.e_perp) (1/l_r + 1/s)) (a, beta); the a-entry vanishes only on the cone's edge p.e_th = s, where "
+    "p.e_perp = +-r != 0, so the beta-entry does not; at v = 0 the relative velocity is zero, the barrier's "
+    "singular point (regularised)")
+#: multi-start constrained searches per row (SLSQP) and the residual accepted as ``L_g h = 0`` (relative)
+DEGENERATE_STARTS = 8
+DEGENERATE_TOL = 1e-8
+
+
+def _degenerate_layout(spec: RowSpec, model: Any) -> tuple[list[tuple[float, float]], Any]:
+    """Bounds of the search vector ``z = (state, p, c_dot)`` and ``z -> (x, obstacle)`` for one row."""
+    pm = model.params
+    d = model.dim
+    if spec.model == "unicycle":
+        sb = [(-math.pi, math.pi), (0.0, pm.v_max), (-pm.omega_max, pm.omega_max)]
+
+        def state(z):
+            return np.array([0.0, 0.0, z[0], z[1], z[2]])
+    elif spec.model == "bicycle":
+        sb = [(-math.pi, math.pi), (0.0, pm.v_max)]
+
+        def state(z):
+            return np.array([0.0, 0.0, z[0], z[1]])
+    else:  # quadrotor
+        sb = [(-pm.v_max, pm.v_max)] * 3 + [(-0.5, 0.5)] * 2 + [(-math.pi, math.pi)] + [(-2.0, 2.0)] * 3
+
+        def state(z):
+            x = np.zeros(12)
+            x[3:12] = z[:9]
+            return x
+    ns = len(sb)
+    if spec.shape == "ellipse":
+        axes = np.array([0.3, 0.2, 0.25][:d])
+        reach = float(axes.max() + model.default_radius + MAX_EXTRA)
+    else:
+        axes = None
+        reach = 0.3 + model.default_radius + MAX_EXTRA
+    vb = OBSTACLE_SPEED * pm.v_max
+    bounds = sb + [(-reach, reach)] * d + ([(-vb, vb)] * d if spec.moving else [])
+
+    def build(z):
+        x = state(z)
+        q = np.asarray(z[ns:ns + d])
+        vel = np.asarray(z[ns + d:ns + 2 * d]) if spec.moving else np.zeros(d)
+        c = model.position(x) + q
+        return x, (Obstacle(c, velocity=vel, axes=axes) if axes is not None else Obstacle(c, velocity=vel,
+                                                                                          radius=0.3)), q
+
+    return bounds, (ns, axes, build)
+
+
+def degenerate_states(gamma: float = 1.0, seed: int = 0, starts: int = DEGENERATE_STARTS,
+                      rows: Any = None) -> list[dict]:
+    """A constructed state on ``{L_g h = 0}`` for EVERY row of the paper's Table I, or why there is none.
+
+    For each row the search minimises ``L_f h + gamma h`` over the row's domain (``D``: the vehicle
+    point outside the inflated obstacle, ``|p| >= 1.01 r``, for an ellipse ``sum (p_i / A_i)^2 >=
+    1.01^2``; ``C``: also ``h >= 0``) subject to
+
+    .. math:: L_g h(x) = 0 \\quad (\\text{relative to } |\\partial h/\\partial p|_1 + |\\partial h/\\partial v|_1),
+
+    by SLSQP (scipy) from ``starts`` seeded starting points, with the state in the sampling box of
+    :func:`validity_table` and the obstacle's velocity within :data:`OBSTACLE_SPEED` times ``v_max``.
+    The most negative ``L_f h + gamma h`` found on the set is reported: below zero the CBF
+    condition fails there for every input (a counterexample on the measure-zero set random sampling
+    misses); at or above zero none was found (a search, not a proof).  Where the set is empty in the
+    domain, the algebra is in :data:`EMPTY_DEGENERATE` (and the search, run anyway, finds no
+    feasible point).
+
+    ``rows`` (optional) selects Table I rows by index (each row has its own seeded stream, so
+    the answer of a row does not depend on the selection).
+
+    Returns
+    -------
+    list of dict
+        One per (selected) Table I row: ``row`` ("barrier / model / static|moving"), ``empty`` (bool),
+        ``reason`` (the algebra, or ""), ``found`` (a feasible state was found), ``value``
+        (``L_f h + gamma h`` there, NaN if none), ``residual`` (``|L_g h|_inf`` relative),
+        ``h``, ``state``, ``obstacle`` (its repr), ``x``, ``center``, ``velocity`` (to rebuild it), ``starts``.
+    """
+    from scipy.optimize import minimize
+
+    gamma = positive(gamma, "degenerate_states gamma", unit="1/s")
+    seed = integer_at_least(seed, 0, "degenerate_states seed")
+    starts = integer_at_least(starts, 1, "degenerate_states starts")
+    paper = [spec for spec in ROWS if not spec.extra]
+    seeds = np.random.SeedSequence(seed + 11).spawn(len(paper))
+    out = []
+    chosen = range(len(paper)) if rows is None else [int(i) for i in rows]
+    for i in chosen:
+        spec, ss = paper[i], seeds[i]
+        model = make_model(spec.model, **spec.params)
+        barrier = make_barrier(spec.barrier, **spec.barrier_params)
+        bounds, (ns, axes, build) = _degenerate_layout(spec, model)
+        d = model.dim
+        rr = model.default_radius
+        lo = np.array([b[0] for b in bounds])
+        hi = np.array([b[1] for b in bounds])
+
+        cache: dict[bytes, Any] = {}
+
+        def lie_of(z):  # SLSQP asks for the objective and every constraint at the same points
+            key = np.asarray(z, float).tobytes()
+            if key not in cache:
+                if len(cache) > 4096:
+                    cache.clear()
+                x, obs, _q = build(z)
+                cache[key] = barrier.lie(model, x, obs)
+            return cache[key]
+
+        def lg(z):
+            lie = lie_of(z)
+            return np.asarray(lie.Lg_h, float) / (np.abs(lie.dh_dp).sum() + np.abs(lie.dh_dv).sum() + 1e-12)
+
+        def outside(z):
+            q = np.asarray(z[ns:ns + d])
+            if axes is not None:
+                return float(np.sum((q / (axes + rr)) ** 2) - MIN_FACTOR**2)
+            return float(q @ q / (MIN_FACTOR * (0.3 + rr)) ** 2 - 1.0)
+
+        rng = np.random.default_rng(ss)
+        # inputs that never enter L_g h (zero at every probe) are no constraint: SLSQP needs a full-rank Jacobian
+        probe = np.array([np.abs(lg(rng.uniform(lo, hi))) for _ in range(8)])
+        live = np.flatnonzero(probe.max(axis=0) > DEGENERATE_TOL)
+        cons = [{"type": "ineq", "fun": outside}]
+        if live.size:
+            cons.insert(0, {"type": "eq", "fun": lambda z: lg(z)[live]})
+        if spec.domain == "C":
+            cons.append({"type": "ineq", "fun": lambda z: float(lie_of(z).h)})
+        if spec.moving:
+            vb = OBSTACLE_SPEED * model.params.v_max
+            cons.append({"type": "ineq", "fun": lambda z: vb**2 - float(np.sum(np.asarray(z[ns + d:]) ** 2))})
+
+        def objective(z):
+            lie = lie_of(z)
+            return float(lie.Lf_h + gamma * lie.h)
+
+        best = None
+        for _ in range(starts):
+            z0 = rng.uniform(lo, hi)
+            try:
+                res = minimize(objective, z0, method="SLSQP", bounds=bounds, constraints=cons,
+                               options={"maxiter": 100, "ftol": 1e-10})
+            except (ValueError, FloatingPointError):  # pragma: no cover - a start outside the barrier's domain
+                continue
+            z = np.clip(res.x, lo, hi)
+            if not np.all(np.isfinite(z)):
+                continue
+            ok = np.max(np.abs(lg(z))) <= DEGENERATE_TOL and all(c["fun"](z) >= -1e-9 for c in cons
+                                                                   if c["type"] == "ineq")
+            if ok and (best is None or objective(z) < best[0]):
+                best = (objective(z), z)
+        key = (spec.barrier, spec.model, "moving" if spec.moving else "static")
+        row = {"row": f"{spec.barrier} / {spec.model} / {'moving' if spec.moving else 'static'}",
+               "domain": spec.domain, "empty": key in EMPTY_DEGENERATE, "reason": EMPTY_DEGENERATE.get(key, ""),
+               "found": best is not None, "value": math.nan, "residual": math.nan, "h": math.nan, "state": None,
+               "obstacle": None, "starts": starts, "x": None, "center": None, "velocity": None}
+        if best is not None:
+            x, obs, _q = build(best[1])
+            lie = barrier.lie(model, x, obs)
+            row.update(value=float(lie.Lf_h + gamma * lie.h), residual=float(np.max(np.abs(lg(best[1])))),
+                       h=float(lie.h), state=dict(zip(model.state_names, np.round(x, 6).tolist())),
+                       obstacle=repr(obs), x=x.tolist(), center=np.asarray(obs.center, float).tolist(),
+                       velocity=np.asarray(obs.velocity, float).tolist())
+        out.append(row)
+    return out
 
 
 def format_validity(rows: list[dict]) -> str:
