@@ -249,3 +249,23 @@ def test_cli_oracle_samples(tmp_path, monkeypatch):
     av = [r for r in recs if "avoidable" in r["claim"] and "point2d" in r["claim"]]
     assert av and all(r["verdict"] == "not-tested" and "no encounters given" in r["note"] for r in av)
     assert all("--oracle-samples 0" in r["command"] for r in recs)
+
+
+def test_pair_records_on_known_outcomes():
+    """Synthetic paired outcomes: each pair's record has the difference, McNemar's p and the verdict they imply."""
+    n = 40
+    crash = {"c3bf": [False] * n, "hocbf": [i < 12 for i in range(n)], "ho-sqrt": [i < 12 for i in range(n)],
+             "c3bf-horizon": [i % 2 == 0 for i in range(n)]}
+    rows = {b: [{"sample": i, "crash": c[i], "reached_goal": not c[i]} for i in range(n)] for b, c in crash.items()}
+    recs = CL._pair_records("synthetic", "test", CL.MC_BARRIERS, lambda b, k=None: rows[b] if k is None else [], [],
+                            0)
+    assert len(recs) == 6
+    by = {r["claim"].split(": ", 1)[1].split(" (")[0]: r for r in recs}
+    r = by["c3bf crashes less often than hocbf"]
+    assert r["value"] == pytest.approx(-12 / n) and r["p_value"] == pytest.approx(binomtest(0, 12, 0.5).pvalue)
+    assert r["verdict"] == "reproduced" and r["ci_high"] < 0 and r["n"] == n
+    r = by["hocbf crashes less often than ho-sqrt"]  # identical outcomes: no discordant pair
+    assert r["value"] == 0 and r["p_value"] == 1.0
+    r = by["hocbf crashes less often than c3bf-horizon"]  # 12 vs 20 crashes: discordant 6 (i < 12, odd) vs 14
+    assert r["value"] == pytest.approx((12 - 20) / n)
+    assert r["p_value"] == pytest.approx(binomtest(6, 20, 0.5).pvalue)

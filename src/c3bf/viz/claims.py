@@ -1,6 +1,7 @@
 """Pictures of the claims study (:mod:`c3bf.study.claims`): matplotlib is imported inside the functions only.
 
-* ``claims_forest.png``: every record with a finite estimate, its 95 % interval, coloured by verdict;
+* ``claims_forest.png``: every record with a finite estimate, its 95 % interval, coloured by verdict
+  (the pairwise McNemar records apart, in ``claims_pairs.png``);
 * ``claims_grid_<model>.png``: the fast-oncoming grid, minimum true clearance per (offset, speed)
   for each barrier (primary setting), crashes (< -1 mm) marked with a cross.
 """
@@ -40,6 +41,8 @@ def _forest(records: Sequence[dict[str, Any]], path: Path) -> Path:
     for v, c in _COLOURS.items():
         ax.plot([], [], "o", color=c, label=v)
     ax.legend(fontsize=7, loc="lower right")
+    if not recs:
+        ax.set_title("no record with a finite estimate", fontsize=8)
     fig.tight_layout()
     return write_figure(path, fig, dpi=110)
 
@@ -78,7 +81,10 @@ def plot_claims(records: Sequence[dict[str, Any]], rows: dict[str, list[dict]], 
                 primary_key: str = "gamma=1,W=I,limits=on") -> list[Path]:
     """Write the claims pictures into ``out_dir``; return their paths (ImportError without matplotlib)."""
     out = Path(out_dir)
-    paths = [_forest(records, out / "claims_forest.png")]
+    pairs = [r for r in records if r["claim"].startswith("McNemar:")]
+    paths = [_forest([r for r in records if not r["claim"].startswith("McNemar:")], out / "claims_forest.png")]
+    if pairs:
+        paths.append(_forest(pairs, out / "claims_pairs.png"))
     for model in sorted({k.split("|")[1] for k in rows if k.startswith("grid|")}):
         p = _grid(rows, model, primary_key, out / f"claims_grid_{model}.png")
         if p is not None:
