@@ -801,8 +801,6 @@ def run_claims(
     results = _execute(tasks, executor, jobs, address, _progress(len(tasks), progress))
     rows, errors, wall = _gather(tasks, results)
     t_sim = time.perf_counter() - t0
-    records = build_records(rows, errors, sc, seed, command)
-    total = time.perf_counter() - t0
 
     def write_json(name: str, obj: Any) -> None:
         (run.write_json if run is not None else lambda n, o: _io.write_json(out / n, o))(name, obj)
@@ -810,8 +808,11 @@ def run_claims(
     def write_text(name: str, text: str) -> None:
         (run.write_text if run is not None else lambda n, t: _io.write_text(out / n, t))(name, text)
 
-    write_json("claims.json", records)
+    # the data first: a long run keeps its rows even if the records could not be built
     write_json("results.json", {"scale": sc.name, "seed": seed, "rows": rows, "errors": errors})
+    records = build_records(rows, errors, sc, seed, command)
+    total = time.perf_counter() - t0
+    write_json("claims.json", records)
     timing = {"scale": sc.name, "executor": executor, "jobs": jobs, "tasks": len(tasks),
               "wall_s": round(total, 1), "simulation_wall_s": round(t_sim, 1),
               "task_cpu_s_by_experiment": {k: round(v, 1) for k, v in wall.items()},
