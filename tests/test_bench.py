@@ -47,6 +47,8 @@ def _synthetic_records():
              backend="numba"),  # 5x (single unicycle/10obs is 5 us): FAIL
         _rec("bicycle/10obs [numba]", "c3bf-batched", 1.0, group="batched-per-model", model="bicycle",
              backend="numba"),  # 50x: pass
+        _rec("unicycle/10obs [numba, parallel]", "c3bf-batched", 0.2, group="batched-per-model", model="unicycle",
+             backend="numba, parallel"),  # 25x: pass (the serial row above still fails)
         {"case": "quadrotor/10obs [numba]", "impl": "c3bf-batched", "median_us": None, "p95_us": None,
          "per_second": None, "group": "batched-per-model", "model": "quadrotor", "backend": "numba",
          "reason": "not supported: planar models only"},
@@ -81,6 +83,9 @@ def test_targets_mark_failing_ratios():
     quad = got["quadrotor/10obs: batched (numba) vs single call, per state"]
     assert quad["result"] == "-" and "planar models only" in quad["reason"]
     assert got["point2d/10obs: batched (numba) vs single call, per state"]["result"] == "-"
+    par = got["unicycle/10obs: batched (numba, parallel) vs single call, per state"]
+    assert par["result"] == "pass" and par["measured"] == pytest.approx(25.0) and "cores" in par["note"]
+    assert got["bicycle/10obs: batched (numba, parallel) vs single call, per state"]["result"] == "-"
     cl = got["closed loop: batched simulator vs c3bf compare, steps/s"]
     assert cl["result"] == "FAIL" and cl["measured"] == pytest.approx(5.0)
     assert "compare workload [numba]" in cl["note"] and "same samples" in cl["note"]
@@ -110,7 +115,7 @@ def test_table_shows_targets_and_speed_ups():
     table = bench.format_table(out)
     measured, goals = table.split("\n\n")
     assert "| target | threshold | measured | result | note |" in goals
-    assert goals.count("| FAIL |") == 4 and goals.count("| pass |") == 4
+    assert goals.count("| FAIL |") == 4 and goals.count("| pass |") == 5
     assert "planar models only" in goals
     # speed-up column on the c3bf rows of cases cvxpy ran: 1000 / 5 = 200
     row = next(line for line in measured.splitlines() if line.startswith("| unicycle/1obs | c3bf |"))

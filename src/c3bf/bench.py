@@ -57,6 +57,7 @@ import argparse
 import gc
 import json
 import math
+import os
 import time
 import warnings
 from typing import Any, Callable
@@ -713,14 +714,18 @@ def targets(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
         share = _number(mine, "infeasible_share")
         add(f"{case}: p95/median", "<=", P95_TARGET, value, _missing(mine, "c3bf"),
             "" if share is None else f"infeasible calls {share:.1%}")
-    for model_name in MODELS:
-        single = _find(records, case=f"{model_name}/10obs", impl="c3bf")
-        batch = _find(records, group="batched-per-model", model=model_name, backend="numba")
-        a, b = _number(single, "median_us"), _number(batch, "median_us")
-        value = a / b if a is not None and b else None
-        reason = None if value is not None else (_missing(batch, "batched numba") if b is None
-                                                 else _missing(single, "single call"))
-        add(f"{model_name}/10obs: batched (numba) vs single call, per state", ">=", BATCH_TARGET, value, reason)
+    # the serial compiled batch (one core, as the single call) and the same with ``parallel=True`` (every core:
+    # reported beside it, so that neither figure stands in for the other)
+    for backend in ("numba", "numba, parallel"):
+        for model_name in MODELS:
+            single = _find(records, case=f"{model_name}/10obs", impl="c3bf")
+            batch = _find(records, group="batched-per-model", model=model_name, backend=backend)
+            a, b = _number(single, "median_us"), _number(batch, "median_us")
+            value = a / b if a is not None and b else None
+            reason = None if value is not None else (_missing(batch, f"batched {backend}") if b is None
+                                                     else _missing(single, "single call"))
+            add(f"{model_name}/10obs: batched ({backend}) vs single call, per state", ">=", BATCH_TARGET, value,
+                reason, f"{os.cpu_count()} cores" if backend != "numba" else "")
     sim = _find(records, impl="c3bf-batched", workload=COMPARE_WORKLOAD)
     cmp_ = _find(records, impl="c3bf compare")
     a, b = _number(sim, "per_second"), _number(cmp_, "per_second")
