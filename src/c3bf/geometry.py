@@ -22,11 +22,19 @@ radius (Fig. 3, section IV-C):
 (for the projection barrier on a cylinder, ``r`` = cylinder radius + ``w/2`` +
 margin).  Collision checks use :meth:`Obstacle.clearance`, the distance
 between the true shape and the vehicle's disc/sphere, not the inflated one.
+
+An :class:`Obstacle` is a value: its arrays (``center``, ``velocity``,
+``axes``, ``axis``) are read-only, and assigning an attribute stores a
+read-only copy of an array given.  The compiled filter therefore keeps each
+obstacle's floats (its kernel row) once and reuses them on every call;
+assigning any attribute drops them, and the next call reads the new values.
+:meth:`Obstacle.at` and :meth:`Obstacle.moved_to` build new obstacles.
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any, Sequence
 
 import numpy as np
@@ -66,9 +74,17 @@ class Obstacle:
     height : float, optional
         Cylinder height, m (``inf`` for an unbounded one).
     name : str, optional
+
+    Notes
+    -----
+    The arrays are read-only (an in-place write raises ``ValueError``); to change an obstacle, assign
+    the attribute (``ob.center = [1.0, 2.0]``: a read-only copy of an array is stored) or build a new one
+    (:meth:`at`, :meth:`moved_to`).  Each assignment drops the floats the compiled filter cached for this
+    obstacle (``_row``, ``_prow``), so the next filter call sees the new value.  Re-enabling writes on an
+    obstacle's array (``setflags(write=True)``) is not supported: the cached floats would go stale.
     """
 
-    __slots__ = ("center", "velocity", "kind", "radius", "axes", "axis", "height", "name")
+    __slots__ = ("center", "velocity", "kind", "radius", "axes", "axis", "height", "name", "_row", "_prow")
 
     def __init__(
         self,
@@ -83,9 +99,13 @@ class Obstacle:
         c = _vec(center, "center")
         d = c.size
         v = np.zeros(d) if velocity is None else _vec(velocity, "velocity", d)
-        self.center, self.velocity, self.name = c, v, name
-        self.axis: np.ndarray | None = None
-        self.height: float | None = None
+        _store(self, "_row", None)  # the cached kernel rows (see the class notes), built by the first filter call
+        _store(self, "_prow", None)
+        _store(self, "center", _frozen(c))
+        _store(self, "velocity", _frozen(v))
+        _store(self, "name", name)
+        _store(self, "axis", None)
+        _store(self, "height", None)
         if axis is not None or height is not None:
             if d != 3:
                 raise C3BFInputError(f"Obstacle: a cylinder needs a 3D center, got {d} values")
@@ -95,26 +115,88 @@ class Obstacle:
             norm = float(np.linalg.norm(n))
             if norm < 1e-12:
                 raise C3BFInputError(f"Obstacle axis: expected a non-zero vector, got {n.tolist()}")
-            self.axis = n / norm
-            self.height = math.inf if height is None else positive(height, "Obstacle height", unit="m", allow_inf=True)
-            self.radius = _positive(radius, "radius")
-            self.axes = np.full(3, self.radius)
-            self.kind = "cylinder"
+            _store(self, "axis", _frozen(n / norm))
+            _store(self, "height",
+                   math.inf if height is None else positive(height, "Obstacle height", unit="m", allow_inf=True))
+            r = _positive(radius, "radius")
+            _store(self, "radius", r)
+            _store(self, "axes", _frozen(np.full(3, r)))
+            _store(self, "kind", "cylinder")
         elif radius is not None and axes is not None:
             raise C3BFInputError("Obstacle: give radius or axes, not both")
         elif radius is not None:
-            self.radius = _positive(radius, "radius")
-            self.axes = np.full(d, self.radius)
-            self.kind = "circle" if d == 2 else "sphere"
+            r = _positive(radius, "radius")
+            _store(self, "radius", r)
+            _store(self, "axes", _frozen(np.full(d, r)))
+            _store(self, "kind", "circle" if d == 2 else "sphere")
         elif axes is not None:
             ax = _vec(axes, "axes", d)
             for a in ax:
                 _positive(a, "axes")
-            self.axes = ax
-            self.radius = float(ax.max())
-            self.kind = "ellipse" if d == 2 else "ellipsoid"
+            _store(self, "axes", _frozen(ax))
+            _store(self, "radius", float(ax.max()))
+            _store(self, "kind", "ellipse" if d == 2 else "ellipsoid")
         else:
             raise C3BFInputError("Obstacle: expected radius=..., axes=[...], or radius+axis+height (cylinder)")
+
+    # ------------------------------------------------------------ value type
+    def __setattr__(self, name: str, value: Any) -> None:
+        """Store ``value`` (a read-only copy of an array) and drop the cached kernel rows."""
+        if type(value) is np.ndarray or isinstance(value, np.ndarray):
+            value = _frozen(value.copy())  # the caller's array stays theirs (and writable)
+        _store(self, name, value)
+        if name != "_row" and name != "_prow":
+            _store(self, "_row", None)
+            _store(self, "_prow", None)
+
+    def __delattr__(self, name: str) -> None:
+        object.__delattr__(self, name)
+        _store(self, "_row", None)
+        _store(self, "_prow", None)
+
+    def __getstate__(self) -> dict[str, Any]:
+        """The public attributes (pickle, :mod:`copy`); the cached kernel rows are rebuilt on use."""
+        return {slot: getattr(self, slot) for slot in _PUBLIC_SLOTS if hasattr(self, slot)}
+
+    def __setstate__(self, state: Any) -> None:
+        if isinstance(state, tuple):  # ``(None, slots)``: the default state of a slotted class
+            state = state[1] or {}
+        _store(self, "_row", None)
+        _store(self, "_prow", None)
+        for slot, value in state.items():
+            if slot in _PUBLIC_SLOTS:
+                setattr(self, slot, value)  # arrays come back as read-only copies
+
+    def _kernel_row(self) -> bytes:
+        """``(c_1..c_d, c_dot_1..c_dot_d, r)`` as packed native doubles: the obstacle's row of the compiled
+        filter's block (:func:`c3bf._numba.single.filter_one`, barriers without semi-axes or projection).
+
+        Cached in ``_row`` (dropped by any attribute assignment).  A cylinder has no such row (the filter
+        sees it through an enclosing sphere on another path): ``TypeError``; an attribute that is not an
+        array of numbers raises what reading or packing it raises (the filter then defers to its checking
+        paths).
+        """
+        if self.kind == "cylinder":
+            raise TypeError("enclosed cylinder")  # the float path flags 'enclosed' and warns
+        row = self.center.tolist() + self.velocity.tolist()
+        row.append(self.radius)
+        packed = _pack_doubles(row)
+        if type(self) is Obstacle:  # a subclass may compute its attributes: no cache
+            _store(self, "_row", packed)
+        return packed
+
+    def _kernel_row_axis(self, no_axis: list) -> bytes:
+        """:meth:`_kernel_row` followed by the cylinder's unit axis (``no_axis``, zeros of the filter's
+        dimension, for every other shape): the row of a filter projecting cylinders.  Cached in ``_prow``
+        when the obstacle's dimension is ``len(no_axis)``."""
+        row = self.center.tolist() + self.velocity.tolist()
+        row.append(self.radius)
+        axis = self.axis
+        row += no_axis if axis is None else axis.tolist()
+        packed = _pack_doubles(row)
+        if type(self) is Obstacle and len(self.center) == len(no_axis):
+            _store(self, "_prow", packed)
+        return packed
 
     # ------------------------------------------------------------------ info
     @property
@@ -141,17 +223,19 @@ class Obstacle:
     def at(self, t: float) -> "Obstacle":
         """The obstacle ``t`` seconds later (constant velocity)."""
         new = object.__new__(Obstacle)
-        for slot in Obstacle.__slots__:
-            object.__setattr__(new, slot, getattr(self, slot))
-        new.center = self.center + self.velocity * float(t)
+        for slot in _PUBLIC_SLOTS:
+            _store(new, slot, getattr(self, slot))  # read-only arrays: shared
+        _store(new, "center", _frozen(self.center + self.velocity * float(t)))
+        _store(new, "_row", None)
+        _store(new, "_prow", None)
         return new
 
     def moved_to(self, center: Sequence[float], velocity: Sequence[float] | None = None) -> "Obstacle":
         """A copy with a new centre (and velocity), e.g. from a perception update."""
         new = self.at(0.0)
-        new.center = _vec(center, "center", self.dim)
+        _store(new, "center", _frozen(_vec(center, "center", self.dim)))
         if velocity is not None:
-            new.velocity = _vec(velocity, "velocity", self.dim)
+            _store(new, "velocity", _frozen(_vec(velocity, "velocity", self.dim)))
         return new
 
     # ------------------------------------------------------------- geometry
@@ -196,6 +280,21 @@ class Obstacle:
         else:
             d = point_ellipsoid_distance(q, self.axes)
         return d - robot_radius
+
+
+def _pack_doubles(values: list) -> bytes:
+    """``values`` as packed native doubles (what ``struct`` writes into a float64 buffer)."""
+    return struct.pack(f"{len(values)}d", *values)
+
+
+_store = object.__setattr__  # a slot write without Obstacle.__setattr__'s copy and cache reset
+_PUBLIC_SLOTS = Obstacle.__slots__[:8]  # the attributes; "_row" and "_prow" are the cached kernel rows
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    """``arr`` made read-only (an array no one else holds: Obstacle's own copies)."""
+    arr.flags.writeable = False
+    return arr
 
 
 def point_ellipsoid_distance(q: np.ndarray, axes: np.ndarray) -> float:
