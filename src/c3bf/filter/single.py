@@ -1025,8 +1025,13 @@ class _CompiledPath:
         self.LR = self.WS[:2 * kernel.LR_ROWS].reshape(kernel.LR_ROWS, 2)  # the limit rows' residual and b
         # the obstacle rows of the object API are written into one buffer by struct (views and formats per N)
         self.obuf = np.empty(MAX_OBSTACLES * self.cols)
+        self.obytes = memoryview(self.obuf).cast("B")  # its bytes: the obstacles' packed rows are copied in
         self.views: dict[int, np.ndarray] = {}
         self.packers: dict[int, Callable] = {}
+        # per N: (view, packer, shape of the terms buffer), made on first use (_block); index N
+        self.blocks: list[tuple[np.ndarray, Callable, tuple[int, int]] | None] = [None] * (MAX_OBSTACLES + 1)
+        # per kernel return code: the FilterInfo fields but the time and the terms buffer (_template)
+        self.templates: dict[int, dict[str, Any]] = {}
 
     def _row(self, ob: Obstacle) -> list:
         row = ob.center.tolist() + ob.velocity.tolist()
@@ -1040,12 +1045,44 @@ class _CompiledPath:
             row += ob.axis.tolist() if ob.kind == "cylinder" else self.no_axis
         return row
 
-    def _block(self, N: int) -> tuple[np.ndarray, Callable]:
-        """The (N, cols) view of the obstacle buffer and the ``struct`` packer of its N rows (made once per N)."""
+    def _block(self, N: int) -> tuple[np.ndarray, Callable, tuple[int, int], int]:
+        """The (N, cols) view of the obstacle buffer, the ``struct`` packer of its N rows, the shape
+        ``(N, tcols)`` of the terms buffer and the block's size in bytes (made once per N)."""
         view = self.obuf[:N * self.cols].reshape(N, self.cols)
         pack = struct.Struct(f"{N * self.cols}d").pack_into
         self.views[N], self.packers[N] = view, pack
-        return view, pack
+        block = self.blocks[N] = (view, pack, (N, self.tcols), 8 * N * self.cols)
+        return block
+
+    def _pack(self, obstacles: Sequence[Any], block: tuple) -> bool:
+        """The obstacles' rows written into the block, each built (and cached on the obstacle) if it is not
+        yet; False (defer) for input the kernel cannot take: not Obstacles, an enclosed cylinder, rows of
+        another dimension."""
+        try:
+            if self.simple:
+                data = b"".join([ob._kernel_row() if ob._row is None else ob._row for ob in obstacles])
+            elif self.projects_only:  # a cylinder's axis, zeros (no projection) for the other shapes
+                no_axis = self.no_axis
+                data = b"".join([ob._kernel_row_axis(no_axis) if ob._prow is None else ob._prow for ob in obstacles])
+            else:
+                flat: list = []
+                for ob in obstacles:
+                    flat += self._row(ob)
+                block[1](self.obuf, 0, *flat)
+                return True
+            self.obytes[:block[3]] = data
+        except (AttributeError, TypeError, ValueError, struct.error):  # not Obstacles, rows of mixed dimension
+            return False
+        return True
+
+    def _template(self, code: int) -> dict[str, Any]:
+        """The :class:`_CompiledInfo` fields of a step that returned ``code`` (a finished step: not 4, 5),
+        in the order of the info's ``__dict__``; ``solve_time_s`` and ``_T`` are set per call."""
+        tmpl = self.templates[code] = {
+            "status": _LABELS[code & 7], "modified": code >= 32, "solver": _SOLVERS[(code >> 3) & 3],
+            "solve_time_s": 0.0, "m": self.m, "d": self.d, "_T": None, "_L": None, "_names": self.limit_names,
+        }
+        return tmpl
 
     def _inputs(self, x: Any, u_ref: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
         """``x`` and ``u_ref`` as contiguous float64 arrays of the right shape (None: the next path decides)."""
@@ -1059,16 +1096,22 @@ class _CompiledPath:
         return xa, ua
 
     def __call__(self, x: Any, u_ref: Any, obstacles: Any, t0: float) -> tuple[np.ndarray, FilterInfo] | None:
-        """The step on the kernel, or None (defer): input it cannot take, more than MAX_OBSTACLES obstacles."""
-        # _inputs written out (one call and one tuple less per step: this is the hot path)
-        if type(x) is np.ndarray and x.dtype is _F64 and x.shape == self.xshape and x.flags.c_contiguous:
+        """The step on the kernel, or None (defer): input it cannot take, more than MAX_OBSTACLES obstacles.
+
+        The hot path of :meth:`SafetyFilter.__call__`, written out (no helper calls on a finished step):
+        a float64 ``x`` / ``u_ref`` is taken as it is when its strides are ``(8,)`` (1-D, C order) and its
+        length is right; each obstacle's floats are its cached kernel row (:meth:`Obstacle._kernel_row`,
+        built on first use and dropped when an attribute is assigned); the info's fields come from a
+        per-code template (:meth:`_template`), as :meth:`finish` builds them.
+        """
+        if type(x) is _ND and x.dtype is _F64 and x.strides == _S8 and len(x) == self.n:
             xa = x
         else:
             xa = _float_array(x, self.n)
             if xa is None:
                 return None
         ua = u_ref
-        if not (type(ua) is np.ndarray and ua.dtype is _F64 and ua.shape == self.ushape and ua.flags.c_contiguous):
+        if not (type(ua) is _ND and ua.dtype is _F64 and ua.strides == _S8 and len(ua) == self.m):
             ua = _float_array(u_ref, self.m)
             if ua is None:
                 return None
@@ -1080,37 +1123,42 @@ class _CompiledPath:
         N = len(obstacles)
         if N > MAX_OBSTACLES:
             return None
-        try:
-            flat: list = []
-            if self.simple:
-                for ob in obstacles:
-                    flat += ob.center.tolist()
-                    flat += ob.velocity.tolist()
-                    flat.append(ob.radius)
-                    if ob.kind == "cylinder":
-                        raise TypeError("enclosed cylinder")  # the float path flags 'enclosed' and warns
-            elif self.projects_only:  # a cylinder's axis, zeros (no projection) for the other shapes
-                no_axis = self.no_axis
-                for ob in obstacles:
-                    flat += ob.center.tolist()
-                    flat += ob.velocity.tolist()
-                    flat.append(ob.radius)
-                    axis = ob.axis
-                    flat += no_axis if axis is None else axis.tolist()
-            else:
-                for ob in obstacles:
-                    flat += self._row(ob)
-            view = self.views.get(N)
-            if view is None:
-                view, pack = self._block(N)
-            else:
-                pack = self.packers[N]
-            pack(self.obuf, 0, *flat)
-        except (AttributeError, TypeError, ValueError, struct.error):  # not Obstacles, rows of mixed dimension
+        block = self.blocks[N]
+        if block is None:
+            block = self._block(N)
+        if self.simple or self.projects_only:
+            # the obstacles' cached rows (packed doubles) copied into the block; a row not built yet (None),
+            # an item that is not an Obstacle or a row of another length fails the join or the copy, and
+            # _pack builds the rows or defers
+            try:
+                if not self.simple:
+                    self.obytes[:block[3]] = b"".join([ob._prow for ob in obstacles])
+                elif N == 1:
+                    self.obytes[:block[3]] = obstacles[0]._row
+                else:
+                    self.obytes[:block[3]] = b"".join([ob._row for ob in obstacles])
+            except (AttributeError, TypeError, ValueError):
+                if not self._pack(obstacles, block):
+                    return None
+        elif not self._pack(obstacles, block):
             return None
-        u = np.empty(self.m)
-        T = np.empty((N, self.tcols))
-        return self.finish(xa, ua, u, T, self.run(self.P, xa, ua, view, u, T, self.WS, self.IWS), t0)
+        u = _empty(self.m)
+        T = _empty(block[2])
+        code = self.run(self.P, xa, ua, block[0], u, T, self.WS, self.IWS)
+        if code == 4 or code == 5:
+            return self.finish(xa, ua, u, T, code, t0)
+        # finish() written out for a finished step
+        tmpl = self.templates.get(code)
+        if tmpl is None:
+            tmpl = self._template(code)
+        info = _new_object(_CompiledInfo)
+        fields = info.__dict__
+        fields.update(tmpl)
+        fields["solve_time_s"] = _clock() - t0
+        fields["_T"] = T
+        if self.n_limits:
+            fields["_L"] = self.LR[:self.n_limits].tolist()
+        return u, info
 
     def arrays_as_given(self, x: Any, u_ref: Any, C: Any, V: Any, R: Any, Ax: Any, Pn: Any,
                         t0: float) -> tuple[np.ndarray, FilterInfo] | None:
@@ -1160,17 +1208,24 @@ class _CompiledPath:
             solver = self.solver  # NEEDS_CALLER: the shared QP stage, with the terms the kernel wrote
             lim = None if solver.limits is None else solver.limit_data(xa)
             return solver.solve(ua.tolist(), _terms_of(T, self.m, self.d), t0, lim)
+        tmpl = self.templates.get(code)
+        if tmpl is None:
+            tmpl = self._template(code)
         info = _new_object(_CompiledInfo)
-        _set_attr(info, "__dict__", {
-            "status": _LABELS[code & 7], "modified": code >= 32, "solver": _SOLVERS[(code >> 3) & 3],
-            "solve_time_s": time.perf_counter() - t0, "m": self.m, "d": self.d, "_T": T,
-            "_L": self.LR[:self.n_limits].tolist() if self.n_limits else None, "_names": self.limit_names,
-        })
+        fields = info.__dict__  # filled in place: cheaper than assigning a new __dict__
+        fields.update(tmpl)
+        fields["solve_time_s"] = _clock() - t0
+        fields["_T"] = T
+        if self.n_limits:
+            fields["_L"] = self.LR[:self.n_limits].tolist()
         return u, info
 
 
 _new_object = object.__new__
 _set_attr = object.__setattr__
+_empty = np.empty
+_ND = np.ndarray
+_S8 = (8,)  # the strides of a 1-D C-ordered float64 array
 
 
 _LABELS = ("optimal", "infeasible", "error", "relaxed")  # Status codes
