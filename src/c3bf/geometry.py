@@ -77,14 +77,16 @@ class Obstacle:
 
     Notes
     -----
-    The arrays are read-only (an in-place write raises ``ValueError``); to change an obstacle, assign
-    the attribute (``ob.center = [1.0, 2.0]``: a read-only copy of an array is stored) or build a new one
-    (:meth:`at`, :meth:`moved_to`).  Each assignment drops the floats the compiled filter cached for this
-    obstacle (``_row``, ``_prow``), so the next filter call sees the new value.  Re-enabling writes on an
-    obstacle's array (``setflags(write=True)``) is not supported: the cached floats would go stale.
+    An obstacle is a value.  Its arrays are immutable: ``center``, ``velocity`` (and a cylinder's
+    ``axis``) are views of one packed ``bytes`` buffer of its floats, ``axes`` of another, so an in-place
+    write raises ``ValueError`` and writes cannot be re-enabled.  To change an obstacle, assign the
+    attribute (``ob.center = [1.0, 2.0]``; an array given is stored as a read-only copy) or build a new
+    one (:meth:`at`, :meth:`moved_to`).  The packed buffer doubles as the obstacle's row of the compiled
+    filter's block (``_row``; ``_prow`` with the projection axis), so the filter copies it instead of
+    reading every float; an assignment drops both (the next filter call rebuilds them from the new values).
     """
 
-    __slots__ = ("center", "velocity", "kind", "radius", "axes", "axis", "height", "name", "_row", "_prow")
+    __slots__ = ("center", "velocity", "kind", "radius", "axes", "axis", "height", "name", "_buf", "_row", "_prow")
 
     def __init__(
         self,
@@ -99,13 +101,10 @@ class Obstacle:
         c = _vec(center, "center")
         d = c.size
         v = np.zeros(d) if velocity is None else _vec(velocity, "velocity", d)
-        _store(self, "_row", None)  # the cached kernel rows (see the class notes), built by the first filter call
-        _store(self, "_prow", None)
-        _store(self, "center", _frozen(c))
-        _store(self, "velocity", _frozen(v))
         _store(self, "name", name)
         _store(self, "axis", None)
         _store(self, "height", None)
+        n = None
         if axis is not None or height is not None:
             if d != 3:
                 raise C3BFInputError(f"Obstacle: a cylinder needs a 3D center, got {d} values")
@@ -115,52 +114,82 @@ class Obstacle:
             norm = float(np.linalg.norm(n))
             if norm < 1e-12:
                 raise C3BFInputError(f"Obstacle axis: expected a non-zero vector, got {n.tolist()}")
-            _store(self, "axis", _frozen(n / norm))
+            n = n / norm
             _store(self, "height",
                    math.inf if height is None else positive(height, "Obstacle height", unit="m", allow_inf=True))
             r = _positive(radius, "radius")
             _store(self, "radius", r)
-            _store(self, "axes", _frozen(np.full(3, r)))
+            _store(self, "axes", _immutable([r, r, r]))
             _store(self, "kind", "cylinder")
         elif radius is not None and axes is not None:
             raise C3BFInputError("Obstacle: give radius or axes, not both")
         elif radius is not None:
             r = _positive(radius, "radius")
             _store(self, "radius", r)
-            _store(self, "axes", _frozen(np.full(d, r)))
+            _store(self, "axes", _immutable([r] * d))
             _store(self, "kind", "circle" if d == 2 else "sphere")
         elif axes is not None:
             ax = _vec(axes, "axes", d)
-            for a in ax:
-                _positive(a, "axes")
-            _store(self, "axes", _frozen(ax))
+            for e in ax:
+                _positive(e, "axes")
+            _store(self, "axes", _immutable(ax.tolist()))
             _store(self, "radius", float(ax.max()))
             _store(self, "kind", "ellipse" if d == 2 else "ellipsoid")
         else:
             raise C3BFInputError("Obstacle: expected radius=..., axes=[...], or radius+axis+height (cylinder)")
+        vl = v.tolist()
+        self._pack(c.tolist(), vl, None if n is None else n.tolist())
+        _store(self, "velocity", _frombuffer(self._buf, _F64, d, 8 * d))
+        if n is not None:
+            _store(self, "axis", _frombuffer(self._buf, _F64, 3, 56))
+
+    def _pack(self, c: list, v: list, axis: list | None) -> None:
+        """Set the packed buffer ``_buf`` = ``(c, c_dot, r[, axis or zeros when 3D])``, ``center`` (a view
+        of it) and the compiled filter's rows ``_row`` (``(c, c_dot, r)``, not for a cylinder: the plain
+        barriers see it through an enclosing sphere on another path) and ``_prow`` (3D: with the axis)."""
+        d = len(c)
+        vals = c + v
+        vals.append(self.radius)
+        if d == 3:
+            vals += _ZEROS3 if axis is None else axis
+        buf = _PACKERS[len(vals)](*vals)
+        _store(self, "_buf", buf)
+        _store(self, "center", _frombuffer(buf, _F64, d))
+        if type(self) is not Obstacle:  # a subclass may compute its attributes: no cached rows
+            _store(self, "_row", None)
+            _store(self, "_prow", None)
+        elif d == 2:
+            _store(self, "_row", None if self.kind == "cylinder" else buf)
+            _store(self, "_prow", None)
+        else:
+            _store(self, "_row", None if self.kind == "cylinder" else buf[:56])
+            _store(self, "_prow", buf)
 
     # ------------------------------------------------------------ value type
     def __setattr__(self, name: str, value: Any) -> None:
-        """Store ``value`` (a read-only copy of an array) and drop the cached kernel rows."""
-        if type(value) is np.ndarray or isinstance(value, np.ndarray):
-            value = _frozen(value.copy())  # the caller's array stays theirs (and writable)
+        """Store ``value`` (an array as a read-only copy) and drop the packed buffer and rows."""
+        if isinstance(value, np.ndarray):
+            value = _readonly_copy(value)  # the caller's array stays theirs (and writable)
         _store(self, name, value)
-        if name != "_row" and name != "_prow":
+        if name != "_buf" and name != "_row" and name != "_prow":
+            _store(self, "_buf", None)
             _store(self, "_row", None)
             _store(self, "_prow", None)
 
     def __delattr__(self, name: str) -> None:
         object.__delattr__(self, name)
+        _store(self, "_buf", None)
         _store(self, "_row", None)
         _store(self, "_prow", None)
 
     def __getstate__(self) -> dict[str, Any]:
-        """The public attributes (pickle, :mod:`copy`); the cached kernel rows are rebuilt on use."""
+        """The public attributes (pickle, :mod:`copy`); the packed rows are rebuilt on use."""
         return {slot: getattr(self, slot) for slot in _PUBLIC_SLOTS if hasattr(self, slot)}
 
     def __setstate__(self, state: Any) -> None:
         if isinstance(state, tuple):  # ``(None, slots)``: the default state of a slotted class
             state = state[1] or {}
+        _store(self, "_buf", None)
         _store(self, "_row", None)
         _store(self, "_prow", None)
         for slot, value in state.items():
@@ -169,19 +198,19 @@ class Obstacle:
 
     def _kernel_row(self) -> bytes:
         """``(c_1..c_d, c_dot_1..c_dot_d, r)`` as packed native doubles: the obstacle's row of the compiled
-        filter's block (:func:`c3bf._numba.single.filter_one`, barriers without semi-axes or projection).
+        filter's block (:func:`c3bf._numba.single.filter_one`, barriers without semi-axes or projection),
+        built from the attributes and cached in ``_row`` (after an assignment dropped it).
 
-        Cached in ``_row`` (dropped by any attribute assignment).  A cylinder has no such row (the filter
-        sees it through an enclosing sphere on another path): ``TypeError``; an attribute that is not an
-        array of numbers raises what reading or packing it raises (the filter then defers to its checking
-        paths).
+        A cylinder has no such row (the filter sees it through an enclosing sphere on another path):
+        ``TypeError``; an attribute that is not an array of numbers raises what reading or packing it
+        raises (the filter then defers to its checking paths).
         """
         if self.kind == "cylinder":
             raise TypeError("enclosed cylinder")  # the float path flags 'enclosed' and warns
         row = self.center.tolist() + self.velocity.tolist()
         row.append(self.radius)
         packed = _pack_doubles(row)
-        if type(self) is Obstacle:  # a subclass may compute its attributes: no cache
+        if type(self) is Obstacle:
             _store(self, "_row", packed)
         return packed
 
@@ -221,21 +250,51 @@ class Obstacle:
 
     # ---------------------------------------------------------------- motion
     def at(self, t: float) -> "Obstacle":
-        """The obstacle ``t`` seconds later (constant velocity)."""
-        new = object.__new__(Obstacle)
-        for slot in _PUBLIC_SLOTS:
-            _store(new, slot, getattr(self, slot))  # read-only arrays: shared
-        _store(new, "center", _frozen(self.center + self.velocity * float(t)))
-        _store(new, "_row", None)
-        _store(new, "_prow", None)
+        """The obstacle ``t`` seconds later (constant velocity): centre ``c + c_dot t``."""
+        t = float(t)
+        new = _new_object(Obstacle)
+        _store(new, "kind", self.kind)  # immutable arrays and plain values: shared
+        _store(new, "radius", self.radius)
+        _store(new, "axes", self.axes)
+        _store(new, "axis", self.axis)
+        _store(new, "height", self.height)
+        _store(new, "name", self.name)
+        _store(new, "velocity", self.velocity)
+        buf = self._buf
+        if buf is None or type(self) is not Obstacle:
+            # attributes assigned since construction (or a subclass): the array expression, rows built on use
+            _store(new, "center", _readonly_copy(self.center + self.velocity * t))
+            _store(new, "_buf", None)
+            _store(new, "_row", None)
+            _store(new, "_prow", None)
+            return new
+        # c + c_dot t in floats (the same two roundings per entry as the array expression); the rest of the
+        # packed buffer (velocity, radius, axis) is the same
+        c, v = self.center.tolist(), self.velocity.tolist()
+        if len(c) == 2:
+            buf = _PACK2(c[0] + v[0] * t, c[1] + v[1] * t) + buf[16:]
+            _store(new, "_buf", buf)
+            _store(new, "center", _frombuffer(buf, _F64, 2))
+            _store(new, "_row", None if self.kind == "cylinder" else buf)
+            _store(new, "_prow", None)
+        else:
+            buf = _PACK3(c[0] + v[0] * t, c[1] + v[1] * t, c[2] + v[2] * t) + buf[24:]
+            _store(new, "_buf", buf)
+            _store(new, "center", _frombuffer(buf, _F64, 3))
+            _store(new, "_row", None if self.kind == "cylinder" else buf[:56])
+            _store(new, "_prow", buf)
         return new
 
     def moved_to(self, center: Sequence[float], velocity: Sequence[float] | None = None) -> "Obstacle":
         """A copy with a new centre (and velocity), e.g. from a perception update."""
         new = self.at(0.0)
-        _store(new, "center", _frozen(_vec(center, "center", self.dim)))
+        c = _vec(center, "center", self.dim)
         if velocity is not None:
-            _store(new, "velocity", _frozen(_vec(velocity, "velocity", self.dim)))
+            _store(new, "velocity", _immutable(_vec(velocity, "velocity", self.dim).tolist()))
+        if new._buf is None:
+            _store(new, "center", _readonly_copy(c))
+        else:
+            new._pack(c.tolist(), new.velocity.tolist(), None if new.axis is None else new.axis.tolist())
         return new
 
     # ------------------------------------------------------------- geometry
@@ -284,17 +343,33 @@ class Obstacle:
 
 def _pack_doubles(values: list) -> bytes:
     """``values`` as packed native doubles (what ``struct`` writes into a float64 buffer)."""
-    return struct.pack(f"{len(values)}d", *values)
+    pack = _PACKERS.get(len(values))
+    return struct.pack(f"{len(values)}d", *values) if pack is None else pack(*values)
 
 
 _store = object.__setattr__  # a slot write without Obstacle.__setattr__'s copy and cache reset
-_PUBLIC_SLOTS = Obstacle.__slots__[:8]  # the attributes; "_row" and "_prow" are the cached kernel rows
+_new_object = object.__new__
+_frombuffer = np.frombuffer
+_F64 = np.dtype(np.float64)
+_ZEROS3 = [0.0, 0.0, 0.0]
+_PUBLIC_SLOTS = Obstacle.__slots__[:8]  # the attributes; "_buf", "_row" and "_prow" are the packed floats
+_PACKERS = {k: struct.Struct(f"{k}d").pack for k in (2, 3, 5, 7, 10)}  # the buffers' sizes
+_PACK2, _PACK3 = _PACKERS[2], _PACKERS[3]
 
 
-def _frozen(arr: np.ndarray) -> np.ndarray:
-    """``arr`` made read-only (an array no one else holds: Obstacle's own copies)."""
-    arr.flags.writeable = False
-    return arr
+def _immutable(values: list) -> np.ndarray:
+    """``values`` as a float64 array on an immutable ``bytes`` buffer (no write can reach it)."""
+    return _frombuffer(_pack_doubles(values), _F64)
+
+
+def _readonly_copy(arr: np.ndarray) -> np.ndarray:
+    """A copy of ``arr`` that cannot be written: on an immutable buffer for a plain numeric array, else a
+    copy with its write flag off."""
+    if type(arr) is np.ndarray and arr.dtype.kind in "biufc":
+        return _frombuffer(arr.tobytes(), arr.dtype).reshape(arr.shape)
+    out = arr.copy()
+    out.flags.writeable = False
+    return out
 
 
 def point_ellipsoid_distance(q: np.ndarray, axes: np.ndarray) -> float:
