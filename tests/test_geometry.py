@@ -151,3 +151,126 @@ def test_errors_name_what_was_expected(kwargs, match):
 def test_clearance_dimension_error():
     with pytest.raises(C3BFInputError, match="expected a 2D point"):
         Obstacle([0, 0], radius=1).clearance([0, 0, 0])
+
+
+# ------------------------------------------------------------------------------------------------------
+# Obstacles are values: immutable arrays, assignment stores a copy, the packed buffer behind the arrays
+# (which the compiled filter copies as the obstacle's row) always equals the attributes.
+
+
+def _kinds():
+    return [
+        Obstacle([1.0, -2.0], velocity=[0.3, 0.1], radius=0.4),
+        Obstacle([0.5, 2.5], axes=[0.2, 0.7]),
+        Obstacle([1.0, 2.0, 3.0], velocity=[0.0, -0.2, 0.1], radius=0.3),
+        Obstacle([-1.0, 0.0, 0.5], velocity=[0.1, 0.1, 0.0], axes=[0.3, 0.4, 0.5]),
+        Obstacle([0.0, 1.0, 0.0], velocity=[0.2, 0.0, 0.0], radius=0.25, axis=[1.0, 1.0, 0.0], height=3.0),
+    ]
+
+
+def _fresh_rows(ob):
+    """The compiled filter's rows of ``ob`` from its attributes: (c, c_dot, r) and, in 3D, with the axis."""
+    row = ob.center.tolist() + ob.velocity.tolist() + [ob.radius]
+    prow = row + (ob.axis.tolist() if ob.axis is not None else [0.0] * ob.dim) if ob.dim == 3 else None
+    return (None if ob.kind == "cylinder" else row), prow
+
+
+def _assert_rows_fresh(ob, built=True):
+    """The cached rows equal the attributes' (``built=False``: or are not built yet, None)."""
+    row, prow = _fresh_rows(ob)
+    got_row = None if ob._row is None else np.frombuffer(ob._row).tolist()
+    got_prow = None if ob._prow is None else np.frombuffer(ob._prow).tolist()
+    if not built:
+        row = None if got_row is None else row
+        prow = None if got_prow is None else prow
+    assert got_row == row and got_prow == prow, (ob, got_row, got_prow)
+
+
+@pytest.mark.parametrize("index", range(5))
+def test_obstacle_arrays_are_immutable(index):
+    ob = _kinds()[index]
+    arrays = {"center": ob.center, "velocity": ob.velocity, "axes": ob.axes}
+    if ob.axis is not None:
+        arrays["axis"] = ob.axis
+    for later in (ob, ob.at(0.7), ob.moved_to(ob.center + 1.0, ob.velocity * 2.0)):
+        for name in arrays:
+            arr = getattr(later, name)
+            with pytest.raises(ValueError, match="read-only"):
+                arr[0] = 5.0
+            with pytest.raises(ValueError, match="read-only"):
+                arr += 1.0
+            with pytest.raises(ValueError):
+                arr.setflags(write=True)  # on an immutable buffer: writes cannot be re-enabled
+    _assert_rows_fresh(ob)
+
+
+def test_assignment_stores_a_read_only_copy_and_refreshes_the_rows():
+    ob = Obstacle([0.0, 0.0], velocity=[0.1, 0.0], radius=0.5)
+    mine = np.array([3.0, 4.0])
+    ob.center = mine
+    assert ob.center is not mine and mine.flags.writeable  # the caller's array stays theirs
+    mine[0] = 99.0  # ... and writing into it does not reach the obstacle
+    assert ob.center.tolist() == [3.0, 4.0] and not ob.center.flags.writeable
+    with pytest.raises(ValueError, match="read-only"):
+        ob.center[0] = 1.0
+    assert ob._row is None  # dropped by the assignment; the next filter call rebuilds it
+    assert ob._kernel_row() == ob._row and np.frombuffer(ob._row).tolist() == [3.0, 4.0, 0.1, 0.0, 0.5]
+    ob.radius = 0.25
+    assert ob._row is None and np.frombuffer(ob._kernel_row()).tolist() == [3.0, 4.0, 0.1, 0.0, 0.25]
+    ob.velocity = [1.0, 2.0]  # a list is stored as given (the filter's checks see it as before)
+    assert ob.velocity == [1.0, 2.0] and ob._row is None
+    ob.velocity = np.array([1.0, 2.0])
+    later = ob.moved_to([1.0, 1.0], [0.0, 0.5])
+    assert later.center.tolist() == [1.0, 1.0] and later.velocity.tolist() == [0.0, 0.5]
+    _assert_rows_fresh(later, built=False)
+    assert later._kernel_row() == later._row
+    _assert_rows_fresh(later)
+    _assert_rows_fresh(Obstacle([0.0, 0.0], radius=0.1).moved_to([1.0, 1.0], [0.0, 0.5]))
+    del ob.name
+    assert ob._row is None
+
+
+def test_at_is_the_array_expression_bit_for_bit():
+    rng = np.random.default_rng(11)
+    for i in range(400):
+        d = 2 + i % 2
+        scale = 10.0 ** rng.uniform(-6, 6, size=3)
+        c, v = rng.normal(size=d) * scale[0], rng.normal(size=d) * scale[1]
+        if i % 5 == 4 and d == 3:
+            ob = Obstacle(c, velocity=v, radius=0.2, axis=rng.normal(size=3), height=1.5)
+        elif i % 3:
+            ob = Obstacle(c, velocity=v, radius=0.3)
+        else:
+            ob = Obstacle(c, velocity=v, axes=rng.uniform(0.1, 1.0, size=d))
+        t = float(rng.normal() * scale[2])
+        later = ob.at(t)
+        assert later.center.tobytes() == (ob.center + ob.velocity * t).tobytes()
+        assert later.velocity is ob.velocity and later.axes is ob.axes and later.kind == ob.kind
+        _assert_rows_fresh(later)
+        _assert_rows_fresh(later.at(-t))
+    # after an assignment the obstacle takes the array expression (its packed buffer was dropped)
+    ob = Obstacle([1.0, 2.0], velocity=[0.5, 0.5], radius=0.3)
+    ob.velocity = np.array([1.0, -1.0])
+    later = ob.at(2.0)
+    assert later.center.tolist() == [3.0, 0.0] and later._row is None and not later.center.flags.writeable
+
+
+@pytest.mark.parametrize("index", range(5))
+def test_pickle_and_copy_keep_the_value(index):
+    import copy
+    import pickle
+
+    ob = _kinds()[index]
+    for twin in (pickle.loads(pickle.dumps(ob)), copy.copy(ob), copy.deepcopy(ob)):
+        assert type(twin) is Obstacle and repr(twin) == repr(ob)
+        for name in ("center", "velocity", "axes", "axis"):
+            a, b = getattr(ob, name), getattr(twin, name)
+            assert (a is None and b is None) or (a.tolist() == b.tolist() and not b.flags.writeable)
+        assert (twin.kind, twin.radius, twin.height, twin.name) == (ob.kind, ob.radius, ob.height, ob.name)
+        # the packed rows are rebuilt on first use and equal the original's
+        row = twin._kernel_row() if ob.kind != "cylinder" else None
+        assert row == ob._row
+        if ob.dim == 3:
+            assert twin._kernel_row_axis([0.0] * 3) == ob._prow
+        _assert_rows_fresh(twin.at(0.5), built=False)
+        assert twin.at(0.5).center.tolist() == ob.at(0.5).center.tolist()
