@@ -63,6 +63,15 @@ def _scene(rng, d, n, near, cylinders=False):
     return obs
 
 
+def _agrees_with_reference(u, info, u_ref, ur, ir):
+    """A compiled step against the vectorised reference's: u, status, modified, solver, flags, limits."""
+    np.testing.assert_allclose(u, ur, rtol=1e-9, atol=1e-9)
+    assert info.status == ir.status and info.flags == ir.flags and info.limits_active == ir.limits_active
+    assert info.modified == ir.modified == bool(np.any(u != u_ref))
+    assert info.solver == ir.solver or (info.solver, ir.solver) == ("active_set", "daqp")
+    assert (info.m, info.d) == (ir.m, ir.d) and info.tie_break is False
+
+
 CASES = [("unicycle", "c3bf", False), ("unicycle", "ellipse", False), ("point3d", "c3bf", False),
          ("quadrotor", "c3bf-projection", True), ("bicycle", "hocbf", False)]
 
@@ -93,8 +102,7 @@ def test_cached_rows_give_the_step_of_fresh_obstacles(model_name, barrier, cylin
             _same(f(x, u_ref, moved), f(x, u_ref, [_rebuilt(ob) for ob in moved]))
             u, info = f(x, u_ref, obs)
             ur, ir = f.call_reference(x, u_ref, obs)
-            assert info.status == ir.status and info.flags == ir.flags
-            np.testing.assert_allclose(u, ur, rtol=1e-9, atol=1e-9)
+            _agrees_with_reference(u, info, u_ref, ur, ir)
         assert "optimal" in statuses
 
 
@@ -155,7 +163,8 @@ def test_pickled_and_copied_obstacles_filter_the_same():
 
 
 def test_the_info_template_equals_finish():
-    """The hot path's info (a per-code template) has the fields, in order, that finish() builds."""
+    """The hot path's info (a per-code template) has the fields, in order, that finish() builds, and
+    they agree with the reference path's (status, modified, solver, limits_active)."""
     for model_name, limits in (("unicycle", False), ("unicycle", True), ("quadrotor", True)):
         model = c3bf.make_model(model_name)
         f = SafetyFilter(model, "c3bf", limits=limits)
@@ -186,6 +195,10 @@ def test_the_info_template_equals_finish():
             assert info._T.tobytes() == T2.tobytes() and u.tobytes() == u2.tobytes()
             assert info.limits_active == ref.limits_active and info.terms == ref.terms
             assert info.solve_time_s > 0.0
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                ur, ir = f.call_reference(x, u_ref, obs)
+            _agrees_with_reference(u, info, u_ref, ur, ir)
             assert pickle.loads(pickle.dumps(info)) == info
         assert len(codes) >= 2
 
