@@ -1085,13 +1085,16 @@ class _CompiledPath:
         return tmpl
 
     def _inputs(self, x: Any, u_ref: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """``x`` and ``u_ref`` as contiguous float64 arrays of the right shape (None: the next path decides)."""
-        if type(x) is np.ndarray and x.dtype is _F64 and x.shape == self.xshape and x.flags.c_contiguous:
+        """``x`` and ``u_ref`` as contiguous float64 arrays of the right shape (None: the next path decides).
+
+        (Written out in :meth:`__call__` and :meth:`call_arrays`: a 1-D float64 array of strides ``(8,)``
+        and the right length is taken as it is.)"""
+        if type(x) is _ND and x.dtype is _F64 and x.strides == _S8 and len(x) == self.n:
             xa = x
         else:
             xa = _float_array(x, self.n)
         ua = u_ref
-        if not (type(ua) is np.ndarray and ua.dtype is _F64 and ua.shape == self.ushape and ua.flags.c_contiguous):
+        if not (type(ua) is _ND and ua.dtype is _F64 and ua.strides == _S8 and len(ua) == self.m):
             ua = _float_array(u_ref, self.m)
         return xa, ua
 
@@ -1164,7 +1167,7 @@ class _CompiledPath:
                         t0: float) -> tuple[np.ndarray, FilterInfo] | None:
         """:meth:`call_arrays` when every array is a float64 array of the shape :meth:`SafetyFilter.filter_arrays`
         expects (and projection axes only for a projecting barrier); else None, without checking more."""
-        nd = np.ndarray
+        nd = _ND
         if type(C) is not nd or type(R) is not nd or C.dtype is not _F64 or R.dtype is not _F64:
             return None
         shape = C.shape
@@ -1172,12 +1175,13 @@ class _CompiledPath:
             return None
         if V is not None and not (type(V) is nd and V.dtype is _F64 and V.shape == shape):
             return None
-        if Ax is not None and not (type(Ax) is nd and Ax.dtype is _F64 and Ax.shape == shape):
-            return None
-        if Pn is not None and not (type(Pn) is nd and Pn.dtype is _F64 and Pn.shape == shape):
-            return None
-        if Pn is not None and not self.projects:
-            return None  # the validating path raises
+        if Ax is not None or Pn is not None:
+            if Ax is not None and not (type(Ax) is nd and Ax.dtype is _F64 and Ax.shape == shape):
+                return None
+            if Pn is not None and not (type(Pn) is nd and Pn.dtype is _F64 and Pn.shape == shape):
+                return None
+            if Pn is not None and not self.projects:
+                return None  # the validating path raises
         return self.call_arrays(x, u_ref, C, V, R, Ax, Pn, None, t0)
 
     def call_arrays(self, x: Any, u_ref: Any, C: np.ndarray, V: np.ndarray | None, R: np.ndarray,
@@ -1186,13 +1190,22 @@ class _CompiledPath:
         """:meth:`SafetyFilter.filter_arrays` on the kernel (:func:`c3bf._numba.single.filter_one_arrays`, which
         builds the obstacle block and makes the value checks), or None (defer).  ``V``, ``Ax``, ``Pn`` None:
         static, ``R`` in every axis, no projection."""
-        xa, ua = self._inputs(x, u_ref)
-        if xa is None or ua is None:
-            return None
+        # _inputs written out, as in __call__
+        if type(x) is _ND and x.dtype is _F64 and x.strides == _S8 and len(x) == self.n:
+            xa = x
+        else:
+            xa = _float_array(x, self.n)
+            if xa is None:
+                return None
+        ua = u_ref
+        if not (type(ua) is _ND and ua.dtype is _F64 and ua.strides == _S8 and len(ua) == self.m):
+            ua = _float_array(u_ref, self.m)
+            if ua is None:
+                return None
         none = self.none_rows
         N = C.shape[0]
-        u = np.empty(self.m)
-        T = np.empty((N, self.tcols))
+        u = _empty(self.m)
+        T = _empty((N, self.tcols))
         code = self.run_arrays(self.P, xa, ua, C, none if V is None else V, R, none if Ax is None else Ax,
                                none if Pn is None else Pn, u, T, self.WS, self.IWS)
         if E is not None and code != 5:  # rows seen through an enclosing sphere
