@@ -267,6 +267,8 @@ def test_pickle_and_copy_keep_the_value(index):
             a, b = getattr(ob, name), getattr(twin, name)
             assert (a is None and b is None) or (a.tolist() == b.tolist() and not b.flags.writeable)
         assert (twin.kind, twin.radius, twin.height, twin.name) == (ob.kind, ob.radius, ob.height, ob.name)
+        assert twin._buf == ob._buf  # restored with its packed buffer (the filter's rows, at() in floats)
+        _assert_rows_fresh(twin)
         # the packed rows are rebuilt on first use and equal the original's
         row = twin._kernel_row() if ob.kind != "cylinder" else None
         assert row == ob._row
@@ -274,3 +276,34 @@ def test_pickle_and_copy_keep_the_value(index):
             assert twin._kernel_row_axis([0.0] * 3) == ob._prow
         _assert_rows_fresh(twin.at(0.5), built=False)
         assert twin.at(0.5).center.tolist() == ob.at(0.5).center.tolist()
+
+
+def test_the_quick_coordinate_path_matches_the_checked_one():
+    """Lists/tuples/float64 arrays of finite floats or ints skip the array checks; the values (bit for
+    bit) and every error are those of the checked path."""
+    from c3bf.geometry import _coords, _vec
+
+    good = ([1, 2], (0.5, -0.0), [1e300, 1e300], np.array([3.0, -4.0, 0.0]), [2 ** 53, -(2 ** 53), 1],
+            [np.float64(1.5), 2.0], np.array([1, 2]), [0.1, 0.2, 0.3])
+    for value in good:
+        assert np.array(_coords(value, "center")).tobytes() == _vec(value, "center").tobytes()
+        ob = Obstacle(value, velocity=value, radius=0.5)
+        assert ob.center.tobytes() == _vec(value, "center").tobytes() == ob.velocity.tobytes()
+    for value, match in (([1e308, 1e308], None), ([10 ** 20, 1.0], "finite numbers"), ([0, True], "expected a number"), ([np.nan, 0.0], "finite"),
+                         ([0.0, np.inf], "finite"), ([1, 2, 3, 4], "2 .*or 3"), (["a", 1], "expected a number"),
+                         ([[1, 2]], None), (np.array([np.nan, 1.0]), "finite")):
+        try:
+            expected = _vec(value, "center").tobytes()
+        except C3BFInputError as exc:
+            with pytest.raises(C3BFInputError, match=match) as got:
+                _coords(value, "center")
+            assert str(got.value) == str(exc)
+        else:
+            assert np.array(_coords(value, "center")).tobytes() == expected
+    with pytest.raises(C3BFInputError, match="velocity: expected 2 numbers, got 3"):
+        Obstacle([0.0, 0.0], velocity=[0.0, 0.0, 0.0], radius=1.0)
+    with pytest.raises(C3BFInputError, match="expected 3 numbers, got 2"):
+        Obstacle([0.0, 0.0, 0.0], radius=1.0).moved_to([0.0, 0.0])
+    for radius in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(C3BFInputError, match="radius: expected a finite number > 0"):
+            Obstacle([0.0, 0.0], radius=radius)

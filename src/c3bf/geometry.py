@@ -52,7 +52,36 @@ def _vec(value: Any, what: str, size: int | None = None) -> np.ndarray:
     return point_coordinates(value, f"Obstacle {what}", size)
 
 
+def _coords(value: Any, what: str, size: int | None = None) -> list:
+    """:func:`_vec` as a list of floats; a list, tuple or float64 array of 2 or 3 finite Python floats or
+    ints (not bools) is taken without the array checks, anything else goes through them (and their errors)."""
+    if type(value) is list or type(value) is tuple:
+        k = len(value)
+        if (k == 2 or k == 3) and (size is None or k == size):
+            out = []
+            for e in value:
+                t = type(e)
+                if t is float:
+                    out.append(e)
+                elif t is int and -_INT_EXACT <= e <= _INT_EXACT:
+                    out.append(float(e))
+                else:
+                    break
+            else:
+                if sum(out) * 0.0 == 0.0:  # all finite (an overflowing sum takes the checks)
+                    return out
+    elif type(value) is np.ndarray and value.dtype is _F64 and value.ndim == 1:
+        k = value.shape[0]
+        if (k == 2 or k == 3) and (size is None or k == size):
+            out = value.tolist()
+            if sum(out) * 0.0 == 0.0:
+                return out
+    return _vec(value, what, size).tolist()
+
+
 def _positive(value: Any, what: str) -> float:
+    if type(value) is float and 0.0 < value < math.inf:  # what positive() returns for it
+        return value
     return positive(value, f"Obstacle {what}", unit="m")
 
 
@@ -98,9 +127,9 @@ class Obstacle:
         height: float | None = None,
         name: str | None = None,
     ) -> None:
-        c = _vec(center, "center")
-        d = c.size
-        v = np.zeros(d) if velocity is None else _vec(velocity, "velocity", d)
+        c = _coords(center, "center")
+        d = len(c)
+        v = [0.0] * d if velocity is None else _coords(velocity, "velocity", d)
         _store(self, "name", name)
         _store(self, "axis", None)
         _store(self, "height", None)
@@ -137,8 +166,7 @@ class Obstacle:
             _store(self, "kind", "ellipse" if d == 2 else "ellipsoid")
         else:
             raise C3BFInputError("Obstacle: expected radius=..., axes=[...], or radius+axis+height (cylinder)")
-        vl = v.tolist()
-        self._pack(c.tolist(), vl, None if n is None else n.tolist())
+        self._pack(c, v, None if n is None else n.tolist())
         _store(self, "velocity", _frombuffer(self._buf, _F64, d, 8 * d))
         if n is not None:
             _store(self, "axis", _frombuffer(self._buf, _F64, 3, 56))
@@ -182,6 +210,14 @@ class Obstacle:
         _store(self, "_row", None)
         _store(self, "_prow", None)
 
+    def __copy__(self) -> "Obstacle":
+        """A copy sharing the immutable arrays and packed rows (assigned arrays are read-only copies too)."""
+        new = _new_object(type(self))
+        for slot in Obstacle.__slots__:
+            if hasattr(self, slot):
+                _store(new, slot, getattr(self, slot))
+        return new
+
     def __getstate__(self) -> dict[str, Any]:
         """The public attributes (pickle, :mod:`copy`); the packed rows are rebuilt on use."""
         return {slot: getattr(self, slot) for slot in _PUBLIC_SLOTS if hasattr(self, slot)}
@@ -195,6 +231,19 @@ class Obstacle:
         for slot, value in state.items():
             if slot in _PUBLIC_SLOTS:
                 setattr(self, slot, value)  # arrays come back as read-only copies
+        try:  # the state of an obstacle as built (float arrays of its dimension): its packed buffer again
+            c, v, axis, kind = self.center, self.velocity, self.axis, self.kind
+            d = c.shape[0]
+            if not (c.dtype == _F64 and c.shape == v.shape == (d,) and v.dtype == _F64 and (d == 2 or d == 3)
+                    and type(self.radius) is float and (axis is None or (axis.dtype == _F64 and axis.shape == (3,)))
+                    and (kind == "cylinder") == (axis is not None) and type(self) is Obstacle):
+                return
+        except AttributeError:
+            return
+        self._pack(c.tolist(), v.tolist(), None if axis is None else axis.tolist())
+        _store(self, "velocity", _frombuffer(self._buf, _F64, d, 8 * d))
+        if axis is not None:
+            _store(self, "axis", _frombuffer(self._buf, _F64, 3, 56))
 
     def _kernel_row(self) -> bytes:
         """``(c_1..c_d, c_dot_1..c_dot_d, r)`` as packed native doubles: the obstacle's row of the compiled
@@ -288,13 +337,13 @@ class Obstacle:
     def moved_to(self, center: Sequence[float], velocity: Sequence[float] | None = None) -> "Obstacle":
         """A copy with a new centre (and velocity), e.g. from a perception update."""
         new = self.at(0.0)
-        c = _vec(center, "center", self.dim)
+        c = _coords(center, "center", self.dim)
         if velocity is not None:
-            _store(new, "velocity", _immutable(_vec(velocity, "velocity", self.dim).tolist()))
+            _store(new, "velocity", _immutable(_coords(velocity, "velocity", self.dim)))
         if new._buf is None:
-            _store(new, "center", _readonly_copy(c))
+            _store(new, "center", _immutable(c))
         else:
-            new._pack(c.tolist(), new.velocity.tolist(), None if new.axis is None else new.axis.tolist())
+            new._pack(c, new.velocity.tolist(), None if new.axis is None else new.axis.tolist())
         return new
 
     # ------------------------------------------------------------- geometry
@@ -352,6 +401,7 @@ _new_object = object.__new__
 _frombuffer = np.frombuffer
 _F64 = np.dtype(np.float64)
 _ZEROS3 = [0.0, 0.0, 0.0]
+_INT_EXACT = 2 ** 53  # ints up to this size are exact floats
 _PUBLIC_SLOTS = Obstacle.__slots__[:8]  # the attributes; "_buf", "_row" and "_prow" are the packed floats
 _PACKERS = {k: struct.Struct(f"{k}d").pack for k in (2, 3, 5, 7, 10)}  # the buffers' sizes
 _PACK2, _PACK3 = _PACKERS[2], _PACKERS[3]
