@@ -932,9 +932,12 @@ class _CompiledPath:
     The filter's constants are packed once (:func:`c3bf._numba.single.pack_constants`), and so is the
     kernel's workspace (:func:`c3bf._numba.single.workspace`, sized for ``MAX_OBSTACLES``: the kernel
     allocates nothing; one filter object is therefore not for concurrent calls from several threads).
-    Per call the obstacles' floats are written by one ``struct`` packer into a reused ``(N, k)`` buffer,
-    the kernel writes ``u`` and the per-obstacle terms into two fresh arrays, and :class:`FilterInfo`
-    reads them lazily (:class:`_CompiledInfo`).
+    Per call each obstacle's packed row (``Obstacle._row``, or ``_prow`` with the projection axis: the
+    immutable buffer behind its arrays, :mod:`c3bf.geometry`) is copied into a reused ``(N, k)`` buffer
+    (one ``bytes`` join and one copy; a row dropped by an attribute assignment is rebuilt and cached
+    first, :meth:`_pack`; barriers reading semi-axes pack the floats with one ``struct`` packer), the
+    kernel writes ``u`` and the per-obstacle terms into two fresh arrays, and :class:`FilterInfo` reads
+    them lazily (:class:`_CompiledInfo`, its other fields from a per-return-code template).
     The model's state-limit rows are the kernel's too (:mod:`c3bf._numba.limits`, packed once when the
     model's limit set is one the kernel knows by name; otherwise :meth:`build` returns None and the
     float path keeps every row), and so are the verification rules of the QP stage (noise entries,
@@ -1023,7 +1026,7 @@ class _CompiledPath:
         # (a filter object is therefore not for concurrent calls from several threads: one filter per thread)
         self.WS, self.IWS = kernel.workspace(m, d, MAX_OBSTACLES)
         self.LR = self.WS[:2 * kernel.LR_ROWS].reshape(kernel.LR_ROWS, 2)  # the limit rows' residual and b
-        # the obstacle rows of the object API are written into one buffer by struct (views and formats per N)
+        # the obstacle rows of the object API are copied (or written by struct) into one buffer (views per N)
         self.obuf = np.empty(MAX_OBSTACLES * self.cols)
         self.obytes = memoryview(self.obuf).cast("B")  # its bytes: the obstacles' packed rows are copied in
         self.views: dict[int, np.ndarray] = {}
