@@ -229,8 +229,8 @@ class Obstacle:
         _store(self, "_row", None)
         _store(self, "_prow", None)
         for slot, value in state.items():
-            if slot in _PUBLIC_SLOTS:
-                setattr(self, slot, value)  # arrays come back as read-only copies
+            if slot in _PUBLIC_SLOTS:  # as __setattr__ stores them: arrays as read-only copies
+                _store(self, slot, _readonly_copy(value) if isinstance(value, np.ndarray) else value)
         try:  # the state of an obstacle as built (float arrays of its dimension): its packed buffer again
             c, v, axis, kind = self.center, self.velocity, self.axis, self.kind
             d = c.shape[0]
