@@ -372,10 +372,13 @@ def _best_candidate(cs, n, rowmax, G, gl, K, frel):
 
 
 @njit(**_INL)
-def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs):
+def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs, pij):
     """One row of :func:`c3bf.qp.enumeration.solve_two_input`: ``(u0, u1, ok)``.
 
-    Scratch: ``gl`` (K,), ``vi`` (K,) int, ``cs`` (K, 4), ``viol1`` (K, K) bool, ``xs`` (K * K, 4).
+    The same candidates, by the same floating point operations, with the same tolerances, pruning and
+    tie order (the first of equal costs in the enumeration's candidate order): the same ``u``, bit for bit.
+    Scratch: ``gl`` (K,), ``vi`` (K,) int, ``cs`` (K, 4), ``viol1`` (K, K) bool, ``xs`` (K * K, 4),
+    ``pij`` (K * K, 2) int (the stage-3 pairs ``(i, j)``).
     """
     frel = consts[_FREL]
     for k in range(K):
@@ -424,45 +427,50 @@ def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs
             viol1[m, k] = _violated(G, gl, K, k, cs[m, 0], cs[m, 1], frel) if good else True
         viol1[m, vi[m]] = False
     mtol, dtol = consts[_MTOL], consts[_DTOL]
+    # the enumeration's pairs in its order (cj, then the violated row), listed without a branch: the
+    # vertex loop below then has no data-dependent branch either (the test of each pair was mispredicted
+    # about half the time, and the vertices' long division chains could not overlap)
     npair = 0
-    rowmax = -np.inf
     for cj in range(K):
         for m in range(nv):
-            if not viol1[m, cj]:
-                continue
-            ci = vi[m]
-            A0, A1 = G[ci, 0], G[ci, 1]
-            C0, C1 = G[cj, 0], G[cj, 1]
-            det = A0 * C1 - A1 * C0
-            nrm = math.sqrt((A0 * A0 + A1 * A1) * (C0 * C0 + C1 * C1))
-            usable = abs(det) > dtol * nrm
-            sdet = det if usable else 1.0
-            gi, gj = g[ci], g[cj]
-            x0 = (gi * C1 - gj * A1) / sdet
-            x1 = (A0 * gj - C0 * gi) / sdet
-            if fixc[ci] == 0:
-                x0 = fixv[ci]
-            elif fixc[ci] == 1:
-                x1 = fixv[ci]
-            if fixc[cj] == 0:
-                x0 = fixv[cj]
-            elif fixc[cj] == 1:
-                x1 = fixv[cj]
-            e0, e1 = x0 - r0, x1 - r1
-            q0 = 2.0 * (W00 * e0 + W01 * e1)
-            q1 = 2.0 * (W10 * e0 + W11 * e1)
-            lam_i = (q0 * C1 - q1 * C0) / sdet
-            lam_j = (A0 * q1 - A1 * q0) / sdet
-            lscale = mtol * (1.0 + (abs(q0) + abs(q1)) / max(math.sqrt(nrm), 1e-300))
-            good = usable and lam_i >= -lscale and lam_j >= -lscale
-            cost = e0 * (W00 * e0 + W01 * e1) + e1 * (W10 * e0 + W11 * e1) if good else -np.inf
-            xs[npair, 0] = x0
-            xs[npair, 1] = x1
-            xs[npair, 2] = cost
-            xs[npair, 3] = 1.0 if good else 0.0
-            npair += 1
-            if cost > rowmax:
-                rowmax = cost
+            pij[npair, 0] = vi[m]
+            pij[npair, 1] = cj
+            npair += viol1[m, cj]
+    for n in range(npair):
+        ci = pij[n, 0]
+        cj = pij[n, 1]
+        A0, A1 = G[ci, 0], G[ci, 1]
+        C0, C1 = G[cj, 0], G[cj, 1]
+        det = A0 * C1 - A1 * C0
+        nrm = math.sqrt((A0 * A0 + A1 * A1) * (C0 * C0 + C1 * C1))
+        usable = abs(det) > dtol * nrm
+        sdet = det if usable else 1.0
+        gi, gj = g[ci], g[cj]
+        x0 = (gi * C1 - gj * A1) / sdet
+        x1 = (A0 * gj - C0 * gi) / sdet
+        fci = fixc[ci]  # box rows exactly on their bound (cj's after ci's, as enumeration._fix)
+        fcj = fixc[cj]
+        x0 = fixv[ci] if fci == 0 else x0
+        x1 = fixv[ci] if fci == 1 else x1
+        x0 = fixv[cj] if fcj == 0 else x0
+        x1 = fixv[cj] if fcj == 1 else x1
+        e0, e1 = x0 - r0, x1 - r1
+        q0 = 2.0 * (W00 * e0 + W01 * e1)
+        q1 = 2.0 * (W10 * e0 + W11 * e1)
+        lam_i = (q0 * C1 - q1 * C0) / sdet
+        lam_j = (A0 * q1 - A1 * q0) / sdet
+        sn = math.sqrt(nrm)
+        lscale = mtol * (1.0 + (abs(q0) + abs(q1)) / (1e-300 if 1e-300 > sn else sn))  # max(sn, 1e-300)
+        good = usable & (lam_i >= -lscale) & (lam_j >= -lscale)
+        cost = e0 * (W00 * e0 + W01 * e1) + e1 * (W10 * e0 + W11 * e1)
+        xs[n, 0] = x0
+        xs[n, 1] = x1
+        xs[n, 2] = cost if good else -np.inf
+        xs[n, 3] = 1.0 if good else 0.0
+    rowmax = -np.inf
+    for n in range(npair):
+        c = xs[n, 2]
+        rowmax = c if c > rowmax else rowmax
     best = _best_candidate(xs, npair, rowmax, G, gl, K, frel)
     if best >= 0:
         return xs[best, 0], xs[best, 1], True
@@ -501,7 +509,7 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
         _borrow(flags), _borrow(rad), _borrow(u), _borrow(code)
     residual, active, slack, modified = _borrow(residual), _borrow(active), _borrow(slack), _borrow(modified)
     fbuf = np.empty(2 * K + K + 4 * K + 4 * K * K + K + 2 + 2 + K)  # the float scratch, carved below
-    ibuf = np.empty(2 * K, dtype=np.int64)
+    ibuf = np.empty(2 * K + 2 * K * K, dtype=np.int64)
     bbuf = np.empty(K * K, dtype=np.bool_)
     fb, ib = _borrow(fbuf), _borrow(ibuf)
     G = fb[0:2 * K].reshape((K, 2))
@@ -519,6 +527,7 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
     gl = fb[o + 4:o + 4 + K]
     vi = ib[0:K]
     fixc = ib[K:2 * K]
+    pij = ib[2 * K:2 * K + 2 * K * K].reshape((K * K, 2))
     viol1 = _borrow(bbuf).reshape((K, K))
     lv_f, lv_i = compiled_qp.lv_workspace(2, max(N, 1))
     lvf, lvi = _borrow(lv_f), _borrow(lv_i)
@@ -616,7 +625,7 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
             u0, u1, ok = lv_u[0], lv_u[1], True
         else:
             u0, u1, ok = solve_two_input_row(ur0, ur1, G, gg, n_present + kb, fixc, fixv, Winv, W, consts, gl, vi, cs,
-                                             viol1, xs)
+                                             viol1, xs, pij)
         u0 = min(max(u0, lo[0]), hi[0])
         u1 = min(max(u1, lo[1]), hi[1])
         code[i] = OPTIMAL
