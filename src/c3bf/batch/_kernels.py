@@ -384,10 +384,9 @@ def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs
     for k in range(K):
         gl[k] = g[k] - frel * (1.0 + abs(g[k]))
     nv = 0
-    for k in range(K):  # 1. u_ref
-        if _violated(G, gl, K, k, r0, r1, frel):
-            vi[nv] = k
-            nv += 1
+    for k in range(K):  # 1. u_ref (the violated rows listed without a branch)
+        vi[nv] = k
+        nv += _violated(G, gl, K, k, r0, r1, frel)
     if nv == 0:
         return r0, r1, True
     w00, w01, w10, w11 = Winv[0, 0], Winv[0, 1], Winv[1, 0], Winv[1, 1]
@@ -422,9 +421,13 @@ def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs
     if K < 2:
         return r0, r1, False
     for m in range(nv):  # 3. two active constraints
-        good = cs[m, 3] > 0.0
-        for k in range(K):
-            viol1[m, k] = _violated(G, gl, K, k, cs[m, 0], cs[m, 1], frel) if good else True
+        if cs[m, 3] > 0.0:
+            c0, c1 = cs[m, 0], cs[m, 1]
+            for k in range(K):
+                viol1[m, k] = _violated(G, gl, K, k, c0, c1, frel)
+        else:
+            for k in range(K):
+                viol1[m, k] = True
         viol1[m, vi[m]] = False
     mtol, dtol = consts[_MTOL], consts[_DTOL]
     # the enumeration's pairs in its order (cj, then the violated row), listed without a branch: the
