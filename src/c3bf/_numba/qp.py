@@ -79,7 +79,9 @@ import math
 from typing import Any, Callable
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 from numpy.typing import ArrayLike
 
 from c3bf.errors import C3BFInputError
@@ -93,6 +95,7 @@ __all__ = [
     "solve_qp",
     "solve_qp_into",
     "solve_qp_ws",
+    "solve_qp_lws",
     "qp_workspace",
     "least_violation",
     "least_violation_into",
@@ -117,6 +120,7 @@ DEP_TOL = 1e-10
 
 _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 _JIT_PAR = dict(_JIT, parallel=True)
+_INL = dict(_JIT, inline="always")
 
 
 def default_max_iter(k: int, m: int) -> int:
@@ -126,6 +130,29 @@ def default_max_iter(k: int, m: int) -> int:
 
 # ---------------------------------------------------------------------------------------------------------
 # small dense linear algebra
+
+
+@intrinsic
+def _mat(typingctx, arr, start, nrows, ncols):
+    """``arr[start:start + nrows * ncols].reshape((nrows, ncols))`` of a contiguous 1-D float array, built
+    directly (no call to numba's reshape helper) and borrowed (no reference count: valid while ``arr``
+    lives, so only for scratch views that do not outlive the call that holds ``arr``)."""
+    if not (isinstance(arr, types.Array) and arr.ndim == 1 and arr.layout == "C"):
+        return None
+    ret = types.Array(arr.dtype, 2, "C")
+
+    def codegen(context, builder, sig, args):
+        src = context.make_array(sig.args[0])(context, builder, value=args[0])
+        dst = context.make_array(ret)(context, builder)
+        start_, nr, nc = (context.cast(builder, v, t, types.intp) for v, t in zip(args[1:], sig.args[1:]))
+        item = context.get_constant(types.intp, context.get_abi_sizeof(context.get_data_type(arr.dtype)))
+        context.populate_array(dst, data=builder.gep(src.data, [start_]),
+                               shape=cgutils.pack_array(builder, [nr, nc]),
+                               strides=cgutils.pack_array(builder, [builder.mul(nc, item), item]),
+                               itemsize=item, meminfo=None, parent=None)
+        return dst._getvalue()
+
+    return ret(arr, start, nrows, ncols), codegen
 
 
 @njit(**_JIT)
@@ -339,8 +366,10 @@ def _fallback_point(u_ref, lo, hi, u):
 def _constraint_rows(A, b, lo, hi, L, N, beta, V, src, scale):
     """Normalised constraints ``N_k u >= beta_k`` (the rows of ``A`` then the finite bounds); ``(p, code)``.
 
-    ``V_k = L^{-1} N_k``; ``src_k`` is the row of ``A`` (``K + i`` for ``u_i >= lo_i``, ``K + m + i`` for
-    ``u_i <= hi_i``); ``scale_k = |A_j|``.  ``code`` 1: a zero row with ``b_j > 0``; 2: non-finite data.
+    ``src_k`` is the row of ``A`` (``K + i`` for ``u_i >= lo_i``, ``K + m + i`` for ``u_i <= hi_i``);
+    ``scale_k = |A_j|``.  ``code`` 1: a zero row with ``b_j > 0``; 2: non-finite data.  The rows
+    ``V_k = L^{-1} N_k`` are not formed here: :func:`_active_set` forms the row of a constraint when it
+    first enters (most rows never do), by the same :func:`_forward`.
     """
     K, m = A.shape
     p = 0
@@ -387,8 +416,6 @@ def _constraint_rows(A, b, lo, hi, L, N, beta, V, src, scale):
             src[p] = K + i + side * m
             scale[p] = 1.0
             p += 1
-    for k in range(p):
-        _forward(L, N[k], V[k])
     return p, code
 
 
@@ -416,43 +443,107 @@ def _feasible_reference(u_ref, A, b, lo, hi, feas_rel):
     return True
 
 
+@njit(**_INL)
+def _most_violated(N, beta, p, x, active, feas_rel):
+    """The inactive constraint ``k`` of largest violation ``beta_k - N_k x`` among those violated beyond
+    ``feas_rel (|beta_k| + sum_i |N_ki x_i|)`` (-1: none); for ``m = 3, 4`` the sums written out, in the same
+    order as the loop (the same bits)."""
+    m = x.shape[0]
+    jp = -1
+    worst = 0.0
+    if m == 3:
+        x0, x1, x2 = x[0], x[1], x[2]
+        for k in range(p):
+            if active[k] != 0:
+                continue
+            s = -beta[k]
+            tol = abs(beta[k])
+            t = N[k, 0] * x0
+            s += t
+            tol += abs(t)
+            t = N[k, 1] * x1
+            s += t
+            tol += abs(t)
+            t = N[k, 2] * x2
+            s += t
+            tol += abs(t)
+            if s < -feas_rel * tol and -s > worst:
+                worst = -s
+                jp = k
+        return jp
+    if m == 4:
+        x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
+        for k in range(p):
+            if active[k] != 0:
+                continue
+            s = -beta[k]
+            tol = abs(beta[k])
+            t = N[k, 0] * x0
+            s += t
+            tol += abs(t)
+            t = N[k, 1] * x1
+            s += t
+            tol += abs(t)
+            t = N[k, 2] * x2
+            s += t
+            tol += abs(t)
+            t = N[k, 3] * x3
+            s += t
+            tol += abs(t)
+            if s < -feas_rel * tol and -s > worst:
+                worst = -s
+                jp = k
+        return jp
+    for k in range(p):
+        if active[k] != 0:
+            continue
+        s = -beta[k]
+        tol = abs(beta[k])
+        for i in range(m):
+            t = N[k, i] * x[i]
+            s += t
+            tol += abs(t)
+        if s < -feas_rel * tol and -s > worst:
+            worst = -s
+            jp = k
+    return jp
+
+
 @njit(**_JIT)
 def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out, active, act, lam, Q, R, d1, w, z,
-                r, y):
+                r, y, vdone):
     """Goldfarb-Idnani on prepared constraints (see the module docstring); returns the status.
 
     On success ``x`` is the optimum, ``lam_out[k]`` the multiplier of constraint ``k`` for the cost
     ``(1/2) (u - u_ref)^T W (u - u_ref)`` and ``active[k]`` (0/1) whether it is in the final active set.
-    Scratch: ``act`` (m,) int, ``lam`` (m + 1,), ``Q``, ``R`` (m, m), ``d1``, ``w``, ``z``, ``r``, ``y`` (m,).
+    Scratch: ``act`` (m,) int, ``lam`` (m + 1,), ``Q``, ``R`` (m, m), ``d1``, ``w``, ``z``, ``r``, ``y`` (m,),
+    ``vdone`` (p,) int.
+
+    ``V_k = L^{-1} N_k`` is formed when constraint ``k`` is first chosen (``vdone``).  Adding a constraint
+    appends its column to the QR factors, ``Q[:, q] = w / |w|``, ``R[:q, q] = Q^T v``, ``R[q, q] = |w|``,
+    from the ``w = (I - Q Q^T) v`` and ``Q^T v`` of the step (Gram-Schmidt twice): the operations
+    :func:`_factor` performs for the last column, so the factors are those of :func:`_factor` bit for bit;
+    a drop refactors with :func:`_factor`.
     """
     m = u_ref.shape[0]
     for k in range(p):
         active[k] = 0
         lam_out[k] = 0.0
+        vdone[k] = 0
     for i in range(m):
         x[i] = u_ref[i]
     q = 0
     it = 0
     while True:
         # 1. the most violated constraint (unit rows: the violation is a distance)
-        jp = -1
-        worst = 0.0
-        for k in range(p):
-            if active[k] != 0:
-                continue
-            s = -beta[k]
-            tol = abs(beta[k])
-            for i in range(m):
-                t = N[k, i] * x[i]
-                s += t
-                tol += abs(t)
-            if s < -feas_rel * tol and -s > worst:
-                worst = -s
-                jp = k
+        jp = _most_violated(N, beta, p, x, active, feas_rel)
         if jp < 0:
             for c in range(q):
                 lam_out[act[c]] = lam[c]
             return OPTIMAL
+        if vdone[jp] == 0:
+            _forward(L, N[jp], V[jp])
+            vdone[jp] = 1
         lamp = 0.0
         while True:
             it += 1
@@ -514,10 +605,16 @@ def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out
             if full:
                 act[q] = jp
                 lam[q] = lamp
+                dn = math.sqrt(wn2)  # the new QR column (what _factor computes for it)
+                if not dn > 0.0:
+                    return ERROR
+                for e in range(q):
+                    R[e, q] = d1[e]
+                R[q, q] = dn
+                for i in range(m):
+                    Q[i, q] = w[i] / dn
                 q += 1
                 active[jp] = 1
-                if not _factor(V, act, q, Q, R):
-                    return ERROR
                 # recompute the iterate from the active set: R^T y = b_A - N_A u_ref, u = u_ref + L^{-T} Q y
                 for c in range(q):
                     k = act[c]
@@ -557,7 +654,7 @@ def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out
 def _qp_work_sizes(m, K):
     """Lengths ``(floats, ints)`` of the workspace of :func:`solve_qp_ws`."""
     pmax = K + 2 * m
-    return 3 * m * m + 2 * pmax * m + 3 * pmax + 7 * m + 1, 2 * pmax + m
+    return 3 * m * m + 2 * pmax * m + 3 * pmax + 7 * m + 1, 3 * pmax + m
 
 
 
@@ -572,7 +669,8 @@ def qp_workspace(m, K):
 def solve_qp_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fws, iws):
     """:func:`solve_qp_into` on a caller's workspace (:func:`qp_workspace`): no allocation; returns the status.
 
-    A workspace too small for ``(m, K)`` gives status 2 (error).
+    A workspace too small for ``(m, K)`` gives status 2 (error).  The Cholesky factor ``W = L L^T`` is
+    formed here (in the workspace); :func:`solve_qp_lws` takes it from the caller.
     """
     m = u_ref.shape[0]
     K = A.shape[0]
@@ -585,13 +683,50 @@ def solve_qp_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fw
     for i in range(m):
         if not math.isfinite(u_ref[i]):
             return ERROR
+    L = _mat(fws, 0, m, m)
+    if not _cholesky(W, L):
+        return ERROR
+    return _solve_factored(L, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fws, iws, False)
+
+
+@njit(**_JIT)
+def solve_qp_lws(L, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fws, iws, ref_checked):
+    """:func:`solve_qp_ws` with the Cholesky factor ``L`` of ``(W + W^T) / 2`` given (:func:`_cholesky`, which
+    must have succeeded): the same answer bit for bit, for callers solving many QPs with one ``W``.
+
+    ``ref_checked``: the caller has found ``u_ref`` not feasible by :func:`_feasible_reference` (the test
+    is then not repeated).
+    """
+    m = u_ref.shape[0]
+    K = A.shape[0]
+    _fallback_point(u_ref, lo, hi, u)
+    for j in range(K):
+        mult[j] = 0.0
+    nf, ni = _qp_work_sizes(m, K)
+    if fws.shape[0] < nf or iws.shape[0] < ni:
+        return ERROR
+    for i in range(m):
+        if not math.isfinite(u_ref[i]):
+            return ERROR
+    return _solve_factored(L, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fws, iws, ref_checked)
+
+
+@njit(**_JIT)
+def _solve_factored(L, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fws, iws, ref_checked):
+    """The QP after the checks of :func:`solve_qp_ws` (``u = clip(u_ref)``, ``mult = 0``, finite ``u_ref``,
+    workspace large enough) with ``L`` the Cholesky factor of ``W``: the early exit at a feasible ``u_ref``,
+    the normalised rows, :func:`_active_set`, the multipliers and the clip to the box."""
+    m = u_ref.shape[0]
+    K = A.shape[0]
+    if not ref_checked and _feasible_reference(u_ref, A, b, lo, hi, feas_rel):
+        for i in range(m):
+            u[i] = u_ref[i]
+        return OPTIMAL
     pmax = K + 2 * m
-    o = 0
-    L = fws[o:o + m * m].reshape((m, m))
-    o += m * m
-    N = fws[o:o + pmax * m].reshape((pmax, m))
+    o = m * m  # fws[:m * m] holds L in solve_qp_ws
+    N = _mat(fws, o, pmax, m)
     o += pmax * m
-    V = fws[o:o + pmax * m].reshape((pmax, m))
+    V = _mat(fws, o, pmax, m)
     o += pmax * m
     beta = fws[o:o + pmax]
     o += pmax
@@ -599,9 +734,9 @@ def solve_qp_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fw
     o += pmax
     lam_c = fws[o:o + pmax]
     o += pmax
-    Q = fws[o:o + m * m].reshape((m, m))
+    Q = _mat(fws, o, m, m)
     o += m * m
-    R = fws[o:o + m * m].reshape((m, m))
+    R = _mat(fws, o, m, m)
     o += m * m
     lam = fws[o:o + m + 1]
     o += m + 1
@@ -613,13 +748,8 @@ def solve_qp_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fw
     y = fws[o + 5 * m:o + 6 * m]
     src = iws[0:pmax]
     active = iws[pmax:2 * pmax]
-    act = iws[2 * pmax:2 * pmax + m]
-    if not _cholesky(W, L):
-        return ERROR
-    if _feasible_reference(u_ref, A, b, lo, hi, feas_rel):
-        for i in range(m):
-            u[i] = u_ref[i]
-        return OPTIMAL
+    vdone = iws[2 * pmax:3 * pmax]
+    act = iws[3 * pmax:3 * pmax + m]
     p, code = _constraint_rows(A, b, lo, hi, L, N, beta, V, src, scale)
     if code != OPTIMAL:
         return code
@@ -630,14 +760,16 @@ def solve_qp_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fw
         y[i] = 0.0
         d1[i] = 0.0
     status = _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_c, active, act, lam, Q, R,
-                         d1, w, z, r, y)
+                         d1, w, z, r, y, vdone)
     if status != OPTIMAL:
         return status
     for k in range(p):
+        if active[k] == 0:  # lam_c[k] = 0: mult[j] stays 0
+            continue
         j = src[k]
         if j < K:
             mult[j] = 2.0 * lam_c[k] / scale[k]
-        elif active[k] != 0:  # an active bound holds exactly
+        else:  # an active bound holds exactly
             i = (j - K) % m
             x[i] = lo[i] if j - K < m else hi[i]
     for i in range(m):

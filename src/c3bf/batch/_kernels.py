@@ -68,6 +68,8 @@ _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 _INL = dict(_JIT, inline="always")
 #: iteration bound of the compiled QPs, the one formula of c3bf._numba.qp
 _lv_max_iter = njit(**_INL)(compiled_qp.default_max_iter)
+#: the dense QP's test "u_ref in the box and meeting every row" (then u_ref is its answer), inlined
+_feasible_reference = njit(**_INL)(compiled_qp._feasible_reference.py_func)
 
 
 @intrinsic
@@ -942,7 +944,7 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
     flags, rad, u, code, residual, active, slack, modified = _borrow(flags), _borrow(rad), _borrow(u), \
         _borrow(code), _borrow(residual), _borrow(active), _borrow(slack), _borrow(modified)
     LA, Lb = _borrow(LA), _borrow(Lb)
-    fbuf = np.empty(Kq * m + 2 * Kq + 2 * m + compiled_limits.MAX_ROWS * (m + 1) + 2 * m + 4 * m + 7 * d)
+    fbuf = np.empty(Kq * m + 2 * Kq + 2 * m + compiled_limits.MAX_ROWS * (m + 1) + 2 * m + 4 * m + 7 * d + m * m)
     fb = _borrow(fbuf)  # the float scratch, carved below
     G = fb[0:Kq * m].reshape((Kq, m))
     o = Kq * m
@@ -971,8 +973,14 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
     ppv = fb[o + 4 * d:o + 5 * d]
     vpv = fb[o + 5 * d:o + 6 * d]
     axv = fb[o + 6 * d:o + 7 * d]
+    o += 7 * d
+    Lw = fb[o:o + m * m].reshape((m, m))
     for k in range(m):
         wv[k] = W[k, k]
+    # W = L L^T once for the batch (solve_qp_ws would redo it on every row); not positive definite: every
+    # QP row takes solve_qp_ws, which reports it
+    chol_ok = compiled_qp._cholesky(W, Lw)
+    finite_ref = True
     qp_f, qp_i = compiled_qp.qp_workspace(m, Kq)  # one workspace for every row's QP and least violation
     lv_f, lv_i = compiled_qp.lv_workspace(m, Kc)
     qpf, qpi, lvf, lvi = _borrow(qp_f), _borrow(qp_i), _borrow(lv_f), _borrow(lv_i)
@@ -1060,8 +1068,21 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
                 for k in range(m):
                     G[k_present + j, k] = RA[j, k]
                 gg[k_present + j] = Rb[j]
-            st = compiled_qp.solve_qp_ws(W, urv, G[:K], gg[:K], lo, hi, consts[_LV_FREL],
-                                         consts[_LV_DEP], _lv_max_iter(K, m), uv, mult[:K], qpf, qpi)
+            finite_ref = True
+            for k in range(m):
+                if not math.isfinite(urv[k]):
+                    finite_ref = False
+            if chol_ok and finite_ref and _feasible_reference(urv, G[:K], gg[:K], lo, hi, consts[_LV_FREL]):
+                st = OPTIMAL  # the QP's own early exit, before its workspace is touched
+                for k in range(m):
+                    uv[k] = urv[k]
+            elif chol_ok:
+                st = compiled_qp.solve_qp_lws(Lw, urv, G[:K], gg[:K], lo, hi, consts[_LV_FREL],
+                                              consts[_LV_DEP], _lv_max_iter(K, m), uv, mult[:K], qpf, qpi,
+                                              finite_ref)
+            else:
+                st = compiled_qp.solve_qp_ws(W, urv, G[:K], gg[:K], lo, hi, consts[_LV_FREL],
+                                             consts[_LV_DEP], _lv_max_iter(K, m), uv, mult[:K], qpf, qpi)
             if st == INFEASIBLE:
                 if wdiag and k_present == 1 and n_lim_rows == 0:  # closed form's fallback: the box point maximising a.u
                     for k in range(m):
