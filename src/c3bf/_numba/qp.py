@@ -178,7 +178,7 @@ def _cholesky(W, L):
     return True
 
 
-@njit(**_JIT)
+@njit(**_INL)
 def _forward(L, a, out):
     """Solve ``L out = a`` (``L`` lower triangular)."""
     m = L.shape[0]
@@ -189,7 +189,7 @@ def _forward(L, a, out):
         out[i] = s / L[i, i]
 
 
-@njit(**_JIT)
+@njit(**_INL)
 def _backward_t(L, a, out):
     """Solve ``L^T out = a`` (``L`` lower triangular)."""
     m = L.shape[0]
@@ -200,7 +200,7 @@ def _backward_t(L, a, out):
         out[i] = s / L[i, i]
 
 
-@njit(**_JIT)
+@njit(**_INL)
 def _factor(V, act, q, Q, R):
     """Thin QR of ``M = [V[act[0]], ..., V[act[q-1]]]`` (m x q), Gram-Schmidt applied twice; False if singular."""
     m = V.shape[1]
@@ -362,7 +362,7 @@ def _fallback_point(u_ref, lo, hi, u):
         u[i] = x
 
 
-@njit(**_JIT)
+@njit(**_INL)
 def _constraint_rows(A, b, lo, hi, L, N, beta, V, src, scale):
     """Normalised constraints ``N_k u >= beta_k`` (the rows of ``A`` then the finite bounds); ``(p, code)``.
 
@@ -419,7 +419,7 @@ def _constraint_rows(A, b, lo, hi, L, N, beta, V, src, scale):
     return p, code
 
 
-@njit(**_JIT)
+@njit(**_INL)
 def _feasible_reference(u_ref, A, b, lo, hi, feas_rel):
     """``u_ref`` in the box and meeting every row to the tolerance of :func:`_active_set` (then it is the optimum).
 
@@ -509,7 +509,7 @@ def _most_violated(N, beta, p, x, active, feas_rel):
     return jp
 
 
-@njit(**_JIT)
+@njit(**_INL)
 def _active_set(L, u_ref, N, beta, V, p, feas_rel, dep_tol, max_iter, x, lam_out, active, act, lam, Q, R, d1, w, z,
                 r, y, vdone):
     """Goldfarb-Idnani on prepared constraints (see the module docstring); returns the status.
@@ -711,7 +711,7 @@ def solve_qp_lws(L, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, f
     return _solve_factored(L, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fws, iws, ref_checked)
 
 
-@njit(**_JIT)
+@njit(**_INL)
 def _solve_factored(L, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fws, iws, ref_checked):
     """The QP after the checks of :func:`solve_qp_ws` (``u = clip(u_ref)``, ``mult = 0``, finite ``u_ref``,
     workspace large enough) with ``L`` the Cholesky factor of ``W``: the early exit at a feasible ``u_ref``,
