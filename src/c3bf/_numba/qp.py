@@ -82,6 +82,7 @@ import numpy as np
 from numba import njit, prange
 from numpy.typing import ArrayLike
 
+from c3bf._numba import lv2 as _lv2
 from c3bf.errors import C3BFInputError
 
 __all__ = [
@@ -97,6 +98,7 @@ __all__ = [
     "least_violation",
     "least_violation_into",
     "least_violation_ws",
+    "least_violation_ws_general",
     "lv_workspace",
     "solve_qp_rows",
     "least_violation_rows",
@@ -984,7 +986,23 @@ def _least_violating_candidate(A, b, lo, hi, u_ref, u, best, c):
 def least_violation_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, fws, iws):
     """:func:`least_violation_into` on a caller's workspace (:func:`lv_workspace`): no allocation.
 
-    Returns the status (1, or 2 on failure or a workspace too small for ``(m, K)``).
+    Returns the status (1, or 2 on failure or a workspace too small for ``(m, K)``).  Two inputs go to the
+    dedicated solver :func:`c3bf._numba.lv2.least_violation_2` (same problem and contract), others to
+    :func:`least_violation_ws_general`.
+    """
+    if u_ref.shape[0] == 2:
+        nf, ni = _lv_work_sizes(2, A.shape[0])
+        if fws.shape[0] >= nf and iws.shape[0] >= ni:
+            return _lv2.least_violation_2(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, fws, iws)
+    return least_violation_ws_general(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, fws, iws)
+
+
+@njit(**_JIT)
+def least_violation_ws_general(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, fws, iws):
+    """:func:`least_violation_ws` for any ``m`` (projected Newton with pivoted QR, tie-break by :func:`solve_qp_ws`).
+
+    Returns the status (1, or 2 on failure or a workspace too small for ``(m, K)``).  The reference of the
+    two-input solver's tests (:mod:`c3bf._numba.lv2`).
     """
     m = u_ref.shape[0]
     K = A.shape[0]
