@@ -144,16 +144,17 @@ def _candidate2(A, b, lo, hi, u_ref, u):
 
 
 @njit(**_INL)
-def _line_search2(fws, oR, oQ, oP, k, tmax):
-    """Exact ``argmin_{0 <= t <= tmax} phi(t)``, ``phi(t) = sum_j max(0, r_j - t q_j)^2`` (convex, piecewise quadratic).
+def _line_search2(fws, oR, oQ, oP, k, tmax, c1, c2):
+    """Exact ``argmin_{0 <= t <= tmax} phi(t)``, ``phi(t) = sum_j max(0, r_j - t q_j)^2 + c2 t^2 - 2 c1 t`` (convex).
 
-    ``g(t) = -phi'(t) / 2 = sum_j q_j max(0, r_j - t q_j)`` is non-increasing.  From ``t = 0`` the pieces
-    between consecutive breakpoints ``r_j / q_j`` are visited in increasing order (the next breakpoint by
-    one scan); on a piece the root of ``g`` is ``sum_P q_j r_j / sum_P q_j^2`` (``P`` the rows positive
-    there, read at the middle of the piece); the first piece that holds it ends the search.  ``r`` at
-    ``fws[oR:]``, ``q`` at ``fws[oQ:]``, the breakpoints written to ``fws[oP:]`` (``k`` each).
+    ``g(t) = -phi'(t) / 2 = sum_j q_j max(0, r_j - t q_j) + c1 - c2 t`` is non-increasing.  From ``t = 0``
+    the pieces between consecutive breakpoints ``r_j / q_j`` are visited in increasing order (the next
+    breakpoint by one scan, no sort); on a piece the root of ``g`` is ``(c1 + sum_P q_j r_j) / (c2 +
+    sum_P q_j^2)`` (``P`` the rows positive there, read at the middle of the piece); the first piece that
+    holds it ends the search.  ``r`` at ``fws[oR:]``, ``q`` at ``fws[oQ:]``, the breakpoints written to
+    ``fws[oP:]`` (``k`` each).
     """
-    g = 0.0
+    g = c1
     for j in range(k):
         rj = fws[oR + j]
         qj = fws[oQ + j]
@@ -162,6 +163,13 @@ def _line_search2(fws, oR, oQ, oP, k, tmax):
         fws[oP + j] = t if (t > 0.0 and t < tmax) else np.inf
     if g <= 0.0:
         return 0.0
+    if tmax < np.inf:  # phi non-increasing up to tmax (flat included): tmax, as the general solver
+        g = c1 - c2 * tmax
+        for j in range(k):
+            e = fws[oR + j] - tmax * fws[oQ + j]
+            g += fws[oQ + j] * (e if e > 0.0 else 0.0)
+        if g >= 0.0:
+            return tmax
     left = 0.0
     for _ in range(k + 1):
         right = tmax
@@ -169,8 +177,8 @@ def _line_search2(fws, oR, oQ, oP, k, tmax):
             t = fws[oP + j]
             right = min(right, t if t > left else np.inf)
         tm = 0.5 * (left + right) if right < np.inf else left + 1.0 + abs(left)
-        s1 = 0.0
-        s2 = 0.0
+        s1 = c1
+        s2 = c2
         for j in range(k):  # branch-free sums over the rows positive on the piece
             rj = fws[oR + j]
             qj = fws[oQ + j]
@@ -189,27 +197,29 @@ def _line_search2(fws, oR, oQ, oP, k, tmax):
 
 
 @njit(**_INL)
-def _newton_step2(fws, oA, oR, k, G00, G01, G11, h0, h1):
-    """Least-squares step ``d`` of ``A_J d = r_J`` (``J = {r_j > 0}``) on both coordinates, as pivoted QR would.
+def _newton_step2(fws, oA, oR, k, G00, G01, G11, h0, h1, delta, e0, e1):
+    """Least-squares step ``d`` of ``[A_J; sqrt(delta) I] d = [r_J; e / sqrt(delta)]`` on both coordinates.
 
-    ``G = A_J^T A_J``, ``h = A_J^T r_J`` (one pass, by the caller).  Pivot ``p`` = the larger column; the
-    Schur complement ``S = G_oo - G_po^2 / G_pp`` (``= R_11^2``) is recomputed as ``sum_J (a_o - mu a_p)^2``,
-    ``mu = G_po / G_pp``, when it cancels (``S <= 1e-8 G_oo``).  ``R_11 <= 1e-13 R_00``: rank one, the basic
-    solution ``d_p = h_p / G_pp``, ``d_o = 0``.
+    ``J = {r_j > 0}``; the caller passes ``G = A_J^T A_J + delta I`` and ``h = A_J^T r_J + e`` (one pass),
+    ``e = -delta (v - v_0)``.  Pivot ``p`` = the larger diagonal of ``G``; the Schur complement
+    ``S = G_oo - G_po^2 / G_pp`` (``= R_11^2`` of the pivoted QR) is recomputed from the rows as
+    ``sum_J (a_o - mu a_p)^2 + delta (1 + mu^2)``, ``mu = G_po / G_pp``, when it cancels
+    (``S <= 1e-8 G_oo``).  ``R_11 <= 1e-13 R_00``: rank one, the basic solution ``d_p = h_p / G_pp``,
+    ``d_o = 0`` (as the general solver's pivoted QR).
     """
     swap = G11 > G00
     if swap:
-        Gpp, Goo, hp, ho = G11, G00, h1, h0
+        Gpp, Goo, hp, ho, ep, eo = G11, G00, h1, h0, e1, e0
     else:
-        Gpp, Goo, hp, ho = G00, G11, h0, h1
+        Gpp, Goo, hp, ho, ep, eo = G00, G11, h0, h1, e0, e1
     if not Gpp > 0.0:
         return 0.0, 0.0
     mu = G01 / Gpp
     S = Goo - G01 * mu
     yo = ho - mu * hp
     if not S > 1e-8 * Goo:
-        S = 0.0
-        yo = 0.0
+        S = delta * (1.0 + mu * mu)
+        yo = eo - mu * ep
         for j in range(k):
             rj = fws[oR + j]
             if rj > 0.0:
@@ -260,23 +270,31 @@ def _residuals2(fws, oA, oB, oR, k, x0, x1):
 
 
 @njit(**_INL)
-def _projected_newton2(fws, oA, oB, oR, oR2, oQ, oP, k, x0, x1, l0, h0, l1, h1, iters):
-    """Minimise ``V(v) = sum_j max(0, bs_j - As_j v)^2`` over ``l <= v <= h`` from ``v = (x0, x1)``; the minimiser.
+def _projected_newton2(fws, oA, oB, oR, oR2, oQ, oP, k, x0, x1, l0, h0, l1, h1, delta, w0, w1, full_steps, iters):
+    """Minimise ``V(v) + delta |v - w|^2`` over ``l <= v <= h`` from ``v = (x0, x1)``; the minimiser.
 
-    Rows ``As`` at ``fws[oA:]`` (``k x 2``, row-major), ``bs`` at ``fws[oB:]``; scratch: two residual
-    buffers ``fws[oR:]``, ``fws[oR2:]``, ``q`` and the breakpoints at ``fws[oQ:]``, ``fws[oP:]``.  A step
-    ``d`` that stays in the box is tried in full first (``v + d`` minimises the current piece's quadratic)
-    and kept if it lowers ``V``; otherwise (or when it leaves the box) the exact line search decides.
-    Stops as the general solver's projected Newton: the projected gradient vanishes to rounding
-    (``max |g_i| max(1, |v_i|) <= 1e-15 max(1, |r_J|^2)``), no row is violated, or a step changes nothing.
-    Returns ``(v0, v1, oR)``: the minimiser and the buffer holding its residuals.
+    ``V(v) = sum_j max(0, bs_j - As_j v)^2``, rows ``As`` at ``fws[oA:]`` (``k x 2``, row-major), ``bs`` at
+    ``fws[oB:]``; scratch: two residual buffers ``fws[oR:]``, ``fws[oR2:]``, ``q`` and the breakpoints at
+    ``fws[oQ:]``, ``fws[oP:]``.  The general solver's projected Newton: a coordinate on a bound with the
+    gradient pushing outward is fixed, so is one whose step leaves the box at once; then the exact line
+    search along ``d`` up to the first bound.  Stops when the projected gradient vanishes to rounding
+    (``max |g_i| max(1, |v_i|) <= 1e-15 max(1, |r_J|^2)``), no row is violated (``delta = 0``), or a step
+    changes nothing.  With ``full_steps`` (the fast path): a step ``d`` that stays in the box is first
+    tried in full (``v + d`` minimises the current piece's quadratic) and kept if it lowers the objective,
+    and the gradient test is replaced by the Newton decrement ``d . (-g / 2) <= 1e-14 |r_J|^2`` (scale
+    free: rows many decades below the largest still get their step).  Returns ``(v0, v1, stalled)``:
+    ``stalled`` when a line search made no progress before the stopping test held (a kink of ``V``: a row
+    at ``r_j = 0`` blocks the step of the current piece).
     """
     nJ, rr, G00, G01, G11, hv0, hv1 = _residuals2(fws, oA, oB, oR, k, x0, x1)
+    stalled = False
     for _ in range(iters):
-        if nJ == 0:
+        if nJ == 0 and delta == 0.0:
             break
-        g0 = -2.0 * hv0
-        g1 = -2.0 * hv1
+        e0 = -delta * (x0 - w0)
+        e1 = -delta * (x1 - w1)
+        g0 = -2.0 * (hv0 + e0)
+        g1 = -2.0 * (hv1 + e1)
         fix0 = (x0 <= l0 and g0 > 0.0) or (x0 >= h0 and g0 < 0.0)
         fix1 = (x1 <= l1 and g1 > 0.0) or (x1 >= h1 and g1 < 0.0)
         gmax = 0.0
@@ -284,7 +302,7 @@ def _projected_newton2(fws, oA, oB, oR, oR2, oQ, oP, k, x0, x1, l0, h0, l1, h1, 
             gmax = abs(g0) * max(1.0, abs(x0))
         if not fix1:
             gmax = max(gmax, abs(g1) * max(1.0, abs(x1)))
-        if (fix0 and fix1) or gmax <= 1e-15 * max(1.0, rr):
+        if (fix0 and fix1) or (not full_steps and gmax <= 1e-15 * max(1.0, rr)):
             break
         d0 = 0.0
         d1 = 0.0
@@ -293,13 +311,14 @@ def _projected_newton2(fws, oA, oB, oR, oR2, oQ, oP, k, x0, x1, l0, h0, l1, h1, 
         stuck = False
         while True:
             if not fix0 and not fix1:
-                d0, d1 = _newton_step2(fws, oA, oR, k, G00, G01, G11, hv0, hv1)
+                d0, d1 = _newton_step2(fws, oA, oR, k, G00 + delta, G01, G11 + delta, hv0 + e0, hv1 + e1, delta,
+                                       e0, e1)
             elif not fix0:
-                d0 = hv0 / G00 if G00 > 0.0 else 0.0
+                d0 = (hv0 + e0) / (G00 + delta) if G00 + delta > 0.0 else 0.0
                 d1 = 0.0
             else:
                 d0 = 0.0
-                d1 = hv1 / G11 if G11 > 0.0 else 0.0
+                d1 = (hv1 + e1) / (G11 + delta) if G11 + delta > 0.0 else 0.0
             if not g0 * d0 + g1 * d1 < 0.0:  # rounding: not a descent direction, use steepest descent
                 d0 = 0.0 if fix0 else -g0
                 d1 = 0.0 if fix1 else -g1
@@ -327,14 +346,18 @@ def _projected_newton2(fws, oA, oB, oR, oR2, oQ, oP, k, x0, x1, l0, h0, l1, h1, 
                 break
         if stuck:
             break
+        if full_steps and d0 * (hv0 + e0) + d1 * (hv1 + e1) <= 1e-14 * rr:
+            break  # the Newton decrement: at most 1e-14 of V left to gain on this piece
         tmax = min(t0, t1)
-        if tmax > 1.0:  # the full step stays in the box: keep it if it lowers V
+        if full_steps and tmax > 1.0:  # the full step stays in the box: keep it if it lowers the objective
             n0 = x0 + d0
             n1 = x1 + d1
             if n0 == x0 and n1 == x1:
                 break
             nJ2, rr2, F00, F01, F11, f0, f1 = _residuals2(fws, oA, oB, oR2, k, n0, n1)
-            if rr2 < rr:
+            obj = rr + delta * ((x0 - w0) * (x0 - w0) + (x1 - w1) * (x1 - w1))
+            obj2 = rr2 + delta * ((n0 - w0) * (n0 - w0) + (n1 - w1) * (n1 - w1))
+            if obj2 < obj:
                 x0 = n0
                 x1 = n1
                 nJ, rr, G00, G01, G11, hv0, hv1 = nJ2, rr2, F00, F01, F11, f0, f1
@@ -342,8 +365,14 @@ def _projected_newton2(fws, oA, oB, oR, oR2, oQ, oP, k, x0, x1, l0, h0, l1, h1, 
                 continue
         for j in range(k):
             fws[oQ + j] = fws[oA + 2 * j] * d0 + fws[oA + 2 * j + 1] * d1
-        t = _line_search2(fws, oR, oQ, oP, k, tmax)
+        c1 = 0.0
+        c2 = 0.0
+        if delta > 0.0:
+            c1 = e0 * d0 + e1 * d1
+            c2 = delta * (d0 * d0 + d1 * d1)
+        t = _line_search2(fws, oR, oQ, oP, k, tmax, c1, c2)
         if not t > 0.0:
+            stalled = True
             break
         n0 = x0 + t * d0
         n1 = x1 + t * d1
@@ -355,11 +384,12 @@ def _projected_newton2(fws, oA, oB, oR, oR2, oQ, oP, k, x0, x1, l0, h0, l1, h1, 
         n0 = _clip(n0, l0, h0)
         n1 = _clip(n1, l1, h1)
         if n0 == x0 and n1 == x1:
+            stalled = True
             break
         x0 = n0
         x1 = n1
         nJ, rr, G00, G01, G11, hv0, hv1 = _residuals2(fws, oA, oB, oR, k, x0, x1)
-    return x0, x1, oR
+    return x0, x1, stalled
 
 
 @njit(**_INL)
@@ -758,46 +788,58 @@ def least_violation_2(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, fw
         fws[oA + 2 * e + 1] *= isig
     vr0 = (ur0 - c0) / D0
     vr1 = (ur1 - c1) / D1
-    # stage 1: argmin V from clip(v_ref)
+    # stage 1: argmin V from clip(v_ref), full Newton steps where they lower V
     iters = 50 + 5 * (2 + k)
-    x0, x1, _o = _projected_newton2(fws, oA, oB, oR, oS, oQ, oP, k, _clip(vr0, vl0, vh0),
-                                    _clip(vr1, vl1, vh1), vl0, vh0, vl1, vh1, iters)
-    if not (math.isfinite(x0) and math.isfinite(x1)):
-        _candidate2(A, b, lo, hi, u_ref, u)
-        return ERROR
-    u10 = _clip(c0 + D0 * x0, lo0, hi0)
-    u11 = _clip(c1 + D1 * x1, lo1, hi1)
-    V1 = _violation2(A, b, u10, u11)
-    if not math.isfinite(V1):
-        _candidate2(A, b, lo, hi, u_ref, u)
-        return ERROR
-    u[0] = u10
-    u[1] = u11
-    # stage 2: is the minimiser unique (the violated rows have full column rank)?
-    nJ = 0
-    G00 = 0.0
-    G01 = 0.0
-    G11 = 0.0
-    for e in range(k):
-        a0 = fws[oA + 2 * e]
-        a1 = fws[oA + 2 * e + 1]
-        bse = fws[oB + e]
-        s = bse - a0 * x0 - a1 * x1
-        z = abs(bse) + abs(a0) * abs(x0) + abs(a1) * abs(x1)
-        fws[oR + e] = s
-        fws[oS + e] = z
-        if s > 1e-12 * z:
-            nJ += 1
-            G00 += a0 * a0
-            G01 += a0 * a1
-            G11 += a1 * a1
-    if nJ >= 2:
-        # sigma_min^2 / sigma_max^2 = lambda_min / lambda_max of the Gram matrix
-        lmax = 0.5 * (G00 + G11 + math.sqrt((G00 - G11) * (G00 - G11) + 4.0 * G01 * G01))
-        if lmax > 0.0:
-            lmin = (G00 * G11 - G01 * G01) / lmax
-            if lmin > 1e-12 * lmax:
-                return INFEASIBLE
+    w0 = _clip(vr0, vl0, vh0)
+    w1 = _clip(vr1, vl1, vh1)
+    x0, x1, stalled = _projected_newton2(fws, oA, oB, oR, oS, oQ, oP, k, w0, w1, vl0, vh0, vl1, vh1, 0.0, w0, w1,
+                                         True, iters)
+    for replica in range(1 if stalled else 0, 2):
+        if replica == 1:
+            # the minimiser is not unique, or the fast path stalled at a kink: stage 1 as the general solver
+            # runs it (first on V + 1e-7 |v - v0|^2, then on V from there, exact line searches), so that its
+            # answer when no tie-break is taken (V = 0 in the box) and the acceptance test
+            # V(u2) <= V(u1) (1 + 1e-8) are the general solver's
+            x0, x1, _s = _projected_newton2(fws, oA, oB, oR, oS, oQ, oP, k, w0, w1, vl0, vh0, vl1, vh1, 1e-7, w0,
+                                            w1, False, iters)
+            x0, x1, _s = _projected_newton2(fws, oA, oB, oR, oS, oQ, oP, k, x0, x1, vl0, vh0, vl1, vh1, 0.0, w0,
+                                            w1, False, iters)
+        if not (math.isfinite(x0) and math.isfinite(x1)):
+            _candidate2(A, b, lo, hi, u_ref, u)
+            return ERROR
+        u10 = _clip(c0 + D0 * x0, lo0, hi0)
+        u11 = _clip(c1 + D1 * x1, lo1, hi1)
+        V1 = _violation2(A, b, u10, u11)
+        if not math.isfinite(V1):
+            _candidate2(A, b, lo, hi, u_ref, u)
+            return ERROR
+        u[0] = u10
+        u[1] = u11
+        # stage 2: is the minimiser unique (the violated rows have full column rank)?
+        nJ = 0
+        G00 = 0.0
+        G01 = 0.0
+        G11 = 0.0
+        for e in range(k):
+            a0 = fws[oA + 2 * e]
+            a1 = fws[oA + 2 * e + 1]
+            bse = fws[oB + e]
+            s = bse - a0 * x0 - a1 * x1
+            z = abs(bse) + abs(a0) * abs(x0) + abs(a1) * abs(x1)
+            fws[oR + e] = s
+            fws[oS + e] = z
+            if s > 1e-12 * z:
+                nJ += 1
+                G00 += a0 * a0
+                G01 += a0 * a1
+                G11 += a1 * a1
+        if nJ >= 2:
+            # sigma_min^2 / sigma_max^2 = lambda_min / lambda_max of the Gram matrix
+            lmax = 0.5 * (G00 + G11 + math.sqrt((G00 - G11) * (G00 - G11) + 4.0 * G01 * G01))
+            if lmax > 0.0:
+                lmin = (G00 * G11 - G01 * G01) / lmax
+                if lmin > 1e-12 * lmax:
+                    return INFEASIBLE
     # tie-break: nearest v_ref (metric D W D) on the optimal face
     W00 = D0 * 0.5 * (W[0, 0] + W[0, 0]) * D0
     W01 = D0 * 0.5 * (W[0, 1] + W[1, 0]) * D1
