@@ -56,6 +56,10 @@ their largest entry):
    ``eps = 1e-13`` (then ``1e-11``, ``1e-9`` if the QP fails); taken if it
    does not raise ``V`` by more than ``1e-8`` relative.
 
+Two inputs (``m = 2``, the planar models) go to :mod:`c3bf._numba.lv2`, the same method and tolerances
+written on scalars (closed-form 2 x 2 Newton steps, a breakpoint walk instead of the sorted line search, a
+two-variable Goldfarb-Idnani tie-break); :func:`least_violation_ws_general` is the general code for any ``m``.
+
 Conventions shared by every kernel: a bound beyond ``+-1e29`` (``c3bf.qp.INF``)
 or infinite is no bound; a row with ``b_j = -inf`` is inert (masked
 obstacles), and so is a zero row with ``b_j <= 0`` (a zero row with ``b_j > 0``
