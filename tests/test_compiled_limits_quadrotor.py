@@ -125,6 +125,37 @@ def test_batch_rows_equal_limit_rows_over_a_batch(k):
         _assert_rows_equal(LA[i], Lb[i], A[i], b[i])
 
 
+def test_rows_that_overflow_are_written_as_the_impossible_row():
+    # body rates of 1e160 rad/s (squares inf) and a yaw rate of 1e308 (the yaw-rate rows +-inf): each
+    # row that is not finite becomes 0 u >= 1 (no kernel can call the step optimal), the others as given
+    model = Quadrotor()
+    values = model.limit_defaults()
+    X = np.zeros((3, 12))
+    X[0, 9:12] = [1e160, -1e160, 1e160]
+    X[1, 11] = 1e308
+    X[2, 9:12] = [0.3, -0.2, 0.1]  # finite: unchanged
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        A, b, _ = model.limit_rows(X, values)
+        pos, vel, a0, Bv, _ = model.point(X)
+    bad = ~(np.isfinite(b) & np.all(np.isfinite(A), axis=-1))
+    assert bad[0].all() and bad[1, 5:].all() and not bad[1, :5].any() and not bad[2].any()
+    RA, Rb = compiled.refuse_nonfinite(A, b)
+    np.testing.assert_array_equal(RA[bad], 0.0)
+    np.testing.assert_array_equal(Rb[bad], 1.0)
+    np.testing.assert_array_equal(RA[~bad], A[~bad])
+    np.testing.assert_array_equal(Rb[~bad], b[~bad])
+    f64 = np.ascontiguousarray
+    LA, Lb = compiled.batch_rows(model, compiled.pack_limits(model, values), X, f64(vel), f64(a0), f64(Bv))
+    for i in range(3):
+        SA, Sb, _ = _compiled_rows(model, values, X[i])
+        for CA, Cb in ((LA[i], Lb[i]), (SA, Sb)):
+            np.testing.assert_array_equal(CA[bad[i]], 0.0)
+            np.testing.assert_array_equal(Cb[bad[i]], 1.0)
+            if not bad[i].all():
+                _assert_rows_equal(CA[~bad[i]], Cb[~bad[i]], A[i][~bad[i]], b[i][~bad[i]])
+
+
 def _problem(model, rng):
     """A state near or beyond some limit, a thrust reference (zero, hover, full or random), 0-5 obstacles."""
     x = np.zeros(12)

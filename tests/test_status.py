@@ -144,3 +144,67 @@ def test_the_filter_verifies_its_solver(monkeypatch):
     monkeypatch.setattr(filt._solver.active_set, "solve", lambda u_ref, A, b: (list(u_ref), "optimal"))
     u, info = filt(UNI_X, ur, obs)
     assert info.status == "infeasible" and np.array_equal(u, ur)  # the kernel's claim did not hold
+
+
+#: states whose limit rows overflow (model, state entries, whether the obstacle rows stay finite there)
+OVERFLOWING_LIMIT_STATES = [
+    ("quadrotor", {9: 1e160, 10: -1e160, 11: 1e160}, False),  # body rates whose squares are inf
+    ("quadrotor", {11: 1e308}, True),  # a yaw rate of 1e308: the yaw-rate rows are +-inf
+    ("unicycle", {3: 1e308}, False),  # k (v_max - v) overflows (and so does the speed the obstacle rows see)
+    ("bicycle-steer", {4: -1e308}, True),
+    ("point2d", {2: 1e200}, False),  # |v|^2 is inf
+]
+PATHS = ["single-compiled", "single-python", "batch-numpy"] + (["batch-numba"] if numba_available() else [])
+
+
+def _limit_case(name, entries):
+    model = c3bf.make_model(name)
+    x = np.zeros(model.n)
+    if name == "quadrotor":
+        x[2] = 1.0
+    for i, v in entries.items():
+        x[i] = v
+    ur = 0.5 * (model.u_min + model.u_max) if np.all(np.isfinite(model.u_min + model.u_max)) else np.zeros(model.m)
+    ob = Obstacle(center=np.r_[3.0, np.zeros(model.dim - 1)], radius=0.3, velocity=np.r_[-1.0, np.zeros(model.dim - 1)])
+    return model, x, np.asarray(ur, dtype=float), ob
+
+
+def _limit_call(model, x, ur, obs, path, limits=True):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if path.startswith("single"):
+            filt = c3bf.SafetyFilter(model, limits=limits)
+            if path == "single-python":
+                filt._compiled = None
+            u, info = filt(x, ur, obs)
+            return u, info.status, info.limits_active
+        fb = BatchSafetyFilter(model, backend=path[6:], limits=limits)
+        d = model.dim
+        ob = obs[0] if obs else Obstacle(center=np.full(d, 50.0), radius=0.3)
+        ub, ib = fb(x[None], ur[None], centers=ob.center[None, None], velocities=ob.velocity[None, None],
+                    radii=np.array([[ob.radius]]), mask=np.array([[bool(obs)]]))
+        return ub[0], str(ib.status[0]), None
+
+
+@pytest.mark.parametrize("path", PATHS)
+@pytest.mark.parametrize("with_obstacle", [False, True])
+@pytest.mark.parametrize("name, entries, obstacle_finite", OVERFLOWING_LIMIT_STATES)
+def test_overflowing_limit_rows_are_refused_not_optimal(name, entries, obstacle_finite, with_obstacle, path):
+    # a step whose limit rows are not finite is refused as one with non-finite obstacle terms: status
+    # "error", u = clip(u_ref) (main at e3ce0cf: "optimal" on every path without an obstacle)
+    if path == "single-compiled" and not numba_available():
+        pytest.skip("the compiled single call needs numba")
+    model, x, ur, ob = _limit_case(name, entries)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        A, b, names = model.limit_rows(x, model.limit_defaults())
+    bad = ~(np.isfinite(b) & np.all(np.isfinite(A), axis=-1))
+    assert bad.any()  # the case is what it says
+    obs = [ob] if with_obstacle else []
+    u, status, active = _limit_call(model, x, ur, obs, path)
+    assert status == "error"
+    np.testing.assert_array_equal(u, np.clip(ur, model.u_min, model.u_max))
+    if active is not None:  # the rows that cannot be evaluated are named (not known to hold)
+        assert set(np.asarray(names)[bad]) <= set(active)
+    if with_obstacle and obstacle_finite:  # the refusal is the limit rows': without them the step is solved
+        assert _limit_call(model, x, ur, obs, path, limits=False)[1] != "error"

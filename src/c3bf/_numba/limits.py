@@ -26,6 +26,13 @@ dropped.  :func:`limit_rows_into` writes the rows at one state (the compiled sin
 :func:`tighten_into` splits them as
 :meth:`c3bf.filter.single._StepSolver.limit_data` does.  Tested row by row against
 ``Model.limit_rows`` (tests/test_compiled_limits.py).
+
+A row that is not finite (a state so far out that its terms overflow, e.g. quadrotor body rates of
+``1e160`` rad/s, whose squares are ``inf``) is written as the impossible row ``0 u >= 1``
+(:func:`refuse_nonfinite`, in the kernels): no kernel can call such a step optimal (no input meets it, and the
+kernels' limit check sees it violated), and the kernels hand the step to the QP stage
+(:meth:`c3bf.filter.single._StepSolver.solve`), which refuses a step whose limit rows are not finite
+as :func:`c3bf.filter.info.prepare_terms` refuses obstacle rows: status ``"error"``, ``clip(u_ref)``.
 """
 
 from __future__ import annotations
@@ -196,22 +203,62 @@ def _quadrotor_into(V, x, vel, a0, BV, I0, Iinv0, LA, Lb):
     return 7
 
 
+@njit(**_INL)
+def _refuse_rows(LA, Lb, L):
+    """Rows ``0..L-1`` with an entry that is not finite replaced by the impossible row ``0 u >= 1``."""
+    m = LA.shape[1]
+    acc = 0.0
+    for j in range(L):  # 0 * inf and 0 * nan are nan: one test for the common (finite) case
+        acc += Lb[j] * 0.0
+        for q in range(m):
+            acc += LA[j, q] * 0.0
+    if acc == 0.0:
+        return
+    for j in range(L):
+        ok = math.isfinite(Lb[j])
+        for q in range(m):
+            if not math.isfinite(LA[j, q]):
+                ok = False
+        if not ok:
+            for q in range(m):
+                LA[j, q] = 0.0
+            Lb[j] = 1.0
+
+
+def refuse_nonfinite(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Limit rows ``A u >= b`` (``A`` (..., L, m), ``b`` (..., L)) with each row that is not finite replaced
+    by ``0 u >= 1``: what :func:`limit_rows_into` does, for rows from ``Model.limit_rows`` (copies).
+
+    The kernels' form of the refusal of non-finite limit rows (module docstring): such a step is never
+    optimal and is handed to the QP stage, which reports it as ``"error"``.
+    """
+    A = np.array(A, dtype=float)
+    b = np.array(b, dtype=float)
+    bad = ~(np.isfinite(b) & np.all(np.isfinite(A), axis=-1))
+    A[bad] = 0.0
+    b[bad] = 1.0
+    return A, b
+
+
 @njit(**_JIT)
 def limit_rows_into(V, x, vel, a0, BV, I0, Iinv0, LA, Lb):
     """The limit rows ``LA u >= Lb`` at state ``x`` (rows 0..L-1 of ``LA`` (MAX_ROWS, m), ``Lb``); returns ``L``.
 
     ``V`` the packed vector of :func:`pack_limits`; ``vel``, ``a0``, ``BV`` the reference-point
     velocity, drift acceleration and input map (quadrotor only, from the kernel's kinematics);
-    ``I0``, ``Iinv0`` the quadrotor's inertia diagonal and its inverse (3, quadrotor only).
+    ``I0``, ``Iinv0`` the quadrotor's inertia diagonal and its inverse (3, quadrotor only).  A row that
+    is not finite is written as ``0 u >= 1`` (:func:`refuse_nonfinite`).
     """
     kind = int(V[0])
+    L = 0
     if kind == INTERVAL:
-        return _interval_into(V, x, LA, Lb)
-    if kind == SPEED:
-        return _speed_into(V, x, LA, Lb)
-    if kind == QUADROTOR:
-        return _quadrotor_into(V, x, vel, a0, BV, I0, Iinv0, LA, Lb)
-    return 0
+        L = _interval_into(V, x, LA, Lb)
+    elif kind == SPEED:
+        L = _speed_into(V, x, LA, Lb)
+    elif kind == QUADROTOR:
+        L = _quadrotor_into(V, x, vel, a0, BV, I0, Iinv0, LA, Lb)
+    _refuse_rows(LA, Lb, L)
+    return L
 
 
 @njit(**_JIT)
@@ -220,17 +267,18 @@ def limit_rows_batch(V, X, VEL, A0, BV, I0, Iinv0, LA, Lb):
 
     ``VEL``, ``A0`` (B, d) and ``BV`` (B, d, m) are the reference-point kinematics of each state (the
     batched filter's ``model.point(X)``).  The kind is read once and the row code inlined in the loop.
+    A row that is not finite is written as ``0 u >= 1`` (:func:`refuse_nonfinite`).
     """
     kind = int(V[0])
     if kind == INTERVAL:
         for i in range(X.shape[0]):
-            _interval_into(V, X[i], LA[i], Lb[i])
+            _refuse_rows(LA[i], Lb[i], _interval_into(V, X[i], LA[i], Lb[i]))
     elif kind == SPEED:
         for i in range(X.shape[0]):
-            _speed_into(V, X[i], LA[i], Lb[i])
+            _refuse_rows(LA[i], Lb[i], _speed_into(V, X[i], LA[i], Lb[i]))
     elif kind == QUADROTOR:
         for i in range(X.shape[0]):
-            _quadrotor_into(V, X[i], VEL[i], A0[i], BV[i], I0, Iinv0, LA[i], Lb[i])
+            _refuse_rows(LA[i], Lb[i], _quadrotor_into(V, X[i], VEL[i], A0[i], BV[i], I0, Iinv0, LA[i], Lb[i]))
 
 
 def batch_rows(model: Any, packed: tuple[np.ndarray, tuple[str, ...]], X: np.ndarray, VEL: np.ndarray,

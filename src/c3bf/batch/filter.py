@@ -944,6 +944,7 @@ class BatchSafetyFilter:
                 LA, Lb = self._kernels.compiled_limits.batch_rows(self.model, self._packed_limits, X, VEL, A0, BV)
             else:
                 LA, Lb, _names = self.model.limit_rows(X, self.limits)
+                LA, Lb = self._kernels.compiled_limits.refuse_nonfinite(LA, Lb)  # as batch_rows: never optimal
             LA, Lb = f64(LA), f64(Lb)
             if LA.shape[1] > self._kernels.compiled_limits.MAX_ROWS:  # more rows than the kernel's buffers
                 raise C3BFInputError(f"BatchSafetyFilter: at most {self._kernels.compiled_limits.MAX_ROWS} limit "

@@ -472,7 +472,8 @@ class _StepSolver:
     the configured least-violation fallback.  Before the QP,
     :func:`c3bf.filter.info.prepare_terms` drops rounding-noise entries of
     ``L_g h`` and refuses non-finite or overflowing terms (status ``"error"``,
-    ``clip(u_ref)``); after it, :func:`c3bf.filter.info.finish_step` verifies
+    ``clip(u_ref)``), and so is a step whose limit rows (:meth:`limit_data`)
+    are not finite (they are named in ``info.limits_active``); after it, :func:`c3bf.filter.info.finish_step` verifies
     the answer (scaled, NaN-aware residual check; ``modified`` by
     ``MODIFIED_TOL``).
     """
@@ -561,7 +562,10 @@ class _StepSolver:
         the limit rows ``lim`` (:meth:`limit_data`; None: no limits)."""
         k = len(terms)
         qp_terms, usable = prepare_terms(terms) if k else (terms, True)
-        if not usable:  # overflowing magnitudes or non-finite terms: refused, never "optimal"
+        # limit rows that are not finite (a state so far out that the model's rows overflow): refused as
+        # prepare_terms refuses obstacle rows, status "error", clip(u_ref); the rows are named in limits_active
+        limits_ok = lim is None or _rows_finite(lim.A, lim.b)
+        if not usable or not limits_ok:  # overflowing magnitudes or non-finite terms: refused, never "optimal"
             solver = "none"
             u = [min(max(a, lo), hi) for a, lo, hi in zip(ur, self.umin, self.umax)]
             status = "error"
@@ -584,14 +588,16 @@ class _StepSolver:
         u, status, residuals, modified = finish_step(
             ur, u, status, qp_terms if usable else terms, self.umin, self.umax, self.slack_penalty is not None
         )
-        if not usable:
+        if not usable or not limits_ok:
             status = "error"
         active = ()
         if lim is not None:
             names = []
             for row, bj, name in zip(lim.A, lim.b, lim.names):
                 rl = sum([a * e for a, e in zip(row, u)]) - bj
-                if rl <= ACTIVE_TOL * (1.0 + abs(bj)):
+                if not limits_ok and not _rows_finite((row,), (bj,)):
+                    names.append(name)  # a row that cannot be evaluated is not known to hold
+                elif rl <= ACTIVE_TOL * (1.0 + abs(bj)):
                     names.append(name)
                     if status == "optimal" and -rl > FEAS_TOL * (1.0 + abs(bj)):
                         status = "infeasible"  # a limit the input bounds cannot meet (state beyond it)
@@ -639,6 +645,12 @@ class _StepSolver:
         least = self.least_violation(c.W, np.array(ur), A, b, lo, hi)
         u = least.u.tolist()
         return (u if lim is None else self._project_limits(u, lim)), least.status, solver
+
+
+def _rows_finite(A: list, b: list) -> bool:
+    """Whether every entry of the rows ``A`` (lists of floats) and of ``b`` is finite (no inf, no NaN)."""
+    isfinite = math.isfinite
+    return all(map(isfinite, b)) and all([all(map(isfinite, row)) for row in A])
 
 
 class _EnclosedWarning:
