@@ -97,6 +97,14 @@ def test_the_quadrotor_limit_set_is_packed_with_all_seven_rows():
     assert len(NAMES) <= compiled.MAX_ROWS
 
 
+def test_pack_limits_reads_the_public_body_rate_input_map(monkeypatch):
+    model = c3bf.make_model("quadrotor")
+    J = np.arange(12.0).reshape(3, 4)
+    monkeypatch.setattr(Quadrotor, "angular_accel_input", property(lambda self: J))
+    vec, _ = compiled.pack_limits(model, model.limit_defaults())
+    np.testing.assert_array_equal(vec[6:18], J.reshape(-1))  # J = I^-1 M, row-major after the six scalars
+
+
 @pytest.mark.parametrize("k", range(4))
 def test_compiled_rows_equal_limit_rows_at_degenerate_and_random_states(k):
     model = _models()[k]

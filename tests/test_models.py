@@ -125,6 +125,22 @@ def test_quadrotor_hover(layout):
     assert np.abs(model.dynamics(x, u)[3:6]).max() > 0.1
 
 
+@pytest.mark.parametrize("layout", ["x", "+"])
+def test_quadrotor_angular_accel_input_is_the_body_rate_input_map(layout):
+    model = c3bf.make_model("quadrotor", layout=layout, inertia=(1e-5, 2e-5, 4e-5))
+    J = model.angular_accel_input
+    np.testing.assert_allclose(J, model.mixer / np.array([1e-5, 2e-5, 4e-5])[:, None], rtol=1e-15)
+    x = np.zeros(12)
+    x[9:12] = (0.3, -0.2, 0.5)
+    u = np.array([0.05, 0.07, 0.06, 0.08])
+    # omega_dot = d_0 + J u: the input part of the model's own dynamics
+    np.testing.assert_allclose(model.dynamics(x, u)[9:12] - model.f(x)[9:12], J @ u, rtol=1e-12)
+    with pytest.raises(ValueError):  # read-only: the model's own matrix cannot be changed through it
+        J[0, 0] = 1.0
+    with pytest.raises(AttributeError):
+        model.angular_accel_input = J
+
+
 def test_mixer_plus_rows_match_paper():
     L, ct = 0.05, 0.01
     M = mixer_matrix("+", L, ct)

@@ -107,7 +107,7 @@ def pack_limits(model: Any, values: dict[str, float] | None) -> tuple[np.ndarray
         # kind, v_max, k, l, eps_v, eps_w, J = I^-1 M (3 x m, row-major), tilt_max, k_t, yaw_rate_max
         vec = [float(QUADROTOR), float(values["v_max"]), gain, float(model.params.l), quadrotor.LIMIT_EPS_V,
                quadrotor.LIMIT_EPS_W]
-        vec += np.asarray(model._Iinv_M, dtype=float).reshape(-1).tolist()
+        vec += np.asarray(model.angular_accel_input, dtype=float).reshape(-1).tolist()
         vec += [float(values["tilt_max"]), float(values["tilt_gain"]), float(values["yaw_rate_max"])]
     else:
         vec = [float(SPEED), float(values["v_max"]), gain, float(model.dim)]

@@ -189,6 +189,14 @@ class Quadrotor(Model):
         return np.zeros(4), fmax * np.ones(4)
 
     @property
+    def angular_accel_input(self) -> np.ndarray:
+        """``J = I^-1 M`` (3 x 4, rad/s^2 per N): the input matrix of the body-rate dynamics of eq. (5),
+        ``omega_dot = -I^-1 (omega x I omega) + J u`` (``M`` the mixer).  A read-only view."""
+        view = self._Iinv_M.view()
+        view.flags.writeable = False
+        return view
+
+    @property
     def hover_thrust(self) -> float:
         """Per-rotor thrust that balances gravity, N."""
         return self.params.mass * self.params.g / 4.0
