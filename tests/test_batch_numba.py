@@ -185,15 +185,35 @@ def test_closed_loop_identical_between_backends(model_name):
         assert (ra.meta["backend"], rb.meta["backend"]) == ("numpy", "numba")
         for f in ("final_state", "path_length", "peak_speed", "positions"):
             np.testing.assert_allclose(getattr(rb, f), getattr(ra, f), rtol=1e-9, atol=1e-9, err_msg=f)
-        # the numpy loop also checks the clearance between the RK4 steps (c3bf.sim.clearance), the
-        # compiled loop after each RK4 step only: the numpy minimum is never larger, and close
-        assert np.all(ra.min_clearance <= rb.min_clearance + 1e-9)
-        np.testing.assert_allclose(ra.min_clearance, rb.min_clearance, rtol=0, atol=1e-4)
+        # both loops check the clearance after and between the RK4 steps (c3bf.sim.clearance)
+        np.testing.assert_allclose(rb.min_clearance, ra.min_clearance, rtol=0, atol=1e-9)
         for f in ("collided", "crashed", "reached_goal", "infeasible_steps", "modified_steps", "steps"):
             assert np.array_equal(getattr(rb, f), getattr(ra, f)), f
         np.testing.assert_array_equal(rb.time_to_goal, ra.time_to_goal)
         assert len(set(rb.steps.tolist())) > 3  # per-sample horizons
         assert barrier != "c3bf" or rb.modified_steps.sum() > 0  # the filter acted
+
+
+@pytest.mark.parametrize("model_name", PLANAR)
+@pytest.mark.parametrize("substeps", [1, 3])
+@pytest.mark.parametrize("barrier", [None, "c3bf"])
+def test_compiled_loop_checks_the_clearance_between_rk4_steps(model_name, substeps, barrier):
+    # an obstacle at 10 m/s passes 0.6 m from the robot at t = 0.125 s, between the control instants
+    # 0.1 and 0.15 s: the minimum clearance falls between two checks, and both backends find it
+    model = c3bf.make_model(model_name)
+    x0 = np.zeros((1, model.n))
+    C = np.array([[[-1.25, 0.6], [3.0, -2.0]]])
+    V = np.array([[[10.0, 0.0], [0.0, 0.0]]])
+    R = np.array([[0.1, 0.1]])
+    sims = [BatchSimulator(model_name, barrier, duration=0.5, control_dt=0.05, substeps=substeps, backend=be)
+            for be in ("numpy", "numba")]
+    ra, rb = (sim.run(x0, np.array([[2.0, 0.0]]), C, V, R, record=True) for sim in sims)
+    assert (ra.meta["backend"], rb.meta["backend"]) == ("numpy", "numba")
+    np.testing.assert_allclose(rb.min_clearance, ra.min_clearance, rtol=0, atol=1e-9)
+    P = ra.positions[:, 0]  # p_v at the control instants
+    t = 0.05 * np.arange(P.shape[0])
+    at_instants = np.linalg.norm(C[0, 0] + V[0, 0] * t[:, None] - P, axis=1) - R[0, 0] - sims[0].robot_radius
+    assert ra.min_clearance[0] < at_instants.min() - 0.02  # the minimum is between the checks
 
 
 def test_closed_loop_with_infeasible_steps():

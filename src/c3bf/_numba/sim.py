@@ -11,7 +11,14 @@ point operations as the NumPy backend:
   ``substeps`` classical RK4 steps of the plant (unicycle, *exact* kinematic
   bicycle, planar double integrator), after each step the reference point,
   the path length and the true clearance ``min_j |p_v - c_j(t)| - r_j - w/2``
-  over the present obstacles.
+  over the present obstacles, and, as the NumPy loop, the clearance *between*
+  the two steps: the smallest ``|q|`` of the cubic Hermite interpolant of the
+  relative motion ``q = c_j - p_v`` at the
+  :data:`~c3bf.sim.clearance.BETWEEN_SAMPLES` points of
+  :func:`c3bf.sim.clearance.segment_min_distance` (the same basis values), with
+  ``dp_v/dt`` along the plant's flow in closed form (the NumPy loop's central
+  difference, :func:`c3bf.sim.clearance.point_rate`, agrees to ~1e-10 relative:
+  the minimum clearances of the two backends agree to ~1e-12 m).
 
 The filter between the two is :class:`c3bf.batch.BatchSafetyFilter`'s own
 compiled backend.  Task data (goal, start point, task direction, speed, gains)
@@ -29,6 +36,7 @@ from numba import njit
 
 from c3bf.batch._kernels import BICYCLE, POINT2D, UNICYCLE, point
 from c3bf.control import BicycleStanley, PointMassPD, UnicyclePD, make_reference
+from c3bf.sim import clearance as _clearance
 
 if TYPE_CHECKING:  # pragma: no cover
     from c3bf.sim.batch import BatchSimulator
@@ -140,20 +148,52 @@ def _plant(kind, mpar, x, u0, u1, out):
 
 
 @njit(**_JIT)
-def hold_rows(kind, mpar, rows, X, U, t0, period, substeps, pos, path, C0, V, clear_r, M, cl_min, speed):
+def _point_rate(kind, mpar, x, u1):
+    """``dp_v/dt`` along the plant's flow (:func:`c3bf.sim.clearance.point_rate`), in closed form: the
+    unicycle's ``v_v``; the exact bicycle's CoM velocity ``v (cos(theta + beta), sin(theta + beta))``
+    (``beta = u1``, not the heading velocity the barrier uses); the point mass's velocity."""
+    if kind == UNICYCLE:
+        _, _, wx, wy = _point_state(kind, mpar, x)
+        return wx, wy
+    if kind == BICYCLE:
+        return x[3] * math.cos(x[2] + u1), x[3] * math.sin(x[2] + u1)
+    return x[2], x[3]
+
+
+#: ``max |H_10| = max |H_11| = 4/27`` on ``[0, 1]`` (at ``tau = 1/3``, ``2/3``)
+_H_TAN_MAX = 4.0 / 27.0
+#: relative allowance for rounding in the skip test of :func:`hold_rows` (far above the ~1e-15 its sums can lose)
+_ABOVE_TOL = 1e-9
+
+
+@njit(**_JIT)
+def hold_rows(kind, mpar, rows, X, U, t0, period, substeps, pos, path, C0, V, clear_r, M, cl_min, speed, H):
     """Zero-order hold of ``U`` over ``period`` for the rows ``rows`` (states ``X`` updated in place).
 
     ``pos`` (B, 2) holds ``p_v`` of every row and ``path`` (B,) its path length
-    (both updated); ``cl_min`` (len(rows),) receives the smallest clearance after
-    the RK4 steps of this period and ``speed`` (len(rows),) ``|v_v|`` at its end.
+    (both updated); ``cl_min`` (len(rows),) receives the smallest clearance of this
+    period, after each RK4 step and between two (module docstring; ``H`` (4, S) the
+    cubic Hermite basis at the ``S`` sample points), and ``speed`` (len(rows),)
+    ``|v_v|`` at its end.
+
+    The samples of a segment are skipped when none can lower the period's minimum: with
+    ``q(tau) = q_1 - H_00 (q_1 - q_0) + H_10 h q'_0 + H_11 h q'_1``, ``0 <= H_00 <= 1`` and
+    ``|H_10|, |H_11| <= 4/27``, every point has ``|q| >= |q_1| - |q_1 - q_0| - 4/27 h (|q'_0| + |q'_1|)``,
+    and (1-norms, ``q_1 - q_0 = h c_dot - (p_1 - p_0)``, ``q' = c_dot - p_v'``) that is at least
+    ``|q_1| - h |c_dot|_1 (1 + 8/27) - |p_1 - p_0|_1 - 4/27 h (|p_v'_0|_1 + |p_v'_1|_1)``; a segment
+    whose bound (less a rounding allowance) minus ``r_j + w/2`` is above the minimum so far cannot
+    change it, so the answer is the same as with every sample.
     """
     n = X.shape[1]
     N = C0.shape[1]
+    S = H.shape[1]
     k1 = np.empty(n)
     k2 = np.empty(n)
     k3 = np.empty(n)
     k4 = np.empty(n)
     y = np.empty(n)
+    hv = np.empty(N)  # h |c_dot|_1 (1 + 8/27) of each obstacle
+    low = np.empty(N)  # the lower bound of each present obstacle's clearance over the segment
     h = period / substeps
     h2 = 0.5 * h
     h6 = h / 6.0
@@ -162,6 +202,11 @@ def hold_rows(kind, mpar, rows, X, U, t0, period, substeps, pos, path, C0, V, cl
         x = X[q]
         u0, u1 = U[q, 0], U[q, 1]
         best = np.inf
+        rx = ry = 0.0  # dp_v/dt at the start of the RK4 step
+        if N:
+            rx, ry = _point_rate(kind, mpar, x, u1)
+            for o in range(N):
+                hv[o] = h * (abs(V[i, o, 0]) + abs(V[i, o, 1])) * (1.0 + 2.0 * _H_TAN_MAX)
         for j in range(substeps):
             _plant(kind, mpar, x, u0, u1, k1)
             for s in range(n):
@@ -177,16 +222,45 @@ def hold_rows(kind, mpar, rows, X, U, t0, period, substeps, pos, path, C0, V, cl
                 x[s] = x[s] + h6 * (((k1[s] + 2.0 * k2[s]) + 2.0 * k3[s]) + k4[s])
             px, py, _, _ = _point_state(kind, mpar, x)
             path[i] += math.hypot(px - pos[i, 0], py - pos[i, 1])
-            pos[i, 0] = px
-            pos[i, 1] = py
+            ta = t0 + j * h
             t = t0 + (j + 1) * h
-            for o in range(N):
+            sx = sy = 0.0
+            if N:
+                sx, sy = _point_rate(kind, mpar, x, u1)
+            # the part of the segment bound shared by the obstacles, and its rounding allowance
+            g = (abs(px - pos[i, 0]) + abs(py - pos[i, 1])) + _H_TAN_MAX * h * ((abs(rx) + abs(ry)) + (abs(sx) + abs(sy)))
+            tol = 1.0 + abs(px) + abs(py) + g
+            for o in range(N):  # after the RK4 step
                 if M[i, o]:
                     dx = (C0[i, o, 0] + V[i, o, 0] * t) - px
                     dy = (C0[i, o, 1] + V[i, o, 1] * t) - py
-                    cl = math.sqrt(dx * dx + dy * dy) - clear_r[i, o]
+                    d = math.sqrt(dx * dx + dy * dy)
+                    cl = d - clear_r[i, o]
                     if cl < best:
                         best = cl
+                    low[o] = (cl - hv[o] - g) - _ABOVE_TOL * (tol + d + hv[o] + clear_r[i, o])
+            for o in range(N):  # between the two RK4 steps: the interpolated relative motion (c3bf.sim.clearance)
+                if not M[i, o] or low[o] > best + _ABOVE_TOL * abs(best):
+                    continue  # absent, or no point of this segment can lower the minimum (docstring)
+                q0x = (C0[i, o, 0] + V[i, o, 0] * ta) - pos[i, 0]
+                q0y = (C0[i, o, 1] + V[i, o, 1] * ta) - pos[i, 1]
+                q1x = (C0[i, o, 0] + V[i, o, 0] * t) - px
+                q1y = (C0[i, o, 1] + V[i, o, 1] * t) - py
+                d0x, d0y = h * (V[i, o, 0] - rx), h * (V[i, o, 1] - ry)
+                d1x, d1y = h * (V[i, o, 0] - sx), h * (V[i, o, 1] - sy)
+                dmin2 = np.inf  # the smallest |q|^2 (sqrt is monotone: the root of the min is the min root)
+                for k in range(S):
+                    ex = ((H[0, k] * q0x + H[1, k] * d0x) + H[2, k] * q1x) + H[3, k] * d1x
+                    ey = ((H[0, k] * q0y + H[1, k] * d0y) + H[2, k] * q1y) + H[3, k] * d1y
+                    dk2 = ex * ex + ey * ey
+                    if dk2 < dmin2:
+                        dmin2 = dk2
+                cl = math.sqrt(dmin2) - clear_r[i, o]
+                if cl < best:
+                    best = cl
+            rx, ry = sx, sy
+            pos[i, 0] = px
+            pos[i, 1] = py
         cl_min[q] = best
         _, _, wx, wy = _point_state(kind, mpar, x)
         speed[q] = math.hypot(wx, wy)
@@ -253,5 +327,6 @@ class NumbaLoop:
         cl_min = np.empty(rows.size)
         speed = np.empty(rows.size)
         hold_rows(self.kind, self.mpar, rows.astype(np.int64), X, np.ascontiguousarray(U, dtype=float), t,
-                  self.period, self.substeps, pos, path, C0, V, clear_r, M, cl_min, speed)
+                  self.period, self.substeps, pos, path, C0, V, clear_r, M, cl_min, speed,
+                  _clearance.HERMITE_BASIS)
         return X, pos[rows], cl_min, speed

@@ -20,10 +20,10 @@ share one batch).  All rows advance together, one control period
 4. after every RK4 step the *true* clearance
    ``min_j |p_v - c_j(t)| - r_j - w/2`` over the present obstacles (robot disc
    of radius ``w/2`` around the reference point ``p_v``, true obstacle radius
-   ``r_j``) and the path length of ``p_v`` are updated; the numpy backend also
-   checks the clearance *between* two RK4 steps, at the minimum of the cubic
+   ``r_j``) and the path length of ``p_v`` are updated; both backends also
+   check the clearance *between* two RK4 steps, at the minimum of the cubic
    Hermite interpolant of the relative motion (:mod:`c3bf.sim.clearance`; the
-   compiled loop of the numba backend checks after every RK4 step only).
+   compiled loop of the numba backend at the same points with the same numbers).
 
 A row stops (its state and metrics freeze) at the end of the control period in
 which its clearance fell below ``stop_clearance`` (a *crash*; any clearance

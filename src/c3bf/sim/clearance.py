@@ -27,14 +27,16 @@ import numpy as np
 
 from c3bf.models.base import Model
 
-__all__ = ["BETWEEN_SAMPLES", "segment_min_distance", "point_rate"]
+__all__ = ["BETWEEN_SAMPLES", "HERMITE_BASIS", "segment_min_distance", "point_rate"]
 
 #: points per RK4 step at which the interpolated relative motion is checked (ends included)
 BETWEEN_SAMPLES = 9
 _TAU = np.linspace(0.0, 1.0, BETWEEN_SAMPLES)
-#: the cubic Hermite basis at the sample points, shape (4, BETWEEN_SAMPLES)
-_H = np.stack([2 * _TAU**3 - 3 * _TAU**2 + 1, _TAU**3 - 2 * _TAU**2 + _TAU,
-               -2 * _TAU**3 + 3 * _TAU**2, _TAU**3 - _TAU**2])
+#: the cubic Hermite basis ``H_00, H_10, H_01, H_11`` at the sample points, shape (4, BETWEEN_SAMPLES), read-only
+#: (the compiled loop of :mod:`c3bf._numba.sim` evaluates the interpolant with these same numbers)
+HERMITE_BASIS = np.stack([2 * _TAU**3 - 3 * _TAU**2 + 1, _TAU**3 - 2 * _TAU**2 + _TAU,
+                          -2 * _TAU**3 + 3 * _TAU**2, _TAU**3 - _TAU**2])
+HERMITE_BASIS.flags.writeable = False
 #: time step of the central difference of ``p_v`` along the flow in :func:`point_rate`, s
 _FLOW_EPS = 1e-6
 
@@ -55,7 +57,7 @@ def segment_min_distance(q0: np.ndarray, dq0: np.ndarray, q1: np.ndarray, dq1: n
     ndarray, shape (...)
         ``min_tau |q(t_j + tau h)|`` over the :data:`BETWEEN_SAMPLES` points, m.
     """
-    H = _H.reshape((4, BETWEEN_SAMPLES) + (1,) * np.ndim(q0))
+    H = HERMITE_BASIS.reshape((4, BETWEEN_SAMPLES) + (1,) * np.ndim(q0))
     pts = H[0] * q0 + H[1] * (h * dq0) + H[2] * q1 + H[3] * (h * dq1)
     return np.sqrt(np.sum(pts * pts, axis=-1)).min(axis=0)
 
