@@ -93,10 +93,25 @@ def pairs():
     return out
 
 
+def matches_reference(filt, x, u_ref, obstacles):
+    """Assert that ``filt(x, u_ref, obstacles)`` equals ``filt.call_reference`` on the same problem: the same
+    status, ``limits_active`` and ``modified``, ``u`` and the residuals to 1e-6 (scaled); returns the info."""
+    u1, i1 = filt(x, u_ref, obstacles)
+    u2, i2 = filt.call_reference(x, u_ref, obstacles)
+    assert i1.status == i2.status
+    assert i1.limits_active == i2.limits_active
+    assert i1.modified == i2.modified
+    scale = 1.0 + float(np.max(np.abs(u2)))
+    np.testing.assert_allclose(u1, u2, rtol=0, atol=1e-6 * scale)
+    np.testing.assert_allclose(i1.residual, i2.residual, rtol=1e-6, atol=1e-6 * scale)
+    return i1
+
+
 @pytest.fixture(scope="session")
 def tools():
     return types.SimpleNamespace(
-        rk4=rk4, random_state=random_state, random_obstacle=random_obstacle, pairs=pairs, MODELS=MODELS
+        rk4=rk4, random_state=random_state, random_obstacle=random_obstacle, pairs=pairs, MODELS=MODELS,
+        matches_reference=matches_reference,
     )
 
 

@@ -95,7 +95,7 @@ def _obstacles(rng, d, k, near):
 
 @pytest.mark.parametrize("name", CALL_MODELS)
 @pytest.mark.parametrize("weights", ["identity", "full"])
-def test_compiled_call_with_limits_equals_reference(name, weights):
+def test_compiled_call_with_limits_equals_reference(name, weights, tools):
     model = c3bf.make_model(name)
     kw = {}
     if weights == "full":
@@ -114,15 +114,7 @@ def test_compiled_call_with_limits_equals_reference(name, weights):
         x = _state(rng, model) * rng.choice([0.5, 1.0, 3.0])  # some states at or beyond a limit
         ur = rng.uniform(lo, hi) * rng.choice([1.0, 1.5])
         obs = _obstacles(rng, model.dim, int(rng.integers(0, 6)), model.position(x))
-        u1, i1 = filt(x, ur, obs)
-        u2, i2 = filt.call_reference(x, ur, obs)
-        assert i1.status == i2.status
-        assert i1.limits_active == i2.limits_active
-        assert i1.modified == i2.modified
-        scale = 1.0 + float(np.max(np.abs(u2)))
-        np.testing.assert_allclose(u1, u2, rtol=0, atol=1e-6 * scale)
-        np.testing.assert_allclose(i1.residual, i2.residual, rtol=1e-6, atol=1e-6 * scale)
-        seen_active += bool(i1.limits_active)
+        seen_active += bool(tools.matches_reference(filt, x, ur, obs).limits_active)
     assert seen_active > 0  # the limits did bind in some of these problems
 
 

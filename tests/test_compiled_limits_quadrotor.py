@@ -194,7 +194,7 @@ def _problem(model, rng):
 
 
 @pytest.mark.parametrize("weights", ["identity", "full"])
-def test_compiled_quadrotor_call_with_limits_equals_reference(weights):
+def test_compiled_quadrotor_call_with_limits_equals_reference(weights, tools):
     model = c3bf.make_model("quadrotor")
     kw = {"weights": np.eye(4) + 0.3 * np.ones((4, 4))} if weights == "full" else {}
     with warnings.catch_warnings():
@@ -205,15 +205,8 @@ def test_compiled_quadrotor_call_with_limits_equals_reference(weights):
     tilt_binding = 0
     for _ in range(150):
         x, u_ref, obs = _problem(model, rng)
-        u1, i1 = filt(x, u_ref, obs)
-        u2, i2 = filt.call_reference(x, u_ref, obs)
-        assert i1.status == i2.status
-        assert i1.limits_active == i2.limits_active
-        assert i1.modified == i2.modified
-        scale = 1.0 + float(np.max(np.abs(u2)))
-        np.testing.assert_allclose(u1, u2, rtol=0, atol=1e-6 * scale)
-        np.testing.assert_allclose(i1.residual, i2.residual, rtol=1e-6, atol=1e-6 * scale)
-        tilt_binding += any(n.startswith(("roll", "pitch", "yaw")) for n in i1.limits_active)
+        active = tools.matches_reference(filt, x, u_ref, obs).limits_active
+        tilt_binding += any(n.startswith(("roll", "pitch", "yaw")) for n in active)
     assert tilt_binding > 10  # the tilt and yaw-rate rows did bind in many of these problems
 
 

@@ -22,6 +22,14 @@ except ImportError:
     HAVE_MUJOCO = False
 
 needs_mujoco = pytest.mark.skipif(not HAVE_MUJOCO, reason="mujoco is not installed (extra 'physics')")
+try:
+    import pybullet  # noqa: F401
+
+    HAVE_PYBULLET = True
+except ImportError:
+    HAVE_PYBULLET = False
+
+needs_pybullet = pytest.mark.skipif(not HAVE_PYBULLET, reason="pybullet is not installed (extra 'pybullet')")
 
 
 # ------------------------------------------------------------------ ideal plant
@@ -142,17 +150,29 @@ def test_one_call_periods_far_from_obstacles_change_nothing():
     assert np.array_equal(runs[0][0], runs[1][0]) and runs[0][1] == runs[1][1]
 
 
-@needs_mujoco
-def test_a_diverged_simulation_reports_nan_not_a_teleport(tmp_path, monkeypatch):
-    """MuJoCo resets a diverged simulation to the initial pose; the plant must say so (NaN), not go on."""
+def _make_velocity_nan(engine: str, p) -> None:
+    """Put a NaN into the robot's velocity inside the engine (as a diverging simulation would)."""
+    if engine == "mujoco":
+        p.mj_data.qvel[0] = np.nan
+    else:
+        import pybullet as pb
+
+        pb.resetBaseVelocity(p.robot.body, [float("nan"), 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=p.cid)
+
+
+@pytest.mark.parametrize("engine, label", [pytest.param("mujoco", "MuJoCo", marks=needs_mujoco),
+                                           pytest.param("pybullet", "PyBullet", marks=needs_pybullet)])
+def test_a_diverged_simulation_reports_nan_until_reset_not_a_teleport(engine, label, tmp_path, monkeypatch):
+    """The engine plants' shared rule (c3bf.sim.plants.base.EnginePlant): a diverged run reads NaN (MuJoCo
+    resets a diverged simulation to the initial pose; the plant must say so, not go on), a reset clears it."""
     monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to MUJOCO_LOG.TXT in the working directory
-    p = make_plant("mujoco", c3bf.make_model("unicycle"))
+    p = make_plant(engine, c3bf.make_model("unicycle"))
     p.reset([1.0, 2.0, 0.0, 0.2, 0.0], [])
     p.step([0.0, 0.0], 0.05)
     assert np.all(np.isfinite(p.state())) and p.diverged is None
-    p.mj_data.qvel[0] = np.nan
+    _make_velocity_nan(engine, p)
     p.step([0.0, 0.0], 0.05)
-    assert np.all(np.isnan(p.state())) and "diverged" in p.diverged
+    assert np.all(np.isnan(p.state())) and f"{label} diverged" in p.diverged and "t = 0.0500 s" in p.diverged
     p.reset([1.0, 2.0, 0.0, 0.2, 0.0], [])  # a reset starts afresh
     assert p.diverged is None and p.state()[0] == pytest.approx(1.0)
 

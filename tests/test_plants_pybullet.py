@@ -265,19 +265,6 @@ def test_mismatch_report_on_pybullet(capsys):
     assert "pybullet plant" in capsys.readouterr().out
 
 
-def test_a_non_finite_bullet_state_is_reported_as_diverged_until_reset():
-    """The engine plants' shared rule (c3bf.sim.plants.base.EnginePlant): a diverged run reads NaN, a reset clears it."""
-    p = make_plant("pybullet", c3bf.make_model("unicycle"))
-    p.reset([1.0, 2.0, 0.0, 0.2, 0.0], [])
-    p.step([0.0, 0.0], 0.05)
-    assert np.all(np.isfinite(p.state())) and p.diverged is None
-    pb.resetBaseVelocity(p.robot.body, [float("nan"), 0.0, 0.0], [0.0, 0.0, 0.0], physicsClientId=p.cid)
-    p.step([0.0, 0.0], 0.05)
-    assert np.all(np.isnan(p.state())) and "PyBullet diverged" in p.diverged and "t = 0.0500 s" in p.diverged
-    p.reset([1.0, 2.0, 0.0, 0.2, 0.0], [])
-    assert p.diverged is None and p.state()[0] == pytest.approx(1.0)
-
-
 def test_physics_steps_per_second_runs():
     from c3bf.sim.plants.pybullet import physics_steps_per_second
 
