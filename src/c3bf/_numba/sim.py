@@ -228,7 +228,8 @@ def hold_rows(kind, mpar, rows, X, U, t0, period, substeps, pos, path, C0, V, cl
             if N:
                 sx, sy = _point_rate(kind, mpar, x, u1)
             # the part of the segment bound shared by the obstacles, and its rounding allowance
-            g = (abs(px - pos[i, 0]) + abs(py - pos[i, 1])) + _H_TAN_MAX * h * ((abs(rx) + abs(ry)) + (abs(sx) + abs(sy)))
+            g = ((abs(px - pos[i, 0]) + abs(py - pos[i, 1]))
+                 + _H_TAN_MAX * h * ((abs(rx) + abs(ry)) + (abs(sx) + abs(sy))))
             tol = 1.0 + abs(px) + abs(py) + g
             for o in range(N):  # after the RK4 step
                 if M[i, o]:
