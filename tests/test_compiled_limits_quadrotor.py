@@ -97,6 +97,14 @@ def test_the_quadrotor_limit_set_is_packed_with_all_seven_rows():
     assert len(NAMES) <= compiled.MAX_ROWS
 
 
+def test_pack_limits_reads_the_public_body_rate_input_map(monkeypatch):
+    model = c3bf.make_model("quadrotor")
+    J = np.arange(12.0).reshape(3, 4)
+    monkeypatch.setattr(Quadrotor, "angular_accel_input", property(lambda self: J))
+    vec, _ = compiled.pack_limits(model, model.limit_defaults())
+    np.testing.assert_array_equal(vec[6:18], J.reshape(-1))  # J = I^-1 M, row-major after the six scalars
+
+
 @pytest.mark.parametrize("k", range(4))
 def test_compiled_rows_equal_limit_rows_at_degenerate_and_random_states(k):
     model = _models()[k]
@@ -123,6 +131,37 @@ def test_batch_rows_equal_limit_rows_over_a_batch(k):
     A, b, _ = model.limit_rows(X, values)
     for i in range(X.shape[0]):
         _assert_rows_equal(LA[i], Lb[i], A[i], b[i])
+
+
+def test_rows_that_overflow_are_written_as_the_impossible_row():
+    # body rates of 1e160 rad/s (squares inf) and a yaw rate of 1e308 (the yaw-rate rows +-inf): each
+    # row that is not finite becomes 0 u >= 1 (no kernel can call the step optimal), the others as given
+    model = Quadrotor()
+    values = model.limit_defaults()
+    X = np.zeros((3, 12))
+    X[0, 9:12] = [1e160, -1e160, 1e160]
+    X[1, 11] = 1e308
+    X[2, 9:12] = [0.3, -0.2, 0.1]  # finite: unchanged
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        A, b, _ = model.limit_rows(X, values)
+        pos, vel, a0, Bv, _ = model.point(X)
+    bad = ~(np.isfinite(b) & np.all(np.isfinite(A), axis=-1))
+    assert bad[0].all() and bad[1, 5:].all() and not bad[1, :5].any() and not bad[2].any()
+    RA, Rb = compiled.refuse_nonfinite(A, b)
+    np.testing.assert_array_equal(RA[bad], 0.0)
+    np.testing.assert_array_equal(Rb[bad], 1.0)
+    np.testing.assert_array_equal(RA[~bad], A[~bad])
+    np.testing.assert_array_equal(Rb[~bad], b[~bad])
+    f64 = np.ascontiguousarray
+    LA, Lb = compiled.batch_rows(model, compiled.pack_limits(model, values), X, f64(vel), f64(a0), f64(Bv))
+    for i in range(3):
+        SA, Sb, _ = _compiled_rows(model, values, X[i])
+        for CA, Cb in ((LA[i], Lb[i]), (SA, Sb)):
+            np.testing.assert_array_equal(CA[bad[i]], 0.0)
+            np.testing.assert_array_equal(Cb[bad[i]], 1.0)
+            if not bad[i].all():
+                _assert_rows_equal(CA[~bad[i]], Cb[~bad[i]], A[i][~bad[i]], b[i][~bad[i]])
 
 
 def _problem(model, rng):
@@ -155,7 +194,7 @@ def _problem(model, rng):
 
 
 @pytest.mark.parametrize("weights", ["identity", "full"])
-def test_compiled_quadrotor_call_with_limits_equals_reference(weights):
+def test_compiled_quadrotor_call_with_limits_equals_reference(weights, tools):
     model = c3bf.make_model("quadrotor")
     kw = {"weights": np.eye(4) + 0.3 * np.ones((4, 4))} if weights == "full" else {}
     with warnings.catch_warnings():
@@ -166,15 +205,8 @@ def test_compiled_quadrotor_call_with_limits_equals_reference(weights):
     tilt_binding = 0
     for _ in range(150):
         x, u_ref, obs = _problem(model, rng)
-        u1, i1 = filt(x, u_ref, obs)
-        u2, i2 = filt.call_reference(x, u_ref, obs)
-        assert i1.status == i2.status
-        assert i1.limits_active == i2.limits_active
-        assert i1.modified == i2.modified
-        scale = 1.0 + float(np.max(np.abs(u2)))
-        np.testing.assert_allclose(u1, u2, rtol=0, atol=1e-6 * scale)
-        np.testing.assert_allclose(i1.residual, i2.residual, rtol=1e-6, atol=1e-6 * scale)
-        tilt_binding += any(n.startswith(("roll", "pitch", "yaw")) for n in i1.limits_active)
+        active = tools.matches_reference(filt, x, u_ref, obs).limits_active
+        tilt_binding += any(n.startswith(("roll", "pitch", "yaw")) for n in active)
     assert tilt_binding > 10  # the tilt and yaw-rate rows did bind in many of these problems
 
 
