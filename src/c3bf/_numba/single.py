@@ -185,6 +185,12 @@ def _kinematics(P, base, x, pos, vel, a0, BV, BP):
 
 #: rows of the limit buffer ``LR`` at the head of the workspace: ``A_l u - b_l`` and ``b_l`` per limit row
 LR_ROWS = limits.MAX_ROWS
+#: floats per obstacle of the obstacle block that :func:`filter_one_arrays` builds in the workspace (the
+#: widest row: centre, velocity, radius, semi-axes, axis)
+_OBS_COLS = 4  # times d, plus 1
+
+_borrow = rows._borrow  # a view without reference counting (batch._kernels): every array of the step is one
+_keep = rows._keep
 
 
 @njit(**_JIT)
@@ -194,7 +200,7 @@ def workspace_sizes(m, d, n_max):
     K = n_max + LR_ROWS
     lf, li = compiled_qp._lv_work_sizes(m, K)
     fixed = 4 * LR_ROWS + 11 * d + 2 * d * m + (2 * LR_ROWS + 6) * m
-    return fixed + n_max * (m + 3) + K * (m + 2) + lf, li + n_max + 2
+    return fixed + n_max * (m + 3 + _OBS_COLS * d + 1) + K * (m + 2) + lf, li + n_max + 2
 
 
 def workspace(m: int, d: int, n_max: int) -> tuple[np.ndarray, np.ndarray]:
@@ -203,37 +209,56 @@ def workspace(m: int, d: int, n_max: int) -> tuple[np.ndarray, np.ndarray]:
     return np.zeros(nf), np.zeros(ni, dtype=np.int64)
 
 
-@njit(**_JIT)
-def filter_one(P, x, u_ref, obs, u, T, WS, IWS):
-    """One filter step: writes ``u`` (m,), the terms of the ``N = obs.shape[0]`` obstacles into ``T`` and
-    the limit rows' residuals into the head of the workspace ``WS``.
+@njit(**_INL)
+def _planar_pair(bkind, bparam, consts, gamma, p0, p1, v0, v1, r, e0, e1, a00, a01, b00, b01, b10, b11, c00, c01,
+                 c10, c11, has_bp):
+    """:func:`c3bf.batch._kernels.pair_terms` for ``d = m = 2`` without projection, on scalars.
 
-    ``obs`` row ``j``: centre (d), velocity (d), radius before inflation (the enclosing radius of an
-    unprojected cylinder), then the semi-axes (d) if the barrier reads them, then the unit axis (d;
-    zeros: no projection) if the barrier projects cylinders.  ``T`` row ``j``: ``h, L_f h, b, flags,
-    r, residual, L_g h (m), dh/dp (d), dh/dv (d), p (d), v (d)``; ``WS[:2 LR_ROWS]`` viewed as
-    ``(LR_ROWS, 2)``, row ``l``: ``A_l u - b_l, b_l`` of the model's limit rows (:mod:`c3bf._numba.limits`).
-    ``WS``, ``IWS``: the workspace of :func:`workspace` (every scratch array of the step is a slice of it,
-    so the call allocates nothing); one too small for ``N`` returns DEFER.
-
-    The QP stage follows :class:`c3bf.filter.single._StepSolver` step for step:
-    :func:`c3bf.filter.info.prepare_terms` (rounding-noise ``L_g h`` entries set to 0; a non-finite or
-    overflowing term hands the step back), the limit rows split into a tightened box and QP rows
-    (``_StepSolver.limit_data``), the closed form (one obstacle, diagonal ``W``, no general limit row)
-    or the compiled QP on the rows scaled as :func:`c3bf.qp.scaling.rescale_rows`, then
-    :func:`c3bf.filter.info.finish_step`'s rule (never NaN; a move within ``MODIFIED_TOL`` of
-    ``clip(u_ref)`` undone when that verifies; ``"optimal"`` only if every residual is within
-    ``FEAS_TOL (1 + |b_j| + sum |L_g h_ji u_i|)`` and ``u`` inside the bounds) and the limit check
-    (a violated limit row makes an optimal step infeasible).  Returns a code: OPTIMAL, INFEASIBLE,
-    ERROR, each plus ACTIVE_SET or CLOSED_FORM when a QP was solved, plus MODIFIED when ``u != u_ref``;
-    or NEEDS_CALLER, DEFER (module docstring).
+    The barrier of :func:`c3bf.batch._kernels.barrier` (``h``, ``dh/dp``, ``dh/dv``, flags), then
+    ``L_f h = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h = -dh/dv^T B_v - dh/dp^T B_p``, the ``no_input`` flag and
+    the rules of :func:`c3bf.filter.info.prepare_terms`, in the operations and order of ``pair_terms``
+    (the same bits: tests/test_single_kernel_speedpath.py).  Returns
+    ``(h, L_f h, b, flags, usable, dh/dp_0, dh/dp_1, dh/dv_0, dh/dv_1, L_g h_0, L_g h_1)``.
     """
+    hh, hp0, hp1, hv0, hv1, fl = rows.barrier(bkind, bparam, p0, p1, v0, v1, r, e0, e1, consts)
+    lf = (0.0 + hp0 * v0) + hp1 * v1  # pair_terms' sums start at 0.0 (the sign of a zero sum kept)
+    la = (0.0 + hv0 * a00) + hv1 * a01
+    sc_p = (0.0 + abs(hp0)) + abs(hp1)
+    sc_v = (0.0 + abs(hv0)) + abs(hv1)
+    lf = lf - la
+    g0 = -((0.0 + hv0 * b00) + hv1 * b10)
+    g1 = -((0.0 + hv0 * b01) + hv1 * b11)
+    if has_bp:
+        g0 = g0 - ((0.0 + hp0 * c00) + hp1 * c10)
+        g1 = g1 - ((0.0 + hp0 * c01) + hp1 * c11)
+    gsum = (0.0 + g0) + g1
+    gmax = 0.0
+    if abs(g0) > gmax:
+        gmax = abs(g0)
+    if abs(g1) > gmax:
+        gmax = abs(g1)
+    if gmax <= consts[rows._NOIN] * (sc_p + sc_v + 1e-300):
+        fl |= 8
+    bj = -(lf + gamma * hh)
+    usable = (hh + lf + bj + gmax) * 0.0 == 0.0 and gsum * 0.0 == 0.0 and not abs(r) > rows.MAGNITUDE_MAX
+    if (abs(p0) > rows.MAGNITUDE_MAX or abs(v0) > rows.MAGNITUDE_MAX or abs(p1) > rows.MAGNITUDE_MAX
+            or abs(v1) > rows.MAGNITUDE_MAX):
+        usable = False
+    thr = rows.LG_NOISE_REL * gmax
+    if abs(g0) <= thr:  # rounding noise carries no constraint
+        g0 = 0.0
+    if abs(g1) <= thr:
+        g1 = 0.0
+    return hh, lf, bj, fl, usable, hp0, hp1, hv0, hv1, g0, g1
+
+
+@njit(**_INL)
+def _step(P, x, u_ref, obs, u, T, WS, IWS):
+    """The body of :func:`filter_one` on borrowed arrays (:func:`c3bf.batch._kernels._borrow`: no reference
+    counting of the ~30 views carved from the workspace); the caller checked the workspace's size."""
     m = int(P[_M])
     d = int(P[_D])
     N = obs.shape[0]
-    nf, ni = workspace_sizes(m, d, N)
-    if WS.shape[0] < nf or IWS.shape[0] < ni:
-        return DEFER
     rr = P[_RR]
     mg = P[_MG]
     gamma = P[_GAM]
@@ -250,8 +275,14 @@ def filter_one(P, x, u_ref, obs, u, T, WS, IWS):
     umin = P[off_u:off_u + m]
     umax = P[off_u + m:off_u + 2 * m]
     LV = P[int(P[_OFF_L]):]
+    for k in range(x.shape[0]):
+        if not math.isfinite(x[k]):
+            return DEFER
+    for q in range(m):
+        if not math.isfinite(u_ref[q]):
+            return DEFER
     # the scratch arrays, carved from the workspace in the order of workspace_sizes
-    o = 2 * LR_ROWS  # after the limit buffer
+    o = 2 * LR_ROWS + N * (_OBS_COLS * d + 1)  # after the limit buffer and filter_one_arrays' obstacle block
     pos = WS[o:o + d]
     vel = WS[o + d:o + 2 * d]
     a0 = WS[o + 2 * d:o + 3 * d]
@@ -288,61 +319,110 @@ def filter_one(P, x, u_ref, obs, u, T, WS, IWS):
     has_bp = _kinematics(P, extras, x, pos, vel, a0, BV, BP)
     c_ax = 2 * d + 1
     c_axis = c_ax + (d if has_axes else 0)
+    ncols = obs.shape[1]
     o_hp = T_LG + m
     o_hv = o_hp + d
     o_p = o_hv + d
     o_v = o_p + d
-    finite = True
-    for k in range(x.shape[0]):
-        if not math.isfinite(x[k]):
-            finite = False
-    for q in range(m):
-        if not math.isfinite(u_ref[q]):
-            finite = False
     usable = True
-    for j in range(N):
-        for k in range(obs.shape[1]):
-            if not math.isfinite(obs[j, k]):
-                finite = False
-        r = obs[j, 2 * d] + rr + mg
-        proj = False
-        for k in range(d):
-            pq[k] = obs[j, k] - pos[k]
-            vq[k] = obs[j, d + k] - vel[k]
-            T[j, o_p + k] = pq[k]
-            T[j, o_v + k] = vq[k]
-            ax[k] = obs[j, c_ax + k] + rr + mg if has_axes else r
-            nvec[k] = obs[j, c_axis + k] if has_proj else 0.0
-            if nvec[k] != 0.0:
-                proj = True
-        hh, lf, bj, fl, ok = rows.pair_terms(bkind, bparam, consts, gamma, pq, vq, r, ax, nvec, proj, a0, BV, BP,
-                                             has_bp, pp, vp, hp, hv, lgv)
-        if not ok:  # c3bf.filter.info.prepare_terms: non-finite or overflowing terms are refused
-            usable = False
-        for k in range(d):
-            T[j, o_hp + k] = hp[k]
-            T[j, o_hv + k] = hv[k]
-        for q in range(m):
-            G[j, q] = lgv[q]
-            T[j, T_LG + q] = lgv[q]
-        g[j] = bj
-        T[j, T_H] = hh
-        T[j, T_LF] = lf
-        T[j, T_B] = bj
-        T[j, T_FLAGS] = fl
-        T[j, T_R] = r
-    if not finite:
-        return DEFER
+    if d == 2 and m == 2:  # planar: the scalar barrier of the batched planar kernel, no array per pair
+        px, py, wx, wy, a00, a01 = pos[0], pos[1], vel[0], vel[1], a0[0], a0[1]
+        b00, b01, b10, b11 = BV[0, 0], BV[0, 1], BV[1, 0], BV[1, 1]
+        c00, c01, c10, c11 = 0.0, 0.0, 0.0, 0.0
+        if has_bp:
+            c00, c01, c10, c11 = BP[0, 0], BP[0, 1], BP[1, 0], BP[1, 1]
+        for j in range(N):
+            for k in range(ncols):
+                if not math.isfinite(obs[j, k]):
+                    return DEFER
+            r = obs[j, 4] + rr + mg
+            proj = has_proj and (obs[j, c_axis] != 0.0 or obs[j, c_axis + 1] != 0.0)
+            if proj:  # a projected planar obstacle: the general pair (not reached by the built-in barriers)
+                for k in range(2):
+                    pq[k] = obs[j, k] - pos[k]
+                    vq[k] = obs[j, 2 + k] - vel[k]
+                    ax[k] = obs[j, c_ax + k] + rr + mg if has_axes else r
+                    nvec[k] = obs[j, c_axis + k]
+                hh, lf, bj, fl, ok = rows.pair_terms(bkind, bparam, consts, gamma, pq, vq, r, ax, nvec, True, a0, BV,
+                                                     BP, has_bp, pp, vp, hp, hv, lgv)
+                hp0, hp1, hv0, hv1, g0, g1 = hp[0], hp[1], hv[0], hv[1], lgv[0], lgv[1]
+                p0, p1, v0, v1 = pq[0], pq[1], vq[0], vq[1]
+            else:
+                p0 = obs[j, 0] - px
+                p1 = obs[j, 1] - py
+                v0 = obs[j, 2] - wx
+                v1 = obs[j, 3] - wy
+                e0, e1 = r, r
+                if has_axes:
+                    e0 = obs[j, c_ax] + rr + mg
+                    e1 = obs[j, c_ax + 1] + rr + mg
+                hh, lf, bj, fl, ok, hp0, hp1, hv0, hv1, g0, g1 = _planar_pair(
+                    bkind, bparam, consts, gamma, p0, p1, v0, v1, r, e0, e1, a00, a01, b00, b01, b10, b11, c00, c01,
+                    c10, c11, has_bp)
+            if not ok:  # c3bf.filter.info.prepare_terms: non-finite or overflowing terms are refused
+                usable = False
+            T[j, T_H] = hh
+            T[j, T_LF] = lf
+            T[j, T_B] = bj
+            T[j, T_FLAGS] = fl
+            T[j, T_R] = r
+            T[j, T_LG] = g0
+            T[j, T_LG + 1] = g1
+            T[j, o_hp] = hp0
+            T[j, o_hp + 1] = hp1
+            T[j, o_hv] = hv0
+            T[j, o_hv + 1] = hv1
+            T[j, o_p] = p0
+            T[j, o_p + 1] = p1
+            T[j, o_v] = v0
+            T[j, o_v + 1] = v1
+            G[j, 0] = g0
+            G[j, 1] = g1
+            g[j] = bj
+    else:
+        for j in range(N):
+            for k in range(ncols):
+                if not math.isfinite(obs[j, k]):
+                    return DEFER
+            r = obs[j, 2 * d] + rr + mg
+            proj = False
+            for k in range(d):
+                pq[k] = obs[j, k] - pos[k]
+                vq[k] = obs[j, d + k] - vel[k]
+                T[j, o_p + k] = pq[k]
+                T[j, o_v + k] = vq[k]
+                ax[k] = obs[j, c_ax + k] + rr + mg if has_axes else r
+                nvec[k] = obs[j, c_axis + k] if has_proj else 0.0
+                if nvec[k] != 0.0:
+                    proj = True
+            hh, lf, bj, fl, ok = rows.pair_terms(bkind, bparam, consts, gamma, pq, vq, r, ax, nvec, proj, a0, BV,
+                                                 BP, has_bp, pp, vp, hp, hv, lgv)
+            if not ok:  # c3bf.filter.info.prepare_terms: non-finite or overflowing terms are refused
+                usable = False
+            for k in range(d):
+                T[j, o_hp + k] = hp[k]
+                T[j, o_hv + k] = hv[k]
+            for q in range(m):
+                G[j, q] = lgv[q]
+                T[j, T_LG + q] = lgv[q]
+            g[j] = bj
+            T[j, T_H] = hh
+            T[j, T_LF] = lf
+            T[j, T_B] = bj
+            T[j, T_FLAGS] = fl
+            T[j, T_R] = r
     if not usable:  # refused (status "error"): the QP stage reports it with the terms as given
         return NEEDS_CALLER
     # the limit rows, split as _StepSolver.limit_data: a tightened box lo2, hi2 and the QP rows RA u >= Rb
-    for l in range(LR_ROWS):
-        Lb[l] = 0.0
-        for q in range(m):
-            LA[l, q] = 0.0
-    L = _limit_rows(LV, x, vel, a0, BV, P[extras + 14:extras + 17], P[extras + 17:extras + 20], LA, Lb)
+    L = 0
     n_lim = 0
     n_gen = 0
+    if int(LV[0]) != limits.NONE:
+        for l in range(LR_ROWS):
+            Lb[l] = 0.0
+            for q in range(m):
+                LA[l, q] = 0.0
+        L = _limit_rows(LV, x, vel, a0, BV, P[extras + 14:extras + 17], P[extras + 17:extras + 20], LA, Lb)
     if L > 0:
         n_lim, n_gen = _tighten(LA, Lb, L, umin, umax, lo2, hi2, RA, Rb)
     else:
@@ -428,6 +508,44 @@ def filter_one(P, x, u_ref, obs, u, T, WS, IWS):
 
 
 @njit(**_JIT)
+def filter_one(P, x, u_ref, obs, u, T, WS, IWS):
+    """One filter step: writes ``u`` (m,), the terms of the ``N = obs.shape[0]`` obstacles into ``T`` and
+    the limit rows' residuals into the head of the workspace ``WS``.
+
+    ``obs`` row ``j``: centre (d), velocity (d), radius before inflation (the enclosing radius of an
+    unprojected cylinder), then the semi-axes (d) if the barrier reads them, then the unit axis (d;
+    zeros: no projection) if the barrier projects cylinders.  ``T`` row ``j``: ``h, L_f h, b, flags,
+    r, residual, L_g h (m), dh/dp (d), dh/dv (d), p (d), v (d)``; ``WS[:2 LR_ROWS]`` viewed as
+    ``(LR_ROWS, 2)``, row ``l``: ``A_l u - b_l, b_l`` of the model's limit rows (:mod:`c3bf._numba.limits`).
+    ``WS``, ``IWS``: the workspace of :func:`workspace` (every scratch array of the step is a slice of it,
+    so the call allocates nothing); one too small for ``N`` returns DEFER.
+
+    The QP stage follows :class:`c3bf.filter.single._StepSolver` step for step:
+    :func:`c3bf.filter.info.prepare_terms` (rounding-noise ``L_g h`` entries set to 0; a non-finite or
+    overflowing term hands the step back), the limit rows split into a tightened box and QP rows
+    (``_StepSolver.limit_data``), the closed form (one obstacle, diagonal ``W``, no general limit row)
+    or the compiled QP on the rows scaled as :func:`c3bf.qp.scaling.rescale_rows`, then
+    :func:`c3bf.filter.info.finish_step`'s rule (never NaN; a move within ``MODIFIED_TOL`` of
+    ``clip(u_ref)`` undone when that verifies; ``"optimal"`` only if every residual is within
+    ``FEAS_TOL (1 + |b_j| + sum |L_g h_ji u_i|)`` and ``u`` inside the bounds) and the limit check
+    (a violated limit row makes an optimal step infeasible).  Returns a code: OPTIMAL, INFEASIBLE,
+    ERROR, each plus ACTIVE_SET or CLOSED_FORM when a QP was solved, plus MODIFIED when ``u != u_ref``;
+    or NEEDS_CALLER, DEFER (module docstring; a step with non-finite data defers, and then ``T`` is not
+    written in full).
+
+    For the planar models (``d = m = 2``) the pair terms are evaluated on scalars
+    (:func:`c3bf.batch._kernels.barrier`, as the batched planar kernel), with the operations of
+    :func:`c3bf.batch._kernels.pair_terms` (the same bits); every array of the step is borrowed.
+    """
+    nf, ni = workspace_sizes(int(P[_M]), int(P[_D]), obs.shape[0])
+    if WS.shape[0] < nf or IWS.shape[0] < ni:
+        return DEFER
+    # the arguments are held by the caller for the whole call: borrowed views need no _keep
+    return _step(_borrow(P), _borrow(x), _borrow(u_ref), _borrow(obs), _borrow(u), _borrow(T), _borrow(WS),
+                 _borrow(IWS))
+
+
+@njit(**_JIT)
 def filter_one_arrays(P, x, u_ref, C, V, R, AX, PN, u, T, WS, IWS):
     """:func:`filter_one` with the obstacle block built here from arrays (no per-call NumPy packing).
 
@@ -437,14 +555,21 @@ def filter_one_arrays(P, x, u_ref, C, V, R, AX, PN, u, T, WS, IWS):
     row is normalised here, a zero row is not projected).  The checks of
     :meth:`c3bf.SafetyFilter.filter_arrays` are made here too: a radius or semi-axis that is not
     ``> 0``, or a value that is not finite, returns DEFER (the caller's validating path then raises).
+    The block is written into the workspace (after its limit buffer), so the call allocates nothing.
     """
     N = C.shape[0]
     d = C.shape[1]
+    nf, ni = workspace_sizes(int(P[_M]), d, N)
+    if WS.shape[0] < nf or IWS.shape[0] < ni or d != int(P[_D]):
+        return DEFER
+    C, V, R, AX, PN, WS = _borrow(C), _borrow(V), _borrow(R), _borrow(AX), _borrow(PN), _borrow(WS)
     has_axes = P[_AXES] != 0.0
     has_proj = P[_PROJ] != 0.0
     k = 2 * d + 1
     c_axis = k + (d if has_axes else 0)
-    obs = np.empty((N, c_axis + (d if has_proj else 0)))
+    cols = c_axis + (d if has_proj else 0)
+    o = 2 * LR_ROWS
+    obs = WS[o:o + N * cols].reshape((N, cols))
     for j in range(N):
         for q in range(d):
             obs[j, q] = C[j, q]
@@ -470,4 +595,4 @@ def filter_one_arrays(P, x, u_ref, C, V, R, AX, PN, u, T, WS, IWS):
             if norm > 0.0:
                 for q in range(d):
                     obs[j, c_axis + q] = obs[j, c_axis + q] / norm
-    return filter_one(P, x, u_ref, obs, u, T, WS, IWS)
+    return _step(_borrow(P), _borrow(x), _borrow(u_ref), obs, _borrow(u), _borrow(T), WS, _borrow(IWS))
