@@ -41,7 +41,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from c3bf._numba import limits
 from c3bf._numba import qp as compiled_qp
@@ -193,6 +195,36 @@ _borrow = rows._borrow  # a view without reference counting (batch._kernels): ev
 _keep = rows._keep
 
 
+@intrinsic
+def _shaped(typingctx, arr, shape):
+    """The C-order array of ``shape`` on the first ``prod(shape)`` elements of the contiguous ``arr``, borrowed.
+
+    ``arr.reshape(shape)`` without numba's reshape routine (a call per reshape, a sixth of a one-obstacle
+    step) and with a NULL meminfo like :func:`c3bf.batch._kernels._borrow`: valid while the owner of ``arr``
+    lives.  The caller guarantees the size (every use is a slice of the workspace of that size).
+    """
+    if not (isinstance(arr, types.Array) and arr.layout == "C" and isinstance(shape, types.UniTuple)
+            and isinstance(shape.dtype, types.Integer)):
+        return None
+    nd = shape.count
+    ret = types.Array(arr.dtype, nd, "C")
+
+    def codegen(context, builder, sig, args):
+        src = context.make_array(arr)(context, builder, value=args[0])
+        dims = [context.cast(builder, v, shape.dtype, types.intp) for v in cgutils.unpack_tuple(builder, args[1], nd)]
+        strides = [None] * nd
+        step = src.itemsize
+        for k in range(nd - 1, -1, -1):
+            strides[k] = step
+            step = builder.mul(step, dims[k])
+        dst = context.make_array(ret)(context, builder)
+        context.populate_array(dst, data=src.data, shape=dims, strides=strides, itemsize=src.itemsize,
+                               meminfo=None, parent=None)
+        return dst._getvalue()
+
+    return ret(arr, shape), codegen
+
+
 @njit(**_JIT)
 def workspace_sizes(m, d, n_max):
     """Lengths ``(floats, ints)`` of the workspace of :func:`filter_one` for ``m`` inputs, dimension ``d`` and up
@@ -269,7 +301,7 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
     consts = P[_CONSTS:_CONSTS + _NCONSTS]
     lo = P[_BASE:_BASE + m]
     hi = P[_BASE + m:_BASE + 2 * m]
-    W = P[_BASE + 2 * m:_BASE + 2 * m + m * m].reshape((m, m))
+    W = _shaped(P[_BASE + 2 * m:_BASE + 2 * m + m * m], (m, m))
     extras = _BASE + 2 * m + m * m
     off_u = int(P[_OFF_U])
     umin = P[off_u:off_u + m]
@@ -295,8 +327,8 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
     pp = WS[o + 9 * d:o + 10 * d]
     vp = WS[o + 10 * d:o + 11 * d]
     o += 11 * d
-    BV = WS[o:o + d * m].reshape((d, m))
-    BP = WS[o + d * m:o + 2 * d * m].reshape((d, m))
+    BV = _shaped(WS[o:o + d * m], (d, m))
+    BP = _shaped(WS[o + d * m:o + 2 * d * m], (d, m))
     o += 2 * d * m
     lgv = WS[o:o + m]
     lo2 = WS[o + m:o + 2 * m]
@@ -304,17 +336,17 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
     w = WS[o + 3 * m:o + 4 * m]
     ts = WS[o + 4 * m:o + 6 * m]
     o += 6 * m
-    LA = WS[o:o + LR_ROWS * m].reshape((LR_ROWS, m))
-    RA = WS[o + LR_ROWS * m:o + 2 * LR_ROWS * m].reshape((LR_ROWS, m))
+    LA = _shaped(WS[o:o + LR_ROWS * m], (LR_ROWS, m))
+    RA = _shaped(WS[o + LR_ROWS * m:o + 2 * LR_ROWS * m], (LR_ROWS, m))
     o += 2 * LR_ROWS * m
     Lb = WS[o:o + LR_ROWS]
     Rb = WS[o + LR_ROWS:o + 2 * LR_ROWS]
     o += 2 * LR_ROWS
-    G = WS[o:o + N * m].reshape((N, m))
+    G = _shaped(WS[o:o + N * m], (N, m))
     o += N * m
     g = WS[o:o + N]
-    residual = WS[o + N:o + 2 * N].reshape((1, N))
-    slack = WS[o + 2 * N:o + 3 * N].reshape((1, N))
+    residual = _shaped(WS[o + N:o + 2 * N], (1, N))
+    slack = _shaped(WS[o + 2 * N:o + 3 * N], (1, N))
     o += 3 * N
     has_bp = _kinematics(P, extras, x, pos, vel, a0, BV, BP)
     c_ax = 2 * d + 1
@@ -446,7 +478,7 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
         solver = CLOSED_FORM
     else:
         K = N + n_lim
-        Gs = WS[o:o + K * m].reshape((K, m))
+        Gs = _shaped(WS[o:o + K * m], (K, m))
         o += K * m
         gs = WS[o:o + K]
         mult = WS[o + K:o + 2 * K]
@@ -484,10 +516,10 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
     # c3bf.filter.info.finish_step: the batched kernels' rule (batch._kernels.finish_row_general) on one row
     code1 = IWS[0:1]
     modified = IWS[1:2]
-    active = IWS[2:2 + N].reshape((1, N))
+    active = _shaped(IWS[2:2 + N], (1, N))
     code1[0] = code
-    rows.finish_row_general(0, u_ref.reshape((1, m)), G.reshape((1, N, m)), g.reshape((1, N)), umin, umax,
-                            False, consts[rows._FTOL], u.reshape((1, m)), code1, residual, active, slack, modified)
+    rows.finish_row_general(0, _shaped(u_ref, (1, m)), _shaped(G, (1, N, m)), _shaped(g, (1, N)), umin, umax,
+                            False, consts[rows._FTOL], _shaped(u, (1, m)), code1, residual, active, slack, modified)
     code = code1[0]
     for j in range(N):
         T[j, T_RES] = residual[0, j]
@@ -569,7 +601,7 @@ def filter_one_arrays(P, x, u_ref, C, V, R, AX, PN, u, T, WS, IWS):
     c_axis = k + (d if has_axes else 0)
     cols = c_axis + (d if has_proj else 0)
     o = 2 * LR_ROWS
-    obs = WS[o:o + N * cols].reshape((N, cols))
+    obs = _shaped(WS[o:o + N * cols], (N, cols))
     for j in range(N):
         for q in range(d):
             obs[j, q] = C[j, q]
