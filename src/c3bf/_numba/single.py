@@ -196,33 +196,35 @@ _keep = rows._keep
 
 
 @intrinsic
-def _shaped(typingctx, arr, shape):
-    """The C-order array of ``shape`` on the first ``prod(shape)`` elements of the contiguous ``arr``, borrowed.
-
-    ``arr.reshape(shape)`` without numba's reshape routine (a call per reshape, a sixth of a one-obstacle
-    step) and with a NULL meminfo like :func:`c3bf.batch._kernels._borrow`: valid while the owner of ``arr``
-    lives.  The caller guarantees the size (every use is a slice of the workspace of that size).
+def _view(typingctx, arr, offset, shape):
+    """The C-order array of ``shape`` on the elements ``offset, offset + 1, ...`` of the contiguous ``arr``,
+    borrowed: ``arr.reshape(-1)[offset:offset + prod(shape)].reshape(shape)`` without a slice's bound
+    normalisation or numba's reshape routine (a call per reshape: half of a one-obstacle step), and
+    with a NULL meminfo like :func:`c3bf.batch._kernels._borrow` (valid while the owner of ``arr`` lives).
+    The caller guarantees the range (every use is a part of the workspace, a row of ``T`` or of ``P``).
     """
-    if not (isinstance(arr, types.Array) and arr.layout == "C" and isinstance(shape, types.UniTuple)
-            and isinstance(shape.dtype, types.Integer)):
+    if not (isinstance(arr, types.Array) and arr.layout == "C" and isinstance(offset, types.Integer)
+            and isinstance(shape, types.UniTuple) and isinstance(shape.dtype, types.Integer)):
         return None
     nd = shape.count
     ret = types.Array(arr.dtype, nd, "C")
 
     def codegen(context, builder, sig, args):
         src = context.make_array(arr)(context, builder, value=args[0])
-        dims = [context.cast(builder, v, shape.dtype, types.intp) for v in cgutils.unpack_tuple(builder, args[1], nd)]
+        dims = [context.cast(builder, v, shape.dtype, types.intp) for v in cgutils.unpack_tuple(builder, args[2], nd)]
         strides = [None] * nd
         step = src.itemsize
         for k in range(nd - 1, -1, -1):
             strides[k] = step
             step = builder.mul(step, dims[k])
+        start = context.cast(builder, args[1], offset, types.intp)
+        data = builder.gep(src.data, [start])
         dst = context.make_array(ret)(context, builder)
-        context.populate_array(dst, data=src.data, shape=dims, strides=strides, itemsize=src.itemsize,
+        context.populate_array(dst, data=data, shape=dims, strides=strides, itemsize=src.itemsize,
                                meminfo=None, parent=None)
         return dst._getvalue()
 
-    return ret(arr, shape), codegen
+    return ret(arr, offset, shape), codegen
 
 
 @njit(**_JIT)
@@ -298,15 +300,16 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
     bparam = P[_BP]
     has_axes = P[_AXES] != 0.0
     has_proj = P[_PROJ] != 0.0
-    consts = P[_CONSTS:_CONSTS + _NCONSTS]
-    lo = P[_BASE:_BASE + m]
-    hi = P[_BASE + m:_BASE + 2 * m]
-    W = _shaped(P[_BASE + 2 * m:_BASE + 2 * m + m * m], (m, m))
+    consts = _view(P, _CONSTS, (_NCONSTS,))
+    lo = _view(P, _BASE, (m,))
+    hi = _view(P, _BASE + m, (m,))
+    W = _view(P, _BASE + 2 * m, (m, m))
     extras = _BASE + 2 * m + m * m
     off_u = int(P[_OFF_U])
-    umin = P[off_u:off_u + m]
-    umax = P[off_u + m:off_u + 2 * m]
-    LV = P[int(P[_OFF_L]):]
+    umin = _view(P, off_u, (m,))
+    umax = _view(P, off_u + m, (m,))
+    off_l = int(P[_OFF_L])
+    LV = _view(P, off_l, (P.shape[0] - off_l,))
     for k in range(x.shape[0]):
         if not math.isfinite(x[k]):
             return DEFER
@@ -315,38 +318,38 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
             return DEFER
     # the scratch arrays, carved from the workspace in the order of workspace_sizes
     o = 2 * LR_ROWS + N * (_OBS_COLS * d + 1)  # after the limit buffer and filter_one_arrays' obstacle block
-    pos = WS[o:o + d]
-    vel = WS[o + d:o + 2 * d]
-    a0 = WS[o + 2 * d:o + 3 * d]
-    pq = WS[o + 3 * d:o + 4 * d]
-    vq = WS[o + 4 * d:o + 5 * d]
-    hp = WS[o + 5 * d:o + 6 * d]
-    hv = WS[o + 6 * d:o + 7 * d]
-    ax = WS[o + 7 * d:o + 8 * d]
-    nvec = WS[o + 8 * d:o + 9 * d]
-    pp = WS[o + 9 * d:o + 10 * d]
-    vp = WS[o + 10 * d:o + 11 * d]
+    pos = _view(WS, o, (d,))
+    vel = _view(WS, o + d, (d,))
+    a0 = _view(WS, o + 2 * d, (d,))
+    pq = _view(WS, o + 3 * d, (d,))
+    vq = _view(WS, o + 4 * d, (d,))
+    hp = _view(WS, o + 5 * d, (d,))
+    hv = _view(WS, o + 6 * d, (d,))
+    ax = _view(WS, o + 7 * d, (d,))
+    nvec = _view(WS, o + 8 * d, (d,))
+    pp = _view(WS, o + 9 * d, (d,))
+    vp = _view(WS, o + 10 * d, (d,))
     o += 11 * d
-    BV = _shaped(WS[o:o + d * m], (d, m))
-    BP = _shaped(WS[o + d * m:o + 2 * d * m], (d, m))
+    BV = _view(WS, o, (d, m))
+    BP = _view(WS, o + d * m, (d, m))
     o += 2 * d * m
-    lgv = WS[o:o + m]
-    lo2 = WS[o + m:o + 2 * m]
-    hi2 = WS[o + 2 * m:o + 3 * m]
-    w = WS[o + 3 * m:o + 4 * m]
-    ts = WS[o + 4 * m:o + 6 * m]
+    lgv = _view(WS, o, (m,))
+    lo2 = _view(WS, o + m, (m,))
+    hi2 = _view(WS, o + 2 * m, (m,))
+    w = _view(WS, o + 3 * m, (m,))
+    ts = _view(WS, o + 4 * m, (2 * m,))
     o += 6 * m
-    LA = _shaped(WS[o:o + LR_ROWS * m], (LR_ROWS, m))
-    RA = _shaped(WS[o + LR_ROWS * m:o + 2 * LR_ROWS * m], (LR_ROWS, m))
+    LA = _view(WS, o, (LR_ROWS, m))
+    RA = _view(WS, o + LR_ROWS * m, (LR_ROWS, m))
     o += 2 * LR_ROWS * m
-    Lb = WS[o:o + LR_ROWS]
-    Rb = WS[o + LR_ROWS:o + 2 * LR_ROWS]
+    Lb = _view(WS, o, (LR_ROWS,))
+    Rb = _view(WS, o + LR_ROWS, (LR_ROWS,))
     o += 2 * LR_ROWS
-    G = _shaped(WS[o:o + N * m], (N, m))
+    G = _view(WS, o, (N, m))
     o += N * m
-    g = WS[o:o + N]
-    residual = _shaped(WS[o + N:o + 2 * N], (1, N))
-    slack = _shaped(WS[o + 2 * N:o + 3 * N], (1, N))
+    g = _view(WS, o, (N,))
+    residual = _view(WS, o + N, (1, N))
+    slack = _view(WS, o + 2 * N, (1, N))
     o += 3 * N
     has_bp = _kinematics(P, extras, x, pos, vel, a0, BV, BP)
     c_ax = 2 * d + 1
@@ -357,7 +360,8 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
     o_p = o_hv + d
     o_v = o_p + d
     usable = True
-    if d == 2 and m == 2:  # planar: the scalar barrier of the batched planar kernel, no array per pair
+    bad = 0.0  # sum of value * 0 over the obstacle block: NaN if a value is not finite
+    if d == 2 and m == 2 and not has_proj:  # planar: the scalar barrier of the batched planar kernel
         px, py, wx, wy, a00, a01 = pos[0], pos[1], vel[0], vel[1], a0[0], a0[1]
         b00, b01, b10, b11 = BV[0, 0], BV[0, 1], BV[1, 0], BV[1, 1]
         c00, c01, c10, c11 = 0.0, 0.0, 0.0, 0.0
@@ -365,32 +369,19 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
             c00, c01, c10, c11 = BP[0, 0], BP[0, 1], BP[1, 0], BP[1, 1]
         for j in range(N):
             for k in range(ncols):
-                if not math.isfinite(obs[j, k]):
-                    return DEFER
+                bad += obs[j, k] * 0.0
             r = obs[j, 4] + rr + mg
-            proj = has_proj and (obs[j, c_axis] != 0.0 or obs[j, c_axis + 1] != 0.0)
-            if proj:  # a projected planar obstacle: the general pair (not reached by the built-in barriers)
-                for k in range(2):
-                    pq[k] = obs[j, k] - pos[k]
-                    vq[k] = obs[j, 2 + k] - vel[k]
-                    ax[k] = obs[j, c_ax + k] + rr + mg if has_axes else r
-                    nvec[k] = obs[j, c_axis + k]
-                hh, lf, bj, fl, ok = rows.pair_terms(bkind, bparam, consts, gamma, pq, vq, r, ax, nvec, True, a0, BV,
-                                                     BP, has_bp, pp, vp, hp, hv, lgv)
-                hp0, hp1, hv0, hv1, g0, g1 = hp[0], hp[1], hv[0], hv[1], lgv[0], lgv[1]
-                p0, p1, v0, v1 = pq[0], pq[1], vq[0], vq[1]
-            else:
-                p0 = obs[j, 0] - px
-                p1 = obs[j, 1] - py
-                v0 = obs[j, 2] - wx
-                v1 = obs[j, 3] - wy
-                e0, e1 = r, r
-                if has_axes:
-                    e0 = obs[j, c_ax] + rr + mg
-                    e1 = obs[j, c_ax + 1] + rr + mg
-                hh, lf, bj, fl, ok, hp0, hp1, hv0, hv1, g0, g1 = _planar_pair(
-                    bkind, bparam, consts, gamma, p0, p1, v0, v1, r, e0, e1, a00, a01, b00, b01, b10, b11, c00, c01,
-                    c10, c11, has_bp)
+            e0, e1 = r, r
+            if has_axes:
+                e0 = obs[j, c_ax] + rr + mg
+                e1 = obs[j, c_ax + 1] + rr + mg
+            p0 = obs[j, 0] - px
+            p1 = obs[j, 1] - py
+            v0 = obs[j, 2] - wx
+            v1 = obs[j, 3] - wy
+            hh, lf, bj, fl, ok, hp0, hp1, hv0, hv1, g0, g1 = _planar_pair(
+                bkind, bparam, consts, gamma, p0, p1, v0, v1, r, e0, e1, a00, a01, b00, b01, b10, b11, c00, c01, c10,
+                c11, has_bp)
             if not ok:  # c3bf.filter.info.prepare_terms: non-finite or overflowing terms are refused
                 usable = False
             T[j, T_H] = hh
@@ -412,37 +403,38 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
             G[j, 1] = g1
             g[j] = bj
     else:
+        tc = T.shape[1]
         for j in range(N):
             for k in range(ncols):
-                if not math.isfinite(obs[j, k]):
-                    return DEFER
+                bad += obs[j, k] * 0.0
             r = obs[j, 2 * d] + rr + mg
+            row = j * tc  # the pair's terms are written in place: p, v, dh/dp, dh/dv, L_g h are views of T's row
+            pj = _view(T, row + o_p, (d,))
+            vj = _view(T, row + o_v, (d,))
             proj = False
             for k in range(d):
-                pq[k] = obs[j, k] - pos[k]
-                vq[k] = obs[j, d + k] - vel[k]
-                T[j, o_p + k] = pq[k]
-                T[j, o_v + k] = vq[k]
+                pj[k] = obs[j, k] - pos[k]
+                vj[k] = obs[j, d + k] - vel[k]
                 ax[k] = obs[j, c_ax + k] + rr + mg if has_axes else r
                 nvec[k] = obs[j, c_axis + k] if has_proj else 0.0
                 if nvec[k] != 0.0:
                     proj = True
-            hh, lf, bj, fl, ok = rows.pair_terms(bkind, bparam, consts, gamma, pq, vq, r, ax, nvec, proj, a0, BV,
-                                                 BP, has_bp, pp, vp, hp, hv, lgv)
+            lg = _view(T, row + T_LG, (m,))
+            hh, lf, bj, fl, ok = rows.pair_terms(bkind, bparam, consts, gamma, pj, vj, r, ax, nvec, proj, a0, BV,
+                                                 BP, has_bp, pp, vp, _view(T, row + o_hp, (d,)),
+                                                 _view(T, row + o_hv, (d,)), lg)
             if not ok:  # c3bf.filter.info.prepare_terms: non-finite or overflowing terms are refused
                 usable = False
-            for k in range(d):
-                T[j, o_hp + k] = hp[k]
-                T[j, o_hv + k] = hv[k]
             for q in range(m):
-                G[j, q] = lgv[q]
-                T[j, T_LG + q] = lgv[q]
+                G[j, q] = lg[q]
             g[j] = bj
             T[j, T_H] = hh
             T[j, T_LF] = lf
             T[j, T_B] = bj
             T[j, T_FLAGS] = fl
             T[j, T_R] = r
+    if not bad == 0.0:  # an obstacle value not finite: the caller's reference path decides (it raises)
+        return DEFER
     if not usable:  # refused (status "error"): the QP stage reports it with the terms as given
         return NEEDS_CALLER
     # the limit rows, split as _StepSolver.limit_data: a tightened box lo2, hi2 and the QP rows RA u >= Rb
@@ -474,16 +466,16 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
     elif N == 1 and P[_WDIAG] != 0.0 and n_gen == 0:  # the closed form, as the QP stage (its infeasible answer too)
         for q in range(m):
             w[q] = W[q, q]
-        code = _closed_form(w, u_ref, G[0], g[0], lo2, hi2, u, ts)
+        code = _closed_form(w, u_ref, _view(G, 0, (m,)), g[0], lo2, hi2, u, ts)
         solver = CLOSED_FORM
     else:
         K = N + n_lim
-        Gs = _shaped(WS[o:o + K * m], (K, m))
+        Gs = _view(WS, o, (K, m))
         o += K * m
-        gs = WS[o:o + K]
-        mult = WS[o + K:o + 2 * K]
+        gs = _view(WS, o, (K,))
+        mult = _view(WS, o + K, (K,))
         o += 2 * K
-        fws = WS[o:]
+        fws = _view(WS, o, (WS.shape[0] - o,))
         for j in range(N):
             rows.scale_row(G, g, j, m, Gs, gs)
         for j in range(n_lim):
@@ -495,7 +487,7 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
         solver = ACTIVE_SET
         if st == INFEASIBLE and P[_LVC] != 0.0 and N > 0 and n_gen == 0:
             # fallback="exact": the compiled least-violating input of the obstacle rows in the tightened box
-            st = compiled_qp.least_violation_ws(W, u_ref, Gs[:N], gs[:N], lo2, hi2, consts[rows._LV_FREL],
+            st = compiled_qp.least_violation_ws(W, u_ref, _view(Gs, 0, (N, m)), _view(gs, 0, (N,)), lo2, hi2, consts[rows._LV_FREL],
                                                 consts[rows._LV_DEP], rows._lv_max_iter(N, m), u, fws, IWS)
             if st != INFEASIBLE:
                 return NEEDS_CALLER
@@ -514,12 +506,12 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
         else:
             code = OPTIMAL
     # c3bf.filter.info.finish_step: the batched kernels' rule (batch._kernels.finish_row_general) on one row
-    code1 = IWS[0:1]
-    modified = IWS[1:2]
-    active = _shaped(IWS[2:2 + N], (1, N))
+    code1 = _view(IWS, 0, (1,))
+    modified = _view(IWS, 1, (1,))
+    active = _view(IWS, 2, (1, N))
     code1[0] = code
-    rows.finish_row_general(0, _shaped(u_ref, (1, m)), _shaped(G, (1, N, m)), _shaped(g, (1, N)), umin, umax,
-                            False, consts[rows._FTOL], _shaped(u, (1, m)), code1, residual, active, slack, modified)
+    rows.finish_row_general(0, _view(u_ref, 0, (1, m)), _view(G, 0, (1, N, m)), _view(g, 0, (1, N)), umin, umax,
+                            False, consts[rows._FTOL], _view(u, 0, (1, m)), code1, residual, active, slack, modified)
     code = code1[0]
     for j in range(N):
         T[j, T_RES] = residual[0, j]
@@ -601,7 +593,7 @@ def filter_one_arrays(P, x, u_ref, C, V, R, AX, PN, u, T, WS, IWS):
     c_axis = k + (d if has_axes else 0)
     cols = c_axis + (d if has_proj else 0)
     o = 2 * LR_ROWS
-    obs = _shaped(WS[o:o + N * cols], (N, cols))
+    obs = _view(WS, o, (N, cols))
     for j in range(N):
         for q in range(d):
             obs[j, q] = C[j, q]
