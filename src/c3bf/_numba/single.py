@@ -11,7 +11,7 @@ for one state with few, pre-packed arguments: the per-filter constants in
 one float vector (:func:`pack_constants`, built once per filter), the state,
 the reference input, one ``(N, k)`` array of obstacle data, two output
 buffers and a workspace (:func:`workspace`, built once per filter) that every
-scratch array of the step is a slice of.  It follows the same laws as the NumPy core, row kernels shared with
+scratch array of the step is a part of (every array of the step is a borrowed view: no reference counting).  It follows the same laws as the NumPy core, row kernels shared with
 the batched filter (:mod:`c3bf.batch._kernels`): the model's reference-point
 kinematics (``p_v, v_v, a_0, B_v, B_p``), per obstacle ``p = c - p_v``,
 ``v = c_dot - v_v`` (projected by ``P = I - n n^T`` for cylinders the
@@ -557,6 +557,7 @@ def filter_one(P, x, u_ref, obs, u, T, WS, IWS):
     or NEEDS_CALLER, DEFER (module docstring; a step with non-finite data defers, and then ``T`` is not
     written in full).
 
+    ``x``, ``u_ref``, ``u``, ``T``, ``WS``, ``IWS`` are C-contiguous (the views of the step are made on them).
     For the planar models (``d = m = 2``) the pair terms are evaluated on scalars
     (:func:`c3bf.batch._kernels.barrier`, as the batched planar kernel), with the operations of
     :func:`c3bf.batch._kernels.pair_terms` (the same bits); every array of the step is borrowed.
