@@ -11,7 +11,7 @@ for one state with few, pre-packed arguments: the per-filter constants in
 one float vector (:func:`pack_constants`, built once per filter), the state,
 the reference input, one ``(N, k)`` array of obstacle data, two output
 buffers and a workspace (:func:`workspace`, built once per filter) that every
-scratch array of the step is a slice of.  It follows the same laws as the NumPy core, row kernels shared with
+scratch array of the step is a part of (every array of the step is a borrowed view: no reference counting).  It follows the same laws as the NumPy core, row kernels shared with
 the batched filter (:mod:`c3bf.batch._kernels`): the model's reference-point
 kinematics (``p_v, v_v, a_0, B_v, B_p``), per obstacle ``p = c - p_v``,
 ``v = c_dot - v_v`` (projected by ``P = I - n n^T`` for cylinders the
@@ -41,7 +41,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from c3bf._numba import limits
 from c3bf._numba import qp as compiled_qp
@@ -185,6 +187,44 @@ def _kinematics(P, base, x, pos, vel, a0, BV, BP):
 
 #: rows of the limit buffer ``LR`` at the head of the workspace: ``A_l u - b_l`` and ``b_l`` per limit row
 LR_ROWS = limits.MAX_ROWS
+#: floats per obstacle of the obstacle block that :func:`filter_one_arrays` builds in the workspace (the
+#: widest row: centre, velocity, radius, semi-axes, axis)
+_OBS_COLS = 4  # times d, plus 1
+
+_borrow = rows._borrow  # a view without reference counting (batch._kernels): every array of the step is one
+_keep = rows._keep
+
+
+@intrinsic
+def _view(typingctx, arr, offset, shape):
+    """The C-order array of ``shape`` on the elements ``offset, offset + 1, ...`` of the contiguous ``arr``,
+    borrowed: ``arr.reshape(-1)[offset:offset + prod(shape)].reshape(shape)`` without a slice's bound
+    normalisation or numba's reshape routine (a call per reshape: half of a one-obstacle step), and
+    with a NULL meminfo like :func:`c3bf.batch._kernels._borrow` (valid while the owner of ``arr`` lives).
+    The caller guarantees the range (every use is a part of the workspace, a row of ``T`` or of ``P``).
+    """
+    if not (isinstance(arr, types.Array) and arr.layout == "C" and isinstance(offset, types.Integer)
+            and isinstance(shape, types.UniTuple) and isinstance(shape.dtype, types.Integer)):
+        return None
+    nd = shape.count
+    ret = types.Array(arr.dtype, nd, "C")
+
+    def codegen(context, builder, sig, args):
+        src = context.make_array(arr)(context, builder, value=args[0])
+        dims = [context.cast(builder, v, shape.dtype, types.intp) for v in cgutils.unpack_tuple(builder, args[2], nd)]
+        strides = [None] * nd
+        step = src.itemsize
+        for k in range(nd - 1, -1, -1):
+            strides[k] = step
+            step = builder.mul(step, dims[k])
+        start = context.cast(builder, args[1], offset, types.intp)
+        data = builder.gep(src.data, [start])
+        dst = context.make_array(ret)(context, builder)
+        context.populate_array(dst, data=data, shape=dims, strides=strides, itemsize=src.itemsize,
+                               meminfo=None, parent=None)
+        return dst._getvalue()
+
+    return ret(arr, offset, shape), codegen
 
 
 @njit(**_JIT)
@@ -194,13 +234,301 @@ def workspace_sizes(m, d, n_max):
     K = n_max + LR_ROWS
     lf, li = compiled_qp._lv_work_sizes(m, K)
     fixed = 4 * LR_ROWS + 11 * d + 2 * d * m + (2 * LR_ROWS + 6) * m
-    return fixed + n_max * (m + 3) + K * (m + 2) + lf, li + n_max + 2
+    return fixed + n_max * (m + 3 + _OBS_COLS * d + 1) + K * (m + 2) + lf, li + n_max + 2
 
 
 def workspace(m: int, d: int, n_max: int) -> tuple[np.ndarray, np.ndarray]:
     """The reusable workspace ``(WS, IWS)`` of :func:`filter_one`; ``WS[:2 LR_ROWS]`` is the limit buffer."""
     nf, ni = workspace_sizes(m, d, n_max)
     return np.zeros(nf), np.zeros(ni, dtype=np.int64)
+
+
+@njit(**_INL)
+def _planar_pair(bkind, bparam, consts, gamma, p0, p1, v0, v1, r, e0, e1, a00, a01, b00, b01, b10, b11, c00, c01,
+                 c10, c11, has_bp):
+    """:func:`c3bf.batch._kernels.pair_terms` for ``d = m = 2`` without projection, on scalars.
+
+    The barrier of :func:`c3bf.batch._kernels.barrier` (``h``, ``dh/dp``, ``dh/dv``, flags), then
+    ``L_f h = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h = -dh/dv^T B_v - dh/dp^T B_p``, the ``no_input`` flag and
+    the rules of :func:`c3bf.filter.info.prepare_terms`, in the operations and order of ``pair_terms``
+    (the same bits: tests/test_single_kernel_speedpath.py).  Returns
+    ``(h, L_f h, b, flags, usable, dh/dp_0, dh/dp_1, dh/dv_0, dh/dv_1, L_g h_0, L_g h_1)``.
+    """
+    hh, hp0, hp1, hv0, hv1, fl = rows.barrier(bkind, bparam, p0, p1, v0, v1, r, e0, e1, consts)
+    lf = (0.0 + hp0 * v0) + hp1 * v1  # pair_terms' sums start at 0.0 (the sign of a zero sum kept)
+    la = (0.0 + hv0 * a00) + hv1 * a01
+    sc_p = (0.0 + abs(hp0)) + abs(hp1)
+    sc_v = (0.0 + abs(hv0)) + abs(hv1)
+    lf = lf - la
+    g0 = -((0.0 + hv0 * b00) + hv1 * b10)
+    g1 = -((0.0 + hv0 * b01) + hv1 * b11)
+    if has_bp:
+        g0 = g0 - ((0.0 + hp0 * c00) + hp1 * c10)
+        g1 = g1 - ((0.0 + hp0 * c01) + hp1 * c11)
+    gsum = (0.0 + g0) + g1
+    gmax = 0.0
+    if abs(g0) > gmax:
+        gmax = abs(g0)
+    if abs(g1) > gmax:
+        gmax = abs(g1)
+    if gmax <= consts[rows._NOIN] * (sc_p + sc_v + 1e-300):
+        fl |= 8
+    bj = -(lf + gamma * hh)
+    usable = (hh + lf + bj + gmax) * 0.0 == 0.0 and gsum * 0.0 == 0.0 and not abs(r) > rows.MAGNITUDE_MAX
+    if (abs(p0) > rows.MAGNITUDE_MAX or abs(v0) > rows.MAGNITUDE_MAX or abs(p1) > rows.MAGNITUDE_MAX
+            or abs(v1) > rows.MAGNITUDE_MAX):
+        usable = False
+    thr = rows.LG_NOISE_REL * gmax
+    if abs(g0) <= thr:  # rounding noise carries no constraint
+        g0 = 0.0
+    if abs(g1) <= thr:
+        g1 = 0.0
+    return hh, lf, bj, fl, usable, hp0, hp1, hv0, hv1, g0, g1
+
+
+@njit(**_INL)
+def _step(P, x, u_ref, obs, u, T, WS, IWS):
+    """The body of :func:`filter_one` on borrowed arrays (:func:`c3bf.batch._kernels._borrow`: no reference
+    counting of the ~30 views carved from the workspace); the caller checked the workspace's size."""
+    m = int(P[_M])
+    d = int(P[_D])
+    N = obs.shape[0]
+    rr = P[_RR]
+    mg = P[_MG]
+    gamma = P[_GAM]
+    bkind = int(P[_BK])
+    bparam = P[_BP]
+    has_axes = P[_AXES] != 0.0
+    has_proj = P[_PROJ] != 0.0
+    consts = _view(P, _CONSTS, (_NCONSTS,))
+    lo = _view(P, _BASE, (m,))
+    hi = _view(P, _BASE + m, (m,))
+    W = _view(P, _BASE + 2 * m, (m, m))
+    extras = _BASE + 2 * m + m * m
+    off_u = int(P[_OFF_U])
+    umin = _view(P, off_u, (m,))
+    umax = _view(P, off_u + m, (m,))
+    off_l = int(P[_OFF_L])
+    LV = _view(P, off_l, (P.shape[0] - off_l,))
+    for k in range(x.shape[0]):
+        if not math.isfinite(x[k]):
+            return DEFER
+    for q in range(m):
+        if not math.isfinite(u_ref[q]):
+            return DEFER
+    # the scratch arrays, carved from the workspace in the order of workspace_sizes
+    o = 2 * LR_ROWS + N * (_OBS_COLS * d + 1)  # after the limit buffer and filter_one_arrays' obstacle block
+    pos = _view(WS, o, (d,))
+    vel = _view(WS, o + d, (d,))
+    a0 = _view(WS, o + 2 * d, (d,))
+    pq = _view(WS, o + 3 * d, (d,))
+    vq = _view(WS, o + 4 * d, (d,))
+    hp = _view(WS, o + 5 * d, (d,))
+    hv = _view(WS, o + 6 * d, (d,))
+    ax = _view(WS, o + 7 * d, (d,))
+    nvec = _view(WS, o + 8 * d, (d,))
+    pp = _view(WS, o + 9 * d, (d,))
+    vp = _view(WS, o + 10 * d, (d,))
+    o += 11 * d
+    BV = _view(WS, o, (d, m))
+    BP = _view(WS, o + d * m, (d, m))
+    o += 2 * d * m
+    lgv = _view(WS, o, (m,))
+    lo2 = _view(WS, o + m, (m,))
+    hi2 = _view(WS, o + 2 * m, (m,))
+    w = _view(WS, o + 3 * m, (m,))
+    ts = _view(WS, o + 4 * m, (2 * m,))
+    o += 6 * m
+    LA = _view(WS, o, (LR_ROWS, m))
+    RA = _view(WS, o + LR_ROWS * m, (LR_ROWS, m))
+    o += 2 * LR_ROWS * m
+    Lb = _view(WS, o, (LR_ROWS,))
+    Rb = _view(WS, o + LR_ROWS, (LR_ROWS,))
+    o += 2 * LR_ROWS
+    G = _view(WS, o, (N, m))
+    o += N * m
+    g = _view(WS, o, (N,))
+    residual = _view(WS, o + N, (1, N))
+    slack = _view(WS, o + 2 * N, (1, N))
+    o += 3 * N
+    has_bp = _kinematics(P, extras, x, pos, vel, a0, BV, BP)
+    c_ax = 2 * d + 1
+    c_axis = c_ax + (d if has_axes else 0)
+    ncols = obs.shape[1]
+    o_hp = T_LG + m
+    o_hv = o_hp + d
+    o_p = o_hv + d
+    o_v = o_p + d
+    usable = True
+    bad = 0.0  # sum of value * 0 over the obstacle block: NaN if a value is not finite
+    if d == 2 and m == 2 and not has_proj:  # planar: the scalar barrier of the batched planar kernel
+        px, py, wx, wy, a00, a01 = pos[0], pos[1], vel[0], vel[1], a0[0], a0[1]
+        b00, b01, b10, b11 = BV[0, 0], BV[0, 1], BV[1, 0], BV[1, 1]
+        c00, c01, c10, c11 = 0.0, 0.0, 0.0, 0.0
+        if has_bp:
+            c00, c01, c10, c11 = BP[0, 0], BP[0, 1], BP[1, 0], BP[1, 1]
+        for j in range(N):
+            for k in range(ncols):
+                bad += obs[j, k] * 0.0
+            r = obs[j, 4] + rr + mg
+            e0, e1 = r, r
+            if has_axes:
+                e0 = obs[j, c_ax] + rr + mg
+                e1 = obs[j, c_ax + 1] + rr + mg
+            p0 = obs[j, 0] - px
+            p1 = obs[j, 1] - py
+            v0 = obs[j, 2] - wx
+            v1 = obs[j, 3] - wy
+            hh, lf, bj, fl, ok, hp0, hp1, hv0, hv1, g0, g1 = _planar_pair(
+                bkind, bparam, consts, gamma, p0, p1, v0, v1, r, e0, e1, a00, a01, b00, b01, b10, b11, c00, c01, c10,
+                c11, has_bp)
+            if not ok:  # c3bf.filter.info.prepare_terms: non-finite or overflowing terms are refused
+                usable = False
+            T[j, T_H] = hh
+            T[j, T_LF] = lf
+            T[j, T_B] = bj
+            T[j, T_FLAGS] = fl
+            T[j, T_R] = r
+            T[j, T_LG] = g0
+            T[j, T_LG + 1] = g1
+            T[j, o_hp] = hp0
+            T[j, o_hp + 1] = hp1
+            T[j, o_hv] = hv0
+            T[j, o_hv + 1] = hv1
+            T[j, o_p] = p0
+            T[j, o_p + 1] = p1
+            T[j, o_v] = v0
+            T[j, o_v + 1] = v1
+            G[j, 0] = g0
+            G[j, 1] = g1
+            g[j] = bj
+    else:
+        tc = T.shape[1]
+        for j in range(N):
+            for k in range(ncols):
+                bad += obs[j, k] * 0.0
+            r = obs[j, 2 * d] + rr + mg
+            row = j * tc  # the pair's terms are written in place: p, v, dh/dp, dh/dv, L_g h are views of T's row
+            pj = _view(T, row + o_p, (d,))
+            vj = _view(T, row + o_v, (d,))
+            proj = False
+            for k in range(d):
+                pj[k] = obs[j, k] - pos[k]
+                vj[k] = obs[j, d + k] - vel[k]
+                ax[k] = obs[j, c_ax + k] + rr + mg if has_axes else r
+                nvec[k] = obs[j, c_axis + k] if has_proj else 0.0
+                if nvec[k] != 0.0:
+                    proj = True
+            lg = _view(T, row + T_LG, (m,))
+            hh, lf, bj, fl, ok = rows.pair_terms(bkind, bparam, consts, gamma, pj, vj, r, ax, nvec, proj, a0, BV,
+                                                 BP, has_bp, pp, vp, _view(T, row + o_hp, (d,)),
+                                                 _view(T, row + o_hv, (d,)), lg)
+            if not ok:  # c3bf.filter.info.prepare_terms: non-finite or overflowing terms are refused
+                usable = False
+            for q in range(m):
+                G[j, q] = lg[q]
+            g[j] = bj
+            T[j, T_H] = hh
+            T[j, T_LF] = lf
+            T[j, T_B] = bj
+            T[j, T_FLAGS] = fl
+            T[j, T_R] = r
+    if not bad == 0.0:  # an obstacle value not finite: the caller's reference path decides (it raises)
+        return DEFER
+    if not usable:  # refused (status "error"): the QP stage reports it with the terms as given
+        return NEEDS_CALLER
+    # the limit rows, split as _StepSolver.limit_data: a tightened box lo2, hi2 and the QP rows RA u >= Rb
+    L = 0
+    n_lim = 0
+    n_gen = 0
+    if int(LV[0]) != limits.NONE:
+        for l in range(LR_ROWS):
+            Lb[l] = 0.0
+            for q in range(m):
+                LA[l, q] = 0.0
+        L = _limit_rows(LV, x, vel, a0, BV, P[extras + 14:extras + 17], P[extras + 17:extras + 20], LA, Lb)
+    if L > 0:
+        n_lim, n_gen = _tighten(LA, Lb, L, umin, umax, lo2, hi2, RA, Rb)
+    else:
+        for q in range(m):
+            lo2[q] = lo[q]
+            hi2[q] = hi[q]
+    solver = 0
+    if N == 0 and n_gen == 0:
+        code = OPTIMAL
+        for q in range(m):
+            if L > 0:
+                u[q] = min(max(u_ref[q], lo2[q]), hi2[q])
+            else:
+                u[q] = min(max(u_ref[q], umin[q]), umax[q])
+    elif P[_RELAXED] != 0.0:
+        return NEEDS_CALLER
+    elif N == 1 and P[_WDIAG] != 0.0 and n_gen == 0:  # the closed form, as the QP stage (its infeasible answer too)
+        for q in range(m):
+            w[q] = W[q, q]
+        code = _closed_form(w, u_ref, _view(G, 0, (m,)), g[0], lo2, hi2, u, ts)
+        solver = CLOSED_FORM
+    else:
+        K = N + n_lim
+        Gs = _view(WS, o, (K, m))
+        o += K * m
+        gs = _view(WS, o, (K,))
+        mult = _view(WS, o + K, (K,))
+        o += 2 * K
+        fws = _view(WS, o, (WS.shape[0] - o,))
+        for j in range(N):
+            rows.scale_row(G, g, j, m, Gs, gs)
+        for j in range(n_lim):
+            for q in range(m):
+                Gs[N + j, q] = RA[j, q]
+            gs[N + j] = Rb[j]
+        st = compiled_qp.solve_qp_ws(W, u_ref, Gs, gs, lo, hi, consts[rows._LV_FREL], consts[rows._LV_DEP],
+                                     rows._lv_max_iter(K, m), u, mult, fws, IWS)
+        solver = ACTIVE_SET
+        if st == INFEASIBLE and P[_LVC] != 0.0 and N > 0 and n_gen == 0:
+            # fallback="exact": the compiled least-violating input of the obstacle rows in the tightened box
+            st = compiled_qp.least_violation_ws(W, u_ref, _view(Gs, 0, (N, m)), _view(gs, 0, (N,)), lo2, hi2, consts[rows._LV_FREL],
+                                                consts[rows._LV_DEP], rows._lv_max_iter(N, m), u, fws, IWS)
+            if st != INFEASIBLE:
+                return NEEDS_CALLER
+            clearly_infeasible = False
+            for j in range(N):
+                res = -g[j]
+                for q in range(m):
+                    res += G[j, q] * u[q]
+                if -res > LV_HANDBACK_TOL * (1.0 + abs(g[j])):
+                    clearly_infeasible = True
+            if not clearly_infeasible:  # (nearly) feasible after all: DAQP decides, as in the QP stage
+                return NEEDS_CALLER
+            code = INFEASIBLE
+        elif st != OPTIMAL:
+            return NEEDS_CALLER
+        else:
+            code = OPTIMAL
+    # c3bf.filter.info.finish_step: the batched kernels' rule (batch._kernels.finish_row_general) on one row
+    code1 = _view(IWS, 0, (1,))
+    modified = _view(IWS, 1, (1,))
+    active = _view(IWS, 2, (1, N))
+    code1[0] = code
+    rows.finish_row_general(0, _view(u_ref, 0, (1, m)), _view(G, 0, (1, N, m)), _view(g, 0, (1, N)), umin, umax,
+                            False, consts[rows._FTOL], _view(u, 0, (1, m)), code1, residual, active, slack, modified)
+    code = code1[0]
+    for j in range(N):
+        T[j, T_RES] = residual[0, j]
+    ftol = consts[rows._FTOL]
+    for l in range(L):  # the limit rows as the model gives them: a violated one makes the step infeasible
+        rl = 0.0
+        for q in range(m):
+            rl += LA[l, q] * u[q]
+        rl = rl - Lb[l]
+        WS[2 * l + L_RES] = rl
+        WS[2 * l + L_B] = Lb[l]
+        if code == OPTIMAL and rl <= ACTIVE_TOL * (1.0 + abs(Lb[l])) and -rl > ftol * (1.0 + abs(Lb[l])):
+            code = INFEASIBLE
+    for q in range(m):
+        if u[q] != u_ref[q]:
+            return code + solver + MODIFIED
+    return code + solver
 
 
 @njit(**_JIT)
@@ -226,205 +554,20 @@ def filter_one(P, x, u_ref, obs, u, T, WS, IWS):
     ``FEAS_TOL (1 + |b_j| + sum |L_g h_ji u_i|)`` and ``u`` inside the bounds) and the limit check
     (a violated limit row makes an optimal step infeasible).  Returns a code: OPTIMAL, INFEASIBLE,
     ERROR, each plus ACTIVE_SET or CLOSED_FORM when a QP was solved, plus MODIFIED when ``u != u_ref``;
-    or NEEDS_CALLER, DEFER (module docstring).
+    or NEEDS_CALLER, DEFER (module docstring; a step with non-finite data defers, and then ``T`` is not
+    written in full).
+
+    ``x``, ``u_ref``, ``u``, ``T``, ``WS``, ``IWS`` are C-contiguous (the views of the step are made on them).
+    For the planar models (``d = m = 2``) the pair terms are evaluated on scalars
+    (:func:`c3bf.batch._kernels.barrier`, as the batched planar kernel), with the operations of
+    :func:`c3bf.batch._kernels.pair_terms` (the same bits); every array of the step is borrowed.
     """
-    m = int(P[_M])
-    d = int(P[_D])
-    N = obs.shape[0]
-    nf, ni = workspace_sizes(m, d, N)
+    nf, ni = workspace_sizes(int(P[_M]), int(P[_D]), obs.shape[0])
     if WS.shape[0] < nf or IWS.shape[0] < ni:
         return DEFER
-    rr = P[_RR]
-    mg = P[_MG]
-    gamma = P[_GAM]
-    bkind = int(P[_BK])
-    bparam = P[_BP]
-    has_axes = P[_AXES] != 0.0
-    has_proj = P[_PROJ] != 0.0
-    consts = P[_CONSTS:_CONSTS + _NCONSTS]
-    lo = P[_BASE:_BASE + m]
-    hi = P[_BASE + m:_BASE + 2 * m]
-    W = P[_BASE + 2 * m:_BASE + 2 * m + m * m].reshape((m, m))
-    extras = _BASE + 2 * m + m * m
-    off_u = int(P[_OFF_U])
-    umin = P[off_u:off_u + m]
-    umax = P[off_u + m:off_u + 2 * m]
-    LV = P[int(P[_OFF_L]):]
-    # the scratch arrays, carved from the workspace in the order of workspace_sizes
-    o = 2 * LR_ROWS  # after the limit buffer
-    pos = WS[o:o + d]
-    vel = WS[o + d:o + 2 * d]
-    a0 = WS[o + 2 * d:o + 3 * d]
-    pq = WS[o + 3 * d:o + 4 * d]
-    vq = WS[o + 4 * d:o + 5 * d]
-    hp = WS[o + 5 * d:o + 6 * d]
-    hv = WS[o + 6 * d:o + 7 * d]
-    ax = WS[o + 7 * d:o + 8 * d]
-    nvec = WS[o + 8 * d:o + 9 * d]
-    pp = WS[o + 9 * d:o + 10 * d]
-    vp = WS[o + 10 * d:o + 11 * d]
-    o += 11 * d
-    BV = WS[o:o + d * m].reshape((d, m))
-    BP = WS[o + d * m:o + 2 * d * m].reshape((d, m))
-    o += 2 * d * m
-    lgv = WS[o:o + m]
-    lo2 = WS[o + m:o + 2 * m]
-    hi2 = WS[o + 2 * m:o + 3 * m]
-    w = WS[o + 3 * m:o + 4 * m]
-    ts = WS[o + 4 * m:o + 6 * m]
-    o += 6 * m
-    LA = WS[o:o + LR_ROWS * m].reshape((LR_ROWS, m))
-    RA = WS[o + LR_ROWS * m:o + 2 * LR_ROWS * m].reshape((LR_ROWS, m))
-    o += 2 * LR_ROWS * m
-    Lb = WS[o:o + LR_ROWS]
-    Rb = WS[o + LR_ROWS:o + 2 * LR_ROWS]
-    o += 2 * LR_ROWS
-    G = WS[o:o + N * m].reshape((N, m))
-    o += N * m
-    g = WS[o:o + N]
-    residual = WS[o + N:o + 2 * N].reshape((1, N))
-    slack = WS[o + 2 * N:o + 3 * N].reshape((1, N))
-    o += 3 * N
-    has_bp = _kinematics(P, extras, x, pos, vel, a0, BV, BP)
-    c_ax = 2 * d + 1
-    c_axis = c_ax + (d if has_axes else 0)
-    o_hp = T_LG + m
-    o_hv = o_hp + d
-    o_p = o_hv + d
-    o_v = o_p + d
-    finite = True
-    for k in range(x.shape[0]):
-        if not math.isfinite(x[k]):
-            finite = False
-    for q in range(m):
-        if not math.isfinite(u_ref[q]):
-            finite = False
-    usable = True
-    for j in range(N):
-        for k in range(obs.shape[1]):
-            if not math.isfinite(obs[j, k]):
-                finite = False
-        r = obs[j, 2 * d] + rr + mg
-        proj = False
-        for k in range(d):
-            pq[k] = obs[j, k] - pos[k]
-            vq[k] = obs[j, d + k] - vel[k]
-            T[j, o_p + k] = pq[k]
-            T[j, o_v + k] = vq[k]
-            ax[k] = obs[j, c_ax + k] + rr + mg if has_axes else r
-            nvec[k] = obs[j, c_axis + k] if has_proj else 0.0
-            if nvec[k] != 0.0:
-                proj = True
-        hh, lf, bj, fl, ok = rows.pair_terms(bkind, bparam, consts, gamma, pq, vq, r, ax, nvec, proj, a0, BV, BP,
-                                             has_bp, pp, vp, hp, hv, lgv)
-        if not ok:  # c3bf.filter.info.prepare_terms: non-finite or overflowing terms are refused
-            usable = False
-        for k in range(d):
-            T[j, o_hp + k] = hp[k]
-            T[j, o_hv + k] = hv[k]
-        for q in range(m):
-            G[j, q] = lgv[q]
-            T[j, T_LG + q] = lgv[q]
-        g[j] = bj
-        T[j, T_H] = hh
-        T[j, T_LF] = lf
-        T[j, T_B] = bj
-        T[j, T_FLAGS] = fl
-        T[j, T_R] = r
-    if not finite:
-        return DEFER
-    if not usable:  # refused (status "error"): the QP stage reports it with the terms as given
-        return NEEDS_CALLER
-    # the limit rows, split as _StepSolver.limit_data: a tightened box lo2, hi2 and the QP rows RA u >= Rb
-    for l in range(LR_ROWS):
-        Lb[l] = 0.0
-        for q in range(m):
-            LA[l, q] = 0.0
-    L = _limit_rows(LV, x, vel, a0, BV, P[extras + 14:extras + 17], P[extras + 17:extras + 20], LA, Lb)
-    n_lim = 0
-    n_gen = 0
-    if L > 0:
-        n_lim, n_gen = _tighten(LA, Lb, L, umin, umax, lo2, hi2, RA, Rb)
-    else:
-        for q in range(m):
-            lo2[q] = lo[q]
-            hi2[q] = hi[q]
-    solver = 0
-    if N == 0 and n_gen == 0:
-        code = OPTIMAL
-        for q in range(m):
-            if L > 0:
-                u[q] = min(max(u_ref[q], lo2[q]), hi2[q])
-            else:
-                u[q] = min(max(u_ref[q], umin[q]), umax[q])
-    elif P[_RELAXED] != 0.0:
-        return NEEDS_CALLER
-    elif N == 1 and P[_WDIAG] != 0.0 and n_gen == 0:  # the closed form, as the QP stage (its infeasible answer too)
-        for q in range(m):
-            w[q] = W[q, q]
-        code = _closed_form(w, u_ref, G[0], g[0], lo2, hi2, u, ts)
-        solver = CLOSED_FORM
-    else:
-        K = N + n_lim
-        Gs = WS[o:o + K * m].reshape((K, m))
-        o += K * m
-        gs = WS[o:o + K]
-        mult = WS[o + K:o + 2 * K]
-        o += 2 * K
-        fws = WS[o:]
-        for j in range(N):
-            rows.scale_row(G, g, j, m, Gs, gs)
-        for j in range(n_lim):
-            for q in range(m):
-                Gs[N + j, q] = RA[j, q]
-            gs[N + j] = Rb[j]
-        st = compiled_qp.solve_qp_ws(W, u_ref, Gs, gs, lo, hi, consts[rows._LV_FREL], consts[rows._LV_DEP],
-                                     rows._lv_max_iter(K, m), u, mult, fws, IWS)
-        solver = ACTIVE_SET
-        if st == INFEASIBLE and P[_LVC] != 0.0 and N > 0 and n_gen == 0:
-            # fallback="exact": the compiled least-violating input of the obstacle rows in the tightened box
-            st = compiled_qp.least_violation_ws(W, u_ref, Gs[:N], gs[:N], lo2, hi2, consts[rows._LV_FREL],
-                                                consts[rows._LV_DEP], rows._lv_max_iter(N, m), u, fws, IWS)
-            if st != INFEASIBLE:
-                return NEEDS_CALLER
-            clearly_infeasible = False
-            for j in range(N):
-                res = -g[j]
-                for q in range(m):
-                    res += G[j, q] * u[q]
-                if -res > LV_HANDBACK_TOL * (1.0 + abs(g[j])):
-                    clearly_infeasible = True
-            if not clearly_infeasible:  # (nearly) feasible after all: DAQP decides, as in the QP stage
-                return NEEDS_CALLER
-            code = INFEASIBLE
-        elif st != OPTIMAL:
-            return NEEDS_CALLER
-        else:
-            code = OPTIMAL
-    # c3bf.filter.info.finish_step: the batched kernels' rule (batch._kernels.finish_row_general) on one row
-    code1 = IWS[0:1]
-    modified = IWS[1:2]
-    active = IWS[2:2 + N].reshape((1, N))
-    code1[0] = code
-    rows.finish_row_general(0, u_ref.reshape((1, m)), G.reshape((1, N, m)), g.reshape((1, N)), umin, umax,
-                            False, consts[rows._FTOL], u.reshape((1, m)), code1, residual, active, slack, modified)
-    code = code1[0]
-    for j in range(N):
-        T[j, T_RES] = residual[0, j]
-    ftol = consts[rows._FTOL]
-    for l in range(L):  # the limit rows as the model gives them: a violated one makes the step infeasible
-        rl = 0.0
-        for q in range(m):
-            rl += LA[l, q] * u[q]
-        rl = rl - Lb[l]
-        WS[2 * l + L_RES] = rl
-        WS[2 * l + L_B] = Lb[l]
-        if code == OPTIMAL and rl <= ACTIVE_TOL * (1.0 + abs(Lb[l])) and -rl > ftol * (1.0 + abs(Lb[l])):
-            code = INFEASIBLE
-    for q in range(m):
-        if u[q] != u_ref[q]:
-            return code + solver + MODIFIED
-    return code + solver
+    # the arguments are held by the caller for the whole call: borrowed views need no _keep
+    return _step(_borrow(P), _borrow(x), _borrow(u_ref), _borrow(obs), _borrow(u), _borrow(T), _borrow(WS),
+                 _borrow(IWS))
 
 
 @njit(**_JIT)
@@ -437,14 +580,21 @@ def filter_one_arrays(P, x, u_ref, C, V, R, AX, PN, u, T, WS, IWS):
     row is normalised here, a zero row is not projected).  The checks of
     :meth:`c3bf.SafetyFilter.filter_arrays` are made here too: a radius or semi-axis that is not
     ``> 0``, or a value that is not finite, returns DEFER (the caller's validating path then raises).
+    The block is written into the workspace (after its limit buffer), so the call allocates nothing.
     """
     N = C.shape[0]
     d = C.shape[1]
+    nf, ni = workspace_sizes(int(P[_M]), d, N)
+    if WS.shape[0] < nf or IWS.shape[0] < ni or d != int(P[_D]):
+        return DEFER
+    C, V, R, AX, PN, WS = _borrow(C), _borrow(V), _borrow(R), _borrow(AX), _borrow(PN), _borrow(WS)
     has_axes = P[_AXES] != 0.0
     has_proj = P[_PROJ] != 0.0
     k = 2 * d + 1
     c_axis = k + (d if has_axes else 0)
-    obs = np.empty((N, c_axis + (d if has_proj else 0)))
+    cols = c_axis + (d if has_proj else 0)
+    o = 2 * LR_ROWS
+    obs = _view(WS, o, (N, cols))
     for j in range(N):
         for q in range(d):
             obs[j, q] = C[j, q]
@@ -470,4 +620,4 @@ def filter_one_arrays(P, x, u_ref, C, V, R, AX, PN, u, T, WS, IWS):
             if norm > 0.0:
                 for q in range(d):
                     obs[j, c_axis + q] = obs[j, c_axis + q] / norm
-    return filter_one(P, x, u_ref, obs, u, T, WS, IWS)
+    return _step(_borrow(P), _borrow(x), _borrow(u_ref), obs, _borrow(u), _borrow(T), WS, _borrow(IWS))
