@@ -46,8 +46,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, types
-from numba.extending import intrinsic
+from numba import njit
+
+from c3bf._numba import views
 
 __all__ = ["least_violation_2", "lv2_work_sizes"]
 
@@ -58,26 +59,7 @@ _JIT = dict(cache=True, fastmath=False, error_model="numpy", nogil=True)
 _INL = dict(_JIT, inline="always")
 
 
-@intrinsic
-def _borrow(typingctx, arr):
-    """A view of ``arr`` with a NULL meminfo (borrowed: valid while ``arr`` lives), as ``c3bf.batch._kernels._borrow``.
-
-    numba counts (atomically) a reference each time an array is bound to a variable or passed to an inlined
-    helper; on a borrowed view each count is a test of a null pointer.  Used on the arguments of
-    :func:`least_violation_2` (the caller holds them for the whole call); data, shape and strides unchanged.
-    (A twin of the batch kernels' intrinsic: this module cannot import them, they import it.)
-    """
-    if not isinstance(arr, types.Array):
-        return None
-
-    def codegen(context, builder, sig, args):
-        src = context.make_array(arr)(context, builder, value=args[0])
-        dst = context.make_array(arr)(context, builder)
-        context.populate_array(dst, data=src.data, shape=src.shape, strides=src.strides, itemsize=src.itemsize,
-                               meminfo=None, parent=None)
-        return dst._getvalue()
-
-    return arr(arr), codegen
+_borrow = views.borrow
 
 
 @njit(**_JIT)

@@ -83,12 +83,11 @@ import math
 from typing import Any, Callable
 
 import numpy as np
-from numba import njit, prange, types
-from numba.core import cgutils
-from numba.extending import intrinsic
+from numba import njit, prange
 from numpy.typing import ArrayLike
 
 from c3bf._numba import lv2 as _lv2
+from c3bf._numba.views import view as _view
 from c3bf.errors import C3BFInputError
 
 __all__ = [
@@ -136,29 +135,6 @@ def default_max_iter(k: int, m: int) -> int:
 
 # ---------------------------------------------------------------------------------------------------------
 # small dense linear algebra
-
-
-@intrinsic
-def _mat(typingctx, arr, start, nrows, ncols):
-    """``arr[start:start + nrows * ncols].reshape((nrows, ncols))`` of a contiguous 1-D float array, built
-    directly (no call to numba's reshape helper) and borrowed (no reference count: valid while ``arr``
-    lives, so only for scratch views that do not outlive the call that holds ``arr``)."""
-    if not (isinstance(arr, types.Array) and arr.ndim == 1 and arr.layout == "C"):
-        return None
-    ret = types.Array(arr.dtype, 2, "C")
-
-    def codegen(context, builder, sig, args):
-        src = context.make_array(sig.args[0])(context, builder, value=args[0])
-        dst = context.make_array(ret)(context, builder)
-        start_, nr, nc = (context.cast(builder, v, t, types.intp) for v, t in zip(args[1:], sig.args[1:]))
-        item = context.get_constant(types.intp, context.get_abi_sizeof(context.get_data_type(arr.dtype)))
-        context.populate_array(dst, data=builder.gep(src.data, [start_]),
-                               shape=cgutils.pack_array(builder, [nr, nc]),
-                               strides=cgutils.pack_array(builder, [builder.mul(nc, item), item]),
-                               itemsize=item, meminfo=None, parent=None)
-        return dst._getvalue()
-
-    return ret(arr, start, nrows, ncols), codegen
 
 
 @njit(**_JIT)
@@ -689,7 +665,7 @@ def solve_qp_ws(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fw
     for i in range(m):
         if not math.isfinite(u_ref[i]):
             return ERROR
-    L = _mat(fws, 0, m, m)
+    L = _view(fws, 0, (m, m))
     if not _cholesky(W, L):
         return ERROR
     return _solve_factored(L, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult, fws, iws, False)
@@ -730,9 +706,9 @@ def _solve_factored(L, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult
         return OPTIMAL
     pmax = K + 2 * m
     o = m * m  # fws[:m * m] holds L in solve_qp_ws
-    N = _mat(fws, o, pmax, m)
+    N = _view(fws, o, (pmax, m))
     o += pmax * m
-    V = _mat(fws, o, pmax, m)
+    V = _view(fws, o, (pmax, m))
     o += pmax * m
     beta = fws[o:o + pmax]
     o += pmax
@@ -740,9 +716,9 @@ def _solve_factored(L, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, mult
     o += pmax
     lam_c = fws[o:o + pmax]
     o += pmax
-    Q = _mat(fws, o, m, m)
+    Q = _view(fws, o, (m, m))
     o += m * m
-    R = _mat(fws, o, m, m)
+    R = _view(fws, o, (m, m))
     o += m * m
     lam = fws[o:o + m + 1]
     o += m + 1

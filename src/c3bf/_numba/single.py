@@ -41,12 +41,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, types
-from numba.core import cgutils
-from numba.extending import intrinsic
+from numba import njit
 
 from c3bf._numba import limits
 from c3bf._numba import qp as compiled_qp
+from c3bf._numba import views
 from c3bf.batch import _kernels as rows
 from c3bf.filter.info import ACTIVE_TOL
 
@@ -191,40 +190,9 @@ LR_ROWS = limits.MAX_ROWS
 #: widest row: centre, velocity, radius, semi-axes, axis)
 _OBS_COLS = 4  # times d, plus 1
 
-_borrow = rows._borrow  # a view without reference counting (batch._kernels): every array of the step is one
-_keep = rows._keep
-
-
-@intrinsic
-def _view(typingctx, arr, offset, shape):
-    """The C-order array of ``shape`` on the elements ``offset, offset + 1, ...`` of the contiguous ``arr``,
-    borrowed: ``arr.reshape(-1)[offset:offset + prod(shape)].reshape(shape)`` without a slice's bound
-    normalisation or numba's reshape routine (a call per reshape: half of a one-obstacle step), and
-    with a NULL meminfo like :func:`c3bf.batch._kernels._borrow` (valid while the owner of ``arr`` lives).
-    The caller guarantees the range (every use is a part of the workspace, a row of ``T`` or of ``P``).
-    """
-    if not (isinstance(arr, types.Array) and arr.layout == "C" and isinstance(offset, types.Integer)
-            and isinstance(shape, types.UniTuple) and isinstance(shape.dtype, types.Integer)):
-        return None
-    nd = shape.count
-    ret = types.Array(arr.dtype, nd, "C")
-
-    def codegen(context, builder, sig, args):
-        src = context.make_array(arr)(context, builder, value=args[0])
-        dims = [context.cast(builder, v, shape.dtype, types.intp) for v in cgutils.unpack_tuple(builder, args[2], nd)]
-        strides = [None] * nd
-        step = src.itemsize
-        for k in range(nd - 1, -1, -1):
-            strides[k] = step
-            step = builder.mul(step, dims[k])
-        start = context.cast(builder, args[1], offset, types.intp)
-        data = builder.gep(src.data, [start])
-        dst = context.make_array(ret)(context, builder)
-        context.populate_array(dst, data=data, shape=dims, strides=strides, itemsize=src.itemsize,
-                               meminfo=None, parent=None)
-        return dst._getvalue()
-
-    return ret(arr, offset, shape), codegen
+_borrow = views.borrow  # a view without reference counting (c3bf._numba.views): every array of the step is one
+_keep = views.keep
+_view = views.view  # a borrowed C-order view at an element offset, without numba's reshape routine
 
 
 @njit(**_JIT)
@@ -288,7 +256,7 @@ def _planar_pair(bkind, bparam, consts, gamma, p0, p1, v0, v1, r, e0, e1, a00, a
 
 @njit(**_INL)
 def _step(P, x, u_ref, obs, u, T, WS, IWS):
-    """The body of :func:`filter_one` on borrowed arrays (:func:`c3bf.batch._kernels._borrow`: no reference
+    """The body of :func:`filter_one` on borrowed arrays (:func:`c3bf._numba.views.borrow`: no reference
     counting of the ~30 views carved from the workspace); the caller checked the workspace's size."""
     m = int(P[_M])
     d = int(P[_D])

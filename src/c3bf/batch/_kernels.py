@@ -31,10 +31,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange, types
-from numba.extending import intrinsic
+from numba import njit, prange
 
 from c3bf._numba import qp as compiled_qp
+from c3bf._numba import views
 from c3bf.batch.filter import BarrierKind, ModelKind
 from c3bf.filter import Status
 from c3bf._numba import limits as compiled_limits
@@ -72,40 +72,8 @@ _lv_max_iter = njit(**_INL)(compiled_qp.default_max_iter)
 _feasible_reference = njit(**_INL)(compiled_qp._feasible_reference.py_func)
 
 
-@intrinsic
-def _borrow(typingctx, arr):
-    """A view of ``arr`` without its reference count (a borrowed array: valid while ``arr`` lives).
-
-    numba increments and decrements (atomically) the reference count of every array bound to a
-    variable, passed to an inlined helper or sliced; in the row loops that is tens of atomic
-    operations per (row, obstacle) pair, most of the kernels' time.  A view whose meminfo is NULL
-    turns each of them into a test of a null pointer.  The kernels borrow their array arguments
-    (held by the caller for the whole call) and their scratch arrays (kept alive by :func:`_keep`
-    at the end of the kernel); the data, shapes and strides are those of ``arr``, so results are
-    unchanged bit for bit.
-    """
-    if not isinstance(arr, types.Array):
-        return None
-
-    def codegen(context, builder, sig, args):
-        src = context.make_array(arr)(context, builder, value=args[0])
-        dst = context.make_array(arr)(context, builder)
-        context.populate_array(dst, data=src.data, shape=src.shape, strides=src.strides, itemsize=src.itemsize,
-                               meminfo=None, parent=None)
-        return dst._getvalue()
-
-    return arr(arr), codegen
-
-
-@intrinsic
-def _keep(typingctx, arr):
-    """A use of ``arr`` that does nothing: placed after the last use of its borrowed views, so the array
-    (the owner of their memory) is not freed before."""
-
-    def codegen(context, builder, sig, args):
-        return context.get_dummy_value()
-
-    return types.none(arr), codegen
+#: the views without reference counting (c3bf._numba.views), under the names the kernels use
+_borrow, _keep = views.borrow, views.keep
 
 
 @njit(**_INL)
