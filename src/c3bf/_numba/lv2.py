@@ -62,6 +62,17 @@ _INL = dict(_JIT, inline="always")
 _borrow = views.borrow
 
 
+@njit(**_INL)
+def _unit_row(fws, o):
+    """``(d, a / d, b / d)`` for the row ``(a, b) = fws[o], fws[o + 1]`` and ``d = |(a, b)|``: the one-row
+    Q R of the active set (``R = d``, ``Q = (a, b) / d``), after a constraint is added or dropped; the caller
+    tests ``d > 0``."""
+    a = fws[o]
+    b = fws[o + 1]
+    d = math.sqrt(a * a + b * b)
+    return d, a / d, b / d
+
+
 @njit(**_JIT)
 def lv2_work_sizes(K: int) -> tuple[int, int]:
     """Lengths ``(floats, ints)`` of the scratch :func:`least_violation_2` uses for ``K`` rows.
@@ -563,14 +574,9 @@ def _qp2(fws, iws, oA, ob, k, oN, oI, W00, W01, W10, W11, xr0, xr1, l0, h0, l1, 
                 q += 1
                 iws[oAct + jp] = 1
                 # Q R of V[act], Gram-Schmidt twice
-                Q00 = fws[oV + 2 * act0]
-                Q10 = fws[oV + 2 * act0 + 1]
-                d = math.sqrt(Q00 * Q00 + Q10 * Q10)
-                if not d > 0.0:
+                R00, Q00, Q10 = _unit_row(fws, oV + 2 * act0)
+                if not R00 > 0.0:
                     return ERROR, 0.0, 0.0
-                R00 = d
-                Q00 /= d
-                Q10 /= d
                 if q == 2:
                     Q01 = fws[oV + 2 * act1]
                     Q11 = fws[oV + 2 * act1 + 1]
@@ -615,14 +621,9 @@ def _qp2(fws, iws, oA, ob, k, oN, oI, W00, W01, W10, W11, xr0, xr1, l0, h0, l1, 
                 iws[oAct + act1] = 0
             q -= 1
             if q == 1:
-                Q00 = fws[oV + 2 * act0]
-                Q10 = fws[oV + 2 * act0 + 1]
-                d = math.sqrt(Q00 * Q00 + Q10 * Q10)
-                if not d > 0.0:
+                R00, Q00, Q10 = _unit_row(fws, oV + 2 * act0)
+                if not R00 > 0.0:
                     return ERROR, 0.0, 0.0
-                R00 = d
-                Q00 /= d
-                Q10 /= d
     for c in range(p):  # an active bound holds exactly
         j = iws[oI + c]
         if j >= k and iws[oAct + c] != 0:

@@ -1102,8 +1102,8 @@ class _CompiledPath:
     def _inputs(self, x: Any, u_ref: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
         """``x`` and ``u_ref`` as contiguous float64 arrays of the right shape (None: the next path decides).
 
-        (Written out in :meth:`__call__` and :meth:`call_arrays`: a 1-D float64 array of strides ``(8,)``
-        and the right length is taken as it is.)"""
+        A 1-D float64 array of strides ``(8,)`` and the right length is taken as it is (used by
+        :meth:`__call__` and :meth:`call_arrays`)."""
         if type(x) is _ND and x.dtype is _F64 and x.strides == _S8 and len(x) == self.n:
             xa = x
         else:
@@ -1122,17 +1122,9 @@ class _CompiledPath:
         built on first use and dropped when an attribute is assigned); the info's fields come from a
         per-code template (:meth:`_template`), as :meth:`finish` builds them.
         """
-        if type(x) is _ND and x.dtype is _F64 and x.strides == _S8 and len(x) == self.n:
-            xa = x
-        else:
-            xa = _float_array(x, self.n)
-            if xa is None:
-                return None
-        ua = u_ref
-        if not (type(ua) is _ND and ua.dtype is _F64 and ua.strides == _S8 and len(ua) == self.m):
-            ua = _float_array(u_ref, self.m)
-            if ua is None:
-                return None
+        xa, ua = self._inputs(x, u_ref)
+        if xa is None or ua is None:
+            return None
         to = type(obstacles)
         if to is Obstacle:
             obstacles = (obstacles,)
@@ -1205,18 +1197,9 @@ class _CompiledPath:
         """:meth:`SafetyFilter.filter_arrays` on the kernel (:func:`c3bf._numba.single.filter_one_arrays`, which
         builds the obstacle block and makes the value checks), or None (defer).  ``V``, ``Ax``, ``Pn`` None:
         static, ``R`` in every axis, no projection."""
-        # _inputs written out, as in __call__
-        if type(x) is _ND and x.dtype is _F64 and x.strides == _S8 and len(x) == self.n:
-            xa = x
-        else:
-            xa = _float_array(x, self.n)
-            if xa is None:
-                return None
-        ua = u_ref
-        if not (type(ua) is _ND and ua.dtype is _F64 and ua.strides == _S8 and len(ua) == self.m):
-            ua = _float_array(u_ref, self.m)
-            if ua is None:
-                return None
+        xa, ua = self._inputs(x, u_ref)
+        if xa is None or ua is None:
+            return None
         none = self.none_rows
         N = C.shape[0]
         u = _empty(self.m)
