@@ -1155,20 +1155,7 @@ class _CompiledPath:
         u = _empty(self.m)
         T = _empty(block[2])
         code = self.run(self.P, xa, ua, block[0], u, T, self.WS, self.IWS)
-        if code == 4 or code == 5:
-            return self.finish(xa, ua, u, T, code, t0)
-        # finish() written out for a finished step
-        tmpl = self.templates.get(code)
-        if tmpl is None:
-            tmpl = self._template(code)
-        info = _new_object(_CompiledInfo)
-        fields = info.__dict__
-        fields.update(tmpl)
-        fields["solve_time_s"] = _clock() - t0
-        fields["_T"] = T
-        if self.n_limits:
-            fields["_L"] = self.LR[:self.n_limits].tolist()
-        return u, info
+        return self.finish(xa, ua, u, T, code, t0)
 
     def arrays_as_given(self, x: Any, u_ref: Any, C: Any, V: Any, R: Any, Ax: Any, Pn: Any,
                         t0: float) -> tuple[np.ndarray, FilterInfo] | None:
