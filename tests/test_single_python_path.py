@@ -184,7 +184,7 @@ def test_the_info_template_equals_finish():
                 continue
             N = len(obs)
             u2, T2 = np.empty(cp.m), np.empty((N, cp.tcols))
-            code = cp.run(cp.P, x, u_ref, cp.views[N], u2, T2, cp.WS, cp.IWS)
+            code = cp.run(cp.P, x, u_ref, cp.blocks[N][0], u2, T2, cp.WS, cp.IWS)
             codes.add(code)
             ref = cp.finish(x, u_ref, u2, T2, code, 0.0)[1]
             got, want = dict(vars(info)), dict(vars(ref))

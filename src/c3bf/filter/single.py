@@ -1041,10 +1041,8 @@ class _CompiledPath:
         # the obstacle rows of the object API are copied (or written by struct) into one buffer (views per N)
         self.obuf = np.empty(MAX_OBSTACLES * self.cols)
         self.obytes = memoryview(self.obuf).cast("B")  # its bytes: the obstacles' packed rows are copied in
-        self.views: dict[int, np.ndarray] = {}
-        self.packers: dict[int, Callable] = {}
-        # per N: (view, packer, shape of the terms buffer), made on first use (_block); index N
-        self.blocks: list[tuple[np.ndarray, Callable, tuple[int, int]] | None] = [None] * (MAX_OBSTACLES + 1)
+        # per N: (view, packer, shape of the terms buffer, size in bytes), made on first use (_block); index N
+        self.blocks: list[tuple[np.ndarray, Callable, tuple[int, int], int] | None] = [None] * (MAX_OBSTACLES + 1)
         # per kernel return code: the FilterInfo fields but the time and the terms buffer (_template)
         self.templates: dict[int, dict[str, Any]] = {}
 
@@ -1065,7 +1063,6 @@ class _CompiledPath:
         ``(N, tcols)`` of the terms buffer and the block's size in bytes (made once per N)."""
         view = self.obuf[:N * self.cols].reshape(N, self.cols)
         pack = struct.Struct(f"{N * self.cols}d").pack_into
-        self.views[N], self.packers[N] = view, pack
         block = self.blocks[N] = (view, pack, (N, self.tcols), 8 * N * self.cols)
         return block
 
