@@ -338,3 +338,34 @@ def test_baselines_against_fast_head_on_obstacles():
     assert deeper("hocbf", um) <= deeper("c3bf", um)
     assert count("hocbf", "crashed") <= count("c3bf", "crashed")
     assert count("hocbf", "reached_goal") < count("c3bf", "reached_goal")
+
+
+@pytest.mark.parametrize("command", ["compare", "robustness"])
+def test_check_run_options_names_the_study_and_the_option(command):
+    """The one check of --samples/--jobs/--executor that compare and robustness share."""
+    import os
+
+    from c3bf.study.compare import check_run_options
+
+    assert check_run_options(command, 3, None, "local") == (os.cpu_count() or 1)
+    assert check_run_options(command, 3, np.int64(2), "ray") == 2
+    for samples, jobs, executor, option in ((0, 1, "local", "--samples"), (True, 1, "local", "--samples"),
+                                            (1, 0, "local", "--jobs"), (1, 1.0, "local", "--jobs"),
+                                            (1, 1, "dask", "--executor")):
+        with pytest.raises(C3BFInputError, match=f"^{command} {option}: expected"):
+            check_run_options(command, samples, jobs, executor)
+
+
+def test_read_rows_restores_each_cell_type(tmp_path):
+    """runs.csv back: names as text, empty cells NaN, integral numbers int (the clearance stays float)."""
+    from c3bf.study.compare import read_rows, write_rows
+
+    row = {k: 0.25 for k in RUN_COLUMNS} | {"barrier": "c3bf", "approach": "toward", "sample": 3, "collided": True,
+                                            "min_clearance_m": 2.0, "time_to_goal_s": math.nan, "steps": 40.0}
+    back = read_rows(write_rows([row], tmp_path / "runs.csv"))[0]
+    assert (back["barrier"], back["approach"]) == ("c3bf", "toward")
+    assert math.isnan(back["time_to_goal_s"])
+    assert (back["sample"], back["collided"], back["steps"]) == (3, 1, 40)
+    assert all(type(back[k]) is int for k in ("sample", "collided", "steps"))
+    assert type(back["min_clearance_m"]) is float and back["min_clearance_m"] == 2.0
+    assert back["path_length_m"] == 0.25

@@ -49,7 +49,7 @@ import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Collection, Iterable, Sequence
 
 import numpy as np
 
@@ -62,7 +62,8 @@ from c3bf.study.stats import RATE_METRICS, format_summary, summarize, wilson_int
 
 __all__ = ["run_compare", "run_chunk", "simulate_samples", "run_rows", "write_rows", "read_rows", "RUN_COLUMNS",
            "plot_compare", "filter_options", "effective_margin", "auto_chunk", "index_chunks",
-           "progress_callback", "csv_cell", "round9"]
+           "progress_callback", "csv_cell", "round9", "check_run_options", "read_csv_rows",
+           "finish_figure"]
 
 #: outcome columns of runs.csv (the sample's features follow)
 RUN_COLUMNS = (
@@ -324,17 +325,33 @@ def execute(
     return results
 
 
-def _check_common(model: str, samples: int, jobs: int | None, executor: str, barriers: Iterable[str]) -> tuple[int, tuple[str, ...]]:
-    if model not in MODEL_SPECS:
-        raise C3BFInputError(f"compare --model: expected one of {sorted(MODEL_SPECS)}, got {model!r}")
+def check_run_options(command: str, samples: int, jobs: int | None, executor: str) -> int:
+    """Validate a study's ``--samples``, ``--jobs`` and ``--executor``; return the number of workers.
+
+    ``jobs = None`` means every core (``os.cpu_count()``).  Errors name ``command`` and the option, e.g.
+    ``compare --jobs: expected an integer >= 1, got 0``.
+
+    Raises
+    ------
+    C3BFInputError
+        ``samples`` or ``jobs`` not an integer >= 1 (booleans refused), or ``executor`` not ``"local"`` or
+        ``"ray"``.
+    """
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
-        raise C3BFInputError(f"compare --samples: expected an integer >= 1, got {samples!r}")
+        raise C3BFInputError(f"{command} --samples: expected an integer >= 1, got {samples!r}")
     if jobs is None:
         jobs = os.cpu_count() or 1
     if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
-        raise C3BFInputError(f"compare --jobs: expected an integer >= 1, got {jobs!r}")
+        raise C3BFInputError(f"{command} --jobs: expected an integer >= 1, got {jobs!r}")
     if executor not in ("local", "ray"):
-        raise C3BFInputError(f"compare --executor: expected 'local' or 'ray', got {executor!r}")
+        raise C3BFInputError(f"{command} --executor: expected 'local' or 'ray', got {executor!r}")
+    return int(jobs)
+
+
+def _check_common(model: str, samples: int, jobs: int | None, executor: str, barriers: Iterable[str]) -> tuple[int, tuple[str, ...]]:
+    if model not in MODEL_SPECS:
+        raise C3BFInputError(f"compare --model: expected one of {sorted(MODEL_SPECS)}, got {model!r}")
+    jobs = check_run_options("compare", samples, jobs, executor)
     bars = tuple(barriers)
     known = set(available_barriers()) | {"none"}
     if not bars:
@@ -405,27 +422,40 @@ def write_rows(rows: Sequence[dict[str, Any]], path: Path | str) -> Path:
     return path
 
 
-def read_rows(path: Path | str) -> list[dict[str, Any]]:
-    """Read ``runs.csv`` back (numbers as float/int, empty cells as NaN)."""
+def read_csv_rows(path: Path | str, text: Collection[str], number: Callable[[str, str], Any]) -> list[dict[str, Any]]:
+    """Read a study's CSV back: the ``text`` columns as read, empty cells as NaN, any other cell
+    ``number(key, cell)``."""
     out = []
     with Path(path).open(newline="") as fh:
         for r in csv.DictReader(fh):
-            row: dict[str, Any] = {}
-            for k, v in r.items():
-                if k in ("barrier", "approach"):
-                    row[k] = v
-                elif v == "":
-                    row[k] = math.nan
-                else:
-                    f = float(v)
-                    row[k] = int(f) if f.is_integer() and k not in ("min_clearance_m",) else f
-            out.append(row)
+            out.append({k: v if k in text else math.nan if v == "" else number(k, v) for k, v in r.items()})
     return out
+
+
+def _run_number(key: str, cell: str) -> float | int:
+    """A number cell of ``runs.csv``: integral values as int, except the clearance (always float)."""
+    f = float(cell)
+    return int(f) if f.is_integer() and key not in ("min_clearance_m",) else f
+
+
+def read_rows(path: Path | str) -> list[dict[str, Any]]:
+    """Read ``runs.csv`` back (numbers as float/int, empty cells as NaN)."""
+    return read_csv_rows(path, ("barrier", "approach"), _run_number)
 
 
 # --------------------------------------------------------------------- plots
 def _bins(values: np.ndarray, edges: Sequence[float]) -> np.ndarray:
     return np.clip(np.digitize(values, edges[1:-1]), 0, len(edges) - 2)
+
+
+def finish_figure(fig: Any, legend_ax: Any, title: str, path: Path | str, legend_size: float = 8,
+                  title_size: float = 9) -> str:
+    """A study figure's end: the legend on ``legend_ax``, the suptitle (when ``title``), written to ``path``
+    (:func:`c3bf._io.write_figure`, 110 dpi); returns ``str(Path(path))``."""
+    legend_ax.legend(fontsize=legend_size)
+    if title:
+        fig.suptitle(title, fontsize=title_size)
+    return str(_io.write_figure(path, fig, dpi=110))
 
 
 def plot_compare(rows: Sequence[dict[str, Any]], barriers: Sequence[str], out_dir: Path | str, title: str = "") -> list[str]:
@@ -464,10 +494,7 @@ def plot_compare(rows: Sequence[dict[str, Any]], barriers: Sequence[str], out_di
                 ax.set_xlabel(xlabel)
                 ax.set_ylim(-0.02, 1.02)
         axs[0].set_ylabel("rate (95 % Wilson interval)")
-        axs[0].legend(fontsize=8)
-        if title:
-            fig.suptitle(title, fontsize=9)
-        paths.append(str(_io.write_figure(out / f"rates_vs_{feat}.png", fig, dpi=110)))
+        paths.append(finish_figure(fig, axs[0], title, out / f"rates_vs_{feat}.png"))
     fig, axs = plt.subplots(1, 2, figsize=(12, 4))
     zoom = np.linspace(-0.01, 0.01, 41)
     for b in barriers:
@@ -484,10 +511,7 @@ def plot_compare(rows: Sequence[dict[str, Any]], barriers: Sequence[str], out_di
     axs[1].set_ylabel("runs")
     for ax in axs:
         ax.axvline(0.0, color="k", lw=0.8)
-    axs[0].legend(fontsize=8)
-    if title:
-        fig.suptitle(title, fontsize=9)
-    paths.append(str(_io.write_figure(out / "clearance_hist.png", fig, dpi=110)))
+    paths.append(finish_figure(fig, axs[0], title, out / "clearance_hist.png"))
     return paths
 
 

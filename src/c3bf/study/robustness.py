@@ -33,9 +33,7 @@ jobs; rows are sorted afterwards, so the same seed gives the same
 
 from __future__ import annotations
 
-import csv
 import math
-import os
 import time
 import warnings
 from dataclasses import dataclass
@@ -49,7 +47,7 @@ from c3bf import _io
 from c3bf._checks import positive
 from c3bf.errors import C3BFInputError
 from c3bf.scenarios.loader import AgentSpec, FilterSpec, ReferenceSpec, Scenario
-from c3bf.study.compare import csv_cell, execute, index_chunks, round9
+from c3bf.study.compare import check_run_options, csv_cell, execute, index_chunks, read_csv_rows, round9
 from c3bf.study.generators import MODEL_SPECS, Sample, generate_sample
 from c3bf.study.stats import wilson_interval
 
@@ -238,13 +236,7 @@ def _check(model: str, plant: str, samples: int, jobs: int | None, executor: str
         if model not in supported:
             raise C3BFInputError(f"robustness --plant {plant}: expected a model with a {label} robot "
                                  f"{sorted(set(supported) & set(MODEL_SPECS))}, got {model!r}")
-    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
-        raise C3BFInputError(f"robustness --samples: expected an integer >= 1, got {samples!r}")
-    jobs = (os.cpu_count() or 1) if jobs is None else jobs
-    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
-        raise C3BFInputError(f"robustness --jobs: expected an integer >= 1, got {jobs!r}")
-    if executor not in ("local", "ray"):
-        raise C3BFInputError(f"robustness --executor: expected 'local' or 'ray', got {executor!r}")
+    jobs = check_run_options("robustness", samples, jobs, executor)
     bars = tuple(barriers)
     known = set(available_barriers())
     if not bars or len(set(bars)) != len(bars) or any(b not in known for b in bars):
@@ -355,10 +347,7 @@ def _pct(v: dict) -> str:
 def format_robustness(summary: dict[str, Any], title: str = "") -> str:
     """The summary as Markdown: one row per setting, crash and goal rate per barrier, McNemar p-values."""
     rates = summary["rates"]
-    bars: list[str] = []
-    for r in rates:
-        if r["barrier"] not in bars:
-            bars.append(r["barrier"])
+    bars = list(dict.fromkeys(r["barrier"] for r in rates))  # in order of first appearance
     tests = {(t["knob"], t["value"], t["gamma"], t["margin_m"], t["baseline"]): t for t in summary["mcnemar"]}
     new = all("new_crashes" in r for r in rates)
     head = ["knob", "value", "gamma", "margin m", "n"] + [f"{b} crash %" for b in bars] + [f"{b} goal %" for b in bars]
@@ -393,24 +382,19 @@ def write_rows(rows: Sequence[dict[str, Any]], path: Path | str) -> Path:
 
 def read_rows(path: Path | str) -> list[dict[str, Any]]:
     """Read ``runs.csv`` back (numbers as float, flags as bool, empty cells as NaN)."""
-    flags = {"collided", "reached_goal", "aborted", "start_safe_all"}
-    out = []
-    with Path(path).open(newline="") as fh:
-        for r in csv.DictReader(fh):
-            row: dict[str, Any] = {}
-            for k, v in r.items():
-                if k in ("knob", "barrier", "approach"):
-                    row[k] = v
-                elif v == "":
-                    row[k] = math.nan
-                elif k in flags or k.startswith("start_safe_"):
-                    row[k] = bool(int(float(v)))
-                elif k in ("sample", "contacts", "n_obstacles"):
-                    row[k] = int(float(v))
-                else:
-                    row[k] = float(v)
-            out.append(row)
-    return out
+    return read_csv_rows(path, ("knob", "barrier", "approach"), _robust_number)
+
+
+def _robust_number(key: str, cell: str) -> float | int | bool:
+    """A number cell of the robustness ``runs.csv``: flags as bool, counts as int, anything else as float."""
+    if key in _FLAG_COLUMNS or key.startswith("start_safe_"):
+        return bool(int(float(cell)))
+    if key in ("sample", "contacts", "n_obstacles"):
+        return int(float(cell))
+    return float(cell)
+
+
+_FLAG_COLUMNS = {"collided", "reached_goal", "aborted", "start_safe_all"}
 
 
 # ------------------------------------------------------------------- driver

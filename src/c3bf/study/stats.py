@@ -198,10 +198,7 @@ def format_summary(summary: Sequence[dict[str, Any]], title: str = "") -> str:
     lines: list[str] = []
     if title:
         lines += [title, ""]
-    splits: list[str] = []
-    for rec in summary:
-        if rec["split"] not in splits:
-            splits.append(rec["split"])
+    splits = list(dict.fromkeys(rec["split"] for rec in summary))  # in order of first appearance
     head = (
         ["barrier", "n", "collision %", "crash (>1 mm) %", "runs w/ infeasible step %", "goal reached %"]
         + ["infeasible steps %", "time to goal s", "path-length ratio mean", "path-length ratio median"]

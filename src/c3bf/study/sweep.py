@@ -27,7 +27,7 @@ import numpy as np
 from c3bf import _checks as checks
 from c3bf import _io
 from c3bf.errors import C3BFInputError
-from c3bf.study.compare import effective_margin, run_rows
+from c3bf.study.compare import effective_margin, finish_figure, run_rows
 from c3bf.study.stats import bootstrap_interval, wilson_interval
 
 __all__ = ["sweep", "SWEEP_COLUMNS", "plot_sweep"]
@@ -249,8 +249,5 @@ def plot_sweep(records: Sequence[dict[str, Any]], path: Path | str, title: str =
     axs[2].set_ylabel("mean time to goal [s] (reached runs)")
     axs[3].set_xlabel("mean time to goal [s] (reached runs)")
     axs[3].set_ylabel("collision rate (labels: gamma)")
-    axs[0].legend(fontsize=7)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    _io.write_figure(path, fig, dpi=110)
+    finish_figure(fig, axs[0], title, path, legend_size=7, title_size=10)
     return str(path)
