@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -62,6 +61,7 @@ from c3bf._checks import integer_at_least
 from c3bf.errors import C3BFInputError
 from c3bf.study import claims_tasks as T
 from c3bf.study.claims_tasks import Setting
+from c3bf.study.compare import progress_callback
 from c3bf.study.stats import wilson_interval
 
 __all__ = [
@@ -273,6 +273,20 @@ def _rec(claim: str, command: str, n: int, statistic: str, value: float, lo: flo
 
     return dict(zip(RECORD_KEYS, (claim, command, int(n), statistic, num(value), num(lo), num(hi), num(p), verdict_,
                                   note)))
+
+
+def _crash_rec(claim: str, command: str, runs: list[dict], statistic: str,
+               note: str | Callable[[int, int], str]) -> dict[str, Any]:
+    """The record of a "never crashes" claim on ``runs``: the crash rate ``k / n`` (Wilson 95 %) and
+    :func:`safety_verdict` of the crashes ``k`` and those with every QP feasible ``k_f``.
+
+    ``note`` is the record's note, or ``note(k, k_f)`` makes it.
+    """
+    kf = sum(1 for r in runs if r["crash"] and not r["any_infeasible"])
+    ka = sum(_col(runs, "crash"))
+    p_, lo, hi = wilson_interval(ka, len(runs))
+    return _rec(claim, command, len(runs), statistic, p_, lo, hi, None, safety_verdict(kf, ka, len(runs)),
+                note if isinstance(note, str) else note(ka, kf))
 
 
 def _pct(x: float) -> str:
@@ -562,14 +576,11 @@ def build_records(rows: dict[str, list[dict]], errors: dict[str, str], scale: Sc
             cyl["c3bf"], "reached_goal", +1, "paired goal-reached-rate difference c3bf-projection - c3bf (enclosing "
             "sphere)", seed, "")
         recs.append(rec)
-        kf = sum(1 for r in proj if r["crash"] and not r["any_infeasible"])
-        ka = sum(_col(proj, "crash"))
-        p_, lo, hi = wilson_interval(ka, len(proj))
-        recs.append(_rec("Quadrotor: c3bf-projection never crashes into a cylinder", cmd, len(proj),
-                         "crash rate (> 1 mm) of c3bf-projection on the random cylinders", p_, lo, hi, None,
-                         safety_verdict(kf, ka, len(proj)),
-                         f"{ka} crashes ({kf} with every QP feasible), {sum(_col(proj, 'overlap'))} overlaps > 1 um, "
-                         f"{sum(_col(proj, 'numerical'))} numerical grazes"))
+        recs.append(_crash_rec("Quadrotor: c3bf-projection never crashes into a cylinder", cmd, proj,
+                               "crash rate (> 1 mm) of c3bf-projection on the random cylinders",
+                               lambda ka, kf: f"{ka} crashes ({kf} with every QP feasible), "
+                               f"{sum(_col(proj, 'overlap'))} overlaps > 1 um, "
+                               f"{sum(_col(proj, 'numerical'))} numerical grazes"))
 
     # (2) Monte Carlo: conservativeness, safety, baselines -------------------
     for m in MC_MODELS:
@@ -610,26 +621,20 @@ def build_records(rows: dict[str, list[dict]], errors: dict[str, str], scale: Sc
         for b in MC_BARRIERS:
             rr = mc(m, b)
             safe = [r for r in rr if r["start_safe_own"]]
-            kf = sum(1 for r in safe if r["crash"] and not r["any_infeasible"])
-            ka = sum(1 for r in safe if r["crash"])
-            p_, lo, hi = wilson_interval(ka, len(safe))
             multi = [r for r in safe if r["n_obstacles"] >= 2]
-            recs.append(_rec(
-                f"{b} never crashes when it starts in its own safe set ({m}, 1-20 moving obstacles)", cmd, len(safe),
-                "crash rate (> 1 mm) of runs starting in the barrier's own safe set", p_, lo, hi, None,
-                safety_verdict(kf, ka, len(safe)),
+            recs.append(_crash_rec(
+                f"{b} never crashes when it starts in its own safe set ({m}, 1-20 moving obstacles)", cmd, safe,
+                "crash rate (> 1 mm) of runs starting in the barrier's own safe set",
+                lambda ka, kf:
                 f"{len(safe)}/{len(rr)} start in its safe set; crashes {ka} ({kf} with every QP feasible); overlaps "
                 f"> 1 um {sum(1 for r in safe if r['overlap'])}, numerical {sum(1 for r in safe if r['numerical'])}; "
                 f"{len(multi)} of these with >= 2 obstacles. Whole sample: crashes {sum(_col(rr, 'crash'))}, goals "
                 f"{sum(_col(rr, 'reached_goal'))}."))
         # multiple obstacles (paper): C3BF with >= 2 obstacles
         safe = [r for r in c if r["start_safe_own"] and r["n_obstacles"] >= 2]
-        kf = sum(1 for r in safe if r["crash"] and not r["any_infeasible"])
-        ka = sum(1 for r in safe if r["crash"])
-        p_, lo, hi = wilson_interval(ka, len(safe))
-        recs.append(_rec(f"Multiple obstacles: C3BF avoids several moving obstacles at once ({m})", cmd, len(safe),
-                         "crash rate of C3BF runs with >= 2 obstacles starting outside every cone", p_, lo, hi, None,
-                         safety_verdict(kf, ka, len(safe)), f"{ka} crashes, {kf} with every QP feasible"))
+        recs.append(_crash_rec(f"Multiple obstacles: C3BF avoids several moving obstacles at once ({m})", cmd, safe,
+                               "crash rate of C3BF runs with >= 2 obstacles starting outside every cone",
+                               lambda ka, kf: f"{ka} crashes, {kf} with every QP feasible"))
 
     # baseline gains: best vs default (the project's choice) -----------------
     for m in scale.gain_models:
@@ -658,15 +663,12 @@ def build_records(rows: dict[str, list[dict]], errors: dict[str, str], scale: Sc
         allr = [r for _n, rr in per for r in rr]
         if not allr:
             continue
-        kf = sum(1 for r in allr if r["crash"] and not r["any_infeasible"])
-        ka = sum(_col(allr, "crash"))
-        p_, lo, hi = wilson_interval(ka, len(allr))
         detail = "; ".join(f"N={n}: {sum(_col(rr, 'crash'))} crashed, {sum(_col(rr, 'overlap'))} overlaps > 1 um, "
                            f"{sum(_col(rr, 'reached_goal'))} at goal, "
                            f"min clearance {min(r['min_clearance_m'] for r in rr):.3g} m" for n, rr in per if rr)
-        recs.append(_rec(f"Multiple agents: {b} swaps {'/'.join(str(n) for n, _ in per)} point masses without a "
-                         "crash", cmd, len(allr), "fraction of agents that crash (> 1 mm) in the swaps", p_, lo, hi,
-                         None, safety_verdict(kf, ka, len(allr)), detail))
+        recs.append(_crash_rec(f"Multiple agents: {b} swaps {'/'.join(str(n) for n, _ in per)} point masses "
+                               "without a crash", cmd, allr, "fraction of agents that crash (> 1 mm) in the swaps",
+                               detail))
 
     # avoidability ------------------------------------------------------------
     for m in scale.oracle_models:
@@ -682,15 +684,12 @@ def build_records(rows: dict[str, list[dict]], errors: dict[str, str], scale: Sc
             rr = [r for r in mc(m, b) if orc.get(r["sample"]) == "avoidable"]
             out_ = [r for r in rr if r["start_in_cone"]]
             in_ = [r for r in rr if not r["start_in_cone"]]
-            kf = sum(1 for r in out_ if r["crash"] and not r["any_infeasible"])
-            ka = sum(_col(out_, "crash"))
-            p_, lo, hi = wilson_interval(ka, len(out_))
             counts = {v: list(orc.values()).count(v) for v in ("avoidable", "unavoidable", "unknown")}
-            recs.append(_rec(
-                f"{b} does not crash on avoidable encounters that start outside every cone ({m})", cmd, len(out_),
-                "crash rate on oracle-avoidable encounters starting outside every collision cone", p_, lo, hi, None,
-                safety_verdict(kf, ka, len(out_)),
-                f"oracle verdicts {counts}; inside the cone at start: {sum(_col(in_, 'crash'))}/{len(in_)} crash"))
+            note = f"oracle verdicts {counts}; inside the cone at start: {sum(_col(in_, 'crash'))}/{len(in_)} crash"
+            recs.append(_crash_rec(
+                f"{b} does not crash on avoidable encounters that start outside every cone ({m})", cmd, out_,
+                "crash rate on oracle-avoidable encounters starting outside every collision cone",
+                note))
     return recs
 
 
@@ -717,21 +716,6 @@ def format_claims(records: Sequence[dict[str, Any]], title: str = "") -> str:
         lines.append(f"| {r['claim']} | **{r['verdict']}** | {r['n']} | {r['statistic']} | {ci} | "
                      f"{_fmt(r['p_value'])} | {note} |")
     return "\n".join(lines) + "\n"
-
-
-def _progress(total: int, enabled: bool) -> Callable[[int], None]:
-    if not enabled:
-        return lambda n: None
-    from tqdm import tqdm
-
-    bar = tqdm(total=total, desc="claims", unit="task", file=sys.stderr)
-
-    def upd(n: int) -> None:
-        bar.update(n)
-        if bar.n >= total:
-            bar.close()
-
-    return upd
 
 
 def run_claims(
@@ -798,7 +782,7 @@ def run_claims(
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     tasks = _tasks(sc, seed)
-    results = _execute(tasks, executor, jobs, address, _progress(len(tasks), progress))
+    results = _execute(tasks, executor, jobs, address, progress_callback(len(tasks), progress, "claims", "task"))
     rows, errors, wall = _gather(tasks, results)
     t_sim = time.perf_counter() - t0
 
