@@ -174,6 +174,18 @@ def _sample_obstacle(spec: RowSpec, model: Any, x: np.ndarray, rng: np.random.Ge
 
 
 # ---------------------------------------------------------------------------- evaluation
+def _lie_record(model: Any, x: np.ndarray, obs: Obstacle, lie: Any) -> dict[str, Any]:
+    """What a counterexample or degenerate example shows of one evaluation: the state (by name), the obstacle,
+    ``h``, ``L_f h`` and ``L_g h``."""
+    return {
+        "state": dict(zip(model.state_names, x.tolist())),
+        "obstacle": repr(obs),
+        "h": lie.h,
+        "Lf_h": lie.Lf_h,
+        "Lg_h": lie.Lg_h.tolist(),
+    }
+
+
 def _judge(spec: RowSpec, fail_unbounded: float, absent: list[str]) -> tuple[str, str]:
     paper = spec.paper
     if paper.startswith("Not a valid"):
@@ -200,9 +212,9 @@ def _evaluate(spec: RowSpec, samples: int, rng: np.random.Generator, gamma: floa
     model = make_model(spec.model, **spec.params)
     barrier = make_barrier(spec.barrier, **spec.barrier_params)
     lo, hi = model.u_min, model.u_max
-    n_unb = n_box = 0
+    fails = [0, 0]  # samples failing the unbounded and the box check
     absent_count = np.zeros(model.m, dtype=int)
-    cex_unb = cex_box = None
+    first: list[dict | None] = [None, None]  # the first counterexample of each check
     drawn = 0
     kept = 0
     max_draws = 50 * samples
@@ -223,22 +235,12 @@ def _evaluate(spec: RowSpec, samples: int, rng: np.random.Generator, gamma: floa
         bounded_ok = best >= -tol
         record = None
         if not (unbounded_ok and bounded_ok):
-            record = {
-                "state": dict(zip(model.state_names, np.round(x, 6).tolist())),
-                "obstacle": repr(obs),
-                "h": lie.h,
-                "Lf_h": lie.Lf_h,
-                "Lg_h": lie.Lg_h.tolist(),
-                "sup_bounded": best,
-            }
-        if not unbounded_ok:
-            n_unb += 1
-            if cex_unb is None:
-                cex_unb = record
-        if not bounded_ok:
-            n_box += 1
-            if cex_box is None:
-                cex_box = record
+            record = {**_lie_record(model, np.round(x, 6), obs, lie), "sup_bounded": best}
+        for k, ok in enumerate((unbounded_ok, bounded_ok)):
+            if not ok:
+                fails[k] += 1
+                first[k] = record if first[k] is None else first[k]
+    (n_unb, n_box), (cex_unb, cex_box) = fails, first
     n = kept
     absent = [name for name, c in zip(model.input_names, absent_count) if n and c == n]
     fu = n_unb / n if n else math.nan
@@ -347,17 +349,7 @@ def degenerate_examples(gamma: float = 1.0) -> list[dict]:
     rows = []
     for name, bname, x, obs in out:
         lie = make_barrier(bname).lie(model, x, obs)
-        rows.append(
-            {
-                "row": name,
-                "state": dict(zip(model.state_names, x.tolist())),
-                "obstacle": repr(obs),
-                "h": lie.h,
-                "Lf_h": lie.Lf_h,
-                "Lg_h": lie.Lg_h.tolist(),
-                "Lf_h + gamma h": lie.Lf_h + gamma * lie.h,
-            }
-        )
+        rows.append({"row": name, **_lie_record(model, x, obs, lie), "Lf_h + gamma h": lie.Lf_h + gamma * lie.h})
     return rows
 
 
