@@ -379,3 +379,18 @@ def test_filter_weights_reach_the_qp():
     steer = ready_core(cfg, v=0.2, ref=(0.2, 0.0), obstacles=obstacle).step(0.05)
     assert brake.modified and steer.modified
     assert abs(steer.u[0]) < abs(brake.u[0]) and abs(steer.u[1]) > abs(brake.u[1])
+
+
+def test_param_descriptor_types_every_kind_of_config_value():
+    """The node declares each config value with its ROS type (bool before int; an empty list is a name list)."""
+    pytest.importorskip("rclpy", reason="the parameter descriptors need rcl_interfaces (pip install 'c3bf[ros]')")
+    from rcl_interfaces.msg import ParameterType as T
+
+    from c3bf.deploy.ros import _param_descriptor
+
+    cases = [(True, T.PARAMETER_BOOL, False), (3, T.PARAMETER_INTEGER, True), (2.5, T.PARAMETER_DOUBLE, True),
+             ("odom", T.PARAMETER_STRING, False), (["a", "b"], T.PARAMETER_STRING_ARRAY, False),
+             ([], T.PARAMETER_STRING_ARRAY, False), ([1.0, 2.0], T.PARAMETER_DOUBLE_ARRAY, False)]
+    for value, kind, dynamic in cases:
+        d = _param_descriptor(value)
+        assert (d.type, d.dynamic_typing) == (kind, dynamic), value

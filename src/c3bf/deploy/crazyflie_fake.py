@@ -100,6 +100,8 @@ PARAM_TOC: tuple[tuple[str, str, int, float], ...] = (
     ("flightmode", "stabModePitch", 0x08, 1),
     ("flightmode", "stabModeYaw", 0x08, 0),
 )
+#: the entries ``(group, name, cflib type id)`` each TOC port lists, by port
+_TOC_ENTRIES = {CRTPPort.LOGGING: list(LOG_TOC), CRTPPort.PARAM: [(g, n, t) for g, n, t, _ in PARAM_TOC]}
 _LOG_STRUCT = {1: "<B", 2: "<H", 3: "<L", 4: "<b", 5: "<h", 6: "<i", 7: "<f", 8: "<e"}
 _PARAM_STRUCT = {0x08: "<B", 0x09: "<H", 0x0A: "<L", 0x00: "<b", 0x01: "<h", 0x02: "<i", 0x06: "<f"}
 
@@ -575,6 +577,10 @@ class FakeCrazyflie:
                 return
             self.counts["packets_in"] += 1
             port, chan, data = pk.port, pk.channel, bytes(pk.data)
+            if chan == 0 and port in (CRTPPort.LOGGING, CRTPPort.PARAM):  # the TOC protocol of both ports
+                if data:
+                    self._toc(port, data, _TOC_ENTRIES[port])
+                return
             handler = {
                 CRTPPort.LINKCTRL: self._on_linkctrl, CRTPPort.PLATFORM: self._on_platform,
                 CRTPPort.LOGGING: self._on_log, CRTPPort.PARAM: self._on_param, CRTPPort.MEM: self._on_mem,
@@ -599,6 +605,7 @@ class FakeCrazyflie:
             self._send(_reply(CRTPPort.PLATFORM, 1, b"\x01c3bf-fake"))
 
     def _toc(self, port: int, data: bytes, entries: list[tuple[str, str, int]]) -> None:
+        """Answer a TOC request on channel 0 of the log or the param port (the same protocol on both)."""
         cmd = data[0]
         if cmd in (1, 3):  # TOC info (v1, v2)
             crc = 0xC3BF0000 | len(entries) | (port << 8)
@@ -613,12 +620,7 @@ class FakeCrazyflie:
             self._send(_reply(port, 0, head + bytes((typ,)) + group.encode() + b"\0" + name.encode() + b"\0"))
 
     def _on_log(self, chan: int, data: bytes) -> None:
-        if not data:
-            return
-        if chan == 0:
-            self._toc(CRTPPort.LOGGING, data, list(LOG_TOC))
-            return
-        if chan != 1:
+        if not data or chan != 1:  # channel 0, the TOC, is answered by _toc
             return
         cmd = data[0]
         ident = data[1] if len(data) > 1 else 0
@@ -661,10 +663,7 @@ class FakeCrazyflie:
         self._send(_reply(CRTPPort.LOGGING, 1, bytes((cmd, ident, status))))
 
     def _on_param(self, chan: int, data: bytes) -> None:
-        if not data:
-            return
-        if chan == 0:
-            self._toc(CRTPPort.PARAM, data, [(g, n, t) for g, n, t, _ in PARAM_TOC])
+        if not data:  # channel 0, the TOC, is answered by _toc
             return
         index = struct.unpack("<H", data[0:2])[0] if len(data) >= 2 else data[0]
         if index >= len(PARAM_TOC):

@@ -80,21 +80,16 @@ def odometry_numbers(msg: Any) -> tuple[float, float, float, float, float, float
     return p.x, p.y, yaw_from_quaternion(q.x, q.y, q.z, q.w), t.linear.x, t.linear.y, t.angular.z
 
 
+#: the ROS parameter type (``ParameterType.PARAMETER_<kind>``) of a scalar's Python type; bool before int
+_SCALAR_KINDS = ((bool, "BOOL"), (int, "INTEGER"), (float, "DOUBLE"), (str, "STRING"))
+
+
 def _param_descriptor(value: Any) -> "ParameterDescriptor":
-    if isinstance(value, bool):
-        kind = ParameterType.PARAMETER_BOOL
-    elif isinstance(value, int):
-        kind = ParameterType.PARAMETER_INTEGER
-    elif isinstance(value, float):
-        kind = ParameterType.PARAMETER_DOUBLE
-    elif isinstance(value, str):
-        kind = ParameterType.PARAMETER_STRING
-    elif isinstance(value, list) and all(isinstance(v, str) for v in value):
-        kind = ParameterType.PARAMETER_STRING_ARRAY  # also the empty list (agents.topics)
-    else:
-        kind = ParameterType.PARAMETER_DOUBLE_ARRAY
-    numeric = isinstance(value, (int, float)) and not isinstance(value, bool)
-    return ParameterDescriptor(type=kind, dynamic_typing=numeric)  # 2 or 2.0 for a double
+    kind = next((k for t, k in _SCALAR_KINDS if isinstance(value, t)), None)
+    if kind is None:  # a list: of names (also the empty list, agents.topics), else of numbers
+        kind = "STRING_ARRAY" if isinstance(value, list) and all(isinstance(v, str) for v in value) else "DOUBLE_ARRAY"
+    numeric = isinstance(value, (int, float)) and not isinstance(value, bool)  # 2 or 2.0 for a double
+    return ParameterDescriptor(type=getattr(ParameterType, "PARAMETER_" + kind), dynamic_typing=numeric)
 
 
 class C3BFNode(Node):  # type: ignore[misc]
