@@ -15,6 +15,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from c3bf._io import write_figure
+from c3bf.viz._common import mpl
 
 __all__ = ["plot_claims"]
 
@@ -22,11 +23,7 @@ _COLOURS = {"reproduced": "tab:green", "partly": "tab:orange", "refuted": "tab:r
 
 
 def _forest(records: Sequence[dict[str, Any]], path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
+    plt = mpl()
     recs = [r for r in records if isinstance(r["value"], (int, float)) and math.isfinite(r["value"])
             and r["ci_low"] is not None and math.isfinite(r["ci_low"])]
     fig, ax = plt.subplots(figsize=(11, 0.26 * len(recs) + 1.2))
@@ -48,11 +45,7 @@ def _forest(records: Sequence[dict[str, Any]], path: Path) -> Path:
 
 
 def _grid(rows: dict[str, list[dict]], model: str, key: str, path: Path) -> Path | None:
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
+    plt = mpl()
     sel = {k.split("|")[2]: v for k, v in rows.items() if k.startswith(f"grid|{model}|") and k.endswith(key) and v}
     if not sel:
         return None
