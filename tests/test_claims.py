@@ -269,3 +269,31 @@ def test_pair_records_on_known_outcomes():
     r = by["hocbf crashes less often than c3bf-horizon"]  # 12 vs 20 crashes: discordant 6 (i < 12, odd) vs 14
     assert r["value"] == pytest.approx((12 - 20) / n)
     assert r["p_value"] == pytest.approx(binomtest(6, 20, 0.5).pvalue)
+
+
+def test_never_crashes_records_on_known_outcomes():
+    """Synthetic Monte Carlo rows: each "never crashes" record has the crash rate, Wilson interval and the
+    verdict of its crashes with and without an infeasible step."""
+    from c3bf.study.stats import wilson_interval
+
+    def run(i, crash, infeasible, safe, n_obstacles=1):
+        return {"sample": i, "crash": crash, "any_infeasible": infeasible, "start_safe_own": safe,
+                "n_obstacles": n_obstacles, "overlap": crash, "numerical": False, "reached_goal": not crash,
+                "start_in_cone": False, "min_clearance_m": -0.01 if crash else 0.1}
+
+    c3bf = [run(0, True, True, True), run(1, False, False, True), run(2, True, False, True, 3),
+            run(3, True, False, False), run(4, False, False, True, 2)]
+    hocbf = [run(0, True, True, True)] + [run(i, False, False, True) for i in range(1, 5)]
+    rows = {f"mc|point2d|{b}|{CL.PRIMARY.key}": (c3bf if b == "c3bf" else hocbf) for b in CL.MC_BARRIERS}
+    recs = CL.build_records(rows, {}, CL.replace(MICRO, oracle_models=()), 0, "test")
+    by = {r["claim"]: r for r in recs}
+    own = by["c3bf never crashes when it starts in its own safe set (point2d, 1-20 moving obstacles)"]
+    _, lo, hi = wilson_interval(2, 4)
+    assert (own["n"], own["value"], own["ci_low"], own["ci_high"]) == (4, 0.5, lo, hi)
+    assert own["verdict"] == "refuted"  # one crash with every QP feasible
+    assert own["note"].startswith("4/5 start in its safe set; crashes 2 (1 with every QP feasible)")
+    part = by["hocbf never crashes when it starts in its own safe set (point2d, 1-20 moving obstacles)"]
+    assert (part["n"], part["value"], part["verdict"]) == (5, 0.2, "partly")  # its only crash had an infeasible step
+    multi = by["Multiple obstacles: C3BF avoids several moving obstacles at once (point2d)"]
+    assert (multi["n"], multi["value"], multi["verdict"]) == (2, 0.5, "refuted")
+    assert multi["note"] == "1 crashes, 1 with every QP feasible"
