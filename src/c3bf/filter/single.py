@@ -35,6 +35,7 @@ import struct
 import time
 import warnings
 from functools import cached_property, partial
+from operator import attrgetter
 from typing import Any, Callable, NamedTuple, Sequence
 
 import numpy as np
@@ -59,16 +60,37 @@ _clock = time.perf_counter
 _new_terms = tuple.__new__  # ObstacleTerms from a plain tuple, without NamedTuple.__new__'s call overhead
 
 
+def _too_many(count: int) -> None:
+    """Refuse a call with more than :data:`~c3bf._checks.MAX_OBSTACLES` obstacles (every entry's message)."""
+    count_at_most(count, MAX_OBSTACLES, "SafetyFilter obstacles per call",
+                  hint="split the scene or keep the nearest ones")
+
+
+def _obstacle_args(obstacles: Any) -> Any:
+    """The ``obstacles`` argument of a call as the evaluation paths take it: one :class:`Obstacle`, or a
+    tuple or list of at most :data:`~c3bf._checks.MAX_OBSTACLES` (another iterable becomes a tuple, so the
+    reference path sees the same obstacles; None, a number or a string raises)."""
+    if type(obstacles) is not tuple and type(obstacles) is not list:
+        if isinstance(obstacles, Obstacle):
+            return obstacles
+        obstacles = obstacle_tuple(obstacles, "SafetyFilter obstacles")
+    if len(obstacles) > MAX_OBSTACLES:
+        _too_many(len(obstacles))
+    return obstacles
+
+
+def _read(path: str, doc: str = "") -> property:
+    """A read-only attribute of the filter that reads its config (``path``: dotted, below ``_config``)."""
+    return property(attrgetter("_config." + path), doc=doc)
+
+
 def _option(name: str, arg: str | None = None, doc: str = "") -> property:
     """A filter option read from the config; setting it rebuilds (and re-validates) the config."""
-
-    def get(self: "SafetyFilter") -> Any:
-        return getattr(self._config, name)
 
     def set_(self: "SafetyFilter", value: Any) -> None:
         self._replace(**{arg or name: value})
 
-    return property(get, set_, doc=doc)
+    return property(attrgetter("_config." + name), set_, doc=doc)
 
 
 class SafetyFilter:
@@ -177,28 +199,12 @@ class SafetyFilter:
     sample_period = _option("sample_period", doc="Control period of the sampled-data margin, s, or None.")
     tie_break = _option("tie_break", doc="The tie-breaker (:class:`~c3bf.filter.tie_break.TieBreak`), or None.")
 
-    @property
-    def m(self) -> int:
-        """Input dimension."""
-        return self._config.model.m
-
-    @property
-    def relative_degree(self) -> int:
-        """Relative degree of the barrier for the model."""
-        return self._config.relative_degree
-
+    m = _read("model.m", "Input dimension.")
+    relative_degree = _read("relative_degree", "Relative degree of the barrier for the model.")
     # the QP-ready values under their former names (tests and callers of the old attributes read them)
-    @property
-    def _w_diag(self) -> np.ndarray | None:
-        return self._config.w_diag
-
-    @property
-    def _lo(self) -> np.ndarray | None:
-        return self._config.lo
-
-    @property
-    def _hi(self) -> np.ndarray | None:
-        return self._config.hi
+    _w_diag = _read("w_diag", "The diagonal of ``W`` when it is diagonal, else None.")
+    _lo = _read("lo", "Lower bounds as the QP solvers take them (``-INF`` for none), or None.")
+    _hi = _read("hi", "Upper bounds as the QP solvers take them (``INF`` for none), or None.")
 
     # ------------------------------------------------------------------
     def constraints(self, x: np.ndarray, obstacles: Sequence[Obstacle]) -> tuple[np.ndarray, np.ndarray, LieBatch]:
@@ -244,12 +250,7 @@ class SafetyFilter:
                 return out
             if type(obstacles) is tuple or type(obstacles) is list or type(obstacles) is Obstacle:
                 compiled = None  # deferred as it was: not twice
-        if type(obstacles) is not tuple and type(obstacles) is not list and not isinstance(obstacles, Obstacle):
-            # an iterator: the reference path must see the same obstacles (None or a number: an error)
-            obstacles = obstacle_tuple(obstacles, "SafetyFilter obstacles")
-        if type(obstacles) is not Obstacle and len(obstacles) > MAX_OBSTACLES:
-            count_at_most(len(obstacles), MAX_OBSTACLES, "SafetyFilter obstacles per call",
-                          hint="split the scene or keep the nearest ones")
+        obstacles = _obstacle_args(obstacles)
         out = self._call(x, u_ref, obstacles, t0, compiled)
         tie = self._config.tie_break
         if tie is None or not out[1].modified:
@@ -288,11 +289,7 @@ class SafetyFilter:
         """:meth:`__call__` with the constraints from the vectorised NumPy barrier code
         (:meth:`~c3bf.barriers.base.Barrier.lie_batch`); the reference the fast path is tested against."""
         t0 = time.perf_counter()
-        if type(obstacles) is not tuple and type(obstacles) is not list and not isinstance(obstacles, Obstacle):
-            obstacles = obstacle_tuple(obstacles, "SafetyFilter obstacles")
-        if not isinstance(obstacles, Obstacle) and len(obstacles) > MAX_OBSTACLES:
-            count_at_most(len(obstacles), MAX_OBSTACLES, "SafetyFilter obstacles per call",
-                          hint="split the scene or keep the nearest ones")
+        obstacles = _obstacle_args(obstacles)
         model = self._config.model
         x = model.check_state(x)
         u_ref = model.check_input(u_ref, "reference input u_ref")
@@ -377,8 +374,7 @@ class SafetyFilter:
         C = _array2(centers, d, "centers")
         N = C.shape[0]
         if N > MAX_OBSTACLES:
-            count_at_most(N, MAX_OBSTACLES, "SafetyFilter obstacles per call",
-                          hint="split the scene or keep the nearest ones")
+            _too_many(N)
         V = np.zeros((N, d)) if velocities is None else _array2(velocities, d, "velocities", N)
         Ax = None if axes is None else _array2(axes, d, "axes", N)
         if radii is None:
