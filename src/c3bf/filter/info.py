@@ -89,6 +89,24 @@ class ObstacleTerms(NamedTuple):
     r: float
 
 
+def _stacked(terms: Sequence[ObstacleTerms], name: str, width: int | None = None,
+             dtype: type = float) -> np.ndarray:
+    """Field ``name`` of every obstacle's terms as one array: shape (N,), or (N, ``width``) for a vector field."""
+    shape = (len(terms),) if width is None else (len(terms), width)
+    return np.array([getattr(t, name) for t in terms], dtype=dtype).reshape(shape)
+
+
+def _terms_array(name: str, doc: str, width: str | None = None) -> cached_property:
+    """A :class:`FilterInfo` array read from its terms when first read, then cached (``width``: the
+    attribute, ``"m"`` or ``"d"``, giving a vector field's length)."""
+
+    def get(self: "FilterInfo") -> np.ndarray:
+        return _stacked(self.terms, name, None if width is None else getattr(self, width))
+
+    get.__doc__ = doc
+    return cached_property(get)
+
+
 @dataclass(frozen=True)
 class FilterInfo:
     """Diagnostics of one filter call.
@@ -167,22 +185,10 @@ class FilterInfo:
         terms = self.terms
         return min([t.h for t in terms]) if terms else math.inf
 
-    @cached_property
-    def h(self) -> np.ndarray:
-        return np.array([t.h for t in self.terms], dtype=float).reshape(len(self.terms))
-
-    @cached_property
-    def Lf_h(self) -> np.ndarray:
-        return np.array([t.Lf_h for t in self.terms], dtype=float).reshape(len(self.terms))
-
-    @cached_property
-    def Lg_h(self) -> np.ndarray:
-        return np.array([t.Lg_h for t in self.terms], dtype=float).reshape(len(self.terms), self.m)
-
-    @cached_property
-    def b(self) -> np.ndarray:
-        """``-(L_f h + gamma h)`` per obstacle (the constraints are ``L_g h u >= b``)."""
-        return np.array([t.b for t in self.terms], dtype=float).reshape(len(self.terms))
+    h = _terms_array("h", "Barrier value per obstacle, shape (N,).")
+    Lf_h = _terms_array("Lf_h", "``L_f h`` per obstacle, shape (N,).")
+    Lg_h = _terms_array("Lg_h", "``L_g h`` per obstacle, shape (N, m).", width="m")
+    b = _terms_array("b", "``-(L_f h + gamma h)`` per obstacle (the constraints are ``L_g h u >= b``), shape (N,).")
 
     @cached_property
     def residual(self) -> np.ndarray:
@@ -202,22 +208,13 @@ class FilterInfo:
 
     @cached_property
     def lie(self) -> LieBatch:
-        terms = self.terms
-        k, d = len(terms), self.d
-
-        def vectors(values: list) -> np.ndarray:
-            return np.array(values, dtype=float).reshape(k, d)
-
         return LieBatch(
             self.h,
             self.Lf_h,
             self.Lg_h,
-            np.array([t.flags for t in terms], dtype=np.int64).reshape(k),
-            vectors([t.dh_dp for t in terms]),
-            vectors([t.dh_dv for t in terms]),
-            vectors([t.p for t in terms]),
-            vectors([t.v for t in terms]),
-            np.array([t.r for t in terms], dtype=float).reshape(k),
+            _stacked(self.terms, "flags", dtype=np.int64),
+            *(_stacked(self.terms, name, self.d) for name in ("dh_dp", "dh_dv", "p", "v")),
+            _stacked(self.terms, "r"),
         )
 
 
