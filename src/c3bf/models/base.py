@@ -186,6 +186,9 @@ class Model:
     Params: ClassVar[type] = object
     #: True when the input enters dp_v/dt (B_p != 0): the paper's bicycle.
     input_in_velocity: ClassVar[bool] = False
+    #: index of the state whose magnitude is the speed the speed limits bound (the unicycle's and the
+    #: bicycles' ``v``); None: that speed is ``|v_v|`` (:meth:`speed`)
+    speed_state: ClassVar[int | None] = None
 
     def __init__(self, params: Any = None, **overrides: Any) -> None:
         if params is None:
@@ -236,6 +239,14 @@ class Model:
     def point(self, x: np.ndarray) -> PointKinematics:
         """Reference-point kinematics at ``x`` (..., n) (see module docstring)."""
         raise NotImplementedError
+
+    def _integrator_input(self, x: np.ndarray) -> np.ndarray:
+        """``g = [0; I_m]`` for ``x`` (..., n), shape (..., n, m): input ``i`` is the rate of state
+        ``n - m + i`` (the models whose last ``m`` states integrate the inputs)."""
+        _, shape, _ = unpack_state(x, self.n, f"{self.name} state x")
+        G = np.zeros(shape + (self.n, self.m))
+        G[..., self.n - self.m:, :] = np.eye(self.m)
+        return G
 
     def _point_lists(self, x: list) -> tuple:
         """:meth:`point` as plain Python floats, for the filter's fast path.
@@ -302,9 +313,12 @@ class Model:
         return LimitRows(np.zeros(shape + (0, self.m)), np.zeros(shape + (0,)), ())
 
     def speed(self, x: np.ndarray) -> FloatOrArray:
-        """The speed the speed limit bounds, m/s, for ``x`` (..., n): ``|v_v|`` by default."""
-        v = self.point(x).velocity
-        return norm_last(v)
+        """The speed the speed limit bounds, m/s, for ``x`` (..., n): ``|x_i|`` for ``i =``
+        :attr:`speed_state` when the model names one, else ``|v_v|``."""
+        if self.speed_state is not None:
+            _, _, cols = unpack_state(x, self.n, f"{self.name} state x")
+            return abs(cols[self.speed_state])
+        return norm_last(self.point(x).velocity)
 
     def speed_limit(self, values: dict[str, float] | None = None) -> float:
         """The largest speed the limits allow (``max(v_max, v_rev, -v_min)``), m/s; ``inf`` without limits."""

@@ -92,6 +92,7 @@ class _BicycleBase(Model):
     state_names = ("x", "y", "theta", "v")
     input_names = ("a", "beta")
     Params = BicycleParams
+    speed_state = 3  # the speed limits bound |v|
 
     def _validate_params(self) -> None:
         super()._validate_params()
@@ -135,11 +136,6 @@ class _BicycleBase(Model):
         a_m, b_m = self._box_abs(u_min, u_max)
         v = max(q["v_max"], -q.get("v_min", -q["v_max"]))
         return v * b_m, math.hypot(a_m, v * v * b_m / self.params.l_r)
-
-    def speed(self, x: np.ndarray):
-        """``|v|``, the speed the speed limits bound, m/s."""
-        _, _, (_, _, _, v) = unpack_state(x, 4, f"{self.name} state x")
-        return abs(v)
 
     def steering_to_slip(self, delta):
         """Steering angle ``delta`` -> slip angle ``beta`` for this car (rad)."""

@@ -91,6 +91,7 @@ class BicycleSteer(Model):
     state_names = ("x", "y", "theta", "v", "delta")
     input_names = ("a", "delta_rate")
     Params = BicycleSteerParams
+    speed_state = 3  # the speed limits bound |v|
 
     def _validate_params(self) -> None:
         super()._validate_params()
@@ -139,11 +140,6 @@ class BicycleSteer(Model):
         beta_m, dbeta_m = self.slip(float(min(q.get("delta_max", self.params.delta_max), math.pi / 2 - 1e-9)))
         return 0.0, math.hypot(a_m, v * (v * math.sin(beta_m) / self.params.l_r + dbeta_m * w_m))
 
-    def speed(self, x: np.ndarray):
-        """``|v|``, the speed the speed limits bound, m/s."""
-        _, _, (_, _, _, v, _) = unpack_state(x, 5, f"{self.name} state x")
-        return abs(v)
-
     def slip(self, delta: FloatOrArray) -> tuple[FloatOrArray, FloatOrArray]:
         """Slip angle ``beta(delta)`` (eq. 3, via atan2) and its derivative ``beta'(delta)``; rad, 1.
 
@@ -165,11 +161,7 @@ class BicycleSteer(Model):
 
     def g(self, x: np.ndarray) -> np.ndarray:
         """``g = [0, 0, 0, e_1, e_2]^T`` (constant) for ``x`` (..., 5); shape (..., 5, 2)."""
-        _, shape, _ = unpack_state(x, 5, f"{self.name} state x")
-        G = np.zeros(shape + (5, 2))
-        G[..., 3, 0] = 1.0
-        G[..., 4, 1] = 1.0
-        return G
+        return self._integrator_input(x)
 
     def point(self, x: np.ndarray) -> PointKinematics:
         """CoM kinematics with the true CoM velocity (module docstring), over batch axes; ``B_p = 0``."""

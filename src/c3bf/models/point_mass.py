@@ -85,11 +85,7 @@ class _PointMass(Model):
 
     def g(self, x: np.ndarray) -> np.ndarray:
         """``g = [0, I]^T`` (constant) for ``x`` (..., 2d); shape (..., 2d, d)."""
-        d = self.dim
-        _, shape, _ = unpack_state(x, 2 * d, f"{self.name} state x")
-        G = np.zeros(shape + (2 * d, d))
-        G[..., d:, :] = np.eye(d)
-        return G
+        return self._integrator_input(x)
 
     def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """``x_dot = [v, u]`` (exactly ``f + g u``) for ``x`` (..., 2d), ``u`` (..., d); shape (..., 2d)."""

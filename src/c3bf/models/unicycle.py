@@ -76,6 +76,7 @@ class Unicycle(Model):
     state_names = ("x", "y", "theta", "v", "omega")
     input_names = ("a", "alpha")
     Params = UnicycleParams
+    speed_state = 3  # the speed limits bound the wheel-axle speed |v|
 
     def _validate_params(self) -> None:
         super()._validate_params()
@@ -122,11 +123,6 @@ class Unicycle(Model):
         l, v, w = self.params.l, max(q["v_max"], q.get("v_rev", q["v_max"])), q["omega_max"]
         return 0.0, math.hypot(a_m + l * w * w, v * w + l * al_m)
 
-    def speed(self, x: np.ndarray):
-        """``|v|``, the wheel-axle speed the speed limits bound, m/s."""
-        _, _, (_, _, _, v, _) = unpack_state(x, 5, "unicycle state x")
-        return abs(v)
-
     def f(self, x: np.ndarray) -> np.ndarray:
         """``f(x) = [v cos th, v sin th, omega, 0, 0]`` for ``x`` (..., 5); shape (..., 5)."""
         _, shape, (_, _, th, v, w) = unpack_state(x, 5, "unicycle state x")
@@ -134,11 +130,7 @@ class Unicycle(Model):
 
     def g(self, x: np.ndarray) -> np.ndarray:
         """``g = [0, 0, 0, e_1, e_2]^T`` (constant) for ``x`` (..., 5); shape (..., 5, 2)."""
-        _, shape, _ = unpack_state(x, 5, "unicycle state x")
-        G = np.zeros(shape + (5, 2))
-        G[..., 3, 0] = 1.0
-        G[..., 4, 1] = 1.0
-        return G
+        return self._integrator_input(x)
 
     def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Eq. (1) written out, ``x_dot = [v cos th, v sin th, omega, a, alpha]`` (exactly ``f + g u``).
