@@ -11,7 +11,7 @@ the same value to the last bit where :mod:`math` and numpy agree (``sin``,
 from __future__ import annotations
 
 import math
-from typing import Any, Union, overload
+from typing import Any, Callable, Union, overload
 
 import numpy as np
 
@@ -93,24 +93,28 @@ def matvec(A: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.matmul(A, v[..., None])[..., 0]
 
 
-def cos(a: FloatOrArray) -> FloatOrArray:
-    """``cos a``: :func:`math.cos` for a float, :func:`numpy.cos` for an array."""
-    return math.cos(a) if isinstance(a, float) else np.cos(a)
+def _named(f: Callable[..., Any], name: str, doc: str) -> Callable[..., Any]:
+    """``f`` under the public ``name`` and docstring ``doc`` (the functions the factories below build)."""
+    f.__name__ = f.__qualname__ = name
+    f.__doc__ = doc
+    return f
 
 
-def sin(a: FloatOrArray) -> FloatOrArray:
-    """``sin a``: :func:`math.sin` for a float, :func:`numpy.sin` for an array."""
-    return math.sin(a) if isinstance(a, float) else np.sin(a)
+def _float_or_array(name: str, scalar: Callable[[float], float], array: Callable[..., np.ndarray]
+                    ) -> Callable[[FloatOrArray], FloatOrArray]:
+    """The function ``name`` of one argument: ``scalar`` (:mod:`math`) for a float, ``array`` (numpy) otherwise."""
+
+    def f(a: FloatOrArray) -> FloatOrArray:
+        return scalar(a) if isinstance(a, float) else array(a)
+
+    return _named(f, name, f"``{name} a``: :func:`math.{scalar.__name__}` for a float, "
+                           f":func:`numpy.{array.__name__}` for an array.")
 
 
-def tan(a: FloatOrArray) -> FloatOrArray:
-    """``tan a``: :func:`math.tan` for a float, :func:`numpy.tan` for an array."""
-    return math.tan(a) if isinstance(a, float) else np.tan(a)
-
-
-def asin(a: FloatOrArray) -> FloatOrArray:
-    """``asin a``: :func:`math.asin` for a float, :func:`numpy.arcsin` for an array."""
-    return math.asin(a) if isinstance(a, float) else np.arcsin(a)
+cos = _float_or_array("cos", math.cos, np.cos)
+sin = _float_or_array("sin", math.sin, np.sin)
+tan = _float_or_array("tan", math.tan, np.tan)
+asin = _float_or_array("asin", math.asin, np.arcsin)
 
 
 def atan2(y: FloatOrArray, x: FloatOrArray) -> FloatOrArray:
@@ -127,18 +131,21 @@ def select(cond: Any, a: Any, b: Any) -> Any:
     return a if cond else b
 
 
-def minimum(a: FloatOrArray, b: FloatOrArray) -> FloatOrArray:
-    """Elementwise ``min(a, b)``: Python :func:`min` for two scalars, :func:`numpy.minimum` otherwise."""
-    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        return np.minimum(a, b)
-    return min(a, b)
+def _scalar_or_elementwise(name: str, scalar: Callable[[Any, Any], Any], array: Callable[..., np.ndarray]
+                           ) -> Callable[[FloatOrArray, FloatOrArray], FloatOrArray]:
+    """The function ``name`` of two arguments: Python's ``scalar`` for two scalars, numpy's ``array`` otherwise."""
+
+    def f(a: FloatOrArray, b: FloatOrArray) -> FloatOrArray:
+        if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+            return array(a, b)
+        return scalar(a, b)
+
+    return _named(f, name, f"Elementwise ``{scalar.__name__}(a, b)``: Python :func:`{scalar.__name__}` for two "
+                           f"scalars, :func:`numpy.{array.__name__}` otherwise.")
 
 
-def maximum(a: FloatOrArray, b: FloatOrArray) -> FloatOrArray:
-    """Elementwise ``max(a, b)``: Python :func:`max` for two scalars, :func:`numpy.maximum` otherwise."""
-    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        return np.maximum(a, b)
-    return max(a, b)
+minimum = _scalar_or_elementwise("minimum", min, np.minimum)
+maximum = _scalar_or_elementwise("maximum", max, np.maximum)
 
 
 def columns(a: np.ndarray) -> list:
