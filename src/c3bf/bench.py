@@ -82,6 +82,11 @@ PROJECTION_CASE = "quadrotor/10cyl [c3bf-projection]"
 SPARSE = {"length": 8.0, "half_width": 3.0}
 
 
+def _unit(v: np.ndarray) -> np.ndarray:
+    """``v / |v|``: the direction of a random draw (obstacle bearings, cylinder axes)."""
+    return v / np.linalg.norm(v)
+
+
 def _problems(model_name: str, n_obs: int, count: int, seed: int) -> list[tuple[np.ndarray, np.ndarray, list[Obstacle]]]:
     """Seeded filter problems: state near rest, reference toward +x, obstacles 0.8-4 m around, some approaching."""
     model = make_model(model_name)
@@ -100,8 +105,7 @@ def _problems(model_name: str, n_obs: int, count: int, seed: int) -> list[tuple[
         pos = model.position(x)
         obs = []
         for _j in range(n_obs):
-            direction = rng.normal(size=d)
-            direction /= np.linalg.norm(direction)
+            direction = _unit(rng.normal(size=d))
             c = pos + direction * rng.uniform(0.8, 4.0)
             v = -direction * rng.uniform(0.0, 0.2) if rng.random() < 0.5 else rng.normal(size=d) * 0.05
             obs.append(Obstacle(c, velocity=v, radius=float(rng.uniform(0.1, 0.3))))
@@ -130,11 +134,10 @@ def _cylinder_problems(n_obs: int, count: int, seed: int) -> list[tuple[np.ndarr
         pos = model.position(x)
         obs = []
         for _j in range(n_obs):
-            axis = rng.normal(size=3)
-            axis /= np.linalg.norm(axis)
+            axis = _unit(rng.normal(size=3))
             radial = rng.normal(size=3)
             radial -= (radial @ axis) * axis
-            radial /= np.linalg.norm(radial)
+            radial = _unit(radial)
             c = pos + radial * rng.uniform(0.8, 4.0) + axis * rng.uniform(-1.0, 1.0)
             v = -radial * rng.uniform(0.0, 0.2) if rng.random() < 0.5 else np.zeros(3)
             obs.append(Obstacle(c, velocity=v, radius=float(rng.uniform(0.05, 0.2)), axis=axis,
