@@ -244,26 +244,23 @@ SWEEP_OUTPUTS = ("sweep.csv", "sweep.png", "sweep_meta.txt")
 def _cmd_compare(args: argparse.Namespace) -> int:
     from c3bf.study.compare import run_compare
 
-    barriers = _names_arg(args.barriers, "--barriers", barrier_choices())
+    study = _study_options(args)
     check_ray_address(args.address, args.executor)
     with _io.RunOutput(Path(args.out), _command(args), COMPARE_OUTPUTS, scan=True):
         try:
-            summary = run_compare(
-                model=args.model,
-                barriers=barriers,
-                samples=args.samples,
-                seed=args.seed,
-                jobs=args.jobs,
-                executor=args.executor,
-                address=args.address,
-                out_dir=Path(args.out),
-                progress=_progress(args),
-                bare=args.bare,
-            )
+            summary = run_compare(**study, executor=args.executor, address=args.address)
         except ConnectionError as exc:  # ray.init(address="auto") without a cluster
             raise C3BFInputError(f"--executor ray: cannot connect to a Ray cluster ({exc})") from None
     print(summary)
     return 0
+
+
+def _study_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The keyword options of ``run_compare`` and ``sweep`` from the flags they share
+    (:func:`_add_study_args`, ``--out``, ``--progress``); ``--barriers`` checked against the registry."""
+    return dict(model=args.model, barriers=_names_arg(args.barriers, "--barriers", barrier_choices()),
+                samples=args.samples, seed=args.seed, jobs=args.jobs, out_dir=Path(args.out),
+                progress=_progress(args), bare=args.bare)
 
 
 def _floats_arg(text: str, what: str) -> tuple[float, ...]:
@@ -280,22 +277,11 @@ def _floats_arg(text: str, what: str) -> tuple[float, ...]:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from c3bf.study.sweep import sweep
 
-    barriers = _names_arg(args.barriers, "--barriers", barrier_choices())
+    study = _study_options(args)
     gammas = _floats_arg(args.gammas, "--gammas")
     margins = _floats_arg(args.margins, "--margins")
     with _io.RunOutput(Path(args.out), _command(args), SWEEP_OUTPUTS, scan=True):
-        records = sweep(
-            model=args.model,
-            gammas=gammas,
-            margins=margins,
-            samples=args.samples,
-            seed=args.seed,
-            barriers=barriers,
-            jobs=args.jobs,
-            out_dir=Path(args.out),
-            progress=_progress(args),
-            bare=args.bare,
-        )
+        records = sweep(**study, gammas=gammas, margins=margins)
     print(f"wrote {Path(args.out) / 'sweep.csv'} ({len(records)} grid points) and sweep.png")
     for r in records:
         print(
