@@ -1,10 +1,4 @@
-"""The CBF-QP safety filter, paper eq. (10).
-
-.. math::
-
-    u^* = \\arg\\min_u\\ (u - u_{ref})^T W (u - u_{ref})
-    \\quad\\text{s.t.}\\quad L_f h_j + L_g h_j\\, u + \\gamma h_j \\ge 0 \\ \\ (j = 1..N),
-    \\quad u_{min} \\le u \\le u_{max}.
+"""The CBF-QP safety filter, paper eq. (10) (the QP is written out in :mod:`c3bf.filter.single`).
 
 * :mod:`c3bf.filter.config`: :class:`FilterConfig`, the validated options
   (shared with the batched filter);

@@ -203,35 +203,10 @@ class FilterConfig:
 
         Parameters
         ----------
-        model : Model
-        barrier : Barrier or str
-            A barrier object or a name for :func:`~c3bf.barriers.make_barrier`.
-        gamma : float
-            ``gamma > 0`` of ``kappa(h) = gamma h`` (paper: 1), 1/s.
-        weights : array_like, optional
-            Diagonal (m,) or full (m, m) symmetric positive-definite ``W``; default identity.
-        u_min, u_max : array_like, optional
-            Input bounds (default: the model's); scalars broadcast; ``np.inf`` entries remove a bound.
-        robot_radius : float, optional
-            Vehicle enclosing radius ``w/2`` (default: the model's), m.
-        margin : float
-            Extra safety margin added to every enclosing radius, m.
-        slack_penalty : float, optional
-            ``rho > 0`` of the relaxed QP; None means hard constraints.
-        fallback : {"penalty", "exact"}, optional
-            The least-violation fallback of infeasible steps (default :data:`DEFAULT_FALLBACK`).
-        limits : bool or dict, default True
-            Add the model's speed and state limits (:meth:`~c3bf.models.base.Model.limit_rows`) to the
-            QP as hard constraints: True (the model's values), False (none), or a dict overriding some
-            values (e.g. ``{"v_max": 0.3, "gain": 5.0}``).
-        sample_period : float, optional
-            Control period ``T`` (s) of the zero-order hold the filter runs under: adds the sampled-data
-            margin :func:`sampled_margin` (from ``T``, the input box and the speeds the limits allow; the
-            model's default limits when ``limits`` is False) to every enclosing radius.  None (default):
-            no sampled-data margin, the paper's continuous-time setting.
-        tie_break : bool or dict, default False
-            Rotate a stalled reference to break symmetric deadlocks (:mod:`c3bf.filter.tie_break`): False (off),
-            True (defaults), or a dict with ``angle`` (rad, clockwise) and/or ``speed`` (stall speed, m/s).
+        model, barrier, gamma, weights, u_min, u_max, robot_radius, margin, slack_penalty, fallback, \
+limits, sample_period, tie_break
+            The options of :class:`~c3bf.filter.SafetyFilter`, documented there (the default of
+            ``fallback`` is :data:`DEFAULT_FALLBACK`).
         owner : str
             Name used in error messages (the class being built).
         warn : bool

@@ -102,17 +102,17 @@ class SafetyFilter:
     barrier : Barrier or str
         A barrier object or a name for :func:`~c3bf.barriers.make_barrier`.
     gamma : float
-        Gain of the linear class-K function ``kappa(h) = gamma h`` (paper: 1), 1/s.
+        ``gamma > 0`` of the linear class-K function ``kappa(h) = gamma h`` (paper: 1), 1/s.
     weights : array_like, optional
         Diagonal (m,) or full (m, m) symmetric positive-definite ``W``; default identity.
     u_min, u_max : array_like, optional
-        Input bounds (default: the model's). Pass ``np.inf`` entries to remove a bound.
+        Input bounds (default: the model's); scalars broadcast; ``np.inf`` entries remove a bound.
     robot_radius : float, optional
         Vehicle enclosing radius ``w/2`` (default: the model's), m.
     margin : float
         Extra safety margin added to every enclosing radius, m.
     slack_penalty : float, optional
-        ``rho`` of the relaxed QP; ``None`` (default) means hard constraints.
+        ``rho > 0`` of the relaxed QP; ``None`` (default) means hard constraints.
     fallback : {"exact", "penalty"}, optional
         How an infeasible QP's least-violating input is computed:
         ``"exact"`` (default) the exact two-stage method, compiled when numba is
@@ -122,12 +122,14 @@ class SafetyFilter:
         (:func:`c3bf.qp.solve_least_violation`; badly conditioned for large
         ``|L_g h|``, e.g. the quadrotor with many obstacles).
     limits : bool or dict, default True
-        The model's speed and state limits as hard CBF rows
-        (:meth:`c3bf.filter.config.FilterConfig.from_args`).
+        Add the model's speed and state limits (:meth:`~c3bf.models.base.Model.limit_rows`) to the
+        QP as hard constraints: True (the model's values), False (none), or a dict overriding some
+        values (e.g. ``{"v_max": 0.3, "gain": 5.0}``).
     sample_period : float, optional
-        Control period (s) of the zero-order hold the filter runs under: every enclosing radius grows
-        by the sampled-data margin :func:`c3bf.filter.config.sampled_margin`; None (default): none.
-
+        Control period ``T`` (s) of the zero-order hold the filter runs under: every enclosing radius
+        grows by the sampled-data margin :func:`c3bf.filter.config.sampled_margin` (from ``T``, the
+        input box and the speeds the limits allow; the model's default limits when ``limits`` is
+        False).  None (default): no sampled-data margin, the paper's continuous-time setting.
     tie_break : bool or dict, optional
         Break symmetric deadlocks by a consistent clockwise rotation of a stalled reference
         (:mod:`c3bf.filter.tie_break`; off by default): True, or a dict with ``angle`` (rad) and/or
