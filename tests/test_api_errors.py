@@ -259,3 +259,30 @@ def test_batch_filter_arrays(uni, arg, value, backend):
     kw[arg] = value
     with pytest.raises(C3BFInputError, match=f"BatchSafetyFilter {arg}: expected an array of real numbers"):
         BatchSafetyFilter(uni, backend=backend)(**kw)
+
+
+def test_every_entry_takes_the_obstacles_argument_alike(uni, obstacle):
+    """``__call__``, ``call_reference`` and ``filter_arrays`` refuse more than MAX_OBSTACLES obstacles with
+    one message, whatever the container; one Obstacle stands for a list of it on both object paths."""
+    from c3bf._checks import MAX_OBSTACLES
+
+    filt = SafetyFilter(uni)
+    u = np.zeros(2)
+    many = [Obstacle([5.0 + 0.01 * i, 3.0], radius=0.1) for i in range(MAX_OBSTACLES + 1)]
+    calls = [lambda: filt(X_UNI, u, many), lambda: filt(X_UNI, u, tuple(many)), lambda: filt(X_UNI, u, iter(many)),
+             lambda: filt.call_reference(X_UNI, u, many), lambda: filt.call_reference(X_UNI, u, iter(many)),
+             lambda: filt.filter_arrays(X_UNI, u, np.array([ob.center for ob in many]),
+                                        radii=np.full(len(many), 0.1))]
+    messages = set()
+    for call in calls:
+        with pytest.raises(C3BFInputError) as err:
+            call()
+        messages.add(str(err.value))
+    assert messages == {f"SafetyFilter obstacles per call: expected at most {MAX_OBSTACLES:,}, "
+                        f"got {MAX_OBSTACLES + 1:,}; split the scene or keep the nearest ones"}
+    u_ref = np.array([1.0, 0.0])
+    for call in (filt, filt.call_reference):
+        u_one, info_one = call(X_UNI, u_ref, obstacle)
+        u_list, info_list = call(X_UNI, u_ref, [obstacle])
+        np.testing.assert_array_equal(u_one, u_list)
+        assert info_one.h.tolist() == info_list.h.tolist() and info_one.status == info_list.status

@@ -395,3 +395,28 @@ def test_run_plant_option_reaches_the_engine(tmp_path):
     rc = main(["run", "unicycle_overtaking", "--plant", "ideal", "--out", str(tmp_path / "ideal"), "--no-plots"])
     assert rc == 0
     assert json.loads((tmp_path / "ideal" / "metrics.json").read_text())["plant"] == "ideal"
+
+
+@pytest.mark.parametrize("command", ["compare", "sweep"])
+def test_study_commands_pass_their_shared_flags_on(tmp_path, monkeypatch, command):
+    """compare and sweep hand every shared flag (model, barriers, samples, seed, jobs, --out, progress,
+    --bare) to the study function, plus their own (executor/address; gammas/margins)."""
+    seen = {}
+
+    def record(**kwargs):
+        seen.update(kwargs)
+        return [] if command == "sweep" else "summary"
+
+    monkeypatch.setattr("c3bf.study.compare.run_compare", record)
+    monkeypatch.setattr("c3bf.study.sweep.sweep", record)
+    out = tmp_path / command
+    own = ["--gammas", "0.5,2", "--margins", "0.1"] if command == "sweep" else ["--executor", "local"]
+    assert main([command, "--model", "point2d", "--barriers", "c3bf,hocbf", "--samples", "7", "--seed", "3",
+                 "--jobs", "2", "--bare", "--no-progress", "--out", str(out), *own]) == 0
+    shared = {k: seen[k] for k in ("model", "barriers", "samples", "seed", "jobs", "out_dir", "progress", "bare")}
+    assert shared == dict(model="point2d", barriers=("c3bf", "hocbf"), samples=7, seed=3, jobs=2, out_dir=out,
+                          progress=False, bare=True)
+    if command == "sweep":
+        assert (seen["gammas"], seen["margins"]) == ((0.5, 2.0), (0.1,))
+    else:
+        assert (seen["executor"], seen["address"]) == ("local", None)

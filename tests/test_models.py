@@ -364,3 +364,33 @@ def test_dynamics_is_f_plus_g_u(tools, name):
         np.testing.assert_allclose(model.dynamics(x, u), model.f(x) + model.g(x) @ u, rtol=1e-15, atol=1e-15)
     with pytest.raises(C3BFInputError, match="expected shape"):
         model.dynamics(X, U[..., :-1])
+
+
+@pytest.mark.parametrize("name", ["unicycle", "bicycle-steer", "point2d", "point3d"])
+def test_input_matrix_of_the_integrator_models(name):
+    """Their inputs are the rates of the last m states: ``g = [0; I_m]``, for one state and for a batch."""
+    model = c3bf.make_model(name)
+    X = np.random.default_rng(2).normal(size=(3, model.n)) * 0.3
+    want = np.vstack([np.zeros((model.n - model.m, model.m)), np.eye(model.m)])
+    np.testing.assert_array_equal(model.g(X[0]), want)
+    np.testing.assert_array_equal(model.g(X), np.broadcast_to(want, (3, model.n, model.m)))
+    with pytest.raises(C3BFInputError, match=f"{model.name} state x: expected shape"):
+        model.g(X[:, :-1])
+
+
+@pytest.mark.parametrize("name", ["unicycle", "bicycle", "bicycle-exact", "bicycle-steer", "point2d", "quadrotor"])
+def test_speed_is_the_speed_the_limits_bound(name):
+    """``speed`` is ``|v|`` (state 3) for the unicycle and the bicycles -- not ``|v_v|``, which for the
+    unicycle's body centre also carries ``l omega`` --, the velocity's norm for a point mass, and the
+    centre of mass's ``|p_dot|`` for the quadrotor (not its reference point's)."""
+    model = c3bf.make_model(name)
+    X = np.random.default_rng(9).normal(size=(5, model.n)) * 0.4
+    if name == "quadrotor":
+        want = np.linalg.norm(X[:, 3:6], axis=1)
+    elif name.startswith("point"):
+        want = np.linalg.norm(X[:, 2:], axis=1)
+    else:
+        want = np.abs(X[:, 3])
+    np.testing.assert_allclose(model.speed(X), want, rtol=1e-15, atol=0)
+    one = model.speed(X[0])
+    assert isinstance(one, float) and one == pytest.approx(want[0], rel=1e-15)
