@@ -255,6 +255,16 @@ def _planar_pair(bkind, bparam, consts, gamma, p0, p1, v0, v1, r, e0, e1, a00, a
 
 
 @njit(**_INL)
+def _put_head(T, j, hh, lf, bj, fl, r):
+    """Row ``j`` of the terms buffer: its scalar head ``h, L_f h, b, flags, r`` (columns ``T_H`` ... ``T_R``)."""
+    T[j, T_H] = hh
+    T[j, T_LF] = lf
+    T[j, T_B] = bj
+    T[j, T_FLAGS] = fl
+    T[j, T_R] = r
+
+
+@njit(**_INL)
 def _step(P, x, u_ref, obs, u, T, WS, IWS):
     """The body of :func:`filter_one` on borrowed arrays (:func:`c3bf._numba.views.borrow`: no reference
     counting of the ~30 views carved from the workspace); the caller checked the workspace's size."""
@@ -352,11 +362,7 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
                 c11, has_bp)
             if not ok:  # c3bf.filter.info.prepare_terms: non-finite or overflowing terms are refused
                 usable = False
-            T[j, T_H] = hh
-            T[j, T_LF] = lf
-            T[j, T_B] = bj
-            T[j, T_FLAGS] = fl
-            T[j, T_R] = r
+            _put_head(T, j, hh, lf, bj, fl, r)
             T[j, T_LG] = g0
             T[j, T_LG + 1] = g1
             T[j, o_hp] = hp0
@@ -396,11 +402,7 @@ def _step(P, x, u_ref, obs, u, T, WS, IWS):
             for q in range(m):
                 G[j, q] = lg[q]
             g[j] = bj
-            T[j, T_H] = hh
-            T[j, T_LF] = lf
-            T[j, T_B] = bj
-            T[j, T_FLAGS] = fl
-            T[j, T_R] = r
+            _put_head(T, j, hh, lf, bj, fl, r)
     if not bad == 0.0:  # an obstacle value not finite: the caller's reference path decides (it raises)
         return DEFER
     if not usable:  # refused (status "error"): the QP stage reports it with the terms as given
