@@ -886,14 +886,92 @@ def pair_terms(barrier_kind, barrier_param, consts, gamma, p, v, r, ax, n, proj,
     return hh, lf, bj, fl, usable
 
 
+@njit(**_INL)
+def pair_terms3(consts, gamma, p0, p1, p2, v0, v1, v2, r, n0, n1, n2, proj, a0, BV, BP, has_bp, pp, vp, hp, hv, lg):
+    """:func:`pair_terms` of the C3BF barrier for ``d = 3``, on scalars: ``(h, L_f h, b, flags, usable)``.
+
+    ``h = <p, v> + psi(v) s`` with ``s = sqrt(|p|^2 - r^2)`` (notes section 1; ``P p``, ``P v`` with
+    ``P = I - n n^T`` under ``proj``), ``L_f h = <dh/dp, v> - <dh/dv, a_0>``,
+    ``L_g h = -dh/dv^T B_v - dh/dp^T B_p`` into ``lg`` (m,), the flags and ``prepare_terms``' rules: every
+    value by the floating point operations of :func:`pair_terms` in its order (its sums start at ``0.0``), so
+    the same bits, without its per-pair arrays and loops over ``d``.  The speed term near rest (the blend of
+    :func:`speed_term_nd`, rare) is that function on the scratch ``pp, vp, hp, hv`` (3,).
+    """
+    if proj:  # _project(n, p), _project(n, v)
+        na = ((0.0 + n0 * p0) + n1 * p1) + n2 * p2
+        q0, q1, q2 = p0 - n0 * na, p1 - n1 * na, p2 - n2 * na
+        na = ((0.0 + n0 * v0) + n1 * v1) + n2 * v2
+        w0, w1, w2 = v0 - n0 * na, v1 - n1 * na, v2 - n2 * na
+    else:
+        q0, q1, q2, w0, w1, w2 = p0, p1, p2, v0, v1, v2
+    # barrier_nd (C3BF) at (q, w)
+    pq = ((0.0 + q0 * q0) + q1 * q1) + q2 * q2
+    vv = ((0.0 + w0 * w0) + w1 * w1) + w2 * w2
+    pv = ((0.0 + q0 * w0) + q1 * w1) + q2 * w2
+    s, ds, fl = cone_terms(pq - r * r, vv, r, consts)
+    eps = consts[_SEPS]
+    t = math.sqrt(vv)
+    if eps == 0.0 or t >= (1.0 + consts[_BLEND]) * eps:  # speed_term_nd away from rest: psi = |v| - eps
+        speed = t - eps
+        sp0 = sp1 = sp2 = 0.0
+        sv0, sv1, sv2 = w0 / t, w1 / t, w2 / t
+    else:
+        pp[0], pp[1], pp[2], vp[0], vp[1], vp[2] = q0, q1, q2, w0, w1, w2
+        speed = speed_term_nd(pp, vp, r, s, ds, consts, hp, hv)
+        sp0, sp1, sp2, sv0, sv1, sv2 = hp[0], hp[1], hp[2], hv[0], hv[1], hv[2]
+    kp = 2.0 * speed * ds
+    hh = pv + speed * s
+    hp0 = w0 + (kp * q0 + s * sp0)
+    hp1 = w1 + (kp * q1 + s * sp1)
+    hp2 = w2 + (kp * q2 + s * sp2)
+    hv0 = q0 + s * sv0
+    hv1 = q1 + s * sv1
+    hv2 = q2 + s * sv2
+    if proj:  # _project(n, dh/dp), _project(n, dh/dv)
+        na = ((0.0 + n0 * hp0) + n1 * hp1) + n2 * hp2
+        hp0, hp1, hp2 = hp0 - n0 * na, hp1 - n1 * na, hp2 - n2 * na
+        na = ((0.0 + n0 * hv0) + n1 * hv1) + n2 * hv2
+        hv0, hv1, hv2 = hv0 - n0 * na, hv1 - n1 * na, hv2 - n2 * na
+    lf = ((0.0 + hp0 * v0) + hp1 * v1) + hp2 * v2
+    la = ((0.0 + hv0 * a0[0]) + hv1 * a0[1]) + hv2 * a0[2]
+    sc_p = ((0.0 + abs(hp0)) + abs(hp1)) + abs(hp2)
+    sc_v = ((0.0 + abs(hv0)) + abs(hv1)) + abs(hv2)
+    lf = lf - la
+    gmax = 0.0
+    gsum = 0.0
+    for q in range(lg.shape[0]):
+        g = -(((0.0 + hv0 * BV[0, q]) + hv1 * BV[1, q]) + hv2 * BV[2, q])
+        if has_bp:
+            g = g - (((0.0 + hp0 * BP[0, q]) + hp1 * BP[1, q]) + hp2 * BP[2, q])
+        lg[q] = g
+        gsum += g
+        if abs(g) > gmax:
+            gmax = abs(g)
+    if gmax <= consts[_NOIN] * (sc_p + sc_v + 1e-300):
+        fl |= 8
+    bj = -(lf + gamma * hh)
+    usable = (hh + lf + bj + gmax) * 0.0 == 0.0 and gsum * 0.0 == 0.0 and not abs(r) > MAGNITUDE_MAX
+    if (abs(p0) > MAGNITUDE_MAX or abs(v0) > MAGNITUDE_MAX or abs(p1) > MAGNITUDE_MAX or abs(v1) > MAGNITUDE_MAX
+            or abs(p2) > MAGNITUDE_MAX or abs(v2) > MAGNITUDE_MAX):
+        usable = False
+    thr = LG_NOISE_REL * gmax
+    for q in range(lg.shape[0]):
+        if abs(lg[q]) <= thr:  # rounding noise carries no constraint
+            lg[q] = 0.0
+    return hh, lf, bj, fl, usable
+
+
 @njit(**_JIT)
-def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Ax,
-                        PN, M, rr, mg, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad,
-                        u, code, residual, active, slack, modified, has_axes, has_mask, has_proj, LA, Lb, n_lim_rows):
+def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, kin, X, KP, kbase, POS, VEL, A0, BV, BP,
+                        has_bp, U, C, V, R, Ax, PN, M, rr, mg, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h,
+                        Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask,
+                        has_proj, LA, Lb, n_lim_rows):
     """The filter of rows ``start..stop-1`` for any model: ``d``-dimensional workspace, ``m`` inputs.
 
-    The point kinematics come in evaluated (``POS``, ``VEL``, ``A0`` (B, d), ``BV``, ``BP`` (B, d, m): the
-    model's own ``point`` over the batch, so any model is covered); per present pair ``p = c - p_v``,
+    The point kinematics: with ``kin`` evaluated per row from the state ``X[i]`` by
+    :func:`c3bf._numba.single._kinematics` on the packed constants ``KP`` (extras from ``kbase``;
+    :func:`c3bf._numba.kinematics.kinematics_vector`), else given evaluated (``POS``, ``VEL``, ``A0`` (B, d),
+    ``BV``, ``BP`` (B, d, m): the model's own ``point`` over the batch, so any model is covered); per present pair ``p = c - p_v``,
     ``v = c_dot - v_v``, for a projected obstacle (``has_proj``, ``PN[i, j]`` its unit axis) ``P p``,
     ``P v`` into the barrier and ``dh/dp <- P dh/dp``, ``dh/dv <- P dh/dv``; then
     ``L_f h = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h = -dh/dv^T B_v - dh/dp^T B_p``.  The QP of the
@@ -916,15 +994,18 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
     m = U.shape[1]
     Kc = max(N, 1)
     Kq = Kc + compiled_limits.MAX_ROWS
+    scalar3 = d == 3 and barrier_kind == C3BF  # the pairs by pair_terms3 (the same bits as pair_terms)
     # every array borrowed (_borrow): no atomic reference counting in the row loop
     POS, VEL, A0, BV, BP, U, C, V, R, Ax = _borrow(POS), _borrow(VEL), _borrow(A0), _borrow(BV), _borrow(BP), \
         _borrow(U), _borrow(C), _borrow(V), _borrow(R), _borrow(Ax)
+    X, KP = _borrow(X), _borrow(KP)
     PN, M, W, lo, hi, consts, h, Lf, Lg, b = _borrow(PN), _borrow(M), _borrow(W), _borrow(lo), _borrow(hi), \
         _borrow(consts), _borrow(h), _borrow(Lf), _borrow(Lg), _borrow(b)
     flags, rad, u, code, residual, active, slack, modified = _borrow(flags), _borrow(rad), _borrow(u), \
         _borrow(code), _borrow(residual), _borrow(active), _borrow(slack), _borrow(modified)
     LA, Lb = _borrow(LA), _borrow(Lb)
-    fbuf = np.empty(Kq * m + 2 * Kq + 2 * m + compiled_limits.MAX_ROWS * (m + 1) + 2 * m + 4 * m + 7 * d + m * m)
+    fbuf = np.empty(Kq * m + 2 * Kq + 2 * m + compiled_limits.MAX_ROWS * (m + 1) + 2 * m + 4 * m + 7 * d + m * m
+                    + 3 * d + 2 * d * m)
     fb = _borrow(fbuf)  # the float scratch, carved below
     G = fb[0:Kq * m].reshape((Kq, m))
     o = Kq * m
@@ -955,6 +1036,13 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
     axv = fb[o + 6 * d:o + 7 * d]
     o += 7 * d
     Lw = fb[o:o + m * m].reshape((m, m))
+    o += m * m
+    kpos = fb[o:o + d]  # the row's kinematics (with kin)
+    kvel = fb[o + d:o + 2 * d]
+    ka0 = fb[o + 2 * d:o + 3 * d]
+    o += 3 * d
+    kBV = fb[o:o + d * m].reshape((d, m))
+    kBP = fb[o + d * m:o + 2 * d * m].reshape((d, m))
     for k in range(m):
         wv[k] = W[k, k]
     # W = L L^T once for the batch (solve_qp_ws would redo it on every row); not positive definite: every
@@ -969,6 +1057,12 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
         im = i if has_mask else 0
         for k in range(m):
             urv[k] = U[i, k]
+        if kin:
+            hbp = _single._kinematics(KP, kbase, X[i], kpos, kvel, ka0, kBV, kBP)
+            pos, vel, a0, bv, bp = kpos, kvel, ka0, kBV, kBP
+        else:
+            hbp = has_bp
+            pos, vel, a0, bv, bp = POS[i], VEL[i], A0[i], BV[i], BP[i if has_bp else 0]
         k_present = 0
         unusable = False
         for j in range(N):
@@ -981,16 +1075,22 @@ def filter_rows_general(start, stop, barrier_kind, barrier_param, gamma, POS, VE
                 flags[i, j] = 0
                 rad[i, j] = 0.0
                 continue
-            for k in range(d):
-                pvec[k] = C[i, j, k] - POS[i, k]
-                vvec[k] = V[i, j, k] - VEL[i, k]
             r = R[i, j] + rr + mg
-            for k in range(d):
-                axv[k] = Ax[ia, j, k] + rr + mg if has_axes else r
-            hh, lf, bj, fl, ok = pair_terms(barrier_kind, barrier_param, consts, gamma, pvec, vvec, r, axv,
-                                            PN[i if has_proj else 0, j if has_proj else 0],
-                                            has_proj, A0[i], BV[i], BP[i if has_bp else 0], has_bp, ppv, vpv, hp,
-                                            hv, lgv)
+            if scalar3:
+                ip, jp = (i, j) if has_proj else (0, 0)
+                hh, lf, bj, fl, ok = pair_terms3(consts, gamma, C[i, j, 0] - pos[0], C[i, j, 1] - pos[1],
+                                                 C[i, j, 2] - pos[2], V[i, j, 0] - vel[0], V[i, j, 1] - vel[1],
+                                                 V[i, j, 2] - vel[2], r, PN[ip, jp, 0], PN[ip, jp, 1], PN[ip, jp, 2],
+                                                 has_proj, a0, bv, bp, hbp, ppv, vpv, hp, hv, lgv)
+            else:
+                for k in range(d):
+                    pvec[k] = C[i, j, k] - pos[k]
+                    vvec[k] = V[i, j, k] - vel[k]
+                for k in range(d):
+                    axv[k] = Ax[ia, j, k] + rr + mg if has_axes else r
+                hh, lf, bj, fl, ok = pair_terms(barrier_kind, barrier_param, consts, gamma, pvec, vvec, r, axv,
+                                                PN[i if has_proj else 0, j if has_proj else 0],
+                                                has_proj, a0, bv, bp, hbp, ppv, vpv, hp, hv, lgv)
             for q in range(m):
                 Lg[i, j, q] = lgv[q]
                 G[k_present, q] = lgv[q]
@@ -1119,18 +1219,18 @@ def check_limits(i, LA, Lb, n_lim_rows, ftol, u, code):
 
 
 @njit(**_JIT, parallel=True)
-def filter_rows_general_parallel(barrier_kind, barrier_param, gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Ax,
-                                 PN, M, rr, mg, W, lo, hi, wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b,
-                                 flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask,
-                                 has_proj, LA, Lb, n_lim_rows):
+def filter_rows_general_parallel(barrier_kind, barrier_param, gamma, kin, X, KP, kbase, POS, VEL, A0, BV, BP,
+                                 has_bp, U, C, V, R, Ax, PN, M, rr, mg, W, lo, hi, wdiag, relaxed, compiled_fallback,
+                                 consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified,
+                                 has_axes, has_mask, has_proj, LA, Lb, n_lim_rows):
     """:func:`filter_rows_general` on chunks of rows in parallel (``prange``)."""
     B = U.shape[0]
     nchunk = min(B, 64)
     for c in prange(nchunk):
-        filter_rows_general(c * B // nchunk, (c + 1) * B // nchunk, barrier_kind, barrier_param, gamma, POS, VEL,
-                            A0, BV, BP, has_bp, U, C, V, R, Ax, PN, M, rr, mg, W, lo, hi, wdiag, relaxed,
-                            compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
-                            modified, has_axes, has_mask, has_proj, LA, Lb, n_lim_rows)
+        filter_rows_general(c * B // nchunk, (c + 1) * B // nchunk, barrier_kind, barrier_param, gamma, kin, X, KP,
+                            kbase, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Ax, PN, M, rr, mg, W, lo, hi, wdiag,
+                            relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active,
+                            slack, modified, has_axes, has_mask, has_proj, LA, Lb, n_lim_rows)
 
 
 @njit(**_INL)
@@ -1261,3 +1361,8 @@ def check_obstacles(C, V, R, Ax, M, has_axes, has_mask):
                 if has_axes and not (math.isfinite(Ax[i, j, k]) and Ax[i, j, k] > 0):
                     return False
     return True
+
+
+# the models' compiled reference-point kinematics (filter_rows_general): c3bf._numba.single imports this
+# module, so it is imported last; numba resolves the name when the kernel first compiles
+from c3bf._numba import single as _single  # noqa: E402

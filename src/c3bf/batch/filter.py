@@ -911,8 +911,10 @@ class BatchSafetyFilter:
         return u, info
 
     def _call_numba_general(self, X, U, centers, velocities, radii, axes, mask, projection_axes):
-        """The compiled filter for any model: kinematics from ``model.point`` (numpy, over the batch), the rest
-        (barrier, Lie derivatives, dense QP, fallbacks) in :func:`c3bf.batch._kernels.filter_rows_general`."""
+        """The compiled filter for any model: the rest (barrier, Lie derivatives, dense QP, fallbacks) in
+        :func:`c3bf.batch._kernels.filter_rows_general`; the kinematics in the kernel, row by row, for a model
+        the compiled kinematics know (:func:`c3bf._numba.kinematics.kinematics_vector`) without limits, else
+        from ``model.point`` (numpy, over the batch; the compiled limit rows take its values too)."""
         kern = self._kernels
         B, m = U.shape
         C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, check=False, mask=mask)
@@ -922,11 +924,23 @@ class BatchSafetyFilter:
                                     M is not None):
             self._check_values(C, V, R, Ax, M)  # raises the numpy backend's message
         Pn = self._projection_axes(B, N, projection_axes, M)
-        pos, vel, a0, Bv, Bp = self.model.point(X)
-        has_bp = Bp is not None
         f64 = (lambda a: np.ascontiguousarray(a, dtype=float))
-        POS, VEL, A0, BV = f64(pos), f64(vel), f64(a0), f64(Bv)
-        BP = f64(Bp) if has_bp else np.zeros((1, 1, 1))
+        if not hasattr(self, "_kinematics_vector"):  # the compiled kinematics' constants (None: numpy's point)
+            from c3bf._numba import kinematics
+
+            self._kinematics_vector = kinematics.kinematics_vector(self.model), kinematics.BASE
+        KP, kbase = self._kinematics_vector
+        kin = KP is not None and self.limits is None
+        if kin:  # evaluated in the kernel: these are not read
+            POS = VEL = A0 = np.zeros((1, 1))
+            BV = BP = np.zeros((1, 1, 1))
+            has_bp = False
+        else:
+            pos, vel, a0, Bv, Bp = self.model.point(X)
+            has_bp = Bp is not None
+            POS, VEL, A0, BV = f64(pos), f64(vel), f64(a0), f64(Bv)
+            BP = f64(Bp) if has_bp else np.zeros((1, 1, 1))
+            KP = np.zeros(1)
         C, V, R, U = f64(C), f64(V), f64(R), f64(U)
         has_axes = axes is not None
         Axc = f64(Ax) if has_axes else np.zeros((1, 1, self.d))
@@ -952,7 +966,8 @@ class BatchSafetyFilter:
         else:
             LA, Lb = np.zeros((1, 1, m)), np.zeros((1, 1))
         n_lim = LA.shape[1] if self.limits is not None else 0
-        args = (self._barrier_kind, self._barrier_param, self.gamma, POS, VEL, A0, BV, BP, has_bp, U, C, V, R, Axc,
+        args = (self._barrier_kind, self._barrier_param, self.gamma, kin, f64(X), KP, kbase, POS, VEL, A0, BV, BP,
+                has_bp, U, C, V, R, Axc,
                 PN, Mc, self.robot_radius, self.margin, f64(self.W), lo, hi, self.config.w_diag is not None, relaxed,
                 self.fallback == "exact", self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack,
                 modified, has_axes, has_mask, Pn is not None, LA, Lb, n_lim)
