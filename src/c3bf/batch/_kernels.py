@@ -872,18 +872,32 @@ def pair_terms(barrier_kind, barrier_param, consts, gamma, p, v, r, ax, n, proj,
         gsum += g
         if abs(g) > gmax:
             gmax = abs(g)
-    if gmax <= consts[_NOIN] * (sc_p + sc_v + 1e-300):
-        fl |= 8
-    bj = -(lf + gamma * hh)
-    usable = (hh + lf + bj + gmax) * 0.0 == 0.0 and gsum * 0.0 == 0.0 and not abs(r) > MAGNITUDE_MAX
+    big = False
     for k in range(d):
         if abs(p[k]) > MAGNITUDE_MAX or abs(v[k]) > MAGNITUDE_MAX:
-            usable = False
+            big = True
+    bj, fl, usable = _prepare_pair(consts, gamma, hh, lf, fl, sc_p + sc_v, gmax, gsum, r, big, lg)
+    return hh, lf, bj, fl, usable
+
+
+@njit(**_INL)
+def _prepare_pair(consts, gamma, hh, lf, fl, sc, gmax, gsum, r, big, lg):
+    """The end of :func:`pair_terms` and :func:`pair_terms3`: ``(b, flags, usable)``, ``lg`` denoised in place.
+
+    ``b = -(L_f h + gamma h)``; the ``no_input`` flag (8) when ``max |L_g h| <= NO_INPUT_TOL (sum |dh/dp| +
+    sum |dh/dv|)`` (``sc``); :func:`c3bf.filter.info.prepare_terms`' rules: ``usable`` False for non-finite
+    terms, ``r > MAGNITUDE_MAX`` or ``big`` (some ``|p_k|, |v_k| > MAGNITUDE_MAX``), entries
+    ``|L_g h_q| <= LG_NOISE_REL max |L_g h|`` set to 0.
+    """
+    if gmax <= consts[_NOIN] * (sc + 1e-300):
+        fl |= 8
+    bj = -(lf + gamma * hh)
+    usable = (hh + lf + bj + gmax) * 0.0 == 0.0 and gsum * 0.0 == 0.0 and not abs(r) > MAGNITUDE_MAX and not big
     thr = LG_NOISE_REL * gmax
-    for q in range(m):
+    for q in range(lg.shape[0]):
         if abs(lg[q]) <= thr:  # rounding noise carries no constraint
             lg[q] = 0.0
-    return hh, lf, bj, fl, usable
+    return bj, fl, usable
 
 
 @njit(**_INL)
@@ -947,17 +961,9 @@ def pair_terms3(consts, gamma, p0, p1, p2, v0, v1, v2, r, n0, n1, n2, proj, a0, 
         gsum += g
         if abs(g) > gmax:
             gmax = abs(g)
-    if gmax <= consts[_NOIN] * (sc_p + sc_v + 1e-300):
-        fl |= 8
-    bj = -(lf + gamma * hh)
-    usable = (hh + lf + bj + gmax) * 0.0 == 0.0 and gsum * 0.0 == 0.0 and not abs(r) > MAGNITUDE_MAX
-    if (abs(p0) > MAGNITUDE_MAX or abs(v0) > MAGNITUDE_MAX or abs(p1) > MAGNITUDE_MAX or abs(v1) > MAGNITUDE_MAX
-            or abs(p2) > MAGNITUDE_MAX or abs(v2) > MAGNITUDE_MAX):
-        usable = False
-    thr = LG_NOISE_REL * gmax
-    for q in range(lg.shape[0]):
-        if abs(lg[q]) <= thr:  # rounding noise carries no constraint
-            lg[q] = 0.0
+    big = (abs(p0) > MAGNITUDE_MAX or abs(v0) > MAGNITUDE_MAX or abs(p1) > MAGNITUDE_MAX
+           or abs(v1) > MAGNITUDE_MAX or abs(p2) > MAGNITUDE_MAX or abs(v2) > MAGNITUDE_MAX)
+    bj, fl, usable = _prepare_pair(consts, gamma, hh, lf, fl, sc_p + sc_v, gmax, gsum, r, big, lg)
     return hh, lf, bj, fl, usable
 
 
