@@ -309,11 +309,17 @@ def barrier(barrier_kind, barrier_param, p0, p1, v0, v1, r, ax0, ax1, consts):
 
 
 @njit(**_INL)
-def _violated(G, gl, K, k, c0, c1, frel):
-    """Row ``k`` violated at ``(c0, c1)``; ``gl = g - FEAS_REL (1 + |g|)`` (as ``enumeration._Rows.violated``)."""
+def _lhs(G, k, c0, c1, frel):
+    """``G_k c + FEAS_REL (|G_k0| |c0| + |G_k1| |c1|)``: the left side of the enumeration's feasibility test."""
     lhs = G[k, 0] * c0 + G[k, 1] * c1
     lhs += frel * (abs(G[k, 0]) * abs(c0) + abs(G[k, 1]) * abs(c1))
-    return lhs < gl[k]
+    return lhs
+
+
+@njit(**_INL)
+def _violated(G, gl, K, k, c0, c1, frel):
+    """Row ``k`` violated at ``(c0, c1)``; ``gl = g - FEAS_REL (1 + |g|)`` (as ``enumeration._Rows.violated``)."""
+    return _lhs(G, k, c0, c1, frel) < gl[k]
 
 
 @njit(**_INL)
@@ -341,14 +347,84 @@ def _best_candidate(cs, n, rowmax, G, gl, K, frel):
     return best
 
 
+#: iteration bound of the planar dual active-set method (each iteration adds one row; a row ends in 1-4)
+GI_MAX_ITER = 8
+#: how a row of :func:`solve_two_input_gi` ended: u_ref feasible, a stage-2 candidate, the dual
+#: active-set method's verified pair, its infeasibility certificate, and the ways it hands the row to the
+#: enumeration's stage 3 (no valid stage-2 start, ends with one active row, iteration cap, a dependent or
+#: degenerate step, a Farkas vector without margin, a pair failing the verification)
+(OUT_REF, OUT_ONE, OUT_PAIR, OUT_CERTIFIED, OUT_NO_START, OUT_SINGLE, OUT_CAP, OUT_DEGENERATE, OUT_NO_MARGIN,
+ OUT_UNVERIFIED, OUT_K1) = range(11)
+
+
+@njit(**_INL)
+def _vertex(G, g, fixc, fixv, ci, cj, r0, r1, W00, W01, W10, W11, mtol, dtol):
+    """The enumeration's stage-3 candidate of the pair ``(ci, cj)``: ``G_{ci} x = g_{ci}``, ``G_{cj} x = g_{cj}``.
+
+    Returns ``(x0, x1, cost, good, usable, lam_i, lam_j, lscale)``: the vertex by Cramer's rule
+    ``x = [g_i C_1 - g_j A_1, A_0 g_j - C_0 g_i] / det`` (``A = G_{ci}``, ``C = G_{cj}``), box rows'
+    coordinates put on their bound (``cj``'s after ``ci``'s, as ``enumeration._fix``), the multipliers of
+    ``2 W (x - u_ref) = lam_i A + lam_j C``, ``good`` = ``|det| > DET_TOL |A| |C|`` and both multipliers
+    ``>= -lscale``, and the cost ``(x - u_ref)^T W (x - u_ref)``: the same floating point operations as
+    :func:`c3bf.qp.enumeration.solve_two_input`.  Swapping ``ci`` and ``cj`` gives the same ``x``, cost
+    and validity bit for bit (``det`` and both numerators change sign exactly; two box rows fixing the same
+    coordinate are parallel, never usable).
+    """
+    A0, A1 = G[ci, 0], G[ci, 1]
+    C0, C1 = G[cj, 0], G[cj, 1]
+    det = A0 * C1 - A1 * C0
+    nrm = math.sqrt((A0 * A0 + A1 * A1) * (C0 * C0 + C1 * C1))
+    usable = abs(det) > dtol * nrm
+    sdet = det if usable else 1.0
+    gi, gj = g[ci], g[cj]
+    x0 = (gi * C1 - gj * A1) / sdet
+    x1 = (A0 * gj - C0 * gi) / sdet
+    fci = fixc[ci]
+    fcj = fixc[cj]
+    x0 = fixv[ci] if fci == 0 else x0
+    x1 = fixv[ci] if fci == 1 else x1
+    x0 = fixv[cj] if fcj == 0 else x0
+    x1 = fixv[cj] if fcj == 1 else x1
+    e0, e1 = x0 - r0, x1 - r1
+    q0 = 2.0 * (W00 * e0 + W01 * e1)
+    q1 = 2.0 * (W10 * e0 + W11 * e1)
+    lam_i = (q0 * C1 - q1 * C0) / sdet
+    lam_j = (A0 * q1 - A1 * q0) / sdet
+    sn = math.sqrt(nrm)
+    lscale = mtol * (1.0 + (abs(q0) + abs(q1)) / (1e-300 if 1e-300 > sn else sn))  # max(sn, 1e-300)
+    good = usable & (lam_i >= -lscale) & (lam_j >= -lscale)
+    cost = e0 * (W00 * e0 + W01 * e1) + e1 * (W10 * e0 + W11 * e1)
+    return x0, x1, cost, good, usable, lam_i, lam_j, lscale
+
+
 @njit(**_INL)
 def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs, pij):
     """One row of :func:`c3bf.qp.enumeration.solve_two_input`: ``(u0, u1, ok)``.
 
-    The same candidates, by the same floating point operations, with the same tolerances, pruning and
-    tie order (the first of equal costs in the enumeration's candidate order): the same ``u``, bit for bit.
-    Scratch: ``gl`` (K,), ``vi`` (K,) int, ``cs`` (K, 4), ``viol1`` (K, K) bool, ``xs`` (K * K, 4),
-    ``pij`` (K * K, 2) int (the stage-3 pairs ``(i, j)``).
+    The same answer as the enumeration, bit for bit: stages 1-2 are its own; a row that reaches its
+    stage 3 is first solved by the dual active-set method of :func:`solve_two_input_gi`, whose answer is
+    the enumeration's own candidate for the active pair it ends at (or its proof that no candidate passes),
+    and otherwise by the enumeration's stage 3.  Scratch: ``gl`` (K,), ``vi`` (K,) int, ``cs`` (K, 4),
+    ``viol1`` (K, K) bool, ``xs`` (K * K, 4), ``pij`` (K * K, 2) int.
+    """
+    u0, u1, ok, _out, _nit, _ndrop = solve_two_input_gi(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs,
+                                                        viol1, xs, pij, GI_MAX_ITER)
+    return u0, u1, ok
+
+
+@njit(**_INL)
+def solve_two_input_gi(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs, viol1, xs, pij, max_iter):
+    """:func:`solve_two_input_row` with its diagnostics: ``(u0, u1, ok, outcome, iterations, drops)``.
+
+    Stage 1 (``u_ref`` feasible) and stage 2 (one active row ``j`` violated at ``u_ref``,
+    ``u = u_ref + t_j W^{-1} G_j``, ``t_j = (g_j - G_j u_ref) / (G_j W^{-1} G_j) >= 0``) are the
+    enumeration's.  Where stage 2 finds no feasible candidate, :func:`_dual_active_set` (at most
+    ``max_iter`` added rows) either ends at an active pair whose enumeration candidate it verifies
+    (``OUT_PAIR``), or proves with margin that no candidate passes every row (``OUT_CERTIFIED``,
+    ``ok = False``); any other outcome runs the enumeration's stage 3 (every pair ``(i, j)``, ``i``
+    violated at ``u_ref`` and ``j`` violated at ``i``'s stage-2 candidate), the reference and fallback.
+    ``outcome`` is one of the ``OUT_*`` codes; ``iterations`` and ``drops`` count the dual method's added
+    and dropped rows.
     """
     frel = consts[_FREL]
     for k in range(K):
@@ -358,10 +434,11 @@ def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs
         vi[nv] = k
         nv += _violated(G, gl, K, k, r0, r1, frel)
     if nv == 0:
-        return r0, r1, True
+        return r0, r1, True, OUT_REF, 0, 0
     w00, w01, w10, w11 = Winv[0, 0], Winv[0, 1], Winv[1, 0], Winv[1, 1]
     W00, W01, W10, W11 = W[0, 0], W[0, 1], W[1, 0], W[1, 1]
     rowmax = -np.inf
+    start = -1
     for m in range(nv):  # 2. one active constraint (violated at u_ref)
         j = vi[m]
         a0, a1 = G[j, 0], G[j, 1]
@@ -385,11 +462,21 @@ def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs
         cs[m, 3] = 1.0 if good else 0.0
         if cost > rowmax:
             rowmax = cost
+            start = m
     best = _best_candidate(cs, nv, rowmax, G, gl, K, frel)
     if best >= 0:
-        return cs[best, 0], cs[best, 1], True
+        return cs[best, 0], cs[best, 1], True, OUT_ONE, 0, 0
     if K < 2:
-        return r0, r1, False
+        return r0, r1, False, OUT_K1, 0, 0
+    mtol, dtol = consts[_MTOL], consts[_DTOL]
+    out, nit, ndrop = OUT_NO_START, 0, 0
+    if start >= 0:
+        out, x0, x1, nit, ndrop = _dual_active_set(r0, r1, G, g, gl, K, fixc, fixv, Winv, W, frel, mtol, dtol, vi,
+                                                   cs, nv, start, pij, max_iter)
+        if out == OUT_PAIR:
+            return x0, x1, True, out, nit, ndrop
+        if out == OUT_CERTIFIED:
+            return r0, r1, False, out, nit, ndrop
     for m in range(nv):  # 3. two active constraints
         if cs[m, 3] > 0.0:
             c0, c1 = cs[m, 0], cs[m, 1]
@@ -399,7 +486,6 @@ def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs
             for k in range(K):
                 viol1[m, k] = True
         viol1[m, vi[m]] = False
-    mtol, dtol = consts[_MTOL], consts[_DTOL]
     # the enumeration's pairs in its order (cj, then the violated row), listed without a branch: the
     # vertex loop below then has no data-dependent branch either (the test of each pair was mispredicted
     # about half the time, and the vertices' long division chains could not overlap)
@@ -410,32 +496,8 @@ def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs
             pij[npair, 1] = cj
             npair += viol1[m, cj]
     for n in range(npair):
-        ci = pij[n, 0]
-        cj = pij[n, 1]
-        A0, A1 = G[ci, 0], G[ci, 1]
-        C0, C1 = G[cj, 0], G[cj, 1]
-        det = A0 * C1 - A1 * C0
-        nrm = math.sqrt((A0 * A0 + A1 * A1) * (C0 * C0 + C1 * C1))
-        usable = abs(det) > dtol * nrm
-        sdet = det if usable else 1.0
-        gi, gj = g[ci], g[cj]
-        x0 = (gi * C1 - gj * A1) / sdet
-        x1 = (A0 * gj - C0 * gi) / sdet
-        fci = fixc[ci]  # box rows exactly on their bound (cj's after ci's, as enumeration._fix)
-        fcj = fixc[cj]
-        x0 = fixv[ci] if fci == 0 else x0
-        x1 = fixv[ci] if fci == 1 else x1
-        x0 = fixv[cj] if fcj == 0 else x0
-        x1 = fixv[cj] if fcj == 1 else x1
-        e0, e1 = x0 - r0, x1 - r1
-        q0 = 2.0 * (W00 * e0 + W01 * e1)
-        q1 = 2.0 * (W10 * e0 + W11 * e1)
-        lam_i = (q0 * C1 - q1 * C0) / sdet
-        lam_j = (A0 * q1 - A1 * q0) / sdet
-        sn = math.sqrt(nrm)
-        lscale = mtol * (1.0 + (abs(q0) + abs(q1)) / (1e-300 if 1e-300 > sn else sn))  # max(sn, 1e-300)
-        good = usable & (lam_i >= -lscale) & (lam_j >= -lscale)
-        cost = e0 * (W00 * e0 + W01 * e1) + e1 * (W10 * e0 + W11 * e1)
+        x0, x1, cost, good, _u, _li, _lj, _ls = _vertex(G, g, fixc, fixv, pij[n, 0], pij[n, 1], r0, r1,
+                                                        W00, W01, W10, W11, mtol, dtol)
         xs[n, 0] = x0
         xs[n, 1] = x1
         xs[n, 2] = cost if good else -np.inf
@@ -446,8 +508,200 @@ def solve_two_input_row(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs
         rowmax = c if c > rowmax else rowmax
     best = _best_candidate(xs, npair, rowmax, G, gl, K, frel)
     if best >= 0:
-        return xs[best, 0], xs[best, 1], True
-    return r0, r1, False
+        return xs[best, 0], xs[best, 1], True, out, nit, ndrop
+    return r0, r1, False, out, nit, ndrop
+
+
+@njit(**_INL)
+def _single_ok(G, gl, K, frel, cs, rowpos, k, p, q):
+    """Row ``k``'s stage-2 candidate exists (``k`` violated at ``u_ref``, ``t_k >= 0``) and meets rows ``p``, ``q``."""
+    m = rowpos[k, 0]
+    if m < 0 or cs[m, 3] <= 0.0:
+        return False
+    c0, c1 = cs[m, 0], cs[m, 1]
+    return not (_violated(G, gl, K, p, c0, c1, frel) or (q >= 0 and _violated(G, gl, K, q, c0, c1, frel)))
+
+
+@njit(**_INL)
+def _in_enumeration(G, gl, K, frel, cs, rowpos, i, j):
+    """The pair ``(i, j)`` is one the enumeration's stage 3 computes: ``i`` violated at ``u_ref`` and ``j``
+    violated at ``i``'s stage-2 candidate (or that candidate invalid)."""
+    m = rowpos[i, 0]
+    if m < 0:
+        return False
+    return cs[m, 3] <= 0.0 or _violated(G, gl, K, j, cs[m, 0], cs[m, 1], frel)
+
+
+@njit(**_INL)
+def _farkas_margin(G, g, gl, fixc, K, frel, k1, y1, k2, y2, k3, y3):
+    """A Farkas vector ``y >= 0`` on rows ``k1, k2, k3`` proves, with margin, that no input passes every row.
+
+    Any ``c`` that passes the enumeration's test on every row, ``G_k c + f (|G_k0| |c_0| + |G_k1| |c_1|)
+    >= g_k - f (1 + |g_k|)`` (``f = FEAS_REL``), passes the box rows, so ``|c_d| <= C_d``: a lower row
+    ``a c_d >= g`` (``a > 0``) gives ``c_d >= min(0, gl / (a (1 - f)))``, an upper row (``a < 0``)
+    ``c_d <= max(0, -gl / (|a| (1 - f)))``.  Summing ``y_k`` times the test,
+    ``e.c + f sum_k y_k |G_k|.|c| >= s - f sum_k y_k (1 + |g_k|)`` with ``e = y^T G``, ``s = y^T g``; so no
+    such ``c`` exists when ``s > tol = f sum_k y_k (1 + |g_k| + |G_k0| C_0 + |G_k1| C_1) + |e_0| C_0 +
+    |e_1| C_1``.  Required here: ``s > 2 tol`` (the factor absorbs the rounding of the tests and of these
+    sums, relative ``1e-15``, against ``f = 1e-10``).  ``False`` without a finite box in each coordinate.
+    """
+    lo0, hi0, lo1, hi1 = -np.inf, np.inf, -np.inf, np.inf
+    for k in range(K):
+        d = fixc[k]
+        if d < 0 or G[k, 1 - d] != 0.0:
+            continue
+        a = G[k, d]
+        if a > 0.0:
+            b = min(0.0, gl[k] / (a * (1.0 - frel)))
+            if d == 0:
+                lo0 = max(lo0, b)
+            else:
+                lo1 = max(lo1, b)
+        elif a < 0.0:
+            b = max(0.0, -gl[k] / (-a * (1.0 - frel)))
+            if d == 0:
+                hi0 = min(hi0, b)
+            else:
+                hi1 = min(hi1, b)
+    cb0 = max(-lo0, hi0) * (1.0 + 1e-9)
+    cb1 = max(-lo1, hi1) * (1.0 + 1e-9)
+    if not (math.isfinite(cb0) and math.isfinite(cb1)):
+        return False
+    e0 = y1 * G[k1, 0] + y2 * G[k2, 0] + y3 * G[k3, 0]
+    e1 = y1 * G[k1, 1] + y2 * G[k2, 1] + y3 * G[k3, 1]
+    s = y1 * g[k1] + y2 * g[k2] + y3 * g[k3]
+    tol = abs(e0) * cb0 + abs(e1) * cb1
+    tol += frel * (y1 * (1.0 + abs(g[k1]) + abs(G[k1, 0]) * cb0 + abs(G[k1, 1]) * cb1)
+                   + y2 * (1.0 + abs(g[k2]) + abs(G[k2, 0]) * cb0 + abs(G[k2, 1]) * cb1)
+                   + y3 * (1.0 + abs(g[k3]) + abs(G[k3, 0]) * cb0 + abs(G[k3, 1]) * cb1))
+    return s > 2.0 * tol
+
+
+@njit(**_INL)
+def _dependent_y(G, p, k):
+    """``y_p >= 0`` with ``y_p G_p + G_k`` smallest (``G_k`` against ``G_p``; 0 unless they point apart)."""
+    pp = G[p, 0] * G[p, 0] + G[p, 1] * G[p, 1]
+    y = -(G[p, 0] * G[k, 0] + G[p, 1] * G[k, 1]) / pp
+    return y if y > 0.0 else 0.0  # NaN (a zero row p) -> 0
+
+
+@njit(**_INL)
+def _pair_guard(G, g, Winv, K, frel, p, q, x0, x1, lp, lq):
+    """No other pair's vertex can beat the verified vertex ``x*`` of ``(p, q)`` within the tolerances.
+
+    A candidate ``c`` cheaper than ``x*`` that passes rows ``p`` and ``q`` within ``eps_p``, ``eps_q``
+    (the feasibility tolerance, plus ``x*``'s own residual on them) has, from ``f(c) - f(x*) =
+    lam_p G_p (c - x*) + lam_q G_q (c - x*) + |c - x*|_W^2``, ``|c - x*|_W^2 <= D^2 = lam_p eps_p +
+    lam_q eps_q``; a vertex with a row ``k`` outside ``{p, q}`` active then has ``G_k x* - g_k <=
+    |G_k|_{W^{-1}} D`` (plus its own residual, allowed ``1e-9 (1 + |g_k| + |G_k| |x*|)``).  True when every
+    other row is slacker than that at ``x*`` (a third row through the vertex, a duplicate of an active row:
+    False, and the enumeration decides).
+    """
+    ep = 2.0 * frel * (1.0 + abs(g[p]) + abs(G[p, 0]) * abs(x0) + abs(G[p, 1]) * abs(x1)) \
+        + abs(G[p, 0] * x0 + G[p, 1] * x1 - g[p])
+    eq = 2.0 * frel * (1.0 + abs(g[q]) + abs(G[q, 0]) * abs(x0) + abs(G[q, 1]) * abs(x1)) \
+        + abs(G[q, 0] * x0 + G[q, 1] * x1 - g[q])
+    d2 = max(lp, 0.0) * ep + max(lq, 0.0) * eq
+    w00, w01, w10, w11 = Winv[0, 0], Winv[0, 1], Winv[1, 0], Winv[1, 1]
+    for k in range(K):
+        if k == p or k == q:
+            continue
+        a0, a1 = G[k, 0], G[k, 1]
+        sl = (a0 * x0 + a1 * x1 - g[k]) - 1e-9 * (1.0 + abs(g[k]) + abs(a0) * abs(x0) + abs(a1) * abs(x1))
+        nk2 = a0 * (w00 * a0 + w01 * a1) + a1 * (w10 * a0 + w11 * a1)
+        if not (sl > 0.0 and sl * sl > 4.0 * d2 * nk2):
+            return False
+    return True
+
+
+@njit(**_INL)
+def _dual_active_set(r0, r1, G, g, gl, K, fixc, fixv, Winv, W, frel, mtol, dtol, vi, cs, nv, start, rowpos,
+                     max_iter):
+    """Two-variable dual active-set method (Goldfarb-Idnani in the ``W`` metric) on a row past stage 2.
+
+    Solves ``min (u - u_ref)^T W (u - u_ref)`` s.t. ``G u >= g`` from the dual feasible point
+    ``c_p``, the stage-2 candidate of largest cost (row ``p`` active, multiplier ``2 t_p >= 0``): each
+    iteration adds the most violated row ``k`` (largest ``(gl_k - lhs_k) / (|G_k0| + |G_k1|)`` under the
+    enumeration's test) and moves to the optimum of the rows ``A + {k}`` (``|A| <= 2``), which has ``k``
+    active: one of ``{k}`` (``c_k``), ``{k, p}`` for ``p`` in ``A`` (the enumeration's vertex, valid
+    multipliers, meeting the other row of ``A``), the valid one of largest cost; rows of ``A`` left out are
+    dropped.  The cost rises strictly at every step, so no active set repeats.  Where none exists the rows
+    ``A + {k}`` have no common point and their Farkas vector (``y_k = 1``, ``y_A`` from ``y_A^T G_A =
+    -G_k``) is checked by :func:`_farkas_margin`.
+
+    Returns ``(outcome, x0, x1, iterations, drops)``: ``OUT_PAIR`` when it ends (no row violated) at a
+    pair ``(i, j)`` whose enumeration candidate (:func:`_vertex`, the same bits) is valid, feasible under
+    the enumeration's test, one that the enumeration's stage 3 computes (:func:`_in_enumeration`), and
+    clear of every other row (:func:`_pair_guard`); in exact arithmetic that vertex is the unique optimum,
+    so the enumeration picks it too.  ``OUT_CERTIFIED``: no input passes every row, as the enumeration
+    would find.  Otherwise ``OUT_SINGLE`` (ends at one active row, which stage 2 rejected: a tolerance
+    disagreement), ``OUT_CAP``, ``OUT_DEGENERATE`` (an active row violated, a step exact arithmetic
+    excludes), ``OUT_NO_MARGIN``, ``OUT_UNVERIFIED``; the caller then runs the enumeration's stage 3.
+    ``rowpos`` (scratch, ``rowpos[k, 0]``): the stage-2 index of each row, -1 where not violated at u_ref.
+    """
+    W00, W01, W10, W11 = W[0, 0], W[0, 1], W[1, 0], W[1, 1]
+    for k in range(K):
+        rowpos[k, 0] = -1
+    for m in range(nv):
+        rowpos[vi[m], 0] = m
+    p = vi[start]
+    q = -1
+    x0, x1 = cs[start, 0], cs[start, 1]
+    lp, lq = 0.0, 0.0
+    ndrop = 0
+    for it in range(max_iter + 1):
+        kbest = -1
+        sbest = 0.0
+        for k in range(K):  # the most violated row at x (scaled), under the enumeration's test
+            v = gl[k] - _lhs(G, k, x0, x1, frel)
+            if v > 0.0:
+                if k == p or k == q:
+                    return OUT_DEGENERATE, x0, x1, it, ndrop
+                sc = v / (abs(G[k, 0]) + abs(G[k, 1]))
+                if sc > sbest or kbest < 0:
+                    kbest = k
+                    sbest = sc
+        if kbest < 0:  # x meets every row
+            if q < 0:
+                return OUT_SINGLE, x0, x1, it, ndrop
+            if not (_in_enumeration(G, gl, K, frel, cs, rowpos, p, q)
+                    or _in_enumeration(G, gl, K, frel, cs, rowpos, q, p)):
+                return OUT_UNVERIFIED, x0, x1, it, ndrop
+            if not _pair_guard(G, g, Winv, K, frel, p, q, x0, x1, lp, lq):
+                return OUT_UNVERIFIED, x0, x1, it, ndrop
+            return OUT_PAIR, x0, x1, it, ndrop
+        if it == max_iter:
+            return OUT_CAP, x0, x1, it, ndrop
+        k = kbest
+        # candidates of A + {k}: the vertices (p, k), (q, k) and k's stage-2 point
+        bcost = -np.inf
+        nx0, nx1, nlp, nlq, np_, nq = 0.0, 0.0, 0.0, 0.0, -1, -1
+        v0, v1, cost, good, _us, li, lk, _ls = _vertex(G, g, fixc, fixv, p, k, r0, r1, W00, W01, W10, W11, mtol, dtol)
+        if good and not (q >= 0 and _violated(G, gl, K, q, v0, v1, frel)) and cost > bcost:
+            bcost, nx0, nx1, nlp, nlq, np_, nq = cost, v0, v1, li, lk, p, k
+        if q >= 0:
+            v0, v1, cost, good, _us, li, lk, _ls = _vertex(G, g, fixc, fixv, q, k, r0, r1, W00, W01, W10, W11, mtol,
+                                                          dtol)
+            if good and not _violated(G, gl, K, p, v0, v1, frel) and cost > bcost:
+                bcost, nx0, nx1, nlp, nlq, np_, nq = cost, v0, v1, li, lk, q, k
+        if _single_ok(G, gl, K, frel, cs, rowpos, k, p, q):
+            m = rowpos[k, 0]
+            if cs[m, 2] > bcost:
+                bcost, nx0, nx1, nlp, nlq, np_, nq = cs[m, 2], cs[m, 0], cs[m, 1], 0.0, 0.0, k, -1
+        if np_ < 0:  # A + {k} has no common point: its Farkas vector, y_k = 1
+            if q < 0:
+                ok = _farkas_margin(G, g, gl, fixc, K, frel, p, _dependent_y(G, p, k), k, 1.0, k, 0.0)
+            else:
+                det = G[p, 0] * G[q, 1] - G[p, 1] * G[q, 0]
+                yp = (G[k, 1] * G[q, 0] - G[k, 0] * G[q, 1]) / det
+                yq = (G[k, 0] * G[p, 1] - G[p, 0] * G[k, 1]) / det
+                yp = yp if yp > 0.0 else 0.0  # any y >= 0 is a valid test (its residual counts in the margin)
+                yq = yq if yq > 0.0 else 0.0
+                ok = _farkas_margin(G, g, gl, fixc, K, frel, p, yp, q, yq, k, 1.0)
+            return (OUT_CERTIFIED if ok else OUT_NO_MARGIN), x0, x1, it + 1, ndrop
+        ndrop += (p != np_ and p != nq) + (q >= 0 and q != np_ and q != nq)
+        p, q, x0, x1, lp, lq = np_, nq, nx0, nx1, nlp, nlq
+    return OUT_CAP, x0, x1, max_iter, ndrop
 
 
 @njit(**_JIT)
