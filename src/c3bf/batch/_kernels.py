@@ -472,7 +472,7 @@ def solve_two_input_gi(r0, r1, G, g, K, fixc, fixv, Winv, W, consts, gl, vi, cs,
     out, nit, ndrop = OUT_NO_START, 0, 0
     if start >= 0:
         out, x0, x1, nit, ndrop = _dual_active_set(r0, r1, G, g, gl, K, fixc, fixv, Winv, W, frel, mtol, dtol, vi,
-                                                   cs, nv, start, pij, max_iter)
+                                                   cs, nv, start, pij, xs, max_iter)
         if out == OUT_PAIR:
             return x0, x1, True, out, nit, ndrop
         if out == OUT_CERTIFIED:
@@ -533,38 +533,39 @@ def _in_enumeration(G, gl, K, frel, cs, rowpos, i, j):
 
 
 @njit(**_INL)
+def _box_bound(G, gl, fixc, K, frel, d):
+    """``C_d``: a bound on ``|c_d|`` of every ``c`` passing the enumeration's test on the box rows of coordinate ``d``.
+
+    A box row ``a c_d >= g`` passes only where ``|c_d| <= max(0, -gl / (|a| (1 - f)))`` on its side (``c_d < 0``
+    for a lower row, ``a > 0``; ``c_d > 0`` for an upper row), ``gl = g - f (1 + |g|)``, ``f = FEAS_REL``;
+    ``inf`` without a row on each side.
+    """
+    lo = np.inf
+    hi = np.inf
+    for k in range(K):
+        if fixc[k] == d and G[k, 1 - d] == 0.0 and G[k, d] != 0.0:
+            m = max(0.0, -gl[k] / (abs(G[k, d]) * (1.0 - frel)))
+            if G[k, d] > 0.0:
+                lo = min(lo, m)
+            else:
+                hi = min(hi, m)
+    return max(lo, hi) * (1.0 + 1e-9)
+
+
+@njit(**_INL)
 def _farkas_margin(G, g, gl, fixc, K, frel, k1, y1, k2, y2, k3, y3):
     """A Farkas vector ``y >= 0`` on rows ``k1, k2, k3`` proves, with margin, that no input passes every row.
 
     Any ``c`` that passes the enumeration's test on every row, ``G_k c + f (|G_k0| |c_0| + |G_k1| |c_1|)
-    >= g_k - f (1 + |g_k|)`` (``f = FEAS_REL``), passes the box rows, so ``|c_d| <= C_d``: a lower row
-    ``a c_d >= g`` (``a > 0``) gives ``c_d >= min(0, gl / (a (1 - f)))``, an upper row (``a < 0``)
-    ``c_d <= max(0, -gl / (|a| (1 - f)))``.  Summing ``y_k`` times the test,
+    >= g_k - f (1 + |g_k|)`` (``f = FEAS_REL``), passes the box rows, so ``|c_d| <= C_d``
+    (:func:`_box_bound`).  Summing ``y_k`` times the test,
     ``e.c + f sum_k y_k |G_k|.|c| >= s - f sum_k y_k (1 + |g_k|)`` with ``e = y^T G``, ``s = y^T g``; so no
     such ``c`` exists when ``s > tol = f sum_k y_k (1 + |g_k| + |G_k0| C_0 + |G_k1| C_1) + |e_0| C_0 +
     |e_1| C_1``.  Required here: ``s > 2 tol`` (the factor absorbs the rounding of the tests and of these
     sums, relative ``1e-15``, against ``f = 1e-10``).  ``False`` without a finite box in each coordinate.
     """
-    lo0, hi0, lo1, hi1 = -np.inf, np.inf, -np.inf, np.inf
-    for k in range(K):
-        d = fixc[k]
-        if d < 0 or G[k, 1 - d] != 0.0:
-            continue
-        a = G[k, d]
-        if a > 0.0:
-            b = min(0.0, gl[k] / (a * (1.0 - frel)))
-            if d == 0:
-                lo0 = max(lo0, b)
-            else:
-                lo1 = max(lo1, b)
-        elif a < 0.0:
-            b = max(0.0, -gl[k] / (-a * (1.0 - frel)))
-            if d == 0:
-                hi0 = min(hi0, b)
-            else:
-                hi1 = min(hi1, b)
-    cb0 = max(-lo0, hi0) * (1.0 + 1e-9)
-    cb1 = max(-lo1, hi1) * (1.0 + 1e-9)
+    cb0 = _box_bound(G, gl, fixc, K, frel, 0)
+    cb1 = _box_bound(G, gl, fixc, K, frel, 1)
     if not (math.isfinite(cb0) and math.isfinite(cb1)):
         return False
     e0 = y1 * G[k1, 0] + y2 * G[k2, 0] + y3 * G[k3, 0]
@@ -616,7 +617,7 @@ def _pair_guard(G, g, Winv, K, frel, p, q, x0, x1, lp, lq):
 
 @njit(**_INL)
 def _dual_active_set(r0, r1, G, g, gl, K, fixc, fixv, Winv, W, frel, mtol, dtol, vi, cs, nv, start, rowpos,
-                     max_iter):
+                     inv, max_iter):
     """Two-variable dual active-set method (Goldfarb-Idnani in the ``W`` metric) on a row past stage 2.
 
     Solves ``min (u - u_ref)^T W (u - u_ref)`` s.t. ``G u >= g`` from the dual feasible point
@@ -637,7 +638,8 @@ def _dual_active_set(r0, r1, G, g, gl, K, fixc, fixv, Winv, W, frel, mtol, dtol,
     would find.  Otherwise ``OUT_SINGLE`` (ends at one active row, which stage 2 rejected: a tolerance
     disagreement), ``OUT_CAP``, ``OUT_DEGENERATE`` (an active row violated, a step exact arithmetic
     excludes), ``OUT_NO_MARGIN``, ``OUT_UNVERIFIED``; the caller then runs the enumeration's stage 3.
-    ``rowpos`` (scratch, ``rowpos[k, 0]``): the stage-2 index of each row, -1 where not violated at u_ref.
+    Scratch: ``rowpos[k, 0]``, the stage-2 index of each row (-1 where not violated at u_ref), and
+    ``inv[k, 0] = 1 / (|G_k0| + |G_k1|)``.
     """
     W00, W01, W10, W11 = W[0, 0], W[0, 1], W[1, 0], W[1, 1]
     for k in range(K):
@@ -649,18 +651,23 @@ def _dual_active_set(r0, r1, G, g, gl, K, fixc, fixv, Winv, W, frel, mtol, dtol,
     x0, x1 = cs[start, 0], cs[start, 1]
     lp, lq = 0.0, 0.0
     ndrop = 0
+    for k in range(K):
+        inv[k, 0] = 1.0 / (abs(G[k, 0]) + abs(G[k, 1]))  # inf for a zero row: the most violated
     for it in range(max_iter + 1):
         kbest = -1
         sbest = 0.0
-        for k in range(K):  # the most violated row at x (scaled), under the enumeration's test
-            v = gl[k] - _lhs(G, k, x0, x1, frel)
-            if v > 0.0:
-                if k == p or k == q:
-                    return OUT_DEGENERATE, x0, x1, it, ndrop
-                sc = v / (abs(G[k, 0]) + abs(G[k, 1]))
-                if sc > sbest or kbest < 0:
-                    kbest = k
-                    sbest = sc
+        bad = False
+        for k in range(K):  # the most violated row at x (scaled), under the enumeration's test, without a branch
+            v = gl[k] - _lhs(G, k, x0, x1, frel)  # > 0 exactly where the test finds row k violated
+            act = (k == p) | (k == q)
+            viol = v > 0.0
+            sc = v * inv[k, 0]
+            take = (sc > sbest) & (not act)
+            bad |= viol & (act | (not sc > 0.0))  # an active row violated (or a score lost to underflow)
+            kbest = k if take else kbest
+            sbest = sc if take else sbest
+        if bad:
+            return OUT_DEGENERATE, x0, x1, it, ndrop
         if kbest < 0:  # x meets every row
             if q < 0:
                 return OUT_SINGLE, x0, x1, it, ndrop
