@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, set_parallel_chunksize
 
 from c3bf._numba import qp as compiled_qp
 from c3bf._numba import views
@@ -457,6 +457,10 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
                 active, slack, modified, has_axes, has_mask):
     """Lie derivatives, QP and diagnostics of rows ``start..stop-1`` (writes every output array there).
 
+    Per present pair ``j``: ``L_f h_j = <dh/dp, v> - <dh/dv, a_0>``, ``L_g h_j = -dh/dp^T B_p - dh/dv^T B_v``
+    (denoised), ``b_j = -(L_f h_j + gamma h_j)``; the QP ``min (u - u_ref)^T W (u - u_ref)`` s.t.
+    ``L_g h_j u >= b_j`` and the box, by :func:`solve_two_input_row`.
+
     Without ``has_axes`` the semi-axes are the radii (``Ax`` is not read); without ``has_mask`` every
     obstacle is present (``M`` is not read).  A masked pair is not read: it reports ``h = inf``,
     ``L_f h = L_g h = 0``, ``b = -inf``, flags 0, ``r = 0``, and the QP is built from the present
@@ -469,6 +473,14 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
     solved as the slack QP (:func:`solve_relaxed_into`).  ``code``: OPTIMAL, INFEASIBLE, ERROR, or
     NEEDS_CALLER_QP: the caller solves the row (least violation, or the slack QP where the compiled
     one failed), then :func:`finish_rows`.
+
+    The obstacle data is checked here (what :func:`check_obstacles` checks: present centres and
+    velocities finite, radii and axes finite and > 0): returns the number of present entries failing it
+    (0 for valid data; a row with such an entry is refused, status ERROR, and the caller raises).
+
+    The QP's rows ``G u >= gg`` live in a scratch the solvers only read: the present pairs' rows first
+    (scaled as :func:`scale_row`), then the box rows with their fixed coordinates, which are written only
+    when the number of present pairs changes from the previous row (every row without a mask).
     """
     N = C.shape[1]
     kb = boxg.shape[0]
@@ -504,14 +516,17 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
     viol1 = _borrow(bbuf).reshape((K, K))
     lv_f, lv_i = compiled_qp.lv_workspace(2, max(N, 1))
     lvf, lvi = _borrow(lv_f), _borrow(lv_i)
+    noin = consts[_NOIN]
+    ftol = consts[_FTOL]
+    lo0, lo1, hi0, hi1 = lo[0], lo[1], hi[0], hi[1]
+    layout = -1  # present pairs of the row whose box rows are in G, gg, fixc, fixv
+    n_bad = 0
     for i in range(start, stop):
         ia = i if has_axes else 0
         im = i if has_mask else 0
         ur0 = U[i, 0]
         ur1 = U[i, 1]
         px, py, wx, wy, a0x, a0y, b00, b01, b10, b11, c00, c01, c10, c11, has_bp = point(model_kind, model_param, X[i])
-        gam = gamma
-        noin = consts[_NOIN]
         k = 0  # present pairs so far (rows of the QP)
         unusable = False
         for j in range(N):
@@ -524,17 +539,26 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
                 flags[i, j] = 0
                 rad[i, j] = 0.0
                 continue
+            rj = R[i, j]
             p0 = C[i, j, 0] - px
             p1 = C[i, j, 1] - py
             v0 = V[i, j, 0] - wx
             v1 = V[i, j, 1] - wy
-            r = R[i, j] + rr + mg
+            r = rj + rr + mg
             if has_axes:
-                e0 = Ax[ia, j, 0] + rr + mg
-                e1 = Ax[ia, j, 1] + rr + mg
+                ax0 = Ax[ia, j, 0]
+                ax1 = Ax[ia, j, 1]
+                if not (0.0 < ax0 < np.inf and 0.0 < ax1 < np.inf):
+                    n_bad += 1
+                    unusable = True
+                e0 = ax0 + rr + mg
+                e1 = ax1 + rr + mg
             else:
                 e0 = r
                 e1 = r
+            if not rj > 0.0:  # a radius <= 0 or NaN (an infinite one fails the magnitude test below)
+                n_bad += 1
+                unusable = True
             hh, hp0, hp1, hv0, hv1, fl = barrier(barrier_kind, barrier_param, p0, p1, v0, v1, r, e0, e1, consts)
             lf = (hp0 * v0 + hp1 * v1) - (hv0 * a0x + hv1 * a0y)
             g0 = -(hv0 * b00 + hv1 * b10)
@@ -550,10 +574,15 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
                 g0 = 0.0
             if abs(g1) <= LG_NOISE_REL * gm:
                 g1 = 0.0
-            bj = -(lf + gam * hh)
-            if not (math.isfinite(hh) and math.isfinite(lf) and math.isfinite(g0) and math.isfinite(g1)
-                    and math.isfinite(bj)) or max(abs(p0), abs(p1), abs(v0), abs(v1), abs(r)) > MAGNITUDE_MAX:
-                unusable = True
+            bj = -(lf + gamma * hh)
+            big = max(abs(p0), abs(p1), abs(v0), abs(v1), abs(r)) > MAGNITUDE_MAX
+            if big or not math.isfinite(hh + lf + g0 + g1 + bj):  # one test of five (a finite sum: all finite)
+                if big or not (math.isfinite(hh) and math.isfinite(lf) and math.isfinite(g0) and math.isfinite(g1)
+                               and math.isfinite(bj)):
+                    unusable = True
+                    if not (math.isfinite(C[i, j, 0]) and math.isfinite(C[i, j, 1]) and math.isfinite(V[i, j, 0])
+                            and math.isfinite(V[i, j, 1]) and math.isfinite(rj)):
+                        n_bad += 1
             h[i, j] = hh
             Lf[i, j] = lf
             Lg[i, j, 0] = g0
@@ -561,27 +590,36 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
             b[i, j] = bj
             flags[i, j] = fl
             rad[i, j] = r
+            # the QP's row, divided by a power of two near its size beyond ROW_SCALE_MAX (as scale_row)
+            s = abs(bj)
+            if abs(g0) > s:
+                s = abs(g0)
+            if abs(g1) > s:
+                s = abs(g1)
+            if s > ROW_SCALE_MAX and math.isfinite(s):
+                f = math.ldexp(1.0, -math.frexp(s)[1])
+                g0, g1, bj = g0 * f, g1 * f, bj * f
             G[k, 0] = g0
             G[k, 1] = g1
             gg[k] = bj
-            fixc[k] = -1
-            fixv[k] = 0.0
             k += 1
         n_present = k
-        for j in range(n_present):  # rows beyond ROW_SCALE_MAX scaled for the QP, as the numpy backend
-            scale_row(G, gg, j, 2, G, gg)
-        for q in range(kb):
-            G[n_present + q, 0] = boxG[q, 0]
-            G[n_present + q, 1] = boxG[q, 1]
-            gg[n_present + q] = boxg[q]
-            fixc[n_present + q] = box_fixed_coord[q]
-            fixv[n_present + q] = box_fixed_value[q]
+        if n_present != layout:  # the box rows after the present pairs' rows, with their fixed coordinates
+            for q in range(n_present):
+                fixc[q] = -1
+                fixv[q] = 0.0
+            for q in range(kb):
+                G[n_present + q, 0] = boxG[q, 0]
+                G[n_present + q, 1] = boxG[q, 1]
+                gg[n_present + q] = boxg[q]
+                fixc[n_present + q] = box_fixed_coord[q]
+                fixv[n_present + q] = box_fixed_value[q]
+            layout = n_present
         if unusable:  # overflowing or non-finite terms: refused (status ERROR, clip(u_ref)), as the single filter
-            u[i, 0] = min(max(ur0, lo[0]), hi[0])
-            u[i, 1] = min(max(ur1, lo[1]), hi[1])
+            u[i, 0] = min(max(ur0, lo0), hi0)
+            u[i, 1] = min(max(ur1, lo1), hi1)
             code[i] = ERROR
-            finish_row(i, ur0, ur1, Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack,
-                       modified)
+            finish_row(i, ur0, ur1, Lg, b, lo, hi, relaxed, ftol, u, code, residual, active, slack, modified)
             continue
         if n_present == 0:
             u0, u1, ok = ur0, ur1, True
@@ -599,49 +637,57 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
         else:
             u0, u1, ok = solve_two_input_row(ur0, ur1, G, gg, n_present + kb, fixc, fixv, Winv, W, consts, gl, vi, cs,
                                              viol1, xs, pij)
-        u0 = min(max(u0, lo[0]), hi[0])
-        u1 = min(max(u1, lo[1]), hi[1])
-        code[i] = OPTIMAL
+        u0 = min(max(u0, lo0), hi0)
+        u1 = min(max(u1, lo1), hi1)
+        c = OPTIMAL
         if not ok:
             if wdiag and n_present == 1:  # closed form's fallback: the box point maximising a.u (ties to u_ref)
                 ga, gb = G[0, 0], G[0, 1]
-                uc0 = min(max(ur0, lo[0]), hi[0])
-                uc1 = min(max(ur1, lo[1]), hi[1])
-                u0 = hi[0] if ga > 0 else (lo[0] if ga < 0 else uc0)
-                u1 = hi[1] if gb > 0 else (lo[1] if gb < 0 else uc1)
-                code[i] = INFEASIBLE
+                uc0 = min(max(ur0, lo0), hi0)
+                uc1 = min(max(ur1, lo1), hi1)
+                u0 = hi0 if ga > 0 else (lo0 if ga < 0 else uc0)
+                u1 = hi1 if gb > 0 else (lo1 if gb < 0 else uc1)
+                c = INFEASIBLE
             elif compiled_fallback:  # min sum max(0, b - A u)^2 over the box, ties toward u_ref (W metric)
                 ur_vec[0] = ur0
                 ur_vec[1] = ur1
-                code[i] = compiled_qp.least_violation_ws(
+                c = compiled_qp.least_violation_ws(
                     W, ur_vec, G[:n_present], gg[:n_present], lo, hi, consts[_LV_FREL], consts[_LV_DEP],
                     _lv_max_iter(n_present, 2), lv_u, lvf, lvi)
                 u0 = lv_u[0]
                 u1 = lv_u[1]
-                if code[i] != INFEASIBLE:  # the kernel could not finish: the caller's exact fallback decides
-                    code[i] = NEEDS_CALLER_QP
+                if c != INFEASIBLE:  # the kernel could not finish: the caller's exact fallback decides
+                    c = NEEDS_CALLER_QP
             else:
-                code[i] = NEEDS_CALLER_QP
+                c = NEEDS_CALLER_QP
         u[i, 0] = u0
         u[i, 1] = u1
-        if code[i] != NEEDS_CALLER_QP:
-            finish_row(i, ur0, ur1, Lg, b, lo, hi, relaxed, consts[_FTOL], u, code, residual, active, slack,
-                       modified)
+        code[i] = c
+        if c != NEEDS_CALLER_QP:
+            finish_row(i, ur0, ur1, Lg, b, lo, hi, relaxed, ftol, u, code, residual, active, slack, modified)
     _keep(fbuf)  # the owners of the borrowed scratch live to here
     _keep(ibuf)
     _keep(bbuf)
     _keep(lv_f)
     _keep(lv_i)
+    return n_bad
 
 
 @njit(**_JIT)
 def filter_batch(model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG,
                  boxg, box_fixed_coord, box_fixed_value, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback, consts,
                  h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask):
-    """:func:`filter_rows` over the whole batch, in this thread."""
-    filter_rows(0, X.shape[0], model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr,
-                mg, boxG, boxg, box_fixed_coord, box_fixed_value, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback,
-                consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes, has_mask)
+    """:func:`filter_rows` over the whole batch, in this thread; returns its count of invalid obstacle entries."""
+    return filter_rows(0, X.shape[0], model_kind, model_param, barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax,
+                       M, rr, mg, boxG, boxg, box_fixed_coord, box_fixed_value, Winv, W, lo, hi, wdiag, relaxed,
+                       compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified,
+                       has_axes, has_mask)
+
+
+#: rows per task of the parallel kernels: tasks are handed to the threads one at a time as they finish
+#: (numba's dynamic schedule), so a thread slowed by another process or by costlier rows does not hold
+#: back the others
+PARALLEL_CHUNK_ROWS = 64
 
 
 @njit(**_JIT, parallel=True)
@@ -649,14 +695,20 @@ def filter_batch_parallel(model_kind, model_param, barrier_kind, barrier_param, 
                           boxG, boxg, box_fixed_coord, box_fixed_value, Winv, W, lo, hi, wdiag, relaxed,
                           compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
                           modified, has_axes, has_mask):
-    """:func:`filter_rows` on chunks of rows run in parallel (``prange``; rows are independent)."""
+    """:func:`filter_rows` on chunks of :data:`PARALLEL_CHUNK_ROWS` rows run in parallel (``prange``, dynamic
+    schedule; rows are independent); returns the count of invalid obstacle entries."""
     B = X.shape[0]
-    nchunk = min(B, 64)
+    nchunk = (B + PARALLEL_CHUNK_ROWS - 1) // PARALLEL_CHUNK_ROWS
+    n_bad = 0
+    previous = set_parallel_chunksize(1)
     for c in prange(nchunk):
-        filter_rows(c * B // nchunk, (c + 1) * B // nchunk, model_kind, model_param, barrier_kind, barrier_param,
-                    gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg, box_fixed_coord, box_fixed_value, Winv, W, lo, hi,
-                    wdiag, relaxed, compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active,
-                    slack, modified, has_axes, has_mask)
+        n_bad += filter_rows(c * PARALLEL_CHUNK_ROWS, min((c + 1) * PARALLEL_CHUNK_ROWS, B), model_kind, model_param,
+                             barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg,
+                             box_fixed_coord, box_fixed_value, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback,
+                             consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes,
+                             has_mask)
+    set_parallel_chunksize(previous)
+    return n_bad
 
 
 @njit(**_INL)

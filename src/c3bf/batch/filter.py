@@ -865,25 +865,29 @@ class BatchSafetyFilter:
         return u, self._flag_enclosed(info, E, mask)
 
     def _solve_numba(self, X, U, C, V, R, Ax, has_axes: bool, M: np.ndarray | None = None):
-        """Compiled filter on validated arrays: ``u, status codes, h, Lf, Lg, b, flags, r`` and diagnostics.
+        """Compiled filter on arrays of checked shapes: ``u, status codes, h, Lf, Lg, b, flags, r`` and diagnostics.
 
-        ``M`` (B, N) bool or None: the obstacle mask (see :meth:`__call__`).
+        ``M`` (B, N) bool or None: the obstacle mask (see :meth:`__call__`).  The obstacle values are checked
+        in the kernel (:func:`c3bf.batch._kernels.filter_rows`), which counts the invalid entries; then
+        the numpy backend's check raises its message.
         """
         kern = self._kernels
         X, U, C, V, R = (np.ascontiguousarray(a, dtype=float) for a in (X, U, C, V, R))
-        Ax = np.ascontiguousarray(Ax, dtype=float) if has_axes else np.zeros((1, 1, 2))
+        Axc = np.ascontiguousarray(Ax, dtype=float) if has_axes else np.zeros((1, 1, 2))
         has_mask = M is not None
         Mc = np.ascontiguousarray(M, dtype=np.bool_) if has_mask else np.ones((1, 1), dtype=np.bool_)
         B, N = C.shape[0], C.shape[1]
         h, Lf, b, r, residual, slack, flags, Lg, u, active, modified, code = _output_arrays(B, N, 2)
-        single = self.single
         relaxed = self.slack_penalty is not None
         run = kern.filter_batch_parallel if self.parallel else kern.filter_batch
-        run(self._model_kind, self._model_param, self._barrier_kind, self._barrier_param, self.gamma, X, U, C, V, R,
-            Ax, Mc, self.robot_radius, self.margin, self._box_G, self._box_g, self._box_fixed_coord,
-            self._box_fixed_value, self.Winv, self.W, self.u_min, self.u_max, self.config.w_diag is not None, relaxed,
-            self.fallback == "exact", self._consts, h, Lf, Lg, b, flags, r, u, code, residual, active, slack,
-            modified, has_axes, has_mask)
+        n_bad = run(self._model_kind, self._model_param, self._barrier_kind, self._barrier_param, self.gamma, X, U, C,
+                    V, R, Axc, Mc, self.robot_radius, self.margin, self._box_G, self._box_g, self._box_fixed_coord,
+                    self._box_fixed_value, self.Winv, self.W, self.u_min, self.u_max, self.config.w_diag is not None,
+                    relaxed, self.fallback == "exact", self._consts, h, Lf, Lg, b, flags, r, u, code, residual,
+                    active, slack, modified, has_axes, has_mask)
+        if n_bad:
+            self._check_values(C, V, R, Ax, M)  # raises the numpy backend's message
+            raise C3BFInputError("BatchSafetyFilter: expected finite obstacle data, radii and axes > 0")
         bad = np.flatnonzero(code == kern.NEEDS_CALLER_QP)
         if bad.size:  # the numpy backend's DAQP solves (slack QP or least violation), then the same diagnostics
             ub, sb = (self._relaxed if relaxed else self._least_violation)(bad, U, Lg, b, M)
@@ -896,17 +900,9 @@ class BatchSafetyFilter:
     def _call_numba(self, X, U, centers, velocities, radii, axes, mask) -> tuple[np.ndarray, BatchInfo]:
         B = X.shape[0]
         C, V, R, Ax, M = self._obstacles(B, centers, velocities, radii, axes, check=False, mask=mask)
-        has_axes = axes is not None
-        C, V, R = (np.ascontiguousarray(a, dtype=float) for a in (C, V, R))
-        if has_axes:
-            Ax = np.ascontiguousarray(Ax, dtype=float)
-        Mc = M if M is not None else np.ones((1, 1), dtype=np.bool_)
-        if not self._kernels.check_obstacles(C, V, R, Ax if has_axes else np.zeros((1, 1, 2)), Mc, has_axes,
-                                          M is not None):
-            self._check_values(C, V, R, Ax, M)  # raises the numpy backend's message
         u, code, h, Lf, Lg, b, flags, r, residual, active, slack, modified = self._solve_numba(
-            X, U, C, V, R, Ax, has_axes, M)
-        info = BatchInfo(status=_LABELS[code], h=h, Lf_h=Lf, Lg_h=Lg, residual=residual,
+            X, U, C, V, R, Ax, axes is not None, M)
+        info = BatchInfo(status=_LABELS.take(code), h=h, Lf_h=Lf, Lg_h=Lg, residual=residual,
                          active=active, slack=slack, flags=flags, modified=modified, r=r)
         return u, info
 
