@@ -479,7 +479,7 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
     (0 for valid data; a row with such an entry is refused, status ERROR, and the caller raises).
 
     The QP's rows ``G u >= gg`` live in a scratch the solvers only read: the present pairs' rows first
-    (scaled as :func:`scale_row`), then the box rows with their fixed coordinates, which are written only
+    (scaled by :func:`scale_row`), then the box rows with their fixed coordinates, which are written only
     when the number of present pairs changes from the previous row (every row without a mask).
     """
     N = C.shape[1]
@@ -590,18 +590,10 @@ def filter_rows(start, stop, model_kind, model_param, barrier_kind, barrier_para
             b[i, j] = bj
             flags[i, j] = fl
             rad[i, j] = r
-            # the QP's row, divided by a power of two near its size beyond ROW_SCALE_MAX (as scale_row)
-            s = abs(bj)
-            if abs(g0) > s:
-                s = abs(g0)
-            if abs(g1) > s:
-                s = abs(g1)
-            if s > ROW_SCALE_MAX and math.isfinite(s):
-                f = math.ldexp(1.0, -math.frexp(s)[1])
-                g0, g1, bj = g0 * f, g1 * f, bj * f
             G[k, 0] = g0
             G[k, 1] = g1
             gg[k] = bj
+            scale_row(G, gg, k, 2, G, gg)  # beyond ROW_SCALE_MAX scaled for the QP, as the numpy backend
             k += 1
         n_present = k
         if n_present != layout:  # the box rows after the present pairs' rows, with their fixed coordinates
@@ -684,9 +676,9 @@ def filter_batch(model_kind, model_param, barrier_kind, barrier_param, gamma, X,
                        has_axes, has_mask)
 
 
-#: rows per task of the parallel kernels: tasks are handed to the threads one at a time as they finish
-#: (numba's dynamic schedule), so a thread slowed by another process or by costlier rows does not hold
-#: back the others
+#: rows per task of :func:`filter_batch_parallel`; the caller runs it with numba's dynamic schedule
+#: (``set_parallel_chunksize(1)``: tasks handed to the threads one at a time as they finish), so a thread
+#: slowed by another process or by costlier rows does not hold back the others
 PARALLEL_CHUNK_ROWS = 64
 
 
@@ -695,20 +687,28 @@ def filter_batch_parallel(model_kind, model_param, barrier_kind, barrier_param, 
                           boxG, boxg, box_fixed_coord, box_fixed_value, Winv, W, lo, hi, wdiag, relaxed,
                           compiled_fallback, consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack,
                           modified, has_axes, has_mask):
-    """:func:`filter_rows` on chunks of :data:`PARALLEL_CHUNK_ROWS` rows run in parallel (``prange``, dynamic
-    schedule; rows are independent); returns the count of invalid obstacle entries."""
+    """:func:`filter_rows` on chunks of :data:`PARALLEL_CHUNK_ROWS` rows run in parallel (``prange``; rows are
+    independent); returns the count of invalid obstacle entries.  Call it through :func:`run_parallel`."""
     B = X.shape[0]
     nchunk = (B + PARALLEL_CHUNK_ROWS - 1) // PARALLEL_CHUNK_ROWS
     n_bad = 0
-    previous = set_parallel_chunksize(1)
     for c in prange(nchunk):
         n_bad += filter_rows(c * PARALLEL_CHUNK_ROWS, min((c + 1) * PARALLEL_CHUNK_ROWS, B), model_kind, model_param,
                              barrier_kind, barrier_param, gamma, X, U, C, V, R, Ax, M, rr, mg, boxG, boxg,
                              box_fixed_coord, box_fixed_value, Winv, W, lo, hi, wdiag, relaxed, compiled_fallback,
                              consts, h, Lf, Lg, b, flags, rad, u, code, residual, active, slack, modified, has_axes,
                              has_mask)
-    set_parallel_chunksize(previous)
     return n_bad
+
+
+def run_parallel(*args):
+    """:func:`filter_batch_parallel` under numba's dynamic schedule (one chunk per task), the caller's schedule
+    restored after (the setting cannot be made in compiled code that is cached on disk)."""
+    previous = set_parallel_chunksize(1)
+    try:
+        return filter_batch_parallel(*args)
+    finally:
+        set_parallel_chunksize(previous)
 
 
 @njit(**_INL)

@@ -879,7 +879,7 @@ class BatchSafetyFilter:
         B, N = C.shape[0], C.shape[1]
         h, Lf, b, r, residual, slack, flags, Lg, u, active, modified, code = _output_arrays(B, N, 2)
         relaxed = self.slack_penalty is not None
-        run = kern.filter_batch_parallel if self.parallel else kern.filter_batch
+        run = kern.run_parallel if self.parallel else kern.filter_batch
         n_bad = run(self._model_kind, self._model_param, self._barrier_kind, self._barrier_param, self.gamma, X, U, C,
                     V, R, Axc, Mc, self.robot_radius, self.margin, self._box_G, self._box_g, self._box_fixed_coord,
                     self._box_fixed_value, self.Winv, self.W, self.u_min, self.u_max, self.config.w_diag is not None,
