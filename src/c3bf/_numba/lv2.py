@@ -198,7 +198,7 @@ def _newton_step2(fws, oA, oR, k, G00, G01, G11, h0, h1, delta, e0, e1):
     ``S = G_oo - G_po^2 / G_pp`` (``= R_11^2`` of the pivoted QR) is recomputed from the rows as
     ``sum_J (a_o - mu a_p)^2 + delta (1 + mu^2)``, ``mu = G_po / G_pp``, when it cancels
     (``S <= 1e-8 G_oo``).  ``R_11 <= 1e-13 R_00``: rank one, the basic solution ``d_p = h_p / G_pp``,
-    ``d_o = 0`` (as the general solver's pivoted QR).
+    ``d_o = 0`` (as the general solver's pivoted QR).  Returns ``(d0, d1, rank1)``.
     """
     swap = G11 > G00
     if swap:
@@ -206,7 +206,7 @@ def _newton_step2(fws, oA, oR, k, G00, G01, G11, h0, h1, delta, e0, e1):
     else:
         Gpp, Goo, hp, ho, ep, eo = G00, G11, h0, h1, e0, e1
     if not Gpp > 0.0:
-        return 0.0, 0.0
+        return 0.0, 0.0, True
     mu = G01 / Gpp
     S = Goo - G01 * mu
     yo = ho - mu * hp
@@ -221,21 +221,27 @@ def _newton_step2(fws, oA, oR, k, G00, G01, G11, h0, h1, delta, e0, e1):
                 e = (a0 - mu * a1) if swap else (a1 - mu * a0)
                 S += e * e
                 yo += e * rj
-    if not S > 1e-26 * Gpp:
+    rank1 = not S > 1e-26 * Gpp
+    if rank1:
         dp = hp / Gpp
         do = 0.0
     else:
         do = yo / S
         dp = (hp - G01 * do) / Gpp
     if swap:
-        return do, dp
-    return dp, do
+        return do, dp, rank1
+    return dp, do, rank1
 
 
 @njit(**_INL)
-def _residuals2(fws, oA, oB, oR, k, x0, x1):
-    """``r = bs - As x`` into ``fws[oR:]``; returns ``(nJ, |r_J|^2, G00, G01, G11, h0, h1)``, ``G = A_J^T A_J``, ``h = A_J^T r_J``."""
+def _residuals2(fws, oA, oB, oR, oRp, k, x0, x1):
+    """``r = bs - As x`` into ``fws[oR:]``; returns ``(nJ, |r_J|^2, G00, G01, G11, h0, h1, nC)``.
+
+    ``J = {r_j > 0}``, ``G = A_J^T A_J``, ``h = A_J^T r_J``; ``nC`` counts the rows whose sign (``r_j > 0``
+    or not) differs from that of the residuals ``fws[oRp:]`` of the previous point (``oRp = oR``: none).
+    """
     nJ = 0
+    nC = 0
     rr = 0.0
     G00 = 0.0
     G01 = 0.0
@@ -245,11 +251,13 @@ def _residuals2(fws, oA, oB, oR, k, x0, x1):
     for j in range(k):
         a0 = fws[oA + 2 * j]
         a1 = fws[oA + 2 * j + 1]
+        was = fws[oRp + j] > 0.0
         s = fws[oB + j] - a0 * x0 - a1 * x1
         fws[oR + j] = s
         # branch-free (the sign of s is unpredictable): rows with s <= 0 add zeros
         pos = s > 0.0
         nJ += 1 if pos else 0
+        nC += 1 if pos != was else 0
         sp = s if pos else 0.0
         b0 = a0 if pos else 0.0
         b1 = a1 if pos else 0.0
@@ -259,28 +267,218 @@ def _residuals2(fws, oA, oB, oR, k, x0, x1):
         G11 += b1 * b1
         h0 += a0 * sp
         h1 += a1 * sp
-    return nJ, rr, G00, G01, G11, h0, h1
+    return nJ, rr, G00, G01, G11, h0, h1, nC
 
 
 @njit(**_INL)
-def _projected_newton2(fws, oA, oB, oR, oR2, oQ, oP, k, x0, x1, l0, h0, l1, h1, delta, w0, w1, full_steps, iters):
-    """Minimise ``V(v) + delta |v - w|^2`` over ``l <= v <= h`` from ``v = (x0, x1)``; the minimiser.
+def _fixed2(x0, x1, l0, h0, l1, h1, g0, g1):
+    """Which coordinates are on a bound with the gradient ``g`` pushing outward (they stay fixed)."""
+    fix0 = (x0 <= l0 and g0 > 0.0) or (x0 >= h0 and g0 < 0.0)
+    fix1 = (x1 <= l1 and g1 > 0.0) or (x1 >= h1 and g1 < 0.0)
+    return fix0, fix1
+
+
+@njit(**_INL)
+def _gmax2(x0, x1, g0, g1, fix0, fix1):
+    """``max_i |g_i| max(1, |v_i|)`` over the free coordinates: the size of the projected gradient."""
+    gmax = 0.0
+    if not fix0:
+        gmax = abs(g0) * max(1.0, abs(x0))
+    if not fix1:
+        gmax = max(gmax, abs(g1) * max(1.0, abs(x1)))
+    return gmax
+
+
+@njit(**_INL)
+def _direction2(fws, oA, oR, k, x0, x1, l0, h0, l1, h1, G00, G01, G11, hv0, hv1, delta, e0, e1, g0, g1,
+                fix0, fix1):
+    """The projected Newton direction ``d``, its steps ``t_i`` to the bounds: ``(d0, d1, t0, t1, stuck, rank1, newton)``.
+
+    On the free coordinates ``d`` solves the normal equations of ``V(v) + delta |v - w|^2`` (``G`` and ``h``
+    without ``delta``, ``e = -delta (v - w)``): :func:`_newton_step2` on two, ``d_i = (h + e)_i / (G_ii +
+    delta)`` on one; where rounding makes it no descent direction (``g . d >= 0``), steepest descent
+    (``newton`` is then False).  A free coordinate whose step leaves the box at once is fixed and ``d``
+    recomputed; ``stuck`` when both are fixed; ``rank1`` when the two-coordinate step found the rows of
+    rank one.
+    """
+    rank1 = False
+    d0 = 0.0
+    d1 = 0.0
+    t0 = np.inf
+    t1 = np.inf
+    while True:
+        if not fix0 and not fix1:
+            d0, d1, rank1 = _newton_step2(fws, oA, oR, k, G00 + delta, G01, G11 + delta, hv0 + e0, hv1 + e1,
+                                          delta, e0, e1)
+        elif not fix0:
+            d0 = (hv0 + e0) / (G00 + delta) if G00 + delta > 0.0 else 0.0
+            d1 = 0.0
+        else:
+            d0 = 0.0
+            d1 = (hv1 + e1) / (G11 + delta) if G11 + delta > 0.0 else 0.0
+        newton = g0 * d0 + g1 * d1 < 0.0
+        if not newton:  # rounding: not a descent direction, use steepest descent
+            d0 = 0.0 if fix0 else -g0
+            d1 = 0.0 if fix1 else -g1
+        t0 = np.inf
+        if d0 > 0.0:
+            t0 = (h0 - x0) / d0
+        elif d0 < 0.0:
+            t0 = (l0 - x0) / d0
+        t1 = np.inf
+        if d1 > 0.0:
+            t1 = (h1 - x1) / d1
+        elif d1 < 0.0:
+            t1 = (l1 - x1) / d1
+        jam = False
+        if not fix0 and t0 <= 0.0:
+            fix0 = True
+            jam = True
+        if not fix1 and t1 <= 0.0:
+            fix1 = True
+            jam = True
+        if not jam:
+            return d0, d1, t0, t1, False, rank1, newton
+        if fix0 and fix1:
+            return d0, d1, t0, t1, True, rank1, newton
+
+
+@njit(**_INL)
+def _land2(x0, x1, d0, d1, t, t0, t1, l0, h0, l1, h1):
+    """``clip(x + t d)``, exactly on the bound(s) that stop the step when ``t = min(t0, t1)``."""
+    n0 = x0 + t * d0
+    n1 = x1 + t * d1
+    if t == min(t0, t1):
+        if t0 <= t:
+            n0 = h0 if d0 > 0.0 else l0
+        if t1 <= t:
+            n1 = h1 if d1 > 0.0 else l1
+    return _clip(n0, l0, h0), _clip(n1, l1, h1)
+
+
+@njit(**_INL)
+def _walk2(fws, oA, oR, oT, k, d0, d1, tmax):
+    """Exact ``argmin_{0 <= t <= tmax} phi(t)``, ``phi(t) = sum_j max(0, r_j - t q_j)^2``, ``q = As d`` (convex).
+
+    The fast path's line search: one scan of the rows gives the sums ``sum_P q_j r_j``, ``sum_P q_j^2`` of
+    the rows ``P`` positive just after ``t = 0`` and, compacted at ``fws[oT:]`` (four entries each), the
+    breakpoints ``r_j / q_j`` in ``(0, tmax)`` with the change of the sums there (a row with ``q_j > 0``
+    leaves ``P``, one with ``q_j < 0`` enters).  Then the pieces are visited in increasing order (the next
+    breakpoint by a scan of the compacted list only), the sums updated as rows cross; on a piece the root
+    of ``phi'`` is ``sum_P q_j r_j / sum_P q_j^2``, and the first piece that holds it ends the search
+    (``P`` empty: ``phi`` flat, the left end).
+    """
+    s1 = 0.0
+    s2 = 0.0
+    nP = 0
+    m = 0
+    for j in range(k):
+        q = fws[oA + 2 * j] * d0 + fws[oA + 2 * j + 1] * d1
+        r = fws[oR + j]
+        inP = r > 0.0 or (r == 0.0 and q < 0.0)
+        qp = q if inP else 0.0
+        s1 += qp * r
+        s2 += qp * qp
+        nP += 1 if inP else 0
+        if q != 0.0:
+            t = r / q
+            if t > 0.0 and t < tmax:
+                sg = -1.0 if q > 0.0 else 1.0
+                o = oT + 4 * m
+                fws[o] = t
+                fws[o + 1] = sg * q * r
+                fws[o + 2] = sg * q * q
+                fws[o + 3] = sg
+                m += 1
+    left = 0.0
+    for _ in range(m + 1):
+        right = tmax
+        for c in range(m):
+            right = min(right, fws[oT + 4 * c])
+        if nP <= 0 or not s2 > 0.0:
+            return left
+        t = s1 / s2
+        if t <= right:
+            return t if t > left else left
+        if right >= tmax:
+            return tmax
+        for c in range(m):  # the rows crossing at right (ties together)
+            o = oT + 4 * c
+            if fws[o] == right:
+                s1 += fws[o + 1]
+                s2 += fws[o + 2]
+                nP += 1 if fws[o + 3] > 0.0 else -1
+                fws[o] = np.inf
+        left = right
+    return left
+
+
+@njit(**_INL)
+def _newton_fast2(fws, oA, oB, oR, oR2, oT, k, x0, x1, l0, h0, l1, h1, iters):
+    """Minimise ``V(v)`` over ``l <= v <= h`` from ``v = (x0, x1)``: the fast path of stage 1.
+
+    Projected semi-smooth Newton (:func:`_direction2`, ``delta = 0``) on the rows ``As`` at ``fws[oA:]``,
+    ``bs`` at ``fws[oB:]``; residual buffers ``fws[oR:]``, ``fws[oR2:]``, breakpoints at ``fws[oT:]``.
+    Each step first tries the full Newton step (cut at the first bound): where no row changes sign between
+    the two points (one scan gives the new residuals and that count) ``V`` is one quadratic along ``d``,
+    minimal at the full step, which is then kept; else the exact line search :func:`_walk2` along ``d``.
+    Stops on the Newton decrement ``d . A_J^T r_J <= 1e-14 |r_J|^2`` (at most ``1e-14`` of ``V`` left on
+    the piece, scale free), when no row is violated, or when a step changes nothing.  Returns ``(v0, v1,
+    stalled)``: ``stalled`` when a line search made no progress (a kink of ``V``).
+    """
+    nJ, rr, G00, G01, G11, hv0, hv1, nC = _residuals2(fws, oA, oB, oR, oR, k, x0, x1)
+    stalled = False
+    for _ in range(iters):
+        if nJ == 0:
+            break
+        g0 = -2.0 * hv0
+        g1 = -2.0 * hv1
+        fix0, fix1 = _fixed2(x0, x1, l0, h0, l1, h1, g0, g1)
+        if fix0 and fix1:
+            break
+        d0, d1, t0, t1, stuck, rank1, newton = _direction2(fws, oA, oR, k, x0, x1, l0, h0, l1, h1, G00, G01, G11,
+                                                           hv0, hv1, 0.0, 0.0, 0.0, g0, g1, fix0, fix1)
+        if stuck or (d0 * hv0 + d1 * hv1 <= 1e-14 * rr and _gmax2(x0, x1, g0, g1, fix0, fix1) <= 1e-15 * max(1.0, rr)):
+            # the Newton decrement (at most 1e-14 of V left to gain on this piece) and the general solver's
+            # projected gradient test; where the rows were of rank one to rounding (the step ignores a
+            # direction), the point is left to the general path
+            stalled = rank1
+            break
+        tmax = min(t0, t1)
+        t = tmax if tmax < 1.0 else 1.0
+        n0, n1 = _land2(x0, x1, d0, d1, t, t0, t1, l0, h0, l1, h1)
+        res = _residuals2(fws, oA, oB, oR2, oR, k, n0, n1)
+        # kept: a Newton step on which no row changes sign (the minimiser along d), or a full step in the box
+        # that lowers V; else the exact line search
+        if not ((newton and res[7] == 0) or (tmax > 1.0 and res[1] < rr)):
+            t = _walk2(fws, oA, oR, oT, k, d0, d1, tmax)
+            if not t > 0.0:
+                stalled = True
+                break
+            n0, n1 = _land2(x0, x1, d0, d1, t, t0, t1, l0, h0, l1, h1)
+            res = _residuals2(fws, oA, oB, oR2, oR2, k, n0, n1)
+        if n0 == x0 and n1 == x1:
+            stalled = t < 1.0
+            break
+        x0 = n0
+        x1 = n1
+        nJ, rr, G00, G01, G11, hv0, hv1, nC = res
+        oR, oR2 = oR2, oR
+    return x0, x1, stalled
+
+
+@njit(**_INL)
+def _projected_newton2(fws, oA, oB, oR, oQ, oP, k, x0, x1, l0, h0, l1, h1, delta, w0, w1, iters):
+    """Minimise ``V(v) + delta |v - w|^2`` over ``l <= v <= h`` from ``v = (x0, x1)``, as the general solver.
 
     ``V(v) = sum_j max(0, bs_j - As_j v)^2``, rows ``As`` at ``fws[oA:]`` (``k x 2``, row-major), ``bs`` at
-    ``fws[oB:]``; scratch: two residual buffers ``fws[oR:]``, ``fws[oR2:]``, ``q`` and the breakpoints at
-    ``fws[oQ:]``, ``fws[oP:]``.  The general solver's projected Newton: a coordinate on a bound with the
-    gradient pushing outward is fixed, so is one whose step leaves the box at once; then the exact line
-    search along ``d`` up to the first bound.  Stops when the projected gradient vanishes to rounding
-    (``max |g_i| max(1, |v_i|) <= 1e-15 max(1, |r_J|^2)``), no row is violated (``delta = 0``), or a step
-    changes nothing.  With ``full_steps`` (the fast path): a step ``d`` that stays in the box is first
-    tried in full (``v + d`` minimises the current piece's quadratic) and kept if it lowers the objective,
-    and the gradient test is replaced by the Newton decrement ``d . (-g / 2) <= 1e-14 |r_J|^2`` (scale
-    free: rows many decades below the largest still get their step).  Returns ``(v0, v1, stalled)``:
-    ``stalled`` when a line search made no progress before the stopping test held (a kink of ``V``: a row
-    at ``r_j = 0`` blocks the step of the current piece).
+    ``fws[oB:]``; scratch: the residuals ``fws[oR:]``, ``q`` and the breakpoints at ``fws[oQ:]``,
+    ``fws[oP:]``.  The general solver's projected Newton (:func:`_direction2`), then the exact line search
+    :func:`_line_search2` along ``d`` up to the first bound.  Stops when the projected gradient vanishes to
+    rounding (``max |g_i| max(1, |v_i|) <= 1e-15 max(1, |r_J|^2)``), no row is violated (``delta = 0``),
+    or a step changes nothing.  Returns ``(v0, v1)``.
     """
-    nJ, rr, G00, G01, G11, hv0, hv1 = _residuals2(fws, oA, oB, oR, k, x0, x1)
-    stalled = False
+    nJ, rr, G00, G01, G11, hv0, hv1, nC = _residuals2(fws, oA, oB, oR, oR, k, x0, x1)
     for _ in range(iters):
         if nJ == 0 and delta == 0.0:
             break
@@ -288,74 +486,14 @@ def _projected_newton2(fws, oA, oB, oR, oR2, oQ, oP, k, x0, x1, l0, h0, l1, h1, 
         e1 = -delta * (x1 - w1)
         g0 = -2.0 * (hv0 + e0)
         g1 = -2.0 * (hv1 + e1)
-        fix0 = (x0 <= l0 and g0 > 0.0) or (x0 >= h0 and g0 < 0.0)
-        fix1 = (x1 <= l1 and g1 > 0.0) or (x1 >= h1 and g1 < 0.0)
-        gmax = 0.0
-        if not fix0:
-            gmax = abs(g0) * max(1.0, abs(x0))
-        if not fix1:
-            gmax = max(gmax, abs(g1) * max(1.0, abs(x1)))
-        if (fix0 and fix1) or (not full_steps and gmax <= 1e-15 * max(1.0, rr)):
+        fix0, fix1 = _fixed2(x0, x1, l0, h0, l1, h1, g0, g1)
+        if (fix0 and fix1) or _gmax2(x0, x1, g0, g1, fix0, fix1) <= 1e-15 * max(1.0, rr):
             break
-        d0 = 0.0
-        d1 = 0.0
-        t0 = np.inf
-        t1 = np.inf
-        stuck = False
-        while True:
-            if not fix0 and not fix1:
-                d0, d1 = _newton_step2(fws, oA, oR, k, G00 + delta, G01, G11 + delta, hv0 + e0, hv1 + e1, delta,
-                                       e0, e1)
-            elif not fix0:
-                d0 = (hv0 + e0) / (G00 + delta) if G00 + delta > 0.0 else 0.0
-                d1 = 0.0
-            else:
-                d0 = 0.0
-                d1 = (hv1 + e1) / (G11 + delta) if G11 + delta > 0.0 else 0.0
-            if not g0 * d0 + g1 * d1 < 0.0:  # rounding: not a descent direction, use steepest descent
-                d0 = 0.0 if fix0 else -g0
-                d1 = 0.0 if fix1 else -g1
-            t0 = np.inf
-            if d0 > 0.0:
-                t0 = (h0 - x0) / d0
-            elif d0 < 0.0:
-                t0 = (l0 - x0) / d0
-            t1 = np.inf
-            if d1 > 0.0:
-                t1 = (h1 - x1) / d1
-            elif d1 < 0.0:
-                t1 = (l1 - x1) / d1
-            jam = False
-            if not fix0 and t0 <= 0.0:
-                fix0 = True
-                jam = True
-            if not fix1 and t1 <= 0.0:
-                fix1 = True
-                jam = True
-            if not jam:
-                break
-            if fix0 and fix1:
-                stuck = True
-                break
+        d0, d1, t0, t1, stuck, rank1, newton = _direction2(fws, oA, oR, k, x0, x1, l0, h0, l1, h1, G00, G01, G11,
+                                                           hv0, hv1, delta, e0, e1, g0, g1, fix0, fix1)
         if stuck:
             break
-        if full_steps and d0 * (hv0 + e0) + d1 * (hv1 + e1) <= 1e-14 * rr:
-            break  # the Newton decrement: at most 1e-14 of V left to gain on this piece
         tmax = min(t0, t1)
-        if full_steps and tmax > 1.0:  # the full step stays in the box: keep it if it lowers the objective
-            n0 = x0 + d0
-            n1 = x1 + d1
-            if n0 == x0 and n1 == x1:
-                break
-            nJ2, rr2, F00, F01, F11, f0, f1 = _residuals2(fws, oA, oB, oR2, k, n0, n1)
-            obj = rr + delta * ((x0 - w0) * (x0 - w0) + (x1 - w1) * (x1 - w1))
-            obj2 = rr2 + delta * ((n0 - w0) * (n0 - w0) + (n1 - w1) * (n1 - w1))
-            if obj2 < obj:
-                x0 = n0
-                x1 = n1
-                nJ, rr, G00, G01, G11, hv0, hv1 = nJ2, rr2, F00, F01, F11, f0, f1
-                oR, oR2 = oR2, oR
-                continue
         for j in range(k):
             fws[oQ + j] = fws[oA + 2 * j] * d0 + fws[oA + 2 * j + 1] * d1
         c1 = 0.0
@@ -365,24 +503,14 @@ def _projected_newton2(fws, oA, oB, oR, oR2, oQ, oP, k, x0, x1, l0, h0, l1, h1, 
             c2 = delta * (d0 * d0 + d1 * d1)
         t = _line_search2(fws, oR, oQ, oP, k, tmax, c1, c2)
         if not t > 0.0:
-            stalled = True
             break
-        n0 = x0 + t * d0
-        n1 = x1 + t * d1
-        if t == tmax:  # land exactly on the bound(s) that stopped the step
-            if t0 <= tmax:
-                n0 = h0 if d0 > 0.0 else l0
-            if t1 <= tmax:
-                n1 = h1 if d1 > 0.0 else l1
-        n0 = _clip(n0, l0, h0)
-        n1 = _clip(n1, l1, h1)
+        n0, n1 = _land2(x0, x1, d0, d1, t, t0, t1, l0, h0, l1, h1)
         if n0 == x0 and n1 == x1:
-            stalled = True
             break
         x0 = n0
         x1 = n1
-        nJ, rr, G00, G01, G11, hv0, hv1 = _residuals2(fws, oA, oB, oR, k, x0, x1)
-    return x0, x1, stalled
+        nJ, rr, G00, G01, G11, hv0, hv1, nC = _residuals2(fws, oA, oB, oR, oR, k, x0, x1)
+    return x0, x1
 
 
 @njit(**_INL)
@@ -771,22 +899,21 @@ def least_violation_2(W, u_ref, A, b, lo, hi, feas_rel, dep_tol, max_iter, u, fw
         fws[oA + 2 * e + 1] *= isig
     vr0 = (ur0 - c0) / D0
     vr1 = (ur1 - c1) / D1
-    # stage 1: argmin V from clip(v_ref), full Newton steps where they lower V
+    # stage 1: argmin V from the centre of the box (clipped v = 0), the fast path
     iters = 50 + 5 * (2 + k)
     w0 = _clip(vr0, vl0, vh0)
     w1 = _clip(vr1, vl1, vh1)
-    x0, x1, stalled = _projected_newton2(fws, oA, oB, oR, oS, oQ, oP, k, w0, w1, vl0, vh0, vl1, vh1, 0.0, w0, w1,
-                                         True, iters)
+    s0 = 0.0 if vl0 > -np.inf and vh0 < np.inf else w0
+    s1 = 0.0 if vl1 > -np.inf and vh1 < np.inf else w1
+    x0, x1, stalled = _newton_fast2(fws, oA, oB, oR, oS, oN, k, s0, s1, vl0, vh0, vl1, vh1, iters)
     for replica in range(1 if stalled else 0, 2):
         if replica == 1:
             # the minimiser is not unique, or the fast path stalled at a kink: stage 1 as the general solver
             # runs it (first on V + 1e-7 |v - v0|^2, then on V from there, exact line searches), so that its
             # answer when no tie-break is taken (V = 0 in the box) and the acceptance test
             # V(u2) <= V(u1) (1 + 1e-8) are the general solver's
-            x0, x1, _s = _projected_newton2(fws, oA, oB, oR, oS, oQ, oP, k, w0, w1, vl0, vh0, vl1, vh1, 1e-7, w0,
-                                            w1, False, iters)
-            x0, x1, _s = _projected_newton2(fws, oA, oB, oR, oS, oQ, oP, k, x0, x1, vl0, vh0, vl1, vh1, 0.0, w0,
-                                            w1, False, iters)
+            x0, x1 = _projected_newton2(fws, oA, oB, oR, oQ, oP, k, w0, w1, vl0, vh0, vl1, vh1, 1e-7, w0, w1, iters)
+            x0, x1 = _projected_newton2(fws, oA, oB, oR, oQ, oP, k, x0, x1, vl0, vh0, vl1, vh1, 0.0, w0, w1, iters)
         if not (math.isfinite(x0) and math.isfinite(x1)):
             _candidate2(A, b, lo, hi, u_ref, u)
             return ERROR
