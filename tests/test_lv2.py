@@ -328,3 +328,144 @@ def test_dispatch_reaches_every_entry_point():
         U, st_r = nq.least_violation_rows(W, u_ref[None], A[None], b[None], lo, hi, FREL, DEP,
                                           nq.default_max_iter(K, 2))
         np.testing.assert_array_equal(U[0], u2)
+
+
+def _assert_matches_general(p, label: str) -> None:
+    """The assertions of :func:`test_random_problems_match_the_general_solver` for one problem."""
+    W, u_ref, A, b, lo, hi = p
+    (u2, s2), (ug, sg) = _both(W, u_ref, A, b, lo, hi)
+    assert s2 == sg, f"{label}: status {s2} != general {sg}"
+    assert np.all(np.isfinite(u2)) and np.all(u2 >= lo) and np.all(u2 <= hi), f"{label}: {u2}"
+    v2, vg = _viol(A, b, u2), _viol(A, b, ug)
+    tiny = _tiny(A, b, lo, hi)
+    assert v2 <= vg * (1.0 + 1e-9) + tiny, f"{label}: V {v2!r} above the general solver's {vg!r}"
+    if vg <= tiny:
+        assert v2 <= tiny, f"{label}: V {v2!r} where the general solver reaches {vg!r}"
+        return
+    if v2 < vg * (1.0 - 1e-9) - tiny:
+        return  # the reference stopped short (see the random test)
+    du = float(np.max(np.abs(u2 - ug))) / (_scale(u_ref, A, b, lo, hi, ug) + _flat(A, b, ug, vg))
+    assert du <= 1e-7, f"{label}: u {u2} != general {ug} ({du:.3g} of the scale)"
+
+
+def _start_case(rng, kind: int):
+    """A problem built around the fast path's start, the centre ``c`` of a finite box (``v = 0``).
+
+    ``kind`` 0: rows through ``c`` (the start on their kinks) and violated rows; 1: every row violated at ``c``
+    parallel or anti-parallel (a rank-one violated set at the start); 2: ``V = 0`` on a polygon holding ``c``;
+    3: ``V = 0`` on a polygon away from ``c``; 4: the minimiser on a vertex or an edge of the box (rows
+    pushing outward); 5: a fixed coordinate (``lo_i = hi_i``: the start on the box boundary); 6: one
+    coordinate half-infinite (the start is ``clip(u_ref)`` there, often on the bound); 7: a dominant row
+    through ``c`` with rows five decades smaller violated (the kink that stops the Newton decrement alone).
+    """
+    lo = -rng.uniform(0.2, 4.0, 2)
+    hi = rng.uniform(0.2, 4.0, 2)
+    c = 0.5 * (lo + hi)
+    K = int(rng.integers(2, 12))
+    A = rng.normal(size=(K, 2))
+    b = A @ c + np.abs(A).sum(axis=1) * rng.uniform(0.05, 1.0, K)  # violated at c
+    if kind == 0:
+        n0 = int(rng.integers(1, K))
+        b[:n0] = A[:n0] @ c  # r_j(c) = 0 exactly
+    elif kind == 1:
+        a = rng.normal(size=2)
+        A[: K // 2 + 1] = np.outer(rng.choice([-1.0, 1.0], K // 2 + 1) * rng.uniform(0.3, 3.0, K // 2 + 1), a)
+        b = A @ c + np.abs(A).sum(axis=1) * rng.uniform(0.05, 1.0, K)
+    elif kind == 2:
+        b = A @ c - np.abs(A).sum(axis=1) * rng.uniform(0.0, 0.5, K)
+    elif kind == 3:
+        x = c + 0.8 * (hi - c) * rng.choice([-1.0, 1.0], 2)
+        b = A @ x - np.abs(A).sum(axis=1) * rng.uniform(0.0, 0.1, K)
+        b[0] = A[0] @ c + 1e-3  # c itself infeasible
+    elif kind == 4:
+        out = rng.normal(size=2)
+        A = np.abs(rng.normal(size=(K, 2))) * np.sign(out) + 0.1 * rng.normal(size=(K, 2))
+        b = A @ hi * 3.0 + rng.uniform(1.0, 5.0, K)
+    elif kind == 5:
+        i = int(rng.integers(2))
+        lo[i] = hi[i] = rng.uniform(-1.0, 1.0)
+    elif kind == 6:
+        i = int(rng.integers(2))
+        lo[i] = -np.inf
+        c[i] = 0.0
+        b = A @ c + np.abs(A).sum(axis=1) * rng.uniform(0.05, 1.0, K)
+    elif kind == 7:
+        A[0] = rng.normal(size=2)
+        A[1:] *= 1e-5
+        b[0] = A[0] @ c
+        b[1:] = A[1:] @ c + np.abs(A[1:]).sum(axis=1) * rng.uniform(0.05, 1.0, K - 1)
+    W = _random_w(rng, kind % 2 == 1)
+    u_ref = np.clip(c + rng.normal(size=2) * 3.0, -50.0, 50.0)
+    return W, u_ref, A, b, lo, hi
+
+
+@pytest.mark.parametrize("kind", range(8))
+def test_start_on_kinks_bounds_and_flat_sets_matches_the_general_solver(kind):
+    """The fast path starts at the box centre: kinks, rank-one sets, ``V = 0`` and bounds right there."""
+    rng = np.random.default_rng(1000 + kind)
+    for i in range(150):
+        _assert_matches_general(_start_case(rng, kind), f"kind {kind}, problem {i}")
+
+
+@pytest.mark.parametrize("model", ["bicycle", "point2d"])
+def test_planar_filter_problems_match_the_general_solver(model):
+    """The infeasible rows of the other planar models' bench problems: the general solver's ``u`` to 1e-9."""
+    from c3bf.bench import _batch_arrays, _problems, make_model
+    from c3bf.batch import BatchSafetyFilter
+
+    args = _batch_arrays(_problems(model, 10, 384, seed=1000))
+    bf = BatchSafetyFilter(make_model(model), "c3bf", backend="numba")
+    u, info = bf(*args)
+    rows = np.nonzero(np.asarray(info.status) == "infeasible")[0]
+    assert rows.size > 30
+    lo, hi = np.asarray(bf.u_min, float), np.asarray(bf.u_max, float)
+    for i in rows:
+        A = info.Lg_h[i]
+        b = -(info.Lf_h[i] + bf.gamma * info.h[i])
+        (u2, s2), (ug, sg) = _both(bf.W, args[1][i], A, b, lo, hi)
+        assert s2 == sg == nq.INFEASIBLE
+        np.testing.assert_allclose(u2, ug, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(u2, u[i], rtol=0, atol=1e-9)
+
+
+def _scaled_rows(A, b, lo, hi):
+    """The scaled problem of :func:`c3bf._numba.lv2.least_violation_2` for a finite box, laid out in its scratch."""
+    c, D = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    As, bs = A * D, b - A @ c
+    sig = max(1e-300, float(np.abs(As).max()), float(np.abs(bs).max()))
+    K = A.shape[0]
+    fws = np.zeros(lv2.lv2_work_sizes(K)[0])
+    fws[: 2 * K] = (As / sig).ravel()
+    fws[2 * K: 3 * K] = bs / sig
+    return fws, c, D
+
+
+@pytest.mark.parametrize("model", ["unicycle", "bicycle"])
+def test_fast_path_alone_finds_the_minimiser_on_filter_problems(model):
+    """Stage 1's fast path (from the box centre), without the general path it falls back to, on the bench rows.
+
+    A broken fast path is hidden from the answers by that fallback (it stalls, the general path answers),
+    so this checks the fast path itself: it does not stall, and its point is the general solver's ``u``.
+    """
+    from c3bf.bench import _batch_arrays, _problems, make_model
+    from c3bf.batch import BatchSafetyFilter
+
+    args = _batch_arrays(_problems(model, 10, 384, seed=1000))
+    bf = BatchSafetyFilter(make_model(model), "c3bf", backend="numba")
+    u, info = bf(*args)
+    rows = np.nonzero(np.asarray(info.status) == "infeasible")[0]
+    lo, hi = np.asarray(bf.u_min, float), np.asarray(bf.u_max, float)
+    stalls = 0
+    for i in rows:
+        A = np.ascontiguousarray(info.Lg_h[i])
+        b = -(info.Lf_h[i] + bf.gamma * info.h[i])
+        K = A.shape[0]
+        fws, c, D = _scaled_rows(A, b, lo, hi)
+        x0, x1, stalled = lv2._newton_fast2(fws, 0, 2 * K, 3 * K, 6 * K, 8 * K, K, 0.0, 0.0, -1.0, 1.0, -1.0, 1.0,
+                                            50 + 5 * (2 + K))
+        if stalled:
+            stalls += 1
+            continue
+        (ug, sg), = _both(bf.W, args[1][i], A, b, lo, hi)[1:]
+        np.testing.assert_allclose(np.clip(c + D * np.array([x0, x1]), lo, hi), ug, rtol=0, atol=1e-9)
+    assert stalls <= rows.size // 50, f"the fast path stalled on {stalls} of {rows.size} rows"

@@ -372,7 +372,7 @@ def _walk2(fws, oA, oR, oT, k, d0, d1, tmax):
     s2 = 0.0
     nP = 0
     m = 0
-    for j in range(k):
+    for j in range(k):  # branch-free: every row is written at fws[oT + 4 m], m advances for a breakpoint
         q = fws[oA + 2 * j] * d0 + fws[oA + 2 * j + 1] * d1
         r = fws[oR + j]
         inP = r > 0.0 or (r == 0.0 and q < 0.0)
@@ -380,16 +380,15 @@ def _walk2(fws, oA, oR, oT, k, d0, d1, tmax):
         s1 += qp * r
         s2 += qp * qp
         nP += 1 if inP else 0
-        if q != 0.0:
-            t = r / q
-            if t > 0.0 and t < tmax:
-                sg = -1.0 if q > 0.0 else 1.0
-                o = oT + 4 * m
-                fws[o] = t
-                fws[o + 1] = sg * q * r
-                fws[o + 2] = sg * q * q
-                fws[o + 3] = sg
-                m += 1
+        t = r / (q if q != 0.0 else 1.0)
+        cross = q != 0.0 and t > 0.0 and t < tmax
+        sg = -1.0 if q > 0.0 else 1.0
+        o = oT + 4 * m
+        fws[o] = t
+        fws[o + 1] = sg * q * r
+        fws[o + 2] = sg * q * q
+        fws[o + 3] = sg
+        m += 1 if cross else 0
     left = 0.0
     for _ in range(m + 1):
         right = tmax
@@ -402,13 +401,13 @@ def _walk2(fws, oA, oR, oT, k, d0, d1, tmax):
             return t if t > left else left
         if right >= tmax:
             return tmax
-        for c in range(m):  # the rows crossing at right (ties together)
+        for c in range(m):  # the rows crossing at right (ties together), branch-free
             o = oT + 4 * c
-            if fws[o] == right:
-                s1 += fws[o + 1]
-                s2 += fws[o + 2]
-                nP += 1 if fws[o + 3] > 0.0 else -1
-                fws[o] = np.inf
+            hit = fws[o] == right
+            s1 += fws[o + 1] if hit else 0.0
+            s2 += fws[o + 2] if hit else 0.0
+            nP += (1 if fws[o + 3] > 0.0 else -1) if hit else 0
+            fws[o] = np.inf if hit else fws[o]
         left = right
     return left
 
